@@ -1,0 +1,178 @@
+"""Configuration: TOML files validated into frozen dataclasses.
+
+Every number of the paper lives in ``configs/paper.toml``; scenarios live in ``configs/scenarios/``.
+A bad value raises :class:`ConfigError` naming the file, the dotted key and the allowed range, so a
+user can fix the file without reading code.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+LOOPS = ("pitch", "roll", "vertical")
+AXIS_OF_LOOP = {"pitch": "x", "roll": "y", "vertical": "z"}
+
+
+def project_root() -> Path:
+    """The folder holding ``configs/`` (the repository root, also for an editable install)."""
+    return Path(__file__).resolve().parent.parent
+
+
+def configs_dir() -> Path:
+    return project_root() / "configs"
+
+
+class ConfigError(ValueError):
+    """A config value is missing or out of range: names file, key and the allowed range."""
+
+    def __init__(self, file: str | Path, key: str, problem: str) -> None:
+        self.file = str(file)
+        self.key = key
+        self.problem = problem
+        super().__init__(f"{file}: {key}: {problem}")
+
+
+class Section:
+    """Read-only view of a TOML table that knows its file and dotted path, for error messages."""
+
+    def __init__(self, data: Mapping[str, Any], file: str | Path, path: str = "") -> None:
+        self._data = data
+        self.file = file
+        self.path = path
+
+    def _key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def has(self, name: str) -> bool:
+        return name in self._data
+
+    def keys(self) -> list[str]:
+        return list(self._data.keys())
+
+    def sub(self, name: str, required: bool = True) -> Section:
+        value = self._data.get(name)
+        if value is None:
+            if required:
+                raise ConfigError(self.file, self._key(name), "missing table")
+            value = {}
+        if not isinstance(value, Mapping):
+            raise ConfigError(self.file, self._key(name), "must be a table")
+        return Section(value, self.file, self._key(name))
+
+    def number(
+        self,
+        name: str,
+        default: float | None = None,
+        lo: float = -math.inf,
+        hi: float = math.inf,
+        lo_open: bool = False,
+    ) -> float:
+        if name not in self._data:
+            if default is None:
+                raise ConfigError(self.file, self._key(name), f"missing; allowed range {_rng(lo, hi, lo_open)}")
+            return float(default)
+        value = self._data[name]
+        if isinstance(value, str) and value.lower() in ("inf", "+inf", "-inf"):
+            value = float(value)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(self.file, self._key(name), f"must be a number in {_rng(lo, hi, lo_open)}, got {value!r}")
+        v = float(value)
+        if math.isnan(v) or v < lo or v > hi or (lo_open and v <= lo):
+            raise ConfigError(self.file, self._key(name), f"{v} outside allowed range {_rng(lo, hi, lo_open)}")
+        return v
+
+    def integer(self, name: str, default: int | None = None, lo: int = -(2**31), hi: int = 2**31) -> int:
+        if name not in self._data:
+            if default is None:
+                raise ConfigError(self.file, self._key(name), f"missing; allowed range [{lo}, {hi}]")
+            return default
+        value = self._data[name]
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(self.file, self._key(name), f"must be an integer in [{lo}, {hi}], got {value!r}")
+        if value < lo or value > hi:
+            raise ConfigError(self.file, self._key(name), f"{value} outside allowed range [{lo}, {hi}]")
+        return value
+
+    def string(self, name: str, default: str | None = None, choices: tuple[str, ...] | None = None) -> str:
+        if name not in self._data:
+            if default is None:
+                raise ConfigError(self.file, self._key(name), f"missing; one of {choices}")
+            return default
+        value = self._data[name]
+        if not isinstance(value, str):
+            raise ConfigError(self.file, self._key(name), f"must be a string, got {value!r}")
+        if choices is not None and value not in choices:
+            raise ConfigError(self.file, self._key(name), f"{value!r} not one of {list(choices)}")
+        return value
+
+    def boolean(self, name: str, default: bool) -> bool:
+        value = self._data.get(name, default)
+        if not isinstance(value, bool):
+            raise ConfigError(self.file, self._key(name), f"must be true or false, got {value!r}")
+        return value
+
+    def numbers(self, name: str, min_len: int = 1, max_len: int = 64) -> tuple[float, ...]:
+        value = self._data.get(name)
+        if not isinstance(value, list) or not (min_len <= len(value) <= max_len):
+            raise ConfigError(self.file, self._key(name), f"must be a list of {min_len}..{max_len} numbers")
+        out = []
+        for i, item in enumerate(value):
+            if isinstance(item, bool) or not isinstance(item, int | float) or not math.isfinite(item):
+                raise ConfigError(self.file, f"{self._key(name)}[{i}]", f"must be a finite number, got {item!r}")
+            out.append(float(item))
+        return tuple(out)
+
+    def raw(self) -> dict[str, Any]:
+        return dict(self._data)
+
+
+def _rng(lo: float, hi: float, lo_open: bool = False) -> str:
+    left = "(" if lo_open else "["
+    return f"{left}{lo:g}, {hi:g}]"
+
+
+def load_toml(path: str | Path) -> Section:
+    """Parse a TOML file; a syntax error becomes a ConfigError naming the file."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(p, "<file>", "file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(p, "<file>", f"TOML syntax error: {exc}") from None
+    return Section(data, p)
+
+
+def resolve_config(name_or_path: str | Path, folder: str = "") -> Path:
+    """A config given by path, or by bare name under ``configs/<folder>``."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" and p.exists():
+        return p
+    candidate = configs_dir() / folder / (p.name if p.suffix == ".toml" else f"{p.name}.toml")
+    if candidate.exists():
+        return candidate
+    raise ConfigError(p, "<file>", f"no such config (looked for {p} and {candidate})")
+
+
+@dataclass(frozen=True, slots=True)
+class TFConfig:
+    """A continuous transfer function num(s)/den(s), coefficients highest power first."""
+
+    num: tuple[float, ...]
+    den: tuple[float, ...]
+
+
+def read_tf(sec: Section) -> TFConfig:
+    num = sec.numbers("num", 1, 8)
+    den = sec.numbers("den", 2, 9)
+    if len(num) >= len(den):
+        raise ConfigError(sec.file, f"{sec.path}.num", "must have lower degree than den (strictly proper)")
+    if den[0] == 0.0:
+        raise ConfigError(sec.file, f"{sec.path}.den[0]", "leading coefficient must be non-zero")
+    return TFConfig(num, den)

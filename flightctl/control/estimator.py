@@ -1,0 +1,87 @@
+"""Per-loop Kalman observer on the discrete position model (paper's TF + integrator).
+
+The MPC needs the full model state, but only position (dead reckoning / altitude sensor) and
+velocity (optical flow / sonar differentiation) are measured; the TF's internal states are not.
+A steady-state Kalman filter (gain from the filter DARE, computed once) reconstructs them:
+
+    x_pred = A x + B u_prev                      (u in model units)
+    x      = x_pred + L ([p_meas, v_meas] - Cm x_pred)
+
+Process noise enters through the input (an input-disturbance model of std ``sigma_u`` [model
+units]) plus a small diagonal term; measurement noise has std ``sigma_p`` [m] and ``sigma_v`` [m/s]
+(the paper's scenarios use white noise of 10-20 % of the operating point).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from flightctl.config import Section
+from flightctl.model.tf import LoopModel
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorConfig:
+    sigma_p: float = 0.05  # [m] position measurement noise std
+    sigma_v: float = 0.05  # [m/s] velocity measurement noise std
+    sigma_u: float = 1.0  # [model units] input-disturbance std (covers the cross-coupling drop, gusts)
+    sigma_x: float = 1e-4  # small diagonal process noise on every state
+
+
+def read_estimator_config(root: Section) -> EstimatorConfig:
+    sec = root.sub("estimator", required=False)
+    return EstimatorConfig(
+        sigma_p=sec.number("sigma_p", 0.05, lo=0.0, hi=100.0, lo_open=True),
+        sigma_v=sec.number("sigma_v", 0.05, lo=0.0, hi=100.0, lo_open=True),
+        sigma_u=sec.number("sigma_u", 1.0, lo=0.0, hi=1e4, lo_open=True),
+        sigma_x=sec.number("sigma_x", 1e-4, lo=0.0, hi=1.0, lo_open=True),
+    )
+
+
+class LoopEstimator:
+    """Steady-state Kalman observer for one loop."""
+
+    def __init__(self, model: LoopModel, cfg: EstimatorConfig) -> None:
+        self.model = model
+        self.cfg = cfg
+        n = model.n
+        self.Cm = np.vstack([model.C, model.Cv])  # (2, n): position, velocity
+        Qn = cfg.sigma_u**2 * (model.B @ model.B.T) + cfg.sigma_x**2 * np.eye(n)
+        Rn = np.diag([cfg.sigma_p**2, cfg.sigma_v**2])
+        # filter DARE (dual of the control DARE): prior covariance Pp
+        Pp = scipy.linalg.solve_discrete_are(model.A.T, self.Cm.T, Qn, Rn)
+        S = self.Cm @ Pp @ self.Cm.T + Rn
+        self.L = Pp @ self.Cm.T @ np.linalg.inv(S)  # (n, 2)
+        self.A = model.A
+        self.b = model.B[:, 0].copy()
+        self.x = np.zeros(n)
+        self._initialized = False
+
+    def reset(self, position: float = 0.0, velocity: float = 0.0) -> None:
+        """Start at rest at ``position``; the velocity part is set consistently when possible."""
+        self.x = self.model.steady_state(position)
+        if velocity != 0.0:
+            cv = self.model.Cv[0]
+            self.x += cv * (velocity / float(cv @ cv))
+        self._initialized = True
+
+    def update(self, u_prev_model: float, position: float, velocity: float) -> np.ndarray:
+        """Predict with the last applied input, correct with the measurements; returns the state."""
+        if not self._initialized:
+            self.reset(position, velocity)
+            return self.x
+        xp = self.A @ self.x + self.b * u_prev_model
+        innov = np.array([position, velocity]) - self.Cm @ xp
+        self.x = xp + self.L @ innov
+        return self.x
+
+    @property
+    def position(self) -> float:
+        return float(self.model.C[0] @ self.x)
+
+    @property
+    def velocity(self) -> float:
+        return float(self.model.Cv[0] @ self.x)

@@ -1,0 +1,183 @@
+"""The hybrid autopilot of Fig. 3: three MPCs as feedback plus the fuzzy feedforward u_F.
+
+Controllers are interchangeable by name:
+
+* ``hybrid``: MPC-x (pitch), MPC-y (roll), MPC-z (vertical speed) + FIS feedforward u_F added to
+  the vertical command, u_F = G_F * output_scale * FIS(theta_in / theta_ref, phi_in / phi_ref).
+* ``mpc``: the same MPCs, no FIS.
+* ``pd``: the paper's PD baselines with filtered derivative, on the measured position.
+
+Loops are closed in the world frame (x forward at take-off, y left, z up); the pitch/roll command
+pair is rotated into the body-yaw frame before it leaves. All internal arithmetic is in model units
+(deg for pitch/roll, m/s for vertical); the :class:`~flightctl.messages.Command` is SI.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flightctl.config import LOOPS, Section
+from flightctl.control.estimator import EstimatorConfig, LoopEstimator, read_estimator_config
+from flightctl.control.fuzzy import FuzzyCompensator, FuzzyConfig
+from flightctl.control.mpc import LoopMPC, MPCConfig, read_mpc_config
+from flightctl.control.pd import PDController, PDGains
+from flightctl.messages import Command, LoopStatus, Setpoint, StepResult, VehicleState
+from flightctl.model.tf import ModelConfig, read_model_config
+
+CONTROLLERS = ("hybrid", "mpc", "pd")
+AXIS_INDEX = {"pitch": 0, "roll": 1, "vertical": 2}
+
+
+@dataclass(frozen=True)
+class FuzzyScaling:
+    """How commands map onto the FIS input square and its output onto v_z_in."""
+
+    theta_ref: float  # [rad] pitch command that is FIS input 1
+    phi_ref: float  # [rad] roll command that is FIS input 1
+    output_scale: float  # [m/s] u_F at G_F = 1 and the corner input
+    gain: float  # G_F
+
+
+@dataclass(frozen=True)
+class AutopilotConfig:
+    controller: str
+    model: ModelConfig
+    T: float
+    mpc: dict[str, MPCConfig]
+    estimator: EstimatorConfig
+    fuzzy: FuzzyConfig
+    fuzzy_scaling: FuzzyScaling
+    pd: dict[str, PDGains]
+    file: str = ""
+    extra: dict[str, float] = field(default_factory=dict)
+
+    def with_gain(self, gain: float) -> AutopilotConfig:
+        from dataclasses import replace
+
+        return replace(self, fuzzy_scaling=replace(self.fuzzy_scaling, gain=gain))
+
+
+def read_autopilot_config(root: Section, controller: str = "hybrid", T: float | None = None) -> AutopilotConfig:
+    """Build the autopilot config from a paper.toml-style Section (scenario overrides merged)."""
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller {controller!r} not one of {CONTROLLERS}")
+    model = read_model_config(root)
+    period = model.T if T is None else T
+    mpc = {loop: read_mpc_config(root, loop) for loop in LOOPS}
+    fz = root.sub("fuzzy")
+    gain = fz.number("gain", lo=0.0, hi=5.0)
+    fuzzy_cfg = FuzzyConfig(n_mfs=fz.integer("n_mfs", 6, lo=2, hi=15), gain=gain,
+                            output_scale=fz.number("output_scale", lo=0.0, hi=50.0))
+    scaling = FuzzyScaling(
+        theta_ref=fz.number("theta_ref", lo=0.0, hi=math.pi / 2, lo_open=True),
+        phi_ref=fz.number("phi_ref", lo=0.0, hi=math.pi / 2, lo_open=True),
+        output_scale=fuzzy_cfg.output_scale,
+        gain=gain,
+    )
+    pd = {}
+    pds = root.sub("pd")
+    for loop in LOOPS:
+        s = pds.sub(loop)
+        pd[loop] = PDGains(
+            kp=s.number("kp", lo=0.0, hi=1e6),
+            kd=s.number("kd", lo=0.0, hi=1e6),
+            kf=s.number("kf", lo=0.0, hi=1e6, lo_open=True),
+        )
+    return AutopilotConfig(controller, model, period, mpc, read_estimator_config(root), fuzzy_cfg,
+                           scaling, pd, str(root.file))
+
+
+class Autopilot:
+    """One outer-loop controller instance: estimate, then control, each callable on its own."""
+
+    def __init__(self, cfg: AutopilotConfig) -> None:
+        self.cfg = cfg
+        self.controller = cfg.controller
+        self.models = cfg.model.models(cfg.T)
+        self.estimators = {loop: LoopEstimator(self.models[loop], cfg.estimator) for loop in LOOPS}
+        self.mpcs = {loop: LoopMPC(self.models[loop], cfg.mpc[loop]) for loop in LOOPS}
+        self.fis = FuzzyCompensator(cfg.fuzzy)
+        self.pds = {
+            loop: PDController(cfg.pd[loop], cfg.T, -cfg.mpc[loop].u_max * self.models[loop].input_scale,
+                               cfg.mpc[loop].u_max * self.models[loop].input_scale)
+            for loop in LOOPS
+        }
+        self.gain = cfg.fuzzy_scaling.gain
+        self._u_world_model = {loop: 0.0 for loop in LOOPS}  # last applied input, model units
+        self._meas: VehicleState | None = None
+        self.yaw = 0.0
+
+    # -- live parameters -------------------------------------------------------------------------
+    def set_fuzzy_gain(self, gain: float) -> None:
+        if not 0.0 <= gain <= 5.0:
+            raise ValueError(f"fuzzy gain {gain} outside [0, 5]")
+        self.gain = gain
+
+    def reset(self, state: VehicleState | None = None) -> None:
+        for loop in LOOPS:
+            i = AXIS_INDEX[loop]
+            if state is not None:
+                self.estimators[loop].reset(state.position[i], state.velocity[i])
+            self.mpcs[loop].reset(0.0)
+            self.pds[loop].reset()
+            self._u_world_model[loop] = 0.0
+
+    # -- stages ----------------------------------------------------------------------------------
+    def estimate(self, meas: VehicleState) -> dict[str, np.ndarray]:
+        """Kalman update of each loop from the measured position and velocity."""
+        self._meas = meas
+        self.yaw = meas.attitude[2]
+        return {
+            loop: self.estimators[loop].update(
+                self._u_world_model[loop], meas.position[AXIS_INDEX[loop]], meas.velocity[AXIS_INDEX[loop]]
+            )
+            for loop in LOOPS
+        }
+
+    def control(self, sp: Setpoint, preview: dict[str, np.ndarray] | None = None,
+                predict: bool = False) -> StepResult:
+        """Commands for this period from the last estimate toward ``sp`` (optionally previewed)."""
+        refs = {"pitch": sp.x, "roll": sp.y, "vertical": sp.z}
+        u_si: dict[str, float] = {}
+        statuses: list[LoopStatus] = []
+        if self.controller == "pd":
+            meas = self._meas
+            for loop in LOOPS:
+                pos = meas.position[AXIS_INDEX[loop]] if meas is not None else self.estimators[loop].position
+                t0 = time.perf_counter()
+                u_m = self.pds[loop].step(refs[loop] - pos)
+                self._u_world_model[loop] = u_m
+                u_si[loop] = u_m / self.models[loop].input_scale
+                statuses.append(LoopStatus(loop, "pd", 0, (time.perf_counter() - t0) * 1e6))
+        else:
+            for loop in LOOPS:
+                ref = preview[loop] if preview is not None and loop in preview else refs[loop]
+                res = self.mpcs[loop].step(self.estimators[loop].x, ref, predict)
+                u_si[loop] = res.u
+                self._u_world_model[loop] = res.u_model
+                statuses.append(LoopStatus(loop, res.status, res.iterations, res.solve_us, res.fallback))
+        # world -> body-yaw frame for the attitude pair
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        theta_b = c * u_si["pitch"] + s * u_si["roll"]
+        phi_b = -s * u_si["pitch"] + c * u_si["roll"]
+        u_F = 0.0
+        p = r = 0.0
+        if self.controller == "hybrid":
+            fs = self.cfg.fuzzy_scaling
+            p = max(-1.0, min(1.0, theta_b / fs.theta_ref))
+            r = max(-1.0, min(1.0, phi_b / fs.phi_ref))
+            u_F = self.gain * fs.output_scale * self.fis.lookup(p, r)
+            self._u_world_model["vertical"] += u_F * self.models["vertical"].input_scale
+        cmd = Command(
+            t_us=sp.t_us,
+            theta_in=theta_b,
+            phi_in=phi_b,
+            v_z_in=u_si["vertical"] + u_F,
+            yaw_rate=0.0,
+            u_F=u_F,
+        )
+        return StepResult(cmd, self.controller, tuple(statuses), (p, r))

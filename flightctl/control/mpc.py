@@ -1,0 +1,323 @@
+"""Constrained linear MPC for one loop (paper Sec. III-A and V-B), condensed QP solved by OSQP.
+
+Decision variable: the input sequence U = [u_0 ... u_{N-1}] in model units (deg for pitch/roll,
+m/s for vertical). Predictions X = Phi x_0 + Gamma U (x_1..x_N, eq. (13)). Cost (9):
+
+    J = sum_{k=1}^{N-1} (x_k - xs_k)' Q_k (x_k - xs_k) + (x_N - xs_N)' P (x_N - xs_N) + R sum u_k^2
+
+with xs_k the equilibrium at the previewed reference position r_k. Two formulations:
+
+* ``tracking`` (default, flies): Q_k = q C'C (position error only), P from the discrete Riccati
+  equation of (A, B, q C'C, R), so the horizon tail is the infinite-horizon cost.
+* ``paper``: Sec. V-B read literally, Q_k = q I on the model's states, P = Q. With the states of
+  the continuous controllable-canonical realization (MATLAB/scipy ``tf2ss``, then ZOH) this
+  reproduces the paper's N = 10 roll and vertical closed-loop poles within 1e-3.
+* ``output``: Q_k = q C'C on the position only, P = Q (no Riccati tail). This reproduces the
+  paper's N = 10 pitch poles (which are the open-loop poles plus ~1: the 0.1 s horizon barely
+  moves them).
+
+Constraints: |u_k| <= u_max, |u_k - u_{k-1}| <= du_max T (u_{-1} the last applied command),
+p_min <= C x_k <= p_max. The QP is set up once; each step updates only q, l, u (warm started).
+If OSQP does not report "solved", the step falls back to the unconstrained receding-horizon law
+(eq. (16)), clipped to the input and rate bounds, and says so in the result. This module never
+raises inside ``step``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+
+from flightctl.config import ConfigError, Section
+from flightctl.model.tf import LoopModel
+
+FORMULATIONS = ("tracking", "paper", "output")
+SOLVERS = ("osqp", "daqp")
+
+
+@dataclass(frozen=True, slots=True)
+class MPCConfig:
+    """One loop's MPC parameters. Bounds in SI (rad, rad/s, m/s, m); weights in model units."""
+
+    Q: float
+    R: float
+    N: int
+    u_max: float
+    du_max: float = math.inf
+    p_min: float = -math.inf
+    p_max: float = math.inf
+    formulation: str = "tracking"
+    solver: str = "osqp"
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
+    max_iter: int = 400
+
+
+def read_mpc_config(root: Section, loop: str) -> MPCConfig:
+    top = root.sub("mpc")
+    sec = top.sub(loop)
+    cfg = MPCConfig(
+        Q=sec.number("Q", lo=0.0, hi=1e9, lo_open=True),
+        R=sec.number("R", lo=0.0, hi=1e9, lo_open=True),
+        N=sec.integer("N", lo=1, hi=200),
+        u_max=sec.number("u_max", lo=0.0, hi=1e6, lo_open=True),
+        du_max=sec.number("du_max", default=math.inf, lo=0.0, lo_open=True),
+        p_min=sec.number("p_min", default=-math.inf),
+        p_max=sec.number("p_max", default=math.inf),
+        formulation=top.string("formulation", "tracking", FORMULATIONS),
+        solver=top.string("solver", "osqp", SOLVERS),
+        eps_abs=top.number("eps_abs", 1e-5, lo=1e-10, hi=1e-1),
+        eps_rel=top.number("eps_rel", 1e-5, lo=1e-10, hi=1e-1),
+        max_iter=top.integer("max_iter", 400, lo=10, hi=100000),
+    )
+    if cfg.p_min >= cfg.p_max:
+        raise ConfigError(root.file, f"mpc.{loop}.p_min", f"must be < p_max ({cfg.p_max})")
+    return cfg
+
+
+@dataclass(frozen=True, slots=True)
+class MPCStep:
+    """Outcome of one MPC step. ``u`` in SI (rad or m/s); ``u_model`` in model units."""
+
+    u: float
+    u_model: float
+    status: str
+    fallback: bool
+    iterations: int
+    solve_us: float
+    predicted_positions: np.ndarray | None = None
+
+
+def prediction_matrices(A: np.ndarray, B: np.ndarray, N: int) -> tuple[np.ndarray, np.ndarray]:
+    """Phi (nN x n) and Gamma (nN x N) of eq. (13): X = Phi x0 + Gamma U, X = [x_1; ...; x_N]."""
+    n = A.shape[0]
+    Phi = np.zeros((n * N, n))
+    Gam = np.zeros((n * N, N))
+    Ak = np.eye(n)
+    powers = []
+    for _ in range(N):
+        powers.append(Ak @ B)  # A^k B for k = 0..N-1
+        Ak = A @ Ak
+        Phi[(len(powers) - 1) * n : len(powers) * n] = Ak
+    for i in range(N):
+        for j in range(i + 1):
+            Gam[i * n : (i + 1) * n, j] = powers[i - j][:, 0]
+    return Phi, Gam
+
+
+def weight_matrices(model: LoopModel, q: float, r: float, N: int, formulation: str) -> np.ndarray:
+    """Block-diagonal Qbar over x_1..x_N (the last block is the terminal P)."""
+    n = model.n
+    if formulation == "tracking":
+        Qs = q * (model.C.T @ model.C)
+        P = scipy.linalg.solve_discrete_are(model.A, model.B, Qs + 1e-12 * np.eye(n), np.array([[r]]))
+    elif formulation == "paper":
+        Qs = q * np.eye(n)
+        P = Qs
+    elif formulation == "output":
+        Qs = q * (model.C.T @ model.C)
+        P = Qs
+    else:
+        raise ValueError(f"unknown formulation {formulation!r}; one of {FORMULATIONS}")
+    blocks = [Qs] * (N - 1) + [P]
+    return np.asarray(scipy.linalg.block_diag(*blocks))
+
+
+class LoopMPC:
+    """Constrained MPC of one loop; ``step`` is the hot path (no allocation of solver structures)."""
+
+    def __init__(self, model: LoopModel, cfg: MPCConfig) -> None:
+        self.model = model
+        self.cfg = cfg
+        self.scale = model.input_scale
+        n, N = model.n, cfg.N
+        self.N = N
+        self.u_max_m = cfg.u_max * self.scale
+        self.du_step_m = cfg.du_max * model.T * self.scale
+        Phi, Gam = prediction_matrices(model.A, model.B, N)
+        self._Phi, self._Gam = Phi, Gam
+        Qbar = weight_matrices(model, cfg.Q, cfg.R, N, cfg.formulation)
+        S = np.zeros((n * N, N))
+        for k in range(N):
+            S[k * n, k] = 1.0  # xs_k = r_k e_position
+        G_Q = Gam.T @ Qbar
+        self.H = 2.0 * (G_Q @ Gam + cfg.R * np.eye(N))
+        self.Fx = 2.0 * G_Q @ Phi
+        self.Fr = 2.0 * G_Q @ S
+        Hinv = np.linalg.inv(self.H)
+        # unconstrained law u0 = -k_N x0 + k_r . r   (eq. (16)); in model units
+        self.k_N = (Hinv @ self.Fx)[0].copy()
+        self.k_r = (Hinv @ self.Fr)[0].copy()
+        self._HinvFx = Hinv @ self.Fx
+        self._HinvFr = Hinv @ self.Fr
+        # position rows of the predictions: p_k = c_phi[k] x0 + c_gam[k] U
+        self.c_phi = Phi[0::n]
+        self.c_gam = Gam[0::n]
+        rows = [np.eye(N)]
+        self._has_rate = math.isfinite(self.du_step_m)
+        if self._has_rate:
+            D = np.eye(N) - np.eye(N, k=-1)
+            rows.append(D)
+        self._has_pos = math.isfinite(cfg.p_min) or math.isfinite(cfg.p_max)
+        if self._has_pos:
+            rows.append(self.c_gam)
+        self.Acon = np.vstack(rows)
+        self._l = np.empty(self.Acon.shape[0])
+        self._u = np.empty(self.Acon.shape[0])
+        self._l[:N] = -self.u_max_m
+        self._u[:N] = self.u_max_m
+        if self._has_rate:
+            self._l[N : 2 * N] = -self.du_step_m
+            self._u[N : 2 * N] = self.du_step_m
+        self._pos0 = 2 * N if self._has_rate else N
+        self.u_prev_m = 0.0
+        self.iterations_total = 0
+        self._solver_name = cfg.solver
+        self._last_x: np.ndarray | None = None
+        if cfg.solver == "osqp":
+            self._setup_osqp()
+        else:
+            import daqp  # optional extra
+
+            self._daqp = daqp
+            self._H_c = np.ascontiguousarray(self.H)
+            # DAQP takes simple bounds first, then general rows
+            self._A_gen = np.ascontiguousarray(self.Acon[N:])
+
+    # -- solver backends ------------------------------------------------------------------------
+    def _setup_osqp(self) -> None:
+        import osqp
+
+        self._osqp_mod = osqp
+        self._solver = osqp.OSQP()
+        Hs = sp.csc_matrix(np.triu(self.H))
+        As = sp.csc_matrix(self.Acon)
+        self._solver.setup(
+            Hs,
+            np.zeros(self.N),
+            As,
+            np.maximum(self._bounds_l(np.zeros(self.model.n)), -1e20),
+            np.minimum(self._bounds_u(np.zeros(self.model.n)), 1e20),
+            verbose=False,
+            warm_starting=True,
+            polishing=False,
+            eps_abs=self.cfg.eps_abs,
+            eps_rel=self.cfg.eps_rel,
+            max_iter=self.cfg.max_iter,
+            adaptive_rho=True,
+        )
+        self._solved = osqp.SolverStatus.OSQP_SOLVED
+
+    def _bounds_l(self, x0: np.ndarray) -> np.ndarray:
+        self._fill_bounds(x0)
+        return self._l
+
+    def _bounds_u(self, x0: np.ndarray) -> np.ndarray:
+        self._fill_bounds(x0)
+        return self._u
+
+    def _fill_bounds(self, x0: np.ndarray) -> None:
+        N = self.N
+        if self._has_rate:
+            self._l[N] = self.u_prev_m - self.du_step_m
+            self._u[N] = self.u_prev_m + self.du_step_m
+        if self._has_pos:
+            free = self.c_phi @ x0
+            o = self._pos0
+            self._l[o : o + N] = np.maximum(self.cfg.p_min - free, -1e20)
+            self._u[o : o + N] = np.minimum(self.cfg.p_max - free, 1e20)
+
+    # -- public API -----------------------------------------------------------------------------
+    def reset(self, u_prev: float = 0.0) -> None:
+        """Forget the last command (SI units); e.g. on take-off or controller switch."""
+        self.u_prev_m = u_prev * self.scale
+
+    def unconstrained_model(self, x0: np.ndarray, ref: np.ndarray) -> float:
+        """First move of the unconstrained optimum (model units)."""
+        return float(-self.k_N @ x0 + self.k_r @ ref)
+
+    def _clip(self, u_m: float) -> float:
+        lo, hi = -self.u_max_m, self.u_max_m
+        if self._has_rate:
+            lo = max(lo, self.u_prev_m - self.du_step_m)
+            hi = min(hi, self.u_prev_m + self.du_step_m)
+        return min(max(u_m, lo), hi)
+
+    def reference_vector(self, ref: float | np.ndarray) -> np.ndarray:
+        """A constant setpoint or a previewed trajectory, as N positions r_1..r_N [m]."""
+        r = np.asarray(ref, dtype=float)
+        if r.ndim == 0:
+            return np.full(self.N, float(r))
+        if r.size >= self.N:
+            return r[: self.N]
+        return np.concatenate([r, np.full(self.N - r.size, r[-1])])
+
+    def step(self, x0: np.ndarray, ref: float | np.ndarray, predict: bool = False) -> MPCStep:
+        """One receding-horizon step from state ``x0`` (model state) toward ``ref`` [m]."""
+        rvec = self.reference_vector(ref)
+        t0 = time.perf_counter()
+        status = "solved"
+        iters = 0
+        U: np.ndarray | None = None
+        try:
+            if not np.all(np.isfinite(x0)) or not np.all(np.isfinite(rvec)):
+                raise FloatingPointError("non-finite state or reference")
+            q = self.Fx @ x0 - self.Fr @ rvec
+            self._fill_bounds(x0)
+            if self._solver_name == "osqp":
+                self._solver.update(q=q, l=self._l, u=self._u)
+                res = self._solver.solve()
+                iters = int(res.info.iter)
+                if res.info.status_val == self._solved:
+                    U = res.x
+                else:
+                    status = f"fallback:{res.info.status}"
+            else:
+                N = self.N
+                bu = np.concatenate([self._u[:N], self._u[N:]])
+                bl = np.concatenate([self._l[:N], self._l[N:]])
+                x, _f, flag, info = self._daqp.solve(self._H_c, q, self._A_gen, bu, bl)
+                iters = int(info.get("iterations", 0))
+                if flag == 1:
+                    U = np.asarray(x)
+                else:
+                    status = f"fallback:daqp_exitflag_{flag}"
+        except Exception as exc:  # noqa: BLE001 - never raise inside the loop
+            status = f"fallback:{type(exc).__name__}"
+            U = None
+        if U is not None:
+            u_m = self._clip(float(U[0]))
+        else:
+            try:
+                u_m = self._clip(self.unconstrained_model(x0, rvec))
+                if not math.isfinite(u_m):
+                    u_m = self._clip(self.u_prev_m)
+            except Exception:  # noqa: BLE001
+                u_m = self._clip(self.u_prev_m)
+        solve_us = (time.perf_counter() - t0) * 1e6
+        self.u_prev_m = u_m
+        self.iterations_total += iters
+        pred = None
+        if predict:
+            Uf = U if U is not None else np.full(self.N, u_m)
+            pred = self.c_phi @ x0 + self.c_gam @ Uf
+        return MPCStep(u_m / self.scale, u_m, status, U is None, iters, solve_us, pred)
+
+    # -- analysis ---------------------------------------------------------------------------------
+    def closed_loop_poles(self) -> np.ndarray:
+        """Eigenvalues of A - B k_N (eq. (16)) for the unconstrained receding-horizon law."""
+        return np.linalg.eigvals(self.model.A - self.model.B @ self.k_N[None, :])
+
+
+def unconstrained_gain(model: LoopModel, q: float, r: float, N: int, formulation: str) -> np.ndarray:
+    """k_N of eq. (16) such that u = -k_N x (model units), without building a solver."""
+    Phi, Gam = prediction_matrices(model.A, model.B, N)
+    Qbar = weight_matrices(model, q, r, N, formulation)
+    H = Gam.T @ Qbar @ Gam + r * np.eye(N)
+    F = Gam.T @ Qbar @ Phi
+    return np.asarray(np.linalg.solve(H, F)[0])

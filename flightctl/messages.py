@@ -1,0 +1,130 @@
+"""Typed values every layer exchanges: links, estimator, control, runtime, logs.
+
+Units are SI (m, m/s, rad, s) in the paper's frame: x forward, y left, z up (world frame, origin at
+the take-off point, yaw 0 at take-off). Timestamps are integer microseconds of the clock that produced
+the value (simulated time in lockstep, the monotonic clock in flight). NED exists only at the MAVLink
+boundary and AR.Drone units (mm, mm/s, millidegrees) only inside ``protocols/ardrone``.
+
+Commands carry the paper's outer-loop outputs: ``theta_in`` and ``phi_in`` in radians and ``v_z_in`` in
+m/s. The identified transfer functions (2)-(3) take theta_in/phi_in in *degrees* (see
+``flightctl.model.tf``); the conversion is done once, in the model layer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+
+class FlightState(str, Enum):
+    """Flight state machine of the runtime (LANDED -> TAKING_OFF -> HOVERING -> MISSION -> LANDING)."""
+
+    LANDED = "LANDED"
+    TAKING_OFF = "TAKING_OFF"
+    HOVERING = "HOVERING"
+    MISSION = "MISSION"
+    LANDING = "LANDING"
+    EMERGENCY = "EMERGENCY"
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """What a link measured about the vehicle at ``t_us``.
+
+    position: (x, y, z) [m], world frame; z is altitude above the take-off point.
+    velocity: (v_x, v_y, v_z) [m/s], world frame.
+    attitude: (phi, theta, psi) = (roll, pitch, yaw) [rad]; positive pitch moves the vehicle to +x,
+        positive roll moves it to +y (the sign convention of the paper's TFs).
+    """
+
+    t_us: int
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    attitude: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    battery_pct: float = 100.0
+    landed: bool = False
+    flags: int = 0
+    flying: bool = True
+    emergency: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """Reference position [m] (world frame) and yaw [rad] for the outer loop."""
+
+    t_us: int
+    x: float
+    y: float
+    z: float
+    yaw: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """Outer-loop command sent to the vehicle's inner loop.
+
+    theta_in: pitch reference [rad] (positive -> accelerate toward +x).
+    phi_in: roll reference [rad] (positive -> accelerate toward +y).
+    v_z_in: vertical-speed reference [m/s] (positive up), feedback plus fuzzy feedforward u_F.
+    yaw_rate: yaw-rate reference [rad/s].
+    u_F: the fuzzy feedforward part of v_z_in [m/s] (already multiplied by G_F).
+    """
+
+    t_us: int
+    theta_in: float
+    phi_in: float
+    v_z_in: float
+    yaw_rate: float = 0.0
+    u_F: float = 0.0
+    hover: bool = False
+
+
+HOVER_COMMAND = Command(t_us=0, theta_in=0.0, phi_in=0.0, v_z_in=0.0, hover=True)
+
+
+@dataclass(frozen=True, slots=True)
+class LoopStatus:
+    """One loop's controller outcome for one step."""
+
+    loop: str
+    status: str  # "solved", "fallback:<reason>", "unconstrained", "pd"
+    iterations: int = 0
+    solve_us: float = 0.0
+    fallback: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class StepResult:
+    """What the controller produced in one outer-loop step."""
+
+    command: Command
+    controller: str
+    loops: tuple[LoopStatus, ...] = ()
+    fuzzy_inputs: tuple[float, float] = (0.0, 0.0)
+
+    @property
+    def fallbacks(self) -> int:
+        return sum(1 for s in self.loops if s.fallback)
+
+
+@dataclass(slots=True)
+class LinkHealth:
+    """Counters a link keeps (mutable: the link updates it; ``health()`` returns a copy)."""
+
+    connected: bool = False
+    packets_rx: int = 0
+    packets_tx: int = 0
+    malformed: int = 0
+    foreign: int = 0
+    stale: int = 0
+    last_rx_us: int | None = None
+    detail: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """A flight event: state transition, failsafe, parameter change, link health change."""
+
+    t: float
+    kind: str
+    detail: str = ""

@@ -1,0 +1,186 @@
+"""The one loop: read -> estimate -> control -> send, each stage timed against its budget.
+
+``flightctl sim`` is this loop over ``inproc://`` with a :class:`LockstepClock`; ``flightctl fly``
+is the same loop over a real link with a :class:`WallClock`. An overrun is counted and reported
+but never blocks: the command of the step is still sent (the last safe command holds otherwise).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flightctl.control.hybrid import Autopilot
+from flightctl.links.base import Transport
+from flightctl.messages import HOVER_COMMAND, Command, Event, Setpoint, StepResult, VehicleState
+from flightctl.runtime.clock import Clock
+
+STAGES = ("read", "estimate", "control", "send")
+
+
+@dataclass(frozen=True)
+class Budgets:
+    """Per-stage time budgets [us]; the loop period is the total budget."""
+
+    read: float = 2000.0
+    estimate: float = 200.0
+    control: float = 1000.0
+    send: float = 500.0
+
+    def of(self, stage: str) -> float:
+        return float(getattr(self, stage))
+
+
+class Reference:
+    """Setpoint source: ``at(t)`` and ``preview(t, N, T)`` positions over the horizon."""
+
+    def at(self, t: float) -> Setpoint:
+        raise NotImplementedError
+
+    def preview(self, t: float, N: int, T: float) -> dict[str, np.ndarray]:
+        ts = t + T * np.arange(1, N + 1)
+        pts = [self.at(float(tt)) for tt in ts]
+        return {
+            "pitch": np.array([p.x for p in pts]),
+            "roll": np.array([p.y for p in pts]),
+            "vertical": np.array([p.z for p in pts]),
+        }
+
+
+@dataclass
+class StepRecord:
+    """Everything one iteration saw and did (what logs and metrics are built from)."""
+
+    t: float
+    setpoint: Setpoint
+    measured: VehicleState | None
+    estimate: tuple[float, float, float]
+    result: StepResult | None
+    command: Command
+    stage_us: dict[str, float]
+    lateness_s: float
+    overrun: bool
+    truth: object | None = None
+
+
+@dataclass
+class LoopStats:
+    steps: int = 0
+    overruns: int = 0
+    fallbacks: int = 0
+    missed_reads: int = 0
+    compute_us: list[float] = field(default_factory=list)
+    stage_us: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
+    lateness_s: list[float] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+
+    def summary(self) -> dict[str, object]:
+        c = np.array(self.compute_us) if self.compute_us else np.zeros(1)
+        return {
+            "steps": self.steps,
+            "overruns": self.overruns,
+            "fallbacks": self.fallbacks,
+            "missed_reads": self.missed_reads,
+            "compute_us": {
+                "p50": float(np.percentile(c, 50)),
+                "p99": float(np.percentile(c, 99)),
+                "max": float(np.max(c)),
+            },
+        }
+
+
+class Loop:
+    """Runs the autopilot against a transport at the clock's period."""
+
+    def __init__(
+        self,
+        transport: Transport,
+        autopilot: Autopilot,
+        clock: Clock,
+        reference: Reference,
+        budgets: Budgets | None = None,
+        preview: bool = True,
+        on_step: Callable[[StepRecord], None] | None = None,
+        read_timeout: float | None = None,
+    ) -> None:
+        self.transport = transport
+        self.autopilot = autopilot
+        self.clock = clock
+        self.reference = reference
+        self.budgets = budgets or Budgets()
+        self.preview = preview
+        self.on_step = on_step
+        self.read_timeout = clock.period * 0.5 if read_timeout is None else read_timeout
+        self.stats = LoopStats()
+        self.last_command: Command = HOVER_COMMAND
+        self._initialized = False
+        self._truth = getattr(transport, "truth", None)
+
+    def event(self, kind: str, detail: str = "") -> None:
+        self.stats.events.append(Event(round(self.clock.now(), 6), kind, detail))
+
+    def step(self) -> StepRecord:
+        """One iteration; returns its record (also passed to ``on_step``)."""
+        t = self.clock.now()
+        perf = time.perf_counter
+        stage: dict[str, float] = {}
+        t0 = perf()
+        meas = self.transport.read_state(self.read_timeout)
+        t1 = perf()
+        stage["read"] = (t1 - t0) * 1e6
+        truth = self._truth() if self._truth is not None else None
+        t1 = perf()
+        sp = self.reference.at(t)
+        result: StepResult | None = None
+        est = (float("nan"),) * 3
+        if meas is None:
+            self.stats.missed_reads += 1
+            cmd = HOVER_COMMAND  # nothing fresh to act on: the safe command
+            stage["estimate"] = 0.0
+            stage["control"] = 0.0
+            t3 = perf()
+        else:
+            if not self._initialized:
+                self.autopilot.reset(meas)
+                self._initialized = True
+            self.autopilot.estimate(meas)
+            t2 = perf()
+            stage["estimate"] = (t2 - t1) * 1e6
+            prev = None
+            if self.preview and self.autopilot.controller != "pd":
+                prev = self.reference.preview(t, max(m.N for m in self.autopilot.mpcs.values()),
+                                              self.clock.period)
+            result = self.autopilot.control(sp, prev)
+            t3 = perf()
+            stage["control"] = (t3 - t2) * 1e6
+            cmd = result.command
+            self.stats.fallbacks += result.fallbacks
+            e = self.autopilot.estimators
+            est = (e["pitch"].position, e["roll"].position, e["vertical"].position)
+        self.transport.send(cmd)
+        t4 = perf()
+        stage["send"] = (t4 - t3) * 1e6
+        self.last_command = cmd
+        compute = stage["estimate"] + stage["control"]
+        overrun = any(stage[s] > self.budgets.of(s) for s in STAGES)
+        if overrun:
+            self.stats.overruns += 1
+        self.stats.steps += 1
+        self.stats.compute_us.append(compute)
+        for s in STAGES:
+            self.stats.stage_us[s].append(stage[s])
+        lateness = self.clock.wait_next()
+        self.stats.lateness_s.append(lateness)
+        rec = StepRecord(t, sp, meas, est, result, cmd, stage, lateness, overrun, truth)
+        if self.on_step is not None:
+            self.on_step(rec)
+        return rec
+
+    def run(self, duration: float) -> LoopStats:
+        n = int(round(duration / self.clock.period))
+        for _ in range(n):
+            self.step()
+        return self.stats

@@ -1,0 +1,120 @@
+"""Scenarios: TOML files in ``configs/scenarios/`` that fix a flight of the paper.
+
+A scenario names the figure it reproduces, the duration, the controller, the initial position,
+overrides of ``paper.toml`` (``[overrides.*]``), plant options (``[plant]``), and the reference:
+piecewise-constant ``[[setpoint]]`` rows (from time ``t`` on) plus optional ``[[sine]]`` segments
+added on one axis.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from flightctl.config import ConfigError, Section, configs_dir, load_toml, resolve_config
+from flightctl.messages import Setpoint
+from flightctl.runtime.loop import Reference
+
+
+@dataclass(frozen=True)
+class SineSegment:
+    axis: str
+    amplitude: float  # [m]
+    period_s: float
+    start_s: float
+    end_s: float
+
+    def value(self, t: float) -> float:
+        if t < self.start_s or t >= self.end_s:
+            return 0.0
+        return self.amplitude * math.sin(2.0 * math.pi * (t - self.start_s) / self.period_s)
+
+
+class ScenarioReference(Reference):
+    def __init__(self, steps: list[tuple[float, float, float, float]], sines: list[SineSegment]) -> None:
+        self.steps = sorted(steps)
+        self.sines = sines
+
+    def at(self, t: float) -> Setpoint:
+        x = y = z = 0.0
+        for ts, sx, sy, sz in self.steps:
+            if t + 1e-9 >= ts:
+                x, y, z = sx, sy, sz
+            else:
+                break
+        for s in self.sines:
+            v = s.value(t)
+            if s.axis == "x":
+                x += v
+            elif s.axis == "y":
+                y += v
+            else:
+                z += v
+        return Setpoint(round(t * 1e6), x, y, z)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    file: str
+    figure: str
+    description: str
+    duration_s: float
+    controller: str
+    initial: tuple[float, float, float]
+    seed: int
+    overrides: dict[str, Any]
+    plant: dict[str, Any]
+    reference: ScenarioReference
+    preview: bool
+
+
+def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    path = resolve_config(name_or_path, "scenarios")
+    root = load_toml(path)
+    sc = root.sub("scenario")
+    steps = []
+    for i, row in enumerate(root.raw().get("setpoint", [])):
+        s = Section(row, path, f"setpoint[{i}]")
+        steps.append((s.number("t", lo=0.0), s.number("x", 0.0, -100, 100), s.number("y", 0.0, -100, 100),
+                      s.number("z", 0.0, -100, 100)))
+    if not steps:
+        raise ConfigError(path, "setpoint", "at least one [[setpoint]] row is required")
+    sines = []
+    for i, row in enumerate(root.raw().get("sine", [])):
+        s = Section(row, path, f"sine[{i}]")
+        sines.append(SineSegment(s.string("axis", choices=("x", "y", "z")), s.number("amplitude", lo=-10, hi=10),
+                                 s.number("period_s", lo=0.0, hi=1e4, lo_open=True), s.number("start_s", 0.0, lo=0.0),
+                                 s.number("end_s", 1e9, lo=0.0)))
+    initial = sc.numbers("initial", 3, 3) if sc.has("initial") else (steps[0][1], steps[0][2], steps[0][3])
+    return Scenario(
+        name=sc.string("name", path.stem),
+        file=str(path),
+        figure=sc.string("figure", ""),
+        description=sc.string("description", ""),
+        duration_s=sc.number("duration_s", lo=0.0, hi=3600.0, lo_open=True),
+        controller=sc.string("controller", "hybrid", ("hybrid", "mpc", "pd")),
+        initial=(initial[0], initial[1], initial[2]),
+        seed=sc.integer("seed", 0, lo=0),
+        overrides=root.sub("overrides", required=False).raw(),
+        plant=root.sub("plant", required=False).raw(),
+        reference=ScenarioReference(steps, sines),
+        preview=sc.boolean("preview", True),
+    )
+
+
+def list_scenarios() -> list[str]:
+    return sorted(p.stem for p in (configs_dir() / "scenarios").glob("*.toml"))

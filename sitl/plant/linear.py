@@ -1,0 +1,276 @@
+"""Linear SITL plant: the paper's identified TFs (2)-(4) plus what the controller does not know.
+
+Per axis the inner-loop reference drives a velocity TF; position is its integral. The TFs take
+theta_in/phi_in in degrees and v_z_in in m/s (see ``flightctl.model.tf`` for why); commands arrive
+in SI (rad, m/s) and are converted here with the unit named in the config. The velocity TFs act in
+the body-yaw frame and are rotated into the world frame by the yaw angle.
+
+Unknown to the controller:
+
+* **Cross-coupling altitude drop** gamma (Fig. 3, 7): tilting by (theta, phi) tilts the thrust
+  vector, so its vertical component falls by the factor cos(theta) cos(phi). The AR.Drone's
+  vertical-speed loop sees that as a loss of climb acceleration g (1 - cos theta cos phi), which
+  it only partly rejects. Referred to the v_z_in input it is
+  ``gamma = -c_gamma (1 - cos theta cos phi)`` [m/s] with ``c_gamma = g / (omega_z K_z)``: omega_z
+  ~ 5 rad/s the bandwidth and K_z = 0.614 the DC gain of (4), so c_gamma ~ 3.2 m/s. theta, phi are
+  the *achieved* attitudes: first-order lags (``attitude_tau``) of the commands.
+* **Wind** d_1..d_3 at the plant input, each expressed as the wind speed [m/s] it adds in steady
+  state (divided by the DC gain of its TF): 1-cosine discrete gusts and Dryden-like first-order
+  turbulence (AR(1) of seeded white noise).
+* **Perturbed dynamics**: each pole pair's natural frequency and damping scaled by (1 + shift),
+  real poles by (1 + shift), numerators kept (Sec. IV-C, +-20 %).
+* **Measurement noise**: white Gaussian noise on the measured position, velocity, attitude.
+
+Everything random comes from one ``numpy.random.Generator`` seeded at construction.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import signal
+
+from sitl.integrators import zoh_discretize
+
+AXES = ("x", "y", "z")
+LOOP_OF_AXIS = {"x": "pitch", "y": "roll", "z": "vertical"}
+UNIT_SCALE = {"deg": 180.0 / math.pi, "rad": 1.0, "m/s": 1.0}  # model units per SI unit
+
+
+@dataclass(frozen=True, slots=True)
+class Gust:
+    """A 1-cosine gust on one axis: peak ``amplitude`` [m/s] over ``length_s`` from ``start_s``."""
+
+    axis: str
+    start_s: float
+    length_s: float
+    amplitude: float
+
+    def value(self, t: float) -> float:
+        if t < self.start_s or t > self.start_s + self.length_s:
+            return 0.0
+        return 0.5 * self.amplitude * (1.0 - math.cos(2.0 * math.pi * (t - self.start_s) / self.length_s))
+
+
+@dataclass(frozen=True, slots=True)
+class LinearPlantParams:
+    """Everything the linear plant needs; TFs as (num, den) highest power first."""
+
+    tfs: dict[str, tuple[tuple[float, ...], tuple[float, ...]]]
+    units: dict[str, str]
+    attitude_tau: float = 0.1  # [s] achieved attitude lag behind theta_in / phi_in
+    yaw_tau: float = 0.1  # [s] yaw-rate lag
+    crosscoupling: bool = True
+    c_gamma: float = 3.2  # [m/s] see module docstring
+    pole_shift: float = 0.0  # relative shift of every pole (Sec. IV-C)
+    gusts: tuple[Gust, ...] = ()
+    turbulence_std: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m/s] per axis
+    turbulence_tau: float = 1.0  # [s] correlation time of the turbulence
+    position_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m] std
+    velocity_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m/s] std
+    attitude_noise: float = 0.0  # [rad] std
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def load_params(model_file: str | Path, overrides: dict[str, Any] | None = None) -> LinearPlantParams:
+    """Read the TFs from a paper.toml-style file and apply plant option overrides (a dict)."""
+    with Path(model_file).open("rb") as fh:
+        data = tomllib.load(fh)
+    return params_from_data(data, overrides)
+
+
+def params_from_data(data: dict[str, Any], overrides: dict[str, Any] | None = None) -> LinearPlantParams:
+    """The same from already-parsed TOML data (a ``[model]`` table as in paper.toml)."""
+    model = data["model"]
+    tfs = {}
+    units = {}
+    for axis in AXES:
+        loop = model[LOOP_OF_AXIS[axis]]
+        tfs[axis] = (tuple(float(c) for c in loop["num"]), tuple(float(c) for c in loop["den"]))
+        units[axis] = str(loop["input_unit"])
+    params = LinearPlantParams(tfs=tfs, units=units)
+    return apply_options(params, overrides or {})
+
+
+def apply_options(params: LinearPlantParams, opts: dict[str, Any]) -> LinearPlantParams:
+    """Apply a ``[plant]`` table (scenario or sitl.toml) to the params; unknown keys are errors."""
+    kw: dict[str, Any] = {}
+    for key, value in opts.items():
+        if key == "gusts":
+            kw["gusts"] = tuple(
+                Gust(str(g["axis"]), float(g["start_s"]), float(g["length_s"]), float(g["amplitude"]))
+                for g in value
+            )
+        elif key in ("turbulence_std", "position_noise", "velocity_noise"):
+            v = value if isinstance(value, list) else [value] * 3
+            kw[key] = tuple(float(c) for c in v)
+        elif key in ("attitude_tau", "yaw_tau", "c_gamma", "pole_shift", "turbulence_tau", "attitude_noise"):
+            kw[key] = float(value)
+        elif key == "crosscoupling":
+            kw[key] = bool(value)
+        else:
+            raise ValueError(f"unknown plant option {key!r}")
+    if "pole_shift" in kw and not -0.9 < kw["pole_shift"] < 5.0:
+        raise ValueError(f"plant.pole_shift {kw['pole_shift']} outside (-0.9, 5)")
+    return replace(params, **kw)
+
+
+def shift_poles(den: tuple[float, ...], shift: float) -> tuple[float, ...]:
+    """Scale natural frequency and damping of every pole pair (and real poles) by 1 + shift."""
+    if shift == 0.0:
+        return den
+    roots = np.roots(den)
+    new: list[complex] = []
+    done = np.zeros(len(roots), dtype=bool)
+    for i, r in enumerate(roots):
+        if done[i]:
+            continue
+        done[i] = True
+        if abs(r.imag) < 1e-12:
+            new.append(r.real * (1.0 + shift))
+            continue
+        j = int(np.argmin(np.abs(roots - np.conj(r)) + done * 1e9))
+        done[j] = True
+        wn = abs(r) * (1.0 + shift)
+        zeta = min(-r.real / abs(r) * (1.0 + shift), 0.999)
+        re = -zeta * wn
+        im = wn * math.sqrt(1.0 - zeta * zeta)
+        new.extend([complex(re, im), complex(re, -im)])
+    poly = np.real(np.poly(new)) * den[0]
+    return tuple(float(c) for c in poly)
+
+
+@dataclass(frozen=True, slots=True)
+class PlantState:
+    """Plant output at time ``t`` [s]: world-frame position [m], velocity [m/s], attitude [rad]."""
+
+    t: float
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    attitude: tuple[float, float, float]  # (phi, theta, psi)
+    gamma: float = 0.0  # [m/s] cross-coupling at the v_z_in input
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+class _Axis:
+    """One axis: velocity TF states w (body frame) and the position increment map."""
+
+    def __init__(self, num: tuple[float, ...], den: tuple[float, ...], unit_scale: float) -> None:
+        A, B, C, _ = signal.tf2ss(np.array(num), np.array(den))
+        n = A.shape[0]
+        self.Ac = np.zeros((n + 1, n + 1))
+        self.Ac[0, 1:] = C[0]
+        self.Ac[1:, 1:] = A
+        self.Bc = np.zeros((n + 1, 1))
+        self.Bc[1:, 0] = B[:, 0]
+        self.Cv = C[0].copy()
+        self.n = n
+        self.scale = unit_scale
+        self.dc_gain = float(num[-1] / den[-1])
+        self.w = np.zeros(n)
+        self._cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+
+    def step(self, u_model: float, dt: float) -> float:
+        """Advance ``dt`` with the input held; returns the body-frame position increment [m]."""
+        m = self._cache.get(dt)
+        if m is None:
+            m = zoh_discretize(self.Ac, self.Bc, dt)
+            self._cache[dt] = m
+        Ad, Bd = m
+        z = np.concatenate(([0.0], self.w))
+        z = Ad @ z + Bd[:, 0] * u_model
+        self.w = z[1:]
+        return float(z[0])
+
+    @property
+    def velocity(self) -> float:
+        return float(self.Cv @ self.w)
+
+
+class LinearPlant:
+    """The linear SITL plant. Inputs in SI: theta_in, phi_in [rad], v_z_in [m/s], yaw_rate [rad/s]."""
+
+    def __init__(self, params: LinearPlantParams, seed: int = 0) -> None:
+        self.params = params
+        self.rng = np.random.default_rng(seed)
+        self.axes = {
+            a: _Axis(params.tfs[a][0], shift_poles(params.tfs[a][1], params.pole_shift), UNIT_SCALE[params.units[a]])
+            for a in AXES
+        }
+        self.t = 0.0
+        self.position = np.zeros(3)
+        self.theta = 0.0
+        self.phi = 0.0
+        self.psi = 0.0
+        self.yaw_rate = 0.0
+        self.gamma = 0.0
+        self.turb = np.zeros(3)
+        self.wind = np.zeros(3)
+
+    def reset(self, position: tuple[float, float, float] = (0.0, 0.0, 0.0), t: float = 0.0) -> None:
+        self.position = np.array(position, dtype=float)
+        for ax in self.axes.values():
+            ax.w = np.zeros(ax.n)
+        self.t = t
+        self.theta = self.phi = self.psi = self.yaw_rate = self.gamma = 0.0
+        self.turb = np.zeros(3)
+
+    def step(self, theta_in: float, phi_in: float, v_z_in: float, yaw_rate: float, dt: float) -> None:
+        """Advance the plant by ``dt`` [s] with the command held (zero-order hold)."""
+        p = self.params
+        a_att = math.exp(-dt / p.attitude_tau) if p.attitude_tau > 0 else 0.0
+        self.theta = a_att * self.theta + (1.0 - a_att) * theta_in
+        self.phi = a_att * self.phi + (1.0 - a_att) * phi_in
+        a_yaw = math.exp(-dt / p.yaw_tau) if p.yaw_tau > 0 else 0.0
+        self.yaw_rate = a_yaw * self.yaw_rate + (1.0 - a_yaw) * yaw_rate
+        self.psi += self.yaw_rate * dt
+        if p.crosscoupling:
+            self.gamma = -p.c_gamma * (1.0 - math.cos(self.theta) * math.cos(self.phi))
+        else:
+            self.gamma = 0.0
+        # wind: gusts + AR(1) turbulence, as the steady-state speed each adds [m/s]
+        if any(s > 0 for s in p.turbulence_std):
+            a = math.exp(-dt / p.turbulence_tau)
+            std = np.array(p.turbulence_std)
+            self.turb = a * self.turb + std * math.sqrt(1.0 - a * a) * self.rng.standard_normal(3)
+        wind = self.turb.copy()
+        for g in p.gusts:
+            wind[AXES.index(g.axis)] += g.value(self.t)
+        self.wind = wind
+        ax, ay, az = self.axes["x"], self.axes["y"], self.axes["z"]
+        ux = theta_in * ax.scale + wind[0] / ax.dc_gain
+        uy = phi_in * ay.scale + wind[1] / ay.dc_gain
+        uz = (v_z_in + self.gamma) * az.scale + wind[2] / az.dc_gain
+        dx_b = ax.step(ux, dt)
+        dy_b = ay.step(uy, dt)
+        dz = az.step(uz, dt)
+        c, s = math.cos(self.psi), math.sin(self.psi)
+        self.position[0] += c * dx_b - s * dy_b
+        self.position[1] += s * dx_b + c * dy_b
+        self.position[2] += dz
+        self.t += dt
+
+    def truth(self) -> PlantState:
+        vxb, vyb = self.axes["x"].velocity, self.axes["y"].velocity
+        c, s = math.cos(self.psi), math.sin(self.psi)
+        vel = (c * vxb - s * vyb, s * vxb + c * vyb, self.axes["z"].velocity)
+        pos = (float(self.position[0]), float(self.position[1]), float(self.position[2]))
+        wind = (float(self.wind[0]), float(self.wind[1]), float(self.wind[2]))
+        return PlantState(self.t, pos, vel, (self.phi, self.theta, self.psi), self.gamma, wind)
+
+    def measure(self) -> PlantState:
+        """The truth plus white measurement noise (seeded)."""
+        tr = self.truth()
+        p = self.params
+        pn = np.array(p.position_noise) * self.rng.standard_normal(3)
+        vn = np.array(p.velocity_noise) * self.rng.standard_normal(3)
+        an = p.attitude_noise * self.rng.standard_normal(3) if p.attitude_noise > 0 else np.zeros(3)
+        pos = tuple(float(v + n) for v, n in zip(tr.position, pn, strict=True))
+        vel = tuple(float(v + n) for v, n in zip(tr.velocity, vn, strict=True))
+        att = tuple(float(v + n) for v, n in zip(tr.attitude, an, strict=True))
+        return PlantState(tr.t, pos, vel, att, tr.gamma, tr.wind)  # type: ignore[arg-type]
