@@ -171,7 +171,8 @@ class Autopilot:
             p = max(-1.0, min(1.0, theta_b / fs.theta_ref))
             r = max(-1.0, min(1.0, phi_b / fs.phi_ref))
             u_F = self.gain * fs.output_scale * self.fis.lookup(p, r)
-            self._u_world_model["vertical"] += u_F * self.models["vertical"].input_scale
+            # The estimator is fed the feedback part only: u_F is the FIS's model of -gamma, so the
+            # pair u_F + gamma is invisible to the linear model (feeding u_F alone would bias it).
         cmd = Command(
             t_us=sp.t_us,
             theta_in=theta_b,

@@ -1,0 +1,162 @@
+"""``flightctl`` command line. With ``--json -`` stdout carries exactly one JSON document and every
+human line (status, tables, warnings) goes to stderr."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, TextIO
+
+from flightctl import __version__
+from flightctl.config import ConfigError
+
+
+def _parse_set(items: list[str]) -> dict[str, Any]:
+    """``--set a.b=1.5`` -> {"a": {"b": 1.5}} (values parsed as TOML scalars)."""
+    import tomllib
+
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ConfigError("<command line>", item, "--set takes KEY=VALUE")
+        key, value = item.split("=", 1)
+        try:
+            parsed = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            parsed = value
+        node = out
+        parts = key.split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = parsed
+    return out
+
+
+def _emit(args: argparse.Namespace, doc: dict[str, Any], human: str) -> None:
+    from flightctl.analysis.metrics import json_safe
+
+    if getattr(args, "json", None) == "-":
+        print(human, file=sys.stderr)
+        json.dump(json_safe(doc), sys.stdout, indent=1)
+        sys.stdout.write("\n")
+    else:
+        print(human)
+        if getattr(args, "json", None):
+            Path(args.json).write_text(json.dumps(json_safe(doc), indent=1))
+
+
+def _human_stream(args: argparse.Namespace) -> TextIO:
+    return sys.stderr if getattr(args, "json", None) == "-" else sys.stdout
+
+
+def metrics_table(result: dict[str, Any]) -> str:
+    m = result["metrics"]
+    lines = [f"{'metric':<18}{'x':>10}{'y':>10}{'z':>10}"]
+    for key in ("ise", "rmse", "max_abs_error", "final_abs_error", "overshoot_pct", "settling_time_s"):
+        vals = []
+        for ax in "xyz":
+            v = m[key][ax]
+            vals.append(f"{v:>10.4f}" if v is not None and v == v else f"{'n/a':>10}")
+        lines.append(f"{key:<18}" + "".join(vals))
+    lp = result["loop"]
+    lines.append(
+        f"loop: {lp['steps']} steps, {lp['overruns']} overruns, {lp['fallbacks']} fallbacks, "
+        f"compute p50 {lp['compute_us']['p50']:.0f} us p99 {lp['compute_us']['p99']:.0f} us "
+        f"max {lp['compute_us']['max']:.0f} us"
+    )
+    return "\n".join(lines)
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from flightctl.sim import run_sim
+
+    overrides = _parse_set(args.set or [])
+    plant_over = overrides.pop("plant", None)
+    run = run_sim(args.scenario, controller=args.controller, plant=args.plant, duration=args.duration,
+                  seed=args.seed, overrides=overrides, plant_overrides=plant_over)
+    res = run.result
+    human = (f"scenario {res['scenario']} ({run.scenario.figure}) controller {res['controller']} "
+             f"plant {res['plant']} seed {res['seed']} {res['duration_s']:.1f} s\n" + metrics_table(res))
+    if args.plot:
+        from flightctl.plots import sim_panel
+
+        png = sim_panel(run.trace.arrays(), f"{res['scenario']} ({run.scenario.figure}), {res['controller']}",
+                        Path(args.plot) / f"sim-{res['scenario']}-{res['controller']}.png")
+        human += f"\nplot: {png}"
+        res["plots"] = [str(png)]
+    _emit(args, res, human)
+    return 0
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from flightctl.analysis import studies
+
+    fn = studies.STUDIES[args.study]
+    doc, human = fn(plot_dir=Path(args.plot) if args.plot else None)
+    _emit(args, doc, human)
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from flightctl.bench import run_bench
+
+    doc = run_bench(quick=args.quick)
+    lines = [f"{'case':<28}{'p50 us':>10}{'p99 us':>10}{'max us':>10}{'n':>8}"]
+    for name, c in doc["cases"].items():
+        lines.append(f"{name:<28}{c['p50_us']:>10.1f}{c['p99_us']:>10.1f}{c['max_us']:>10.1f}{c['n']:>8}")
+    lines.append("ratios: " + ", ".join(f"{k}={v:.2f}" for k, v in doc["ratios"].items()))
+    _emit(args, doc, "\n".join(lines))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="flightctl", description=__doc__)
+    p.add_argument("--version", action="version", version=f"flightctl {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("sim", help="fly a scenario in process (lockstep, unpaced)")
+    s.add_argument("--scenario", required=True, help="name in configs/scenarios or a .toml path")
+    s.add_argument("--controller", choices=("hybrid", "mpc", "pd"))
+    s.add_argument("--plant", default="linear", choices=("linear", "nonlinear"))
+    s.add_argument("--duration", type=float)
+    s.add_argument("--seed", type=int)
+    s.add_argument("--link", default="inproc://")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a paper.toml key (e.g. fuzzy.gain=0.7, mpc.formulation=\"paper\", "
+                        "plant.pole_shift=-0.2)")
+    s.add_argument("--json", metavar="FILE|-")
+    s.add_argument("--plot", metavar="DIR")
+    s.set_defaults(func=cmd_sim)
+
+    a = sub.add_parser("analyze", help="reproduce a study of the paper")
+    from flightctl.analysis.studies import STUDY_NAMES
+
+    a.add_argument("study", choices=STUDY_NAMES)
+    a.add_argument("--json", metavar="FILE|-")
+    a.add_argument("--plot", metavar="DIR")
+    a.set_defaults(func=cmd_analyze)
+
+    b = sub.add_parser("bench", help="time the control step against its baselines")
+    b.add_argument("--json", metavar="FILE|-")
+    b.add_argument("--quick", action="store_true", help="fewer samples (smoke run)")
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ConfigError as exc:
+        print(f"flightctl: config error: {exc}", file=sys.stderr)
+        return 2
+    except (ValueError, OSError) as exc:
+        print(f"flightctl: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
