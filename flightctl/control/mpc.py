@@ -91,6 +91,7 @@ class MPCStep:
     iterations: int
     solve_us: float
     predicted_positions: np.ndarray | None = None
+    position_violation: float = 0.0  # [m] slack of the softened position bound (0 when it holds)
 
 
 def prediction_matrices(A: np.ndarray, B: np.ndarray, N: int) -> tuple[np.ndarray, np.ndarray]:
@@ -158,23 +159,46 @@ class LoopMPC:
         # position rows of the predictions: p_k = c_phi[k] x0 + c_gam[k] U
         self.c_phi = Phi[0::n]
         self.c_gam = Gam[0::n]
-        rows = [np.eye(N)]
+        # Decision z = [U (N), s (1)]: s >= 0 softens the position bounds (exact L1 penalty plus a
+        # small quadratic), because with a 0.1 s horizon a vehicle moving fast cannot always stop
+        # inside the bound within the horizon; a hard bound would then make the QP infeasible.
         self._has_rate = math.isfinite(self.du_step_m)
-        if self._has_rate:
-            D = np.eye(N) - np.eye(N, k=-1)
-            rows.append(D)
         self._has_pos = math.isfinite(cfg.p_min) or math.isfinite(cfg.p_max)
+        nz = N + 1
+        self.nz = nz
+        rows = [np.eye(nz)]
+        if self._has_rate:
+            D = np.zeros((N, nz))
+            D[:, :N] = np.eye(N) - np.eye(N, k=-1)
+            rows.append(D)
         if self._has_pos:
-            rows.append(self.c_gam)
+            up = np.hstack([self.c_gam, -np.ones((N, 1))])
+            lo = np.hstack([self.c_gam, np.ones((N, 1))])
+            rows.extend([up, lo])
         self.Acon = np.vstack(rows)
-        self._l = np.empty(self.Acon.shape[0])
-        self._u = np.empty(self.Acon.shape[0])
+        m_rows = self.Acon.shape[0]
+        self._l = np.full(m_rows, -1e20)
+        self._u = np.full(m_rows, 1e20)
         self._l[:N] = -self.u_max_m
         self._u[:N] = self.u_max_m
+        self._l[N] = 0.0  # slack >= 0
+        self._u[N] = 0.0 if not self._has_pos else 1e20
+        o = nz
         if self._has_rate:
-            self._l[N : 2 * N] = -self.du_step_m
-            self._u[N : 2 * N] = self.du_step_m
-        self._pos0 = 2 * N if self._has_rate else N
+            self._l[o + 1 : o + N] = -self.du_step_m
+            self._u[o + 1 : o + N] = self.du_step_m
+            self._rate0 = o
+            o += N
+        self._pos_up = o
+        self._pos_lo = o + N
+        # penalty sized to the position weight: large enough to act as an exact penalty in practice,
+        # small enough to keep OSQP well conditioned
+        w_lin = 100.0 * max(cfg.Q, 1.0)
+        self.Hz = np.zeros((nz, nz))
+        self.Hz[:N, :N] = self.H
+        self.Hz[N, N] = 2.0 * max(cfg.Q, 1.0)
+        self._qz = np.zeros(nz)
+        self._qz[N] = w_lin
         self.u_prev_m = 0.0
         self.iterations_total = 0
         self._solver_name = cfg.solver
@@ -185,9 +209,9 @@ class LoopMPC:
             import daqp  # optional extra
 
             self._daqp = daqp
-            self._H_c = np.ascontiguousarray(self.H)
-            # DAQP takes simple bounds first, then general rows
-            self._A_gen = np.ascontiguousarray(self.Acon[N:])
+            self._H_c = np.ascontiguousarray(self.Hz)
+            # DAQP takes simple bounds first (all nz variables), then general rows
+            self._A_gen = np.ascontiguousarray(self.Acon[self.nz :])
 
     # -- solver backends ------------------------------------------------------------------------
     def _setup_osqp(self) -> None:
@@ -195,17 +219,18 @@ class LoopMPC:
 
         self._osqp_mod = osqp
         self._solver = osqp.OSQP()
-        Hs = sp.csc_matrix(np.triu(self.H))
+        Hs = sp.csc_matrix(np.triu(self.Hz))
         As = sp.csc_matrix(self.Acon)
+        self._fill_bounds(np.zeros(self.model.n))
         self._solver.setup(
             Hs,
-            np.zeros(self.N),
+            self._qz.copy(),
             As,
-            np.maximum(self._bounds_l(np.zeros(self.model.n)), -1e20),
-            np.minimum(self._bounds_u(np.zeros(self.model.n)), 1e20),
+            self._l.copy(),
+            self._u.copy(),
             verbose=False,
             warm_starting=True,
-            polishing=False,
+            polishing=True,
             eps_abs=self.cfg.eps_abs,
             eps_rel=self.cfg.eps_rel,
             max_iter=self.cfg.max_iter,
@@ -213,24 +238,15 @@ class LoopMPC:
         )
         self._solved = osqp.SolverStatus.OSQP_SOLVED
 
-    def _bounds_l(self, x0: np.ndarray) -> np.ndarray:
-        self._fill_bounds(x0)
-        return self._l
-
-    def _bounds_u(self, x0: np.ndarray) -> np.ndarray:
-        self._fill_bounds(x0)
-        return self._u
-
     def _fill_bounds(self, x0: np.ndarray) -> None:
         N = self.N
         if self._has_rate:
-            self._l[N] = self.u_prev_m - self.du_step_m
-            self._u[N] = self.u_prev_m + self.du_step_m
+            self._l[self._rate0] = self.u_prev_m - self.du_step_m
+            self._u[self._rate0] = self.u_prev_m + self.du_step_m
         if self._has_pos:
             free = self.c_phi @ x0
-            o = self._pos0
-            self._l[o : o + N] = np.maximum(self.cfg.p_min - free, -1e20)
-            self._u[o : o + N] = np.minimum(self.cfg.p_max - free, 1e20)
+            self._u[self._pos_up : self._pos_up + N] = np.minimum(self.cfg.p_max - free, 1e20)
+            self._l[self._pos_lo : self._pos_lo + N] = np.maximum(self.cfg.p_min - free, -1e20)
 
     # -- public API -----------------------------------------------------------------------------
     def reset(self, u_prev: float = 0.0) -> None:
@@ -249,13 +265,19 @@ class LoopMPC:
         return min(max(u_m, lo), hi)
 
     def reference_vector(self, ref: float | np.ndarray) -> np.ndarray:
-        """A constant setpoint or a previewed trajectory, as N positions r_1..r_N [m]."""
+        """A constant setpoint or a previewed trajectory, as N positions r_1..r_N [m].
+
+        References are clamped into [p_min, p_max]: a 0.1 s horizon cannot brake a vehicle in
+        time, so the position bound is enforced on the goal as well as (softly) in the QP.
+        """
         r = np.asarray(ref, dtype=float)
         if r.ndim == 0:
-            return np.full(self.N, float(r))
-        if r.size >= self.N:
-            return r[: self.N]
-        return np.concatenate([r, np.full(self.N - r.size, r[-1])])
+            out = np.full(self.N, float(r))
+        elif r.size >= self.N:
+            out = r[: self.N].copy()
+        else:
+            out = np.concatenate([r, np.full(self.N - r.size, r[-1])])
+        return np.clip(out, self.cfg.p_min, self.cfg.p_max)
 
     def step(self, x0: np.ndarray, ref: float | np.ndarray, predict: bool = False) -> MPCStep:
         """One receding-horizon step from state ``x0`` (model state) toward ``ref`` [m]."""
@@ -267,21 +289,19 @@ class LoopMPC:
         try:
             if not np.all(np.isfinite(x0)) or not np.all(np.isfinite(rvec)):
                 raise FloatingPointError("non-finite state or reference")
-            q = self.Fx @ x0 - self.Fr @ rvec
+            q = self._qz
+            q[: self.N] = self.Fx @ x0 - self.Fr @ rvec
             self._fill_bounds(x0)
             if self._solver_name == "osqp":
                 self._solver.update(q=q, l=self._l, u=self._u)
-                res = self._solver.solve()
+                res = self._solver.solve(raise_error=False)
                 iters = int(res.info.iter)
                 if res.info.status_val == self._solved:
                     U = res.x
                 else:
                     status = f"fallback:{res.info.status}"
             else:
-                N = self.N
-                bu = np.concatenate([self._u[:N], self._u[N:]])
-                bl = np.concatenate([self._l[:N], self._l[N:]])
-                x, _f, flag, info = self._daqp.solve(self._H_c, q, self._A_gen, bu, bl)
+                x, _f, flag, info = self._daqp.solve(self._H_c, q, self._A_gen, self._u, self._l)
                 iters = int(info.get("iterations", 0))
                 if flag == 1:
                     U = np.asarray(x)
@@ -290,7 +310,9 @@ class LoopMPC:
         except Exception as exc:  # noqa: BLE001 - never raise inside the loop
             status = f"fallback:{type(exc).__name__}"
             U = None
+        violation = 0.0
         if U is not None:
+            violation = max(0.0, float(U[self.N]))
             u_m = self._clip(float(U[0]))
         else:
             try:
@@ -304,9 +326,9 @@ class LoopMPC:
         self.iterations_total += iters
         pred = None
         if predict:
-            Uf = U if U is not None else np.full(self.N, u_m)
+            Uf = U[: self.N] if U is not None else np.full(self.N, u_m)
             pred = self.c_phi @ x0 + self.c_gam @ Uf
-        return MPCStep(u_m / self.scale, u_m, status, U is None, iters, solve_us, pred)
+        return MPCStep(u_m / self.scale, u_m, status, U is None, iters, solve_us, pred, violation)
 
     # -- analysis ---------------------------------------------------------------------------------
     def closed_loop_poles(self) -> np.ndarray:

@@ -1,0 +1,87 @@
+"""Every scenario flies through the one loop and settles; same seed, same JSON; CLI contract."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from flightctl.scenario import list_scenarios
+from flightctl.sim import run_sim
+
+# Measured (linear plant, default config, seed of the scenario); bounds a little above them.
+SETTLE = {
+    # scenario: (max final |e| per axis [m], max rmse z [m])
+    "hover": ((0.02, 0.02, 0.02), 0.04),
+    "hover-perturbed": ((0.02, 0.02, 0.02), 0.05),
+    "setpoints": ((0.01, 0.01, 0.01), 0.08),
+    "crosscoupling": ((0.01, 0.01, 0.005), 0.01),
+    "sine": ((0.35, 0.15, 0.01), 0.01),
+    "disturbance": ((0.2, 0.2, 0.08), 0.05),
+}
+
+
+def test_all_six_scenarios_exist():
+    assert set(SETTLE) <= set(list_scenarios())
+
+
+@pytest.mark.parametrize("name", sorted(SETTLE))
+def test_scenario_settles_with_hybrid(name):
+    res = run_sim(name).result
+    final, rmse_z = SETTLE[name]
+    for ax, bound in zip("xyz", final, strict=True):
+        assert res["metrics"]["final_abs_error"][ax] < bound, (ax, res["metrics"]["final_abs_error"])
+    assert res["metrics"]["rmse"]["z"] < rmse_z
+    assert res["loop"]["fallbacks"] == 0
+    assert res["loop"]["steps"] == round(res["duration_s"] / 0.01)
+
+
+def test_fis_removes_most_of_the_crosscoupling_drop():
+    hyb = run_sim("crosscoupling", controller="hybrid").result["metrics"]["ise"]["z"]
+    mpc = run_sim("crosscoupling", controller="mpc").result["metrics"]["ise"]["z"]
+    assert hyb < 0.2 * mpc
+
+
+def test_same_seed_gives_identical_json():
+    a = run_sim("disturbance", duration=5.0, seed=7).result
+    b = run_sim("disturbance", duration=5.0, seed=7).result
+    c = run_sim("disturbance", duration=5.0, seed=8).result
+    for r in (a, b, c):
+        r.pop("loop")  # compute times differ run to run; everything else must not
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+    assert json.dumps(a, sort_keys=True) != json.dumps(c, sort_keys=True)
+
+
+def test_pd_baseline_flies_setpoints():
+    res = run_sim("setpoints", controller="pd").result
+    assert res["controller"] == "pd"
+    assert res["metrics"]["final_abs_error"]["x"] < 0.1
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "flightctl.cli", *args], capture_output=True, text=True,
+                          timeout=120)
+
+
+def test_cli_sim_json_on_stdout_and_human_lines_on_stderr(tmp_path):
+    p = _cli("sim", "--scenario", "hover", "--duration", "3", "--json", "-", "--plot", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    for key in ("scenario", "controller", "plant", "seed", "duration_s", "metrics", "loop"):
+        assert key in doc
+    for key in ("ise", "rmse", "max_abs_error", "final_abs_error", "overshoot_pct", "settling_time_s"):
+        assert set(doc["metrics"][key]) == {"x", "y", "z"}
+    assert set(doc["loop"]["compute_us"]) == {"p50", "p99", "max"}
+    assert "rmse" in p.stderr
+    assert list(tmp_path.glob("*.png"))
+
+
+def test_cli_bad_config_value_names_file_key_and_range():
+    p = _cli("sim", "--scenario", "hover", "--duration", "1", "--set", "mpc.pitch.N=0")
+    assert p.returncode == 2
+    assert "paper.toml" in p.stderr and "mpc.pitch.N" in p.stderr and "[1, 200]" in p.stderr
+
+
+def test_cli_unknown_scenario_is_a_clear_error():
+    p = _cli("sim", "--scenario", "no-such-thing")
+    assert p.returncode == 2 and "no such config" in p.stderr

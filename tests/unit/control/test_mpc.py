@@ -1,0 +1,161 @@
+import math
+
+import numpy as np
+import pytest
+
+from flightctl.analysis.paper_models import PAPER_FORMULATION, pole_match_error
+from flightctl.config import LOOPS, configs_dir, load_toml
+from flightctl.control.mpc import LoopMPC, MPCConfig, read_mpc_config, unconstrained_gain
+from flightctl.model.tf import read_model_config
+
+ROOT = load_toml(configs_dir() / "paper.toml")
+MC = read_model_config(ROOT)
+
+
+def make(loop, **kw):
+    cfg = read_mpc_config(ROOT, loop)
+    if kw:
+        from dataclasses import replace
+
+        cfg = replace(cfg, **kw)
+    return MC.loop_model(loop), LoopMPC(MC.loop_model(loop), cfg)
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+def test_closed_loop_step_settles_with_real_osqp_solves(loop):
+    m, mpc = make(loop)
+    x = np.zeros(m.n)
+    for _ in range(1500):
+        s = mpc.step(x, 1.0)
+        assert s.status == "solved", s.status
+        x = m.A @ x + m.B[:, 0] * s.u_model
+    assert x[0] == pytest.approx(1.0, abs=2e-3)
+
+
+def test_pitch_command_respects_input_and_rate_bounds_on_a_big_step():
+    m, mpc = make("pitch")
+    x = np.zeros(m.n)
+    prev = 0.0
+    peak = 0.0
+    for _ in range(400):
+        s = mpc.step(x, 3.0)
+        assert abs(s.u) <= math.pi / 6 + 1e-9
+        assert abs(s.u - prev) <= math.pi / 4 * m.T + 1e-9
+        peak = max(peak, abs(s.u))
+        prev = s.u
+        x = m.A @ x + m.B[:, 0] * s.u_model
+    assert peak > 0.9 * math.pi / 6  # the bound is actually reached (the test can fail)
+
+
+def test_position_bound_holds_when_reference_lies_beyond_it():
+    m, mpc = make("pitch")
+    x = np.zeros(m.n)
+    worst = 0.0
+    for _ in range(1500):
+        s = mpc.step(x, 5.0)
+        x = m.A @ x + m.B[:, 0] * s.u_model
+        worst = max(worst, x[0])
+    assert worst <= 3.0 + 5e-3
+    assert worst > 2.9
+
+
+def test_unconstrained_gain_equals_qp_when_no_bound_is_active():
+    m, mpc = make("vertical")
+    x = np.array([0.9, 0.01, -0.02, 0.0, 0.01])
+    s = mpc.step(x, 1.0)
+    u_unc = mpc.unconstrained_model(x, mpc.reference_vector(1.0))
+    assert s.u_model == pytest.approx(u_unc, abs=2e-3)
+
+
+def test_non_finite_state_falls_back_without_raising():
+    m, mpc = make("roll")
+    s = mpc.step(np.full(m.n, np.nan), 1.0)
+    assert s.fallback and s.status.startswith("fallback:")
+    assert math.isfinite(s.u) and abs(s.u) <= math.pi / 3
+
+
+def test_solver_failure_falls_back_to_clipped_unconstrained_law():
+    m, mpc = make("pitch", max_iter=10, solver="osqp")
+    x = np.zeros(m.n)
+    s = mpc.step(x, 3.0)
+    assert s.fallback and "fallback" in s.status
+    assert abs(s.u) <= math.pi / 4 * m.T + 1e-12  # clipped to the rate window from u_prev = 0
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+def test_documented_formulation_reproduces_paper_N10_poles(loop):
+    m = MC.loop_model(loop)
+    cfg = read_mpc_config(ROOT, loop)
+    k = unconstrained_gain(m, cfg.Q, cfg.R, 10, PAPER_FORMULATION[loop])
+    ours = np.linalg.eigvals(m.A - m.B @ k[None, :])
+    paper = np.array([complex(a, b) for a, b in ROOT.raw()["paper_poles"][loop]])
+    assert pole_match_error(ours, paper) < 1e-3
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+@pytest.mark.parametrize("form", ["tracking", "paper", "output"])
+def test_all_closed_loops_stable_for_N_2_to_12(loop, form):
+    m = MC.loop_model(loop)
+    cfg = read_mpc_config(ROOT, loop)
+    for N in range(2, 13):
+        k = unconstrained_gain(m, cfg.Q, cfg.R, N, form)
+        assert np.max(np.abs(np.linalg.eigvals(m.A - m.B @ k[None, :]))) < 1.0
+
+
+def test_paper_formulation_leaves_position_pole_near_one_and_tracking_does_not():
+    m = MC.loop_model("pitch")
+    rho = {}
+    for form in ("paper", "tracking"):
+        k = unconstrained_gain(m, 300.0, 1.0, 10, form)
+        rho[form] = np.max(np.abs(np.linalg.eigvals(m.A - m.B @ k[None, :])))
+    assert rho["paper"] > 0.9999
+    assert rho["tracking"] < 0.99
+
+
+def test_daqp_backend_gives_the_same_command_as_osqp():
+    pytest.importorskip("daqp")
+    m, a = make("pitch")
+    m, a = make("pitch", solver="osqp")
+    _, b = make("pitch", solver="daqp")
+    x = np.zeros(m.n)
+    for _ in range(300):
+        sa = a.step(x, 2.0)
+        sb = b.step(x, 2.0)
+        assert sb.status == "solved"
+        assert sa.u_model == pytest.approx(sb.u_model, abs=1e-2)  # OSQP eps 1e-4 (deg)
+        x = m.A @ x + m.B[:, 0] * sa.u_model
+
+
+def test_previewed_reference_moves_earlier_than_a_constant_one():
+    m, mpc = make("vertical")
+    x = m.steady_state(1.0)
+    ref = np.concatenate([np.full(5, 1.0), np.full(5, 2.0)])
+    s_prev = mpc.step(x, ref)
+    _, mpc2 = make("vertical")
+    s_const = mpc2.step(x, 1.0)
+    assert s_prev.u > 0.0 and abs(s_const.u) < 1e-3
+
+
+def test_mpc_config_rejects_inverted_position_bounds():
+    from flightctl.config import ConfigError, Section
+
+    data = ROOT.raw()
+    bad = {**data, "mpc": {**data["mpc"], "pitch": {**data["mpc"]["pitch"], "p_min": 5.0}}}
+    with pytest.raises(ConfigError, match="mpc.pitch.p_min"):
+        read_mpc_config(Section(bad, "paper.toml"), "pitch")
+
+
+def test_mpcconfig_is_frozen():
+    cfg = MPCConfig(Q=1.0, R=1.0, N=5, u_max=1.0)
+    with pytest.raises(AttributeError):
+        cfg.N = 3  # type: ignore[misc]
+
+
+def test_osqp_backend_settles_too():
+    m, mpc = make("roll", solver="osqp")
+    x = np.zeros(m.n)
+    for _ in range(1200):
+        s = mpc.step(x, -1.0)
+        assert s.status == "solved"
+        x = m.A @ x + m.B[:, 0] * s.u_model
+    assert x[0] == pytest.approx(-1.0, abs=5e-3)

@@ -1,0 +1,69 @@
+import math
+
+import numpy as np
+import pytest
+from scipy import signal
+
+from flightctl.config import configs_dir
+from sitl.plant.linear import LinearPlant, apply_options, load_params, shift_poles
+
+PAPER = configs_dir() / "paper.toml"
+
+
+def test_x_velocity_step_matches_transfer_function_2_per_degree():
+    p = load_params(PAPER, {"crosscoupling": False})
+    plant = LinearPlant(p)
+    theta = math.radians(5.0)
+    vx = []
+    for _ in range(300):
+        plant.step(theta, 0.0, 0.0, 0.0, 0.01)
+        vx.append(plant.truth().velocity[0])
+    t = np.arange(0, 301) * 0.01
+    _, y = signal.step(([0.7995 * 5.0], [1, 4.1881, 7.1429]), T=t)
+    np.testing.assert_allclose(vx, y[1:], atol=1e-6)  # truth after k steps is at t = k T
+
+
+def test_crosscoupling_pulls_altitude_down_when_tilted():
+    plant = LinearPlant(load_params(PAPER))
+    plant.reset((0.0, 0.0, 1.0))
+    for _ in range(300):
+        plant.step(math.radians(20), math.radians(10), 0.0, 0.0, 0.01)
+    tr = plant.truth()
+    assert tr.gamma < 0 and tr.position[2] < 0.95
+    assert tr.gamma == pytest.approx(-3.2 * (1 - math.cos(math.radians(20)) * math.cos(math.radians(10))), rel=1e-3)
+
+
+def test_same_seed_same_noise_and_different_seed_differs():
+    p = apply_options(load_params(PAPER), {"position_noise": [0.1, 0.1, 0.1], "turbulence_std": [0.1, 0.1, 0.1]})
+
+    def run(seed):
+        pl = LinearPlant(p, seed)
+        out = []
+        for _ in range(50):
+            pl.step(0.01, 0.0, 0.0, 0.0, 0.01)
+            out.append(pl.measure().position)
+        return np.array(out)
+
+    np.testing.assert_array_equal(run(3), run(3))
+    assert not np.array_equal(run(3), run(4))
+
+
+def test_pole_shift_scales_natural_frequency_and_damping():
+    den = (1.0, 4.1881, 7.1429)
+    shifted = shift_poles(den, 0.2)
+    r0, r1 = np.roots(den)[0], np.roots(shifted)[0]
+    assert abs(r1) == pytest.approx(1.2 * abs(r0), rel=1e-9)
+    assert -r1.real / abs(r1) == pytest.approx(min(1.2 * -r0.real / abs(r0), 0.999), rel=1e-9)
+
+
+def test_one_cosine_gust_pushes_in_its_direction():
+    p = apply_options(load_params(PAPER), {"gusts": [{"axis": "y", "start_s": 0.0, "length_s": 2.0, "amplitude": 1.0}]})
+    plant = LinearPlant(p)
+    for _ in range(300):
+        plant.step(0.0, 0.0, 0.0, 0.0, 0.01)
+    assert plant.truth().position[1] > 0.2
+
+
+def test_unknown_plant_option_is_an_error():
+    with pytest.raises(ValueError, match="unknown plant option"):
+        apply_options(load_params(PAPER), {"gravity": 3})
