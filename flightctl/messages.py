@@ -13,10 +13,10 @@ m/s. The identified transfer functions (2)-(3) take theta_in/phi_in in *degrees*
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import StrEnum
 
 
-class FlightState(str, Enum):
+class FlightState(StrEnum):
     """Flight state machine of the runtime (LANDED -> TAKING_OFF -> HOVERING -> MISSION -> LANDING)."""
 
     LANDED = "LANDED"

@@ -85,7 +85,8 @@ def pole_plot(loops: dict[str, list[dict[str, Any]]], paper: dict[str, list[list
     for ax, (loop, rows) in zip(np.atleast_1d(axs), loops.items(), strict=False):
         for row in rows:
             p = np.array(row["poles"])
-            ax.plot(p[:, 0], p[:, 1], ".", ms=5, label=f"{row['formulation']} N={row['N']}" if row["N"] in (2, 12) else None)
+            label = f"{row['formulation']} N={row['N']}" if row["N"] in (2, 12) else None
+            ax.plot(p[:, 0], p[:, 1], ".", ms=5, label=label)
         pp = np.array(paper.get(loop, []))
         if pp.size:
             ax.plot(pp[:, 0], pp[:, 1], "kx", ms=9, label="paper N=10")

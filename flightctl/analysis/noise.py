@@ -240,17 +240,27 @@ def mpc_linear_step(setup: LoopSetup, duration: float = 60.0) -> np.ndarray:
     return _tf_step(num[0], den, int(round(duration / m.T)))
 
 
-def pd_linear_step(model: LoopModel, gains: PDGains, duration: float = 60.0) -> tuple[np.ndarray, float]:
+def _pd_scaled(g: PDGains, sp: float, sd: float, sf: float) -> PDGains:
+    return PDGains(g.kp * sp, g.kd * sd, g.kf * sf)
+
+
+def pd_linear_step(model: LoopModel, gains: PDGains, duration: float = 60.0,
+                   plant_tf: tuple[np.ndarray, np.ndarray] | None = None,
+                   ) -> tuple[np.ndarray, float]:
     """Unit position step of the unclipped PD loop and its closed-loop spectral radius."""
-    pn, pdn = signal.ss2tf(model.A, model.B, model.C, np.zeros((1, 1)))
+    if plant_tf is None:
+        pn2, pdn = signal.ss2tf(model.A, model.B, model.C, np.zeros((1, 1)))
+        pn = pn2[0]
+    else:
+        pn, pdn = plant_tf
     cn, cd = PDController(gains, model.T).transfer_function()
-    ln = np.polymul(pn[0], cn)
-    ld = np.polymul(pdn, cd)
-    den = np.polyadd(ld, ln)
+    ln = np.polymul(pn, cn)
+    den = np.polyadd(np.polymul(pdn, cd), ln)
     rho = float(np.max(np.abs(np.roots(den))))
+    n = int(round(duration / model.T))
     if rho >= 1.0:
-        return np.full(int(round(duration / model.T)), np.nan), rho
-    return _tf_step(ln, den, int(round(duration / model.T))), rho
+        return np.full(n, np.nan), rho
+    return _tf_step(ln, den, n), rho
 
 
 def step_summary(y: np.ndarray, T: float) -> dict[str, float]:
@@ -262,107 +272,117 @@ def step_summary(y: np.ndarray, T: float) -> dict[str, float]:
     }
 
 
-def _pd_scaled(g: PDGains, sp: float, sd: float, sf: float) -> PDGains:
-    return PDGains(g.kp * sp, g.kd * sd, g.kf * sf)
+def nyquist_gain(gains: PDGains, T: float) -> float:
+    """|C(z = -1)| of the discrete PD: its gain to sample-to-sample (measurement) noise."""
+    num, den = PDController(gains, T).transfer_function()
+    return float(abs(np.polyval(num, -1.0) / np.polyval(den, -1.0)))
 
 
-def similar_settling_pd(setup: LoopSetup, tol: float = 0.05) -> dict[str, Any]:
+Scales = tuple[float, float, float]
+
+
+def similar_settling_pd(setup: LoopSetup, tol: float = 0.05, first_stage: int = 0
+                        ) -> dict[str, Any]:
     """A PD whose linear 2 % step settling time matches the unconstrained MPC's.
 
     Stage 1 scales kp and kd of the paper's PD by one factor (kd/kp and kf kept). If no stable
     factor gets within ``tol`` (relative) of the MPC's settling time with an overshoot of at most
     max(5 %, MPC overshoot + 1 %), stage 2 scales kp and kd independently (kf kept), stage 3 also
-    kf. Among the matching grid candidates the one closest to the paper's gains (smallest sum of
-    |log scale|) is taken, then refined locally (pattern search) to the closest settling time;
-    a stage-3 miss is returned flagged ``matched = False``.
+    kf (log grids). Among matching candidates the one with the smallest high-frequency (Nyquist)
+    gain is kept, i.e. the least noise-amplifying PD of that settling time (the strongest
+    baseline), then improved by a pattern search that lowers the Nyquist gain while staying
+    matched. Stage 1 (one free parameter) instead refines to the closest settling time. A
+    stage-3 miss is returned flagged ``matched = False``. ``first_stage = 2`` skips straight to
+    the three-parameter search: the least noise-amplifying PD of that settling time.
     """
     m = setup.model
     mpc_step = step_summary(mpc_linear_step(setup), m.T)
     target = mpc_step["settling_time_s"]
     os_cap = max(5.0, mpc_step["overshoot_pct"] + 1.0)
+    pn2, pdn = signal.ss2tf(m.A, m.B, m.C, np.zeros((1, 1)))
+    plant_tf = (pn2[0], pdn)
+    duration = max(20.0, 6.0 * target)
+    cache: dict[Scales, tuple[float, float]] = {}
 
-    def evaluate(sc: tuple[float, float, float]) -> tuple[float, float]:
-        y, rho = pd_linear_step(m, _pd_scaled(setup.pd, *sc))
-        if rho >= 1.0:
-            return math.nan, math.nan
-        st = step_summary(y, m.T)
-        return st["settling_time_s"], st["overshoot_pct"]
+    def evaluate(sc: Scales) -> tuple[float, float]:
+        if sc not in cache:
+            y, rho = pd_linear_step(m, _pd_scaled(setup.pd, *sc), duration, plant_tf)
+            st = step_summary(y, m.T) if rho < 1.0 else {"settling_time_s": math.nan,
+                                                          "overshoot_pct": math.nan}
+            cache[sc] = (st["settling_time_s"], st["overshoot_pct"])
+        return cache[sc]
 
-    def pick(cands: list[tuple[float, float, float]]) -> tuple[tuple[float, float, float], float,
-                                                                    float, bool]:
-        best: tuple[float, tuple[float, float, float], float, float] | None = None
-        matched: list[tuple[float, tuple[float, float, float], float, float]] = []
-        for sc in cands:
-            ts, os_ = evaluate(sc)
-            if not (math.isfinite(ts) and os_ <= os_cap):
-                continue
-            err = abs(ts - target) / target
-            if best is None or err < best[0]:
-                best = (err, sc, ts, os_)
-            if err <= tol:
-                dist = sum(abs(math.log(v)) for v in sc)
-                matched.append((dist, sc, ts, os_))
-        if matched:
-            _, sc, ts, os_ = min(matched, key=lambda t: t[0])
-            return sc, ts, os_, True
-        if best is None:
-            return (1.0, 1.0, 1.0), math.nan, math.nan, False
-        return best[1], best[2], best[3], False
+    def err_of(sc: Scales) -> float:
+        ts_, os2 = evaluate(sc)
+        if not (math.isfinite(ts_) and os2 <= os_cap):
+            return math.inf
+        return abs(ts_ - target) / target
 
-    stages = [
-        ("common kp/kd scale", [(float(s), float(s), 1.0) for s in np.logspace(-2, 2, 401)]),
-        ("independent kp and kd scales",
-         [(float(a), float(b), 1.0) for a in np.logspace(-2, 2.5, 46)
-          for b in np.logspace(-2, 2.5, 46)]),
-        ("kp, kd and kf scales",
-         [(float(a), float(b), float(c)) for a in np.logspace(-2, 2.5, 19)
-          for b in np.logspace(-2, 2.5, 19) for c in np.logspace(-1, 3, 9)]),
-    ]
-    def refine(sc: tuple[float, float, float], dims: int) -> tuple[float, float, float]:
-        """Pattern search in log10 of the free scales, minimising the settling-time mismatch."""
+    def nyq(sc: Scales) -> float:
+        return nyquist_gain(_pd_scaled(setup.pd, *sc), m.T)
 
-        def cost(c: tuple[float, float, float]) -> float:
-            ts_, os2 = evaluate(c)
-            return abs(ts_ - target) if math.isfinite(ts_) and os2 <= os_cap else math.inf
-
-        best, f_best = sc, cost(sc)
+    def pattern(start: Scales, free: tuple[int, ...], cost: Any) -> Scales:
+        best, f_best = start, cost(start)
         step = 0.1
-        while step > 1e-3 and f_best > 0.0:
+        while step > 2e-3:
             improved = False
-            for d in range(dims):
+            for d in free:
                 for sign in (1.0, -1.0):
                     c = list(best)
-                    if dims == 1:
-                        c[0] = c[1] = best[0] * 10 ** (sign * step)
+                    f = 10 ** (sign * step)
+                    if free == (0,):  # stage 1: kp and kd together
+                        c[0], c[1] = best[0] * f, best[1] * f
                     else:
-                        c[d] = best[d] * 10 ** (sign * step)
+                        c[d] = best[d] * f
                     cand = (c[0], c[1], c[2])
-                    f = cost(cand)
-                    if f < f_best:
-                        best, f_best, improved = cand, f, True
+                    fc = cost(cand)
+                    if fc < f_best:
+                        best, f_best, improved = cand, fc, True
             if not improved:
                 step /= 2.0
         return best
 
-    sc: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    ts = os_ = math.nan
-    ok = False
+    def matched_nyq(sc: Scales) -> float:
+        return nyq(sc) if err_of(sc) <= tol else math.inf
+
+    g1 = np.logspace(-2, 2, 401)
+    stages: list[tuple[str, tuple[int, ...], list[Scales]]] = [
+        ("common kp/kd scale", (0,), [(float(s), float(s), 1.0) for s in g1]),
+        ("independent kp and kd scales", (0, 1),
+         [(float(a), float(b), 1.0) for a in np.logspace(-2, 2.5, 40)
+          for b in np.logspace(-2, 2.5, 40)]),
+        ("kp, kd and kf scales", (0, 1, 2),
+         [(float(a), float(b), float(c)) for a in np.logspace(-1, 2.5, 28)
+          for b in np.logspace(-2, 2.5, 28) for c in np.logspace(-1, 3, 13)]),
+    ]
+    sc: Scales = (1.0, 1.0, 1.0)
     used = stages[0][0]
-    for dims, (name, cands) in enumerate(stages, start=1):
-        sc, ts, os_, ok = pick(cands)
+    ok = False
+    for name, free, cands in stages[first_stage:]:
         used = name
-        if math.isfinite(ts):
-            sc = refine(sc, dims)
-            ts, os_ = evaluate(sc)
-            ok = abs(ts - target) / target <= tol
+        errs = [err_of(c) for c in cands]
+        good = [c for c, e in zip(cands, errs, strict=True) if e <= tol]
+        if free == (0,):
+            i = int(np.argmin(errs))
+            if math.isfinite(errs[i]):
+                sc = pattern(cands[i], free, err_of)
+        elif good:
+            sc = pattern(min(good, key=nyq), free, matched_nyq)
+        else:
+            i = int(np.argmin(errs))
+            if math.isfinite(errs[i]):
+                sc = pattern(cands[i], free, err_of)
+        ok = err_of(sc) <= tol
         if ok:
             break
     gains = _pd_scaled(setup.pd, *sc)
+    ts, os_ = evaluate(sc)
     paper_step = step_summary(pd_linear_step(m, setup.pd)[0], m.T)
     return {
         "gains": gains,
         "search": used,
         "matched": ok,
+        "tolerance": tol,
         "scale_kp": sc[0],
         "scale_kd": sc[1],
         "scale_kf": sc[2],
@@ -374,6 +394,8 @@ def similar_settling_pd(setup: LoopSetup, tol: float = 0.05) -> dict[str, Any]:
         "overshoot_cap_pct": os_cap,
         "ts_pd_s": ts,
         "overshoot_pct": os_,
+        "nyquist_gain": nyquist_gain(gains, m.T),
+        "paper_pd_nyquist_gain": nyquist_gain(setup.pd, m.T),
         "paper_pd_ts_s": paper_step["settling_time_s"],
         "paper_pd_overshoot_pct": paper_step["overshoot_pct"],
     }
@@ -638,14 +660,22 @@ def noise_study(
     plot_dir: Path | None = None,
     *,
     powers: tuple[float, ...] = DEFAULT_POWERS,
-    n_steps: int = 20000,
+    n_steps: int = 10000,
+    replicas: int = 64,
     mpc_steps: int = 10000,
-    burn_in: int = 2000,
+    burn_in: int = 3000,
     seed: int = 2018,
     loops: tuple[str, ...] = LOOPS,
     fis_samples: int = 20000,
 ) -> tuple[dict[str, Any], str]:
-    """G_n versus noise power, MPC vs PD per loop, input and measurement noise, plus the FIS."""
+    """G_n versus noise power, MPC vs PD per loop, input and measurement noise, plus the FIS.
+
+    Linear controllers (unconstrained MPC, clipped PDs) run in the vectorized harness
+    (``replicas`` x ``n_steps`` samples per point). The constrained MPC runs one scalar run of
+    ``mpc_steps`` with real OSQP solves; to keep its Monte-Carlo error small it is reported as a
+    control-variate estimate: exact unconstrained G_n + (constrained - unconstrained simulated
+    on the *same* noise sequence). The raw single-run value is reported too.
+    """
     t_start = time.perf_counter()
     root = load_toml(configs_dir() / "paper.toml")
     setups = read_setups(root)
@@ -653,7 +683,6 @@ def noise_study(
     similar = {loop: similar_settling_pd(setups[loop]) for loop in loops}
     exact = {loop: exact_gains(setups[loop], similar[loop]["gains"]) for loop in loops}
 
-    # FIS: per power, noise on one input at level attitude (pitch/roll rows) and more cases
     fis_cases = {
         "pitch_level": ("pitch", (0.0, 0.0)),
         "roll_level": ("roll", (0.0, 0.0)),
@@ -672,60 +701,71 @@ def noise_study(
 
     sections: dict[str, dict[str, Any]] = {}
     check: dict[str, dict[str, Any]] = {}
-    for entry in ENTRIES:
+    for e_idx, entry in enumerate(ENTRIES):
         rows_by_loop: dict[str, list[dict[str, Any]]] = {}
         check[entry] = {}
         for loop in loops:
             st = setups[loop]
+            ex = exact[loop][entry]
+            pd_sim_gains: PDGains = similar[loop]["gains"]
             rows = []
             for i, pw in enumerate(powers):
                 sigma = math.sqrt(pw)
-                sd = seed + 10 * i + (0 if entry == "input" else 5)
-                sims = {
-                    "mpc": simulate(st.model, make_controller(st, "mpc", entry), entry, sigma,
-                                    mpc_steps, burn_in, sd),
-                    "mpc_unconstrained": simulate(
-                        st.model, make_controller(st, "mpc_unconstrained", entry), entry, sigma,
-                        n_steps, burn_in, sd),
-                    "pd": simulate(st.model, make_controller(st, "pd", entry), entry, sigma,
-                                   n_steps, burn_in, sd),
-                    "pd_similar_settling": simulate(
-                        st.model, make_controller(st, "pd", entry, similar[loop]["gains"]), entry,
-                        sigma, n_steps, burn_in, sd),
-                }
+                sd = seed + 1000 * e_idx + 10 * i
+                unc = simulate_batch(st, "mpc_unconstrained", entry, sigma, n_steps, burn_in,
+                                     sd, replicas)
+                pd = simulate_batch(st, "pd", entry, sigma, n_steps, burn_in, sd + 1, replicas)
+                pds = simulate_batch(st, "pd", entry, sigma, n_steps, burn_in, sd + 2, replicas,
+                                     pd_sim_gains)
+                mpc = simulate(st.model, make_controller(st, "mpc", entry), entry, sigma,
+                               mpc_steps, burn_in, sd + 3)
+                unc1 = simulate(st.model, make_controller(st, "mpc_unconstrained", entry), entry,
+                                sigma, mpc_steps, burn_in, sd + 3)
+                effect = mpc.gn_db - unc1.gn_db
                 fis_val: float | None = None
                 if entry == "input" and loop in ("pitch", "roll"):
                     fis_val = fis_rows[f"{loop}_level"][i]["gn_db"]
                 rows.append({
                     "power": pw,
-                    "gn_db": {"mpc": sims["mpc"].gn_db, "pd": sims["pd"].gn_db, "fis": fis_val},
+                    "gn_db": {"mpc": ex["mpc_unconstrained"] + effect, "pd": pd.gn_db,
+                              "fis": fis_val},
                     "gn_db_more": {
-                        "mpc_unconstrained": sims["mpc_unconstrained"].gn_db,
-                        "pd_similar_settling": sims["pd_similar_settling"].gn_db,
+                        "pd_similar_settling": pds.gn_db,
+                        "mpc_unconstrained_sim": unc.gn_db,
+                        "mpc_constrained_single_run": mpc.gn_db,
+                        "mpc_unconstrained_single_run_same_noise": unc1.gn_db,
+                        "mpc_constraint_effect_db": effect,
                     },
-                    "rms_position_m": {k: v.rms_position for k, v in sims.items()},
-                    "bound_active_frac": {k: v.saturated_frac for k, v in sims.items()
-                                          if k != "mpc_unconstrained"},
-                    "mpc_fallbacks": sims["mpc"].fallbacks,
-                    "steps": {k: v.steps for k, v in sims.items()},
+                    "rms_position_m": {"mpc_single_run": mpc.rms_position,
+                                       "mpc_unconstrained": unc.rms_position,
+                                       "pd": pd.rms_position,
+                                       "pd_similar_settling": pds.rms_position},
+                    "bound_active_frac": {"mpc": mpc.bound_active_frac,
+                                          "pd": pd.bound_active_frac,
+                                          "pd_similar_settling": pds.bound_active_frac},
+                    "mpc_fallbacks": mpc.fallbacks,
                 })
             rows_by_loop[loop] = rows
-            sim_db = [r["gn_db_more"]["mpc_unconstrained"] for r in rows]
-            ex = exact[loop][entry]["mpc_unconstrained"]
-            diffs = [s - ex for s in sim_db]
+            sim_db = [r["gn_db_more"]["mpc_unconstrained_sim"] for r in rows]
+            single = [r["gn_db_more"]["mpc_unconstrained_single_run_same_noise"] for r in rows]
+            diffs = np.abs(np.array(sim_db) - ex["mpc_unconstrained"])
             check[entry][loop] = {
-                "controller": "mpc_unconstrained",
-                "exact_db": ex,
+                "controller": "mpc_unconstrained (u = -k_N x)",
+                "exact_db": ex["mpc_unconstrained"],
                 "simulated_db": sim_db,
-                "max_abs_diff_db": float(np.max(np.abs(diffs))),
-                "ok": bool(np.max(np.abs(diffs)) <= LYAPUNOV_TOL_DB),
-                "pd_exact_db": exact[loop][entry]["pd"],
-                "pd_simulated_db_lowest_power": rows[0]["gn_db"]["pd"],
-                "pd_bound_active_frac_lowest_power": rows[0]["bound_active_frac"]["pd"],
+                "max_abs_diff_db": float(np.max(diffs)),
+                "ok": bool(np.max(diffs) <= LYAPUNOV_TOL_DB),
+                "samples_per_point": n_steps * replicas,
+                "single_run_db": single,
+                "single_run_max_abs_diff_db": float(
+                    np.max(np.abs(np.array(single) - ex["mpc_unconstrained"]))),
+                "single_run_samples": mpc_steps,
+                "pd_exact_db": ex["pd"],
+                "pd_simulated_db": [r["gn_db"]["pd"] for r in rows],
+                "pd_bound_active_frac": [r["bound_active_frac"]["pd"] for r in rows],
             }
         sections[entry] = {"loops": rows_by_loop}
 
-    # comparisons
     comparison: dict[str, dict[str, Any]] = {}
     for entry in ENTRIES:
         comparison[entry] = {}
@@ -766,6 +806,7 @@ def noise_study(
         "settings": {
             "T": setups["pitch"].model.T,
             "n_steps": n_steps,
+            "replicas": replicas,
             "mpc_steps": mpc_steps,
             "burn_in": burn_in,
             "seed": seed,
@@ -773,6 +814,7 @@ def noise_study(
                           "measurement": "LoopEstimator, position-only (sigma_v = "
                                          f"{POSITION_ONLY_SIGMA_V:g} m/s)"},
             "pd_measurement": "raw measured position",
+            "gn_db.mpc": "exact unconstrained + (constrained - unconstrained) on the same noise",
         },
         "loops": sections["input"]["loops"],
         "input": {**sections["input"], "exact_db": {lp: exact[lp]["input"] for lp in loops}},
@@ -811,12 +853,13 @@ def _summary(doc: dict[str, Any], loops: tuple[str, ...]) -> str:
             lines.append(
                 f"  {loop:<9} exact: mpc {_f(ex['mpc_unconstrained'])}  pd {_f(ex['pd'])}"
                 f"  pd~ts {_f(ex['pd_similar_settling'])}")
-            lines.append(f"    {'power':>9} {'mpc':>7} {'mpc-unc':>7} {'pd':>7} {'pd~ts':>7}"
-                         f" {'fis':>7} {'mpc act':>7} {'pd act':>7}")
+            lines.append(f"    {'power':>9} {'mpc':>7} {'mpc-1run':>8} {'mpc-unc':>7} {'pd':>7}"
+                         f" {'pd~ts':>7} {'fis':>7} {'mpc act':>7} {'pd act':>7}")
             for r in sec["loops"][loop]:
                 g, gm, ba = r["gn_db"], r["gn_db_more"], r["bound_active_frac"]
                 lines.append(
-                    f"    {r['power']:9.2e} {_f(g['mpc'])} {_f(gm['mpc_unconstrained'])}"
+                    f"    {r['power']:9.2e} {_f(g['mpc'])} {_f(gm['mpc_constrained_single_run'])} "
+                    f"{_f(gm['mpc_unconstrained_sim'])}"
                     f" {_f(g['pd'])} {_f(gm['pd_similar_settling'])} {_f(g['fis'])}"
                     f" {_f(ba['mpc'], '{:7.3f}')} {_f(ba['pd'], '{:7.3f}')}")
     lc = doc["lyapunov_check"]
@@ -826,13 +869,17 @@ def _summary(doc: dict[str, Any], loops: tuple[str, ...]) -> str:
         for loop in loops:
             c = lc[entry][loop]
             lines.append(f"  {entry:<11} {loop:<9} exact {c['exact_db']:7.2f} dB, max |diff| "
-                         f"{c['max_abs_diff_db']:.3f} dB")
+                         f"{c['max_abs_diff_db']:.3f} dB ({c['samples_per_point']} samples);"
+                         f" single {c['single_run_samples']}-step run: "
+                         f"{c['single_run_max_abs_diff_db']:.2f} dB")
     lines.append("\nPD of similar settling time (kp, kd scaled; kf kept):")
     for loop in loops:
         s = doc["pd_similar_settling"][loop]
         lines.append(
             f"  {loop:<9} MPC ts {s['ts_target_s']:.2f} s; paper PD ts {_f(s['paper_pd_ts_s'])} s;"
-            f" scale {s['scale']:.3f} -> kp {s['kp']:.4g} kd {s['kd']:.4g} ts {s['ts_pd_s']:.2f} s")
+            f" {s['search']}: kp {s['kp']:.4g} kd {s['kd']:.4g} kf {s['kf']:.4g}"
+            f" -> ts {s['ts_pd_s']:.2f} s, overshoot {s['overshoot_pct']:.1f} %"
+            f"{'' if s['matched'] else ' (NOT matched)'}")
     lines.append("\nMPC minus PD [dB] (negative = MPC rejects better), mean over powers:")
     for entry in ENTRIES:
         for loop in loops:
@@ -862,9 +909,12 @@ def _plots(doc: dict[str, Any], loops: tuple[str, ...], out_dir: Path) -> list[P
             rows = doc[entry]["loops"][loop]
             ex = doc[entry]["exact_db"][loop]
             series = [
-                ("MPC (constrained, sim)", pw, np.array([r["gn_db"]["mpc"] for r in rows])),
+                ("MPC constrained (control variate)", pw,
+                 np.array([r["gn_db"]["mpc"] for r in rows])),
+                ("MPC constrained (single run)", pw,
+                 np.array([r["gn_db_more"]["mpc_constrained_single_run"] for r in rows])),
                 ("MPC unconstrained (sim)", pw,
-                 np.array([r["gn_db_more"]["mpc_unconstrained"] for r in rows])),
+                 np.array([r["gn_db_more"]["mpc_unconstrained_sim"] for r in rows])),
                 ("MPC unconstrained (Lyapunov)", pw, np.full(pw.size, ex["mpc_unconstrained"])),
                 ("PD paper gains (sim)", pw, np.array([r["gn_db"]["pd"] for r in rows])),
                 ("PD similar settling (sim)", pw,
