@@ -111,6 +111,40 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_fly(args: argparse.Namespace) -> int:
+    from flightctl.fly import fly_summary, run_fly
+    from flightctl.links import LinkError
+
+    try:
+        doc = run_fly(args.link, args.mission, rate=args.rate, controller=args.controller,
+                      max_duration=args.max_duration, status=sys.stderr)
+    except LinkError as exc:
+        print(f"flightctl: link error: {exc}", file=sys.stderr)
+        return 3
+    _emit(args, doc, fly_summary(doc))
+    return 0 if doc["final_state"] in ("LANDED",) else 1
+
+
+def cmd_sitl(args: argparse.Namespace) -> int:
+    """Run the SITL drone as its own program (sitl imports nothing from flightctl)."""
+    import subprocess
+
+    if not args.ardrone:
+        print("flightctl: only --ardrone is available so far (the lockstep MAVLink face comes later)",
+              file=sys.stderr)
+        return 2
+    cmd = [sys.executable, "-m", "sitl.server", "--ardrone", "--host", args.host,
+           "--at-port", str(args.at_port), "--navdata-port", str(args.navdata_port)]
+    if args.full:
+        cmd.append("--full")
+    if args.seed is not None:
+        cmd += ["--seed", str(args.seed)]
+    try:
+        return subprocess.call(cmd)
+    except KeyboardInterrupt:
+        return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="flightctl", description=__doc__)
     p.add_argument("--version", action="version", version=f"flightctl {__version__}")
@@ -137,6 +171,25 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--json", metavar="FILE|-")
     a.add_argument("--plot", metavar="DIR")
     a.set_defaults(func=cmd_analyze)
+
+    f = sub.add_parser("fly", help="fly a vehicle over a link (wall-clock paced)")
+    f.add_argument("--link", required=True, help="ardrone://HOST[?at=5556&navdata=5554] or inproc://")
+    f.add_argument("--mission", help="mission TOML (configs/missions/NAME.toml or a path)")
+    f.add_argument("--rate", type=float, help="loop rate [Hz] (default configs/flight.toml)")
+    f.add_argument("--controller", default="hybrid", choices=("hybrid", "mpc", "pd"))
+    f.add_argument("--max-duration", type=float, default=600.0, help="land after this many seconds")
+    f.add_argument("--json", metavar="FILE|-")
+    f.set_defaults(func=cmd_fly)
+
+    t = sub.add_parser("sitl", help="run the SITL drone (AR.Drone protocol over UDP on 127.0.0.1)")
+    t.add_argument("--ardrone", action="store_true", help="speak the AR.Drone AT/navdata protocol")
+    t.add_argument("--host", default="127.0.0.1")
+    t.add_argument("--at-port", type=int, default=5556)
+    t.add_argument("--navdata-port", type=int, default=5554)
+    t.add_argument("--full", action="store_true", help="full navdata mode by default (200 Hz)")
+    t.add_argument("--plant", default="linear", choices=("linear",))
+    t.add_argument("--seed", type=int)
+    t.set_defaults(func=cmd_sitl)
 
     b = sub.add_parser("bench", help="time the control step against its baselines")
     b.add_argument("--json", metavar="FILE|-")

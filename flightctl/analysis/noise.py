@@ -533,7 +533,8 @@ def simulate_batch(setup: LoopSetup, kind: str, entry: str, sigma: float, n_step
     rng = np.random.default_rng(seed)
     w1 = rng.standard_normal((total, replicas)) * sigma
     w2 = rng.standard_normal((total, replicas)) * sigma
-    A, b, c, cv = m.A, m.B[:, 0], m.C[0], m.Cv[0]
+    A, c, cv = m.A, m.C[0], m.Cv[0]
+    bcol = m.B  # (n, 1): broadcasts over the replicas
     scale = m.input_scale
     X = np.zeros((m.n, replicas))
     pos = np.empty((total, replicas))
@@ -550,14 +551,14 @@ def simulate_batch(setup: LoopSetup, kind: str, entry: str, sigma: float, n_step
             P = c @ X
             pos[i] = P
             if L is not None:
-                Xp = A @ Xh + np.outer(b, U)
+                Xp = A @ Xh + bcol * U
                 Y = np.vstack([P + w1[i], cv @ X + w2[i]])
                 Xh = Xp + L @ (Y - Cm @ Xp)
                 U = -k @ Xh
-                X = A @ X + np.outer(b, U)
+                X = A @ X + bcol * U
             else:
                 U = -k @ X
-                X = A @ X + np.outer(b, U + scale * w1[i])
+                X = A @ X + bcol * (U + scale * w1[i])
     elif kind == "pd":
         a, bb, cc, dd = pd_state_space(setup.pd if pd_gains is None else pd_gains, m.T)
         Xc = np.zeros(replicas)
@@ -569,7 +570,7 @@ def simulate_batch(setup: LoopSetup, kind: str, entry: str, sigma: float, n_step
             Xc = a * Xc + bb * E
             Uc = np.clip(U, -umax, umax)
             sat += int(np.count_nonzero(Uc != U))
-            X = A @ X + np.outer(b, Uc if meas_noise else Uc + scale * w1[i])
+            X = A @ X + bcol * (Uc if meas_noise else Uc + scale * w1[i])
     else:
         raise ValueError(f"unknown batch controller {kind!r}")
     gn, rp, rn = _gain(pos[burn_in:], w1[burn_in:])
@@ -589,7 +590,8 @@ def make_controller(setup: LoopSetup, kind: str, entry: str) -> _Controller:
     raise ValueError(f"unknown controller kind {kind!r}")
 
 
-def exact_gains(setup: LoopSetup, pd_similar: PDGains) -> dict[str, dict[str, float]]:
+def exact_gains(setup: LoopSetup, pd_similar: PDGains, pd_low_noise: PDGains | None = None
+                ) -> dict[str, dict[str, float]]:
     """Lyapunov G_n [dB] of every linear (unconstrained / unclipped) loop, per entry."""
     m = setup.model
     out: dict[str, dict[str, float]] = {}
@@ -608,6 +610,8 @@ def exact_gains(setup: LoopSetup, pd_similar: PDGains) -> dict[str, dict[str, fl
             "pd_similar_settling": pd_loop(m, pd_similar, entry).gain_db(),
             **extra,
         }
+        if pd_low_noise is not None:
+            out[entry]["pd_similar_settling_low_noise"] = pd_loop(m, pd_low_noise, entry).gain_db()
     return out
 
 
@@ -664,6 +668,9 @@ def noise_study(
     replicas: int = 64,
     mpc_steps: int = 10000,
     burn_in: int = 3000,
+    mpc_burn_in: int = 1000,
+    probe_powers: tuple[float, ...] = (1.0, 10.0),
+    probe_steps: int = 5000,
     seed: int = 2018,
     loops: tuple[str, ...] = LOOPS,
     fis_samples: int = 20000,
@@ -674,14 +681,17 @@ def noise_study(
     (``replicas`` x ``n_steps`` samples per point). The constrained MPC runs one scalar run of
     ``mpc_steps`` with real OSQP solves; to keep its Monte-Carlo error small it is reported as a
     control-variate estimate: exact unconstrained G_n + (constrained - unconstrained simulated
-    on the *same* noise sequence). The raw single-run value is reported too.
+    on the *same* noise sequence). The raw single-run value is reported too. ``probe_powers``
+    (beyond the paper's range, constrained MPC only) show where the bounds start to matter.
     """
     t_start = time.perf_counter()
     root = load_toml(configs_dir() / "paper.toml")
     setups = read_setups(root)
     fis, fscal = fuzzy_from_config(root)
     similar = {loop: similar_settling_pd(setups[loop]) for loop in loops}
-    exact = {loop: exact_gains(setups[loop], similar[loop]["gains"]) for loop in loops}
+    low_noise = {loop: similar_settling_pd(setups[loop], first_stage=2) for loop in loops}
+    exact = {loop: exact_gains(setups[loop], similar[loop]["gains"], low_noise[loop]["gains"])
+             for loop in loops}
 
     fis_cases = {
         "pitch_level": ("pitch", (0.0, 0.0)),
@@ -703,11 +713,13 @@ def noise_study(
     check: dict[str, dict[str, Any]] = {}
     for e_idx, entry in enumerate(ENTRIES):
         rows_by_loop: dict[str, list[dict[str, Any]]] = {}
+        probes_by_loop: dict[str, list[dict[str, Any]]] = {}
         check[entry] = {}
         for loop in loops:
             st = setups[loop]
             ex = exact[loop][entry]
             pd_sim_gains: PDGains = similar[loop]["gains"]
+            pd_low_gains: PDGains = low_noise[loop]["gains"]
             rows = []
             for i, pw in enumerate(powers):
                 sigma = math.sqrt(pw)
@@ -717,10 +729,12 @@ def noise_study(
                 pd = simulate_batch(st, "pd", entry, sigma, n_steps, burn_in, sd + 1, replicas)
                 pds = simulate_batch(st, "pd", entry, sigma, n_steps, burn_in, sd + 2, replicas,
                                      pd_sim_gains)
+                pdl = simulate_batch(st, "pd", entry, sigma, n_steps, burn_in, sd + 4, replicas,
+                                     pd_low_gains)
                 mpc = simulate(st.model, make_controller(st, "mpc", entry), entry, sigma,
-                               mpc_steps, burn_in, sd + 3)
+                               mpc_steps, mpc_burn_in, sd + 3)
                 unc1 = simulate(st.model, make_controller(st, "mpc_unconstrained", entry), entry,
-                                sigma, mpc_steps, burn_in, sd + 3)
+                                sigma, mpc_steps, mpc_burn_in, sd + 3)
                 effect = mpc.gn_db - unc1.gn_db
                 fis_val: float | None = None
                 if entry == "input" and loop in ("pitch", "roll"):
@@ -731,6 +745,7 @@ def noise_study(
                               "fis": fis_val},
                     "gn_db_more": {
                         "pd_similar_settling": pds.gn_db,
+                        "pd_similar_settling_low_noise": pdl.gn_db,
                         "mpc_unconstrained_sim": unc.gn_db,
                         "mpc_constrained_single_run": mpc.gn_db,
                         "mpc_unconstrained_single_run_same_noise": unc1.gn_db,
@@ -739,13 +754,27 @@ def noise_study(
                     "rms_position_m": {"mpc_single_run": mpc.rms_position,
                                        "mpc_unconstrained": unc.rms_position,
                                        "pd": pd.rms_position,
-                                       "pd_similar_settling": pds.rms_position},
+                                       "pd_similar_settling": pds.rms_position,
+                                       "pd_similar_settling_low_noise": pdl.rms_position},
                     "bound_active_frac": {"mpc": mpc.bound_active_frac,
                                           "pd": pd.bound_active_frac,
-                                          "pd_similar_settling": pds.bound_active_frac},
+                                          "pd_similar_settling": pds.bound_active_frac,
+                                          "pd_similar_settling_low_noise": pdl.bound_active_frac},
                     "mpc_fallbacks": mpc.fallbacks,
                 })
             rows_by_loop[loop] = rows
+            probes = []
+            for i, pw in enumerate(probe_powers):
+                sd = seed + 1000 * e_idx + 500 + 10 * i
+                mpc = simulate(st.model, make_controller(st, "mpc", entry), entry, math.sqrt(pw),
+                               probe_steps, mpc_burn_in, sd)
+                unc1 = simulate(st.model, make_controller(st, "mpc_unconstrained", entry), entry,
+                                math.sqrt(pw), probe_steps, mpc_burn_in, sd)
+                probes.append({"power": pw, "mpc_constraint_effect_db": mpc.gn_db - unc1.gn_db,
+                               "gn_db_mpc": ex["mpc_unconstrained"] + mpc.gn_db - unc1.gn_db,
+                               "bound_active_frac": mpc.bound_active_frac,
+                               "mpc_fallbacks": mpc.fallbacks, "steps": probe_steps})
+            probes_by_loop[loop] = probes
             sim_db = [r["gn_db_more"]["mpc_unconstrained_sim"] for r in rows]
             single = [r["gn_db_more"]["mpc_unconstrained_single_run_same_noise"] for r in rows]
             diffs = np.abs(np.array(sim_db) - ex["mpc_unconstrained"])
@@ -764,7 +793,7 @@ def noise_study(
                 "pd_simulated_db": [r["gn_db"]["pd"] for r in rows],
                 "pd_bound_active_frac": [r["bound_active_frac"]["pd"] for r in rows],
             }
-        sections[entry] = {"loops": rows_by_loop}
+        sections[entry] = {"loops": rows_by_loop, "mpc_high_power_probe": probes_by_loop}
 
     comparison: dict[str, dict[str, Any]] = {}
     for entry in ENTRIES:
@@ -774,14 +803,20 @@ def noise_study(
             mp = [r["gn_db"]["mpc"] for r in rows]
             d_pd = [r["gn_db"]["mpc"] - r["gn_db"]["pd"] for r in rows]
             d_sim = [r["gn_db"]["mpc"] - r["gn_db_more"]["pd_similar_settling"] for r in rows]
+            d_low = [r["gn_db"]["mpc"] - r["gn_db_more"]["pd_similar_settling_low_noise"]
+                     for r in rows]
             ex = exact[loop][entry]
             comparison[entry][loop] = {
                 "mpc_minus_pd_db": d_pd,
                 "mpc_minus_pd_similar_db": d_sim,
                 "mean_mpc_minus_pd_db": _mean(d_pd),
                 "mean_mpc_minus_pd_similar_db": _mean(d_sim),
+                "mpc_minus_pd_similar_low_noise_db": d_low,
+                "mean_mpc_minus_pd_similar_low_noise_db": _mean(d_low),
                 "exact_mpc_minus_pd_db": ex["mpc_unconstrained"] - ex["pd"],
                 "exact_mpc_minus_pd_similar_db": ex["mpc_unconstrained"] - ex["pd_similar_settling"],
+                "exact_mpc_minus_pd_similar_low_noise_db":
+                    ex["mpc_unconstrained"] - ex["pd_similar_settling_low_noise"],
                 "mpc_power_dependence_db": (max(mp) - min(mp)) if mp else math.nan,
                 "mpc_better_than_pd_at": [r["power"] for r, d in zip(rows, d_pd, strict=True)
                                           if d < 0],
@@ -809,6 +844,9 @@ def noise_study(
             "replicas": replicas,
             "mpc_steps": mpc_steps,
             "burn_in": burn_in,
+            "mpc_burn_in": mpc_burn_in,
+            "probe_powers": list(probe_powers),
+            "probe_steps": probe_steps,
             "seed": seed,
             "mpc_state": {"input": "true model state",
                           "measurement": "LoopEstimator, position-only (sigma_v = "
@@ -823,6 +861,8 @@ def noise_study(
         "lyapunov_check": {"tolerance_db": LYAPUNOV_TOL_DB, "all_ok": all_ok, **check},
         "pd_similar_settling": {lp: {k: v for k, v in similar[lp].items() if k != "gains"}
                                 for lp in loops},
+        "pd_similar_settling_low_noise": {
+            lp: {k: v for k, v in low_noise[lp].items() if k != "gains"} for lp in loops},
         "comparison": comparison,
         "fis": {"cases": {k: {"channel": c, "operating_point": list(o)}
                           for k, (c, o) in fis_cases.items()},
@@ -852,15 +892,18 @@ def _summary(doc: dict[str, Any], loops: tuple[str, ...]) -> str:
             ex = sec["exact_db"][loop]
             lines.append(
                 f"  {loop:<9} exact: mpc {_f(ex['mpc_unconstrained'])}  pd {_f(ex['pd'])}"
-                f"  pd~ts {_f(ex['pd_similar_settling'])}")
+                f"  pd~ts {_f(ex['pd_similar_settling'])}"
+                f"  pd~ts-lown {_f(ex.get('pd_similar_settling_low_noise'))}")
             lines.append(f"    {'power':>9} {'mpc':>7} {'mpc-1run':>8} {'mpc-unc':>7} {'pd':>7}"
-                         f" {'pd~ts':>7} {'fis':>7} {'mpc act':>7} {'pd act':>7}")
+                         f" {'pd~ts':>7} {'pd~ts-ln':>8} {'fis':>7} {'mpc act':>7}"
+                         f" {'pd act':>7}")
             for r in sec["loops"][loop]:
                 g, gm, ba = r["gn_db"], r["gn_db_more"], r["bound_active_frac"]
                 lines.append(
                     f"    {r['power']:9.2e} {_f(g['mpc'])} {_f(gm['mpc_constrained_single_run'])} "
                     f"{_f(gm['mpc_unconstrained_sim'])}"
-                    f" {_f(g['pd'])} {_f(gm['pd_similar_settling'])} {_f(g['fis'])}"
+                    f" {_f(g['pd'])} {_f(gm['pd_similar_settling'])}"
+                    f" {_f(gm['pd_similar_settling_low_noise'], '{:8.2f}')} {_f(g['fis'])}"
                     f" {_f(ba['mpc'], '{:7.3f}')} {_f(ba['pd'], '{:7.3f}')}")
     lc = doc["lyapunov_check"]
     lines.append(f"\nLyapunov check (|sim - exact| <= {lc['tolerance_db']} dB): "
@@ -872,14 +915,19 @@ def _summary(doc: dict[str, Any], loops: tuple[str, ...]) -> str:
                          f"{c['max_abs_diff_db']:.3f} dB ({c['samples_per_point']} samples);"
                          f" single {c['single_run_samples']}-step run: "
                          f"{c['single_run_max_abs_diff_db']:.2f} dB")
-    lines.append("\nPD of similar settling time (kp, kd scaled; kf kept):")
-    for loop in loops:
-        s = doc["pd_similar_settling"][loop]
-        lines.append(
-            f"  {loop:<9} MPC ts {s['ts_target_s']:.2f} s; paper PD ts {_f(s['paper_pd_ts_s'])} s;"
-            f" {s['search']}: kp {s['kp']:.4g} kd {s['kd']:.4g} kf {s['kf']:.4g}"
-            f" -> ts {s['ts_pd_s']:.2f} s, overshoot {s['overshoot_pct']:.1f} %"
-            f"{'' if s['matched'] else ' (NOT matched)'}")
+    for key, title in (("pd_similar_settling", "PD of similar settling time (paper PD rescaled)"),
+                       ("pd_similar_settling_low_noise",
+                        "PD of similar settling time, least noise-amplifying")):
+        lines.append(f"\n{title}:")
+        for loop in loops:
+            s = doc[key][loop]
+            lines.append(
+                f"  {loop:<9} MPC ts {s['ts_target_s']:.2f} s; paper PD ts"
+                f" {_f(s['paper_pd_ts_s'])} s; {s['search']}: kp {s['kp']:.4g} kd {s['kd']:.4g}"
+                f" kf {s['kf']:.4g} -> ts {s['ts_pd_s']:.2f} s, overshoot"
+                f" {s['overshoot_pct']:.1f} %, Nyquist gain {s['nyquist_gain']:.4g}"
+                f" (paper {s['paper_pd_nyquist_gain']:.4g})"
+                f"{'' if s['matched'] else ' (NOT matched)'}")
     lines.append("\nMPC minus PD [dB] (negative = MPC rejects better), mean over powers:")
     for entry in ENTRIES:
         for loop in loops:
@@ -887,10 +935,18 @@ def _summary(doc: dict[str, Any], loops: tuple[str, ...]) -> str:
             lines.append(
                 f"  {entry:<11} {loop:<9} vs paper PD {_f(c['mean_mpc_minus_pd_db'])}"
                 f"  vs PD~ts {_f(c['mean_mpc_minus_pd_similar_db'])}"
+                f"  vs PD~ts-lown {_f(c['mean_mpc_minus_pd_similar_low_noise_db'])}"
                 f"  MPC spread over power {_f(c['mpc_power_dependence_db'])}")
     lines.append("\nFIS (normalized units), G_n [dB] per power:")
     for name, rows in doc["fis"]["rows"].items():
         lines.append(f"  {name:<18}" + " ".join(_f(r["gn_db"]) for r in rows))
+    lines.append("\nconstrained MPC beyond the paper's range (constraint effect [dB], bound active):")
+    for entry in ENTRIES:
+        for loop in loops:
+            pr = doc[entry]["mpc_high_power_probe"][loop]
+            lines.append(f"  {entry:<11} {loop:<9}" + "  ".join(
+                f"P={r['power']:g}: {r['mpc_constraint_effect_db']:+.2f} dB"
+                f" ({r['bound_active_frac']:.0%})" for r in pr))
     lines.append(
         "note: linear loops have a power-independent G_n (Lyapunov); only bounds (MPC input/rate,"
         " PD clip) make it depend on power. The FIS G_n grows with power because the surface is"
@@ -919,6 +975,8 @@ def _plots(doc: dict[str, Any], loops: tuple[str, ...], out_dir: Path) -> list[P
                 ("PD paper gains (sim)", pw, np.array([r["gn_db"]["pd"] for r in rows])),
                 ("PD similar settling (sim)", pw,
                  np.array([r["gn_db_more"]["pd_similar_settling"] for r in rows])),
+                ("PD similar settling, low noise (sim)", pw,
+                 np.array([r["gn_db_more"]["pd_similar_settling_low_noise"] for r in rows])),
             ]
             out.append(line_plot(series, "noise power (variance, SI units)", "G_n [dB]",
                                  f"noise rejection, {entry} noise, {loop} loop",

@@ -78,6 +78,12 @@ class LoopEstimator:
         self.x = xp + self.L @ innov
         return self.x
 
+    def predict(self, u_prev_model: float) -> np.ndarray:
+        """Prediction only, for a period without a fresh measurement (navdata slower than the loop)."""
+        if self._initialized:
+            self.x = self.A @ self.x + self.b * u_prev_model
+        return self.x
+
     @property
     def position(self) -> float:
         return float(self.model.C[0] @ self.x)

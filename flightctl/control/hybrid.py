@@ -138,6 +138,15 @@ class Autopilot:
             for loop in LOOPS
         }
 
+    def predict(self) -> None:
+        """Advance every estimate one period without a measurement."""
+        for loop in LOOPS:
+            self.estimators[loop].predict(self._u_world_model[loop])
+
+    @property
+    def initialized(self) -> bool:
+        return self._meas is not None
+
     def control(self, sp: Setpoint, preview: dict[str, np.ndarray] | None = None,
                 predict: bool = False) -> StepResult:
         """Commands for this period from the last estimate toward ``sp`` (optionally previewed)."""

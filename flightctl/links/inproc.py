@@ -4,6 +4,12 @@ Each ``send(cmd)`` holds the command for one loop period and advances the plant 
 so simulated time is exactly controller time; ``read_state`` returns the (noisy) measurement at the
 current simulated time. Options: ``plant`` (a ``sitl.plant.linear.LinearPlant``), ``period`` [s],
 ``initial`` position.
+
+Flight actions act like a minimal firmware: ``takeoff()`` arms the plant (the autopilot climbs it),
+``land()`` overrides commands with a 0.5 m/s descent until touch-down (z <= 2 cm), then the plant
+is frozen and reported landed; ``emergency()`` cuts it (landed, emergency flag). Before take-off
+the plant is on the ground only if it starts there (``flying`` defaults to True for the ``sim``
+scenarios, which start in the air).
 """
 
 from __future__ import annotations
@@ -28,6 +34,11 @@ class InprocTransport(Transport):
         if not 0.0 < self.period <= 1.0:
             raise LinkError(f"inproc:// period {self.period} outside (0, 1] s")
         self._last_cmd = Command(0, 0.0, 0.0, 0.0)
+        self.flying = bool(options.get("flying", True))
+        self.landing = False
+        self.emergency_cut = False
+
+    autonomous_takeoff = False
 
     def _open_link(self) -> None:
         pass
@@ -42,10 +53,29 @@ class InprocTransport(Transport):
             position=m.position,
             velocity=m.velocity,
             attitude=m.attitude,
+            landed=not self.flying,
+            flying=self.flying,
+            emergency=self.emergency_cut,
         )
+
+    def _action(self, name: str) -> None:
+        if name == "takeoff" and not self.emergency_cut:
+            self.flying, self.landing = True, False
+        elif name == "land":
+            self.landing = True
+        elif name == "emergency":
+            self.emergency_cut, self.flying = True, False
 
     def _send(self, cmd: Command) -> None:
         self._last_cmd = cmd
+        if not self.flying:
+            self.plant.t += self.period  # on the ground: time passes, nothing moves
+            return
+        if self.landing:
+            self.plant.step(0.0, 0.0, -0.5, 0.0, self.period)
+            if self.plant.truth().position[2] <= 0.02:
+                self.flying, self.landing = False, False
+            return
         self.plant.step(cmd.theta_in, cmd.phi_in, cmd.v_z_in, cmd.yaw_rate, self.period)
 
     def truth(self) -> PlantState:

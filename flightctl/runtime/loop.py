@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
 from flightctl.control.hybrid import Autopilot
-from flightctl.links.base import Transport
+from flightctl.links.base import LinkError, Transport
 from flightctl.messages import HOVER_COMMAND, Command, Event, Setpoint, StepResult, VehicleState
 from flightctl.runtime.clock import Clock
 
@@ -105,6 +106,7 @@ class Loop:
         preview: bool = True,
         on_step: Callable[[StepRecord], None] | None = None,
         read_timeout: float | None = None,
+        supervisor: Any = None,
     ) -> None:
         self.transport = transport
         self.autopilot = autopilot
@@ -118,6 +120,10 @@ class Loop:
         self.last_command: Command = HOVER_COMMAND
         self._initialized = False
         self._truth = getattr(transport, "truth", None)
+        self.supervisor = supervisor
+        self.send_errors = 0
+        if supervisor is not None:
+            supervisor.attach(self)
 
     def event(self, kind: str, detail: str = "") -> None:
         self.stats.events.append(Event(round(self.clock.now(), 6), kind, detail))
@@ -133,20 +139,24 @@ class Loop:
         stage["read"] = (t1 - t0) * 1e6
         truth = self._truth() if self._truth is not None else None
         t1 = perf()
-        sp = self.reference.at(t)
         result: StepResult | None = None
         est = (float("nan"),) * 3
+        if self.supervisor is not None:
+            decision = self.supervisor.decide(t, meas)
+            kind, sp_opt, yaw_rate = decision.kind, decision.setpoint, decision.yaw_rate
+        else:
+            kind, sp_opt, yaw_rate = ("control" if meas is not None else "hover"), None, 0.0
+        sp = sp_opt if sp_opt is not None else self.reference.at(t)
         if meas is None:
             self.stats.missed_reads += 1
-            cmd = HOVER_COMMAND  # nothing fresh to act on: the safe command
-            stage["estimate"] = 0.0
-            stage["control"] = 0.0
-            t3 = perf()
-        else:
-            if not self._initialized:
-                self.autopilot.reset(meas)
-                self._initialized = True
-            self.autopilot.estimate(meas)
+        if kind == "control" and (meas is not None or self.autopilot.initialized):
+            if meas is not None:
+                if not self._initialized:
+                    self.autopilot.reset(meas)
+                    self._initialized = True
+                self.autopilot.estimate(meas)
+            else:
+                self.autopilot.predict()  # no fresh measurement this period: predict only
             t2 = perf()
             stage["estimate"] = (t2 - t1) * 1e6
             prev = None
@@ -156,11 +166,26 @@ class Loop:
             result = self.autopilot.control(sp, prev)
             t3 = perf()
             stage["control"] = (t3 - t2) * 1e6
-            cmd = result.command
+            cmd = replace(result.command, yaw_rate=yaw_rate) if yaw_rate else result.command
             self.stats.fallbacks += result.fallbacks
+            if self.supervisor is not None:
+                self.supervisor.observe_result(result.fallbacks)
             e = self.autopilot.estimators
             est = (e["pitch"].position, e["roll"].position, e["vertical"].position)
-        self.transport.send(cmd)
+        else:
+            cmd = HOVER_COMMAND
+            stage["estimate"] = 0.0
+            stage["control"] = 0.0
+            t3 = perf()
+            if meas is not None and self._initialized:
+                self.autopilot.estimate(meas)  # keep the estimate fresh while hovering
+        if kind != "idle":
+            try:
+                self.transport.send(cmd)
+            except (LinkError, OSError) as exc:  # a lost link must not crash the loop
+                self.send_errors += 1
+                if self.send_errors == 1 or self.send_errors % 100 == 0:
+                    self.event("send_error", f"{type(exc).__name__}: {exc} ({self.send_errors} so far)")
         t4 = perf()
         stage["send"] = (t4 - t3) * 1e6
         self.last_command = cmd

@@ -1,0 +1,154 @@
+"""``flightctl fly``: the one loop over a real link, paced by the wall clock, with the flight state
+machine and failsafes of :mod:`flightctl.runtime.flight`."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from flightctl.analysis.metrics import tracking_metrics
+from flightctl.config import Section, configs_dir
+from flightctl.control.hybrid import Autopilot, read_autopilot_config
+from flightctl.links import open_link
+from flightctl.messages import FlightState
+from flightctl.runtime.clock import Clock, LockstepClock, WallClock
+from flightctl.runtime.flight import FlightConfig, FlightSupervisor, load_mission, read_flight_config
+from flightctl.runtime.loop import Budgets, Loop, StepRecord
+
+
+@dataclass
+class FlyTrace:
+    t: list[float] = field(default_factory=list)
+    ref: list[tuple[float, float, float]] = field(default_factory=list)
+    pos: list[tuple[float, float, float]] = field(default_factory=list)
+    states: list[str] = field(default_factory=list)
+
+
+def _inproc_options(T: float) -> dict[str, Any]:
+    from flightctl.sim import paper_data
+    from sitl.plant.linear import LinearPlant, params_from_data
+
+    plant = LinearPlant(params_from_data(paper_data()), seed=0)
+    plant.reset((0.0, 0.0, 0.0))
+    return {"plant": plant, "period": T, "flying": False}
+
+
+def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None, controller: str = "hybrid",
+            flight_cfg: FlightConfig | None = None, max_duration: float = 600.0, status: TextIO | None = None,
+            link_options: dict[str, Any] | None = None, clock: Clock | None = None,
+            install_signals: bool = True) -> dict[str, Any]:
+    """Fly ``mission`` over ``link_uri``; returns the fly JSON (sim keys + link, final_state, events)."""
+    fc = flight_cfg or read_flight_config()
+    hz = rate or fc.rate_hz
+    T = 1.0 / hz
+    import tomllib
+
+    with (configs_dir() / "paper.toml").open("rb") as fh:
+        data = tomllib.load(fh)
+    ap_cfg = read_autopilot_config(Section(data, configs_dir() / "paper.toml"), controller, T=T)
+    autopilot = Autopilot(ap_cfg)
+    opts = dict(link_options or {})
+    if link_uri.startswith("inproc:") and "plant" not in opts:
+        opts.update(_inproc_options(T))
+    link = open_link(link_uri, **opts)
+    ms = load_mission(mission) if mission is not None else None
+    sup = FlightSupervisor(fc, ms, autonomous_takeoff=bool(getattr(link, "autonomous_takeoff", False)))
+    clk = clock or WallClock(T)
+    budgets = Budgets(fc.budget_read_us, fc.budget_estimate_us, fc.budget_control_us, fc.budget_send_us)
+    trace = FlyTrace()
+
+    def record(rec: StepRecord) -> None:
+        if sup.state == FlightState.MISSION and rec.measured is not None:
+            tr = rec.truth
+            trace.t.append(rec.t)
+            trace.ref.append((rec.setpoint.x, rec.setpoint.y, rec.setpoint.z))
+            trace.pos.append(tr.position if tr is not None else rec.measured.position)  # type: ignore[attr-defined]
+        trace.states.append(sup.state.value)
+
+    old_handlers: dict[int, Any] = {}
+    if install_signals:
+        def _stop(signum: int, _frame: Any) -> None:
+            sup.request_stop(f"signal {signal.Signals(signum).name}")
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old_handlers[sig] = signal.signal(sig, _stop)
+    t_start = time.monotonic()
+    last_status = -1.0
+    try:
+        with link:
+            loop = Loop(link, autopilot, clk, sup, budgets, on_step=record, supervisor=sup,
+                        read_timeout=0.0 if isinstance(clk, WallClock) else 0.0)
+            sup.start(clk.now())
+            while not sup.done and clk.now() < max_duration:
+                rec = loop.step()
+                if status is not None and clk.now() - last_status >= 0.5:
+                    last_status = clk.now()
+                    status.write("\r" + status_line(sup, rec, loop) + " " * 4)
+                    status.flush()
+            if not sup.done:
+                loop.event("timeout", f"flight exceeded {max_duration:.0f} s; landing")
+                link.land()
+            health = link.health()
+    finally:
+        for sig, h in old_handlers.items():
+            signal.signal(sig, h)
+        if status is not None:
+            status.write("\n")
+    stats = loop.stats
+    if trace.t:
+        metrics = tracking_metrics(np.array(trace.t), np.array(trace.ref), np.array(trace.pos), T)
+    else:
+        metrics = {k: {a: float("nan") for a in "xyz"} for k in
+                   ("ise", "rmse", "max_abs_error", "final_abs_error", "overshoot_pct", "settling_time_s")}
+    lat = np.array(stats.lateness_s) * 1e6 if stats.lateness_s else np.zeros(1)
+    return {
+        "scenario": ms.name if ms is not None else None,
+        "mission": ms.name if ms is not None else None,
+        "controller": controller,
+        "plant": "vehicle" if not link_uri.startswith("inproc:") else "linear",
+        "seed": 0,
+        "duration_s": round(time.monotonic() - t_start, 3) if isinstance(clk, WallClock) else clk.now(),
+        "link": link_uri,
+        "final_state": sup.state.value,
+        "metrics": metrics,
+        "loop": {**stats.summary(), "rate_hz": hz, "send_errors": loop.send_errors,
+                 "jitter_us": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+                               "max": float(lat.max())}},
+        "time_in_state_s": {k: round(v, 3) for k, v in sup.time_in_state.items() if v > 0},
+        "failsafes": sup.failsafes,
+        "events": [{"t": e.t, "kind": e.kind, "detail": e.detail} for e in stats.events],
+        "link_health": {"packets_rx": health.packets_rx, "packets_tx": health.packets_tx,
+                        "malformed": health.malformed, "foreign": health.foreign, "stale": health.stale},
+    }
+
+
+def status_line(sup: FlightSupervisor, rec: StepRecord, loop: Loop) -> str:
+    m = rec.measured
+    pos = m.position if m is not None else (float("nan"),) * 3
+    sp = rec.setpoint
+    err = float(np.linalg.norm(np.array([sp.x, sp.y, sp.z]) - np.array(pos)))
+    c = loop.stats.compute_us[-1] if loop.stats.compute_us else 0.0
+    return (f"[{rec.t:6.1f} s] {sup.state.value:<10} pos ({pos[0]:+.2f}, {pos[1]:+.2f}, {pos[2]:+.2f}) m "
+            f"err {err:.2f} m  step {c:.0f} us  overruns {loop.stats.overruns}")
+
+
+def fly_summary(doc: dict[str, Any]) -> str:
+    from flightctl.cli import metrics_table
+
+    lines = [f"flight over {doc['link']}: mission {doc['mission']}, final state {doc['final_state']}, "
+             f"{doc['duration_s']:.1f} s", "tracking during the mission:", metrics_table(doc)]
+    lines.append(f"jitter p50 {doc['loop']['jitter_us']['p50']:.0f} us p99 {doc['loop']['jitter_us']['p99']:.0f} us; "
+                 f"time in state {doc['time_in_state_s']}")
+    lines.append(f"failsafes: {doc['failsafes'] or 'none'}; link {doc['link_health']}")
+    for e in doc["events"]:
+        lines.append(f"  {e['t']:7.2f} s  {e['kind']:<16} {e['detail']}")
+    return "\n".join(lines)
+
+
+__all__ = ["run_fly", "fly_summary", "LockstepClock", "sys"]

@@ -1,0 +1,339 @@
+"""Flight state machine and failsafes for ``flightctl fly``.
+
+States: LANDED -> TAKING_OFF -> HOVERING -> MISSION -> LANDING -> LANDED, plus EMERGENCY. Every
+transition is an event. The supervisor is asked once per loop iteration what to do
+(:meth:`FlightSupervisor.decide`): fly the autopilot toward a setpoint, send the hover command,
+or send nothing. It calls the link's flight actions (take-off, land, emergency) itself.
+
+Failsafes (thresholds in ``configs/flight.toml``, all in seconds of the loop's clock):
+
+* no vehicle state for ``link_timeout`` (0.5 s) -> hover command (never fly a stale setpoint);
+* no vehicle state for ``land_timeout`` (5 s) -> land;
+* ``fallback_streak`` consecutive solver fallbacks -> hover until the solver recovers;
+* battery below ``low_battery_pct`` -> land;
+* a stop request (Ctrl-C / SIGTERM) -> land, then the loop ends when landed (or after
+  ``land_wait`` s).
+Navdata that returns after a loss is used again at once (the link reconnects itself).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from flightctl.config import ConfigError, Section, configs_dir, load_toml
+from flightctl.messages import FlightState, Setpoint, VehicleState
+from flightctl.runtime.loop import Reference
+
+if TYPE_CHECKING:
+    from flightctl.runtime.loop import Loop
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """``configs/flight.toml``: loop rate, stage budgets, take-off and failsafe thresholds."""
+
+    rate_hz: float = 100.0
+    budget_read_us: float = 2000.0
+    budget_estimate_us: float = 300.0
+    budget_control_us: float = 2000.0
+    budget_send_us: float = 1000.0
+    takeoff_altitude: float = 1.0  # [m] the AR.Drone firmware climbs to ~1 m by itself
+    takeoff_timeout: float = 10.0  # [s] give up (land) if not airborne by then
+    hover_settle: float = 1.0  # [s] hover before the mission starts
+    link_timeout: float = 0.5  # [s] no state -> hover
+    land_timeout: float = 5.0  # [s] no state -> land
+    fallback_streak: int = 20  # consecutive solver fallbacks -> hover
+    low_battery_pct: float = 15.0  # [%] -> land
+    land_wait: float = 10.0  # [s] after a land request, stop waiting for LANDED
+    yaw_gain: float = 1.5  # [1/s] yaw-rate command per rad of yaw error
+    yaw_rate_max: float = 1.0  # [rad/s]
+
+
+def read_flight_config(path: str | Path | None = None) -> FlightConfig:
+    p = Path(path) if path is not None else configs_dir() / "flight.toml"
+    root = load_toml(p)
+    loop = root.sub("loop", required=False)
+    b = root.sub("budgets_us", required=False)
+    to = root.sub("takeoff", required=False)
+    fs = root.sub("failsafe", required=False)
+    yw = root.sub("yaw", required=False)
+    d = FlightConfig()
+    cfg = FlightConfig(
+        rate_hz=loop.number("rate_hz", d.rate_hz, lo=1.0, hi=1000.0),
+        budget_read_us=b.number("read", d.budget_read_us, lo=1.0, hi=1e6),
+        budget_estimate_us=b.number("estimate", d.budget_estimate_us, lo=1.0, hi=1e6),
+        budget_control_us=b.number("control", d.budget_control_us, lo=1.0, hi=1e6),
+        budget_send_us=b.number("send", d.budget_send_us, lo=1.0, hi=1e6),
+        takeoff_altitude=to.number("altitude", d.takeoff_altitude, lo=0.2, hi=3.0),
+        takeoff_timeout=to.number("timeout", d.takeoff_timeout, lo=1.0, hi=60.0),
+        hover_settle=to.number("hover_settle", d.hover_settle, lo=0.0, hi=30.0),
+        link_timeout=fs.number("link_timeout", d.link_timeout, lo=0.05, hi=10.0),
+        land_timeout=fs.number("land_timeout", d.land_timeout, lo=0.1, hi=60.0),
+        fallback_streak=fs.integer("fallback_streak", d.fallback_streak, lo=1, hi=10000),
+        low_battery_pct=fs.number("low_battery_pct", d.low_battery_pct, lo=0.0, hi=100.0),
+        land_wait=fs.number("land_wait", d.land_wait, lo=0.5, hi=120.0),
+        yaw_gain=yw.number("gain", d.yaw_gain, lo=0.0, hi=20.0),
+        yaw_rate_max=yw.number("rate_max", d.yaw_rate_max, lo=0.0, hi=10.0),
+    )
+    if cfg.land_timeout <= cfg.link_timeout:
+        raise ConfigError(p, "failsafe.land_timeout", f"must exceed failsafe.link_timeout ({cfg.link_timeout})")
+    return cfg
+
+
+# ---- missions ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Waypoint:
+    x: float
+    y: float
+    z: float
+    yaw: float  # [rad]
+    hold_s: float  # time this setpoint is held, from when it becomes active
+
+
+@dataclass(frozen=True)
+class SineLeg:
+    axis: str
+    amplitude: float
+    period_s: float
+    duration_s: float
+    center: tuple[float, float, float]
+
+
+class MissionReference(Reference):
+    """Waypoints with hold times and sine legs, played in order; times relative to mission start."""
+
+    def __init__(self, name: str, legs: list[Waypoint | SineLeg]) -> None:
+        self.name = name
+        self.legs = legs
+        self.starts: list[float] = []
+        t = 0.0
+        for leg in legs:
+            self.starts.append(t)
+            t += leg.hold_s if isinstance(leg, Waypoint) else leg.duration_s
+        self.duration_s = t
+        self.t0 = 0.0
+
+    def at(self, t: float) -> Setpoint:
+        tm = t - self.t0
+        idx = 0
+        for i, s in enumerate(self.starts):
+            if tm >= s:
+                idx = i
+        leg = self.legs[idx]
+        if isinstance(leg, Waypoint):
+            return Setpoint(round(t * 1e6), leg.x, leg.y, leg.z, leg.yaw)
+        v = leg.amplitude * math.sin(2 * math.pi * min(tm - self.starts[idx], leg.duration_s) / leg.period_s)
+        c = list(leg.center)
+        c["xyz".index(leg.axis)] += v
+        return Setpoint(round(t * 1e6), c[0], c[1], c[2], 0.0)
+
+    @property
+    def finished_at(self) -> float:
+        return self.t0 + self.duration_s
+
+
+def load_mission(path: str | Path) -> MissionReference:
+    p = Path(path)
+    if not p.exists():
+        candidate = configs_dir() / "missions" / (p.name if p.suffix else f"{p.name}.toml")
+        if not candidate.exists():
+            raise ConfigError(p, "<file>", f"no such mission (looked for {p} and {candidate})")
+        p = candidate
+    root = load_toml(p)
+    legs: list[Waypoint | SineLeg] = []
+    raw = root.raw()
+    for i, row in enumerate(raw.get("leg", [])):
+        s = Section(row, p, f"leg[{i}]")
+        kind = s.string("kind", "waypoint", ("waypoint", "sine"))
+        if kind == "waypoint":
+            legs.append(Waypoint(s.number("x", 0.0, -3.0, 3.0), s.number("y", 0.0, -3.0, 3.0),
+                                 s.number("z", 1.0, 0.2, 3.0), math.radians(s.number("yaw_deg", 0.0, -180, 180)),
+                                 s.number("hold_s", lo=0.0, hi=600.0, lo_open=True)))
+        else:
+            c = s.numbers("center", 3, 3) if s.has("center") else (0.0, 0.0, 1.0)
+            legs.append(SineLeg(s.string("axis", choices=("x", "y", "z")), s.number("amplitude", lo=-2.0, hi=2.0),
+                                s.number("period_s", lo=0.5, hi=600.0), s.number("duration_s", lo=0.1, hi=600.0),
+                                (c[0], c[1], c[2])))
+    if not legs:
+        raise ConfigError(p, "leg", "a mission needs at least one [[leg]]")
+    name = root.sub("mission", required=False).string("name", p.stem)
+    return MissionReference(name, legs)
+
+
+# ---- supervisor ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Decision:
+    kind: str  # "control" | "hover" | "idle"
+    setpoint: Setpoint | None = None
+    yaw_rate: float = 0.0
+
+
+class FlightSupervisor(Reference):
+    """Decides each iteration; also the loop's setpoint source (``Reference``)."""
+
+    def __init__(self, cfg: FlightConfig, mission: MissionReference | None, autonomous_takeoff: bool) -> None:
+        self.cfg = cfg
+        self.mission = mission
+        self.autonomous_takeoff = autonomous_takeoff
+        self.state = FlightState.LANDED
+        self.state_since = 0.0
+        self.time_in_state: dict[str, float] = {s.value: 0.0 for s in FlightState}
+        self.last_state_t: float | None = None
+        self.last_fresh_t = 0.0
+        self.last_meas: VehicleState | None = None
+        self.hold: Setpoint | None = None
+        self.stop_requested = False
+        self.failsafes: list[str] = []
+        self.landing_reason = ""
+        self._loop: Loop | None = None
+        self._fallbacks_in_row = 0
+        self._link_hover = False
+        self.done = False
+        self._last_t = 0.0
+
+    # Reference interface: the loop asks for the setpoint of the current mode
+    def at(self, t: float) -> Setpoint:
+        if self.state == FlightState.MISSION and self.mission is not None:
+            return self.mission.at(t)
+        if self.hold is not None:
+            return Setpoint(round(t * 1e6), self.hold.x, self.hold.y, self.hold.z, self.hold.yaw)
+        return Setpoint(round(t * 1e6), 0.0, 0.0, self.cfg.takeoff_altitude)
+
+    def attach(self, loop: Loop) -> None:
+        self._loop = loop
+
+    def _event(self, kind: str, detail: str = "") -> None:
+        if self._loop is not None:
+            self._loop.event(kind, detail)
+
+    def transition(self, t: float, new: FlightState, why: str = "") -> None:
+        if new == self.state:
+            return
+        self._event("state", f"{self.state.value} -> {new.value}" + (f" ({why})" if why else ""))
+        self.state = new
+        self.state_since = t
+
+    def request_stop(self, why: str = "stop requested") -> None:
+        self.stop_requested = True
+        self.landing_reason = why
+
+    def observe_result(self, fallbacks: int) -> None:
+        self._fallbacks_in_row = self._fallbacks_in_row + 1 if fallbacks else 0
+
+    def _land(self, t: float, why: str) -> None:
+        if self.state in (FlightState.LANDING, FlightState.LANDED, FlightState.EMERGENCY):
+            return
+        if self._loop is not None:
+            self._loop.transport.land()
+        self.transition(t, FlightState.LANDING, why)
+
+    def _failsafe(self, t: float, kind: str, detail: str) -> None:
+        self.failsafes.append(kind)
+        self._event("failsafe", f"{kind}: {detail}")
+
+    def start(self, t: float) -> None:
+        """Begin the flight: take off (the runtime calls this once before the loop)."""
+        if self._loop is not None:
+            self._loop.transport.takeoff()
+        self.transition(t, FlightState.TAKING_OFF, "take-off")
+        self.last_fresh_t = t
+
+    def decide(self, t: float, meas: VehicleState | None) -> Decision:
+        cfg = self.cfg
+        if self.last_state_t is not None:
+            self.time_in_state[self.state.value] += t - self.last_state_t
+        self.last_state_t = t
+        if meas is not None:
+            self.last_fresh_t = t
+            self.last_meas = meas
+            if self._link_hover:
+                self._link_hover = False
+                self._event("link", "vehicle state is back")
+            if meas.emergency and self.state != FlightState.EMERGENCY:
+                self._failsafe(t, "emergency", "vehicle reports emergency")
+                self.transition(t, FlightState.EMERGENCY, "vehicle emergency")
+        silent = t - self.last_fresh_t
+        st = self.state
+        if st == FlightState.EMERGENCY:
+            self.done = True
+            return Decision("idle")
+        if st == FlightState.LANDED:  # only reached after a flight: decide() runs after start()
+            self.done = True
+            return Decision("idle")
+        # link loss: hover after link_timeout, land after land_timeout
+        if silent >= cfg.land_timeout and st != FlightState.LANDING:
+            self._failsafe(t, "link_lost_land", f"no vehicle state for {silent:.2f} s")
+            self._land(t, "link lost")
+            return Decision("hover")
+        if silent >= cfg.link_timeout:
+            if not self._link_hover:
+                self._link_hover = True
+                self._failsafe(t, "link_lost_hover", f"no vehicle state for {silent:.2f} s")
+            if st == FlightState.LANDING and silent >= cfg.land_timeout + cfg.land_wait:
+                self.done = True
+            return Decision("hover")
+        if self.stop_requested and st not in (FlightState.LANDING,):
+            self._failsafe(t, "stop", self.landing_reason)
+            self._land(t, self.landing_reason)
+        if meas is not None and meas.battery_pct < cfg.low_battery_pct and st not in (FlightState.LANDING,):
+            self._failsafe(t, "low_battery", f"{meas.battery_pct:.0f} % < {cfg.low_battery_pct:.0f} %")
+            self._land(t, "low battery")
+        st = self.state
+        m = self.last_meas
+        if st == FlightState.TAKING_OFF:
+            airborne = m is not None and m.flying and not m.landed and m.position[2] >= 0.7 * cfg.takeoff_altitude
+            if airborne and m is not None:
+                self.hold = Setpoint(round(t * 1e6), m.position[0], m.position[1], cfg.takeoff_altitude)
+                self.transition(t, FlightState.HOVERING, f"airborne at {m.position[2]:.2f} m")
+                return Decision("hover")
+            if t - self.state_since > cfg.takeoff_timeout:
+                self._failsafe(t, "takeoff_timeout", f"not airborne after {cfg.takeoff_timeout:.0f} s")
+                self._land(t, "take-off timeout")
+                return Decision("hover")
+            if self.autonomous_takeoff:
+                return Decision("hover")  # the firmware climbs by itself
+            self.hold = Setpoint(round(t * 1e6), 0.0, 0.0, cfg.takeoff_altitude)
+            return Decision("control", self.at(t))
+        if st == FlightState.HOVERING:
+            if self.mission is not None and t - self.state_since >= cfg.hover_settle and not self.stop_requested:
+                self.mission.t0 = t
+                self.transition(t, FlightState.MISSION, f"mission {self.mission.name}")
+            elif self.mission is None and t - self.state_since >= cfg.hover_settle:
+                self._land(t, "no mission")
+        elif st == FlightState.MISSION:
+            assert self.mission is not None
+            if t >= self.mission.finished_at:
+                last = self.mission.at(t)
+                self.hold = last
+                self._land(t, "mission complete")
+                return Decision("hover")
+        elif st == FlightState.LANDING:
+            if m is not None and m.landed:
+                self.transition(t, FlightState.LANDED, "touch-down")
+                self.done = True
+                return Decision("idle")
+            if t - self.state_since > cfg.land_wait:
+                self._event("land_wait", "gave up waiting for LANDED")
+                self.done = True
+            return Decision("hover")
+        if self._fallbacks_in_row >= cfg.fallback_streak:
+            if self._fallbacks_in_row == cfg.fallback_streak:
+                self._failsafe(t, "solver_fallback_streak", f"{self._fallbacks_in_row} fallbacks in a row")
+            return Decision("hover")
+        sp = self.at(t)
+        yaw_rate = 0.0
+        if m is not None:
+            err = (sp.yaw - m.attitude[2] + math.pi) % (2 * math.pi) - math.pi
+            yaw_rate = float(np.clip(cfg.yaw_gain * err, -cfg.yaw_rate_max, cfg.yaw_rate_max))
+        return Decision("control", sp, yaw_rate)
+
+
+def read_toml_dict(path: Path) -> dict[str, Any]:
+    with path.open("rb") as fh:
+        return tomllib.load(fh)
