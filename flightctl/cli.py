@@ -75,7 +75,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     overrides = _parse_set(args.set or [])
     plant_over = overrides.pop("plant", None)
     run = run_sim(args.scenario, controller=args.controller, plant=args.plant, duration=args.duration,
-                  seed=args.seed, overrides=overrides, plant_overrides=plant_over)
+                  seed=args.seed, overrides=overrides, plant_overrides=plant_over, log=args.log)
     res = run.result
     human = (f"scenario {res['scenario']} ({run.scenario.figure}) controller {res['controller']} "
              f"plant {res['plant']} seed {res['seed']} {res['duration_s']:.1f} s\n" + metrics_table(res))
@@ -116,8 +116,17 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from flightctl.links import LinkError
 
     try:
+        log = args.log
+        if log is None and not args.no_log:
+            import time as _time
+
+            from flightctl.runtime.flight import default_log_folder
+
+            folder = default_log_folder()
+            folder.mkdir(parents=True, exist_ok=True)
+            log = str(folder / f"fly-{_time.strftime('%Y%m%d-%H%M%S')}.mcap")
         doc = run_fly(args.link, args.mission, rate=args.rate, controller=args.controller,
-                      max_duration=args.max_duration, status=sys.stderr)
+                      max_duration=args.max_duration, status=sys.stderr, log=log)
     except LinkError as exc:
         print(f"flightctl: link error: {exc}", file=sys.stderr)
         return 3
@@ -162,6 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "plant.pole_shift=-0.2)")
     s.add_argument("--json", metavar="FILE|-")
     s.add_argument("--plot", metavar="DIR")
+    s.add_argument("--log", metavar="F.mcap", help="record every loop step to an MCAP file")
     s.set_defaults(func=cmd_sim)
 
     a = sub.add_parser("analyze", help="reproduce a study of the paper")
@@ -179,6 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--controller", default="hybrid", choices=("hybrid", "mpc", "pd"))
     f.add_argument("--max-duration", type=float, default=600.0, help="land after this many seconds")
     f.add_argument("--json", metavar="FILE|-")
+    f.add_argument("--log", metavar="F.mcap", help="MCAP log (default: [log] folder of configs/flight.toml)")
+    f.add_argument("--no-log", action="store_true", help="do not write the default log")
     f.set_defaults(func=cmd_fly)
 
     t = sub.add_parser("sitl", help="run the SITL drone (AR.Drone protocol over UDP on 127.0.0.1)")
@@ -190,6 +202,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--plant", default="linear", choices=("linear",))
     t.add_argument("--seed", type=int)
     t.set_defaults(func=cmd_sitl)
+
+    from flightctl.logs.cli import add_parser as add_log_parser
+
+    add_log_parser(sub)
 
     b = sub.add_parser("bench", help="time the control step against its baselines")
     b.add_argument("--json", metavar="FILE|-")

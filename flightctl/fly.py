@@ -42,7 +42,7 @@ def _inproc_options(T: float) -> dict[str, Any]:
 def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None, controller: str = "hybrid",
             flight_cfg: FlightConfig | None = None, max_duration: float = 600.0, status: TextIO | None = None,
             link_options: dict[str, Any] | None = None, clock: Clock | None = None,
-            install_signals: bool = True) -> dict[str, Any]:
+            install_signals: bool = True, log: str | Path | None = None) -> dict[str, Any]:
     """Fly ``mission`` over ``link_uri``; returns the fly JSON (sim keys + link, final_state, events)."""
     fc = flight_cfg or read_flight_config()
     hz = rate or fc.rate_hz
@@ -62,8 +62,25 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
     clk = clock or WallClock(T)
     budgets = Budgets(fc.budget_read_us, fc.budget_estimate_us, fc.budget_control_us, fc.budget_send_us)
     trace = FlyTrace()
+    logger: Any = None
+    if log is not None:
+        from flightctl.logs.writer import McapLogger
+        from flightctl.sim import run_metadata
+
+        attach = {"paper.toml": (configs_dir() / "paper.toml").read_bytes(),
+                  "flight.toml": (configs_dir() / "flight.toml").read_bytes()}
+        if ms is not None and mission is not None:
+            from flightctl.runtime.flight import mission_path
+
+            attach[mission_path(mission).name] = mission_path(mission).read_bytes()
+        logger = McapLogger(log, metadata=run_metadata(None, ap_cfg, link_uri, 0, data), attachments=attach,
+                            period_s=T, fuzzy_gain=ap_cfg.fuzzy_scaling.gain,
+                            budgets={"read": fc.budget_read_us, "estimate": fc.budget_estimate_us,
+                                     "control": fc.budget_control_us, "send": fc.budget_send_us})
 
     def record(rec: StepRecord) -> None:
+        if logger is not None:
+            logger.on_step(rec)
         if sup.state == FlightState.MISSION and rec.measured is not None:
             tr = rec.truth
             trace.t.append(rec.t)
@@ -84,6 +101,8 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
         with link:
             loop = Loop(link, autopilot, clk, sup, budgets, on_step=record, supervisor=sup,
                         read_timeout=0.0 if isinstance(clk, WallClock) else 0.0)
+            if logger is not None:
+                logger.attach(loop)
             sup.start(clk.now())
             while not sup.done and clk.now() < max_duration:
                 rec = loop.step()
@@ -95,9 +114,13 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
                 loop.event("timeout", f"flight exceeded {max_duration:.0f} s; landing")
                 link.land()
             health = link.health()
+    except BaseException:
+        if logger is not None:
+            logger.close()
+        raise
     finally:
-        for sig, h in old_handlers.items():
-            signal.signal(sig, h)
+        for signum, h in old_handlers.items():
+            signal.signal(signum, h)
         if status is not None:
             status.write("\n")
     stats = loop.stats
@@ -107,7 +130,7 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
         metrics = {k: {a: float("nan") for a in "xyz"} for k in
                    ("ise", "rmse", "max_abs_error", "final_abs_error", "overshoot_pct", "settling_time_s")}
     lat = np.array(stats.lateness_s) * 1e6 if stats.lateness_s else np.zeros(1)
-    return {
+    doc = {
         "scenario": ms.name if ms is not None else None,
         "mission": ms.name if ms is not None else None,
         "controller": controller,
@@ -126,10 +149,14 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
         "link_health": {"packets_rx": health.packets_rx, "packets_tx": health.packets_tx,
                         "malformed": health.malformed, "foreign": health.foreign, "stale": health.stale},
     }
+    if logger is not None:
+        logger.close(final=doc)
+        doc["log"] = str(log)
+    return doc
 
 
 def status_line(sup: FlightSupervisor, rec: StepRecord, loop: Loop) -> str:
-    m = rec.measured
+    m = rec.measured or sup.last_meas
     pos = m.position if m is not None else (float("nan"),) * 3
     sp = rec.setpoint
     err = float(np.linalg.norm(np.array([sp.x, sp.y, sp.z]) - np.array(pos)))

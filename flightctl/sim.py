@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import tomllib
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -85,25 +86,44 @@ def build(scenario: Scenario, controller: str | None = None, seed: int | None = 
 def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str = "linear",
             duration: float | None = None, seed: int | None = None,
             overrides: dict[str, Any] | None = None, plant_overrides: dict[str, Any] | None = None,
-            on_step: Any = None) -> SimRun:
+            on_step: Any = None, log: str | Path | None = None) -> SimRun:
     """Fly ``scenario`` in process; returns the trace and the DESIGN.md sim JSON."""
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     if plant != "linear":
         raise ValueError(f"plant {plant!r} is not available yet (only 'linear')")
-    cfg, lin, _ = build(sc, controller, seed, overrides, plant_overrides)
+    cfg, lin, merged = build(sc, controller, seed, overrides, plant_overrides)
     autopilot = Autopilot(cfg)
     link = InprocTransport("inproc://", plant=lin, period=cfg.T)
     trace = SimTrace()
 
+    logger: Any = None
+
     def record(rec: StepRecord) -> None:
         trace.add(rec)
+        if logger is not None:
+            logger.on_step(rec)
         if on_step is not None:
             on_step(rec)
 
     dur = sc.duration_s if duration is None else duration
+    if log is not None:
+        from flightctl.logs.writer import McapLogger
+
+        logger = McapLogger(log, metadata=run_metadata(sc, cfg, "inproc://", sc.seed if seed is None else seed,
+                                                        merged),
+                            attachments={Path(sc.file).name: Path(sc.file).read_bytes(),
+                                         "paper.toml": (configs_dir() / "paper.toml").read_bytes()},
+                            period_s=cfg.T, fuzzy_gain=cfg.fuzzy_scaling.gain)
     with link:
         loop = Loop(link, autopilot, LockstepClock(cfg.T), sc.reference, preview=sc.preview, on_step=record)
-        stats = loop.run(dur)
+        if logger is not None:
+            logger.attach(loop)
+        try:
+            stats = loop.run(dur)
+        except BaseException:
+            if logger is not None:
+                logger.close()
+            raise
     arr = trace.arrays()
     metrics = tracking_metrics(arr["t"], arr["ref"], arr["pos"], cfg.T)
     result: dict[str, Any] = {
@@ -118,4 +138,19 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
         "loop": stats.summary(),
         "events": [{"t": e.t, "kind": e.kind, "detail": e.detail} for e in stats.events],
     }
+    if logger is not None:
+        logger.close(final=result)
+        result["log"] = str(log)
     return SimRun(sc, cfg, trace, result, loop)
+
+
+def run_metadata(sc: Scenario | None, cfg: AutopilotConfig, link: str, seed: int,
+                 config_data: dict[str, Any]) -> dict[str, Any]:
+    """Metadata records of a log: what ran, with which resolved configs."""
+    import json
+
+    return {
+        "run": {"scenario": sc.name if sc is not None else "", "controller": cfg.controller, "link": link,
+                "seed": str(seed), "T": str(cfg.T)},
+        "config": {"paper.toml (resolved)": json.dumps(config_data, default=str)},
+    }

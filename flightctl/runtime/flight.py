@@ -138,13 +138,19 @@ class MissionReference(Reference):
         return self.t0 + self.duration_s
 
 
-def load_mission(path: str | Path) -> MissionReference:
+def mission_path(path: str | Path) -> Path:
+    """A mission by path, or by bare name under ``configs/missions``."""
     p = Path(path)
     if not p.exists():
         candidate = configs_dir() / "missions" / (p.name if p.suffix else f"{p.name}.toml")
         if not candidate.exists():
             raise ConfigError(p, "<file>", f"no such mission (looked for {p} and {candidate})")
         p = candidate
+    return p
+
+
+def load_mission(path: str | Path) -> MissionReference:
+    p = mission_path(path)
     root = load_toml(p)
     legs: list[Waypoint | SineLeg] = []
     raw = root.raw()
@@ -332,6 +338,12 @@ class FlightSupervisor(Reference):
             err = (sp.yaw - m.attitude[2] + math.pi) % (2 * math.pi) - math.pi
             yaw_rate = float(np.clip(cfg.yaw_gain * err, -cfg.yaw_rate_max, cfg.yaw_rate_max))
         return Decision("control", sp, yaw_rate)
+
+
+def default_log_folder() -> Path:
+    """``[log] folder`` of configs/flight.toml (relative to the current directory), default ``logs``."""
+    root = load_toml(configs_dir() / "flight.toml")
+    return Path(root.sub("log", required=False).string("folder", "logs"))
 
 
 def read_toml_dict(path: Path) -> dict[str, Any]:

@@ -1,0 +1,55 @@
+"""``flightctl log {summary|plot|export} F.mcap``: review a flight log from the command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``log`` on the ``flightctl`` subparsers."""
+    p: argparse.ArgumentParser = subparsers.add_parser("log", help="review an MCAP flight log")
+    sub = p.add_subparsers(dest="log_command", required=True)
+    s = sub.add_parser("summary", help="duration, tracking metrics, states, failsafes, timing, link")
+    s.add_argument("file", help="F.mcap")
+    s.add_argument("--json", metavar="FILE|-")
+    s.set_defaults(func=cmd_log)
+    pl = sub.add_parser("plot", help="PNGs: setpoint vs actual, attitude/commands, u_F, timing, events")
+    pl.add_argument("file", help="F.mcap")
+    pl.add_argument("--out", required=True, metavar="DIR")
+    pl.add_argument("--json", metavar="FILE|-")
+    pl.set_defaults(func=cmd_log)
+    e = sub.add_parser("export", help="one CSV per channel")
+    e.add_argument("file", help="F.mcap")
+    e.add_argument("--csv", "--out", dest="csv", required=True, metavar="DIR")
+    e.add_argument("--topic", action="append", metavar="T", help="only this channel (repeatable), e.g. /state")
+    e.add_argument("--json", metavar="FILE|-")
+    e.set_defaults(func=cmd_log)
+    return p
+
+
+def cmd_log(args: argparse.Namespace) -> int:
+    from flightctl.cli import _emit
+    from flightctl.logs.review import LogError, export_csv, plot, read_log, summary, summary_text
+
+    try:
+        log = read_log(args.file)
+        if args.log_command == "summary":
+            doc = summary(args.file, log=log)
+            _emit(args, doc, summary_text(doc))
+            return 0
+        warn = "".join(f"WARNING: {w}\n" for w in log.warnings)
+        if args.log_command == "plot":
+            files = plot(args.file, args.out, log=log)
+        else:
+            files = export_csv(args.file, args.csv, topics=args.topic, log=log)
+        doc = {"file": args.file, "files": [str(f) for f in files], "warnings": log.warnings}
+        _emit(args, doc, warn + "\n".join(f"wrote {f}" for f in files))
+        return 0
+    except LogError as exc:
+        print(f"flightctl log: error: {exc}", file=sys.stderr)
+        return 2
+
+
+__all__ = ["add_parser", "cmd_log"]

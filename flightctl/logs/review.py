@@ -1,0 +1,571 @@
+"""Reading and reviewing flight logs: ``read_log``, ``summary``, ``plot``, ``export_csv``.
+
+``read_log`` reads records sequentially (no summary section needed), so a file cut short by a crash or a
+power loss is read up to its last complete chunk; a corrupt chunk is skipped. Problems become warning
+strings on the returned :class:`LogData`, never a traceback; a file that is not MCAP raises
+:class:`LogError`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import re
+from collections import Counter, defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flightctl.analysis.metrics import AXES, tracking_metrics
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+STAGES = ("read", "estimate", "control", "send")
+
+
+class LogError(Exception):
+    """The file is missing or is not an MCAP flight log."""
+
+
+@dataclass
+class LogData:
+    path: Path
+    messages: dict[str, list[dict[str, Any]]] = field(default_factory=lambda: defaultdict(list))
+    log_time_ns: dict[str, list[int]] = field(default_factory=lambda: defaultdict(list))
+    schemas: dict[str, tuple[str, dict[str, Any]]] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    attachments: dict[str, bytes] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    complete: bool = False  # the footer was read (the writer closed the file)
+    chunks: int = 0
+    bad_chunks: int = 0
+
+    @property
+    def warning(self) -> str | None:
+        return "; ".join(self.warnings) if self.warnings else None
+
+    @property
+    def topics(self) -> list[str]:
+        return [k for k, v in self.messages.items() if v]
+
+    def meta_json(self, record: str, key: str, default: Any = None) -> Any:
+        """A metadata value decoded as JSON (the writer JSON-encodes non-strings); raw string otherwise."""
+        raw = self.metadata.get(record, {}).get(key)
+        if raw is None:
+            return default
+        try:
+            return json.loads(raw)
+        except ValueError:
+            return raw
+
+    def times(self, topic: str) -> np.ndarray:
+        return np.array([_num(m.get("t")) for m in self.messages.get(topic, [])], dtype=float)
+
+
+def _num(v: Any) -> float:
+    return float("nan") if v is None else float(v)
+
+
+def read_log(path: str | Path) -> LogData:
+    """Every message, metadata record and attachment of ``path`` (tolerant of truncation/corruption)."""
+    from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    p = Path(path)
+    if not p.is_file():
+        raise LogError(f"{p}: no such file")
+    size = p.stat().st_size
+    with p.open("rb") as fh:
+        head = fh.read(len(MCAP_MAGIC))
+        if head != MCAP_MAGIC:
+            raise LogError(f"{p}: not an MCAP file (starts with {head[:8]!r}, expected the MCAP magic)")
+        fh.seek(0)
+        data = LogData(p)
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        bad_json = 0
+        last_ok = 0
+
+        def handle(rec: Any) -> None:
+            nonlocal bad_json
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+                s = schemas.get(rec.schema_id)
+                if s is not None:
+                    try:
+                        data.schemas[rec.topic] = (s.name, json.loads(s.data))
+                    except ValueError:
+                        data.schemas[rec.topic] = (s.name, {})
+            elif isinstance(rec, Message):
+                ch = channels.get(rec.channel_id)
+                if ch is None:
+                    return
+                try:
+                    doc = json.loads(rec.data)
+                except ValueError:
+                    bad_json += 1
+                    return
+                data.messages[ch.topic].append(doc)
+                data.log_time_ns[ch.topic].append(rec.log_time)
+            elif isinstance(rec, Metadata):
+                data.metadata[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, Attachment):
+                data.attachments[rec.name] = bytes(rec.data)
+            elif isinstance(rec, Footer):
+                data.complete = True
+
+        reader = StreamReader(fh, emit_chunks=True, record_size_limit=max(size, 1))
+        try:
+            for rec in reader.records:
+                if isinstance(rec, Chunk):
+                    try:
+                        inner = breakup_chunk(rec, validate_crc=True)
+                    except Exception as exc:  # noqa: BLE001 - a corrupt chunk is skipped, not fatal
+                        data.bad_chunks += 1
+                        data.warnings.append(f"corrupt chunk at byte ~{fh.tell()} skipped ({type(exc).__name__}: "
+                                             f"{exc})")
+                        continue
+                    data.chunks += 1
+                    for r in inner:
+                        handle(r)
+                else:
+                    handle(rec)
+                last_ok = fh.tell()
+        except Exception as exc:  # noqa: BLE001 - truncated/corrupt tail: keep what was read
+            if not data.complete:
+                data.warnings.append(
+                    f"file ends in an incomplete or corrupt record after byte {last_ok} of {size} "
+                    f"({type(exc).__name__}: {exc or 'end of file'}); read up to the last good record")
+    if not data.complete:
+        t_last = max((m[-1].get("t") or 0.0 for m in data.messages.values() if m), default=None)
+        tail = f" (last message at t = {t_last:.3f} s)" if t_last is not None else " (no messages)"
+        data.warnings.append(f"{p.name} was not closed cleanly (no footer: crash or power loss?); "
+                             f"read {sum(len(v) for v in data.messages.values())} messages in {data.chunks} "
+                             f"chunks{tail}")
+    if bad_json:
+        data.warnings.append(f"{bad_json} messages were not valid JSON and were skipped")
+    return data
+
+
+# ------------------------------------------------------------------------------------------ summary
+def _pct(a: np.ndarray) -> dict[str, float]:
+    a = a[np.isfinite(a)] if a.size else a
+    if a.size == 0:
+        return {"p50": float("nan"), "p99": float("nan"), "max": float("nan"), "mean": float("nan")}
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(np.max(a)),
+            "mean": float(np.mean(a))}
+
+
+def _xyz(d: dict[str, Any] | None) -> tuple[float, float, float]:
+    if not d:
+        return (float("nan"),) * 3
+    return (_num(d.get("x")), _num(d.get("y")), _num(d.get("z")))
+
+
+def period_of(log: LogData) -> float:
+    p = log.metadata.get("flightctl", {}).get("period_s", "")
+    if p:
+        return float(p)
+    t = log.times("/state")
+    if t.size >= 2:
+        return float(np.median(np.diff(t)))
+    return float("nan")
+
+
+def tracking_arrays(log: LogData) -> dict[str, np.ndarray]:
+    """t, ref, pos (truth when logged, else the measurement) of the steps the metrics are computed on.
+
+    Like ``flightctl fly``, a log with flight states uses only the MISSION steps with a measurement."""
+    sp_by_t = {m["t"]: m for m in log.messages.get("/setpoint", [])}
+    states = log.messages.get("/state", [])
+    use_states = any(s.get("flight_state") for s in states)
+    use_truth = bool(states) and all(s.get("truth") for s in states)
+    t, ref, pos = [], [], []
+    for s in states:
+        sp = sp_by_t.get(s["t"])
+        if sp is None:
+            continue
+        if use_states and (s.get("flight_state") != "MISSION" or s.get("measured") is None):
+            continue
+        if use_truth:
+            p = _xyz(s["truth"]["position"])
+        elif s.get("measured") is not None:
+            p = _xyz(s["measured"]["position"])
+        else:
+            continue
+        t.append(_num(s["t"]))
+        ref.append((_num(sp["x"]), _num(sp["y"]), _num(sp["z"])))
+        pos.append(p)
+    return {"t": np.array(t, dtype=float), "ref": np.array(ref, dtype=float).reshape(-1, 3),
+            "pos": np.array(pos, dtype=float).reshape(-1, 3), "truth": np.array(use_truth)}
+
+
+def setpoint_changes(t: np.ndarray, ref: np.ndarray, pos: np.ndarray) -> list[dict[str, Any]]:
+    """Overshoot and settling of every setpoint jump > 1 cm (same definitions as the metrics)."""
+    from flightctl.analysis.metrics import _settle
+
+    out: list[dict[str, Any]] = []
+    for i, ax in enumerate(AXES):
+        r = ref[:, i]
+        if r.size < 2:
+            continue
+        changes = np.nonzero(np.abs(np.diff(r)) > 0.01)[0] + 1
+        if not changes.size or changes.size >= 0.05 * r.size:
+            continue
+        bounds = list(changes) + [r.size]
+        for j, k0 in enumerate(changes):
+            k1 = bounds[j + 1]
+            step = r[k0] - r[k0 - 1]
+            seg = pos[k0:k1, i]
+            over = max(0.0, float(np.max((seg - r[k0]) * np.sign(step)))) / abs(step) * 100.0
+            settle = _settle(t[k0:k1], r[k0:k1] - seg, max(0.02 * abs(step), 0.02))
+            out.append({"axis": ax, "t": float(t[k0]), "from": float(r[k0 - 1]), "to": float(r[k0]),
+                        "overshoot_pct": over, "settling_time_s": settle})
+    return sorted(out, key=lambda d: d["t"])
+
+
+_STATE_RE = re.compile(r"^\s*(\w+)\s*->\s*(\w+)")
+
+
+def time_in_states(events: list[dict[str, Any]], t0: float, t1: float) -> dict[str, float]:
+    out: dict[str, float] = defaultdict(float)
+    cur: str | None = None
+    last = t0
+    for e in sorted((e for e in events if e.get("kind") == "state"), key=lambda e: e["t"]):
+        m = _STATE_RE.match(e.get("detail", ""))
+        if not m:
+            continue
+        a, b = m.group(1), m.group(2)
+        out[cur or a] += max(0.0, e["t"] - last)
+        cur, last = b, e["t"]
+    if cur is not None:
+        out[cur] += max(0.0, t1 - last)
+    return {k: round(v, 6) for k, v in out.items() if v > 0}
+
+
+def summary(path: str | Path, log: LogData | None = None) -> dict[str, Any]:
+    """The engineer's first questions about a flight, as one JSON-able dict (``metrics`` = sim keys)."""
+    log = log or read_log(path)
+    states = log.messages.get("/state", [])
+    t_state = log.times("/state")
+    T = period_of(log)
+    if t_state.size:
+        t0, t1 = float(t_state[0]), float(t_state[-1])
+        duration = t1 - t0 + (T if math.isfinite(T) else 0.0)
+    else:
+        t0 = t1 = duration = 0.0
+    arr = tracking_arrays(log)
+    if arr["t"].size:
+        metrics = tracking_metrics(arr["t"], arr["ref"], arr["pos"], T)
+    else:
+        metrics = {k: {a: float("nan") for a in AXES} for k in
+                   ("ise", "rmse", "max_abs_error", "final_abs_error", "overshoot_pct", "settling_time_s")}
+    events = log.messages.get("/events", [])
+    cmds = log.messages.get("/command", [])
+    timing = log.messages.get("/timing", [])
+    info = log.metadata.get("flightctl", {})
+    result_meta = {k: log.meta_json("result", k) for k in log.metadata.get("result", {})}
+    controllers = Counter(c.get("controller") for c in cmds if c.get("controller"))
+    budgets = log.meta_json("flightctl", "budgets_us", {}) or {}
+    stage_stats: dict[str, Any] = {}
+    for s in STAGES:
+        vals = np.array([_num(m["stage_us"].get(s)) for m in timing if s in m.get("stage_us", {})], dtype=float)
+        b = budgets.get(s) if isinstance(budgets, dict) else None
+        stage_stats[s] = {**_pct(vals), "budget_us": b,
+                          "over_budget": int(np.sum(vals > b)) if b is not None and vals.size else 0}
+    lat = np.array([_num(m.get("lateness_us")) for m in timing], dtype=float)
+    jit = np.array([_num(m.get("jitter_us")) for m in timing], dtype=float)
+    failsafes = Counter(e.get("detail", "").split(":", 1)[0].strip() for e in events if e.get("kind") == "failsafe")
+    mpc = log.messages.get("/mpc", [])
+    mpc_stats: dict[str, Any] = {}
+    for loop_name in sorted({k for m in mpc for k in m.get("loops", {})}):
+        rows = [m["loops"][loop_name] for m in mpc if loop_name in m.get("loops", {})]
+        mpc_stats[loop_name] = {
+            "solve_us": _pct(np.array([_num(r.get("solve_us")) for r in rows], dtype=float)),
+            "iterations_mean": float(np.mean([r.get("iterations", 0) for r in rows])),
+            "status": dict(Counter(r.get("status") for r in rows)),
+            "fallbacks": int(sum(1 for r in rows if r.get("fallback")))}
+    params = {k: log.meta_json("params", k) for k in log.metadata.get("params", {})}
+    param_changes = [{"t": m["t"], "name": m["name"], "value": m.get("value")} for m in log.messages.get("/params", [])]
+    link_events = [e for e in events if e.get("kind") == "link"]
+    link: dict[str, Any] = {"uri": info.get("link") or result_meta.get("link"), "events": len(link_events)}
+    lh = result_meta.get("link_health")
+    if isinstance(lh, dict):
+        link.update(lh)
+    compute = np.array([_num(m["stage_us"].get("estimate", 0.0)) + _num(m["stage_us"].get("control", 0.0))
+                        for m in timing], dtype=float)
+    cp = _pct(compute)
+    loop_doc = {"steps": len(states), "overruns": int(sum(1 for m in timing if m.get("overrun"))),
+                "fallbacks": int(sum(int(c.get("fallbacks", 0)) for c in cmds)),
+                "missed_reads": int(sum(1 for s in states if s.get("measured") is None)),
+                "compute_us": {"p50": cp["p50"], "p99": cp["p99"], "max": cp["max"]}}
+    log_stats = {k: log.metadata.get("log_stats", {}).get(k) for k in ("written", "dropped", "steps", "error")}
+    out: dict[str, Any] = {
+        "file": str(log.path),
+        "complete": log.complete,
+        "warnings": log.warnings,
+        "flightctl_version": info.get("version"),
+        "git_revision": info.get("git_revision") or None,
+        "host": info.get("host"),
+        "start_utc": info.get("start_utc"),
+        "scenario": result_meta.get("scenario", info.get("scenario")),
+        "controller": controllers.most_common(1)[0][0] if controllers else result_meta.get("controller"),
+        "seed": result_meta.get("seed", info.get("seed")),
+        "t_first_s": t0,
+        "t_last_s": t1,
+        "duration_s": duration,
+        "period_s": T,
+        "steps": len(states),
+        "metrics_source": ("truth" if bool(arr["truth"]) else "measured") + f", {int(arr['t'].size)} steps",
+        "metrics": metrics,
+        "setpoint_changes": setpoint_changes(arr["t"], arr["ref"], arr["pos"]),
+        "params": params,
+        "fuzzy_gain": next((f.get("G_F") for f in reversed(log.messages.get("/fuzzy", [])) if f.get("G_F") is not None),
+                           result_meta.get("fuzzy_gain")),
+        "param_changes": param_changes,
+        "time_in_state_s": time_in_states(events, t0, t1 + (T if math.isfinite(T) else 0.0)),
+        "failsafes": {"total": int(sum(failsafes.values())), "by_kind": dict(failsafes)},
+        "overruns": loop_doc["overruns"],
+        "fallbacks": loop_doc["fallbacks"],
+        "loop": loop_doc,
+        "timing_us": {**stage_stats, "lateness": _pct(lat), "jitter": _pct(jit)},
+        "mpc": mpc_stats,
+        "events": {"total": len(events), "by_kind": dict(Counter(e.get("kind") for e in events))},
+        "link": link,
+        "log": log_stats,
+        "topics": {k: len(v) for k, v in log.messages.items()},
+    }
+    rm = result_meta.get("metrics")
+    if isinstance(rm, dict):
+        out["metrics_match_result"] = _metrics_equal(metrics, rm)
+    return out
+
+
+def _metrics_equal(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    for k, axes in a.items():
+        for ax, v in axes.items():
+            w = b.get(k, {}).get(ax)
+            if w is None and not math.isfinite(v):
+                continue
+            if w is None or not math.isclose(v, float(w), rel_tol=1e-9, abs_tol=1e-12):
+                return False
+    return True
+
+
+def summary_text(doc: dict[str, Any]) -> str:
+    from flightctl.cli import metrics_table
+
+    lines = [f"{doc['file']}: {doc['controller']} controller, {doc['duration_s']:.2f} s, {doc['steps']} steps, "
+             f"flightctl {doc['flightctl_version']} ({(doc['git_revision'] or 'no git')[:10]})"]
+    for w in doc["warnings"]:
+        lines.append(f"WARNING: {w}")
+    lines.append(f"tracking ({doc['metrics_source']}):")
+    lines.append(metrics_table(doc))
+    for c in doc["setpoint_changes"]:
+        lines.append(f"  step {c['axis']} at {c['t']:.2f} s: {c['from']:+.2f} -> {c['to']:+.2f} m, overshoot "
+                     f"{c['overshoot_pct']:.1f} %, settling {c['settling_time_s']:.2f} s")
+    if doc["time_in_state_s"]:
+        lines.append("time in state: " + ", ".join(f"{k} {v:.1f} s" for k, v in doc["time_in_state_s"].items()))
+    lines.append(f"failsafes {doc['failsafes']['total']} {doc['failsafes']['by_kind'] or ''}; overruns "
+                 f"{doc['overruns']}; fallbacks {doc['fallbacks']}")
+    lines.append(f"{'stage':<10}{'p50 us':>10}{'p99 us':>10}{'max us':>10}{'budget':>10}{'over':>7}")
+    for s in STAGES:
+        st = doc["timing_us"][s]
+        lines.append(f"{s:<10}{st['p50']:>10.0f}{st['p99']:>10.0f}{st['max']:>10.0f}"
+                     f"{(st['budget_us'] or float('nan')):>10.0f}{st['over_budget']:>7}")
+    la = doc["timing_us"]["lateness"]
+    lines.append(f"lateness p50 {la['p50']:.0f} us p99 {la['p99']:.0f} us max {la['max']:.0f} us")
+    lines.append(f"link: {doc['link']}")
+    lines.append(f"events: {doc['events']['by_kind'] or 'none'}; log drops {doc['log'].get('dropped')}")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------ plots
+def _event_lines(ax: Any, events: list[dict[str, Any]]) -> None:
+    colors = {"state": "tab:green", "failsafe": "tab:red", "param": "tab:purple", "link": "tab:orange"}
+    for e in events:
+        ax.axvline(e["t"], color=colors.get(e.get("kind", ""), "0.5"), lw=0.8, ls="--", alpha=0.7)
+
+
+def plot(path: str | Path, out_dir: str | Path, log: LogData | None = None) -> list[Path]:
+    """PNG figures an engineer looks at first; returns their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    log = log or read_log(path)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = Path(path).stem
+    states = log.messages.get("/state", [])
+    sps = log.messages.get("/setpoint", [])
+    cmds = log.messages.get("/command", [])
+    events = log.messages.get("/events", [])
+    timing = log.messages.get("/timing", [])
+    files: list[Path] = []
+    ts = log.times("/state")
+    tsp = log.times("/setpoint")
+
+    # 1. setpoint vs actual
+    fig, axs = plt.subplots(3, 1, sharex=True, figsize=(10, 8))
+    for i, ax_name in enumerate(AXES):
+        ax = axs[i]
+        ax.plot(tsp, [_num(s.get(ax_name)) for s in sps], "k--", lw=1.2, label="setpoint")
+        ax.plot(ts, [_xyz(s.get("estimate"))[i] for s in states], lw=1.0, label="estimate")
+        meas = [(_xyz(s["measured"]["position"])[i] if s.get("measured") else float("nan")) for s in states]
+        ax.plot(ts, meas, lw=0.7, alpha=0.6, label="measured")
+        if any(s.get("truth") for s in states):
+            ax.plot(ts, [(_xyz(s["truth"]["position"])[i] if s.get("truth") else float("nan")) for s in states],
+                    lw=1.0, label="truth")
+        _event_lines(ax, events)
+        ax.set_ylabel(f"{ax_name} [m]")
+        ax.grid(alpha=0.3)
+    axs[0].legend(loc="upper right", fontsize=8)
+    axs[0].set_title(f"{stem}: setpoint vs actual (dashed verticals: events)")
+    axs[-1].set_xlabel("t [s]")
+    files.append(_save(fig, out / f"{stem}_tracking.png"))
+
+    # 2. attitude and commands
+    fig, axs = plt.subplots(3, 1, sharex=True, figsize=(10, 8))
+    tc = log.times("/command")
+    src = "measured" if any(s.get("measured") for s in states) else "truth"
+    for key, lbl in (("pitch", "pitch"), ("roll", "roll")):
+        axs[0].plot(ts, [math.degrees(_num(s[src]["attitude"][key])) if s.get(src) else float("nan") for s in states],
+                    label=f"{lbl} ({src})")
+    axs[0].plot(tc, [math.degrees(_num(c.get("theta_in"))) for c in cmds], "--", label="theta_in")
+    axs[0].plot(tc, [math.degrees(_num(c.get("phi_in"))) for c in cmds], "--", label="phi_in")
+    axs[0].set_ylabel("angle [deg]")
+    axs[1].plot(tc, [_num(c.get("v_z_in")) for c in cmds], label="v_z_in")
+    axs[1].plot(tc, [_num(c.get("u_F")) for c in cmds], label="u_F")
+    axs[1].set_ylabel("[m/s]")
+    axs[2].plot(tc, [_num(c.get("yaw_rate")) for c in cmds], label="yaw_rate")
+    axs[2].set_ylabel("[rad/s]")
+    for ax in axs:
+        _event_lines(ax, events)
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+    axs[0].set_title(f"{stem}: attitude and commands")
+    axs[-1].set_xlabel("t [s]")
+    files.append(_save(fig, out / f"{stem}_attitude_commands.png"))
+
+    # 3. u_F against the altitude error
+    fig, ax = plt.subplots(figsize=(7, 5))
+    sp_by_t = {s["t"]: s for s in sps}
+    cmd_by_t = {c["t"]: c for c in cmds}
+    ez, uf, tt = [], [], []
+    for s in states:
+        sp, c = sp_by_t.get(s["t"]), cmd_by_t.get(s["t"])
+        if sp is None or c is None:
+            continue
+        z = _xyz(s["truth"]["position"])[2] if s.get("truth") else (
+            _xyz(s["measured"]["position"])[2] if s.get("measured") else float("nan"))
+        ez.append(_num(sp["z"]) - z)
+        uf.append(_num(c.get("u_F")))
+        tt.append(_num(s["t"]))
+    sc = ax.scatter(ez, uf, c=tt, s=6, cmap="viridis")
+    fig.colorbar(sc, ax=ax, label="t [s]")
+    ax.set_xlabel("altitude error z_ref - z [m]")
+    ax.set_ylabel("u_F [m/s]")
+    ax.set_title(f"{stem}: fuzzy feedforward vs altitude error")
+    ax.grid(alpha=0.3)
+    files.append(_save(fig, out / f"{stem}_fuzzy.png"))
+
+    # 4. per-stage timing histograms with the budget line
+    budgets = log.meta_json("flightctl", "budgets_us", {}) or {}
+    fig, axs = plt.subplots(2, 2, figsize=(10, 7))
+    for ax, stage in zip(axs.flat, STAGES, strict=True):
+        vals = np.array([_num(m["stage_us"].get(stage)) for m in timing if stage in m.get("stage_us", {})], dtype=float)
+        vals = vals[np.isfinite(vals)]
+        if vals.size:
+            ax.hist(vals, bins=50, color="tab:blue", alpha=0.8)
+        b = budgets.get(stage) if isinstance(budgets, dict) else None
+        if b is not None:
+            ax.axvline(b, color="tab:red", lw=1.5, label=f"budget {b:.0f} us")
+            ax.legend(fontsize=8)
+        ax.set_title(stage)
+        ax.set_xlabel("us")
+        ax.set_yscale("log")
+    fig.suptitle(f"{stem}: per-stage time vs budget")
+    files.append(_save(fig, out / f"{stem}_timing.png"))
+
+    # 5. events and overruns on the time axis
+    fig, axs = plt.subplots(2, 1, sharex=True, figsize=(10, 5))
+    tt_ = log.times("/timing")
+    axs[0].plot(tt_, [_num(m.get("total_us")) for m in timing], lw=0.7, label="step total [us]")
+    ov = [m["t"] for m in timing if m.get("overrun")]
+    if ov:
+        axs[0].plot(ov, [0.0] * len(ov), "rx", label="overrun")
+    axs[0].legend(fontsize=8)
+    axs[0].set_ylabel("us")
+    kinds = sorted({e.get("kind", "") for e in events})
+    for e in events:
+        y = kinds.index(e.get("kind", ""))
+        axs[1].plot(e["t"], y, "o", ms=4)
+        axs[1].annotate(str(e.get("detail", ""))[:30], (e["t"], y), fontsize=6, rotation=20)
+    axs[1].set_yticks(range(len(kinds)), kinds)
+    axs[1].set_xlabel("t [s]")
+    axs[1].set_title("events")
+    for ax in axs:
+        ax.grid(alpha=0.3)
+    files.append(_save(fig, out / f"{stem}_events.png"))
+    return files
+
+
+def _save(fig: Any, p: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
+# ------------------------------------------------------------------------------------------ CSV
+def _flatten(doc: Any, prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if isinstance(doc, dict):
+        for k, v in doc.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+    elif isinstance(doc, list):
+        out[prefix[:-1]] = json.dumps(doc)
+    else:
+        out[prefix[:-1]] = doc
+    return out
+
+
+def export_csv(path: str | Path, out_dir: str | Path, topics: list[str] | None = None,
+               log: LogData | None = None) -> list[Path]:
+    """One CSV per channel (nested fields flattened to dotted columns); ``topics`` filters."""
+    log = log or read_log(path)
+    available = log.topics
+    wanted = available
+    if topics:
+        norm = ["/" + t.lstrip("/") for t in topics]
+        unknown = [t for t in norm if t not in available]
+        if unknown:
+            raise LogError(f"no such topic(s) {unknown} in {log.path.name}; available: {available}")
+        wanted = norm
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files: list[Path] = []
+    for topic in wanted:
+        rows = [_flatten(m) for m in log.messages[topic]]
+        cols: dict[str, None] = {"log_time_ns": None}
+        for r in rows:
+            cols.update(dict.fromkeys(r))
+        p = out / (topic.strip("/").replace("/", "_") + ".csv")
+        with p.open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(cols))
+            w.writeheader()
+            for r, ns in zip(rows, log.log_time_ns[topic], strict=True):
+                w.writerow({"log_time_ns": ns, **r})
+        files.append(p)
+    return files
+
+
+__all__ = ["LogData", "LogError", "read_log", "summary", "summary_text", "plot", "export_csv", "tracking_arrays"]

@@ -1,0 +1,428 @@
+"""MCAP flight log writer: every loop step recorded off the hot path, crash-safe to about one second.
+
+``on_step`` only appends the :class:`~flightctl.runtime.loop.StepRecord` to a bounded deque (no lock, no
+serialization); a background thread turns records into JSON messages on the channels of
+:mod:`flightctl.logs.schemas` and writes them with ``mcap.writer.Writer``. The Writer keeps messages in an
+in-memory chunk until the chunk closes, so the thread closes the chunk (``Writer.flush()``: finalize the
+chunk, write it, flush the stream) and ``fsync``s the file at least every ``flush_interval_s``: a SIGKILL
+or power loss loses at most the open chunk plus the queue (about ``flush_interval_s``). A full queue never
+blocks the loop: the record is dropped, counted, and a ``log_drop`` event is written.
+"""
+
+from __future__ import annotations
+
+import base64
+import collections
+import json
+import math
+import os
+import platform
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Mapping
+from datetime import UTC, datetime
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+from mcap.writer import CompressionType, Writer
+
+from flightctl import __version__
+from flightctl.logs.schemas import CHANNELS, STAGES
+
+DEFAULT_BUDGETS_US = {"read": 2000.0, "estimate": 200.0, "control": 1000.0, "send": 500.0}
+GAIN_PARAM_NAMES = ("fuzzy_gain", "G_F", "fuzzy.gain", "gain")
+
+
+def pick_compression() -> CompressionType:
+    """zstd when ``zstandard`` is installed, else lz4 when ``lz4`` is, else none."""
+    try:
+        import zstandard  # noqa: F401
+
+        return CompressionType.ZSTD
+    except ImportError:
+        pass
+    try:
+        import lz4.frame  # noqa: F401
+
+        return CompressionType.LZ4
+    except ImportError:
+        return CompressionType.NONE
+
+
+def git_revision(timeout: float = 2.0) -> str | None:
+    """``git rev-parse HEAD`` of the source tree, or None (no git, not a checkout, timeout)."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
+                             capture_output=True, text=True, timeout=timeout, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    rev = out.stdout.strip()
+    return rev if out.returncode == 0 and rev else None
+
+
+def _f(v: Any) -> float | None:
+    """A float for JSON: NaN/inf -> None."""
+    if v is None:
+        return None
+    x = float(v)
+    return x if math.isfinite(x) else None
+
+
+def _xyz(v: Any) -> dict[str, float | None]:
+    return {"x": _f(v[0]), "y": _f(v[1]), "z": _f(v[2])}
+
+
+def _rpy(v: Any) -> dict[str, float | None]:
+    return {"roll": _f(v[0]), "pitch": _f(v[1]), "yaw": _f(v[2])}
+
+
+def _quat(roll: float, pitch: float, yaw: float) -> dict[str, float]:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return {"x": sr * cp * cy - cr * sp * sy, "y": cr * sp * cy + sr * cp * sy,
+            "z": cr * cp * sy - sr * sp * cy, "w": cr * cp * cy + sr * sp * sy}
+
+
+def _meta_str(v: Any) -> str:
+    return v if isinstance(v, str) else json.dumps(v, default=str, allow_nan=True)
+
+
+def _media_type(name: str) -> str:
+    suffix = Path(name).suffix.lower()
+    return {".toml": "application/toml", ".json": "application/json", ".yaml": "application/yaml",
+            ".yml": "application/yaml", ".txt": "text/plain", ".csv": "text/csv"}.get(suffix,
+                                                                                    "application/octet-stream")
+
+
+class LogStats:
+    """Counters of a logger (``written`` messages, ``dropped`` step records, ``chunks`` flushed)."""
+
+    def __init__(self) -> None:
+        self.written = 0
+        self.dropped = 0
+        self.steps = 0
+        self.flushes = 0
+        self.max_queue = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return {"written": self.written, "dropped": self.dropped, "steps": self.steps, "flushes": self.flushes,
+                "max_queue": self.max_queue}
+
+
+class McapLogger:
+    """One MCAP file for one flight. Use as a context manager or call :meth:`close`.
+
+    metadata: ``{name: dict}`` entries become MCAP metadata records of that name (non-string values JSON
+        encoded); ``{key: str}`` entries go into the ``flightctl`` record next to version, git revision,
+        host and start time.
+    attachments: ``{file name: bytes}`` (e.g. the config files), written as MCAP attachments.
+    raw: register ``/link/raw`` (datagrams given to :meth:`raw_datagram`); otherwise they are ignored.
+    budgets: per-stage budgets [us] for ``/timing`` (default: the loop's defaults).
+    period_s: the loop period (written to metadata; ``log summary`` uses it as T of the metrics).
+    """
+
+    def __init__(self, path: str | Path, *, metadata: Mapping[str, str | Mapping[str, Any]] | None = None,
+                 attachments: Mapping[str, bytes | str] | None = None, raw: bool = False,
+                 flush_interval_s: float = 1.0, queue_size: int = 20000, chunk_size: int = 512 * 1024,
+                 budgets: Mapping[str, float] | None = None, period_s: float | None = None,
+                 fuzzy_gain: float | None = None, compression: CompressionType | None = None,
+                 fsync: bool = True) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.raw = raw
+        self.flush_interval_s = float(flush_interval_s)
+        self.queue_size = int(queue_size)
+        self.budgets = {s: float((budgets or DEFAULT_BUDGETS_US).get(s, DEFAULT_BUDGETS_US[s])) for s in STAGES}
+        self.period_s = period_s
+        self.gain = fuzzy_gain
+        self.stats = LogStats()
+        self.error: str | None = None
+        self.start_unix_ns = time.time_ns()
+        self._fsync = fsync
+        self._q: collections.deque[tuple[Any, ...]] = collections.deque()
+        self._closed = False  # close() was called
+        self._accepting = True  # False after close() or a write error
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._seq: dict[int, int] = {}
+        self._seen_events: set[tuple[float, str, str]] = set()
+        self._last_t = 0.0
+        self._prev_t: float | None = None
+        self._dropped_reported = 0
+        self._ev_src: list[Any] | None = None
+        self._ev_n = 0
+        self._sup: Any = None
+        self._ap: Any = None
+        self._compression = pick_compression() if compression is None else compression
+        self._fh: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._w = Writer(self._fh, chunk_size=chunk_size, compression=self._compression)
+        self._w.start(profile="", library=f"flightctl {__version__} (mcap python)")
+        self._ch: dict[str, int] = {}
+        for topic, (sname, schema) in CHANNELS.items():
+            if topic == "/link/raw" and not raw:
+                continue
+            sid = self._w.register_schema(sname, "jsonschema", json.dumps(schema).encode())
+            self._ch[topic] = self._w.register_channel(topic, "json", sid)
+        self._write_metadata(metadata or {})
+        for name, data in (attachments or {}).items():
+            blob = data.encode() if isinstance(data, str) else bytes(data)
+            self._w.add_attachment(self.start_unix_ns, self.start_unix_ns, name, _media_type(name), blob)
+        self._fh.flush()
+        self._last_flush = time.monotonic()
+        self._thread = threading.Thread(target=self._run, name="flightctl-mcap-log", daemon=True)
+        self._thread.start()
+
+    # ---------------------------------------------------------------- public, called from the loop thread
+    def attach(self, loop: Any) -> McapLogger:
+        """Follow ``loop.stats.events`` (forwarded to ``/events`` on each step), the flight state of
+        ``loop.supervisor`` (``/state.flight_state``) and the live fuzzy gain of ``loop.autopilot``."""
+        self._ev_src = loop.stats.events
+        self._ev_n = len(self._ev_src)
+        self._sup = getattr(loop, "supervisor", None)
+        self._ap = getattr(loop, "autopilot", None)
+        return self
+
+    def on_step(self, rec: Any) -> None:
+        """Hot path: enqueue the record (never blocks, never raises on a full queue)."""
+        if not self._accepting:
+            return
+        q = self._q
+        if self._ev_src is not None and len(self._ev_src) > self._ev_n:
+            for e in self._ev_src[self._ev_n:]:
+                q.append(("event", e.t, e.kind, e.detail))
+            self._ev_n = len(self._ev_src)
+        if len(q) >= self.queue_size:
+            self.stats.dropped += 1
+            return
+        sup = self._sup
+        state = sup.state.value if sup is not None else None
+        ap = self._ap
+        gain = ap.gain if ap is not None and hasattr(ap, "gain") else self.gain
+        q.append(("step", rec, state, gain))
+
+    def event(self, t: float, kind: str, detail: str = "") -> None:
+        if self._accepting:
+            self._q.append(("event", float(t), str(kind), str(detail)))
+
+    def params(self, t: float, name: str, value: Any) -> None:
+        if self._accepting:
+            self._q.append(("param", float(t), str(name), value))
+
+    def raw_datagram(self, t: float, direction: str, data: bytes) -> None:
+        if self.raw and self._accepting:
+            self._q.append(("raw", float(t), str(direction), bytes(data)))
+
+    def close(self, final: Mapping[str, Any] | None = None) -> None:
+        """Drain the queue, write ``final`` as metadata ``result`` and the summary section; idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._accepting = False
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=30.0)
+        if self._fh.closed:
+            return
+        try:
+            if self.error is None:
+                self._drain(yield_gil=False)
+            if self.stats.dropped > self._dropped_reported:
+                self._flush()  # writes the log_drop event
+            if final is not None:
+                for e in final.get("events", []) or []:  # events the logger never saw (e.g. run_sim's loop)
+                    if isinstance(e, Mapping) and "t" in e:
+                        self._write_event(float(e["t"]), str(e.get("kind", "")), str(e.get("detail", "")))
+                self._w.add_metadata("result", {str(k): _meta_str(v) for k, v in final.items()})
+            self._w.add_metadata("log_stats", {k: str(v) for k, v in self.stats.as_dict().items()}
+                                 | {"error": self.error or ""})
+            self._w.finish()
+            self._fh.flush()
+            if self._fsync:
+                os.fsync(self._fh.fileno())
+        finally:
+            self._fh.close()
+
+    def __enter__(self) -> McapLogger:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- background thread
+    def _write_metadata(self, metadata: Mapping[str, Any]) -> None:
+        info: dict[str, str] = {
+            "version": __version__, "git_revision": git_revision() or "", "host": socket.gethostname(),
+            "python": sys.version.split()[0], "platform": platform.platform(), "pid": str(os.getpid()),
+            "start_unix_ns": str(self.start_unix_ns),
+            "start_utc": datetime.fromtimestamp(self.start_unix_ns / 1e9, UTC).isoformat(),
+            "flush_interval_s": str(self.flush_interval_s), "compression": self._compression.name.lower(),
+            "budgets_us": json.dumps(self.budgets), "raw": str(self.raw).lower(),
+            "period_s": "" if self.period_s is None else repr(float(self.period_s)),
+        }
+        records: dict[str, dict[str, str]] = {}
+        for key, value in metadata.items():
+            if isinstance(value, Mapping):
+                records[key] = {str(k): _meta_str(v) for k, v in value.items()}
+            else:
+                info[key] = _meta_str(value)
+        self._w.add_metadata("flightctl", info)
+        for name, rec in records.items():
+            self._w.add_metadata(name, rec)
+
+    def _run(self) -> None:
+        poll = min(0.05, self.flush_interval_s / 4)
+        try:
+            while True:
+                self._drain(yield_gil=True)
+                if time.monotonic() - self._last_flush >= self.flush_interval_s:
+                    self._flush()
+                if self._stop.is_set():
+                    return
+                self._wake.wait(poll)
+        except Exception as exc:  # disk full, ...: stop logging, never take the loop down
+            self.error = f"{type(exc).__name__}: {exc}"
+            self._accepting = False
+
+    def _flush(self) -> None:
+        if self.stats.dropped > self._dropped_reported:
+            n = self.stats.dropped - self._dropped_reported
+            self._dropped_reported = self.stats.dropped
+            self._write_event(self._last_t, "log_drop",
+                              f"{n} step records dropped (log queue full), {self.stats.dropped} so far")
+        self._w.flush()  # closes the open chunk, writes it and flushes the stream
+        if self._fsync:
+            os.fsync(self._fh.fileno())
+        self._last_flush = time.monotonic()
+        self.stats.flushes += 1
+
+    def _drain(self, yield_gil: bool) -> None:
+        q = self._q
+        n = len(q)
+        if n > self.stats.max_queue:
+            self.stats.max_queue = n
+        while q:
+            item = q.popleft()
+            kind = item[0]
+            if kind == "step":
+                self._write_step(item[1], item[2], item[3])
+            elif kind == "event":
+                self._write_event(item[1], item[2], item[3])
+            elif kind == "param":
+                self._write_param(item[1], item[2], item[3])
+            elif kind == "raw":
+                self._write_msg("/link/raw", item[1], {"t": item[1], "direction": item[2], "length": len(item[3]),
+                                                       "data_b64": base64.b64encode(item[3]).decode()})
+            if yield_gil:
+                time.sleep(0)  # let the loop thread take the GIL between records
+                if time.monotonic() - self._last_flush >= self.flush_interval_s:
+                    self._flush()
+
+    def _write_msg(self, topic: str, t: float, doc: dict[str, Any]) -> None:
+        cid = self._ch.get(topic)
+        if cid is None:
+            return
+        ns = self.start_unix_ns + int(round(t * 1e9))
+        seq = self._seq.get(cid, 0)
+        self._seq[cid] = seq + 1
+        self._w.add_message(cid, log_time=ns, data=json.dumps(doc, separators=(",", ":")).encode(),
+                            publish_time=ns, sequence=seq)
+        self.stats.written += 1
+
+    def _stamp(self, t: float) -> dict[str, int]:
+        ns = self.start_unix_ns + int(round(t * 1e9))
+        return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+    def _write_event(self, t: float, kind: str, detail: str) -> None:
+        key = (round(t, 6), kind, detail)
+        if key in self._seen_events:
+            return
+        self._seen_events.add(key)
+        self._write_msg("/events", t, {"t": t, "kind": kind, "detail": detail})
+        level = 4 if kind in ("failsafe", "emergency") else 3 if kind in ("log_drop", "send_error", "timeout") else 2
+        self._write_msg("/log", t, {"timestamp": self._stamp(t), "level": level, "message": f"{kind}: {detail}",
+                                    "name": "flightctl", "file": "", "line": 0})
+
+    def _write_param(self, t: float, name: str, value: Any) -> None:
+        if name in GAIN_PARAM_NAMES:
+            try:
+                self.gain = float(value)
+            except (TypeError, ValueError):
+                pass
+        try:
+            json.dumps(value, allow_nan=False)
+        except (TypeError, ValueError):
+            value = str(value)
+        self._write_msg("/params", t, {"t": t, "name": name, "value": value})
+        self._write_event(t, "param", f"{name} = {value}")
+
+    def _write_step(self, rec: Any, flight_state: str | None, gain: float | None) -> None:
+        t = float(rec.t)
+        self._last_t = t
+        self.stats.steps += 1
+        sp, m, tr, c, res = rec.setpoint, rec.measured, rec.truth, rec.command, rec.result
+        meas = None
+        if m is not None:
+            meas = {"t_us": int(m.t_us), "position": _xyz(m.position), "velocity": _xyz(m.velocity),
+                    "attitude": _rpy(m.attitude), "battery_pct": _f(m.battery_pct), "landed": bool(m.landed),
+                    "flying": bool(m.flying), "emergency": bool(m.emergency), "flags": int(m.flags)}
+        truth = None
+        if tr is not None:
+            truth = {"position": _xyz(tr.position), "velocity": _xyz(tr.velocity), "attitude": _rpy(tr.attitude),
+                     "gamma": _f(getattr(tr, "gamma", None)), "wind": _xyz(getattr(tr, "wind", (0.0, 0.0, 0.0)))}
+        est = _xyz(rec.estimate)
+        self._write_msg("/state", t, {"t": t, "flight_state": flight_state, "estimate": est, "measured": meas,
+                                      "truth": truth})
+        self._write_msg("/setpoint", t, {"t": t, "t_us": int(sp.t_us), "x": _f(sp.x), "y": _f(sp.y),
+                                         "z": _f(sp.z), "yaw": _f(sp.yaw)})
+        controller = res.controller if res is not None else None
+        loops = res.loops if res is not None else ()
+        statuses = {s.status for s in loops}
+        status = ("hover" if c.hover else "none") if not loops else (
+            statuses.pop() if len(statuses) == 1 else ";".join(f"{s.loop}:{s.status}" for s in loops))
+        fallbacks = sum(1 for s in loops if s.fallback)
+        self._write_msg("/command", t, {"t": t, "t_us": int(c.t_us), "theta_in": _f(c.theta_in),
+                                        "phi_in": _f(c.phi_in), "v_z_in": _f(c.v_z_in), "yaw_rate": _f(c.yaw_rate),
+                                        "u_F": _f(c.u_F), "hover": bool(c.hover), "controller": controller,
+                                        "status": status, "fallbacks": fallbacks})
+        p, r = res.fuzzy_inputs if res is not None else (0.0, 0.0)
+        self._write_msg("/fuzzy", t, {"t": t, "p": _f(p), "r": _f(r), "u_F": _f(c.u_F), "G_F": _f(gain),
+                                      "active": controller == "hybrid"})
+        if loops:
+            self._write_msg("/mpc", t, {"t": t, "controller": controller, "loops": {
+                s.loop: {"status": s.status, "iterations": int(s.iterations), "solve_us": _f(s.solve_us),
+                         "fallback": bool(s.fallback)} for s in loops}})
+        stage = rec.stage_us
+        b = self.budgets
+        jitter = None
+        if self.period_s and self._prev_t is not None:
+            jitter = abs(t - self._prev_t - self.period_s) * 1e6
+        self._prev_t = t
+        self._write_msg("/timing", t, {
+            "t": t, "stage_us": {s: _f(v) for s, v in stage.items()}, "budget_us": b,
+            "over_budget": {s: bool(v > b.get(s, math.inf)) for s, v in stage.items()},
+            "total_us": _f(sum(stage.values())), "period_us": _f(self.period_s * 1e6) if self.period_s else None,
+            "overrun": bool(rec.overrun), "lateness_us": _f(rec.lateness_s * 1e6), "jitter_us": _f(jitter)})
+        # Foxglove pose: estimate (or measurement) with the measured attitude; truth when the SITL gives it
+        pos = rec.estimate
+        att = m.attitude if m is not None else (tr.attitude if tr is not None else (0.0, 0.0, 0.0))
+        if not all(math.isfinite(v) for v in pos) and m is not None:
+            pos = m.position
+        if all(math.isfinite(v) for v in pos) and all(math.isfinite(v) for v in att):
+            self._write_msg("/pose", t, {"timestamp": self._stamp(t), "frame_id": "world", "pose": {
+                "position": {"x": float(pos[0]), "y": float(pos[1]), "z": float(pos[2])},
+                "orientation": _quat(att[0], att[1], att[2])}})
+        if tr is not None:
+            tp, ta = tr.position, tr.attitude
+            if all(math.isfinite(v) for v in (*tp, *ta)):
+                self._write_msg("/pose/truth", t, {"timestamp": self._stamp(t), "frame_id": "world", "pose": {
+                    "position": {"x": float(tp[0]), "y": float(tp[1]), "z": float(tp[2])},
+                    "orientation": _quat(ta[0], ta[1], ta[2])}})
+
+
+__all__ = ["McapLogger", "LogStats", "git_revision", "pick_compression"]

@@ -1,0 +1,503 @@
+"""The emulated AR.Drone 2.0 firmware: flight state machine, watchdogs, PCMD scaling, navdata.
+
+Pure: no sockets, no clocks, no threads. Time comes in as ``now_us`` (microseconds, any monotonic
+origin); the UDP front door is :mod:`sitl.server`. The protocol state machine (AT parsing,
+sequence filter, REF latch, CONFIG ACK bit, COM_WATCHDOG/COM_LOST timers, navdata framing) is
+:class:`protocols.ardrone.session.DroneSession`; this module is what the drone *does* with it, on
+top of a :class:`sitl.plant.linear.LinearPlant` that plays the airframe and its inner loops.
+
+Flight life cycle (``ctrl_state`` major/minor in the navdata demo option)::
+
+    LANDED (2/0) --REF bit 9 up, no emergency--> TRANS_TAKEOFF (6/1) --z >= ~1 m--> HOVERING (4/0)
+    HOVERING (4/0) <--PCMD progressive non-zero / hover flag or zeros--> FLYING (3/0)
+    airborne --REF bit 9 down--> TRANS_LANDING (8/0) --z ~ 0--> LANDED (2/0)
+    any --REF bit 8 rising (toggle)--> EMERGENCY: motors cut, the plant falls (reset to the ground
+        below it), state bit 31, ctrl_state LANDED (2/0); bit 8 rising again resets to LANDED.
+    airborne --2 s without AT (ComLost)--> HOVERING / LOST_COM (4/8), PCMDs forgotten
+             --general:com_watchdog s more (ComLostLanding)--> TRANS_LANDING --> LANDED
+
+FTRIM is accepted on the ground (counted) but not required for take-off, like the real firmware.
+While LANDED or in EMERGENCY the plant is frozen on the ground (z = 0, velocities zero).
+
+Sign conventions (the one place the SITL states them; ``flightctl.links.ardrone`` mirrors them)
+---------------------------------------------------------------------------------------------
+
+flightctl / the plant: world x forward, y left, z up; attitude (phi, theta, psi) where a positive
+``theta`` (pitch) moves the vehicle toward +x (nose down), a positive ``phi`` (roll) toward +y (left
+side down) and ``psi`` is the yaw angle counter-clockwise seen from above (right-handed about z up).
+
+AR.Drone (SDK, PCMD and navdata) uses a body frame x forward, y **right**, z **down** (FRD; this is
+why ardrone_autonomy negates theta, psi, vy and vz for its x-forward/y-left/z-up ROS frame):
+
+* PCMD ``roll`` > 0 tilts right (moves toward -y), ``pitch`` < 0 is nose down (moves toward +x),
+  ``gaz`` > 0 climbs, ``yaw`` > 0 spins clockwise seen from above. So, with the configured maxima
+  ``control:euler_angle_max`` [rad], ``control:control_vz_max`` [mm/s], ``control:control_yaw``
+  [rad/s]::
+
+      theta_in = -pitch * euler_angle_max      phi_in   = -roll * euler_angle_max
+      v_z_in   =  gaz * control_vz_max / 1000  yaw_rate = -yaw * control_yaw
+
+* navdata demo ``theta`` > 0 = nose up, ``phi`` > 0 = right side down, ``psi`` > 0 = clockwise, all
+  in millidegrees (psi wrapped to (-180000, 180000]); ``vx`` forward, ``vy`` right, ``vz`` down, in
+  mm/s in the body (yaw) frame; ``altitude`` in mm above the ground, never negative::
+
+      theta_mdeg = -deg(theta) * 1000   phi_mdeg = -deg(phi) * 1000   psi_mdeg = -deg(psi) * 1000
+      vx = v_xb * 1000   vy = -v_yb * 1000   vz = -v_z * 1000   altitude = z * 1000
+
+  with (v_xb, v_yb) the plant's world velocity rotated by -psi into the body-yaw frame.
+
+PCMD with the progressive flag (bit 0) clear means hover: the firmware commands zero attitude and
+zero vertical speed (the linear plant then settles; it has no position hold of its own).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from protocols.ardrone.navdata import (
+    HEALTHY_STATE,
+    CtrlState,
+    DroneState,
+    EulerAngles,
+    HoveringState,
+    LandingState,
+    NavdataDemo,
+    NavdataOption,
+    TakeoffState,
+    Watchdog,
+    Wifi,
+    ctrl_state,
+)
+from protocols.ardrone.session import (
+    COM_INPUT_LANDING_TIME_S,
+    COM_LOST_US,
+    COM_WATCHDOG_BIT_US,
+    ComLost,
+    ComLostLanding,
+    ComRestored,
+    ConfigSet,
+    DroneEvent,
+    DroneSession,
+    Emergency,
+    FlatTrim,
+    Land,
+    Move,
+    Takeoff,
+)
+from sitl.plant.linear import LinearPlant, PlantState
+
+__all__ = [
+    "CONFIG_LIMITS",
+    "Firmware",
+    "FirmwareConfig",
+    "Phase",
+    "PlantInputs",
+    "move_to_inputs",
+    "plant_to_demo",
+]
+
+# SDK ranges (config_keys.h / dev guide): the firmware clamps AT*CONFIG values into them.
+CONFIG_LIMITS: dict[str, tuple[float, float]] = {
+    "control:euler_angle_max": (0.0, 0.52),  # rad
+    "control:control_vz_max": (200.0, 2000.0),  # mm/s
+    "control:control_yaw": (0.7, 6.11),  # rad/s
+    "control:altitude_max": (500.0, 100000.0),  # mm
+}
+
+
+class Phase(enum.Enum):
+    """The emulated firmware's flight phase."""
+
+    LANDED = "landed"
+    TAKEOFF = "takeoff"
+    HOVERING = "hovering"
+    FLYING = "flying"
+    LANDING = "landing"
+    EMERGENCY = "emergency"
+
+
+_AIRBORNE = frozenset({Phase.TAKEOFF, Phase.HOVERING, Phase.FLYING, Phase.LANDING})
+
+
+@dataclass(frozen=True, slots=True)
+class FirmwareConfig:
+    """Firmware options. Control maxima start at the SDK indoor defaults; AT*CONFIG changes them.
+
+    euler_angle_max [rad], control_vz_max [mm/s], control_yaw [rad/s], altitude_max [mm]: the
+    ``control:`` keys. substep_us: plant integration step [us]. takeoff_altitude_m: where the
+    automatic take-off hands over to HOVERING [m]. takeoff_vz_max / landing_vz: vertical-speed
+    commands of the automatic take-off (cap) and landing [m/s]. battery_*: charge [%], drain
+    while airborne [%/s] and the VBAT_LOW threshold [%]. watchdog_bit_us, com_lost_us,
+    com_watchdog_s: the :class:`DroneSession` watchdog timings (shorten them in tests).
+    full_options: in full navdata mode also send euler_angles, watchdog and wifi blocks.
+    """
+
+    euler_angle_max: float = 0.209
+    control_vz_max: float = 700.0
+    control_yaw: float = 1.745
+    altitude_max: float = 3000.0
+    substep_us: int = 5_000
+    takeoff_altitude_m: float = 1.0
+    takeoff_vz_max: float = 1.0
+    landing_vz: float = 0.7
+    battery_start_pct: float = 100.0
+    battery_drain_pct_s: float = 0.12
+    battery_low_pct: float = 20.0
+    watchdog_bit_us: int = COM_WATCHDOG_BIT_US
+    com_lost_us: int = COM_LOST_US
+    com_watchdog_s: float = COM_INPUT_LANDING_TIME_S
+    full_options: bool = False
+    extra: dict[str, object] = field(default_factory=dict)
+
+    @classmethod
+    def from_table(cls, table: dict[str, object]) -> FirmwareConfig:
+        """Build from a ``[firmware]`` TOML table; unknown keys raise ValueError."""
+        known = {f for f in cls.__dataclass_fields__ if f != "extra"}
+        bad = sorted(set(table) - known)
+        if bad:
+            raise ValueError(f"unknown firmware option(s) {bad}; known: {sorted(known)}")
+        kw: dict[str, object] = {}
+        for key, value in table.items():
+            default = getattr(cls, key, None)
+            if isinstance(default, bool):
+                kw[key] = bool(value)
+            elif isinstance(default, int):
+                kw[key] = int(value)  # type: ignore[call-overload]
+            else:
+                kw[key] = float(value)  # type: ignore[arg-type]
+        return cls(**kw)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True, slots=True)
+class PlantInputs:
+    """The plant command in SI, flightctl frame: theta_in, phi_in [rad], v_z_in [m/s], yaw_rate [rad/s]."""
+
+    theta_in: float = 0.0
+    phi_in: float = 0.0
+    v_z_in: float = 0.0
+    yaw_rate: float = 0.0
+
+
+def move_to_inputs(
+    roll: float, pitch: float, gaz: float, yaw: float, euler_angle_max: float, control_vz_max: float, control_yaw: float
+) -> PlantInputs:
+    """PCMD fractions (each in [-1, 1]) -> plant inputs, with the maxima in rad, mm/s, rad/s.
+
+    See the module docstring for the signs: theta_in = -pitch * euler_max, phi_in = -roll *
+    euler_max, v_z_in = gaz * vz_max / 1000, yaw_rate = -yaw * control_yaw.
+    """
+    return PlantInputs(
+        theta_in=-pitch * euler_angle_max,
+        phi_in=-roll * euler_angle_max,
+        v_z_in=gaz * control_vz_max / 1000.0,
+        yaw_rate=-yaw * control_yaw,
+    )
+
+
+def _wrap_mdeg(psi_rad: float) -> float:
+    """Angle [rad] -> millidegrees in (-180000, 180000]."""
+    d = math.degrees(psi_rad) % 360.0
+    if d > 180.0:
+        d -= 360.0
+    return d * 1000.0
+
+
+def _psi_mdeg(psi_rad: float) -> float:
+    """flightctl yaw (CCW) [rad] -> drone psi (CW) [mdeg] in (-180000, 180000]."""
+    p = -_wrap_mdeg(psi_rad)
+    return p + 360000.0 if p <= -180000.0 else p
+
+
+def plant_to_demo(state: PlantState, *, ctrl: int = 0, battery_pct: float = 100.0, num_frames: int = 0) -> NavdataDemo:
+    """A plant state (flightctl frame, SI) -> the NAVDATA_DEMO option (drone FRD frame, mdeg, mm, mm/s)."""
+    phi, theta, psi = state.attitude
+    vxw, vyw, vzw = state.velocity
+    c, s = math.cos(psi), math.sin(psi)
+    vxb = c * vxw + s * vyw
+    vyb = -s * vxw + c * vyw
+    return NavdataDemo(
+        ctrl_state=ctrl,
+        battery_percent=max(0, min(100, round(battery_pct))),
+        theta=-math.degrees(theta) * 1000.0,
+        phi=-math.degrees(phi) * 1000.0,
+        psi=_psi_mdeg(psi),
+        altitude=max(0, round(state.position[2] * 1000.0)),
+        vx=vxb * 1000.0,
+        vy=-vyb * 1000.0,
+        vz=-vzw * 1000.0,
+        num_frames=num_frames,
+    )
+
+
+class Firmware:
+    """The emulated drone. Feed it datagrams and time; ask it for navdata.
+
+    ``receive_at`` / ``receive_wakeup`` take one UDP payload from the AT (5556) / navdata (5554)
+    port; ``advance(now_us)`` integrates the plant up to ``now_us`` in ``substep_us`` steps and runs
+    the watchdogs; ``navdata(now_us)`` returns the next packet when one is due (15 Hz demo or
+    bootstrap, 200 Hz full, per the session) and None otherwise. Times must not go backwards.
+    """
+
+    def __init__(self, plant: LinearPlant, config: FirmwareConfig | None = None) -> None:
+        self.plant = plant
+        self.cfg = config or FirmwareConfig()
+        self.session = DroneSession(
+            com_watchdog_s=self.cfg.com_watchdog_s,
+            watchdog_bit_us=self.cfg.watchdog_bit_us,
+            com_lost_us=self.cfg.com_lost_us,
+        )
+        self.euler_angle_max = self.cfg.euler_angle_max
+        """[rad] ``control:euler_angle_max``."""
+        self.control_vz_max = self.cfg.control_vz_max
+        """[mm/s] ``control:control_vz_max``."""
+        self.control_yaw = self.cfg.control_yaw
+        """[rad/s] ``control:control_yaw``."""
+        self.altitude_max = self.cfg.altitude_max
+        """[mm] ``control:altitude_max``."""
+        self.battery_pct = self.cfg.battery_start_pct
+        self.phase = Phase.LANDED
+        self.com_lost = False
+        self.ftrims = 0
+        self.events: list[DroneEvent] = []
+        """Every session event handled, oldest first (bounded to the last 1000)."""
+        self.inputs = PlantInputs()
+        """The last plant command applied [SI, flightctl frame]."""
+        self._move: Move | None = None
+        self._t_us: int | None = None
+        self._next_nav_us: int | None = None
+        self._frames = 0
+        self.plant.reset(self._ground_position())
+
+    # ---- properties
+
+    @property
+    def airborne(self) -> bool:
+        """True in TAKEOFF, HOVERING, FLYING and LANDING (state bit 0, FLY)."""
+        return self.phase in _AIRBORNE
+
+    @property
+    def emergency(self) -> bool:
+        """True while the motors are cut (state bit 31)."""
+        return self.phase is Phase.EMERGENCY
+
+    @property
+    def time_us(self) -> int | None:
+        """Plant time reached so far [us] (None before the first call)."""
+        return self._t_us
+
+    def truth(self) -> PlantState:
+        """The plant's noise-free state (flightctl frame, SI)."""
+        return self.plant.truth()
+
+    # ---- input
+
+    def receive_at(self, data: bytes, now_us: int) -> None:
+        """One UDP payload from the AT port (5556). Never raises on bad bytes."""
+        self.advance(now_us)
+        self.session.receive_at(data, now_us)
+        self._drain()
+
+    def receive_wakeup(self, data: bytes, now_us: int) -> None:
+        """One UDP payload from the navdata port (5554): starts the navdata stream."""
+        self.advance(now_us)
+        self.session.receive_wakeup(data, now_us)
+        self._drain()
+        if self._next_nav_us is None or self._next_nav_us > now_us:
+            self._next_nav_us = now_us  # answer a (re-)request at once
+
+    def advance(self, now_us: int) -> None:
+        """Integrate the plant up to ``now_us`` in fixed sub-steps; run the watchdog timers."""
+        if self._t_us is None:
+            self._t_us = now_us
+        sub = self.cfg.substep_us
+        while self._t_us + sub <= now_us:
+            self._step(sub / 1e6)
+            self._t_us += sub
+            self.session.tick(self._t_us)
+            self._drain()
+        self.session.tick(now_us)
+        self._drain()
+
+    # ---- output
+
+    def navdata_due(self, now_us: int) -> bool:
+        """True if :meth:`navdata` would return a packet at ``now_us``."""
+        return self.session.streaming and self._next_nav_us is not None and now_us >= self._next_nav_us
+
+    @property
+    def next_navdata_us(self) -> int | None:
+        """When the next packet is due [us], or None if nobody asked for navdata."""
+        return self._next_nav_us if self.session.streaming else None
+
+    def navdata(self, now_us: int) -> bytes | None:
+        """The next navdata packet if one is due at ``now_us``, else None."""
+        if not self.navdata_due(now_us):
+            return None
+        self.advance(now_us)
+        period = self.session.navdata_period_us
+        assert self._next_nav_us is not None
+        nxt = self._next_nav_us + period
+        self._next_nav_us = nxt if nxt > now_us else now_us + period
+        return self.build_navdata(now_us)
+
+    def build_navdata(self, now_us: int) -> bytes:
+        """Build a navdata packet now, whether due or not (advances the session's sequence)."""
+        self._frames += 1
+        meas = self.plant.measure() if self.airborne else self.plant.truth()  # on the ground: at rest, z = 0
+        demo = plant_to_demo(meas, ctrl=self.ctrl_state(), battery_pct=self.battery_pct, num_frames=self._frames)
+        options: list[NavdataOption] = []
+        if self.cfg.full_options:
+            options = [
+                EulerAngles(theta_a=demo.theta, phi_a=demo.phi),
+                Watchdog(0),
+                Wifi(0),
+            ]
+        return self.session.navdata(demo, now_us, state=self.state_bits(), options=options)
+
+    def state_bits(self) -> DroneState:
+        """The firmware-owned state bits (the session adds 6, 10, 11, 13, 30)."""
+        bits = HEALTHY_STATE
+        if self.airborne:
+            bits |= DroneState.FLY | DroneState.ALTITUDE
+        if self.emergency:
+            bits |= DroneState.EMERGENCY
+        if self.battery_pct < self.cfg.battery_low_pct:
+            bits |= DroneState.VBAT_LOW
+        if self.session.takeoff_requested:
+            bits |= DroneState.USER_FEEDBACK_START
+        return bits
+
+    def ctrl_state(self) -> int:
+        """The demo ``ctrl_state`` word (major << 16 | minor)."""
+        p = self.phase
+        if p is Phase.TAKEOFF:
+            return ctrl_state(CtrlState.TRANS_TAKEOFF, TakeoffState.AUTO)
+        if p is Phase.HOVERING:
+            return ctrl_state(CtrlState.HOVERING, HoveringState.LOST_COM if self.com_lost else HoveringState.OK)
+        if p is Phase.FLYING:
+            return ctrl_state(CtrlState.FLYING, 0)
+        if p is Phase.LANDING:
+            return ctrl_state(CtrlState.TRANS_LANDING, LandingState.CLOSED_LOOP)
+        return ctrl_state(CtrlState.LANDED, 0)
+
+    # ---- internals
+
+    def _ground_position(self) -> tuple[float, float, float]:
+        pos = self.plant.position
+        return (float(pos[0]), float(pos[1]), 0.0)
+
+    def _to_ground(self) -> None:
+        """Put the plant on the ground below it, at rest (keeps x, y, yaw and time)."""
+        psi, t = self.plant.psi, self.plant.t
+        self.plant.reset(self._ground_position(), t=t)
+        self.plant.psi = psi
+
+    def _drain(self) -> None:
+        while (ev := self.session.next_event()) is not None:
+            self._handle(ev)
+            self.events.append(ev)
+            if len(self.events) > 1000:
+                del self.events[:500]
+
+    def _handle(self, ev: DroneEvent) -> None:
+        if isinstance(ev, Takeoff):
+            if self.phase is Phase.LANDED and self.battery_pct > 0.0:
+                self.phase = Phase.TAKEOFF
+        elif isinstance(ev, Land):
+            if self.phase in (Phase.TAKEOFF, Phase.HOVERING, Phase.FLYING):
+                self.phase = Phase.LANDING
+        elif isinstance(ev, Emergency):
+            if self.phase is Phase.EMERGENCY:
+                self.phase = Phase.LANDED
+            else:
+                self.phase = Phase.EMERGENCY
+                self._to_ground()
+            self._move = None
+        elif isinstance(ev, Move):
+            if not self.com_lost:
+                self._move = ev
+                if self.phase in (Phase.HOVERING, Phase.FLYING):
+                    self.phase = Phase.FLYING if self._moving() else Phase.HOVERING
+        elif isinstance(ev, FlatTrim):
+            if not self.airborne:
+                self.ftrims += 1
+        elif isinstance(ev, ConfigSet):
+            self._apply_config(ev.key, ev.value)
+        elif isinstance(ev, ComLost):
+            self.com_lost = True
+            self._move = None
+            if self.phase is Phase.FLYING:
+                self.phase = Phase.HOVERING
+        elif isinstance(ev, ComLostLanding):
+            if self.phase in (Phase.TAKEOFF, Phase.HOVERING, Phase.FLYING):
+                self.phase = Phase.LANDING
+        elif isinstance(ev, ComRestored):
+            self.com_lost = False
+
+    def _moving(self) -> bool:
+        m = self._move
+        return m is not None and not m.hover and any(v != 0.0 for v in (m.roll, m.pitch, m.gaz, m.yaw))
+
+    def _apply_config(self, key: str, value: str) -> None:
+        k = key.strip().lower()
+        if k not in CONFIG_LIMITS:
+            return
+        try:
+            x = float(value.strip())
+        except ValueError:
+            return
+        if not math.isfinite(x):
+            return
+        lo, hi = CONFIG_LIMITS[k]
+        x = min(max(x, lo), hi)
+        if k == "control:euler_angle_max":
+            self.euler_angle_max = x
+        elif k == "control:control_vz_max":
+            self.control_vz_max = x
+        elif k == "control:control_yaw":
+            self.control_yaw = x
+        else:
+            self.altitude_max = x
+
+    def _command(self) -> PlantInputs:
+        z = float(self.plant.position[2])
+        p = self.phase
+        if p is Phase.TAKEOFF:
+            vz = min(self.cfg.takeoff_vz_max, max(0.2, 3.0 * (self.cfg.takeoff_altitude_m - z)))
+            return PlantInputs(v_z_in=vz)
+        if p is Phase.LANDING:
+            return PlantInputs(v_z_in=-self.cfg.landing_vz)
+        if p is Phase.FLYING and self._move is not None and not self.com_lost:
+            m = self._move
+            u = move_to_inputs(
+                m.roll, m.pitch, m.gaz, m.yaw, self.euler_angle_max, self.control_vz_max, self.control_yaw
+            )
+            if z * 1000.0 >= self.altitude_max and u.v_z_in > 0.0:
+                u = replace(u, v_z_in=0.0)
+            return u
+        return PlantInputs()  # hover: hold zero attitude and zero vertical speed
+
+    def _step(self, dt: float) -> None:
+        if not self.airborne:
+            self.inputs = PlantInputs()
+            self.plant.t += dt
+            return
+        u = self._command()
+        self.inputs = u
+        self.plant.step(u.theta_in, u.phi_in, u.v_z_in, u.yaw_rate, dt)
+        self.battery_pct = max(0.0, self.battery_pct - self.cfg.battery_drain_pct_s * dt)
+        z = float(self.plant.position[2])
+        if z < 0.0:  # the ground: stop there
+            self.plant.position[2] = 0.0
+            zax = self.plant.axes["z"]
+            zax.w = np.zeros(zax.n)
+        if self.phase is Phase.TAKEOFF and z >= self.cfg.takeoff_altitude_m - 0.05:
+            self.phase = Phase.FLYING if self._moving() else Phase.HOVERING
+        elif self.phase is Phase.LANDING and z <= 0.02:
+            self.phase = Phase.LANDED
+            self._move = None
+            self._to_ground()

@@ -1,0 +1,371 @@
+"""UDP front door of the SITL: an emulated AR.Drone 2.0 on real sockets, in real time.
+
+Ports and datagrams (as the real drone at 192.168.1.1; the SITL binds 127.0.0.1 by default)::
+
+    AT port       UDP, default 5556   client -> drone   ASCII AT commands, ``AT*NAME=seq,args\\r``,
+                                                        several per datagram, <= 1024 bytes
+    navdata port  UDP, default 5554   client -> drone   any payload <= 64 bytes = a navdata request
+                                                        (SDK ``01 00 00 00``, node-ar-drone ``01``)
+                                      drone -> client   navdata packets (header 0x55667788, options,
+                                                        checksum), 15 Hz demo / 200 Hz full mode,
+                                                        sent *from* the navdata port
+
+Navdata goes to the source (host, port) of every navdata request: the SITL keeps up to
+:data:`MAX_SUBSCRIBERS` requesters (the newest evicts the oldest), a liberty over the real drone
+(which serves one client) so that a test can watch the stream alongside a client. The AT source
+port does not matter (no client sends from 5556).
+
+Robustness: malformed datagrams (AT garbage, navdata-port payloads over 64 bytes) are counted in
+:attr:`ArdroneServer.stats` and dropped; nothing a peer sends stops the loop.
+
+Threading: one daemon thread runs a ``select`` loop (<= 5 ms per turn) that feeds
+:class:`sitl.firmware.Firmware` and sends navdata when due; access the firmware from other threads
+only under :attr:`ArdroneServer.lock`. ``stop()`` is idempotent and bounded (joins <= 2 s).
+
+Command line (runs until SIGINT/SIGTERM)::
+
+    python -m sitl.server --ardrone --host 127.0.0.1 --at-port 5556 --navdata-port 5554 [--full]
+        [--seed N] [--paper configs/paper.toml] [--sitl configs/sitl.toml]
+
+Plant transfer functions come from ``configs/paper.toml`` (``[model]``), plant options
+(cross-coupling, noise, gusts) from the ``[plant]`` table of ``configs/sitl.toml`` and firmware options
+from its ``[firmware]`` table. ``--full`` adds the euler_angles / watchdog / wifi option blocks to
+full-mode navdata (the rate and mode follow the client's ``general:navdata_demo``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import errno
+import select
+import signal
+import socket
+import sys
+import threading
+import time
+import tomllib
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from types import FrameType, TracebackType
+from typing import Any
+
+from sitl.firmware import Firmware, FirmwareConfig
+from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState, load_params
+
+__all__ = ["MAX_SUBSCRIBERS", "ArdroneServer", "default_plant_params", "main"]
+
+MAX_SUBSCRIBERS = 4
+"""Navdata requesters served at once."""
+MAX_WAKEUP = 64
+"""A navdata-port payload longer than this [bytes] is not a request: counted malformed."""
+_LOOP_S = 0.005
+_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+Address = tuple[str, int]
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    if not path.exists():
+        return {}
+    with path.open("rb") as fh:
+        return tomllib.load(fh)
+
+
+def default_plant_params(
+    paper: Path | str | None = None, sitl: Path | str | None = None
+) -> tuple[LinearPlantParams, FirmwareConfig]:
+    """Plant params from paper.toml + sitl.toml ``[plant]``, firmware config from ``[firmware]``."""
+    sitl_data = _read_toml(Path(sitl) if sitl else _CONFIGS / "sitl.toml")
+    params = load_params(Path(paper) if paper else _CONFIGS / "paper.toml", dict(sitl_data.get("plant", {})))
+    fw = FirmwareConfig.from_table(dict(sitl_data.get("firmware", {})))
+    return params, fw
+
+
+class _ManualClock:
+    def __init__(self) -> None:
+        self.now_us = 0
+
+    def __call__(self) -> int:
+        return self.now_us
+
+
+def _monotonic_us() -> int:
+    return time.monotonic_ns() // 1000
+
+
+class ArdroneServer:
+    """An emulated AR.Drone on UDP. Ports 0 pick free ephemeral ports (read them back after start).
+
+    Parameters
+    ----------
+    host, at_port, navdata_port:
+        Where to bind (default 127.0.0.1:5556 / :5554).
+    plant_params:
+        :class:`LinearPlantParams`; default from configs/paper.toml + configs/sitl.toml.
+    seed:
+        Seed of the plant's noise and turbulence.
+    realtime:
+        True: firmware time is the monotonic clock. False: time stands still except for
+        :meth:`advance_clock` (the sockets are still served), for deterministic tests.
+    firmware:
+        :class:`FirmwareConfig` (watchdog timings, battery...); default from configs/sitl.toml.
+    """
+
+    def __init__(
+        self,
+        host: str = "127.0.0.1",
+        at_port: int = 5556,
+        navdata_port: int = 5554,
+        plant_params: LinearPlantParams | None = None,
+        seed: int = 0,
+        realtime: bool = True,
+        firmware: FirmwareConfig | None = None,
+    ) -> None:
+        default_params: LinearPlantParams | None = None
+        default_fw: FirmwareConfig | None = None
+        if plant_params is None or firmware is None:
+            default_params, default_fw = default_plant_params()
+        params = plant_params if plant_params is not None else default_params
+        assert params is not None
+        self.host = host
+        self._want = (at_port, navdata_port)
+        self.firmware = Firmware(LinearPlant(params, seed=seed), firmware or default_fw)
+        self.lock = threading.RLock()
+        """Hold it to touch :attr:`firmware` from another thread."""
+        self.realtime = realtime
+        self._clock: Callable[[], int] = _monotonic_us if realtime else _ManualClock()
+        self._at: socket.socket | None = None
+        self._nav: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._subscribers: OrderedDict[Address, int] = OrderedDict()
+        self.navdata_enabled = True
+        """Set False to stop sending navdata (emulates a link loss drone -> client)."""
+        self._stats = {
+            "at_rx": 0,
+            "at_malformed": 0,
+            "wakeups": 0,
+            "navdata_malformed": 0,
+            "navdata_tx": 0,
+            "send_errors": 0,
+            "loop_errors": 0,
+        }
+
+    # ---- lifecycle
+
+    def start(self) -> ArdroneServer:
+        """Bind both sockets and start the loop thread. Returns self."""
+        if self._thread is not None:
+            return self
+        at = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        nav = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            at.bind((self.host, self._want[0]))
+            nav.bind((self.host, self._want[1]))
+        except OSError:
+            at.close()
+            nav.close()
+            raise
+        at.setblocking(False)
+        nav.setblocking(False)
+        self._at, self._nav = at, nav
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="ardrone-sitl", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Stop the loop and close the sockets. Idempotent, returns within about ``timeout`` s."""
+        self._stop.set()
+        th, self._thread = self._thread, None
+        if th is not None and th is not threading.current_thread():
+            th.join(timeout)
+        for s in (self._at, self._nav):
+            if s is not None:
+                with contextlib.suppress(OSError):
+                    s.close()
+        self._at = self._nav = None
+
+    def __enter__(self) -> ArdroneServer:
+        return self.start()
+
+    def __exit__(self, t: type[BaseException] | None, v: BaseException | None, tb: TracebackType | None) -> None:
+        self.stop()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    # ---- introspection
+
+    @property
+    def at_address(self) -> Address:
+        """(host, port) of the AT socket (after :meth:`start`)."""
+        if self._at is None:
+            raise RuntimeError("server not started")
+        h, p = self._at.getsockname()[:2]
+        return str(h), int(p)
+
+    @property
+    def navdata_address(self) -> Address:
+        """(host, port) of the navdata socket (after :meth:`start`)."""
+        if self._nav is None:
+            raise RuntimeError("server not started")
+        h, p = self._nav.getsockname()[:2]
+        return str(h), int(p)
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Counters (a copy): datagrams received/sent, malformed ones, send errors; plus the
+        session's accepted/rejected AT command counts."""
+        with self.lock:
+            out = dict(self._stats)
+            out["at_commands"] = self.firmware.session.commands_accepted
+            out["at_rejected"] = self.firmware.session.commands_rejected
+            out["at_malformed_commands"] = self.firmware.session.malformed
+        return out
+
+    @property
+    def subscribers(self) -> list[Address]:
+        with self.lock:
+            return list(self._subscribers)
+
+    def truth(self) -> PlantState:
+        """The plant's noise-free state (flightctl frame, SI), thread-safe."""
+        with self.lock:
+            return self.firmware.truth()
+
+    def now_us(self) -> int:
+        return self._clock()
+
+    def advance_clock(self, dt_s: float) -> None:
+        """Advance the manual clock (``realtime=False`` only)."""
+        if not isinstance(self._clock, _ManualClock):
+            raise RuntimeError("advance_clock needs realtime=False")
+        with self.lock:
+            self._clock.now_us += round(dt_s * 1e6)
+            self.firmware.advance(self._clock.now_us)
+
+    def send_raw_navdata(self, data: bytes) -> None:
+        """Send ``data`` from the navdata socket to every subscriber (fault injection in tests)."""
+        with self.lock:
+            for addr in list(self._subscribers):
+                self._sendto(data, addr)
+
+    # ---- loop
+
+    def _run(self) -> None:
+        at, nav = self._at, self._nav
+        assert at is not None and nav is not None
+        while not self._stop.is_set():
+            try:
+                timeout = _LOOP_S
+                with self.lock:
+                    nxt = self.firmware.next_navdata_us
+                    if nxt is not None and self.realtime:
+                        timeout = min(timeout, max(0.0, (nxt - self._clock()) / 1e6))
+                try:
+                    readable, _, _ = select.select([at, nav], [], [], timeout)
+                except (OSError, ValueError):
+                    if self._stop.is_set():
+                        return
+                    raise
+                for sock in readable:
+                    self._drain(sock, is_at=sock is at)
+                with self.lock:
+                    now = self._clock()
+                    self.firmware.advance(now)
+                    pkt = self.firmware.navdata(now)
+                    if pkt is not None and self.navdata_enabled:
+                        for addr in list(self._subscribers):
+                            self._sendto(pkt, addr)
+                            self._stats["navdata_tx"] += 1
+            except Exception:  # noqa: BLE001 - the loop must survive anything a peer causes
+                if self._stop.is_set():
+                    return
+                self._stats["loop_errors"] += 1
+                time.sleep(_LOOP_S)
+
+    def _drain(self, sock: socket.socket, *, is_at: bool) -> None:
+        for _ in range(256):
+            try:
+                data, addr = sock.recvfrom(4096)
+            except BlockingIOError:
+                return
+            except OSError as exc:  # e.g. ECONNREFUSED from a stale ICMP error: ignore
+                if exc.errno in (errno.EAGAIN, errno.EWOULDBLOCK):
+                    return
+                continue
+            with self.lock:
+                now = self._clock()
+                if is_at:
+                    self._stats["at_rx"] += 1
+                    before = self.firmware.session.malformed
+                    self.firmware.receive_at(data, now)
+                    if self.firmware.session.malformed != before:
+                        self._stats["at_malformed"] += 1
+                elif len(data) > MAX_WAKEUP:
+                    self._stats["navdata_malformed"] += 1
+                else:
+                    self._stats["wakeups"] += 1
+                    a = (str(addr[0]), int(addr[1]))
+                    self._subscribers.pop(a, None)
+                    self._subscribers[a] = now
+                    while len(self._subscribers) > MAX_SUBSCRIBERS:
+                        self._subscribers.popitem(last=False)
+                    self.firmware.receive_wakeup(data, now)
+
+    def _sendto(self, data: bytes, addr: Address) -> None:
+        nav = self._nav
+        if nav is None:
+            return
+        try:
+            nav.sendto(data, addr)
+        except OSError:
+            self._stats["send_errors"] += 1
+
+
+# ---- command line
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m sitl.server --ardrone ...``: serve until SIGINT/SIGTERM, then exit 0."""
+    ap = argparse.ArgumentParser(prog="python -m sitl.server", description="flightctl SITL: emulated AR.Drone 2.0")
+    ap.add_argument("--ardrone", action="store_true", help="serve the AR.Drone AT/navdata protocol (the default)")
+    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--at-port", type=int, default=5556)
+    ap.add_argument("--navdata-port", type=int, default=5554)
+    ap.add_argument("--full", action="store_true", help="extra option blocks in full-mode navdata")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--paper", default=None, help="model file (default configs/paper.toml)")
+    ap.add_argument("--sitl", default=None, help="plant/firmware options (default configs/sitl.toml)")
+    args = ap.parse_args(list(argv) if argv is not None else None)
+
+    params, fw = default_plant_params(args.paper, args.sitl)
+    if args.full:
+        fw = FirmwareConfig(**{**{f: getattr(fw, f) for f in fw.__dataclass_fields__}, "full_options": True})
+    server = ArdroneServer(args.host, args.at_port, args.navdata_port, params, seed=args.seed, firmware=fw)
+    done = threading.Event()
+
+    def _on_signal(signum: int, frame: FrameType | None) -> None:
+        done.set()
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        server.start()
+        at, nav = server.at_address, server.navdata_address
+        print(f"sitl: AR.Drone on {at[0]} AT {at[1]} navdata {nav[1]} (Ctrl-C to stop)", file=sys.stderr, flush=True)
+        while not done.wait(0.2):
+            pass
+    finally:
+        server.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    print(f"sitl: stopped {server.stats}", file=sys.stderr, flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
