@@ -1,0 +1,130 @@
+"""UDP transport for :class:`flightctl.gcs.face.GcsFace`: it only moves bytes.
+
+Connection strings (pymavlink style):
+
+* ``udpout:HOST:PORT`` (default ``udpout:127.0.0.1:14550``, where ground stations listen): send to
+  HOST:PORT from an ephemeral port and take replies on the same socket.
+* ``udpin:HOST:PORT`` (alias ``udp:``): bind HOST:PORT; streams go to the last sender (nothing is
+  streamed until someone has spoken).
+
+:meth:`GcsServer.poll` never blocks: it drains the socket into the face, runs one face tick with the
+telemetry and sends what the tick produced, then returns the requests the ground station made. Send
+errors (nobody listening yet: ECONNREFUSED from an ICMP port-unreachable) are counted and ignored.
+"""
+
+from __future__ import annotations
+
+import socket
+from dataclasses import dataclass
+
+from flightctl.gcs.face import GcsFace, GcsRequest, Telemetry
+
+MAX_DATAGRAMS_PER_POLL = 256
+
+
+@dataclass(frozen=True, slots=True)
+class ConnStr:
+    mode: str  # "udpout" or "udpin"
+    host: str
+    port: int
+
+
+def parse_connstr(connstr: str) -> ConnStr:
+    """``udpout:HOST:PORT`` / ``udpin:HOST:PORT`` / ``udp:HOST:PORT`` -> :class:`ConnStr`; ValueError else."""
+    parts = connstr.strip().split(":")
+    if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "udp"):
+        raise ValueError(f"unsupported GCS connection string {connstr!r} (use udpout:HOST:PORT or udpin:HOST:PORT)")
+    mode = "udpin" if parts[0] == "udp" else parts[0]
+    host = parts[1] or ("127.0.0.1" if mode == "udpout" else "0.0.0.0")
+    try:
+        port = int(parts[2])
+    except ValueError:
+        raise ValueError(f"bad port in {connstr!r}") from None
+    if not 0 <= port <= 65535 or (mode == "udpout" and port == 0):
+        raise ValueError(f"bad port in {connstr!r}")
+    return ConnStr(mode, host, port)
+
+
+class GcsServer:
+    """Moves :class:`GcsFace` datagrams over one non-blocking UDP socket."""
+
+    def __init__(self, connstr: str = "udpout:127.0.0.1:14550", face: GcsFace | None = None) -> None:
+        self.conn = parse_connstr(connstr)
+        self.face = face if face is not None else GcsFace()
+        self.rx_datagrams = 0
+        self.tx_datagrams = 0
+        self.tx_errors = 0
+        self.rx_errors = 0
+        self._closed = False
+        self._peer: tuple[str, int] | None = None
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.setblocking(False)
+            if self.conn.mode == "udpin":
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                sock.bind((self.conn.host, self.conn.port))
+            else:
+                self._peer = (socket.gethostbyname(self.conn.host), self.conn.port)
+                local = "127.0.0.1" if self._peer[0].startswith("127.") else ""
+                sock.bind((local, 0))
+                if self._peer[0].endswith(".255"):
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_BROADCAST, 1)
+        except BaseException:
+            sock.close()
+            raise
+        self._sock = sock
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        addr = self._sock.getsockname()
+        return str(addr[0]), int(addr[1])
+
+    @property
+    def peer(self) -> tuple[str, int] | None:
+        """Where streams go: the udpout target, or the last sender for udpin."""
+        return self._peer
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def poll(self, now_us: int, telemetry: Telemetry | None = None) -> list[GcsRequest]:
+        """Receive everything waiting, tick the face, send its output; the requests made. Never blocks."""
+        if self._closed:
+            return []
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
+            try:
+                data, addr = self._sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # ECONNREFUSED from an earlier send to a closed port, and friends
+                self.rx_errors += 1
+                continue
+            self.rx_datagrams += 1
+            if self.conn.mode == "udpin":
+                self._peer = (addr[0], addr[1])
+            self.face.receive(data, now_us, (addr[0], addr[1]))
+        for data, to in self.face.tick(now_us, telemetry):
+            dest = to if isinstance(to, tuple) else self._peer
+            if dest is None:
+                continue
+            try:
+                self._sock.sendto(data, dest)
+                self.tx_datagrams += 1
+            except OSError:
+                self.tx_errors += 1
+        out: list[GcsRequest] = []
+        while (req := self.face.next_request()) is not None:
+            out.append(req)
+        return out
+
+    def close(self) -> None:
+        """Close the socket; idempotent."""
+        if not self._closed:
+            self._closed = True
+            self._sock.close()
+
+    def __enter__(self) -> GcsServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
