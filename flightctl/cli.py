@@ -126,7 +126,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             folder.mkdir(parents=True, exist_ok=True)
             log = str(folder / f"fly-{_time.strftime('%Y%m%d-%H%M%S')}.mcap")
         doc = run_fly(args.link, args.mission, rate=args.rate, controller=args.controller,
-                      max_duration=args.max_duration, status=sys.stderr, log=log)
+                      max_duration=args.max_duration, status=sys.stderr, log=log, gcs=args.gcs)
     except LinkError as exc:
         print(f"flightctl: link error: {exc}", file=sys.stderr)
         return 3
@@ -188,6 +188,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--rate", type=float, help="loop rate [Hz] (default configs/flight.toml)")
     f.add_argument("--controller", default="hybrid", choices=("hybrid", "mpc", "pd"))
     f.add_argument("--max-duration", type=float, default=600.0, help="land after this many seconds")
+    f.add_argument("--gcs", metavar="CONNSTR", nargs="?", const="udpout:127.0.0.1:14550",
+                   help="MAVLink ground-station face (default udpout:127.0.0.1:14550); without --mission, "
+                        "wait on the ground for the ground station to arm, take off, move and land")
     f.add_argument("--json", metavar="FILE|-")
     f.add_argument("--log", metavar="F.mcap", help="MCAP log (default: [log] folder of configs/flight.toml)")
     f.add_argument("--no-log", action="store_true", help="do not write the default log")

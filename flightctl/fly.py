@@ -42,7 +42,8 @@ def _inproc_options(T: float) -> dict[str, Any]:
 def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None, controller: str = "hybrid",
             flight_cfg: FlightConfig | None = None, max_duration: float = 600.0, status: TextIO | None = None,
             link_options: dict[str, Any] | None = None, clock: Clock | None = None,
-            install_signals: bool = True, log: str | Path | None = None) -> dict[str, Any]:
+            install_signals: bool = True, log: str | Path | None = None,
+            gcs: str | None = None, stop: Any = None) -> dict[str, Any]:
     """Fly ``mission`` over ``link_uri``; returns the fly JSON (sim keys + link, final_state, events)."""
     fc = flight_cfg or read_flight_config()
     hz = rate or fc.rate_hz
@@ -58,7 +59,8 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
         opts.update(_inproc_options(T))
     link = open_link(link_uri, **opts)
     ms = load_mission(mission) if mission is not None else None
-    sup = FlightSupervisor(fc, ms, autonomous_takeoff=bool(getattr(link, "autonomous_takeoff", False)))
+    sup = FlightSupervisor(fc, ms, autonomous_takeoff=bool(getattr(link, "autonomous_takeoff", False)),
+                           gcs_mode=gcs is not None and ms is None)
     clk = clock or WallClock(T)
     budgets = Budgets(fc.budget_read_us, fc.budget_estimate_us, fc.budget_control_us, fc.budget_send_us)
     trace = FlyTrace()
@@ -103,9 +105,18 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
                         read_timeout=0.0 if isinstance(clk, WallClock) else 0.0)
             if logger is not None:
                 logger.attach(loop)
+            bridge = None
+            if gcs is not None:
+                from flightctl.gcs.bridge import GcsBridge
+
+                bridge = GcsBridge(gcs, sup, autopilot, loop)
             sup.start(clk.now())
             while not sup.done and clk.now() < max_duration:
                 rec = loop.step()
+                if bridge is not None:
+                    bridge.step(clk.now())
+                if stop is not None and not sup.stop_requested and stop():
+                    sup.request_stop("stop requested")
                 if status is not None and clk.now() - last_status >= 0.5:
                     last_status = clk.now()
                     status.write("\r" + status_line(sup, rec, loop) + " " * 4)
@@ -113,6 +124,8 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
             if not sup.done:
                 loop.event("timeout", f"flight exceeded {max_duration:.0f} s; landing")
                 link.land()
+            if bridge is not None:
+                bridge.close()
             health = link.health()
     except BaseException:
         if logger is not None:

@@ -20,37 +20,50 @@ Each loop is closed on its own discrete position model (ZOH of the TF + integrat
 ``T = 0.01`` s, model units) with a seeded noise sequence (``n_steps`` samples after a
 ``burn_in``), zero reference:
 
-* ``mpc``: the constrained :class:`~flightctl.control.mpc.LoopMPC` (real OSQP solves, input,
-  rate and position bounds of paper.toml). For input noise it sees the true model state (the
-  paper's Sec. V-B assumption that x_k is measured). For measurement noise it needs a state
-  estimate: a :class:`~flightctl.control.estimator.LoopEstimator` fed with the noisy position
-  and a velocity whose measurement variance is set to 1e6 (m/s)^2, i.e. effectively
-  position-only, so it gets the same information as the PD. (A variant with a real velocity
-  sensor of equal noise, the default estimator tuning, is reported from the exact analysis.)
+* ``mpc``: the constrained :class:`~flightctl.control.mpc.LoopMPC` (real QP solves with the
+  configured solver, DAQP or OSQP; input, rate and position bounds of paper.toml). For input
+  noise it sees the true model state (the paper's Sec. V-B assumption that x_k is measured).
+  For measurement noise it needs a state estimate: a
+  :class:`~flightctl.control.estimator.LoopEstimator` fed with the noisy position and a
+  velocity whose measurement std is set to 1e3 m/s, i.e. effectively position-only, so it gets
+  the same information as the PD. (A variant with a real velocity sensor of equal noise and the
+  default estimator tuning is reported from the exact analysis.)
 * ``mpc_unconstrained``: the receding-horizon law u = -k_N x (eq. (16)) in the same harness.
 * ``pd``: the paper's PD (Figs. 25-27 gains) on the raw measured position, output clipped to the
   MPC's input bound (as in the autopilot).
 * ``pd_similar_settling``: the paper says MPC beats a "PD of similar settling time"; the printed
-  PD gains do not have the MPC's settling time (pitch PD ~13 s vs MPC ~2 s), so kp and kd are
-  scaled by a common factor (kd/kp and kf kept) until the linear 2 % step settling time matches
-  the unconstrained MPC's.
+  PD gains do not have the MPC's settling time (linear 2 % step: pitch PD ~13 s vs MPC ~2.2 s,
+  roll PD 0.4 s vs 6 s, vertical PD 40 s vs 2 s), so kp and kd are scaled by a common factor
+  (kd/kp and kf kept) until the settling time matches the unconstrained MPC's within 5 %, with
+  at most max(5 %, MPC's + 1 %) overshoot; when no common factor can (pitch: kf = 0.71 rad/s
+  caps it at ~7 s), kp and kd, then kf too, are searched independently
+  (:func:`similar_settling_pd`).
+* ``pd_similar_settling_low_noise``: the matched PD with the smallest Nyquist gain |C(-1)| found
+  by the three-parameter search: the least noise-amplifying PD of that settling time, the
+  strongest baseline (the paper's roll PD keeps kf = 1151 rad/s, far above Nyquist, whose
+  derivative turns any position-measurement noise into bang-bang commands).
 
-Exact values. Every unconstrained loop above is linear: its stationary output variance follows
-from the discrete Lyapunov equation P = A_cl P A_cl' + G G' of the closed loop
+Exact values and simulation. Every unconstrained loop above is linear: its stationary output
+variance follows from the discrete Lyapunov equation P = A_cl P A_cl' + G G' of the closed loop
 (``scipy.linalg.solve_discrete_lyapunov``) and G_n = 10 log10(C P C'). **For a linear loop G_n
-does not depend on the noise power**; the simulated points differ only by Monte-Carlo error
-(distinct seeds per power, common to all controllers at one power). The constrained MPC and the
-clipped PD become power dependent once bounds are hit; the fraction of steps with an active
-bound is reported. ``lyapunov_check`` pins the simulated unconstrained MPC against the exact
-value (tolerance 0.5 dB).
+does not depend on the noise power.** The linear controllers (unconstrained MPC, clipped PDs) are
+simulated in a vectorized harness, ``replicas`` independent runs pooled per point (seeded,
+distinct per power and controller): these loops are slow and the position noise strongly
+correlated, so one 10k-step run scatters by ~1 dB, the pooled 640k samples by ~0.1-0.2 dB.
+``lyapunov_check`` pins the simulated unconstrained MPC against the exact value (0.5 dB). The
+constrained MPC runs in a scalar harness (one run per power, real QP solves); its ``gn_db.mpc``
+is the control-variate estimate exact + (constrained - unconstrained simulated on the same
+noise), exact when no bound is active. The constrained MPC and the clipped PD become power
+dependent once bounds are hit; the fraction of steps with an active bound is reported.
 
 FIS (Fig. 28). The fuzzy compensator is memoryless: noise of variance ``P`` (normalized units,
 i.e. fractions of theta_ref / phi_ref) added to the normalized pitch and/or roll input, output
 the change of the normalized surface (fraction of full-scale u_F). G_n [dB] = 20 log10(RMS of the
 output change / RMS of the input noise); ``gn_db_si`` converts to (m/s of u_F) per rad of
-command. At level attitude the surface is flat (a bowl), so the output is second order in the
-noise and G_n rises ~10 dB per decade of power: the "filtering" is the zero slope at the bottom
-of the bowl, not dynamics. At a tilted operating point the slope passes the noise linearly.
+command. At level attitude the surface is flat (the bottom of the bowl), so the output is of
+higher than first order in the noise and G_n grows with the power: the "filtering" is the zero
+slope at level, not dynamics. At a tilted operating point the slope passes the noise linearly
+(G_n ~ 20 log10 of the local slope, about -1.5 dB at p = 0.5).
 """
 
 from __future__ import annotations
@@ -98,8 +111,11 @@ class LoopSetup:
         return self.mpc.u_max * self.model.input_scale
 
 
-def read_setups(root: Section | None = None) -> dict[str, LoopSetup]:
-    """Models, MPC, PD and estimator settings of every loop from paper.toml."""
+def read_setups(root: Section | None = None, solver: str | None = None) -> dict[str, LoopSetup]:
+    """Models, MPC, PD and estimator settings of every loop from paper.toml.
+
+    ``solver`` overrides ``[mpc] solver`` ("osqp" or "daqp"); None keeps the configured one.
+    """
     root = load_toml(configs_dir() / "paper.toml") if root is None else root
     mc = read_model_config(root)
     est = read_estimator_config(root)
@@ -108,6 +124,8 @@ def read_setups(root: Section | None = None) -> dict[str, LoopSetup]:
     for loop in LOOPS:
         model = mc.loop_model(loop)
         cfg = read_mpc_config(root, loop)
+        if solver is not None:
+            cfg = replace(cfg, solver=solver)
         s = pds.sub(loop)
         gains = PDGains(s.number("kp"), s.number("kd"), s.number("kf"))
         mpc = LoopMPC(model, cfg)
@@ -236,7 +254,8 @@ def _tf_step(num: np.ndarray, den: np.ndarray, n: int) -> np.ndarray:
 def mpc_linear_step(setup: LoopSetup, duration: float = 60.0) -> np.ndarray:
     """Unit position step of the unconstrained MPC loop (positions at samples 0..n-1)."""
     m = setup.model
-    num, den = signal.ss2tf(m.A - m.B @ setup.k_N[None, :], m.B * setup.k_r_sum, m.C, np.zeros((1, 1)))
+    Acl = m.A - m.B @ setup.k_N[None, :]
+    num, den = signal.ss2tf(Acl, m.B * setup.k_r_sum, m.C, np.zeros((1, 1)))
     return _tf_step(num[0], den, int(round(duration / m.T)))
 
 
@@ -254,8 +273,10 @@ def pd_linear_step(model: LoopModel, gains: PDGains, duration: float = 60.0,
     else:
         pn, pdn = plant_tf
     cn, cd = PDController(gains, model.T).transfer_function()
-    ln = np.polymul(pn, cn)
-    den = np.polyadd(np.polymul(pdn, cd), ln)
+    ln = np.convolve(pn, cn)
+    ld = np.convolve(pdn, cd)
+    den = ld.copy()
+    den[ld.size - ln.size :] += ln
     rho = float(np.max(np.abs(np.roots(den))))
     n = int(round(duration / model.T))
     if rho >= 1.0:
@@ -429,7 +450,7 @@ class _StateFeedback:
 
 
 class _MPC:
-    """The constrained LoopMPC (OSQP), on the true state or a Kalman estimate."""
+    """The constrained LoopMPC (real QP solves), on the true state or a Kalman estimate."""
 
     def __init__(self, mpc: LoopMPC, estimator: LoopEstimator | None = None) -> None:
         self.mpc = mpc
@@ -562,15 +583,18 @@ def simulate_batch(setup: LoopSetup, kind: str, entry: str, sigma: float, n_step
     elif kind == "pd":
         a, bb, cc, dd = pd_state_space(setup.pd if pd_gains is None else pd_gains, m.T)
         Xc = np.zeros(replicas)
+        w_in = scale * w1
         for i in range(total):
             P = c @ X
             pos[i] = P
             E = -(P + w1[i]) if meas_noise else -P
             U = cc * Xc + dd * E
             Xc = a * Xc + bb * E
-            Uc = np.clip(U, -umax, umax)
-            sat += int(np.count_nonzero(Uc != U))
-            X = A @ X + bcol * (Uc if meas_noise else Uc + scale * w1[i])
+            over = np.abs(U) > umax
+            if over.any():
+                sat += int(np.count_nonzero(over))
+                U = np.minimum(np.maximum(U, -umax), umax)
+            X = A @ X + bcol * (U if meas_noise else U + w_in[i])
     else:
         raise ValueError(f"unknown batch controller {kind!r}")
     gn, rp, rn = _gain(pos[burn_in:], w1[burn_in:])
@@ -666,30 +690,33 @@ def noise_study(
     powers: tuple[float, ...] = DEFAULT_POWERS,
     n_steps: int = 10000,
     replicas: int = 64,
-    mpc_steps: int = 10000,
-    burn_in: int = 3000,
+    mpc_steps: int = 8000,
+    burn_in: int = 2000,
     mpc_burn_in: int = 1000,
     probe_powers: tuple[float, ...] = (1.0, 10.0),
     probe_steps: int = 5000,
     seed: int = 2018,
     loops: tuple[str, ...] = LOOPS,
     fis_samples: int = 20000,
+    mpc_solver: str | None = None,
 ) -> tuple[dict[str, Any], str]:
     """G_n versus noise power, MPC vs PD per loop, input and measurement noise, plus the FIS.
 
     Linear controllers (unconstrained MPC, clipped PDs) run in the vectorized harness
     (``replicas`` x ``n_steps`` samples per point). The constrained MPC runs one scalar run of
-    ``mpc_steps`` with real OSQP solves; to keep its Monte-Carlo error small it is reported as a
+    ``mpc_steps`` with real QP solves; to keep its Monte-Carlo error small it is reported as a
     control-variate estimate: exact unconstrained G_n + (constrained - unconstrained simulated
     on the *same* noise sequence). The raw single-run value is reported too. ``probe_powers``
     (beyond the paper's range, constrained MPC only) show where the bounds start to matter.
+    ``mpc_solver`` overrides the configured QP solver of the constrained MPC.
     """
     t_start = time.perf_counter()
     root = load_toml(configs_dir() / "paper.toml")
-    setups = read_setups(root)
+    setups = read_setups(root, mpc_solver)
     fis, fscal = fuzzy_from_config(root)
     similar = {loop: similar_settling_pd(setups[loop]) for loop in loops}
-    low_noise = {loop: similar_settling_pd(setups[loop], first_stage=2) for loop in loops}
+    low_noise = {loop: similar[loop] if similar[loop]["search"] == "kp, kd and kf scales"
+                 else similar_settling_pd(setups[loop], first_stage=2) for loop in loops}
     exact = {loop: exact_gains(setups[loop], similar[loop]["gains"], low_noise[loop]["gains"])
              for loop in loops}
 
@@ -703,11 +730,11 @@ def noise_study(
     si_db = 20.0 * math.log10(fscal["gain"] * fscal["output_scale"] / fscal["theta_ref"])
     fis_rows: dict[str, list[dict[str, float]]] = {}
     for name, (chan, op) in fis_cases.items():
-        rows = []
+        frows: list[dict[str, float]] = []
         for i, pw in enumerate(powers):
             g = fis_gain(fis, pw, chan, op, fis_samples, seed + 100 + i)
-            rows.append({"power": pw, **g, "gn_db_si": g["gn_db"] + si_db})
-        fis_rows[name] = rows
+            frows.append({"power": pw, **g, "gn_db_si": g["gn_db"] + si_db})
+        fis_rows[name] = frows
 
     sections: dict[str, dict[str, Any]] = {}
     check: dict[str, dict[str, Any]] = {}
@@ -720,7 +747,7 @@ def noise_study(
             ex = exact[loop][entry]
             pd_sim_gains: PDGains = similar[loop]["gains"]
             pd_low_gains: PDGains = low_noise[loop]["gains"]
-            rows = []
+            rows: list[dict[str, Any]] = []
             for i, pw in enumerate(powers):
                 sigma = math.sqrt(pw)
                 sd = seed + 1000 * e_idx + 10 * i
@@ -729,8 +756,8 @@ def noise_study(
                 pd = simulate_batch(st, "pd", entry, sigma, n_steps, burn_in, sd + 1, replicas)
                 pds = simulate_batch(st, "pd", entry, sigma, n_steps, burn_in, sd + 2, replicas,
                                      pd_sim_gains)
-                pdl = simulate_batch(st, "pd", entry, sigma, n_steps, burn_in, sd + 4, replicas,
-                                     pd_low_gains)
+                pdl = pds if pd_low_gains == pd_sim_gains else simulate_batch(
+                    st, "pd", entry, sigma, n_steps, burn_in, sd + 4, replicas, pd_low_gains)
                 mpc = simulate(st.model, make_controller(st, "mpc", entry), entry, sigma,
                                mpc_steps, mpc_burn_in, sd + 3)
                 unc1 = simulate(st.model, make_controller(st, "mpc_unconstrained", entry), entry,
@@ -814,7 +841,8 @@ def noise_study(
                 "mpc_minus_pd_similar_low_noise_db": d_low,
                 "mean_mpc_minus_pd_similar_low_noise_db": _mean(d_low),
                 "exact_mpc_minus_pd_db": ex["mpc_unconstrained"] - ex["pd"],
-                "exact_mpc_minus_pd_similar_db": ex["mpc_unconstrained"] - ex["pd_similar_settling"],
+                "exact_mpc_minus_pd_similar_db":
+                    ex["mpc_unconstrained"] - ex["pd_similar_settling"],
                 "exact_mpc_minus_pd_similar_low_noise_db":
                     ex["mpc_unconstrained"] - ex["pd_similar_settling_low_noise"],
                 "mpc_power_dependence_db": (max(mp) - min(mp)) if mp else math.nan,
@@ -848,6 +876,7 @@ def noise_study(
             "probe_powers": list(probe_powers),
             "probe_steps": probe_steps,
             "seed": seed,
+            "mpc_solver": setups[loops[0]].mpc.solver,
             "mpc_state": {"input": "true model state",
                           "measurement": "LoopEstimator, position-only (sigma_v = "
                                          f"{POSITION_ONLY_SIGMA_V:g} m/s)"},
@@ -940,7 +969,8 @@ def _summary(doc: dict[str, Any], loops: tuple[str, ...]) -> str:
     lines.append("\nFIS (normalized units), G_n [dB] per power:")
     for name, rows in doc["fis"]["rows"].items():
         lines.append(f"  {name:<18}" + " ".join(_f(r["gn_db"]) for r in rows))
-    lines.append("\nconstrained MPC beyond the paper's range (constraint effect [dB], bound active):")
+    lines.append("\nconstrained MPC beyond the paper's range"
+                 " (constraint effect [dB], bound active):")
     for entry in ENTRIES:
         for loop in loops:
             pr = doc[entry]["mpc_high_power_probe"][loop]

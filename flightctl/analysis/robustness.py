@@ -6,10 +6,10 @@ Two kinds of model error, the controller always designed on the nominal model:
    every real pole) scaled by 1 + shift, shift in (-0.2, 0, +0.2), numerators kept
    (:func:`sitl.plant.linear.shift_poles`). Per loop, a 1 m position step from rest with
 
-   * the constrained :class:`~flightctl.control.mpc.LoopMPC` (OSQP) on the *nominal* model, fed
-     by the nominal :class:`~flightctl.control.estimator.LoopEstimator` with the perturbed
-     plant's noiseless position and velocity (the perturbed plant has its own state
-     coordinates, so the MPC can only see it through the estimator, as in flight), and
+   * the constrained :class:`~flightctl.control.mpc.LoopMPC` (configured QP solver) on the
+     *nominal* model, fed by the nominal :class:`~flightctl.control.estimator.LoopEstimator`
+     with the perturbed plant's noiseless position and velocity (the perturbed plant has its
+     own state coordinates, so the MPC can only see it through the estimator, as in flight), and
    * the paper's PD on the measured position, for comparison.
 
    The linear closed loop (unconstrained law u = -k_N xh + k_r r, Kalman on the nominal model,
@@ -354,7 +354,8 @@ def _summary(doc: dict[str, Any], loops: tuple[str, ...]) -> str:
                 rho = _f(row["linear_spectral_radius"][loop], "{:8.5f}") if ctrl == "mpc" else ""
                 flag = "  DIVERGED" if m["diverged"] else ""
                 lines.append(
-                    f"  {row['shift']:+6.2f} {loop:<9} {ctrl:<4} {_f(m['overshoot_pct'], '{:8.2f}')}"
+                    f"  {row['shift']:+6.2f} {loop:<9} {ctrl:<4}"
+                    f" {_f(m['overshoot_pct'], '{:8.2f}')}"
                     f" {_f(m['settling_time_s'], '{:8.2f}')} {_f(m['final_error_m'], '{:8.4f}')}"
                     f" {_f(m['ise'], '{:8.4f}')} {rho}{flag}")
         sim = row.get("hover_perturbed_sim")
@@ -369,7 +370,8 @@ def _summary(doc: dict[str, Any], loops: tuple[str, ...]) -> str:
     s = mu["summary"]
     lines.append("\nmultiplicative uncertainty W_a = 0.3491 s / (s + 0.3491) on the altitude loop:")
     lines.append(
-        f"  max |W_a| {s['max_W_a']:.4f}; |G_z (1+W_a)| - |G_z| up to {s['max_mag_increase_db']:.2f}"
+        f"  max |W_a| {s['max_W_a']:.4f}; |G_z (1+W_a)| - |G_z| up to"
+        f" {s['max_mag_increase_db']:.2f}"
         f" dB ({s['max_mag_increase_pct']:.1f} %); resonance peak {s['nominal_peak']['mag_db']:.2f}"
         f" -> {s['perturbed_peak']['mag_db']:.2f} dB at {s['nominal_peak']['w_rad_s']:.2f} rad/s"
         f" (+{s['peak_increase_pct']:.1f} %); DC gain {s['dc_gain_nominal']:.4f} both ways")

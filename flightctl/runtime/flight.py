@@ -183,10 +183,16 @@ class Decision:
 class FlightSupervisor(Reference):
     """Decides each iteration; also the loop's setpoint source (``Reference``)."""
 
-    def __init__(self, cfg: FlightConfig, mission: MissionReference | None, autonomous_takeoff: bool) -> None:
+    def __init__(self, cfg: FlightConfig, mission: MissionReference | None, autonomous_takeoff: bool,
+                 gcs_mode: bool = False) -> None:
         self.cfg = cfg
         self.mission = mission
         self.autonomous_takeoff = autonomous_takeoff
+        # gcs_mode: without a mission, wait on the ground, disarmed, for a ground station
+        self.gcs_mode = gcs_mode
+        self.armed = not gcs_mode
+        self.takeoff_alt = cfg.takeoff_altitude
+        self.offboard = False
         self.state = FlightState.LANDED
         self.state_since = 0.0
         self.time_in_state: dict[str, float] = {s.value: 0.0 for s in FlightState}
@@ -209,7 +215,7 @@ class FlightSupervisor(Reference):
             return self.mission.at(t)
         if self.hold is not None:
             return Setpoint(round(t * 1e6), self.hold.x, self.hold.y, self.hold.z, self.hold.yaw)
-        return Setpoint(round(t * 1e6), 0.0, 0.0, self.cfg.takeoff_altitude)
+        return Setpoint(round(t * 1e6), 0.0, 0.0, self.takeoff_alt)
 
     def attach(self, loop: Loop) -> None:
         self._loop = loop
@@ -244,11 +250,69 @@ class FlightSupervisor(Reference):
         self._event("failsafe", f"{kind}: {detail}")
 
     def start(self, t: float) -> None:
-        """Begin the flight: take off (the runtime calls this once before the loop)."""
-        if self._loop is not None:
-            self._loop.transport.takeoff()
-        self.transition(t, FlightState.TAKING_OFF, "take-off")
+        """Begin the flight: take off now, or in GCS mode wait on the ground for the ground station."""
         self.last_fresh_t = t
+        self.last_state_t = t
+        if self.gcs_mode:
+            self._event("gcs", "waiting on the ground, disarmed, for the ground station")
+            return
+        self._takeoff(t)
+
+    def _takeoff(self, t: float) -> None:
+        if self._loop is not None:
+            self._loop.transport.arm()
+            self._loop.transport.takeoff()
+        self.transition(t, FlightState.TAKING_OFF, f"take-off to {self.takeoff_alt:.2f} m")
+
+    # -- ground-station requests (flightctl.fly applies GcsFace requests through these) -----------
+    def gcs_arm(self, t: float, arm: bool) -> str:
+        """Arm/disarm; returns "" when done or the reason it was refused."""
+        if arm:
+            if self.state == FlightState.EMERGENCY:
+                return "emergency"
+            if not self.armed:
+                self.armed = True
+                self._event("armed", "armed by the ground station")
+            return ""
+        if self.state not in (FlightState.LANDED,):
+            return "cannot disarm in the air"
+        if self.armed:
+            self.armed = False
+            self._event("armed", "disarmed by the ground station")
+        return ""
+
+    def gcs_takeoff(self, t: float, altitude: float | None) -> str:
+        if not self.armed:
+            return "not armed"
+        if self.state != FlightState.LANDED:
+            return "" if self.state in (FlightState.TAKING_OFF, FlightState.HOVERING) else "busy"
+        self.takeoff_alt = self.cfg.takeoff_altitude if altitude is None else altitude
+        self.hold = None
+        self._takeoff(t)
+        return ""
+
+    def gcs_land(self, t: float) -> None:
+        self._land(t, "ground station")
+
+    def gcs_setpoint(self, t: float, sp: Setpoint) -> str:
+        """Offboard position setpoint: moves the hold point (interrupts a mission)."""
+        if self.state not in (FlightState.HOVERING, FlightState.MISSION):
+            return f"setpoint ignored in {self.state.value}"
+        if self.state == FlightState.MISSION:
+            self.transition(t, FlightState.HOVERING, "mission interrupted by the ground station")
+        self.hold = sp
+        self.offboard = True
+        return ""
+
+    def gcs_hold(self, t: float, why: str) -> None:
+        """Hold the current position (offboard loss, loiter request)."""
+        m = self.last_meas
+        if self.state == FlightState.MISSION:
+            self.transition(t, FlightState.HOVERING, why)
+        if m is not None and self.state == FlightState.HOVERING:
+            self.hold = Setpoint(round(t * 1e6), m.position[0], m.position[1], max(m.position[2], 0.3),
+                                 m.attitude[2])
+        self.offboard = False
 
     def decide(self, t: float, meas: VehicleState | None) -> Decision:
         cfg = self.cfg
@@ -269,8 +333,14 @@ class FlightSupervisor(Reference):
         if st == FlightState.EMERGENCY:
             self.done = True
             return Decision("idle")
-        if st == FlightState.LANDED:  # only reached after a flight: decide() runs after start()
-            self.done = True
+        if st == FlightState.LANDED:
+            if self.gcs_mode:
+                if self.armed and self.state_since > 0 and t - self.state_since > 0.5:
+                    self.armed = False  # auto-disarm after touch-down, like PX4
+                    self._event("armed", "disarmed after landing")
+                self.done = self.stop_requested
+            else:
+                self.done = True  # only reached after a flight: decide() runs after start()
             return Decision("idle")
         # link loss: hover after link_timeout, land after land_timeout
         if silent >= cfg.land_timeout and st != FlightState.LANDING:
@@ -293,9 +363,10 @@ class FlightSupervisor(Reference):
         st = self.state
         m = self.last_meas
         if st == FlightState.TAKING_OFF:
-            airborne = m is not None and m.flying and not m.landed and m.position[2] >= 0.7 * cfg.takeoff_altitude
+            alt = self.takeoff_alt
+            airborne = m is not None and m.flying and not m.landed and m.position[2] >= 0.7 * min(alt, 1.0)
             if airborne and m is not None:
-                self.hold = Setpoint(round(t * 1e6), m.position[0], m.position[1], cfg.takeoff_altitude)
+                self.hold = Setpoint(round(t * 1e6), m.position[0], m.position[1], alt)
                 self.transition(t, FlightState.HOVERING, f"airborne at {m.position[2]:.2f} m")
                 return Decision("hover")
             if t - self.state_since > cfg.takeoff_timeout:
@@ -304,13 +375,13 @@ class FlightSupervisor(Reference):
                 return Decision("hover")
             if self.autonomous_takeoff:
                 return Decision("hover")  # the firmware climbs by itself
-            self.hold = Setpoint(round(t * 1e6), 0.0, 0.0, cfg.takeoff_altitude)
+            self.hold = Setpoint(round(t * 1e6), 0.0, 0.0, alt)
             return Decision("control", self.at(t))
         if st == FlightState.HOVERING:
             if self.mission is not None and t - self.state_since >= cfg.hover_settle and not self.stop_requested:
                 self.mission.t0 = t
                 self.transition(t, FlightState.MISSION, f"mission {self.mission.name}")
-            elif self.mission is None and t - self.state_since >= cfg.hover_settle:
+            elif self.mission is None and not self.gcs_mode and t - self.state_since >= cfg.hover_settle:
                 self._land(t, "no mission")
         elif st == FlightState.MISSION:
             assert self.mission is not None
@@ -322,11 +393,11 @@ class FlightSupervisor(Reference):
         elif st == FlightState.LANDING:
             if m is not None and m.landed:
                 self.transition(t, FlightState.LANDED, "touch-down")
-                self.done = True
+                self.done = not self.gcs_mode or self.stop_requested
                 return Decision("idle")
             if t - self.state_since > cfg.land_wait:
                 self._event("land_wait", "gave up waiting for LANDED")
-                self.done = True
+                self.done = not self.gcs_mode or self.stop_requested
             return Decision("hover")
         if self._fallbacks_in_row >= cfg.fallback_streak:
             if self._fallbacks_in_row == cfg.fallback_streak:
