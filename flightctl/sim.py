@@ -14,7 +14,7 @@ from flightctl.config import Section, configs_dir
 from flightctl.control.hybrid import Autopilot, AutopilotConfig, read_autopilot_config
 from flightctl.links.inproc import InprocTransport
 from flightctl.runtime.clock import LockstepClock
-from flightctl.runtime.loop import Loop, StepRecord
+from flightctl.runtime.loop import Budgets, Loop, StepRecord
 from flightctl.scenario import Scenario, deep_merge, load_scenario
 from sitl.plant.linear import LinearPlant, params_from_data
 
@@ -67,9 +67,12 @@ class SimRun:
     loop: Loop
 
 
+PLANTS = ("linear", "nonlinear")
+
+
 def build(scenario: Scenario, controller: str | None = None, seed: int | None = None,
           overrides: dict[str, Any] | None = None, plant_overrides: dict[str, Any] | None = None,
-          ) -> tuple[AutopilotConfig, LinearPlant, dict[str, Any]]:
+          plant: str = "linear") -> tuple[AutopilotConfig, Any, dict[str, Any]]:
     data = deep_merge(paper_data(), scenario.overrides)
     if overrides:
         data = deep_merge(data, overrides)
@@ -78,9 +81,20 @@ def build(scenario: Scenario, controller: str | None = None, seed: int | None = 
     popts = dict(scenario.plant)
     if plant_overrides:
         popts.update(plant_overrides)
-    plant = LinearPlant(params_from_data(data, popts), seed=scenario.seed if seed is None else seed)
-    plant.reset(scenario.initial)
-    return cfg, plant, data
+    sd = scenario.seed if seed is None else seed
+    if plant == "linear":
+        pl: Any = LinearPlant(params_from_data(data, popts), seed=sd)
+    elif plant == "nonlinear":
+        from sitl.plant.nonlinear import NonlinearPlant, load_nonlinear_params
+
+        for ignored in ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma", "pole_shift"):
+            popts.pop(ignored, None)  # linear-plant options: on the 6-DOF plant these come from physics
+        pl = NonlinearPlant(load_nonlinear_params(configs_dir() / "ardrone2_physics.toml",
+                                                  configs_dir() / "paper.toml", popts), seed=sd)
+    else:
+        raise ValueError(f"plant {plant!r} not one of {PLANTS}")
+    pl.reset(scenario.initial)
+    return cfg, pl, data
 
 
 def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str = "linear",
@@ -89,9 +103,7 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
             on_step: Any = None, log: str | Path | None = None) -> SimRun:
     """Fly ``scenario`` in process; returns the trace and the DESIGN.md sim JSON."""
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
-    if plant != "linear":
-        raise ValueError(f"plant {plant!r} is not available yet (only 'linear')")
-    cfg, lin, merged = build(sc, controller, seed, overrides, plant_overrides)
+    cfg, lin, merged = build(sc, controller, seed, overrides, plant_overrides, plant)
     autopilot = Autopilot(cfg)
     link = InprocTransport("inproc://", plant=lin, period=cfg.T)
     trace = SimTrace()
@@ -115,7 +127,10 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
                                          "paper.toml": (configs_dir() / "paper.toml").read_bytes()},
                             period_s=cfg.T, fuzzy_gain=cfg.fuzzy_scaling.gain)
     with link:
-        loop = Loop(link, autopilot, LockstepClock(cfg.T), sc.reference, preview=sc.preview, on_step=record)
+        # in lockstep the send stage advances the simulated plant: it is not the controller's cost
+        budgets = Budgets(send=float("inf"))
+        loop = Loop(link, autopilot, LockstepClock(cfg.T), sc.reference, budgets=budgets, preview=sc.preview,
+                    on_step=record)
         if logger is not None:
             logger.attach(loop)
         try:

@@ -85,3 +85,11 @@ def test_cli_bad_config_value_names_file_key_and_range():
 def test_cli_unknown_scenario_is_a_clear_error():
     p = _cli("sim", "--scenario", "no-such-thing")
     assert p.returncode == 2 and "no such config" in p.stderr
+
+
+def test_fig12_altitude_hold_settles_on_the_nonlinear_plant():
+    res = run_sim("altitude-hold-nonlinear", plant="nonlinear").result
+    assert res["plant"] == "nonlinear"
+    assert res["metrics"]["settling_time_s"]["z"] < 2.0  # measured 1.33 s to |e_z| <= 2 cm
+    assert res["metrics"]["final_abs_error"]["z"] < 0.05
+    assert res["loop"]["fallbacks"] == 0

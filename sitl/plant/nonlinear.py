@@ -1,0 +1,589 @@
+"""Nonlinear 6-DOF AR.Drone 2.0 plant (Sec. II-A, IV-E): rigid body, Glauert-inflow BET rotors, firmware.
+
+Drop-in for :class:`sitl.plant.linear.LinearPlant`: same ``reset`` / ``step`` / ``truth`` /
+``measure`` and the same SI inputs (theta_in, phi_in [rad], v_z_in [m/s], yaw_rate [rad/s]).
+
+Frames and signs
+----------------
+World: x forward, y left, z up (the paper's frame). Body: FLU (x forward, y left, z up), origin at
+the CG; the attitude is a unit quaternion q (body -> world), Euler ZYX angles (psi, theta_b, phi_b)
+of it. A positive rotation about body +y (theta_b > 0) tips the nose *down* and tilts the thrust
+toward +x, so the reported pitch ``theta = theta_b``. A positive rotation about body +x tilts the
+thrust toward -y, so the reported roll is ``phi = -phi_b``: positive theta_in accelerates toward +x,
+positive phi_in toward +y, as in the paper's TFs (2)-(3), and ``truth().attitude = (phi, theta, psi)``
+carries that sign convention.
+
+Physics (plain-float code: numpy per-call overhead would cost more than the arithmetic)
+------------------------------------------------------------------------------------
+* Rigid body, Newton-Euler: m dv/dt = R F_b + D_parasitic + m g; J dw/dt = M - w x J w, with J
+  symmetric about the xz plane (I_xy = I_yz = 0, I_xz allowed). States: world position and
+  velocity, quaternion, body rates (13).
+* Rotor i at hub r_i = (+-a, +-a, h) (FL, FR, RR, RL): hub air velocity u_i = R^T (v - w_wind) + w x r_i,
+  split into V_n (along the thrust axis, + when climbing) and in-plane V_t. Thrust from eq. (1),
+  T = rho a (Omega R)^2 A_b / 2 [theta_0 / 3 (1 + 3/2 mu^2) - lambda' / 2], with Glauert's uniform
+  inflow C_T = 2 (lambda' - lambda_c) sqrt(mu^2 + lambda'^2) solved by Newton, warm-started from the
+  previous evaluation (one Newton step per evaluation at 2 kHz; ``reset`` converges fully). In-plane
+  H-force -k_h Omega V_t (the AR.Drone's linear rotor drag), drag torque k_M Omega^2 against the spin.
+* Motors: first-order lag of the prop speed toward the command, saturated to [omega_min, omega_max];
+  integrated exactly over each 2 kHz substep (the command is held by the firmware between ticks).
+* Integration: Heun (trapezoidal) at 2000 Hz; the quaternion is renormalized after each substep.
+* Ground: z >= 0; on the ground with vertical thrust below the weight the vehicle is ``landed``
+  (velocity and rates zero, attitude levelled to its heading).
+
+Emulated firmware inner loop (``rate_hz``, 500 Hz): per axis a reference model G_ref = G_id (s) times
+extra poles at ``prefilter_hz`` (to make it proper), giving the desired velocity and its derivatives;
+from them the desired attitude theta_d = (v_d' + c v_d) / g and its derivatives (c: the plant's linear
+drag), fed forward through the inverse of the motor lag and the rotor aerodynamic damping, with PD
+attitude feedback on top (rate loop inside an attitude loop). The vertical loop likewise feeds forward
+m v_d' + d v_d (d: the inflow damping of the plant) through the motor lag, plus P feedback on v_z
+with the hover thrust derived from the plant. Around hover the small-signal response therefore is
+G_id(s) (the physics notes' F(s) = G_id / G_cl prefilter, realised as model matching) while tilt,
+saturation, inflow and drag stay physical. The thrust command is *not* divided by cos(theta)cos(phi):
+the cross-coupling altitude drop comes out of the physics and the P loop only partly rejects it.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import signal
+
+from sitl.integrators import zoh_discretize
+from sitl.plant.linear import UNIT_SCALE, Gust, PlantState
+
+PLANT_RATE_HZ = 2000.0
+LINEAR_ONLY_OPTIONS = ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma")
+
+
+@dataclass(frozen=True, slots=True)
+class NonlinearParams:
+    """Physical, firmware and disturbance parameters of the nonlinear plant (SI units)."""
+
+    mass: float
+    inertia: tuple[float, float, float]
+    I_xz: float
+    rotor_xy: float
+    rotor_h: float
+    gravity: float
+    rho: float
+    radius: float
+    solidity: float
+    lift_slope: float
+    theta0: float  # [rad] resolved (trimmed) blade pitch
+    omega_hover: float
+    omega_max: float
+    omega_min: float
+    torque_ratio: float
+    spin: tuple[int, int, int, int]
+    motor_tau: float
+    linear_c: float
+    cd_area: float
+    # firmware
+    tfs: dict[str, tuple[tuple[float, ...], tuple[float, ...]]]  # per loop, SI input (rad, m/s)
+    fw_rate_hz: float = 500.0
+    att_kp: float = 6.0
+    rate_kp: float = 12.0
+    yaw_kp: float = 8.0
+    vz_kp: float = 5.0
+    tilt_max: float = 0.52
+    prefilter_hz: tuple[float, float, float] = (12.0, 5.0, 15.0)  # [Hz] pitch, roll, vertical
+    # disturbances and sensors (same meaning as LinearPlantParams)
+    gusts: tuple[Gust, ...] = ()
+    turbulence_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    turbulence_tau: float = 1.0
+    position_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    velocity_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    attitude_noise: float = 0.0
+    ignored_options: tuple[str, ...] = ()
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def k_thrust_hover(self) -> float:
+        """Static k_F = T_h / Omega_h^2 [N s^2] with T_h = m g / 4."""
+        return self.mass * self.gravity / 4.0 / self.omega_hover**2
+
+
+def _three(v: Any) -> tuple[float, float, float]:
+    t = [float(c) for c in v] if isinstance(v, list | tuple) else [float(v)] * 3
+    return t[0], t[1], t[2]
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def trim_theta0(mass: float, g: float, rho: float, radius: float, sigma: float, a: float, omega_h: float) -> float:
+    """Blade pitch that gives T = m g / 4 per rotor in hover: theta0 = 3 (2 C_T / (sigma a) + lambda_h / 2)."""
+    ct = mass * g / 4.0 / (rho * math.pi * radius**2 * (omega_h * radius) ** 2)
+    lam_h = math.sqrt(ct / 2.0)
+    return 3.0 * (2.0 * ct / (sigma * a) + lam_h / 2.0)
+
+
+def load_nonlinear_params(
+    physics_file: str | Path, model_file: str | Path, overrides: dict[str, Any] | None = None
+) -> NonlinearParams:
+    """Physics from ``physics_file`` (configs/ardrone2_physics.toml), TFs from ``model_file`` (paper.toml).
+
+    ``overrides`` takes the linear plant's option names (gusts, turbulence_std, turbulence_tau,
+    position_noise, velocity_noise, attitude_noise); its linear-model-only options (crosscoupling,
+    attitude_tau, yaw_tau, c_gamma) are accepted and ignored (listed in ``ignored_options``: here the
+    drop and the lags come from physics); ``pole_shift`` other than 0 is an error. A ``physics`` key
+    holds a nested dict merged over the physics file (e.g. ``{"drag": {"linear_c": 0.0}}``).
+    """
+    opts = dict(overrides or {})
+    with Path(physics_file).open("rb") as fh:
+        phys = tomllib.load(fh)
+    if "physics" in opts:
+        phys = _deep_merge(phys, opts.pop("physics"))
+    with Path(model_file).open("rb") as fh:
+        model = tomllib.load(fh)["model"]
+    af, ro, dr, fw = phys["airframe"], phys["rotor"], phys["drag"], phys.get("firmware", {})
+    m, g, rho = float(af["mass"]), float(af["gravity"]), float(af["rho"])
+    R, sig, a = float(ro["radius"]), float(ro["solidity"]), float(ro["lift_slope"])
+    om_h = float(ro["omega_hover"])
+    th0 = ro.get("theta0", "trim")
+    theta0 = trim_theta0(m, g, rho, R, sig, a, om_h) if th0 == "trim" else float(th0)
+    omega_max = float(ro.get("omega_max", om_h * math.sqrt(float(ro["thrust_max"]) / (m * g / 4.0))))
+    tfs: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+    for loop in ("pitch", "roll", "vertical"):
+        sc = UNIT_SCALE[str(model[loop]["input_unit"])]
+        tfs[loop] = (tuple(float(c) * sc for c in model[loop]["num"]), tuple(float(c) for c in model[loop]["den"]))
+    spin = tuple(int(s) for s in ro["spin"])
+    params = NonlinearParams(
+        mass=m,
+        inertia=(float(af["inertia"][0]), float(af["inertia"][1]), float(af["inertia"][2])),
+        I_xz=float(af.get("I_xz", 0.0)),
+        rotor_xy=float(af["rotor_xy"]),
+        rotor_h=float(af.get("rotor_h", 0.0)),
+        gravity=g,
+        rho=rho,
+        radius=R,
+        solidity=sig,
+        lift_slope=a,
+        theta0=theta0,
+        omega_hover=om_h,
+        omega_max=omega_max,
+        omega_min=float(ro.get("omega_min", 0.0)),
+        torque_ratio=float(ro["torque_ratio"]),
+        spin=(spin[0], spin[1], spin[2], spin[3]),
+        motor_tau=float(ro["motor_tau"]),
+        linear_c=float(dr["linear_c"]),
+        cd_area=float(dr["cd_area"]),
+        tfs=tfs,
+        fw_rate_hz=float(fw.get("rate_hz", 500.0)),
+        att_kp=float(fw.get("att_kp", 6.0)),
+        rate_kp=float(fw.get("rate_kp", 12.0)),
+        yaw_kp=float(fw.get("yaw_kp", 8.0)),
+        vz_kp=float(fw.get("vz_kp", 5.0)),
+        tilt_max=float(fw.get("tilt_max", 0.52)),
+        prefilter_hz=_three(fw.get("prefilter_hz", [12.0, 5.0, 15.0])),
+    )
+    return apply_nonlinear_options(params, opts)
+
+
+def apply_nonlinear_options(params: NonlinearParams, opts: dict[str, Any]) -> NonlinearParams:
+    """Apply a ``[plant]`` table with the linear plant's option names; unknown keys are errors."""
+    kw: dict[str, Any] = {}
+    ignored = list(params.ignored_options)
+    for key, value in opts.items():
+        if key == "gusts":
+            kw["gusts"] = tuple(
+                Gust(str(gg["axis"]), float(gg["start_s"]), float(gg["length_s"]), float(gg["amplitude"]))
+                for gg in value
+            )
+        elif key in ("turbulence_std", "position_noise", "velocity_noise"):
+            v = value if isinstance(value, list | tuple) else [value] * 3
+            kw[key] = tuple(float(c) for c in v)
+        elif key in ("turbulence_tau", "attitude_noise"):
+            kw[key] = float(value)
+        elif key in LINEAR_ONLY_OPTIONS:
+            ignored.append(key)
+        elif key == "pole_shift":
+            if float(value) != 0.0:
+                raise ValueError("plant.pole_shift applies to the linear plant only (the nonlinear one has physics)")
+        else:
+            raise ValueError(f"unknown plant option {key!r}")
+    kw["ignored_options"] = tuple(ignored)
+    return replace(params, **kw)
+
+
+class _RefModel:
+    """Reference model G_ref(s) in state space, discretized at the firmware period; gives y, y', ..., y^(k)."""
+
+    def __init__(self, num: tuple[float, ...], den: tuple[float, ...], n_deriv: int, wf: float, dt: float) -> None:
+        num_a = np.trim_zeros(np.asarray(num, dtype=float), "f")
+        den_a = np.asarray(den, dtype=float)
+        reldeg = len(den_a) - len(num_a)
+        n_extra = max(0, n_deriv - reldeg)
+        for _ in range(n_extra):
+            num_a = num_a * wf
+            den_a = np.polymul(den_a, [1.0, wf])
+        A, B, C, _ = signal.tf2ss(num_a, den_a)
+        rows = [C[0]]
+        for _ in range(n_deriv):
+            rows.append(rows[-1] @ A)
+        self.D = np.array(rows)  # derivative k = D[k] x, plus ``du`` u for k == relative degree
+        self.du = np.zeros(n_deriv + 1)
+        r = len(den_a) - len(num_a)
+        if r <= n_deriv:
+            self.du[r] = float(rows[r - 1] @ B[:, 0])
+        self.Ad, Bd = zoh_discretize(A, B, dt)
+        self.Bd = Bd[:, 0]
+        # the firmware holds what ``derivs`` returns over a tick: evaluate it at mid-tick (no half-tick lag)
+        Ah, Bh = zoh_discretize(A, B, 0.5 * dt)
+        self.Dh = self.D @ Ah
+        self.du_h = self.D @ Bh[:, 0] + self.du
+        self.x = np.zeros(A.shape[0])
+        self.dc_gain = float(num_a[-1] / den_a[-1])
+
+    def derivs(self, u: float) -> list[float]:
+        return (self.Dh @ self.x + self.du_h * u).tolist()  # type: ignore[no-any-return]
+
+    def advance(self, u: float) -> None:
+        self.x = self.Ad @ self.x + self.Bd * u
+
+
+class NonlinearPlant:
+    """The nonlinear SITL plant. Inputs in SI: theta_in, phi_in [rad], v_z_in [m/s], yaw_rate [rad/s]."""
+
+    def __init__(self, params: NonlinearParams, seed: int = 0) -> None:
+        p = self.params = params
+        self.rng = np.random.default_rng(seed)
+        self.h = 1.0 / PLANT_RATE_HZ
+        self.fw_every = max(1, round(PLANT_RATE_HZ / p.fw_rate_hz))
+        a, hh = p.rotor_xy, p.rotor_h
+        self.hubs = ((a, a, hh), (a, -a, hh), (-a, -a, hh), (-a, a, hh))  # FL, FR, RR, RL
+        self.k_f = p.k_thrust_hover
+        self.k_m = p.torque_ratio * self.k_f
+        self.k_h = p.mass * p.linear_c / (4.0 * p.omega_hover)  # H = -k_h Omega V_t [N s / m]
+        self.disk = p.rho * math.pi * p.radius**2
+        self.sa = p.solidity * p.lift_slope
+        Ixx, Iyy, Izz = p.inertia
+        J = np.array([[Ixx, 0.0, -p.I_xz], [0.0, Iyy, 0.0], [-p.I_xz, 0.0, Izz]])
+        self.J = J
+        self._Jf = (float(J[0, 0]), float(J[1, 1]), float(J[2, 2]), float(J[0, 2]))
+        self.Jinv = tuple(float(v) for v in np.linalg.inv(J).ravel())
+        # mixer: [T, Mx, My, Mz] = M [T1..T4]; Mz is the reaction of the drag torques (-spin k_M / k_F)
+        Mmix = np.array(
+            [[1.0] * 4, [hub[1] for hub in self.hubs], [-hub[0] for hub in self.hubs],
+             [-s * p.torque_ratio for s in p.spin]]
+        )
+        self.mix_inv = tuple(tuple(float(v) for v in row) for row in np.linalg.inv(Mmix))
+        self.damping = self._small_signal_damping()
+        self.lam = [0.0, 0.0, 0.0, 0.0]
+        self.thrusts = [0.0, 0.0, 0.0, 0.0]
+        self._substep = _make_substep(self)  # (roll, pitch, vertical) aero damping from the plant
+        fw_dt = self.fw_every * self.h
+        wf = [2.0 * math.pi * f for f in p.prefilter_hz]
+        self.ref = {
+            "pitch": _RefModel(p.tfs["pitch"][0], p.tfs["pitch"][1], 4, wf[0], fw_dt),
+            "roll": _RefModel(p.tfs["roll"][0], p.tfs["roll"][1], 4, wf[1], fw_dt),
+            "vertical": _RefModel(p.tfs["vertical"][0], p.tfs["vertical"][1], 2, wf[2], fw_dt),
+        }
+        self.t = 0.0
+        self.landed = False
+        self.armed = True
+        self.wind = [0.0, 0.0, 0.0]
+        self.turb = np.zeros(3)
+        self.reset()
+
+    # ---- rotor aerodynamics ---------------------------------------------------------------------
+    def rotor_thrust(self, omega: float, v_n: float, v_t: float, lam: float | None = None, iters: int = 30) -> tuple:
+        """Eq. (1) with Glauert's inflow solved by Newton: (thrust [N], lambda')."""
+        OR = omega * self.params.radius
+        if OR < 1.0:
+            return 0.0, 0.0
+        mu, lc = v_t / OR, v_n / OR
+        k1, th3 = 0.5 * self.sa, self.params.theta0 / 3.0 * (1.0 + 1.5 * mu * mu)
+        x = lam if lam is not None else lc + 0.1
+        for _ in range(iters):
+            sq = math.sqrt(mu * mu + x * x + 1e-12)
+            F = 2.0 * (x - lc) * sq - k1 * (th3 - 0.5 * x)
+            dF = 2.0 * sq + 2.0 * (x - lc) * x / sq + 0.5 * k1
+            x -= F / dF
+        ct = k1 * (th3 - 0.5 * x)
+        return max(ct, 0.0) * self.disk * OR * OR, x
+
+    def _small_signal_damping(self) -> tuple[float, float, float]:
+        """-dT/dV_n at hover per rotor (central difference) -> roll, pitch [N m s] and vertical [N s/m] damping."""
+        om, dv = self.params.omega_hover, 1e-4
+        dTdV = (self.rotor_thrust(om, dv, 0.0)[0] - self.rotor_thrust(om, -dv, 0.0)[0]) / (2 * dv)
+        a = self.params.rotor_xy
+        return -4.0 * dTdV * a * a, -4.0 * dTdV * a * a, -4.0 * dTdV
+
+    # ---- interface --------------------------------------------------------------------------------
+    def reset(self, position: tuple[float, float, float] = (0.0, 0.0, 0.0), t: float = 0.0, armed: bool = True) -> None:
+        """Level at ``position`` [m], at rest, motors at hover speed (``armed``) or stopped."""
+        p = self.params
+        z = max(0.0, float(position[2]))
+        self.s = [float(position[0]), float(position[1]), z, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        self.t = t
+        self.armed = armed
+        om = p.omega_hover if armed else 0.0
+        self.omega = [om, om, om, om]
+        self.omega_cmd = [om, om, om, om]
+        _, lam = self.rotor_thrust(p.omega_hover, 0.0, 0.0)
+        self.lam[:] = [lam, lam, lam, lam]
+        self.thrusts[:] = [p.mass * p.gravity / 4.0 if armed else 0.0] * 4
+        for rm in self.ref.values():
+            rm.x = np.zeros_like(rm.x)
+        self.turb = np.zeros(3)
+        self.wind = [0.0, 0.0, 0.0]
+        self._sub = 0
+        self.cmd = (0.0, 0.0, 0.0, 0.0)
+        self.landed = False
+        self._ground()
+
+    def arm(self, on: bool) -> None:
+        """Motors on (firmware flying) or off (commanded speed 0, props spin down with the motor lag)."""
+        self.armed = on
+
+    def step(self, theta_in: float, phi_in: float, v_z_in: float, yaw_rate: float, dt: float) -> None:
+        """Advance the plant by ``dt`` [s] with the command held (zero-order hold), 2 kHz substeps."""
+        p = self.params
+        n = max(1, round(dt * PLANT_RATE_HZ))
+        h = dt / n
+        self.cmd = (theta_in, phi_in, v_z_in, yaw_rate)
+        # wind: gusts + AR(1) turbulence [m/s], held over dt like the linear plant
+        if any(sd > 0 for sd in p.turbulence_std):
+            a = math.exp(-dt / p.turbulence_tau)
+            std = np.array(p.turbulence_std)
+            self.turb = a * self.turb + std * math.sqrt(1.0 - a * a) * self.rng.standard_normal(3)
+        wind = [float(w) for w in self.turb]
+        for gst in p.gusts:
+            wind["xyz".index(gst.axis)] += gst.value(self.t)
+        self.wind = wind
+        decay = math.exp(-h / p.motor_tau)
+        substep = self._substep
+        fw_every = self.fw_every
+        for _ in range(n):
+            if self._sub % fw_every == 0:
+                self._firmware()
+            self._sub += 1
+            om0 = self.omega
+            oc = self.omega_cmd
+            om1 = [oc[0] + (om0[0] - oc[0]) * decay, oc[1] + (om0[1] - oc[1]) * decay,
+                   oc[2] + (om0[2] - oc[2]) * decay, oc[3] + (om0[3] - oc[3]) * decay]
+            self.s = substep(self.s, om0, om1, h, wind)
+            self.omega = om1
+            if self.s[2] <= 0.0 or self.landed:
+                self._ground()
+        self.t += dt
+
+    def truth(self) -> PlantState:
+        s = self.s
+        phi_b, theta_b, psi = self.euler()
+        R22 = 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8])
+        p = self.params
+        ttot = sum(self.thrusts)
+        kz = self.ref["vertical"].dc_gain
+        gamma = -ttot * (1.0 - R22) / ((p.mass * p.vz_kp + self.damping[2]) * kz)
+        return PlantState(self.t, (s[0], s[1], s[2]), (s[3], s[4], s[5]), (-phi_b, theta_b, psi), gamma,
+                          (self.wind[0], self.wind[1], self.wind[2]))
+
+    def measure(self) -> PlantState:
+        """The truth plus white measurement noise (seeded), as the linear plant."""
+        tr = self.truth()
+        p = self.params
+        pn = np.array(p.position_noise) * self.rng.standard_normal(3)
+        vn = np.array(p.velocity_noise) * self.rng.standard_normal(3)
+        an = p.attitude_noise * self.rng.standard_normal(3) if p.attitude_noise > 0 else np.zeros(3)
+        pos = tuple(float(v + e) for v, e in zip(tr.position, pn, strict=True))
+        vel = tuple(float(v + e) for v, e in zip(tr.velocity, vn, strict=True))
+        att = tuple(float(v + e) for v, e in zip(tr.attitude, an, strict=True))
+        return PlantState(tr.t, pos, vel, att, tr.gamma, tr.wind)  # type: ignore[arg-type]
+
+    # ---- helpers ------------------------------------------------------------------------------
+    def euler(self) -> tuple[float, float, float]:
+        """ZYX Euler angles of the body (FLU) attitude: (phi_b, theta_b, psi) [rad]."""
+        _, _, _, _, _, _, w, x, y, z, _, _, _ = self.s
+        R20 = 2.0 * (x * z - w * y)
+        R21 = 2.0 * (y * z + w * x)
+        R22 = 1.0 - 2.0 * (x * x + y * y)
+        R10 = 2.0 * (x * y + w * z)
+        R00 = 1.0 - 2.0 * (y * y + z * z)
+        return math.atan2(R21, R22), math.asin(max(-1.0, min(1.0, -R20))), math.atan2(R10, R00)
+
+    @property
+    def body_rates(self) -> tuple[float, float, float]:
+        return self.s[10], self.s[11], self.s[12]
+
+    @property
+    def quaternion(self) -> tuple[float, float, float, float]:
+        return self.s[6], self.s[7], self.s[8], self.s[9]
+
+    def _ground(self) -> None:
+        s = self.s
+        if s[2] > 0.0:
+            self.landed = False
+            return
+        s[2] = 0.0
+        if s[5] < 0.0:
+            s[5] = 0.0
+        R22 = 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8])
+        if sum(self.thrusts) * R22 < self.params.mass * self.params.gravity:
+            self.landed = True
+            _, _, psi = self.euler()
+            s[3] = s[4] = s[5] = 0.0
+            s[10] = s[11] = s[12] = 0.0
+            s[6], s[7], s[8], s[9] = math.cos(0.5 * psi), 0.0, 0.0, math.sin(0.5 * psi)
+        else:
+            self.landed = False
+
+    def _firmware(self) -> None:
+        """One tick of the emulated inner loop: reference models -> attitude/thrust -> 4 prop speeds."""
+        p = self.params
+        if not self.armed:
+            self.omega_cmd = [0.0, 0.0, 0.0, 0.0]
+            return
+        theta_in, phi_in, v_z_in, yaw_rate = self.cmd
+        g, c, tau = p.gravity, p.linear_c, p.motor_tau
+        vx = self.ref["pitch"].derivs(theta_in)
+        vy = self.ref["roll"].derivs(phi_in)
+        vz = self.ref["vertical"].derivs(v_z_in)
+        for name, u in (("pitch", theta_in), ("roll", phi_in), ("vertical", v_z_in)):
+            self.ref[name].advance(u)
+        phi_b, theta_b, _ = self.euler()
+        s = self.s
+        pr, qr, rr = s[10], s[11], s[12]
+        Ixx, Iyy, Izz = p.inertia
+        Dp, Dq, Dz = self.damping
+        kr, ka = p.rate_kp, p.att_kp
+        # desired pitch from v_x: theta_d = (v' + c v) / g and derivatives up to the third
+        th = [(vx[k + 1] + c * vx[k]) / g for k in range(4)]
+        ph = [-(vy[k + 1] + c * vy[k]) / g for k in range(4)]  # body roll phi_b = -phi
+        if abs(th[0]) > p.tilt_max:
+            th = [math.copysign(p.tilt_max, th[0]), 0.0, 0.0, 0.0]
+        if abs(ph[0]) > p.tilt_max:
+            ph = [math.copysign(p.tilt_max, ph[0]), 0.0, 0.0, 0.0]
+        # torque = (1 + tau s)(J theta_d'' + D theta_d') + J (kr ka e + kr e')
+        My = (Iyy * (th[2] + tau * th[3]) + Dq * (th[1] + tau * th[2])
+              + Iyy * kr * (ka * (th[0] - theta_b) + th[1] - qr))
+        Mx = (Ixx * (ph[2] + tau * ph[3]) + Dp * (ph[1] + tau * ph[2])
+              + Ixx * kr * (ka * (ph[0] - phi_b) + ph[1] - pr))
+        Mz = Izz * p.yaw_kp * (yaw_rate - rr)
+        m = p.mass
+        T = m * g + m * (vz[1] + tau * vz[2]) + Dz * (vz[0] + tau * vz[1]) + m * p.vz_kp * (vz[0] - s[5])
+        mi = self.mix_inv
+        kf, om_min, om_max = self.k_f, p.omega_min, p.omega_max
+        cmd = []
+        for i in range(4):
+            r = mi[i]
+            ti = r[0] * T + r[1] * Mx + r[2] * My + r[3] * Mz
+            om = math.sqrt(ti / kf) if ti > 0.0 else 0.0
+            cmd.append(min(om_max, max(om_min, om)))
+        self.omega_cmd = cmd
+
+
+def _make_substep(plant: NonlinearPlant) -> Any:
+    """Build the Heun substep as a closure over plain-float constants (no attribute look-ups inside)."""
+    p = plant.params
+    m, g = p.mass, p.gravity
+    Rr, k1, th0 = p.radius, 0.5 * plant.sa, p.theta0 / 3.0
+    k1h = 0.5 * k1
+    kh, disk = plant.k_h, plant.disk
+    rotors = tuple((hub[0], hub[1], hub[2], p.spin[i] * plant.k_m) for i, hub in enumerate(plant.hubs))
+    cq = 0.5 * p.rho * p.cd_area / m
+    Jxx, Jyy, Jzz, Jxz = plant._Jf
+    J0, J1, J2, J3, J4, J5, J6, J7, J8 = plant.Jinv
+    lam = plant.lam  # warm-started inflow, updated in place
+    thr = plant.thrusts
+    sqrt = math.sqrt
+
+    def deriv(s: Any, om: list[float], wd: list[float], newton: bool) -> tuple[float, ...]:
+        _, _, _, vx, vy, vz, w, x, y, z, pr, qr, rr = s
+        R00 = 1.0 - 2.0 * (y * y + z * z)
+        R01 = 2.0 * (x * y - w * z)
+        R02 = 2.0 * (x * z + w * y)
+        R10 = 2.0 * (x * y + w * z)
+        R11 = 1.0 - 2.0 * (x * x + z * z)
+        R12 = 2.0 * (y * z - w * x)
+        R20 = 2.0 * (x * z - w * y)
+        R21 = 2.0 * (y * z + w * x)
+        R22 = 1.0 - 2.0 * (x * x + y * y)
+        ax, ay, az = vx - wd[0], vy - wd[1], vz - wd[2]
+        ubx = R00 * ax + R10 * ay + R20 * az
+        uby = R01 * ax + R11 * ay + R21 * az
+        ubz = R02 * ax + R12 * ay + R22 * az
+        Fx = Fy = Fz = Mx = My = Mz = 0.0
+        i = 0
+        for hx, hy, hz, skm in rotors:
+            ux = ubx + qr * hz - rr * hy
+            uy = uby + rr * hx - pr * hz
+            o = om[i]
+            OR = o * Rr
+            if OR > 1.0:
+                un = ubz + pr * hy - qr * hx
+                iOR = 1.0 / OR
+                mu2 = (ux * ux + uy * uy) * iOR * iOR
+                lc = un * iOR
+                lp = lam[i]
+                th3 = th0 * (1.0 + 1.5 * mu2)
+                if newton:
+                    sq = sqrt(mu2 + lp * lp + 1e-12)
+                    d = lp - lc
+                    lp -= (2.0 * d * sq - k1 * th3 + k1h * lp) / (2.0 * sq + 2.0 * d * lp / sq + k1h)
+                    lam[i] = lp
+                T = k1 * (th3 - 0.5 * lp) * disk * OR * OR
+                if T < 0.0:
+                    T = 0.0
+                ko = kh * o
+                Hx, Hy = -ko * ux, -ko * uy
+                Fx += Hx
+                Fy += Hy
+                Fz += T
+                Mx += hy * T - hz * Hy
+                My += hz * Hx - hx * T
+                Mz += hx * Hy - hy * Hx - skm * o * o
+            else:
+                T = 0.0
+            thr[i] = T
+            i += 1
+        dq = -cq * sqrt(ax * ax + ay * ay + az * az)
+        hxa = Jxx * pr + Jxz * rr
+        hya = Jyy * qr
+        hza = Jxz * pr + Jzz * rr
+        ex = Mx - (qr * hza - rr * hya)
+        ey = My - (rr * hxa - pr * hza)
+        ez = Mz - (pr * hya - qr * hxa)
+        return (
+            vx, vy, vz,
+            (R00 * Fx + R01 * Fy + R02 * Fz) / m + dq * ax,
+            (R10 * Fx + R11 * Fy + R12 * Fz) / m + dq * ay,
+            (R20 * Fx + R21 * Fy + R22 * Fz) / m + dq * az - g,
+            0.5 * (-x * pr - y * qr - z * rr),
+            0.5 * (w * pr + y * rr - z * qr),
+            0.5 * (w * qr + z * pr - x * rr),
+            0.5 * (w * rr + x * qr - y * pr),
+            J0 * ex + J1 * ey + J2 * ez,
+            J3 * ex + J4 * ey + J5 * ez,
+            J6 * ex + J7 * ey + J8 * ez,
+        )
+
+    def substep(s: list[float], om0: list[float], om1: list[float], h: float, wd: list[float]) -> list[float]:
+        """Heun: k1 = f(s, om0); k2 = f(s + h k1, om1); s + h/2 (k1 + k2); quaternion renormalized."""
+        s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12 = s
+        a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12 = deriv(s, om0, wd, True)
+        b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11, b12 = deriv(
+            (s0 + h * a0, s1 + h * a1, s2 + h * a2, s3 + h * a3, s4 + h * a4, s5 + h * a5, s6 + h * a6,
+             s7 + h * a7, s8 + h * a8, s9 + h * a9, s10 + h * a10, s11 + h * a11, s12 + h * a12),
+            om1, wd, False)
+        hh = 0.5 * h
+        w = s6 + hh * (a6 + b6)
+        x = s7 + hh * (a7 + b7)
+        y = s8 + hh * (a8 + b8)
+        z = s9 + hh * (a9 + b9)
+        qn = 1.0 / sqrt(w * w + x * x + y * y + z * z)
+        return [s0 + hh * (a0 + b0), s1 + hh * (a1 + b1), s2 + hh * (a2 + b2), s3 + hh * (a3 + b3),
+                s4 + hh * (a4 + b4), s5 + hh * (a5 + b5), w * qn, x * qn, y * qn, z * qn,
+                s10 + hh * (a10 + b10), s11 + hh * (a11 + b11), s12 + hh * (a12 + b12)]
+
+    return substep
