@@ -110,6 +110,8 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
                 from flightctl.gcs.bridge import GcsBridge
 
                 bridge = GcsBridge(gcs, sup, autopilot, loop)
+            if isinstance(clk, WallClock):
+                clk.restart()  # the link open (bootstrap, configs) must not count as lateness
             sup.start(clk.now())
             while not sup.done and clk.now() < max_duration:
                 rec = loop.step()

@@ -16,6 +16,7 @@ _TABLE: dict[str, tuple[str, str]] = {
     "noise": ("flightctl.analysis.noise", "noise_study"),
     "robustness": ("flightctl.analysis.robustness", "robustness_study"),
     "fis-arx": ("flightctl.analysis.fis_arx", "fis_arx_study"),
+    "plant-fit": ("flightctl.analysis.plant_fit", "plant_fit_study"),
 }
 STUDY_NAMES = tuple(_TABLE)
 

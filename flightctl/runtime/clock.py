@@ -41,6 +41,11 @@ class WallClock(Clock):
         super().__init__(period)
         self.t0 = time.monotonic()
 
+    def restart(self) -> None:
+        """Start the deadline grid now (after a slow link open, say)."""
+        self.t0 = time.monotonic()
+        self.k = 0
+
     def now(self) -> float:
         return time.monotonic() - self.t0
 
