@@ -12,6 +12,8 @@ Per axis over the whole run, with e = reference - position [m] sampled every T [
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 AXES = ("x", "y", "z")
@@ -45,14 +47,9 @@ def tracking_metrics(t: np.ndarray, ref: np.ndarray, pos: np.ndarray, T: float) 
         over = 0.0
         settle = 0.0
         if changes.size and changes.size < 0.05 * r.size:
-            bounds = list(changes) + [r.size]
-            for j, k0 in enumerate(changes):
-                k1 = bounds[j + 1]
-                step = r[k0] - r[k0 - 1]
-                seg = pos[k0:k1, i]
-                o = max(0.0, float(np.max((seg - r[k0]) * np.sign(step)))) / abs(step) * 100.0
-                over = max(over, o)
-                s = _settle(t[k0:k1], r[k0:k1] - seg, max(0.02 * abs(step), 0.02))
+            for ch in axis_changes(t, r, pos[:, i], changes):
+                over = max(over, ch["overshoot_pct"])
+                s = ch["settling_time_s"]
                 settle = s if np.isnan(s) else max(settle, s)
                 if np.isnan(settle):
                     break
@@ -63,6 +60,35 @@ def tracking_metrics(t: np.ndarray, ref: np.ndarray, pos: np.ndarray, T: float) 
         out["overshoot_pct"][ax] = over
         out["settling_time_s"][ax] = settle
     return out
+
+
+def axis_changes(t: np.ndarray, r: np.ndarray, p: np.ndarray, changes: np.ndarray) -> list[dict[str, float]]:
+    """Overshoot [%] and settling [s] after each setpoint jump of one axis (indices ``changes``)."""
+    out = []
+    bounds = list(changes) + [r.size]
+    for j, k0 in enumerate(changes):
+        k1 = bounds[j + 1]
+        step = r[k0] - r[k0 - 1]
+        seg = p[k0:k1]
+        over = max(0.0, float(np.max((seg - r[k0]) * np.sign(step)))) / abs(step) * 100.0
+        settle = _settle(t[k0:k1], r[k0:k1] - seg, max(0.02 * abs(step), 0.02))
+        out.append({"t": float(t[k0]), "from": float(r[k0 - 1]), "to": float(r[k0]), "overshoot_pct": over,
+                    "settling_time_s": settle})
+    return out
+
+
+def setpoint_changes(t: np.ndarray, ref: np.ndarray, pos: np.ndarray) -> list[dict[str, Any]]:
+    """Every setpoint jump > 1 cm of every axis with its overshoot and settling, in time order."""
+    out: list[dict[str, Any]] = []
+    for i, ax in enumerate(AXES):
+        r = ref[:, i]
+        if r.size < 2:
+            continue
+        changes = np.nonzero(np.abs(np.diff(r)) > 0.01)[0] + 1
+        if not changes.size or changes.size >= 0.05 * r.size:
+            continue
+        out.extend({"axis": ax, **ch} for ch in axis_changes(t, r, pos[:, i], changes))
+    return sorted(out, key=lambda d: d["t"])
 
 
 def json_safe(obj: object) -> object:

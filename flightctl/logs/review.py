@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from flightctl.analysis.metrics import AXES, tracking_metrics
+from flightctl.analysis.metrics import AXES, setpoint_changes, tracking_metrics
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 STAGES = ("read", "estimate", "control", "send")
@@ -202,30 +202,6 @@ def tracking_arrays(log: LogData) -> dict[str, np.ndarray]:
         pos.append(p)
     return {"t": np.array(t, dtype=float), "ref": np.array(ref, dtype=float).reshape(-1, 3),
             "pos": np.array(pos, dtype=float).reshape(-1, 3), "truth": np.array(use_truth)}
-
-
-def setpoint_changes(t: np.ndarray, ref: np.ndarray, pos: np.ndarray) -> list[dict[str, Any]]:
-    """Overshoot and settling of every setpoint jump > 1 cm (same definitions as the metrics)."""
-    from flightctl.analysis.metrics import _settle
-
-    out: list[dict[str, Any]] = []
-    for i, ax in enumerate(AXES):
-        r = ref[:, i]
-        if r.size < 2:
-            continue
-        changes = np.nonzero(np.abs(np.diff(r)) > 0.01)[0] + 1
-        if not changes.size or changes.size >= 0.05 * r.size:
-            continue
-        bounds = list(changes) + [r.size]
-        for j, k0 in enumerate(changes):
-            k1 = bounds[j + 1]
-            step = r[k0] - r[k0 - 1]
-            seg = pos[k0:k1, i]
-            over = max(0.0, float(np.max((seg - r[k0]) * np.sign(step)))) / abs(step) * 100.0
-            settle = _settle(t[k0:k1], r[k0:k1] - seg, max(0.02 * abs(step), 0.02))
-            out.append({"axis": ax, "t": float(t[k0]), "from": float(r[k0 - 1]), "to": float(r[k0]),
-                        "overshoot_pct": over, "settling_time_s": settle})
-    return sorted(out, key=lambda d: d["t"])
 
 
 _STATE_RE = re.compile(r"^\s*(\w+)\s*->\s*(\w+)")
