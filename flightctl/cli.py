@@ -75,7 +75,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     overrides = _parse_set(args.set or [])
     plant_over = overrides.pop("plant", None)
     run = run_sim(args.scenario, controller=args.controller, plant=args.plant, duration=args.duration,
-                  seed=args.seed, overrides=overrides, plant_overrides=plant_over, log=args.log)
+                  seed=args.seed, overrides=overrides, plant_overrides=plant_over, log=args.log, link=args.link)
     res = run.result
     human = (f"scenario {res['scenario']} ({run.scenario.figure}) controller {res['controller']} "
              f"plant {res['plant']} seed {res['seed']} {res['duration_s']:.1f} s\n" + metrics_table(res))
@@ -138,8 +138,15 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     """Run the SITL drone as its own program (sitl imports nothing from flightctl)."""
     import subprocess
 
+    if args.lockstep is not None:
+        cmd = [sys.executable, "-m", "sitl.lockstep", "--host", args.host, "--port", str(args.lockstep),
+               "--plant", args.plant] + (["--seed", str(args.seed)] if args.seed is not None else [])
+        try:
+            return subprocess.call(cmd)
+        except KeyboardInterrupt:
+            return 0
     if not args.ardrone:
-        print("flightctl: only --ardrone is available so far (the lockstep MAVLink face comes later)",
+        print("flightctl sitl: choose a face: --ardrone (AR.Drone protocol) or --lockstep PORT (MAVLink HIL)",
               file=sys.stderr)
         return 2
     cmd = [sys.executable, "-m", "sitl.server", "--ardrone", "--host", args.host,
@@ -165,7 +172,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plant", default="linear", choices=("linear", "nonlinear"))
     s.add_argument("--duration", type=float)
     s.add_argument("--seed", type=int)
-    s.add_argument("--link", default="inproc://")
+    s.add_argument("--link", default="inproc://",
+                   help="inproc:// (default) or sitl://HOST:PORT (run `flightctl sitl --lockstep PORT` first)")
     s.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a paper.toml key (e.g. fuzzy.gain=0.7, mpc.formulation=\"paper\", "
                         "plant.pole_shift=-0.2)")
@@ -202,7 +210,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--at-port", type=int, default=5556)
     t.add_argument("--navdata-port", type=int, default=5554)
     t.add_argument("--full", action="store_true", help="full navdata mode by default (200 Hz)")
-    t.add_argument("--plant", default="linear", choices=("linear",))
+    t.add_argument("--plant", default="linear", choices=("linear", "nonlinear"))
+    t.add_argument("--lockstep", type=int, metavar="PORT", help="lockstep MAVLink HIL face for `sim --link sitl://`")
     t.add_argument("--seed", type=int)
     t.set_defaults(func=cmd_sitl)
 

@@ -100,12 +100,26 @@ def build(scenario: Scenario, controller: str | None = None, seed: int | None = 
 def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str = "linear",
             duration: float | None = None, seed: int | None = None,
             overrides: dict[str, Any] | None = None, plant_overrides: dict[str, Any] | None = None,
-            on_step: Any = None, log: str | Path | None = None) -> SimRun:
-    """Fly ``scenario`` in process; returns the trace and the DESIGN.md sim JSON."""
+            on_step: Any = None, log: str | Path | None = None, link: str = "inproc://") -> SimRun:
+    """Fly ``scenario`` in lockstep, in process (``inproc://``) or against the lockstep SITL
+    (``sitl://HOST:PORT``, started with ``flightctl sitl --lockstep PORT``); returns the trace and
+    the DESIGN.md sim JSON. Both links give the same numbers for the same scenario and seed."""
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     cfg, lin, merged = build(sc, controller, seed, overrides, plant_overrides, plant)
     autopilot = Autopilot(cfg)
-    link = InprocTransport("inproc://", plant=lin, period=cfg.T)
+    sd = sc.seed if seed is None else seed
+    transport: Any
+    if link.startswith("sitl://"):
+        from flightctl.links.sitl import SitlTransport, sim_setup
+
+        popts = dict(sc.plant)
+        if plant_overrides:
+            popts.update(plant_overrides)
+        transport = SitlTransport(link, period=cfg.T, setup=sim_setup(plant, merged, popts, sc.initial, sd, cfg.T))
+    elif link.startswith("inproc:"):
+        transport = InprocTransport("inproc://", plant=lin, period=cfg.T)
+    else:
+        raise ValueError(f"sim runs over inproc:// or sitl://HOST:PORT, not {link!r} (use `flightctl fly`)")
     trace = SimTrace()
 
     logger: Any = None
@@ -121,15 +135,14 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
     if log is not None:
         from flightctl.logs.writer import McapLogger
 
-        logger = McapLogger(log, metadata=run_metadata(sc, cfg, "inproc://", sc.seed if seed is None else seed,
-                                                        merged),
+        logger = McapLogger(log, metadata=run_metadata(sc, cfg, link, sd, merged),
                             attachments={Path(sc.file).name: Path(sc.file).read_bytes(),
                                          "paper.toml": (configs_dir() / "paper.toml").read_bytes()},
                             period_s=cfg.T, fuzzy_gain=cfg.fuzzy_scaling.gain)
-    with link:
+    with transport:
         # in lockstep the send stage advances the simulated plant: it is not the controller's cost
         budgets = Budgets(send=float("inf"))
-        loop = Loop(link, autopilot, LockstepClock(cfg.T), sc.reference, budgets=budgets, preview=sc.preview,
+        loop = Loop(transport, autopilot, LockstepClock(cfg.T), sc.reference, budgets=budgets, preview=sc.preview,
                     on_step=record)
         if logger is not None:
             logger.attach(loop)
@@ -145,7 +158,8 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
         "scenario": sc.name,
         "controller": cfg.controller,
         "plant": plant,
-        "seed": sc.seed if seed is None else seed,
+        "link": link,
+        "seed": sd,
         "duration_s": dur,
         "fuzzy_gain": cfg.fuzzy_scaling.gain if cfg.controller == "hybrid" else None,
         "formulation": cfg.mpc["pitch"].formulation,

@@ -14,6 +14,9 @@ from flightctl.links.base import LinkError, Transport
 REGISTRY: dict[str, tuple[str, str]] = {
     "inproc": ("flightctl.links.inproc", "InprocTransport"),
     "ardrone": ("flightctl.links.ardrone", "ArdroneTransport"),
+    "mavlink": ("flightctl.links.mavlink", "MavlinkTransport"),
+    "can": ("flightctl.links.can", "CanTransport"),
+    "sitl": ("flightctl.links.sitl", "SitlTransport"),
 }
 
 

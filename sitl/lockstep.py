@@ -1,0 +1,352 @@
+"""The SITL's lockstep MAVLink HIL face over UDP (``sitl://HOST:PORT``): simulated time moves only when
+the controller steps, so a flight runs as fast as both ends compute.
+
+Wire format: :mod:`protocols.hil` (HIL_ACTUATOR_CONTROLS in, HIL_STATE_QUATERNION + LOCAL_POSITION_NED +
+ATTITUDE + EXTENDED_SYS_STATE + float64 TUNNEL companions out). Per datagram from a client:
+
+* **setup** (TUNNEL PT_SETUP JSON) -> (re)builds the plant, makes the sender the session's client and
+  answers with the state at t0 (one ``measure()``, as ``inproc://``'s first read). JSON keys, all
+  optional: ``plant`` ("linear" | "nonlinear", default the server's), ``model`` (a paper.toml
+  ``[model]`` table: num/den/input_unit per loop; default configs/paper.toml), ``options`` (a
+  ``[plant]`` table; default configs/sitl.toml ``[plant]``; ``{}`` = none), ``initial`` [x, y, z]
+  (default [0, 0, 0]), ``seed`` (default the server's), ``period`` [s] (default the server's),
+  ``flying`` (default true when ``initial`` z > 0), ``standard`` (default true: also send
+  LOCAL_POSITION_NED / ATTITUDE / EXTENDED_SYS_STATE, see :func:`protocols.hil.encode_state`).
+  A bad setup is answered with STATUSTEXT (ERROR).
+* **step** (HIL_ACTUATOR_CONTROLS with time_usec == the plant's time) -> applies the flag events,
+  advances the plant by exactly one period exactly as ``flightctl.links.inproc`` does (on the ground:
+  time passes only; landing: 0.5 m/s descent until z <= 2 cm, then landed), measures (seeded noise,
+  server-side) and replies. time_usec == the previous step's -> the cached reply again (a client
+  retry; no second step). An older time_usec (a very late retry) -> counted, no answer; a newer one,
+  or a step before any setup -> counted, STATUSTEXT (the client raises ``LinkError``).
+
+Robustness: undecodable datagrams are counted in :attr:`LockstepServer.stats` (``malformed``) and
+dropped; one client session at a time (the last setup wins; steps from another address are
+``foreign``). Threading: one daemon thread, 50 ms receive timeout; ``stop()`` is idempotent and joins
+within its timeout (2 s default).
+
+Command line (runs until SIGINT/SIGTERM)::
+
+    python -m sitl.lockstep [--host 127.0.0.1] [--port 4560] [--plant linear|nonlinear] [--seed N]
+        [--period 0.01]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import socket
+import sys
+import threading
+import tomllib
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from types import FrameType, TracebackType
+from typing import Any
+
+import numpy as np
+
+from protocols import hil
+from protocols.mavlink import new_codec
+from sitl.plant.linear import LinearPlant, params_from_data
+
+__all__ = ["LockstepServer", "build_plant", "main"]
+
+_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+_RECV_S = 0.05
+_MAX_DATAGRAM = 65535
+# the linear-plant options flightctl.sim.build drops for the 6-DOF plant (physics gives them there)
+_LINEAR_ONLY = ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma", "pole_shift")
+
+Address = tuple[str, int]
+PlantFactory = Callable[[dict[str, Any]], Any]
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    with path.open("rb") as fh:
+        return tomllib.load(fh)
+
+
+def build_plant(setup: dict[str, Any], default_plant: str = "linear", default_seed: int = 0) -> Any:
+    """The plant a setup describes, built exactly as ``flightctl.sim.build`` builds it (not yet reset)."""
+    kind = str(setup.get("plant", default_plant))
+    seed = int(setup.get("seed", default_seed))
+    if "options" in setup:
+        opts = dict(setup["options"] or {})
+    else:
+        sitl_toml = _CONFIGS / "sitl.toml"
+        opts = dict(_read_toml(sitl_toml).get("plant", {})) if sitl_toml.exists() else {}
+    if kind == "linear":
+        model = setup.get("model")
+        data = {"model": model} if model is not None else _read_toml(_CONFIGS / "paper.toml")
+        return LinearPlant(params_from_data(data, opts), seed=seed)
+    if kind == "nonlinear":
+        from sitl.plant.nonlinear import NonlinearPlant, load_nonlinear_params
+
+        for ignored in _LINEAR_ONLY:
+            opts.pop(ignored, None)
+        return NonlinearPlant(load_nonlinear_params(_CONFIGS / "ardrone2_physics.toml", _CONFIGS / "paper.toml", opts),
+                              seed=seed)
+    raise ValueError(f"plant {kind!r} not one of linear, nonlinear")
+
+
+class _Session:
+    """One client's plant and the minimal firmware of ``inproc://`` (take-off, land, emergency)."""
+
+    def __init__(self, plant: Any, period: float, flying: bool, addr: Address, standard: bool = True) -> None:
+        self.plant = plant
+        self.standard = standard
+        self.period = period
+        self.flying = flying
+        self.landing = False
+        self.emergency = False
+        self.addr = addr
+        self.prev_t_us: int | None = None
+        self.reply = b""
+
+    @property
+    def t_us(self) -> int:
+        return round(self.plant.t * 1e6)
+
+    def events(self, flags: int) -> None:
+        if flags & hil.EVT_TAKEOFF and not self.emergency:
+            self.flying, self.landing = True, False
+        if flags & hil.EVT_LAND:
+            self.landing = True
+        if flags & hil.EVT_EMERGENCY:
+            self.emergency, self.flying = True, False
+
+    def step(self, controls: tuple[float, float, float, float]) -> None:
+        pl = self.plant
+        if not self.flying:
+            pl.t += self.period  # on the ground: time passes, nothing moves
+            return
+        if self.landing:
+            pl.step(0.0, 0.0, -0.5, 0.0, self.period)
+            if pl.truth().position[2] <= 0.02:
+                self.flying, self.landing = False, False
+            return
+        pl.step(controls[0], controls[1], controls[2], controls[3], self.period)
+
+    def observe(self, codec: Any) -> bytes:
+        m = self.plant.measure()
+        tr = self.plant.truth()
+        status = (hil.STATUS_FLYING if self.flying else hil.STATUS_LANDED)
+        if self.emergency:
+            status |= hil.STATUS_EMERGENCY
+        if self.landing and self.flying:
+            status |= hil.STATUS_LANDING
+        meas = hil.HilState(float(m.t), _v3(m.position), _v3(m.velocity), _v3(m.attitude), status)
+        truth = hil.HilTruth(float(tr.t), _v3(tr.position), _v3(tr.velocity), _v3(tr.attitude), float(tr.gamma),
+                             _v3(tr.wind))
+        self.reply = hil.encode_state(codec, meas, truth, self.standard)
+        return self.reply
+
+
+def _v3(v: Sequence[float]) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+class LockstepServer:
+    """UDP lockstep HIL server. ``port=0`` picks a free port (see :attr:`address`).
+
+    plant_factory
+        ``setup dict -> plant`` (reset by the server); default :func:`build_plant`.
+    plant
+        a ready plant object used for every session instead (its rng is reseeded with the setup's
+        ``seed`` when one is given), for tests.
+    period
+        default loop period [s] when the setup names none.
+    """
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 4560, plant_factory: PlantFactory | None = None,
+                 plant: Any = None, period: float = 0.01, default_plant: str = "linear", seed: int = 0) -> None:
+        self.host = host
+        self.port = port
+        self.period = float(period)
+        self.default_plant = default_plant
+        self.seed = int(seed)
+        self._fixed_plant = plant
+        self._factory = plant_factory
+        self._codec = new_codec(src_system=1, src_component=1)
+        self._sock: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.lock = threading.Lock()
+        self.session: _Session | None = None
+        self._stats = {k: 0 for k in ("datagrams", "setups", "steps", "duplicates", "out_of_sequence", "no_session",
+                                      "foreign", "malformed", "bad_setups", "ignored", "send_errors")}
+
+    # -- lifecycle ----------------------------------------------------------------------------------
+    def start(self) -> LockstepServer:
+        if self._thread is not None:
+            return self
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            sock.bind((self.host, self.port))
+        except OSError:
+            sock.close()
+            raise
+        sock.settimeout(_RECV_S)
+        self._sock = sock
+        self.port = sock.getsockname()[1]
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=f"sitl-lockstep-{self.port}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Idempotent and bounded: stops the thread (joins <= ``timeout`` s) and closes the socket."""
+        self._stop.set()
+        th, self._thread = self._thread, None
+        if th is not None and th is not threading.current_thread():
+            th.join(timeout)
+        sock, self._sock = self._sock, None
+        if sock is not None:
+            sock.close()
+
+    def __enter__(self) -> LockstepServer:
+        return self.start()
+
+    def __exit__(self, t: type[BaseException] | None, v: BaseException | None, tb: TracebackType | None) -> None:
+        self.stop()
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    @property
+    def address(self) -> Address:
+        return (self.host, self.port)
+
+    @property
+    def uri(self) -> str:
+        return f"sitl://{self.host}:{self.port}"
+
+    @property
+    def stats(self) -> dict[str, int]:
+        with self.lock:
+            return dict(self._stats)
+
+    # -- protocol -----------------------------------------------------------------------------------
+    def handle(self, data: bytes, addr: Address) -> bytes | None:
+        """One datagram in, the reply datagram out (None: no reply). Sans-socket; the thread calls it."""
+        with self.lock:
+            st = self._stats
+            st["datagrams"] += 1
+            d = hil.decode(self._codec, data)
+            if d.bad:
+                st["malformed"] += 1
+            if d.setup is not None:
+                return self._setup(d.setup, addr)
+            if d.command is None:
+                if not d.bad:
+                    st["ignored"] += 1
+                return None
+            s = self.session
+            if s is None:
+                st["no_session"] += 1
+                return hil.encode_error(self._codec, "lockstep: no session, send setup first")
+            if addr != s.addr:
+                st["foreign"] += 1
+                return hil.encode_error(self._codec, "lockstep: another client holds the session")
+            cmd = d.command
+            if cmd.time_usec == s.t_us:
+                s.events(cmd.flags)
+                s.step(cmd.controls)
+                s.prev_t_us = cmd.time_usec
+                st["steps"] += 1
+                return s.observe(self._codec)
+            if cmd.time_usec == s.prev_t_us:
+                st["duplicates"] += 1
+                return s.reply
+            st["out_of_sequence"] += 1
+            if s.prev_t_us is not None and cmd.time_usec < s.prev_t_us:
+                return None  # a very late retry of an old step: its answer is long gone, stay silent
+            return hil.encode_error(self._codec, f"lockstep: time_usec {cmd.time_usec} != {s.t_us}")
+
+    def _setup(self, setup: dict[str, Any], addr: Address) -> bytes:
+        st = self._stats
+        try:
+            period = float(setup.get("period", self.period))
+            if not 0.0 < period <= 1.0:
+                raise ValueError(f"period {period} outside (0, 1] s")
+            initial = tuple(float(v) for v in setup.get("initial", (0.0, 0.0, 0.0)))
+            if len(initial) != 3:
+                raise ValueError("initial needs 3 numbers")
+            if self._fixed_plant is not None:
+                plant = self._fixed_plant
+                if "seed" in setup:
+                    plant.rng = np.random.default_rng(int(setup["seed"]))
+            elif self._factory is not None:
+                plant = self._factory(setup)
+            else:
+                plant = build_plant(setup, self.default_plant, self.seed)
+            plant.reset(initial)
+            flying = bool(setup.get("flying", initial[2] > 0.0))
+            standard = bool(setup.get("standard", True))
+        except Exception as exc:  # any bad setup is the client's error, reported, never fatal here
+            st["bad_setups"] += 1
+            return hil.encode_error(self._codec, f"setup: {type(exc).__name__}: {exc}")
+        self.session = _Session(plant, period, flying, addr, standard)
+        st["setups"] += 1
+        return self.session.observe(self._codec)
+
+    def _run(self) -> None:
+        sock = self._sock
+        assert sock is not None
+        while not self._stop.is_set():
+            try:
+                data, addr = sock.recvfrom(_MAX_DATAGRAM)
+            except TimeoutError:
+                continue
+            except OSError:
+                if self._stop.is_set():
+                    break
+                continue  # e.g. ICMP port unreachable from a vanished client (Linux reports it on recv)
+            reply = self.handle(data, (addr[0], addr[1]))
+            if reply:
+                try:
+                    sock.sendto(reply, addr)
+                except OSError:
+                    with self.lock:
+                        self._stats["send_errors"] += 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sitl.lockstep", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--port", type=int, default=4560)
+    ap.add_argument("--plant", choices=("linear", "nonlinear"), default="linear",
+                    help="plant when a client's setup names none")
+    ap.add_argument("--seed", type=int, default=0, help="seed when a client's setup names none")
+    ap.add_argument("--period", type=float, default=0.01, help="loop period [s] when a setup names none")
+    args = ap.parse_args(argv)
+    server = LockstepServer(args.host, args.port, period=args.period, default_plant=args.plant, seed=args.seed)
+    done = threading.Event()
+
+    def _on_signal(signum: int, frame: FrameType | None) -> None:
+        done.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ValueError):  # not the main thread
+            signal.signal(sig, _on_signal)
+    try:
+        server.start()
+    except OSError as exc:
+        print(f"sitl.lockstep: cannot bind {args.host}:{args.port}: {exc}", file=sys.stderr)
+        return 2
+    print(f"sitl.lockstep: {args.plant} plant, lockstep MAVLink HIL on udp {server.host}:{server.port}",
+          file=sys.stderr, flush=True)
+    try:
+        while not done.wait(0.2):
+            if not server.running:
+                return 1
+    finally:
+        server.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
