@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import os
 import platform
+import sys
 import time
 from typing import Any
 
@@ -146,6 +147,20 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
     if "cvxpy_param" in p50:
         ratios["cvxpy_param_over_daqp_qp"] = p50["cvxpy_param"] / p50["qp_daqp_pitch"]
         ratios["cvxpy_rebuild_over_daqp_qp"] = p50["cvxpy_rebuild"] / p50["qp_daqp_pitch"]
+    try:  # plant real-time factors (issue 6): bench/plant_rtf.py
+        import importlib.util
+
+        from flightctl.config import project_root
+
+        spec = importlib.util.spec_from_file_location("plant_rtf", project_root() / "bench" / "plant_rtf.py")
+        if spec is not None and spec.loader is not None:
+            mod = importlib.util.module_from_spec(spec)
+            spec.loader.exec_module(mod)
+            rtf = mod.run(quick)
+            ratios.update({k: v for k, v in rtf.get("ratios", {}).items() if isinstance(v, int | float)})
+    except Exception as exc:  # noqa: BLE001 - the control bench stands on its own
+        ratios["plant_rtf_error"] = float("nan")
+        print(f"bench: plant RTF skipped: {exc}", file=sys.stderr)
     return {
         "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(),
                     "platform": platform.platform(), "machine": platform.machine()},

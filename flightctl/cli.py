@@ -91,10 +91,18 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
+    import inspect
+
     from flightctl.analysis import studies
 
     fn = studies.STUDIES[args.study]
-    doc, human = fn(plot_dir=Path(args.plot) if args.plot else None)
+    kw: dict[str, Any] = {"plot_dir": Path(args.plot) if args.plot else None}
+    if args.plant != "linear":
+        if "plant" not in inspect.signature(fn).parameters:
+            print(f"flightctl: analyze {args.study} has no --plant option", file=sys.stderr)
+            return 2
+        kw["plant"] = args.plant
+    doc, human = fn(**kw)
     _emit(args, doc, human)
     return 0
 
@@ -126,7 +134,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
             folder.mkdir(parents=True, exist_ok=True)
             log = str(folder / f"fly-{_time.strftime('%Y%m%d-%H%M%S')}.mcap")
         doc = run_fly(args.link, args.mission, rate=args.rate, controller=args.controller,
-                      max_duration=args.max_duration, status=sys.stderr, log=log, gcs=args.gcs)
+                      max_duration=args.max_duration, status=sys.stderr, log=log, gcs=args.gcs,
+                      mavlink_key=args.mavlink_key)
     except LinkError as exc:
         print(f"flightctl: link error: {exc}", file=sys.stderr)
         return 3
@@ -145,16 +154,22 @@ def cmd_sitl(args: argparse.Namespace) -> int:
             return subprocess.call(cmd)
         except KeyboardInterrupt:
             return 0
-    if not args.ardrone:
-        print("flightctl sitl: choose a face: --ardrone (AR.Drone protocol) or --lockstep PORT (MAVLink HIL)",
+    seed = ["--seed", str(args.seed)] if args.seed is not None else []
+    if args.mavlink_vehicle is not None:
+        cmd = [sys.executable, "-m", "sitl.mavlink_vehicle", args.mavlink_vehicle, *seed]
+        if args.mavlink_key:
+            cmd += ["--mavlink-key", args.mavlink_key]
+    elif args.can is not None:
+        cmd = [sys.executable, "-m", "sitl.can_vehicle", "--can", args.can, *seed]
+    elif args.ardrone:
+        cmd = [sys.executable, "-m", "sitl.server", "--ardrone", "--host", args.host, "--plant", args.plant,
+               "--at-port", str(args.at_port), "--navdata-port", str(args.navdata_port), *seed]
+        if args.full:
+            cmd.append("--full")
+    else:
+        print("flightctl sitl: choose a face: --ardrone, --lockstep PORT, --mavlink-vehicle CONNSTR or --can IF/CH",
               file=sys.stderr)
         return 2
-    cmd = [sys.executable, "-m", "sitl.server", "--ardrone", "--host", args.host,
-           "--at-port", str(args.at_port), "--navdata-port", str(args.navdata_port)]
-    if args.full:
-        cmd.append("--full")
-    if args.seed is not None:
-        cmd += ["--seed", str(args.seed)]
     try:
         return subprocess.call(cmd)
     except KeyboardInterrupt:
@@ -186,6 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
     from flightctl.analysis.studies import STUDY_NAMES
 
     a.add_argument("study", choices=STUDY_NAMES)
+    a.add_argument("--plant", default="linear", choices=("linear", "nonlinear"),
+                   help="plant for the studies that fly one (fuzzy-gain)")
     a.add_argument("--json", metavar="FILE|-")
     a.add_argument("--plot", metavar="DIR")
     a.set_defaults(func=cmd_analyze)
@@ -202,6 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--json", metavar="FILE|-")
     f.add_argument("--log", metavar="F.mcap", help="MCAP log (default: [log] folder of configs/flight.toml)")
     f.add_argument("--no-log", action="store_true", help="do not write the default log")
+    f.add_argument("--mavlink-key", metavar="F",
+                   help="MAVLink 2 signing key (64 hex digits or 32 raw bytes) for --gcs and mavlink:// links")
     f.set_defaults(func=cmd_fly)
 
     t = sub.add_parser("sitl", help="run the SITL drone (AR.Drone protocol over UDP on 127.0.0.1)")
@@ -212,6 +231,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--full", action="store_true", help="full navdata mode by default (200 Hz)")
     t.add_argument("--plant", default="linear", choices=("linear", "nonlinear"))
     t.add_argument("--lockstep", type=int, metavar="PORT", help="lockstep MAVLink HIL face for `sim --link sitl://`")
+    t.add_argument("--mavlink-vehicle", metavar="CONNSTR", help="emulated MAVLink vehicle (for `fly --link mavlink://`)")
+    t.add_argument("--mavlink-key", metavar="F", help="MAVLink 2 signing key for --mavlink-vehicle")
+    t.add_argument("--can", metavar="IF/CH", help="emulated CAN vehicle, e.g. virtual/vcan0 or socketcan/can0")
     t.add_argument("--seed", type=int)
     t.set_defaults(func=cmd_sitl)
 

@@ -43,7 +43,7 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
             flight_cfg: FlightConfig | None = None, max_duration: float = 600.0, status: TextIO | None = None,
             link_options: dict[str, Any] | None = None, clock: Clock | None = None,
             install_signals: bool = True, log: str | Path | None = None,
-            gcs: str | None = None, stop: Any = None) -> dict[str, Any]:
+            gcs: str | None = None, stop: Any = None, mavlink_key: str | Path | None = None) -> dict[str, Any]:
     """Fly ``mission`` over ``link_uri``; returns the fly JSON (sim keys + link, final_state, events)."""
     fc = flight_cfg or read_flight_config()
     hz = rate or fc.rate_hz
@@ -55,6 +55,13 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
     ap_cfg = read_autopilot_config(Section(data, configs_dir() / "paper.toml"), controller, T=T)
     autopilot = Autopilot(ap_cfg)
     opts = dict(link_options or {})
+    key: bytes | None = None
+    if mavlink_key is not None:
+        from protocols.mavlink_signing import load_key
+
+        key = load_key(mavlink_key)
+        if link_uri.startswith("mavlink:"):
+            opts.setdefault("key_file", str(mavlink_key))
     if link_uri.startswith("inproc:") and "plant" not in opts:
         opts.update(_inproc_options(T))
     link = open_link(link_uri, **opts)
@@ -109,7 +116,7 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
             if gcs is not None:
                 from flightctl.gcs.bridge import GcsBridge
 
-                bridge = GcsBridge(gcs, sup, autopilot, loop)
+                bridge = GcsBridge(gcs, sup, autopilot, loop, signing_key=key)
             if isinstance(clk, WallClock):
                 clk.restart()  # the link open (bootstrap, configs) must not count as lateness
             sup.start(clk.now())

@@ -4,7 +4,9 @@ Pure: no sockets, no clocks, no threads. Time comes in as ``now_us`` (microsecon
 origin); the UDP front door is :mod:`sitl.server`. The protocol state machine (AT parsing,
 sequence filter, REF latch, CONFIG ACK bit, COM_WATCHDOG/COM_LOST timers, navdata framing) is
 :class:`protocols.ardrone.session.DroneSession`; this module is what the drone *does* with it, on
-top of a :class:`sitl.plant.linear.LinearPlant` that plays the airframe and its inner loops.
+top of a plant that plays the airframe and its inner loops: any :class:`sitl.plant.protocol.SitlPlant`
+(the linear :class:`sitl.plant.linear.LinearPlant` or the 6-DOF :class:`sitl.plant.nonlinear.NonlinearPlant`),
+driven only through that protocol (``step``, ``truth``, ``arm``, ``hold_on_ground``, ``clamp_to_ground``, ``t``).
 
 Flight life cycle (``ctrl_state`` major/minor in the navdata demo option)::
 
@@ -56,8 +58,6 @@ import enum
 import math
 from dataclasses import dataclass, field, replace
 
-import numpy as np
-
 from protocols.ardrone.navdata import (
     HEALTHY_STATE,
     CtrlState,
@@ -88,7 +88,8 @@ from protocols.ardrone.session import (
     Move,
     Takeoff,
 )
-from sitl.plant.linear import LinearPlant, PlantState
+from sitl.plant.linear import PlantState
+from sitl.plant.protocol import SitlPlant
 
 __all__ = [
     "CONFIG_LIMITS",
@@ -242,7 +243,7 @@ class Firmware:
     bootstrap, 200 Hz full, per the session) and None otherwise. Times must not go backwards.
     """
 
-    def __init__(self, plant: LinearPlant, config: FirmwareConfig | None = None) -> None:
+    def __init__(self, plant: SitlPlant, config: FirmwareConfig | None = None) -> None:
         self.plant = plant
         self.cfg = config or FirmwareConfig()
         self.session = DroneSession(
@@ -271,6 +272,7 @@ class Firmware:
         self._next_nav_us: int | None = None
         self._frames = 0
         self.plant.reset(self._ground_position())
+        self.plant.hold_on_ground()
 
     # ---- properties
 
@@ -387,14 +389,12 @@ class Firmware:
     # ---- internals
 
     def _ground_position(self) -> tuple[float, float, float]:
-        pos = self.plant.position
+        pos = self.plant.truth().position
         return (float(pos[0]), float(pos[1]), 0.0)
 
     def _to_ground(self) -> None:
-        """Put the plant on the ground below it, at rest (keeps x, y, yaw and time)."""
-        psi, t = self.plant.psi, self.plant.t
-        self.plant.reset(self._ground_position(), t=t)
-        self.plant.psi = psi
+        """Put the plant on the ground below it, at rest, motors off (keeps x, y, yaw and time)."""
+        self.plant.hold_on_ground()
 
     def _drain(self) -> None:
         while (ev := self.session.next_event()) is not None:
@@ -407,6 +407,7 @@ class Firmware:
         if isinstance(ev, Takeoff):
             if self.phase is Phase.LANDED and self.battery_pct > 0.0:
                 self.phase = Phase.TAKEOFF
+                self.plant.arm(True)
         elif isinstance(ev, Land):
             if self.phase in (Phase.TAKEOFF, Phase.HOVERING, Phase.FLYING):
                 self.phase = Phase.LANDING
@@ -464,7 +465,7 @@ class Firmware:
             self.altitude_max = x
 
     def _command(self) -> PlantInputs:
-        z = float(self.plant.position[2])
+        z = float(self.plant.truth().position[2])
         p = self.phase
         if p is Phase.TAKEOFF:
             vz = min(self.cfg.takeoff_vz_max, max(0.2, 3.0 * (self.cfg.takeoff_altitude_m - z)))
@@ -490,11 +491,9 @@ class Firmware:
         self.inputs = u
         self.plant.step(u.theta_in, u.phi_in, u.v_z_in, u.yaw_rate, dt)
         self.battery_pct = max(0.0, self.battery_pct - self.cfg.battery_drain_pct_s * dt)
-        z = float(self.plant.position[2])
+        z = float(self.plant.truth().position[2])
         if z < 0.0:  # the ground: stop there
-            self.plant.position[2] = 0.0
-            zax = self.plant.axes["z"]
-            zax.w = np.zeros(zax.n)
+            self.plant.clamp_to_ground()
         if self.phase is Phase.TAKEOFF and z >= self.cfg.takeoff_altitude_m - 0.05:
             self.phase = Phase.FLYING if self._moving() else Phase.HOVERING
         elif self.phase is Phase.LANDING and z <= 0.02:

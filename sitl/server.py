@@ -26,11 +26,16 @@ Command line (runs until SIGINT/SIGTERM)::
 
     python -m sitl.server --ardrone --host 127.0.0.1 --at-port 5556 --navdata-port 5554 [--full]
         [--seed N] [--paper configs/paper.toml] [--sitl configs/sitl.toml]
+        [--plant linear|nonlinear] [--physics configs/ardrone2_physics.toml]
 
 Plant transfer functions come from ``configs/paper.toml`` (``[model]``), plant options
 (cross-coupling, noise, gusts) from the ``[plant]`` table of ``configs/sitl.toml`` and firmware options
-from its ``[firmware]`` table. ``--full`` adds the euler_angles / watchdog / wifi option blocks to
-full-mode navdata (the rate and mode follow the client's ``general:navdata_demo``).
+from its ``[firmware]`` table. ``--plant nonlinear`` flies the 6-DOF plant
+(:mod:`sitl.plant.nonlinear`, physics from ``configs/ardrone2_physics.toml``) instead of the identified
+TFs; the linear-model-only ``[plant]`` options (crosscoupling, c_gamma, attitude_tau, yaw_tau) then
+come from physics and are ignored, the noise/gust/turbulence ones apply to both. ``--full`` adds the
+euler_angles / watchdog / wifi option blocks to full-mode navdata (the rate and mode follow the client's
+``general:navdata_demo``).
 """
 
 from __future__ import annotations
@@ -53,8 +58,12 @@ from typing import Any
 
 from sitl.firmware import Firmware, FirmwareConfig
 from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState, load_params
+from sitl.plant.nonlinear import NonlinearParams, NonlinearPlant, load_nonlinear_params
+from sitl.plant.protocol import SitlPlant
 
-__all__ = ["MAX_SUBSCRIBERS", "ArdroneServer", "default_plant_params", "main"]
+__all__ = ["MAX_SUBSCRIBERS", "PLANTS", "ArdroneServer", "default_nonlinear_params", "default_plant_params", "main"]
+
+PLANTS = ("linear", "nonlinear")
 
 MAX_SUBSCRIBERS = 4
 """Navdata requesters served at once."""
@@ -83,6 +92,20 @@ def default_plant_params(
     return params, fw
 
 
+def default_nonlinear_params(
+    paper: Path | str | None = None, sitl: Path | str | None = None, physics: Path | str | None = None
+) -> tuple[NonlinearParams, FirmwareConfig]:
+    """6-DOF plant params from ardrone2_physics.toml + paper.toml + sitl.toml ``[plant]`` (linear-only keys ignored)."""
+    sitl_data = _read_toml(Path(sitl) if sitl else _CONFIGS / "sitl.toml")
+    params = load_nonlinear_params(
+        Path(physics) if physics else _CONFIGS / "ardrone2_physics.toml",
+        Path(paper) if paper else _CONFIGS / "paper.toml",
+        dict(sitl_data.get("plant", {})),
+    )
+    fw = FirmwareConfig.from_table(dict(sitl_data.get("firmware", {})))
+    return params, fw
+
+
 class _ManualClock:
     def __init__(self) -> None:
         self.now_us = 0
@@ -103,7 +126,8 @@ class ArdroneServer:
     host, at_port, navdata_port:
         Where to bind (default 127.0.0.1:5556 / :5554).
     plant_params:
-        :class:`LinearPlantParams`; default from configs/paper.toml + configs/sitl.toml.
+        :class:`LinearPlantParams` or :class:`NonlinearParams` (must match ``plant``); default from
+        configs/paper.toml + configs/sitl.toml (+ configs/ardrone2_physics.toml for the nonlinear plant).
     seed:
         Seed of the plant's noise and turbulence.
     realtime:
@@ -111,6 +135,8 @@ class ArdroneServer:
         :meth:`advance_clock` (the sockets are still served), for deterministic tests.
     firmware:
         :class:`FirmwareConfig` (watchdog timings, battery...); default from configs/sitl.toml.
+    plant:
+        ``"linear"`` (the identified TFs, default) or ``"nonlinear"`` (the 6-DOF physics plant).
     """
 
     def __init__(
@@ -118,20 +144,33 @@ class ArdroneServer:
         host: str = "127.0.0.1",
         at_port: int = 5556,
         navdata_port: int = 5554,
-        plant_params: LinearPlantParams | None = None,
+        plant_params: LinearPlantParams | NonlinearParams | None = None,
         seed: int = 0,
         realtime: bool = True,
         firmware: FirmwareConfig | None = None,
+        plant: str = "linear",
     ) -> None:
-        default_params: LinearPlantParams | None = None
+        if plant not in PLANTS:
+            raise ValueError(f"plant {plant!r} not one of {PLANTS}")
+        default_params: LinearPlantParams | NonlinearParams | None = None
         default_fw: FirmwareConfig | None = None
         if plant_params is None or firmware is None:
-            default_params, default_fw = default_plant_params()
+            default_params, default_fw = default_plant_params() if plant == "linear" else default_nonlinear_params()
         params = plant_params if plant_params is not None else default_params
-        assert params is not None
+        model: SitlPlant
+        if plant == "linear":
+            if not isinstance(params, LinearPlantParams):
+                raise TypeError("plant='linear' needs LinearPlantParams")
+            model = LinearPlant(params, seed=seed)
+        else:
+            if not isinstance(params, NonlinearParams):
+                raise TypeError("plant='nonlinear' needs NonlinearParams")
+            model = NonlinearPlant(params, seed=seed)
         self.host = host
+        self.plant_kind = plant
+        """``"linear"`` or ``"nonlinear"``."""
         self._want = (at_port, navdata_port)
-        self.firmware = Firmware(LinearPlant(params, seed=seed), firmware or default_fw)
+        self.firmware = Firmware(model, firmware or default_fw)
         self.lock = threading.RLock()
         """Hold it to touch :attr:`firmware` from another thread."""
         self.realtime = realtime
@@ -341,12 +380,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--paper", default=None, help="model file (default configs/paper.toml)")
     ap.add_argument("--sitl", default=None, help="plant/firmware options (default configs/sitl.toml)")
+    ap.add_argument("--plant", choices=PLANTS, default="linear",
+                    help="linear: the identified TFs (default); nonlinear: the 6-DOF physics plant")
+    ap.add_argument("--physics", default=None, help="nonlinear plant physics (default configs/ardrone2_physics.toml)")
     args = ap.parse_args(list(argv) if argv is not None else None)
 
-    params, fw = default_plant_params(args.paper, args.sitl)
+    params: LinearPlantParams | NonlinearParams
+    if args.plant == "linear":
+        params, fw = default_plant_params(args.paper, args.sitl)
+    else:
+        params, fw = default_nonlinear_params(args.paper, args.sitl, args.physics)
     if args.full:
         fw = FirmwareConfig(**{**{f: getattr(fw, f) for f in fw.__dataclass_fields__}, "full_options": True})
-    server = ArdroneServer(args.host, args.at_port, args.navdata_port, params, seed=args.seed, firmware=fw)
+    server = ArdroneServer(args.host, args.at_port, args.navdata_port, params, seed=args.seed, firmware=fw,
+                           plant=args.plant)
     done = threading.Event()
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:
@@ -356,7 +403,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         server.start()
         at, nav = server.at_address, server.navdata_address
-        print(f"sitl: AR.Drone on {at[0]} AT {at[1]} navdata {nav[1]} (Ctrl-C to stop)", file=sys.stderr, flush=True)
+        print(f"sitl: AR.Drone on {at[0]} AT {at[1]} navdata {nav[1]}, {args.plant} plant (Ctrl-C to stop)",
+              file=sys.stderr, flush=True)
         while not done.wait(0.2):
             pass
     finally:

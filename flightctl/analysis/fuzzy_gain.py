@@ -4,6 +4,8 @@ Columns as the paper's Table II: ``ise`` = integral of e_z^2 [m^2 s], ``iae_uf``
 |u_F| [m], ``alpha`` = integral u_F / integral |gamma| (relative size of the compensation against
 the cross-coupling drop), ``delta_pct`` = improvement of ``ise`` over MPC only (G_F = 0) [%]
 (the paper's delta column is that improvement: 1 - 0.79878/2.705698 = 70.48 %).
+``plant="nonlinear"`` runs the sweep on the 6-DOF plant (sitl.plant.nonlinear), where the drop comes
+from physics (thrust tilt, rotor inflow, translational lift) rather than the linear gamma model.
 """
 
 from __future__ import annotations
@@ -17,13 +19,13 @@ from flightctl.sim import run_sim
 
 
 def fuzzy_gain_study(plot_dir: Path | None = None, gains: list[float] | None = None,
-                     scenario: str = "crosscoupling") -> tuple[dict[str, Any], str]:
+                     scenario: str = "crosscoupling", plant: str = "linear") -> tuple[dict[str, Any], str]:
     gs = gains if gains is not None else [round(0.1 * i, 1) for i in range(11)]
     rows = []
     traces = {}
     base_ise = None
     for gf in gs:
-        run = run_sim(scenario, controller="hybrid", overrides={"fuzzy": {"gain": gf}})
+        run = run_sim(scenario, controller="hybrid", plant=plant, overrides={"fuzzy": {"gain": gf}})
         a = run.trace.arrays()
         T = run.config.T
         e = a["ref"][:, 2] - a["pos"][:, 2]
@@ -37,14 +39,16 @@ def fuzzy_gain_study(plot_dir: Path | None = None, gains: list[float] | None = N
                      "int_gamma": int_gamma, "max_drop_m": float(np.max(e))})
         traces[gf] = a
     ref_ise = base_ise if base_ise is not None else run_sim(
-        scenario, controller="mpc").result["metrics"]["ise"]["z"]
+        scenario, controller="mpc", plant=plant).result["metrics"]["ise"]["z"]
     for r in rows:
         r["delta_pct"] = (1.0 - r["ise"] / ref_ise) * 100.0 if ref_ise > 0 else 0.0
     best = min(rows, key=lambda r: r["ise"])
-    doc = {"scenario": scenario, "rows": rows, "best_gf": best["gf"], "best_delta_pct": best["delta_pct"],
+    doc = {"scenario": scenario, "plant": plant, "rows": rows, "best_gf": best["gf"],
+           "best_delta_pct": best["delta_pct"],
            "mpc_only_ise": ref_ise,
            "paper": {"best_gf": 0.9, "best_delta_pct": 70.48, "mpc_only_ise": 2.705698}}
-    lines = [f"{'G_F':>5}{'ise':>12}{'iae_uF':>10}{'alpha':>8}{'delta %':>9}{'max drop m':>12}"]
+    lines = [f"fuzzy gain sweep on {scenario!r}, {plant} plant",
+             f"{'G_F':>5}{'ise':>12}{'iae_uF':>10}{'alpha':>8}{'delta %':>9}{'max drop m':>12}"]
     for r in rows:
         lines.append(f"{r['gf']:>5.1f}{r['ise']:>12.6f}{r['iae_uf']:>10.4f}{r['alpha']:>8.3f}"
                      f"{r['delta_pct']:>9.2f}{r['max_drop_m']:>12.4f}")

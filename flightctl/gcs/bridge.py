@@ -52,15 +52,23 @@ def param_table(sup: FlightSupervisor, autopilot: Any) -> dict[str, ParamSpec]:
 
 
 class GcsBridge:
-    def __init__(self, connstr: str, sup: FlightSupervisor, autopilot: Any, loop: Any) -> None:
+    def __init__(self, connstr: str, sup: FlightSupervisor, autopilot: Any, loop: Any,
+                 signing_key: bytes | None = None) -> None:
         root = load_toml(configs_dir() / "flight.toml").sub("gcs", required=False)
         self.home = (root.number("home_lat", 47.397742, -90, 90), root.number("home_lon", 8.545594, -180, 180),
                      root.number("home_alt", 488.0, -500, 9000))
         self.sup = sup
         self.autopilot = autopilot
         self.loop = loop
-        self.face = GcsFace(param_table(sup, autopilot), gcs_sysid=root.integer("gcs_sysid", 255, lo=1, hi=255),
-                            announce_states=True)
+        ids = root.raw().get("gcs_sysid", [255, 245])
+        ids = [ids] if isinstance(ids, int) else ids
+        if not ids or not all(isinstance(i, int) and not isinstance(i, bool) and 1 <= i <= 255 for i in ids):
+            from flightctl.config import ConfigError
+
+            raise ConfigError(configs_dir() / "flight.toml", "gcs.gcs_sysid", "an id or a list of ids in [1, 255]")
+        self.face = GcsFace(param_table(sup, autopilot), gcs_sysid=ids, announce_states=True)
+        if signing_key is not None:
+            self.face.enable_signing(signing_key)
         self.server = GcsServer(connstr, self.face)
         self._offboard_held = False
         self._gcs_lost_acted = False

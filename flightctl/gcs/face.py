@@ -74,7 +74,7 @@ from __future__ import annotations
 import math
 import struct
 from collections import deque
-from collections.abc import Callable, Hashable, Mapping
+from collections.abc import Callable, Hashable, Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
@@ -245,6 +245,7 @@ SENSORS = (
     | m.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
     | m.MAV_SYS_STATUS_SENSOR_BATTERY
     | m.MAV_SYS_STATUS_PREARM_CHECK
+    | m.MAV_SYS_STATUS_GEOFENCE  # the face enforces geofence_radius on setpoints
 )
 
 # modes a GCS may select, -> what must hold
@@ -326,7 +327,7 @@ class GcsFace:
         *,
         sysid: int = SYSID,
         compid: int = COMPID,
-        gcs_sysid: int = DEFAULT_GCS_SYSID,
+        gcs_sysid: int | Iterable[int] = (DEFAULT_GCS_SYSID, 245),
         takeoff_min: float = 0.2,
         takeoff_max: float = 3.0,
         max_altitude: float = 3.0,
@@ -339,7 +340,8 @@ class GcsFace:
     ) -> None:
         self.sysid = sysid
         self.compid = compid
-        self.gcs_sysid = gcs_sysid
+        # heartbeats from any of these system ids feed COM_DL_LOSS_T (QGC/MAVProxy 255, MAVSDK 245)
+        self.gcs_sysids = frozenset((gcs_sysid,) if isinstance(gcs_sysid, int) else gcs_sysid)
         self.takeoff_min = takeoff_min
         self.takeoff_max = takeoff_max
         self.max_altitude = max_altitude
@@ -384,6 +386,23 @@ class GcsFace:
 
     # --------------------------------------------------------------------------------- public API
 
+    def enable_signing(self, key: bytes, link_id: int = 0) -> None:
+        """MAVLink 2 signing: sign everything sent, reject unsigned/badly signed input (counted).
+
+        Unsigned HEARTBEAT and RADIO_STATUS are still accepted, as the MAVLink signing spec allows.
+        """
+        import time
+
+        from protocols.mavlink_signing import enable_signing, signing_timestamp
+
+        for codec in (self._tx, self._rx):
+            enable_signing(codec, key, link_id=link_id, timestamp_fn=lambda: signing_timestamp(time.time()))
+
+    def signing_rejected(self) -> int:
+        from protocols.mavlink_signing import signing_counters
+
+        return int(signing_counters(self._rx)["rejected"])
+
     def receive(self, data: bytes, now_us: int, addr: Addr = None) -> None:
         """Take one datagram from ``addr``. Handling happens in the next :meth:`tick`; never raises."""
         self._boot(now_us)
@@ -396,7 +415,7 @@ class GcsFace:
                 continue  # our own echo
             if isinstance(msg, m.MAVLink_heartbeat_message):
                 # bookkeeping at arrival time: loss timers must not depend on tick timing
-                if msg.get_srcSystem() == self.gcs_sysid:
+                if msg.get_srcSystem() in self.gcs_sysids and msg.type == m.MAV_TYPE_GCS:
                     self._gcs_last_us = now_us
                     self._gcs_addr = addr
                 continue

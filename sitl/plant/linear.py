@@ -274,3 +274,20 @@ class LinearPlant:
         vel = tuple(float(v + n) for v, n in zip(tr.velocity, vn, strict=True))
         att = tuple(float(v + n) for v, n in zip(tr.attitude, an, strict=True))
         return PlantState(tr.t, pos, vel, att, tr.gamma, tr.wind)  # type: ignore[arg-type]
+
+    # ---- the SITL firmware's plant protocol (sitl.plant.protocol.SitlPlant) -------------------------
+    def arm(self, on: bool) -> None:
+        """Motors on/off: nothing to do here (the TFs have no motors; the firmware stops stepping)."""
+
+    def hold_on_ground(self) -> None:
+        """Put the plant on the ground below it, at rest (keeps x, y, yaw and time)."""
+        psi, t = self.psi, self.t
+        self.reset((float(self.position[0]), float(self.position[1]), 0.0), t=t)
+        self.psi = psi
+
+    def clamp_to_ground(self) -> None:
+        """No falling through the floor: below z = 0, stop there (z = 0, vertical TF states zeroed)."""
+        if self.position[2] < 0.0:
+            self.position[2] = 0.0
+            zax = self.axes["z"]
+            zax.w = np.zeros(zax.n)

@@ -23,7 +23,9 @@ Physics (plain-float code: numpy per-call overhead would cost more than the arit
   T = rho a (Omega R)^2 A_b / 2 [theta_0 / 3 (1 + 3/2 mu^2) - lambda' / 2], with Glauert's uniform
   inflow C_T = 2 (lambda' - lambda_c) sqrt(mu^2 + lambda'^2) solved by Newton, warm-started from the
   previous evaluation (one Newton step per evaluation at 2 kHz; ``reset`` converges fully). In-plane
-  H-force -k_h Omega V_t (the AR.Drone's linear rotor drag), drag torque k_M Omega^2 against the spin.
+  H-force -k_h Omega V_t per body axis (the AR.Drone's linear rotor drag, c_x != c_y as the TFs imply), drag
+  torque k_M Omega^2 against the spin. In forward flight the inflow falls (translational lift, the mu terms);
+  ``rotor.translational_lift = false`` (diagnostic only) sets mu = 0 in the thrust and inflow.
 * Motors: first-order lag of the prop speed toward the command, saturated to [omega_min, omega_max];
   integrated exactly over each 2 kHz substep (the command is held by the firmware between ticks).
 * Integration: Heun (trapezoidal) at 2000 Hz; the quaternion is renormalized after each substep.
@@ -33,7 +35,9 @@ Physics (plain-float code: numpy per-call overhead would cost more than the arit
 Emulated firmware inner loop (``rate_hz``, 500 Hz): per axis a reference model G_ref = G_id (s) times
 extra poles at ``prefilter_hz`` (to make it proper), giving the desired velocity and its derivatives;
 from them the desired attitude theta_d = (v_d' + c v_d) / g and its derivatives (c: the plant's linear
-drag), fed forward through the inverse of the motor lag and the rotor aerodynamic damping, with PD
+drag on that axis, c = g / K from the TF's DC gain K, so that in steady state the achieved attitude
+equals the commanded one, as the real firmware's attitude loop does, and the speed is the TF's), fed
+forward through the inverse of the motor lag and the rotor aerodynamic damping, with PD
 attitude feedback on top (rate loop inside an attitude loop). The vertical loop likewise feeds forward
 m v_d' + d v_d (d: the inflow damping of the plant) through the motor lag, plus P feedback on v_z
 with the hover thrust derived from the plant. Around hover the small-signal response therefore is
@@ -81,7 +85,7 @@ class NonlinearParams:
     torque_ratio: float
     spin: tuple[int, int, int, int]
     motor_tau: float
-    linear_c: float
+    linear_c: tuple[float, float]  # [1/s] body x, body y rotor (H-force) drag per unit mass
     cd_area: float
     # firmware
     tfs: dict[str, tuple[tuple[float, ...], tuple[float, ...]]]  # per loop, SI input (rad, m/s)
@@ -92,6 +96,7 @@ class NonlinearParams:
     vz_kp: float = 5.0
     tilt_max: float = 0.52
     prefilter_hz: tuple[float, float, float] = (12.0, 5.0, 15.0)  # [Hz] pitch, roll, vertical
+    translational_lift: bool = True  # False (diagnostic only): mu = 0 in eq. (1) and the inflow
     # disturbances and sensors (same meaning as LinearPlantParams)
     gusts: tuple[Gust, ...] = ()
     turbulence_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -127,6 +132,29 @@ def trim_theta0(mass: float, g: float, rho: float, radius: float, sigma: float, 
     return 3.0 * (2.0 * ct / (sigma * a) + lam_h / 2.0)
 
 
+def tf_linear_drag(num: tuple[float, ...], den: tuple[float, ...], g: float) -> float:
+    """Linear drag c [1/s] that makes an attitude step theta reach the TF's steady speed: c = g / K.
+
+    In steady level flight at tilt theta the vertical loop holds T cos(theta) = m g, so the horizontal
+    force m g tan(theta) ~ m g theta balances the drag m c v: v = g theta / c. A TF with DC gain K
+    [m/s per rad] and an attitude loop that achieves the commanded angle therefore needs c = g / K
+    (pitch (2): K = 0.1119 m/s/deg = 6.41 m/s/rad -> c_x = 1.53 /s; roll (3): 0.2232 m/s/deg -> 0.77 /s).
+    """
+    k = float(num[-1]) / float(den[-1])
+    return g / k
+
+
+def _linear_drag(
+    value: Any, tfs: dict[str, tuple[tuple[float, ...], tuple[float, ...]]], g: float
+) -> tuple[float, float]:
+    """``linear_c`` of the physics file: "tf" (per axis from the TF DC gains), a number, or [c_x, c_y]."""
+    if value == "tf":
+        return tf_linear_drag(*tfs["pitch"], g), tf_linear_drag(*tfs["roll"], g)
+    if isinstance(value, list | tuple):
+        return float(value[0]), float(value[1])
+    return float(value), float(value)
+
+
 def load_nonlinear_params(
     physics_file: str | Path, model_file: str | Path, overrides: dict[str, Any] | None = None
 ) -> NonlinearParams:
@@ -157,6 +185,7 @@ def load_nonlinear_params(
         sc = UNIT_SCALE[str(model[loop]["input_unit"])]
         tfs[loop] = (tuple(float(c) * sc for c in model[loop]["num"]), tuple(float(c) for c in model[loop]["den"]))
     spin = tuple(int(s) for s in ro["spin"])
+    linear_c = _linear_drag(dr["linear_c"], tfs, g)
     params = NonlinearParams(
         mass=m,
         inertia=(float(af["inertia"][0]), float(af["inertia"][1]), float(af["inertia"][2])),
@@ -175,8 +204,9 @@ def load_nonlinear_params(
         torque_ratio=float(ro["torque_ratio"]),
         spin=(spin[0], spin[1], spin[2], spin[3]),
         motor_tau=float(ro["motor_tau"]),
-        linear_c=float(dr["linear_c"]),
+        linear_c=linear_c,
         cd_area=float(dr["cd_area"]),
+        translational_lift=bool(ro.get("translational_lift", True)),
         tfs=tfs,
         fw_rate_hz=float(fw.get("rate_hz", 500.0)),
         att_kp=float(fw.get("att_kp", 6.0)),
@@ -263,7 +293,8 @@ class NonlinearPlant:
         self.hubs = ((a, a, hh), (a, -a, hh), (-a, -a, hh), (-a, a, hh))  # FL, FR, RR, RL
         self.k_f = p.k_thrust_hover
         self.k_m = p.torque_ratio * self.k_f
-        self.k_h = p.mass * p.linear_c / (4.0 * p.omega_hover)  # H = -k_h Omega V_t [N s / m]
+        # H = -k_h Omega V_t per body axis [N s / m], so that 4 k_h Omega_h = m c at hover
+        self.k_h = (p.mass * p.linear_c[0] / (4.0 * p.omega_hover), p.mass * p.linear_c[1] / (4.0 * p.omega_hover))
         self.disk = p.rho * math.pi * p.radius**2
         self.sa = p.solidity * p.lift_slope
         Ixx, Iyy, Izz = p.inertia
@@ -345,6 +376,17 @@ class NonlinearPlant:
     def arm(self, on: bool) -> None:
         """Motors on (firmware flying) or off (commanded speed 0, props spin down with the motor lag)."""
         self.armed = on
+
+    # ---- the SITL firmware's plant protocol (sitl.plant.protocol.SitlPlant) -------------------------
+    def hold_on_ground(self) -> None:
+        """On the ground below the vehicle, at rest, motors stopped, level at its heading (keeps x, y, yaw, t)."""
+        x, y = self.s[0], self.s[1]
+        _, _, psi = self.euler()
+        self.reset((x, y, 0.0), t=self.t, armed=False)
+        self.s[6], self.s[7], self.s[8], self.s[9] = math.cos(0.5 * psi), 0.0, 0.0, math.sin(0.5 * psi)
+
+    def clamp_to_ground(self) -> None:
+        """Nothing to do: the ground contact is part of every substep (``landed``)."""
 
     def step(self, theta_in: float, phi_in: float, v_z_in: float, yaw_rate: float, dt: float) -> None:
         """Advance the plant by ``dt`` [s] with the command held (zero-order hold), 2 kHz substeps."""
@@ -445,7 +487,8 @@ class NonlinearPlant:
             self.omega_cmd = [0.0, 0.0, 0.0, 0.0]
             return
         theta_in, phi_in, v_z_in, yaw_rate = self.cmd
-        g, c, tau = p.gravity, p.linear_c, p.motor_tau
+        g, tau = p.gravity, p.motor_tau
+        cx, cy = p.linear_c
         vx = self.ref["pitch"].derivs(theta_in)
         vy = self.ref["roll"].derivs(phi_in)
         vz = self.ref["vertical"].derivs(v_z_in)
@@ -458,8 +501,8 @@ class NonlinearPlant:
         Dp, Dq, Dz = self.damping
         kr, ka = p.rate_kp, p.att_kp
         # desired pitch from v_x: theta_d = (v' + c v) / g and derivatives up to the third
-        th = [(vx[k + 1] + c * vx[k]) / g for k in range(4)]
-        ph = [-(vy[k + 1] + c * vy[k]) / g for k in range(4)]  # body roll phi_b = -phi
+        th = [(vx[k + 1] + cx * vx[k]) / g for k in range(4)]
+        ph = [-(vy[k + 1] + cy * vy[k]) / g for k in range(4)]  # body roll phi_b = -phi
         if abs(th[0]) > p.tilt_max:
             th = [math.copysign(p.tilt_max, th[0]), 0.0, 0.0, 0.0]
         if abs(ph[0]) > p.tilt_max:
@@ -489,8 +532,9 @@ def _make_substep(plant: NonlinearPlant) -> Any:
     m, g = p.mass, p.gravity
     Rr, k1, th0 = p.radius, 0.5 * plant.sa, p.theta0 / 3.0
     k1h = 0.5 * k1
-    kh, disk = plant.k_h, plant.disk
+    (khx, khy), disk = plant.k_h, plant.disk
     rotors = tuple((hub[0], hub[1], hub[2], p.spin[i] * plant.k_m) for i, hub in enumerate(plant.hubs))
+    etl = 1.0 if p.translational_lift else 0.0
     cq = 0.5 * p.rho * p.cd_area / m
     Jxx, Jyy, Jzz, Jxz = plant._Jf
     J0, J1, J2, J3, J4, J5, J6, J7, J8 = plant.Jinv
@@ -523,7 +567,7 @@ def _make_substep(plant: NonlinearPlant) -> Any:
             if OR > 1.0:
                 un = ubz + pr * hy - qr * hx
                 iOR = 1.0 / OR
-                mu2 = (ux * ux + uy * uy) * iOR * iOR
+                mu2 = etl * (ux * ux + uy * uy) * iOR * iOR
                 lc = un * iOR
                 lp = lam[i]
                 th3 = th0 * (1.0 + 1.5 * mu2)
@@ -535,8 +579,7 @@ def _make_substep(plant: NonlinearPlant) -> Any:
                 T = k1 * (th3 - 0.5 * lp) * disk * OR * OR
                 if T < 0.0:
                     T = 0.0
-                ko = kh * o
-                Hx, Hy = -ko * ux, -ko * uy
+                Hx, Hy = -khx * o * ux, -khy * o * uy
                 Fx += Hx
                 Fy += Hy
                 Fz += T

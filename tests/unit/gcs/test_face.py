@@ -482,7 +482,12 @@ def test_offboard_timeout_follows_param(face: GcsFace, gcs: Gcs) -> None:
     assert not face.offboard_stale(2_900_000) and face.offboard_stale(3_000_001)
 
 
-def test_gcs_loss_keyed_to_gcs_sysid(face: GcsFace) -> None:
+def test_default_gcs_ids_are_qgc_and_mavsdk() -> None:
+    assert GcsFace().gcs_sysids == frozenset({255, 245})
+
+
+def test_gcs_loss_keyed_to_gcs_sysid() -> None:
+    face = GcsFace(gcs_sysid=255)
     gcs = Gcs(face, sysid=255, compid=190)
     other = Gcs(face, sysid=245, compid=190, addr=OTHER_ADDR)
     assert not face.gcs_lost(100_000_000)  # never seen: not lost

@@ -98,8 +98,9 @@ def test_symmetric_commands_give_mirrored_responses():
     assert a.attitude[0] > 0 and a.attitude[1] > 0  # reported phi, theta carry the command's sign
 
 
-# Measured (plant_fit_study, 3 deg / 0.1 m/s steps): pitch 95.6 %, roll 90.8 %, vertical 99.4 %.
-FIT_PINS = {"pitch": 93.0, "roll": 88.0, "vertical": 97.0}
+# Measured (plant_fit_study, 3 deg / 0.1 m/s steps, per-axis drag c = g / K from the TF DC gains):
+# pitch 96.3 %, roll 92.0 %, vertical 99.4 %.
+FIT_PINS = {"pitch": 94.0, "roll": 90.0, "vertical": 97.0}
 
 
 @pytest.mark.parametrize("loop", ["pitch", "roll", "vertical"])
@@ -166,3 +167,48 @@ def test_tilt_changes_vertical_thrust_and_gamma_reports_it():
         pl.step(math.radians(25), math.radians(25), 0.0, 0.0, 0.01)
     tr = pl.truth()
     assert tr.gamma < 0.0  # thrust loss from the tilt, referred to v_z_in
+
+
+@pytest.mark.parametrize("loop", ["pitch", "roll"])
+def test_achieved_attitude_matches_command_in_steady_state(loop):
+    """Drag consistent with the TFs (c = g / K): a held theta_in / phi_in is achieved, at the TF's speed."""
+    pl = make()
+    assert pl.params.linear_c[0] == pytest.approx(9.80665 / (0.7995 / 7.1429 * 180 / math.pi), rel=1e-9)
+    assert pl.params.linear_c[1] == pytest.approx(9.80665 / (67.2488 / 301.338 * 180 / math.pi), rel=1e-9)
+    pl.reset((0.0, 0.0, 1.0))
+    cmd = [0.0, 0.0, 0.0, 0.0]
+    idx = 0 if loop == "pitch" else 1
+    cmd[idx] = math.radians(3.0)
+    for _ in range(1500):
+        pl.step(cmd[0], cmd[1], cmd[2], cmd[3], 0.01)
+    tr = pl.truth()
+    achieved = tr.attitude[1] if loop == "pitch" else tr.attitude[0]
+    assert achieved == pytest.approx(cmd[idx], rel=2e-3)
+    k_deg = 0.7995 / 7.1429 if loop == "pitch" else 67.2488 / 301.338
+    assert tr.velocity[idx] == pytest.approx(3.0 * k_deg, rel=0.02)  # quadratic body drag: ~1 % slower
+
+
+def test_linear_drag_options():
+    assert make({"physics": {"drag": {"linear_c": 0.58}}}).params.linear_c == (0.58, 0.58)
+    assert make({"physics": {"drag": {"linear_c": [1.0, 2.0]}}}).params.linear_c == (1.0, 2.0)
+
+
+def test_hold_on_ground_keeps_xy_yaw_time_and_stops_motors():
+    pl = make()
+    pl.reset((1.0, 2.0, 1.0), t=3.0)
+    for _ in range(100):
+        pl.step(0.0, 0.0, 0.0, 0.5, 0.01)
+    x, y, _ = pl.truth().position
+    psi = pl.truth().attitude[2]
+    pl.hold_on_ground()
+    tr = pl.truth()
+    assert tr.position == (x, y, 0.0) and tr.velocity == (0.0, 0.0, 0.0)
+    assert tr.attitude[2] == pytest.approx(psi, abs=1e-12) and tr.t == pytest.approx(4.0)
+    assert pl.landed and not pl.armed and pl.omega == [0.0] * 4
+    for _ in range(50):  # disarmed: stays down
+        pl.step(0.0, 0.0, 0.5, 0.0, 0.01)
+    assert pl.truth().position[2] == 0.0 and pl.landed
+    pl.arm(True)
+    for _ in range(200):
+        pl.step(0.0, 0.0, 0.5, 0.0, 0.01)
+    assert pl.truth().position[2] > 0.3 and not pl.landed

@@ -1,0 +1,248 @@
+"""MAVLink 2 message signing on a pymavlink codec (``protocols.mavlink.new_codec``): sans-IO helpers.
+
+No sockets and no clocks: the caller passes the clock as ``timestamp_fn`` (see
+:func:`signing_timestamp`). Used by both MAVLink faces of flightctl (the GCS face and the
+``mavlink://`` vehicle link) and by the SITL's MAVLink vehicle.
+
+Key file (``--mavlink-key FILE``)
+---------------------------------
+
+:func:`load_key` accepts a file holding the 32-byte secret in either form:
+
+* **hex**: 64 hex digits (upper or lower case), optionally with a ``0x`` prefix, surrounding
+  whitespace and a trailing newline (what ``openssl rand -hex 32 > key`` or ``python -c "import
+  secrets; print(secrets.token_hex(32))"`` writes); or
+* **raw**: exactly 32 bytes (``head -c 32 /dev/urandom > key``).
+
+Anything else raises :class:`SigningKeyError`. An all-zero key is refused (PX4 treats it as
+"signing disabled"). The file should be mode 0600; a group/world readable file is reported by
+:func:`key_file_warning` (the caller decides whether to warn).
+
+What signing does here (MAVLink 2 signing, ``mavlink/mavlink:doc/MAVLink2.md``; pymavlink's
+``MAVLink.check_signature``)
+----------------------------------------------------------------------------------------
+
+* Every outgoing frame gets the 13-byte signature (link id, 48-bit timestamp in 10 us units since
+  2015-01-01 00:00 UTC, first 48 bits of SHA-256(key + frame + link id + timestamp)).
+* Incoming frames: a good signature is accepted; an unsigned or wrongly signed frame is accepted
+  only if the accept callback allows its message id (:func:`allow_unsigned`: HEARTBEAT and
+  RADIO_STATUS by default, as PX4 and the issue require; :func:`reject_unsigned` allows nothing).
+  Rejected frames surface from ``parse_buffer`` as ``BAD_DATA`` with reason ``Invalid signature``
+  and are counted in ``codec.signing.reject_count`` (unsigned or bad signature) and
+  ``badsig_count`` (signed, signature wrong); :func:`signing_counters` reads them.
+* Replay: per (link id, sysid, compid) stream the timestamp must strictly increase; a new stream
+  more than 60 s behind our own timestamp is rejected (pymavlink).
+* **Forged-timestamp lock-out fixed**: pymavlink records a stream's timestamp *before* it checks
+  the signature, so one forged frame with a huge timestamp would make every later genuine frame
+  "old". :func:`enable_signing` wraps ``check_signature`` so that the stream table is restored
+  when the signature is wrong (only a correctly signed frame moves a stream forward).
+* Our own timestamp never falls behind the clock: pymavlink only adds 1 (10 us) per signed frame,
+  so a long-running sender at 100 frames/s would lag real time by ~1 s per s and a freshly started
+  peer would reject it as a stale new stream after a minute. :func:`enable_signing` makes
+  ``codec.signing.timestamp`` read as ``max(stored, timestamp_fn())``.
+"""
+
+from __future__ import annotations
+
+import binascii
+import os
+import stat
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+__all__ = [
+    "DEFAULT_UNSIGNED_OK",
+    "KEY_LEN",
+    "SIGNING_EPOCH_UNIX",
+    "SigningKeyError",
+    "allow_unsigned",
+    "disable_signing",
+    "enable_signing",
+    "key_file_warning",
+    "load_key",
+    "make_allow_unsigned",
+    "parse_key",
+    "reject_unsigned",
+    "signing_counters",
+    "signing_timestamp",
+]
+
+KEY_LEN = 32
+SIGNING_EPOCH_UNIX = 1420070400
+"""2015-01-01 00:00:00 UTC, the origin of MAVLink signing timestamps."""
+DEFAULT_UNSIGNED_OK: frozenset[int] = frozenset(
+    {mavlink2.MAVLINK_MSG_ID_HEARTBEAT, mavlink2.MAVLINK_MSG_ID_RADIO_STATUS}
+)
+"""Message ids that may pass unsigned when signing is on (PX4 and ArduPilot allow RADIO_STATUS;
+HEARTBEAT lets a peer be discovered before its signing is set up)."""
+
+
+class SigningKeyError(ValueError):
+    """The key file is missing, unreadable or does not hold a 32-byte key."""
+
+
+def parse_key(data: bytes) -> bytes:
+    """The 32-byte secret from a key file's content (hex text or 32 raw bytes)."""
+    text = data.strip()
+    if text[:2].lower() == b"0x":
+        text = text[2:]
+    key: bytes | None = None
+    if len(text) == 2 * KEY_LEN:
+        try:
+            key = binascii.unhexlify(text)
+        except (binascii.Error, ValueError):
+            key = None
+    if key is None and len(data) == KEY_LEN:
+        key = bytes(data)
+    if key is None:
+        raise SigningKeyError(
+            f"a MAVLink signing key is 32 bytes: 64 hex digits or 32 raw bytes (got {len(data)} bytes)"
+        )
+    if key == bytes(KEY_LEN):
+        raise SigningKeyError("the all-zero key means 'signing disabled' (PX4); use a random key")
+    return key
+
+
+def load_key(path: str | os.PathLike[str]) -> bytes:
+    """Read a key file (hex or raw, see the module docstring) -> the 32-byte secret."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise SigningKeyError(f"cannot read MAVLink key file {os.fspath(path)!r}: {exc}") from exc
+    try:
+        return parse_key(data)
+    except SigningKeyError as exc:
+        raise SigningKeyError(f"{os.fspath(path)}: {exc}") from exc
+
+
+def key_file_warning(path: str | os.PathLike[str]) -> str | None:
+    """A warning text if the key file is readable by group or others, else None."""
+    try:
+        mode = Path(path).stat().st_mode
+    except OSError:
+        return None
+    if mode & (stat.S_IRWXG | stat.S_IRWXO):
+        return f"MAVLink key file {os.fspath(path)} is readable by others (mode {stat.S_IMODE(mode):o}); chmod 600 it"
+    return None
+
+
+def signing_timestamp(unix_s: float) -> int:
+    """A MAVLink signing timestamp (10 us units since 2015-01-01 UTC) for a Unix time [s]."""
+    return max(0, int((unix_s - SIGNING_EPOCH_UNIX) * 100_000))
+
+
+def make_allow_unsigned(ids: Iterable[int]) -> Callable[[Any, int], bool]:
+    """An ``allow_unsigned_callback`` that lets exactly the message ids ``ids`` pass unsigned."""
+    allowed = frozenset(int(i) for i in ids)
+
+    def _allow(_mav: Any, msg_id: int) -> bool:
+        return msg_id in allowed
+
+    return _allow
+
+
+allow_unsigned = make_allow_unsigned(DEFAULT_UNSIGNED_OK)
+"""The default accept callback: HEARTBEAT and RADIO_STATUS may pass unsigned, nothing else."""
+
+
+def reject_unsigned(_mav: Any, _msg_id: int) -> bool:
+    """The strict accept callback: every unsigned or wrongly signed frame is rejected."""
+    return False
+
+
+class _ClockedSigning(mavlink2.MAVLinkSigning):
+    """``MAVLinkSigning`` whose ``timestamp`` never reads behind ``timestamp_fn()``."""
+
+    def __init__(self, timestamp_fn: Callable[[], int]) -> None:
+        self._fn = timestamp_fn
+        self._ts = 0
+        super().__init__()
+
+    @property  # type: ignore[override]
+    def timestamp(self) -> int:
+        return max(self._ts, int(self._fn()))
+
+    @timestamp.setter
+    def timestamp(self, value: int) -> None:
+        self._ts = int(value)
+
+
+def enable_signing(
+    codec: mavlink2.MAVLink,
+    key: bytes,
+    link_id: int = 0,
+    timestamp_fn: Callable[[], int] | None = None,
+    *,
+    allow_unsigned_callback: Callable[[Any, int], bool] | None = allow_unsigned,
+    sign_outgoing: bool = True,
+) -> None:
+    """Turn MAVLink 2 signing on for ``codec`` (both directions).
+
+    key: the 32-byte secret (:func:`load_key`). link_id: 0..255, our link's id in the signature
+    (use a different one per physical link). timestamp_fn: returns the current signing timestamp
+    (:func:`signing_timestamp` of the wall clock; None = a counter starting at 0, for tests).
+    allow_unsigned_callback: which unsigned/badly signed message ids still pass (default
+    :func:`allow_unsigned`; pass :func:`reject_unsigned` to reject all). Counters are kept in
+    ``codec.signing`` (:func:`signing_counters`).
+    """
+    if len(key) != KEY_LEN:
+        raise SigningKeyError(f"signing key must be {KEY_LEN} bytes, got {len(key)}")
+    if not 0 <= int(link_id) <= 255:
+        raise ValueError(f"link_id {link_id} outside 0..255")
+    fn = timestamp_fn if timestamp_fn is not None else (lambda: 0)
+    old = codec.signing
+    signing = _ClockedSigning(fn)
+    signing.stream_timestamps = dict(old.stream_timestamps)
+    signing.timestamp = old.timestamp
+    signing.secret_key = bytes(key)
+    signing.link_id = int(link_id)
+    signing.sign_outgoing = sign_outgoing
+    signing.allow_unsigned_callback = allow_unsigned_callback
+    codec.signing = signing
+    _guard_check_signature(codec)
+
+
+def disable_signing(codec: mavlink2.MAVLink) -> None:
+    """Signing off: nothing signed, every frame accepted (the stream table is kept)."""
+    codec.signing.secret_key = None
+    codec.signing.sign_outgoing = False
+    codec.signing.allow_unsigned_callback = None
+
+
+def _guard_check_signature(codec: mavlink2.MAVLink) -> None:
+    """Wrap ``codec.check_signature`` so that a frame failing the signature leaves the stream table as
+    it was (pymavlink stores the timestamp first; see the module docstring)."""
+    if getattr(codec, "_flightctl_guarded", False):
+        return
+    original = codec.check_signature
+
+    def check_signature(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        table = codec.signing.stream_timestamps
+        stream_key = (msgbuf[-13], src_system, src_component)
+        had = stream_key in table
+        before = table.get(stream_key)
+        ok = bool(original(msgbuf, src_system, src_component))
+        if not ok:
+            if had:
+                assert before is not None
+                table[stream_key] = before
+            else:
+                table.pop(stream_key, None)
+        return ok
+
+    codec.check_signature = check_signature  # type: ignore[method-assign]
+    codec._flightctl_guarded = True  # type: ignore[attr-defined]
+
+
+def signing_counters(codec: mavlink2.MAVLink) -> dict[str, int]:
+    """The codec's signing counters: good, bad (signed but wrong), unsigned_accepted, rejected."""
+    s = codec.signing
+    return {
+        "good": int(s.goodsig_count),
+        "bad": int(s.badsig_count),
+        "unsigned_accepted": int(s.unsigned_count),
+        "rejected": int(s.reject_count),
+    }

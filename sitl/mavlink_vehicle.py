@@ -1,0 +1,700 @@
+"""The SITL's third face: the linear plant as a MAVLink vehicle (``flightctl sitl --mavlink-vehicle CONNSTR``).
+
+It answers exactly what ``flightctl.links.mavlink`` (``mavlink://CONNSTR``) uses, in real time:
+
+* streams HEARTBEAT (1 Hz; sysid 1, compid 1, MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_GENERIC, base_mode
+  CUSTOM_MODE_ENABLED | SAFETY_ARMED when armed, custom_mode in PX4's layout ``main << 16 | sub << 24``),
+  ATTITUDE and LOCAL_POSITION_NED (``--rate``, default 50 Hz), EXTENDED_SYS_STATE (5 Hz; landed state
+  ON_GROUND / TAKEOFF / IN_AIR / LANDING), SYS_STATUS and BATTERY_STATUS (2 Hz). Rates follow
+  MAV_CMD_SET_MESSAGE_INTERVAL (param2 = interval [us], 0 = default, -1 = off).
+* COMMAND_LONG, each answered by COMMAND_ACK to its sender (idempotent: a retry of a command already
+  done is ACCEPTED again): COMPONENT_ARM_DISARM (400; disarm in the air only with param2 = 21196,
+  which cuts the motors), NAV_TAKEOFF (22; param7 = altitude [m], NaN or <= 0 = 1 m), NAV_LAND (21),
+  DO_SET_MODE (176; param2 = PX4 main mode, param3 = sub mode: OFFBOARD (6) needs a setpoint stream
+  in the last 0.5 s, AUTO.LOITER (4, 3) holds), SET_MESSAGE_INTERVAL (511), REQUEST_MESSAGE (512) for
+  the streamed messages. Everything else: MAV_RESULT_UNSUPPORTED.
+* SET_ATTITUDE_TARGET: quaternion (NED, w x y z) -> roll/pitch command; ``body_yaw_rate`` unless
+  type_mask bit 2 (4) ignores it; ``thrust`` as a climb rate, ArduPilot's convention (GUID_OPTIONS = 0):
+  0.5 = no climb, 1 = climb at ``climb_max`` (WPNAV_SPEED_UP, 2.5 m/s), 0 = descend at
+  ``descent_max`` (WPNAV_SPEED_DN, 1.5 m/s), linear in between. Applied only in OFFBOARD; a stream gap
+  longer than ``offboard_loss_s`` (1.0 s, PX4's COM_OF_LOSS_T) drops to AUTO.LOITER (hover: zero tilt,
+  zero climb), never flying on the stale setpoint.
+
+Frames: LOCAL_POSITION_NED / ATTITUDE are NED (``protocols.mavlink`` converts from the plant's paper
+frame: x_ned = x, y_ned = -y, z_ned = -z; roll = -phi, pitch = -theta, yaw = -psi); the EKF origin is
+the plant's start point.
+
+Life cycle (:class:`VehicleModel`, shared with :mod:`sitl.can_vehicle`)::
+
+    LANDED --arm + takeoff--> TAKEOFF (climb to the altitude) --reached--> HOLD (AUTO.LOITER)
+    HOLD/TAKEOFF --DO_SET_MODE OFFBOARD + fresh setpoints--> CONTROL (OFFBOARD)
+    CONTROL --setpoint gap > offboard_loss_s--> HOLD
+    airborne --land--> LANDING (0.7 m/s down) --z <= 2 cm--> LANDED, auto-disarm (like PX4)
+    airborne --force disarm--> motors cut: the plant is put on the ground, LANDED, disarmed
+
+Signing: ``--mavlink-key FILE`` signs everything sent and rejects unsigned / badly signed frames but
+HEARTBEAT and RADIO_STATUS (:mod:`protocols.mavlink_signing`).
+
+Command line (runs until SIGINT/SIGTERM)::
+
+    python -m sitl.mavlink_vehicle udpin:127.0.0.1:14560 [--seed N] [--rate 50] [--mavlink-key F]
+    python -m sitl.mavlink_vehicle udpout:127.0.0.1:14560   # streams to a flightctl listening there
+
+``udpin:HOST:PORT`` binds and answers whoever sent last; ``udpout:HOST:PORT`` sends to HOST:PORT
+(from an ephemeral port) and takes commands from anyone answering. Only UDP is served.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import select
+import signal
+import socket
+import sys
+import threading
+import time
+import tomllib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from protocols.mavlink import (
+    Px4AutoSub,
+    Px4Main,
+    decode_custom_mode,
+    encode_custom_mode,
+    mavlink2,
+    new_codec,
+    paper_to_ned_attitude,
+    paper_to_ned_vector,
+    parse_datagram,
+)
+from protocols.mavlink_signing import enable_signing, load_key, signing_counters, signing_timestamp
+from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState, load_params
+
+__all__ = [
+    "MavlinkVehicle",
+    "MavlinkVehicleServer",
+    "VehicleModel",
+    "VehiclePhase",
+    "load_plant_params",
+    "main",
+    "quaternion_to_euler",
+    "thrust_to_climb_rate",
+]
+
+_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+M = mavlink2
+FORCE_DISARM = 21196.0
+DEFAULT_INTERVALS_US = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1_000_000,
+    M.MAVLINK_MSG_ID_ATTITUDE: 20_000,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20_000,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 200_000,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 500_000,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 500_000,
+}
+
+
+def load_plant_params(paper: Path | str | None = None, sitl: Path | str | None = None) -> LinearPlantParams:
+    """Plant params from configs/paper.toml ``[model]`` + configs/sitl.toml ``[plant]``."""
+    sitl_path = Path(sitl) if sitl else _CONFIGS / "sitl.toml"
+    data: dict[str, Any] = {}
+    if sitl_path.exists():
+        with sitl_path.open("rb") as fh:
+            data = tomllib.load(fh)
+    return load_params(Path(paper) if paper else _CONFIGS / "paper.toml", dict(data.get("plant", {})))
+
+
+def quaternion_to_euler(q: Sequence[float]) -> tuple[float, float, float]:
+    """Quaternion (w, x, y, z) -> Z-Y-X Euler (roll, pitch, yaw) [rad]; inverse of
+    :func:`protocols.mavlink.euler_to_quaternion`. A non-unit quaternion is normalized."""
+    w, x, y, z = (float(c) for c in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not math.isfinite(n) or n < 1e-9:
+        raise ValueError(f"not a rotation quaternion: {tuple(q)}")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def thrust_to_climb_rate(thrust: float, climb_max: float = 2.5, descent_max: float = 1.5) -> float:
+    """ArduPilot's SET_ATTITUDE_TARGET thrust-as-climb-rate (GUID_OPTIONS = 0) -> climb rate [m/s, up]."""
+    t = min(1.0, max(0.0, float(thrust))) if math.isfinite(thrust) else 0.5
+    if t >= 0.5:
+        return (t - 0.5) * 2.0 * climb_max
+    return -(0.5 - t) * 2.0 * descent_max
+
+
+class VehiclePhase(IntEnum):
+    """Same values as ``protocols.can.Phase``."""
+
+    LANDED = 0
+    TAKEOFF = 1
+    HOLD = 2
+    CONTROL = 3
+    LANDING = 4
+    EMERGENCY = 5
+
+
+_AIRBORNE = (VehiclePhase.TAKEOFF, VehiclePhase.HOLD, VehiclePhase.CONTROL, VehiclePhase.LANDING)
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeTarget:
+    """A held command in the plant's terms (paper frame, SI) and when it arrived [us]."""
+
+    theta_in: float
+    phi_in: float
+    v_z_in: float
+    yaw_rate: float
+    t_us: int
+
+
+class VehicleModel:
+    """The vehicle's flight logic on the linear plant. Pure: time comes in as ``now_us``.
+
+    Results of requests: "" = accepted, else the reason it was denied.
+    """
+
+    def __init__(self, plant: LinearPlant, *, substep_us: int = 5_000, default_alt: float = 1.0,
+                 offboard_loss_s: float = 1.0, proof_of_life_s: float = 0.5, landing_vz: float = 0.7,
+                 takeoff_vz_max: float = 1.0, battery_drain_pct_s: float = 0.12) -> None:
+        self.plant = plant
+        self.substep_us = substep_us
+        self.default_alt = default_alt
+        self.offboard_loss_us = int(offboard_loss_s * 1e6)
+        self.proof_of_life_us = int(proof_of_life_s * 1e6)
+        self.landing_vz = landing_vz
+        self.takeoff_vz_max = takeoff_vz_max
+        self.battery_drain = battery_drain_pct_s
+        self.phase = VehiclePhase.LANDED
+        self.armed = False
+        self.takeoff_alt = default_alt
+        self.battery_pct = 100.0
+        self.target: AttitudeTarget | None = None
+        self.events: list[str] = []
+        self._t_us: int | None = None
+        pos = plant.position
+        plant.reset((float(pos[0]), float(pos[1]), 0.0), t=plant.t)
+
+    # ---- state
+    @property
+    def airborne(self) -> bool:
+        return self.phase in _AIRBORNE
+
+    def truth(self) -> PlantState:
+        return self.plant.truth()
+
+    def measure(self) -> PlantState:
+        """Noisy measurement in the air; at rest, exact, on the ground."""
+        return self.plant.measure() if self.airborne else self.plant.truth()
+
+    def _event(self, text: str) -> None:
+        self.events.append(text)
+        if len(self.events) > 1000:
+            del self.events[:500]
+
+    # ---- requests
+    def arm(self, now_us: int) -> str:
+        self.advance(now_us)
+        if self.phase == VehiclePhase.EMERGENCY:
+            return "emergency"
+        if not self.armed:
+            if self.phase != VehiclePhase.LANDED:
+                return "not on the ground"
+            self.armed = True
+            self._event("armed")
+        return ""
+
+    def disarm(self, now_us: int, force: bool = False) -> str:
+        self.advance(now_us)
+        if self.airborne:
+            if not force:
+                return "in the air (force = 21196 cuts the motors)"
+            self._cut()
+            return ""
+        if self.armed:
+            self.armed = False
+            self._event("disarmed")
+        return ""
+
+    def takeoff(self, now_us: int, altitude: float | None = None) -> str:
+        self.advance(now_us)
+        if self.phase in (VehiclePhase.TAKEOFF, VehiclePhase.HOLD, VehiclePhase.CONTROL):
+            return ""  # a retry: already going up / up
+        if self.phase != VehiclePhase.LANDED:
+            return f"busy ({self.phase.name})"
+        if not self.armed:
+            return "not armed"
+        alt = altitude if altitude is not None and math.isfinite(altitude) and altitude > 0 else self.default_alt
+        if alt > 10.0:
+            return f"altitude {alt:g} m above 10 m"
+        self.takeoff_alt = alt
+        self.phase = VehiclePhase.TAKEOFF
+        self._event(f"takeoff to {alt:.2f} m")
+        return ""
+
+    def land(self, now_us: int) -> str:
+        self.advance(now_us)
+        if self.phase in (VehiclePhase.TAKEOFF, VehiclePhase.HOLD, VehiclePhase.CONTROL):
+            self.phase = VehiclePhase.LANDING
+            self._event("landing")
+        return ""
+
+    def set_control(self, now_us: int) -> str:
+        """Enter CONTROL (OFFBOARD): armed, airborne and a setpoint within the proof-of-life window."""
+        self.advance(now_us)
+        if self.phase == VehiclePhase.CONTROL:
+            return ""
+        if self.phase not in (VehiclePhase.TAKEOFF, VehiclePhase.HOLD):
+            return f"not in the air ({self.phase.name})"
+        tg = self.target
+        if tg is None or now_us - tg.t_us > self.proof_of_life_us:
+            return "no setpoint stream (stream first, then switch)"
+        self.phase = VehiclePhase.CONTROL
+        self._event("offboard")
+        return ""
+
+    def set_hold(self, now_us: int) -> str:
+        self.advance(now_us)
+        if self.phase == VehiclePhase.CONTROL:
+            self.phase = VehiclePhase.HOLD
+            self._event("hold")
+        return ""
+
+    def setpoint(self, now_us: int, theta_in: float, phi_in: float, v_z_in: float, yaw_rate: float) -> None:
+        self.advance(now_us)
+        vals = (theta_in, phi_in, v_z_in, yaw_rate)
+        if all(math.isfinite(v) for v in vals):
+            self.target = AttitudeTarget(theta_in, phi_in, v_z_in, yaw_rate, now_us)
+
+    def command_fresh(self, now_us: int) -> bool:
+        tg = self.target
+        return tg is not None and now_us - tg.t_us <= self.offboard_loss_us
+
+    # ---- time
+    def advance(self, now_us: int) -> None:
+        """Integrate the plant up to ``now_us`` in ``substep_us`` steps (times never go back)."""
+        if self._t_us is None:
+            self._t_us = now_us
+            return
+        sub = self.substep_us
+        while self._t_us + sub <= now_us:
+            self._t_us += sub
+            self._step(sub / 1e6, self._t_us)
+
+    def _cut(self) -> None:
+        self.phase = VehiclePhase.LANDED
+        self.armed = False
+        self.target = None
+        self._to_ground()
+        self._event("motors cut")
+
+    def _to_ground(self) -> None:
+        psi, t = self.plant.psi, self.plant.t
+        pos = self.plant.position
+        self.plant.reset((float(pos[0]), float(pos[1]), 0.0), t=t)
+        self.plant.psi = psi
+
+    def _inputs(self, now_us: int) -> tuple[float, float, float, float]:
+        z = float(self.plant.position[2])
+        p = self.phase
+        if p == VehiclePhase.TAKEOFF:
+            return 0.0, 0.0, min(self.takeoff_vz_max, max(0.2, 3.0 * (self.takeoff_alt - z))), 0.0
+        if p == VehiclePhase.LANDING:
+            return 0.0, 0.0, -self.landing_vz, 0.0
+        if p == VehiclePhase.CONTROL:
+            if not self.command_fresh(now_us):
+                self.phase = VehiclePhase.HOLD
+                self._event("offboard setpoint lost: hold")
+                return 0.0, 0.0, 0.0, 0.0
+            tg = self.target
+            assert tg is not None
+            return tg.theta_in, tg.phi_in, tg.v_z_in, tg.yaw_rate
+        return 0.0, 0.0, 0.0, 0.0
+
+    def _step(self, dt: float, now_us: int) -> None:
+        if not self.airborne:
+            self.plant.t += dt
+            return
+        u = self._inputs(now_us)
+        self.plant.step(u[0], u[1], u[2], u[3], dt)
+        self.battery_pct = max(0.0, self.battery_pct - self.battery_drain * dt)
+        z = float(self.plant.position[2])
+        if z < 0.0:
+            self.plant.position[2] = 0.0
+            zax = self.plant.axes["z"]
+            zax.w = np.zeros(zax.n)
+        if self.phase == VehiclePhase.TAKEOFF and z >= self.takeoff_alt - 0.05:
+            self.phase = VehiclePhase.HOLD
+            self._event("takeoff complete: hold")
+        elif self.phase == VehiclePhase.LANDING and z <= 0.02:
+            self.phase = VehiclePhase.LANDED
+            self.armed = False
+            self.target = None
+            self._to_ground()
+            self._event("landed, disarmed")
+
+
+_PHASE_MODE = {
+    VehiclePhase.LANDED: (Px4Main.AUTO, Px4AutoSub.READY),
+    VehiclePhase.TAKEOFF: (Px4Main.AUTO, Px4AutoSub.TAKEOFF),
+    VehiclePhase.HOLD: (Px4Main.AUTO, Px4AutoSub.LOITER),
+    VehiclePhase.CONTROL: (Px4Main.OFFBOARD, 0),
+    VehiclePhase.LANDING: (Px4Main.AUTO, Px4AutoSub.LAND),
+    VehiclePhase.EMERGENCY: (Px4Main.AUTO, Px4AutoSub.READY),
+}
+_LANDED_STATE = {
+    VehiclePhase.LANDED: M.MAV_LANDED_STATE_ON_GROUND,
+    VehiclePhase.TAKEOFF: M.MAV_LANDED_STATE_TAKEOFF,
+    VehiclePhase.HOLD: M.MAV_LANDED_STATE_IN_AIR,
+    VehiclePhase.CONTROL: M.MAV_LANDED_STATE_IN_AIR,
+    VehiclePhase.LANDING: M.MAV_LANDED_STATE_LANDING,
+    VehiclePhase.EMERGENCY: M.MAV_LANDED_STATE_ON_GROUND,
+}
+
+
+class MavlinkVehicle:
+    """Sans-IO MAVLink vehicle: ``receive(datagram, now_us) -> replies``, ``tick(now_us) -> telemetry``.
+
+    Options: ``key`` (32-byte signing key, None = no signing), ``rate_hz`` (ATTITUDE and
+    LOCAL_POSITION_NED), ``climb_max`` / ``descent_max`` [m/s] (thrust mapping), ``timestamp_fn``
+    (signing clock). ``stats``: datagrams, messages, malformed, rejected (signing), commands, acks,
+    setpoints.
+    """
+
+    def __init__(self, model: VehicleModel, *, key: bytes | None = None, rate_hz: float = 50.0,
+                 climb_max: float = 2.5, descent_max: float = 1.5, sysid: int = 1, compid: int = 1,
+                 timestamp_fn: Callable[[], int] | None = None) -> None:
+        self.model = model
+        self.codec = new_codec(sysid, compid)
+        if key is not None:
+            enable_signing(self.codec, key, link_id=0,
+                           timestamp_fn=timestamp_fn or (lambda: signing_timestamp(time.time())))
+        self.climb_max = climb_max
+        self.descent_max = descent_max
+        self.intervals: dict[int, int] = dict(DEFAULT_INTERVALS_US)
+        period = max(1, int(1e6 / rate_hz)) if rate_hz > 0 else -1
+        self.intervals[M.MAVLINK_MSG_ID_ATTITUDE] = period
+        self.intervals[M.MAVLINK_MSG_ID_LOCAL_POSITION_NED] = period
+        self._next: dict[int, int] = {}
+        self._boot_us: int | None = None
+        self.stats: dict[str, int] = {k: 0 for k in ("datagrams", "messages", "malformed", "rejected", "commands",
+                                                     "acks", "setpoints", "unsupported")}
+
+    # ---- input
+    def receive(self, data: bytes, now_us: int) -> list[bytes]:
+        """One datagram in; the replies (COMMAND_ACKs, requested messages) out. Never raises."""
+        self._boot(now_us)
+        self.stats["datagrams"] += 1
+        rej0 = self.codec.signing.reject_count
+        msgs, bad = parse_datagram(self.codec, data)
+        rejected = self.codec.signing.reject_count - rej0
+        self.stats["rejected"] += rejected
+        self.stats["malformed"] += max(0, bad - rejected)
+        out: list[bytes] = []
+        for m in msgs:
+            self.stats["messages"] += 1
+            try:
+                out.extend(self._handle(m, now_us))
+            except Exception:  # a bad field must not stop the vehicle
+                self.stats["malformed"] += 1
+        return out
+
+    def _handle(self, m: Any, now_us: int) -> list[bytes]:
+        t = m.get_type()
+        if t == "SET_ATTITUDE_TARGET":
+            if m.target_system not in (0, self.codec.srcSystem):
+                return []
+            self.stats["setpoints"] += 1
+            try:
+                roll, pitch, _yaw = quaternion_to_euler(m.q)
+            except ValueError:
+                self.stats["malformed"] += 1
+                return []
+            yaw_rate_ned = 0.0 if m.type_mask & M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE else m.body_yaw_rate
+            vz = thrust_to_climb_rate(m.thrust, self.climb_max, self.descent_max)
+            self.model.setpoint(now_us, -pitch, -roll, vz, -float(yaw_rate_ned))
+            return []
+        if t == "COMMAND_LONG":
+            if m.target_system not in (0, self.codec.srcSystem):
+                return []
+            self.stats["commands"] += 1
+            result = self._command(m, now_us)
+            self.stats["acks"] += 1
+            ack = self.codec.command_ack_encode(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
+            return [ack.pack(self.codec), *self._requested(m, now_us, result)]
+        return []
+
+    def _command(self, m: Any, now_us: int) -> int:
+        c = int(m.command)
+        md = self.model
+        if c == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            why = md.arm(now_us) if m.param1 >= 0.5 else md.disarm(now_us, force=m.param2 == FORCE_DISARM)
+        elif c == M.MAV_CMD_NAV_TAKEOFF:
+            why = md.takeoff(now_us, float(m.param7))
+        elif c == M.MAV_CMD_NAV_LAND:
+            why = md.land(now_us)
+        elif c == M.MAV_CMD_DO_SET_MODE:
+            main, sub = int(m.param2), int(m.param3)
+            if main == Px4Main.OFFBOARD:
+                why = md.set_control(now_us)
+            elif (main, sub) == (Px4Main.AUTO, Px4AutoSub.LOITER):
+                why = md.set_hold(now_us)
+            elif (main, sub) == (Px4Main.AUTO, Px4AutoSub.LAND):
+                why = md.land(now_us)
+            else:
+                return int(M.MAV_RESULT_UNSUPPORTED)
+        elif c == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            mid, interval = int(m.param1), float(m.param2)
+            if mid not in DEFAULT_INTERVALS_US:
+                return int(M.MAV_RESULT_UNSUPPORTED)
+            if interval == 0:
+                self.intervals[mid] = DEFAULT_INTERVALS_US[mid]
+            elif interval < 0:
+                self.intervals[mid] = -1
+            else:
+                self.intervals[mid] = max(5_000, int(interval))
+            self._next.pop(mid, None)
+            why = ""
+        elif c == M.MAV_CMD_REQUEST_MESSAGE:
+            why = "" if int(m.param1) in DEFAULT_INTERVALS_US else "unsupported"
+            if why:
+                return int(M.MAV_RESULT_UNSUPPORTED)
+        else:
+            self.stats["unsupported"] += 1
+            return int(M.MAV_RESULT_UNSUPPORTED)
+        return int(M.MAV_RESULT_ACCEPTED) if not why else int(M.MAV_RESULT_DENIED)
+
+    def _requested(self, m: Any, now_us: int, result: int) -> list[bytes]:
+        if int(m.command) == M.MAV_CMD_REQUEST_MESSAGE and result == M.MAV_RESULT_ACCEPTED:
+            return [self._message(int(m.param1), now_us)]
+        return []
+
+    # ---- output
+    def tick(self, now_us: int) -> list[bytes]:
+        """Advance the plant to ``now_us``; the telemetry messages due, packed."""
+        self._boot(now_us)
+        self.model.advance(now_us)
+        out = []
+        for mid, interval in self.intervals.items():
+            if interval <= 0:
+                continue
+            nxt = self._next.get(mid, now_us)
+            if now_us >= nxt:
+                out.append(self._message(mid, now_us))
+                nxt += interval
+                self._next[mid] = nxt if nxt > now_us else now_us + interval
+        return out
+
+    def next_due_us(self) -> int | None:
+        due = [self._next[m] for m, iv in self.intervals.items() if iv > 0 and m in self._next]
+        return min(due) if due else None
+
+    def _boot(self, now_us: int) -> None:
+        if self._boot_us is None:
+            self._boot_us = now_us
+
+    def _message(self, mid: int, now_us: int) -> bytes:
+        c = self.codec
+        md = self.model
+        boot_ms = ((now_us - (self._boot_us or now_us)) // 1000) & 0xFFFFFFFF
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if md.armed else 0)
+            main, sub = _PHASE_MODE[md.phase]
+            status = M.MAV_STATE_ACTIVE if md.armed else M.MAV_STATE_STANDBY
+            msg = c.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_GENERIC, base,
+                                     encode_custom_mode(int(main), int(sub)), status)
+        elif mid == M.MAVLINK_MSG_ID_ATTITUDE:
+            s = md.measure()
+            r, p, y = paper_to_ned_attitude(s.attitude)
+            yaw_rate = -md.plant.yaw_rate
+            msg = c.attitude_encode(boot_ms, r, p, y, 0.0, 0.0, yaw_rate)
+        elif mid == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            s = md.measure()
+            x, y, z = paper_to_ned_vector(s.position)
+            vx, vy, vz = paper_to_ned_vector(s.velocity)
+            msg = c.local_position_ned_encode(boot_ms, x, y, z, vx, vy, vz)
+        elif mid == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            msg = c.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, _LANDED_STATE[md.phase])
+        elif mid == M.MAVLINK_MSG_ID_SYS_STATUS:
+            sensors = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                       | M.MAV_SYS_STATUS_PREARM_CHECK)
+            msg = c.sys_status_encode(sensors, sensors, sensors, 0, 12000, -1, round(md.battery_pct),
+                                      0, 0, 0, 0, 0, 0)
+        else:  # BATTERY_STATUS
+            cells = [4000, 4000, 4000] + [65535] * 7
+            msg = c.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, 2500, cells,
+                                          -1, -1, -1, round(md.battery_pct))
+        return bytes(msg.pack(c))
+
+    @property
+    def mode(self) -> tuple[int, int]:
+        main, sub = _PHASE_MODE[self.model.phase]
+        return decode_custom_mode(encode_custom_mode(int(main), int(sub)))
+
+    def signing(self) -> dict[str, int]:
+        return signing_counters(self.codec)
+
+
+def _parse_udp(connstr: str) -> tuple[str, str, int]:
+    kind, _, rest = connstr.partition(":")
+    host, _, port = rest.rpartition(":")
+    if kind not in ("udpin", "udpout", "udp") or not host or not port.isdigit():
+        raise ValueError(f"{connstr!r}: the MAVLink vehicle serves udpin:HOST:PORT or udpout:HOST:PORT")
+    return ("udpin" if kind == "udp" else kind), host, int(port)
+
+
+def _monotonic_us() -> int:
+    return time.monotonic_ns() // 1000
+
+
+class MavlinkVehicleServer:
+    """:class:`MavlinkVehicle` on a UDP socket in a daemon thread, in real time.
+
+    ``connstr``: ``udpin:HOST:PORT`` (bind; port 0 = ephemeral, read :attr:`address`) or
+    ``udpout:HOST:PORT``. Access the vehicle from other threads under :attr:`lock`.
+    ``stop()`` is idempotent and bounded.
+    """
+
+    def __init__(self, connstr: str, *, seed: int = 0, plant_params: LinearPlantParams | None = None,
+                 key: bytes | None = None, rate_hz: float = 50.0, climb_max: float = 2.5,
+                 descent_max: float = 1.5) -> None:
+        self.kind, self.host, self.port = _parse_udp(connstr)
+        plant = LinearPlant(plant_params or load_plant_params(), seed=seed)
+        plant.reset((0.0, 0.0, 0.0))
+        self.vehicle = MavlinkVehicle(VehicleModel(plant), key=key, rate_hz=rate_hz, climb_max=climb_max,
+                                      descent_max=descent_max)
+        self.lock = threading.Lock()
+        self._sock: socket.socket | None = None
+        self._peer: tuple[str, int] | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.send_enabled = True
+        """False: telemetry is not sent (tests cut the stream)."""
+
+    @property
+    def address(self) -> tuple[str, int]:
+        if self._sock is None:
+            raise RuntimeError("not started")
+        h, p = self._sock.getsockname()[:2]
+        return str(h), int(p)
+
+    def start(self) -> MavlinkVehicleServer:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            if self.kind == "udpin":
+                s.bind((self.host, self.port))
+            else:
+                s.bind(("127.0.0.1" if self.host.startswith("127.") else "", 0))
+                self._peer = (self.host, self.port)
+            s.setblocking(False)
+        except OSError:
+            s.close()
+            raise
+        self._sock = s
+        self._thread = threading.Thread(target=self._run, name="mavlink-vehicle", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop.set()
+        th = self._thread
+        if th is not None:
+            th.join(timeout)
+        self._thread = None
+        if self._sock is not None:
+            with contextlib.suppress(OSError):
+                self._sock.close()
+            self._sock = None
+
+    def __enter__(self) -> MavlinkVehicleServer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def truth(self) -> PlantState:
+        with self.lock:
+            return self.vehicle.model.truth()
+
+    def _send(self, datagrams: list[bytes]) -> None:
+        s, peer = self._sock, self._peer
+        if s is None or peer is None or not self.send_enabled:
+            return
+        for d in datagrams:
+            with contextlib.suppress(OSError):
+                s.sendto(d, peer)
+
+    def _run(self) -> None:
+        s = self._sock
+        assert s is not None
+        while not self._stop.is_set():
+            try:
+                readable, _, _ = select.select([s], [], [], 0.002)
+            except (OSError, ValueError):
+                return
+            now = _monotonic_us()
+            if readable:
+                for _ in range(256):
+                    try:
+                        data, addr = s.recvfrom(65535)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:
+                        continue
+                    if self.kind == "udpin":
+                        self._peer = (str(addr[0]), int(addr[1]))
+                    with self.lock:
+                        replies = self.vehicle.receive(data, now)
+                    self._send(replies)
+            with self.lock:
+                out = self.vehicle.tick(_monotonic_us())
+            self._send(out)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m sitl.mavlink_vehicle", description=__doc__.split("\n")[0])
+    ap.add_argument("connstr", help="udpin:HOST:PORT or udpout:HOST:PORT")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rate", type=float, default=50.0, help="ATTITUDE / LOCAL_POSITION_NED rate [Hz]")
+    ap.add_argument("--mavlink-key", default=None, help="32-byte signing key file (hex or raw)")
+    ap.add_argument("--climb-max", type=float, default=2.5, help="thrust 1.0 climb rate [m/s] (WPNAV_SPEED_UP)")
+    ap.add_argument("--descent-max", type=float, default=1.5, help="thrust 0.0 descent rate [m/s] (WPNAV_SPEED_DN)")
+    ap.add_argument("--paper", default=None)
+    ap.add_argument("--sitl", default=None)
+    args = ap.parse_args(argv)
+    key = load_key(args.mavlink_key) if args.mavlink_key else None
+    srv = MavlinkVehicleServer(args.connstr, seed=args.seed, plant_params=load_plant_params(args.paper, args.sitl),
+                               key=key, rate_hz=args.rate, climb_max=args.climb_max, descent_max=args.descent_max)
+    done = threading.Event()
+
+    def _on_signal(signum: int, frame: FrameType | None) -> None:
+        done.set()
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _on_signal)
+    srv.start()
+    h, p = srv.address
+    print(f"MAVLink vehicle ({srv.kind}) on {h}:{p}" + (f" -> {srv.host}:{srv.port}" if srv.kind == "udpout" else "")
+          + (", signed" if key else ""), file=sys.stderr, flush=True)
+    try:
+        while not done.wait(0.2):
+            pass
+    finally:
+        srv.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
