@@ -135,7 +135,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             log = str(folder / f"fly-{_time.strftime('%Y%m%d-%H%M%S')}.mcap")
         doc = run_fly(args.link, args.mission, rate=args.rate, controller=args.controller,
                       max_duration=args.max_duration, status=sys.stderr, log=log, gcs=args.gcs,
-                      mavlink_key=args.mavlink_key)
+                      mavlink_key=args.mavlink_key, log_raw=args.log_raw)
     except LinkError as exc:
         print(f"flightctl: link error: {exc}", file=sys.stderr)
         return 3
@@ -219,6 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--json", metavar="FILE|-")
     f.add_argument("--log", metavar="F.mcap", help="MCAP log (default: [log] folder of configs/flight.toml)")
     f.add_argument("--no-log", action="store_true", help="do not write the default log")
+    f.add_argument("--log-raw", action="store_true", help="also log every raw datagram of the link (/link/raw)")
     f.add_argument("--mavlink-key", metavar="F",
                    help="MAVLink 2 signing key (64 hex digits or 32 raw bytes) for --gcs and mavlink:// links")
     f.set_defaults(func=cmd_fly)

@@ -43,7 +43,8 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
             flight_cfg: FlightConfig | None = None, max_duration: float = 600.0, status: TextIO | None = None,
             link_options: dict[str, Any] | None = None, clock: Clock | None = None,
             install_signals: bool = True, log: str | Path | None = None,
-            gcs: str | None = None, stop: Any = None, mavlink_key: str | Path | None = None) -> dict[str, Any]:
+            gcs: str | None = None, stop: Any = None, mavlink_key: str | Path | None = None,
+            log_raw: bool = False) -> dict[str, Any]:
     """Fly ``mission`` over ``link_uri``; returns the fly JSON (sim keys + link, final_state, events)."""
     fc = flight_cfg or read_flight_config()
     hz = rate or fc.rate_hz
@@ -83,7 +84,7 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
 
             attach[mission_path(mission).name] = mission_path(mission).read_bytes()
         logger = McapLogger(log, metadata=run_metadata(None, ap_cfg, link_uri, 0, data), attachments=attach,
-                            period_s=T, fuzzy_gain=ap_cfg.fuzzy_scaling.gain,
+                            period_s=T, raw=log_raw, fuzzy_gain=ap_cfg.fuzzy_scaling.gain,
                             budgets={"read": fc.budget_read_us, "estimate": fc.budget_estimate_us,
                                      "control": fc.budget_control_us, "send": fc.budget_send_us})
 
@@ -112,6 +113,8 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
                         read_timeout=0.0 if isinstance(clk, WallClock) else 0.0)
             if logger is not None:
                 logger.attach(loop)
+                if log_raw:
+                    link.raw_hook = lambda direction, datagram: logger.raw_datagram(clk.now(), direction, datagram)
             bridge = None
             if gcs is not None:
                 from flightctl.gcs.bridge import GcsBridge

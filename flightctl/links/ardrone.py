@@ -365,6 +365,8 @@ class ArdroneTransport(Transport):
         if at is None:
             return
         for d in datagrams:
+            if self.raw_hook is not None:
+                self.raw_hook("tx", d)
             try:
                 at.send(d)
                 self._health.detail["at_datagrams"] += 1
@@ -409,6 +411,8 @@ class ArdroneTransport(Transport):
                 return
             except OSError:
                 continue
+            if self.raw_hook is not None:
+                self.raw_hook("rx", data)
             if (str(addr[0]), int(addr[1])) != self._drone_nav:
                 h.foreign += 1
                 continue

@@ -8,6 +8,7 @@ Links are chosen by URI scheme through the lazy registry in ``flightctl.links``.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any, ClassVar
 from urllib.parse import parse_qs, urlsplit
@@ -36,6 +37,8 @@ class Transport(ABC):
         self._health = LinkHealth()
         self._open = False
         self._closed = False
+        # optional tap on the raw bytes ("rx"/"tx", datagram), e.g. the MCAP logger's /link/raw
+        self.raw_hook: Callable[[str, bytes], None] | None = None
 
     # -- lifecycle ---------------------------------------------------------------------------------
     def open(self) -> None:

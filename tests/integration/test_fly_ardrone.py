@@ -42,7 +42,7 @@ def uri(srv):
 def test_takeoff_waypoints_and_landing_over_udp(drone, tmp_path):
     m = tmp_path / "short.toml"
     m.write_text(MISSION)
-    doc = run_fly(uri(drone), m, install_signals=False, max_duration=40.0, log=tmp_path / "f.mcap")
+    doc = run_fly(uri(drone), m, install_signals=False, max_duration=40.0, log=tmp_path / "f.mcap", log_raw=True)
     states = [e["detail"].split(" (")[0] for e in doc["events"] if e["kind"] == "state"]
     assert states == ["LANDED -> TAKING_OFF", "TAKING_OFF -> HOVERING", "HOVERING -> MISSION",
                       "MISSION -> LANDING", "LANDING -> LANDED"]
@@ -57,6 +57,10 @@ def test_takeoff_waypoints_and_landing_over_udp(drone, tmp_path):
 
     s = summary(tmp_path / "f.mcap")
     assert s["time_in_state_s"]["MISSION"] == pytest.approx(8.0, abs=0.2)
+    from flightctl.logs.review import read_log
+
+    raw = [msg for msg in read_log(tmp_path / "f.mcap").messages.get("/link/raw", [])]
+    assert len(raw) > 100  # AT datagrams out, navdata in: a replayable record of the link
 
 
 def test_lost_navdata_hovers_then_lands(drone, tmp_path):
