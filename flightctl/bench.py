@@ -152,12 +152,13 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
 
         from flightctl.config import project_root
 
-        spec = importlib.util.spec_from_file_location("plant_rtf", project_root() / "bench" / "plant_rtf.py")
-        if spec is not None and spec.loader is not None:
-            mod = importlib.util.module_from_spec(spec)
-            spec.loader.exec_module(mod)
-            rtf = mod.run(quick)
-            ratios.update({k: v for k, v in rtf.get("ratios", {}).items() if isinstance(v, int | float)})
+        for name in ("plant_rtf", "sitl_rtf"):  # issue 6: nonlinear/linear_rtf; issue 4: sitl_udp_rtf/inproc_rtf
+            spec = importlib.util.spec_from_file_location(name, project_root() / "bench" / f"{name}.py")
+            if spec is not None and spec.loader is not None:
+                mod = importlib.util.module_from_spec(spec)
+                spec.loader.exec_module(mod)
+                rtf = mod.run(quick)
+                ratios.update({k: v for k, v in rtf.get("ratios", {}).items() if isinstance(v, int | float)})
     except Exception as exc:  # noqa: BLE001 - the control bench stands on its own
         ratios["plant_rtf_error"] = float("nan")
         print(f"bench: plant RTF skipped: {exc}", file=sys.stderr)

@@ -65,6 +65,8 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
             opts.setdefault("key_file", str(mavlink_key))
     if link_uri.startswith("inproc:") and "plant" not in opts:
         opts.update(_inproc_options(T))
+    if link_uri.startswith("sitl:"):
+        opts.setdefault("period", T)  # the SITL steps by the loop period (its default setup: ground, origin)
     link = open_link(link_uri, **opts)
     ms = load_mission(mission) if mission is not None else None
     sup = FlightSupervisor(fc, ms, autonomous_takeoff=bool(getattr(link, "autonomous_takeoff", False)),
@@ -119,25 +121,27 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
             if gcs is not None:
                 from flightctl.gcs.bridge import GcsBridge
 
-                bridge = GcsBridge(gcs, sup, autopilot, loop, signing_key=key)
-            if isinstance(clk, WallClock):
-                clk.restart()  # the link open (bootstrap, configs) must not count as lateness
-            sup.start(clk.now())
-            while not sup.done and clk.now() < max_duration:
-                rec = loop.step()
+                bridge = GcsBridge(gcs, sup, autopilot, loop, signing_key=key, key_path=mavlink_key)
+            try:
+                if isinstance(clk, WallClock):
+                    clk.restart()  # the link open (bootstrap, configs) must not count as lateness
+                sup.start(clk.now())
+                while not sup.done and clk.now() < max_duration:
+                    rec = loop.step()
+                    if bridge is not None:
+                        bridge.step(clk.now())
+                    if stop is not None and not sup.stop_requested and stop():
+                        sup.request_stop("stop requested")
+                    if status is not None and clk.now() - last_status >= 0.5:
+                        last_status = clk.now()
+                        status.write("\r" + status_line(sup, rec, loop) + " " * 4)
+                        status.flush()
+                if not sup.done:
+                    loop.event("timeout", f"flight exceeded {max_duration:.0f} s; landing")
+                    link.land()
+            finally:
                 if bridge is not None:
-                    bridge.step(clk.now())
-                if stop is not None and not sup.stop_requested and stop():
-                    sup.request_stop("stop requested")
-                if status is not None and clk.now() - last_status >= 0.5:
-                    last_status = clk.now()
-                    status.write("\r" + status_line(sup, rec, loop) + " " * 4)
-                    status.flush()
-            if not sup.done:
-                loop.event("timeout", f"flight exceeded {max_duration:.0f} s; landing")
-                link.land()
-            if bridge is not None:
-                bridge.close()
+                    bridge.close()  # also saves the signing state
             health = link.health()
     except BaseException:
         if logger is not None:

@@ -36,6 +36,13 @@ What signing does here (MAVLink 2 signing, ``mavlink/mavlink:doc/MAVLink2.md``; 
   the signature, so one forged frame with a huge timestamp would make every later genuine frame
   "old". :func:`enable_signing` wraps ``check_signature`` so that the stream table is restored
   when the signature is wrong (only a correctly signed frame moves a stream forward).
+* Restarts (``SigningState``, :func:`state_path`, :class:`SigningStateStore`): the highest timestamp
+  sent or accepted and every stream's last accepted timestamp are persisted in ``KEY.timestamp``
+  (JSON, next to the key file, mode 0600, written atomically at most every ``min_interval_s`` and on
+  close) and restored at start (:func:`restore_state`), so a restarted vehicle sends timestamps above
+  the last run's and rejects a replay of any frame the last run accepted -- without it a fresh stream
+  table accepts any captured frame less than 60 s old. Residual window: frames accepted in the last
+  ``min_interval_s`` before a crash (a clean close always saves).
 * Our own timestamp never falls behind the clock: pymavlink only adds 1 (10 us) per signed frame,
   so a long-running sender at 100 frames/s would lag real time by ~1 s per s and a freshly started
   peer would reject it as a stale new stream after a minute. :func:`enable_signing` makes
@@ -45,9 +52,13 @@ What signing does here (MAVLink 2 signing, ``mavlink/mavlink:doc/MAVLink2.md``; 
 from __future__ import annotations
 
 import binascii
+import contextlib
+import json
 import os
 import stat
+import tempfile
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +69,8 @@ __all__ = [
     "KEY_LEN",
     "SIGNING_EPOCH_UNIX",
     "SigningKeyError",
+    "SigningState",
+    "SigningStateStore",
     "allow_unsigned",
     "disable_signing",
     "enable_signing",
@@ -65,9 +78,15 @@ __all__ = [
     "load_key",
     "make_allow_unsigned",
     "parse_key",
+    "codec_state",
+    "load_state",
     "reject_unsigned",
+    "restore_state",
+    "save_key",
+    "save_state",
     "signing_counters",
     "signing_timestamp",
+    "state_path",
 ]
 
 KEY_LEN = 32
@@ -246,3 +265,137 @@ def signing_counters(codec: mavlink2.MAVLink) -> dict[str, int]:
         "unsigned_accepted": int(s.unsigned_count),
         "rejected": int(s.reject_count),
     }
+
+
+# ---------------------------------------------------------------------------------------------------
+# persistence across restarts
+
+StreamKey = tuple[int, int, int]  # (link id, sysid, compid), pymavlink's stream table key
+
+
+@dataclass
+class SigningState:
+    """What must survive a restart: our highest timestamp and each stream's last accepted one."""
+
+    timestamp: int = 0
+    streams: dict[StreamKey, int] = field(default_factory=dict)
+
+    def merge(self, other: SigningState) -> SigningState:
+        streams = dict(self.streams)
+        for k, v in other.streams.items():
+            streams[k] = max(v, streams.get(k, 0))
+        return SigningState(max(self.timestamp, other.timestamp), streams)
+
+    def to_json(self) -> str:
+        return json.dumps({"v": 1, "timestamp": int(self.timestamp),
+                           "streams": [[*k, int(v)] for k, v in sorted(self.streams.items())]})
+
+    @classmethod
+    def from_json(cls, text: str) -> SigningState:
+        doc = json.loads(text)
+        ts = int(doc.get("timestamp", 0))
+        streams: dict[StreamKey, int] = {}
+        for row in doc.get("streams", []):
+            link, sysid, compid, t = (int(v) for v in row)
+            streams[(link, sysid, compid)] = t
+        if ts < 0 or any(v < 0 for v in streams.values()):
+            raise ValueError("negative signing timestamp")
+        return cls(ts, streams)
+
+
+def state_path(key_path: str | os.PathLike[str]) -> Path:
+    """``KEY.timestamp``: where the signing state of the key file ``key_path`` is kept."""
+    p = Path(key_path)
+    return p.with_name(p.name + ".timestamp")
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o600)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def load_state(path: str | os.PathLike[str]) -> SigningState:
+    """The state saved at ``path``; an empty state when the file is missing or unreadable."""
+    try:
+        return SigningState.from_json(Path(path).read_text())
+    except (OSError, ValueError, TypeError, AttributeError):
+        return SigningState()
+
+
+def save_state(path: str | os.PathLike[str], state: SigningState) -> None:
+    """Write ``state`` atomically (tmp file + rename, mode 0600)."""
+    _atomic_write(Path(path), state.to_json().encode())
+
+
+def save_key(path: str | os.PathLike[str], key: bytes) -> None:
+    """Write a 32-byte key as 64 hex digits + newline, atomically, mode 0600 (SETUP_SIGNING)."""
+    if len(key) != KEY_LEN:
+        raise SigningKeyError(f"signing key must be {KEY_LEN} bytes, got {len(key)}")
+    _atomic_write(Path(path), binascii.hexlify(key) + b"\n")
+
+
+def codec_state(*codecs: mavlink2.MAVLink) -> SigningState:
+    """The signing state of one or more codecs (the highest timestamps, the union of stream tables)."""
+    out = SigningState()
+    for codec in codecs:
+        s = codec.signing
+        streams = {(int(k[0]), int(k[1]), int(k[2])): int(v) for k, v in s.stream_timestamps.items()}
+        out = out.merge(SigningState(int(s.timestamp), streams))
+    return out
+
+
+def restore_state(codec: mavlink2.MAVLink, state: SigningState) -> None:
+    """Start ``codec`` above a saved state: our next timestamp > state.timestamp, and each saved stream
+    accepts only timestamps above its saved one (a replay of the last run's frames is rejected)."""
+    s = codec.signing
+    if state.timestamp >= int(s.timestamp):
+        s.timestamp = state.timestamp + 1
+    table = s.stream_timestamps
+    for k, v in state.streams.items():
+        if v > table.get(k, -1):
+            table[k] = v
+
+
+class SigningStateStore:
+    """Saves a :class:`SigningState` to ``path`` at most every ``min_interval_s`` (caller's clock)."""
+
+    def __init__(self, path: str | os.PathLike[str], min_interval_s: float = 5.0) -> None:
+        self.path = Path(path)
+        self.min_interval_s = float(min_interval_s)
+        self.saved = load_state(self.path)
+        self._last_save: float | None = None
+        self.writes = 0
+        self.errors = 0
+
+    def load(self) -> SigningState:
+        return self.saved
+
+    def maybe_save(self, state: SigningState, now_s: float) -> bool:
+        """Save when ``min_interval_s`` passed since the last save and something moved; True if written."""
+        if self._last_save is not None and now_s - self._last_save < self.min_interval_s:
+            return False
+        self._last_save = now_s
+        return self.save(state)
+
+    def save(self, state: SigningState) -> bool:
+        merged = self.saved.merge(state)
+        if merged == self.saved and self.path.exists():
+            return False
+        try:
+            save_state(self.path, merged)
+        except OSError:
+            self.errors += 1
+            return False
+        self.saved = merged
+        self.writes += 1
+        return True

@@ -6,13 +6,38 @@ bytes, and applies what the ground station asked for through the supervisor's ``
 
 Live parameters (range-checked by the face, applied here at the next step, each change an event):
 FUZZY_GAIN (G_F), MPC_{X,Y,Z}_N (horizon: that loop's MPC is rebuilt between two steps, never
-inside one), MPC_{X,Y,Z}_Q (weight, same), FS_LINK_TO / FS_LAND_TO (link-loss hover / land
-[s]), COM_OF_LOSS_T (offboard stream loss [s], PX4's name), COM_DL_LOSS_T and NAV_DLL_ACT (GCS
-heartbeat loss [s] and action: 0 continue, 1 hold, 2 land — PX4's names and meanings).
+inside one), MPC_{X,Y,Z}_Q (weight, same), the constraint limits (same rebuild; X = pitch loop,
+Y = roll loop, Z = vertical loop):
+
+==============  ==========================================================  ==============
+MPC_X_UMAX      |theta_in| bound [rad] (paper.toml mpc.pitch.u_max)          [0.01, pi/2]
+MPC_Y_UMAX      |phi_in| bound [rad] (mpc.roll.u_max)                        [0.01, pi/2]
+MPC_Z_UMAX      |v_z_in| bound [m/s] (mpc.vertical.u_max)                    [0.1, 50]
+MPC_X_DUMAX     |d theta_in/dt| bound [rad/s]; 0 = none (du_max = inf)       [0, 20]
+MPC_Y_DUMAX     |d phi_in/dt| bound [rad/s]; 0 = none                        [0, 20]
+MPC_Z_DUMAX     |d v_z_in/dt| bound [m/s^2]; 0 = none                        [0, 100]
+MPC_X_PMAX      |p_x| <= value [m] (p_min = -p_max); 0 = unbounded           [0, 100]
+MPC_Y_PMAX      |p_y| <= value [m]; 0 = unbounded                            [0, 100]
+MPC_Z_PMAX      p_z <= value [m] (p_min kept); 0 = unbounded                 [0, 100]
+==============  ==========================================================  ==============
+
+(a configured value outside a range widens that range, so any valid paper.toml is shown as is), then
+FS_LINK_TO / FS_LAND_TO (link-loss hover / land [s]), COM_OF_LOSS_T (offboard stream loss [s], PX4's
+name), COM_DL_LOSS_T and NAV_DLL_ACT (GCS heartbeat loss [s] and action: 0 continue, 1 hold, 2 land
+— PX4's names and meanings).
+
+Signing: without a key a ``security`` event says commands are unauthenticated (the face also tells
+the ground station). With a key and its file (``key_path``) the signing state is loaded from
+``KEY.timestamp`` at start and saved at most every :data:`SIGNING_SAVE_S` wall seconds and on close
+(``protocols.mavlink_signing.SigningStateStore``); a key installed by SETUP_SIGNING (disarmed only) is
+written to the key file (0600) and logged.
 """
 
 from __future__ import annotations
 
+import math
+import os
+import time
 from dataclasses import replace
 from typing import Any
 
@@ -35,6 +60,26 @@ from flightctl.messages import FlightState, Setpoint
 from flightctl.runtime.flight import FlightSupervisor
 
 AXIS_LOOP = {"X": "pitch", "Y": "roll", "Z": "vertical"}
+SIGNING_SAVE_S = 5.0
+# constraint-limit ranges per axis: (UMAX, DUMAX, PMAX)
+_LIMITS = {
+    "X": ((0.01, math.pi / 2), (0.0, 20.0), (0.0, 100.0)),
+    "Y": ((0.01, math.pi / 2), (0.0, 20.0), (0.0, 100.0)),
+    "Z": ((0.1, 50.0), (0.0, 100.0), (0.0, 100.0)),
+}
+
+
+def _spec(value: float, lo: float, hi: float, integer: bool = False) -> ParamSpec:
+    """A ParamSpec whose range is widened to hold the configured value."""
+    return ParamSpec(float(value), min(lo, value), max(hi, value), integer)
+
+
+def _pmax(ax: str, cfg: Any) -> float:
+    """The PMAX parameter of a loop's MPCConfig (0 = unbounded)."""
+    if ax == "Z":
+        return float(cfg.p_max) if math.isfinite(cfg.p_max) else 0.0
+    b = max(abs(cfg.p_min), abs(cfg.p_max))
+    return float(b) if math.isfinite(b) else 0.0
 
 
 def param_table(sup: FlightSupervisor, autopilot: Any) -> dict[str, ParamSpec]:
@@ -43,6 +88,12 @@ def param_table(sup: FlightSupervisor, autopilot: Any) -> dict[str, ParamSpec]:
         m = autopilot.mpcs[loop]
         t[f"MPC_{ax}_N"] = ParamSpec(float(m.cfg.N), 2.0, 50.0, integer=True)
         t[f"MPC_{ax}_Q"] = ParamSpec(m.cfg.Q, 0.01, 10000.0)
+    for ax, loop in AXIS_LOOP.items():
+        cfg = autopilot.mpcs[loop].cfg
+        (ulo, uhi), (dlo, dhi), (plo, phi) = _LIMITS[ax]
+        t[f"MPC_{ax}_UMAX"] = _spec(cfg.u_max, ulo, uhi)
+        t[f"MPC_{ax}_DUMAX"] = _spec(cfg.du_max if math.isfinite(cfg.du_max) else 0.0, dlo, dhi)
+        t[f"MPC_{ax}_PMAX"] = _spec(_pmax(ax, cfg), plo, phi)
     t["FS_LINK_TO"] = ParamSpec(sup.cfg.link_timeout, 0.05, 10.0)
     t["FS_LAND_TO"] = ParamSpec(sup.cfg.land_timeout, 0.1, 60.0)
     t["COM_OF_LOSS_T"] = ParamSpec(1.0, 0.1, 60.0)
@@ -51,9 +102,27 @@ def param_table(sup: FlightSupervisor, autopilot: Any) -> dict[str, ParamSpec]:
     return t
 
 
+def mpc_config_with(ax: str, cfg: Any, suffix: str, value: float) -> Any:
+    """``cfg`` (an MPCConfig) with the parameter ``MPC_<ax>_<suffix>`` set to ``value``."""
+    if suffix == "N":
+        return replace(cfg, N=int(value))
+    if suffix == "Q":
+        return replace(cfg, Q=float(value))
+    if suffix == "UMAX":
+        return replace(cfg, u_max=float(value))
+    if suffix == "DUMAX":
+        return replace(cfg, du_max=float(value) if value > 0 else math.inf)
+    if suffix == "PMAX":
+        bound = float(value) if value > 0 else math.inf
+        if ax == "Z":
+            return replace(cfg, p_max=bound)
+        return replace(cfg, p_min=-bound, p_max=bound)
+    raise KeyError(suffix)
+
+
 class GcsBridge:
     def __init__(self, connstr: str, sup: FlightSupervisor, autopilot: Any, loop: Any,
-                 signing_key: bytes | None = None) -> None:
+                 signing_key: bytes | None = None, key_path: str | os.PathLike[str] | None = None) -> None:
         root = load_toml(configs_dir() / "flight.toml").sub("gcs", required=False)
         self.home = (root.number("home_lat", 47.397742, -90, 90), root.number("home_lon", 8.545594, -180, 180),
                      root.number("home_alt", 488.0, -500, 9000))
@@ -67,15 +136,61 @@ class GcsBridge:
 
             raise ConfigError(configs_dir() / "flight.toml", "gcs.gcs_sysid", "an id or a list of ids in [1, 255]")
         self.face = GcsFace(param_table(sup, autopilot), gcs_sysid=ids, announce_states=True)
+        self.key_path = os.fspath(key_path) if key_path is not None else None
+        self._store: Any = None
+        if signing_key is None and self.key_path is not None:
+            from protocols.mavlink_signing import load_key
+
+            signing_key = load_key(self.key_path)
         if signing_key is not None:
-            self.face.enable_signing(signing_key)
+            state = None
+            if self.key_path is not None:
+                from protocols.mavlink_signing import SigningStateStore, state_path
+
+                self._store = SigningStateStore(state_path(self.key_path), SIGNING_SAVE_S)
+                state = self._store.load()
+            self.face.enable_signing(signing_key, state=state)
+            loop.event("security", "MAVLink signing on" + (f" (state {state.timestamp})" if state else ""))
+        else:
+            loop.event("security", "MAVLink signing off: ground-station commands are unauthenticated")
         self.server = GcsServer(connstr, self.face)
         self._offboard_held = False
         self._gcs_lost_acted = False
         self._offboard_stale_since: float | None = None
 
     def close(self) -> None:
+        self._save_signing(force=True)
         self.server.close()
+
+    def _save_signing(self, force: bool = False) -> None:
+        if self._store is None:
+            return
+        state = self.face.signing_state()
+        if force:
+            self._store.save(state)
+        else:
+            self._store.maybe_save(state, time.monotonic())
+
+    def _new_key(self, t: float) -> None:
+        key = self.face.take_new_key()
+        if key is None:
+            return
+        if self.key_path is None:
+            self.loop.event("security", "SETUP_SIGNING: new key applied for this run only (no key file)")
+            self.face.statustext(Severity.WARNING, "New key not persisted: no key file")
+            return
+        from protocols.mavlink_signing import SigningStateStore, save_key, state_path
+
+        try:
+            save_key(self.key_path, key)
+        except OSError as exc:
+            self.loop.event("security", f"SETUP_SIGNING: cannot write {self.key_path}: {exc}")
+            self.face.statustext(Severity.ERROR, "New key not persisted: write failed")
+            return
+        if self._store is None:
+            self._store = SigningStateStore(state_path(self.key_path), SIGNING_SAVE_S)
+        self._save_signing(force=True)
+        self.loop.event("security", f"SETUP_SIGNING: new key written to {self.key_path}")
 
     def telemetry(self, t: float) -> Telemetry:
         sup = self.sup
@@ -99,6 +214,9 @@ class GcsBridge:
         for req in self.server.poll(now_us, self.telemetry(t)):
             self.apply(t, req)
         face, sup = self.face, self.sup
+        if face.signing:
+            self._new_key(t)
+            self._save_signing()
         # offboard stream loss -> hold, then land after FS_LAND_TO more seconds
         if sup.offboard and face.offboard_stale(now_us):
             if self._offboard_stale_since is None:
@@ -167,11 +285,13 @@ class GcsBridge:
         if name == "FUZZY_GAIN":
             ap.set_fuzzy_gain(value)
         elif name.startswith("MPC_") and name[4] in AXIS_LOOP:
-            loop = AXIS_LOOP[name[4]]
+            ax = name[4]
+            loop = AXIS_LOOP[ax]
             old = ap.mpcs[loop]
-            cfg = replace(old.cfg, N=int(value)) if name.endswith("_N") else replace(old.cfg, Q=float(value))
+            cfg = mpc_config_with(ax, old.cfg, name[6:], value)
             new = LoopMPC(old.model, cfg)  # built between two steps: never inside the hot path
-            new.reset(old.u_prev_m / old.scale)
+            u_prev = old.u_prev_m / old.scale
+            new.reset(max(-cfg.u_max, min(cfg.u_max, u_prev)))  # a tighter UMAX clips the last command
             ap.mpcs[loop] = new
         elif name == "FS_LINK_TO":
             sup.cfg = replace(sup.cfg, link_timeout=value)
@@ -180,4 +300,4 @@ class GcsBridge:
         self.loop.event("param", f"{name} = {value:g}")
 
 
-__all__ = ["GcsBridge", "LOOPS", "param_table"]
+__all__ = ["GcsBridge", "LOOPS", "SIGNING_SAVE_S", "mpc_config_with", "param_table"]

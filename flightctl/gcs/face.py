@@ -61,6 +61,17 @@ MISSION_ACK ACCEPTED, TIMESYNC (tc1=0) and PING (target 0) answered, FILE_TRANSF
 (FTP is not advertised), HEARTBEAT recorded for GCS-loss. Messages addressed to another system or
 component are ignored.
 
+Signing (:meth:`GcsFace.enable_signing`, ``protocols.mavlink_signing``): with a key every frame sent is
+signed and only correctly signed input passes (unsigned HEARTBEAT / RADIO_STATUS excepted); replays
+(a timestamp not above the stream's last) are rejected, also across restarts when the runtime passes
+the saved ``SigningState`` (:meth:`GcsFace.signing_state` to save it). Without a key
+:attr:`GcsFace.unauthenticated` is True and the first HEARTBEAT from a ground station (``gcs_sysid``,
+MAV_TYPE_GCS) gets a STATUSTEXT
+WARNING "Signing off: commands are unauthenticated". SETUP_SIGNING is refused (STATUSTEXT) while armed
+and for the all-zero key; disarmed, the new key is applied at once and handed to the runtime to persist
+(:meth:`GcsFace.take_new_key`), the way PX4 accepts it (PX4: USB only; here: whoever can reach the face,
+which with signing on means the holder of the current key).
+
 Link loss, on the caller's clock (simulated time in lockstep): :meth:`GcsFace.offboard_stale` (no
 accepted SET_POSITION_TARGET_LOCAL_NED for COM_OF_LOSS_T seconds once the stream started) and
 :meth:`GcsFace.gcs_lost` (no HEARTBEAT from ``gcs_sysid`` for COM_DL_LOSS_T seconds once one was
@@ -215,6 +226,7 @@ DEFAULT_GCS_SYSID = 255
 FORCE_DISARM_MAGIC = 21196
 RETRY_WINDOW_US = 1_000_000
 MAX_STATUSTEXT = 200  # characters kept of one STATUSTEXT (4 chunks)
+UNAUTHENTICATED_TEXT = "Signing off: commands are unauthenticated"
 
 CAPABILITIES = (
     m.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -382,26 +394,61 @@ class GcsFace:
         self._gcs_addr: Addr = None
         self._offboard_selected = False
         self._hold_mode = LOITER
+        self._signing_key: bytes | None = None
+        self._signing_link_id = 0
+        self._signing_fn: Callable[[], int] | None = None
+        self._new_key: bytes | None = None
+        self._contact = False  # a foreign system has spoken (the unsigned warning goes out once then)
         self.counters = _Counters()
 
     # --------------------------------------------------------------------------------- public API
 
-    def enable_signing(self, key: bytes, link_id: int = 0) -> None:
+    def enable_signing(self, key: bytes, link_id: int = 0, state: Any = None,
+                       timestamp_fn: Callable[[], int] | None = None) -> None:
         """MAVLink 2 signing: sign everything sent, reject unsigned/badly signed input (counted).
 
         Unsigned HEARTBEAT and RADIO_STATUS are still accepted, as the MAVLink signing spec allows.
+        ``state``: a ``protocols.mavlink_signing.SigningState`` saved by the last run (timestamps start
+        above it, its streams reject replays); ``timestamp_fn``: the signing clock (default wall clock).
         """
         import time
 
-        from protocols.mavlink_signing import enable_signing, signing_timestamp
+        from protocols.mavlink_signing import enable_signing, restore_state, signing_timestamp
 
+        fn = timestamp_fn if timestamp_fn is not None else (lambda: signing_timestamp(time.time()))
         for codec in (self._tx, self._rx):
-            enable_signing(codec, key, link_id=link_id, timestamp_fn=lambda: signing_timestamp(time.time()))
+            enable_signing(codec, key, link_id=link_id, timestamp_fn=fn)
+            if state is not None:
+                restore_state(codec, state)
+        self._signing_key = bytes(key)
+        self._signing_link_id = link_id
+        self._signing_fn = fn
+
+    @property
+    def signing(self) -> bool:
+        """True when MAVLink signing is on."""
+        return self._signing_key is not None
+
+    @property
+    def unauthenticated(self) -> bool:
+        """True when signing is off: anyone who can reach the socket may command the vehicle."""
+        return self._signing_key is None
 
     def signing_rejected(self) -> int:
         from protocols.mavlink_signing import signing_counters
 
         return int(signing_counters(self._rx)["rejected"])
+
+    def signing_state(self) -> Any:
+        """The ``SigningState`` to persist (highest timestamp sent/accepted, per-stream timestamps)."""
+        from protocols.mavlink_signing import codec_state
+
+        return codec_state(self._tx, self._rx)
+
+    def take_new_key(self) -> bytes | None:
+        """A key installed by an accepted SETUP_SIGNING since the last call (to persist), or None."""
+        key, self._new_key = self._new_key, None
+        return key
 
     def receive(self, data: bytes, now_us: int, addr: Addr = None) -> None:
         """Take one datagram from ``addr``. Handling happens in the next :meth:`tick`; never raises."""
@@ -418,6 +465,10 @@ class GcsFace:
                 if msg.get_srcSystem() in self.gcs_sysids and msg.type == m.MAV_TYPE_GCS:
                     self._gcs_last_us = now_us
                     self._gcs_addr = addr
+                    if not self._contact:  # first contact with a ground station
+                        self._contact = True
+                        if self._signing_key is None:
+                            self.statustext(Severity.WARNING, UNAUTHENTICATED_TEXT)
                 continue
             self._inbound.append(_Inbound(msg, addr, now_us))
 
@@ -641,6 +692,31 @@ class GcsFace:
         elif isinstance(msg, m.MAVLink_file_transfer_protocol_message):
             if self._for_us(msg.target_system, msg.target_component):
                 self._ftp_nak(msg, src, addr)
+        elif isinstance(msg, m.MAVLink_setup_signing_message):
+            if self._for_us(msg.target_system, msg.target_component):
+                self._setup_signing(msg, tel)
+
+    def _setup_signing(self, msg: Any, tel: Telemetry) -> None:
+        """SETUP_SIGNING: refused while armed or for the all-zero key; else the key is applied to both
+        directions at once (timestamps start at max(ours, initial_timestamp)) and handed to the runtime
+        to persist (:meth:`take_new_key`). With signing on, only a correctly signed SETUP_SIGNING gets
+        here (the codec rejects unsigned ones), so only the key holder can rotate the key."""
+        key = bytes(int(b) & 0xFF for b in msg.secret_key)
+        if tel.armed:
+            self._bump("setup_signing_refused")
+            self.statustext(Severity.WARNING, "SETUP_SIGNING refused: armed (disarm first)")
+            return
+        if len(key) != 32 or key == bytes(32):
+            self._bump("setup_signing_refused")
+            self.statustext(Severity.WARNING, "SETUP_SIGNING refused: a zero key would turn signing off")
+            return
+        from protocols.mavlink_signing import SigningState, codec_state
+
+        state = codec_state(self._tx, self._rx).merge(SigningState(int(msg.initial_timestamp)))
+        self.enable_signing(key, self._signing_link_id, state=state, timestamp_fn=self._signing_fn)
+        self._new_key = key
+        self._bump("setup_signing_accepted")
+        self.statustext(Severity.NOTICE, "Signing key updated")
 
     # commands ---------------------------------------------------------------------------------------
 

@@ -14,7 +14,8 @@ uses only the standard float32 fields (see :mod:`protocols.hil` on precision).
 
 URI: ``sitl://HOST:PORT[?timeout=S&retry=S&exact=0|1&standard=0|1]`` (default 127.0.0.1:4560,
 timeout 1 s, retry 0.2 s, exact 1, standard = not exact). Options: ``setup`` (dict, see
-:func:`sim_setup`; None = the SITL's defaults), ``period`` [s], ``timeout``, ``retry``, ``exact``,
+:func:`sim_setup`; None = :data:`DEFAULT_SETUP`: the SITL's default plant on the ground at the origin,
+what ``fly`` needs), ``period`` [s] (``fly`` passes its loop period), ``timeout``, ``retry``, ``exact``,
 ``standard`` (ask the SITL for the float32 LOCAL_POSITION_NED / ATTITUDE / EXTENDED_SYS_STATE too).
 """
 
@@ -30,11 +31,15 @@ from flightctl.messages import Command, VehicleState
 from protocols import hil
 from protocols.mavlink import mavlink2, new_codec
 
-__all__ = ["SitlTransport", "SitlTruth", "sim_setup"]
+__all__ = ["DEFAULT_SETUP", "SitlTransport", "SitlTruth", "sim_setup"]
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 4560
 _MAX_DATAGRAM = 65535
+DEFAULT_SETUP: dict[str, Any] = {"v": 1, "initial": [0.0, 0.0, 0.0], "flying": False}
+"""The setup sent without an explicit ``setup`` (``flightctl fly --link sitl://...``): the SITL's default
+plant, model, plant options and seed, on the ground at (0, 0, 0), not flying -- take-off is the
+controller's, exactly as ``fly`` over ``inproc://``."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,7 +88,7 @@ class SitlTransport(Transport):
         if not self.timeout > 0.0 or not self.retry > 0.0:
             raise LinkError(f"{uri}: timeout and retry must be > 0")
         setup = options.get("setup")
-        self.setup: dict[str, Any] = dict(setup) if setup is not None else {"v": 1}
+        self.setup: dict[str, Any] = dict(setup) if setup is not None else dict(DEFAULT_SETUP)
         if "period" in options:
             self.setup["period"] = float(options["period"])
         self.period = float(self.setup.get("period", 0.01))
