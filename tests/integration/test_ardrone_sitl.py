@@ -74,6 +74,9 @@ def take_off(lk: ArdroneTransport) -> VehicleState:
 
 def test_bootstrap_configures_and_trims(server: ArdroneServer, link: ArdroneTransport):
     assert link.session.ready
+    end = time.monotonic() + 2.0  # FTRIM is the last datagram of open(): let the server thread take it
+    while server.firmware.ftrims == 0 and time.monotonic() < end:
+        time.sleep(0.01)
     with server.lock:
         fw = server.firmware
         assert (fw.euler_angle_max, fw.control_vz_max, fw.altitude_max) == (0.52, 1000.0, 3000.0)
