@@ -191,6 +191,8 @@ class LoopMPC:
             o += N
         self._pos_up = o
         self._pos_lo = o + N
+        self._pmax_finite = math.isfinite(cfg.p_max)  # an infinite side keeps its +-1e20 row bound
+        self._pmin_finite = math.isfinite(cfg.p_min)
         # penalty sized to the position weight: large enough to act as an exact penalty in practice,
         # small enough to keep OSQP well conditioned
         w_lin = 100.0 * max(cfg.Q, 1.0)
@@ -245,8 +247,12 @@ class LoopMPC:
             self._u[self._rate0] = self.u_prev_m + self.du_step_m
         if self._has_pos:
             free = self.c_phi @ x0
-            self._u[self._pos_up : self._pos_up + N] = np.minimum(self.cfg.p_max - free, 1e20)
-            self._l[self._pos_lo : self._pos_lo + N] = np.maximum(self.cfg.p_min - free, -1e20)
+            up = self._u[self._pos_up : self._pos_up + N]
+            lo = self._l[self._pos_lo : self._pos_lo + N]
+            if self._pmax_finite:
+                np.subtract(self.cfg.p_max, free, out=up)
+            if self._pmin_finite:
+                np.subtract(self.cfg.p_min, free, out=lo)
 
     # -- public API -----------------------------------------------------------------------------
     def reset(self, u_prev: float = 0.0) -> None:
@@ -270,6 +276,9 @@ class LoopMPC:
         References are clamped into [p_min, p_max]: a 0.1 s horizon cannot brake a vehicle in
         time, so the position bound is enforced on the goal as well as (softly) in the QP.
         """
+        if isinstance(ref, float | int):  # the common constant-setpoint case, without array clipping
+            v = min(max(float(ref), self.cfg.p_min), self.cfg.p_max)
+            return np.full(self.N, v)
         r = np.asarray(ref, dtype=float)
         if r.ndim == 0:
             out = np.full(self.N, float(r))
@@ -287,10 +296,10 @@ class LoopMPC:
         iters = 0
         U: np.ndarray | None = None
         try:
-            if not np.all(np.isfinite(x0)) or not np.all(np.isfinite(rvec)):
-                raise FloatingPointError("non-finite state or reference")
             q = self._qz
             q[: self.N] = self.Fx @ x0 - self.Fr @ rvec
+            if not math.isfinite(float(q[: self.N].sum())):  # any NaN/inf in state or reference
+                raise FloatingPointError("non-finite state or reference")
             self._fill_bounds(x0)
             if self._solver_name == "osqp":
                 self._solver.update(q=q, l=self._l, u=self._u)
