@@ -7,8 +7,10 @@ Controllers are interchangeable by name:
 * ``mpc``: the same MPCs, no FIS.
 * ``pd``: the paper's PD baselines with filtered derivative, on the measured position.
 
-Loops are closed in the world frame (x forward at take-off, y left, z up); the pitch/roll command
-pair is rotated into the body-yaw frame before it leaves. All internal arithmetic is in model units
+The pitch and roll loops are closed in the body-yaw frame (x forward, y left of the vehicle's
+current heading), where the identified TFs (2)-(3) hold; measurements, estimates and references
+are rotated into it, so the commands leave as body-frame pitch and roll. The vertical loop is
+frame-free. All internal arithmetic is in model units
 (deg for pitch/roll, m/s for vertical); the :class:`~flightctl.messages.Command` is SI.
 """
 
@@ -107,7 +109,7 @@ class Autopilot:
             for loop in LOOPS
         }
         self.gain = cfg.fuzzy_scaling.gain
-        self._u_world_model = {loop: 0.0 for loop in LOOPS}  # last applied input, model units
+        self._u_model = {loop: 0.0 for loop in LOOPS}  # last applied input, model units
         self._meas: VehicleState | None = None
         self.yaw = 0.0
 
@@ -118,30 +120,63 @@ class Autopilot:
         self.gain = gain
 
     def reset(self, state: VehicleState | None = None) -> None:
+        self.yaw = state.attitude[2] if state is not None else 0.0
         for loop in LOOPS:
-            i = AXIS_INDEX[loop]
             if state is not None:
-                self.estimators[loop].reset(state.position[i], state.velocity[i])
+                pos, vel = self._body(state.position), self._body(state.velocity)
+                i = AXIS_INDEX[loop]
+                self.estimators[loop].reset(pos[i], vel[i])
             self.mpcs[loop].reset(0.0)
             self.pds[loop].reset()
-            self._u_world_model[loop] = 0.0
+            self._u_model[loop] = 0.0
+
+    def applied_hover(self) -> None:
+        """The runtime sent the hover command (all zeros) instead of ours: model that input."""
+        for loop in LOOPS:
+            self._u_model[loop] = 0.0
+            self.mpcs[loop].reset(0.0)
+
+    # -- frames ------------------------------------------------------------------------------------
+    def _body(self, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        """World (x fwd at take-off, y left) -> body-yaw frame at the current yaw; z unchanged."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return (c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2])
+
+    def _rotate_estimates(self, new_yaw: float) -> None:
+        """Re-express the estimated horizontal position in the new body-yaw frame.
+
+        The velocity TFs (2)-(3) act along the body axes, so their internal states turn with the
+        vehicle; only the position (a world quantity seen from the body) is rotated.
+        """
+        d = new_yaw - self.yaw
+        if d == 0.0:
+            return
+        ex, ey = self.estimators["pitch"], self.estimators["roll"]
+        px, py = ex.x[0], ey.x[0]
+        c, s = math.cos(d), math.sin(d)
+        ex.x[0] = c * px + s * py
+        ey.x[0] = -s * px + c * py
 
     # -- stages ----------------------------------------------------------------------------------
     def estimate(self, meas: VehicleState) -> dict[str, np.ndarray]:
-        """Kalman update of each loop from the measured position and velocity."""
+        """Kalman update of each loop from the measured position and velocity.
+
+        The pitch and roll loops are closed in the body-yaw frame, where TFs (2)-(3) hold: the
+        measurement is rotated into it, and so is the state estimate when the yaw changed.
+        """
         self._meas = meas
+        self._rotate_estimates(meas.attitude[2])
         self.yaw = meas.attitude[2]
+        pos, vel = self._body(meas.position), self._body(meas.velocity)
         return {
-            loop: self.estimators[loop].update(
-                self._u_world_model[loop], meas.position[AXIS_INDEX[loop]], meas.velocity[AXIS_INDEX[loop]]
-            )
+            loop: self.estimators[loop].update(self._u_model[loop], pos[AXIS_INDEX[loop]], vel[AXIS_INDEX[loop]])
             for loop in LOOPS
         }
 
     def predict(self) -> None:
         """Advance every estimate one period without a measurement."""
         for loop in LOOPS:
-            self.estimators[loop].predict(self._u_world_model[loop])
+            self.estimators[loop].predict(self._u_model[loop])
 
     @property
     def initialized(self) -> bool:
@@ -149,30 +184,38 @@ class Autopilot:
 
     def control(self, sp: Setpoint, preview: dict[str, np.ndarray] | None = None,
                 predict: bool = False) -> StepResult:
-        """Commands for this period from the last estimate toward ``sp`` (optionally previewed)."""
-        refs = {"pitch": sp.x, "roll": sp.y, "vertical": sp.z}
+        """Commands for this period from the last estimate toward ``sp`` (optionally previewed).
+
+        References are rotated into the body-yaw frame (position bounds therefore act along the
+        body axes; at yaw 0 those are the world axes).
+        """
+        bx, by, _ = self._body((sp.x, sp.y, sp.z))
+        refs: dict[str, float | np.ndarray] = {"pitch": bx, "roll": by, "vertical": sp.z}
+        if preview is not None and "pitch" in preview and "roll" in preview:
+            c, s = math.cos(self.yaw), math.sin(self.yaw)
+            px, py = preview["pitch"], preview["roll"]
+            refs = {"pitch": c * px + s * py, "roll": -s * px + c * py, "vertical": preview["vertical"]}
         u_si: dict[str, float] = {}
         statuses: list[LoopStatus] = []
         if self.controller == "pd":
             meas = self._meas
+            bref = (bx, by, sp.z)
             for loop in LOOPS:
-                pos = meas.position[AXIS_INDEX[loop]] if meas is not None else self.estimators[loop].position
+                i = AXIS_INDEX[loop]
+                pos = self._body(meas.position)[i] if meas is not None else self.estimators[loop].position
                 t0 = time.perf_counter()
-                u_m = self.pds[loop].step(refs[loop] - pos)
-                self._u_world_model[loop] = u_m
+                u_m = self.pds[loop].step(bref[i] - pos)
+                self._u_model[loop] = u_m
                 u_si[loop] = u_m / self.models[loop].input_scale
                 statuses.append(LoopStatus(loop, "pd", 0, (time.perf_counter() - t0) * 1e6))
         else:
             for loop in LOOPS:
-                ref = preview[loop] if preview is not None and loop in preview else refs[loop]
-                res = self.mpcs[loop].step(self.estimators[loop].x, ref, predict)
+                res = self.mpcs[loop].step(self.estimators[loop].x, refs[loop], predict)
                 u_si[loop] = res.u
-                self._u_world_model[loop] = res.u_model
+                self._u_model[loop] = res.u_model
                 statuses.append(LoopStatus(loop, res.status, res.iterations, res.solve_us, res.fallback))
-        # world -> body-yaw frame for the attitude pair
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        theta_b = c * u_si["pitch"] + s * u_si["roll"]
-        phi_b = -s * u_si["pitch"] + c * u_si["roll"]
+        theta_b = u_si["pitch"]  # already body-frame commands
+        phi_b = u_si["roll"]
         u_F = 0.0
         p = r = 0.0
         if self.controller == "hybrid":

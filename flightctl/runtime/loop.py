@@ -179,6 +179,8 @@ class Loop:
             t3 = perf()
             if meas is not None and self._initialized:
                 self.autopilot.estimate(meas)  # keep the estimate fresh while hovering
+            if kind == "hover" and self._initialized:
+                self.autopilot.applied_hover()  # the model's input this period is the hover command
         if kind != "idle":
             try:
                 self.transport.send(cmd)
