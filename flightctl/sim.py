@@ -87,7 +87,7 @@ def build(scenario: Scenario, controller: str | None = None, seed: int | None = 
     elif plant == "nonlinear":
         from sitl.plant.nonlinear import NonlinearPlant, load_nonlinear_params
 
-        for ignored in ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma", "pole_shift"):
+        for ignored in ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma", "pole_shift", "pole_shift_axes"):
             popts.pop(ignored, None)  # linear-plant options: on the 6-DOF plant these come from physics
         pl = NonlinearPlant(load_nonlinear_params(configs_dir() / "ardrone2_physics.toml",
                                                   configs_dir() / "paper.toml", popts), seed=sd)

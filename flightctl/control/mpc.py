@@ -92,6 +92,7 @@ class MPCStep:
     solve_us: float
     predicted_positions: np.ndarray | None = None
     position_violation: float = 0.0  # [m] slack of the softened position bound (0 when it holds)
+    u_raw_model: float = math.nan  # the solver's own first move before the final clip (NaN on fallback)
 
 
 def prediction_matrices(A: np.ndarray, B: np.ndarray, N: int) -> tuple[np.ndarray, np.ndarray]:
@@ -320,9 +321,11 @@ class LoopMPC:
             status = f"fallback:{type(exc).__name__}"
             U = None
         violation = 0.0
+        u_raw = math.nan
         if U is not None:
             violation = max(0.0, float(U[self.N]))
-            u_m = self._clip(float(U[0]))
+            u_raw = float(U[0])
+            u_m = self._clip(u_raw)
         else:
             try:
                 u_m = self._clip(self.unconstrained_model(x0, rvec))
@@ -337,7 +340,7 @@ class LoopMPC:
         if predict:
             Uf = U[: self.N] if U is not None else np.full(self.N, u_m)
             pred = self.c_phi @ x0 + self.c_gam @ Uf
-        return MPCStep(u_m / self.scale, u_m, status, U is None, iters, solve_us, pred, violation)
+        return MPCStep(u_m / self.scale, u_m, status, U is None, iters, solve_us, pred, violation, u_raw)
 
     # -- analysis ---------------------------------------------------------------------------------
     def closed_loop_poles(self) -> np.ndarray:

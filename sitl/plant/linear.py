@@ -67,7 +67,8 @@ class LinearPlantParams:
     yaw_tau: float = 0.1  # [s] yaw-rate lag
     crosscoupling: bool = True
     c_gamma: float = 3.2  # [m/s] see module docstring
-    pole_shift: float = 0.0  # relative shift of every pole (Sec. IV-C)
+    pole_shift: float = 0.0  # relative shift of the poles (Sec. IV-C)
+    pole_shift_axes: tuple[str, ...] = ("x", "y", "z")  # which TFs it shifts; the paper: attitude loops x, y
     gusts: tuple[Gust, ...] = ()
     turbulence_std: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m/s] per axis
     turbulence_tau: float = 1.0  # [s] correlation time of the turbulence
@@ -113,6 +114,11 @@ def apply_options(params: LinearPlantParams, opts: dict[str, Any]) -> LinearPlan
             kw[key] = float(value)
         elif key == "crosscoupling":
             kw[key] = bool(value)
+        elif key == "pole_shift_axes":
+            axes = tuple(str(a) for a in (value if isinstance(value, list) else [value]))
+            if not set(axes) <= set(AXES):
+                raise ValueError(f"plant.pole_shift_axes {list(axes)} must be a subset of {list(AXES)}")
+            kw[key] = axes
         else:
             raise ValueError(f"unknown plant option {key!r}")
     if "pole_shift" in kw and not -0.9 < kw["pole_shift"] < 5.0:
@@ -199,7 +205,9 @@ class LinearPlant:
         self.params = params
         self.rng = np.random.default_rng(seed)
         self.axes = {
-            a: _Axis(params.tfs[a][0], shift_poles(params.tfs[a][1], params.pole_shift), UNIT_SCALE[params.units[a]])
+            a: _Axis(params.tfs[a][0],
+                     shift_poles(params.tfs[a][1], params.pole_shift if a in params.pole_shift_axes else 0.0),
+                     UNIT_SCALE[params.units[a]])
             for a in AXES
         }
         self.t = 0.0

@@ -9,15 +9,22 @@ import pytest
 from flightctl.scenario import list_scenarios
 from flightctl.sim import run_sim
 
-# Measured (linear plant, default config, seed of the scenario); bounds a little above them.
+# Measured (linear plant, default config, the scenario's seed): final |e| per axis [m], rmse z [m],
+# settling time per axis [s] (None: not pinned, e.g. under turbulence or for a sine). Bounds sit
+# about 20-50 % above the measurement (or 1-2 mm where it is ~0): a change that costs accuracy fails.
 SETTLE = {
-    # scenario: (max final |e| per axis [m], max rmse z [m])
-    "hover": ((0.02, 0.02, 0.02), 0.04),
-    "hover-perturbed": ((0.02, 0.02, 0.02), 0.05),
-    "setpoints": ((0.01, 0.01, 0.01), 0.08),
-    "crosscoupling": ((0.01, 0.01, 0.005), 0.01),
-    "sine": ((0.35, 0.15, 0.01), 0.01),
-    "disturbance": ((0.2, 0.2, 0.08), 0.05),
+    # measured: final (0.0016, 0.0031, 0.0051), rmse_z 0.0261, settle (2.53, 6.77, 1.23)
+    "hover": ((0.003, 0.005, 0.008), 0.032, (3.1, 8.1, 1.5)),
+    # measured: final (0.0008, 0.0035, 0.0051), rmse_z 0.0262, settle (5.14, 4.03, 1.23)
+    "hover-perturbed": ((0.002, 0.005, 0.008), 0.032, (6.2, 4.9, 1.5)),
+    # measured: final (0, 0.0002, 0), rmse_z 0.0647, settle (2.45, 6.10, 1.67)
+    "setpoints": ((0.001, 0.001, 0.001), 0.075, (2.9, 7.3, 2.0)),
+    # measured: final (0, 0.0001, 0), rmse_z 0.0029, settle (2.52, 6.13, -)
+    "crosscoupling": ((0.001, 0.001, 0.001), 0.0035, (3.0, 7.4, None)),
+    # measured: final (0.283, 0.088, 0.0008), rmse_z 0.0006 (the x/y loops lag a 0.05 Hz sine)
+    "sine": ((0.34, 0.11, 0.002), 0.001, (None, None, None)),
+    # measured: final (0.083, 0.103, 0.025), rmse_z 0.0283 (turbulence and 10 cm noise keep it moving)
+    "disturbance": ((0.12, 0.15, 0.04), 0.035, (None, None, None)),
 }
 
 
@@ -28,9 +35,12 @@ def test_all_six_scenarios_exist():
 @pytest.mark.parametrize("name", sorted(SETTLE))
 def test_scenario_settles_with_hybrid(name):
     res = run_sim(name).result
-    final, rmse_z = SETTLE[name]
+    final, rmse_z, settle = SETTLE[name]
     for ax, bound in zip("xyz", final, strict=True):
         assert res["metrics"]["final_abs_error"][ax] < bound, (ax, res["metrics"]["final_abs_error"])
+    for ax, bound in zip("xyz", settle, strict=True):
+        if bound is not None:
+            assert res["metrics"]["settling_time_s"][ax] < bound, (ax, res["metrics"]["settling_time_s"])
     assert res["metrics"]["rmse"]["z"] < rmse_z
     assert res["loop"]["fallbacks"] == 0
     assert res["loop"]["steps"] == round(res["duration_s"] / 0.01)
@@ -93,3 +103,18 @@ def test_fig12_altitude_hold_settles_on_the_nonlinear_plant():
     assert res["metrics"]["settling_time_s"]["z"] < 2.0  # measured 1.33 s to |e_z| <= 2 cm
     assert res["metrics"]["final_abs_error"]["z"] < 0.05
     assert res["loop"]["fallbacks"] == 0
+
+
+@pytest.mark.parametrize("shift", [-0.2, 0.2])
+def test_pole_shifted_attitude_loops_still_settle(shift):
+    res = run_sim("hover-perturbed", plant_overrides={"pole_shift": shift}).result
+    for ax in "xyz":
+        assert res["metrics"]["final_abs_error"][ax] < 0.02
+        assert res["metrics"]["settling_time_s"][ax] is not None and res["metrics"]["settling_time_s"][ax] < 8.0
+
+
+def test_shifting_the_vertical_tf_minus_20pct_destabilizes_z_at_q20():
+    # measured and documented (README): -20 % on (4) raises its DC gain 2.4x; the z loop diverges
+    res = run_sim("hover-perturbed", plant_overrides={"pole_shift": -0.2, "pole_shift_axes": ["z"]},
+                  duration=20).result
+    assert res["metrics"]["final_abs_error"]["z"] > 1.0

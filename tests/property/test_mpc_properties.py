@@ -33,6 +33,12 @@ def test_command_within_input_and_rate_bounds(loop, x, ref, u_prev):
     assert abs(s.u) <= cfg.u_max * (1 + 1e-12)
     if math.isfinite(cfg.du_max):
         assert abs(s.u - u_prev) <= cfg.du_max * mpc.model.T * (1 + 1e-9) + 1e-12
+    if not s.fallback:
+        # the QP itself respects the bounds (not only the final clip): within the solver tolerance
+        scale = mpc.scale
+        assert abs(s.u_raw_model) <= cfg.u_max * scale + 1e-6
+        if math.isfinite(cfg.du_max):
+            assert abs(s.u_raw_model - u_prev * scale) <= cfg.du_max * mpc.model.T * scale + 1e-6
     if not s.fallback and s.predicted_positions is not None:
         tol = 1e-3 + s.position_violation
         assert np.all(s.predicted_positions <= cfg.p_max + tol)

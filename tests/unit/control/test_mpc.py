@@ -22,7 +22,7 @@ def make(loop, **kw):
 
 
 @pytest.mark.parametrize("loop", LOOPS)
-def test_closed_loop_step_settles_with_real_osqp_solves(loop):
+def test_closed_loop_step_settles_with_real_daqp_solves(loop):
     m, mpc = make(loop)
     x = np.zeros(m.n)
     for _ in range(1500):
@@ -149,6 +149,17 @@ def test_mpcconfig_is_frozen():
     cfg = MPCConfig(Q=1.0, R=1.0, N=5, u_max=1.0)
     with pytest.raises(AttributeError):
         cfg.N = 3  # type: ignore[misc]
+
+
+def test_osqp_qp_respects_rate_bounds_along_the_whole_horizon():
+    m, mpc = make("pitch", solver="osqp")
+    x = np.zeros(m.n)
+    mpc.reset(0.0)
+    mpc.step(x, 3.0)
+    U = mpc._solver.solve(raise_error=False).x[: mpc.N]  # the solution of the last update, warm
+    dU = np.diff(np.concatenate([[0.0], U]))
+    assert np.all(np.abs(U) <= mpc.u_max_m + 1e-3)
+    assert np.all(np.abs(dU[1:]) <= mpc.du_step_m + 1e-3)
 
 
 def test_osqp_backend_settles_too():
