@@ -136,14 +136,22 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
                         last_status = clk.now()
                         status.write("\r" + status_line(sup, rec, loop) + " " * 4)
                         status.flush()
-                if not sup.done:
+                if not sup.done:  # land through the loop, so links that act on the next send get it
                     loop.event("timeout", f"flight exceeded {max_duration:.0f} s; landing")
-                    link.land()
+                    sup.request_stop("max duration")
+                    t_end = clk.now() + fc.land_wait + 1.0
+                    while not sup.done and clk.now() < t_end:
+                        loop.step()
             finally:
                 if bridge is not None:
                     bridge.close()  # also saves the signing state
             health = link.health()
     except BaseException:
+        if sup.state not in (FlightState.LANDED, FlightState.EMERGENCY):
+            try:  # best effort: never leave a vehicle flying on a crash of ours
+                link.land()
+            except Exception:  # noqa: BLE001
+                pass
         if logger is not None:
             logger.close()
         raise

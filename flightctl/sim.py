@@ -143,7 +143,7 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
         # in lockstep the send stage advances the simulated plant: it is not the controller's cost
         budgets = Budgets(send=float("inf"))
         loop = Loop(transport, autopilot, LockstepClock(cfg.T), sc.reference, budgets=budgets, preview=sc.preview,
-                    on_step=record)
+                    on_step=record, max_link_errors=3)
         if logger is not None:
             logger.attach(loop)
         try:

@@ -275,8 +275,7 @@ class GcsBridge:
             elif name == "AUTO.TAKEOFF":
                 sup.gcs_takeoff(t, None)
             elif name == "AUTO.MISSION" and sup.mission is not None and sup.state == FlightState.HOVERING:
-                sup.mission.t0 = t
-                sup.transition(t, FlightState.MISSION, "mission (re)started by the ground station")
+                sup.start_mission(t, "mission (re)started by the ground station")
         elif isinstance(req, ParamSet):
             self.set_param(t, req.name, req.value)
 
@@ -293,10 +292,16 @@ class GcsBridge:
             u_prev = old.u_prev_m / old.scale
             new.reset(max(-cfg.u_max, min(cfg.u_max, u_prev)))  # a tighter UMAX clips the last command
             ap.mpcs[loop] = new
-        elif name == "FS_LINK_TO":
-            sup.cfg = replace(sup.cfg, link_timeout=value)
-        elif name == "FS_LAND_TO":
-            sup.cfg = replace(sup.cfg, land_timeout=value)
+        elif name in ("FS_LINK_TO", "FS_LAND_TO"):
+            link_to = value if name == "FS_LINK_TO" else sup.cfg.link_timeout
+            land_to = value if name == "FS_LAND_TO" else sup.cfg.land_timeout
+            if land_to <= link_to:  # hover must come before land: deny, never apply
+                old = sup.cfg.link_timeout if name == "FS_LINK_TO" else sup.cfg.land_timeout
+                self.face.update_param(name, old)
+                self.face.statustext(Severity.WARNING, f"{name} denied: FS_LAND_TO must exceed FS_LINK_TO")
+                self.loop.event("param_denied", f"{name} = {value:g} (FS_LAND_TO must exceed FS_LINK_TO)")
+                return
+            sup.cfg = replace(sup.cfg, link_timeout=link_to, land_timeout=land_to)
         self.loop.event("param", f"{name} = {value:g}")
 
 

@@ -352,6 +352,7 @@ class GcsFace:
     ) -> None:
         self.sysid = sysid
         self.compid = compid
+        self.accepted_messages = 0
         # heartbeats from any of these system ids feed COM_DL_LOSS_T (QGC/MAVProxy 255, MAVSDK 245)
         self.gcs_sysids = frozenset((gcs_sysid,) if isinstance(gcs_sysid, int) else gcs_sysid)
         self.takeoff_min = takeoff_min
@@ -460,6 +461,8 @@ class GcsFace:
             self.counters.rx_messages += 1
             if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid:
                 continue  # our own echo
+            if not self.signing or msg.get_signed():
+                self.accepted_messages += 1  # what may move a udpin server's stream to its sender
             if isinstance(msg, m.MAVLink_heartbeat_message):
                 # bookkeeping at arrival time: loss timers must not depend on tick timing
                 if msg.get_srcSystem() in self.gcs_sysids and msg.type == m.MAV_TYPE_GCS:

@@ -100,9 +100,10 @@ class GcsServer:
                 self.rx_errors += 1
                 continue
             self.rx_datagrams += 1
-            if self.conn.mode == "udpin":
-                self._peer = (addr[0], addr[1])
+            before = self.face.accepted_messages
             self.face.receive(data, now_us, (addr[0], addr[1]))
+            if self.conn.mode == "udpin" and self.face.accepted_messages > before:
+                self._peer = (addr[0], addr[1])  # only a valid (and, with signing, signed) message moves the stream
         for data, to in self.face.tick(now_us, telemetry):
             dest = to if isinstance(to, tuple) else self._peer
             if dest is None:

@@ -445,6 +445,11 @@ class ArdroneTransport(Transport):
         if demo is None:
             return
         si = demo_to_si(demo)
+        if not all(math.isfinite(v) for v in (*si.attitude, *si.body_velocity, si.altitude)):
+            # a CRC-valid packet with NaN/inf would poison the dead reckoning for good: drop it
+            self._health.malformed += 1
+            self._health.detail["non_finite"] = self._health.detail.get("non_finite", 0) + 1
+            return
         on_ground = DroneState.FLY not in nav.state or DroneState.EMERGENCY in nav.state
         if on_ground or self._psi0 is None:
             self._psi0 = si.attitude[2]

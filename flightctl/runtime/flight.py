@@ -175,9 +175,13 @@ def load_mission(path: str | Path) -> MissionReference:
 # ---- supervisor ----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Decision:
+    """What the loop does this period. ``probe``: with "hover", still solve (not send) the control
+    problem so that a solver-fallback streak can be seen to end."""
+
     kind: str  # "control" | "hover" | "idle"
     setpoint: Setpoint | None = None
     yaw_rate: float = 0.0
+    probe: bool = False
 
 
 class FlightSupervisor(Reference):
@@ -208,6 +212,9 @@ class FlightSupervisor(Reference):
         self._link_hover = False
         self.done = False
         self._last_t = 0.0
+        self._streak_reported = False
+        self._start_pending = False  # take off at the first fresh vehicle state (pre-flight checks)
+        self._mission_started = False  # the mission starts once; after an interruption only the GCS resumes it
 
     # Reference interface: the loop asks for the setpoint of the current mode
     def at(self, t: float) -> Setpoint:
@@ -241,8 +248,8 @@ class FlightSupervisor(Reference):
     def _land(self, t: float, why: str) -> None:
         if self.state in (FlightState.LANDING, FlightState.LANDED, FlightState.EMERGENCY):
             return
-        if self._loop is not None:
-            self._loop.transport.land()
+        self._action("land")
+        self.offboard = False  # a landing ends offboard control (no offboard-loss failsafe after it)
         self.transition(t, FlightState.LANDING, why)
 
     def _failsafe(self, t: float, kind: str, detail: str) -> None:
@@ -253,15 +260,29 @@ class FlightSupervisor(Reference):
         """Begin the flight: take off now, or in GCS mode wait on the ground for the ground station."""
         self.last_fresh_t = t
         self.last_state_t = t
+        if self.stop_requested:  # Ctrl-C while the link was opening: never spin the motors up
+            self._event("stop", f"{self.landing_reason} before take-off: staying on the ground")
+            self.done = True
+            return
         if self.gcs_mode:
             self._event("gcs", "waiting on the ground, disarmed, for the ground station")
             return
-        self._takeoff(t)
+        self._start_pending = True  # take off once a fresh state passes the pre-flight checks
+
+    def _action(self, name: str) -> bool:
+        """A link flight action that never raises into the loop; False (and an event) if it failed."""
+        if self._loop is None:
+            return True
+        try:
+            getattr(self._loop.transport, name)()
+            return True
+        except Exception as exc:  # noqa: BLE001 - a failed action is a failsafe matter, not a crash
+            self._event("action_error", f"{name}: {type(exc).__name__}: {exc}")
+            return False
 
     def _takeoff(self, t: float) -> None:
-        if self._loop is not None:
-            self._loop.transport.arm()
-            self._loop.transport.takeoff()
+        self._action("arm")
+        self._action("takeoff")
         self.transition(t, FlightState.TAKING_OFF, f"take-off to {self.takeoff_alt:.2f} m")
 
     # -- ground-station requests (flightctl.fly applies GcsFace requests through these) -----------
@@ -290,6 +311,13 @@ class FlightSupervisor(Reference):
         self.hold = None
         self._takeoff(t)
         return ""
+
+    def start_mission(self, t: float, why: str) -> None:
+        """Start (or, from the ground station, restart) the mission from its first leg."""
+        assert self.mission is not None
+        self.mission.t0 = t
+        self._mission_started = True
+        self.transition(t, FlightState.MISSION, why)
 
     def gcs_land(self, t: float) -> None:
         self._land(t, "ground station")
@@ -333,6 +361,30 @@ class FlightSupervisor(Reference):
         if st == FlightState.EMERGENCY:
             self.done = True
             return Decision("idle")
+        if self.stop_requested and st not in (FlightState.LANDING, FlightState.LANDED):
+            # before the link-loss branch: AT/commands often still get through when navdata is lost
+            self._failsafe(t, "stop", self.landing_reason)
+            self._land(t, self.landing_reason)
+            st = self.state
+        if st == FlightState.LANDED and self._start_pending:
+            if meas is None:
+                if t - self.state_since > cfg.takeoff_timeout:
+                    self._failsafe(t, "no_vehicle_state", f"no vehicle state for {cfg.takeoff_timeout:.0f} s")
+                    self._start_pending = False
+                    self.done = True
+                return Decision("idle")
+            self._start_pending = False
+            if self.stop_requested:
+                self._event("stop", f"{self.landing_reason} before take-off: staying on the ground")
+                self.done = True
+                return Decision("idle")
+            if meas.battery_pct < cfg.low_battery_pct:
+                self._failsafe(t, "low_battery", f"{meas.battery_pct:.0f} % < {cfg.low_battery_pct:.0f} %: "
+                               "take-off refused")
+                self.done = True
+                return Decision("idle")
+            self._takeoff(t)
+            st = self.state
         if st == FlightState.LANDED:
             if self.gcs_mode:
                 if self.armed and self.state_since > 0 and t - self.state_since > 0.5:
@@ -354,14 +406,18 @@ class FlightSupervisor(Reference):
             if st == FlightState.LANDING and silent >= cfg.land_timeout + cfg.land_wait:
                 self.done = True
             return Decision("hover")
-        if self.stop_requested and st not in (FlightState.LANDING,):
-            self._failsafe(t, "stop", self.landing_reason)
-            self._land(t, self.landing_reason)
         if meas is not None and meas.battery_pct < cfg.low_battery_pct and st not in (FlightState.LANDING,):
             self._failsafe(t, "low_battery", f"{meas.battery_pct:.0f} % < {cfg.low_battery_pct:.0f} %")
             self._land(t, "low battery")
         st = self.state
         m = self.last_meas
+        streak = self._fallbacks_in_row >= cfg.fallback_streak
+        if streak and self._fallbacks_in_row == cfg.fallback_streak and not self._streak_reported:
+            self._streak_reported = True
+            self._failsafe(t, "solver_fallback_streak", f"{self._fallbacks_in_row} fallbacks in a row: hover")
+        if not streak and self._streak_reported:
+            self._streak_reported = False
+            self._event("solver", "solver recovered: control resumed")
         if st == FlightState.TAKING_OFF:
             alt = self.takeoff_alt
             airborne = m is not None and m.flying and not m.landed and m.position[2] >= 0.7 * min(alt, 1.0)
@@ -376,11 +432,11 @@ class FlightSupervisor(Reference):
             if self.autonomous_takeoff:
                 return Decision("hover")  # the firmware climbs by itself
             self.hold = Setpoint(round(t * 1e6), 0.0, 0.0, alt)
-            return Decision("control", self.at(t))
+            return Decision("hover" if streak else "control", self.at(t), probe=streak)
         if st == FlightState.HOVERING:
-            if self.mission is not None and t - self.state_since >= cfg.hover_settle and not self.stop_requested:
-                self.mission.t0 = t
-                self.transition(t, FlightState.MISSION, f"mission {self.mission.name}")
+            if (self.mission is not None and not self._mission_started and t - self.state_since >= cfg.hover_settle
+                    and not self.stop_requested):
+                self.start_mission(t, f"mission {self.mission.name}")
             elif self.mission is None and not self.gcs_mode and t - self.state_since >= cfg.hover_settle:
                 self._land(t, "no mission")
         elif st == FlightState.MISSION:
@@ -399,11 +455,9 @@ class FlightSupervisor(Reference):
                 self._event("land_wait", "gave up waiting for LANDED")
                 self.done = not self.gcs_mode or self.stop_requested
             return Decision("hover")
-        if self._fallbacks_in_row >= cfg.fallback_streak:
-            if self._fallbacks_in_row == cfg.fallback_streak:
-                self._failsafe(t, "solver_fallback_streak", f"{self._fallbacks_in_row} fallbacks in a row")
-            return Decision("hover")
         sp = self.at(t)
+        if streak:
+            return Decision("hover", sp, probe=True)  # keep solving (not sending) to see it recover
         yaw_rate = 0.0
         if m is not None:
             err = (sp.yaw - m.attitude[2] + math.pi) % (2 * math.pi) - math.pi

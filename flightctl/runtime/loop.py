@@ -7,6 +7,7 @@ but never blocks: the command of the step is still sent (the last safe command h
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -33,6 +34,10 @@ class Budgets:
 
     def of(self, stage: str) -> float:
         return float(getattr(self, stage))
+
+
+def _finite_state(s: VehicleState) -> bool:
+    return all(math.isfinite(v) for v in (*s.position, *s.velocity, *s.attitude))
 
 
 class Reference:
@@ -107,6 +112,7 @@ class Loop:
         on_step: Callable[[StepRecord], None] | None = None,
         read_timeout: float | None = None,
         supervisor: Any = None,
+        max_link_errors: int | None = None,
     ) -> None:
         self.transport = transport
         self.autopilot = autopilot
@@ -122,6 +128,11 @@ class Loop:
         self._truth = getattr(transport, "truth", None)
         self.supervisor = supervisor
         self.send_errors = 0
+        self.read_errors = 0
+        self.invalid_states = 0
+        # lockstep sims have no failsafe to fall back on: give up after this many link errors in a row
+        self.max_link_errors = max_link_errors
+        self._link_errors_in_row = 0
         if supervisor is not None:
             supervisor.attach(self)
 
@@ -134,22 +145,34 @@ class Loop:
         perf = time.perf_counter
         stage: dict[str, float] = {}
         t0 = perf()
-        meas = self.transport.read_state(self.read_timeout)
+        try:
+            meas = self.transport.read_state(self.read_timeout)
+        except Exception as exc:  # noqa: BLE001 - a failing link is "no state", handled by the failsafes
+            meas = None
+            self.read_errors += 1
+            self._link_error(f"read: {type(exc).__name__}: {exc}", exc)
+        if meas is not None and not _finite_state(meas):
+            self.invalid_states += 1
+            if self.invalid_states == 1 or self.invalid_states % 100 == 0:
+                self.event("invalid_state", f"non-finite vehicle state dropped ({self.invalid_states} so far)")
+            meas = None
         t1 = perf()
         stage["read"] = (t1 - t0) * 1e6
         truth = self._truth() if self._truth is not None else None
         t1 = perf()
         result: StepResult | None = None
         est = (float("nan"),) * 3
+        probe = False
         if self.supervisor is not None:
             decision = self.supervisor.decide(t, meas)
             kind, sp_opt, yaw_rate = decision.kind, decision.setpoint, decision.yaw_rate
+            probe = decision.probe
         else:
             kind, sp_opt, yaw_rate = ("control" if meas is not None else "hover"), None, 0.0
         sp = sp_opt if sp_opt is not None else self.reference.at(t)
         if meas is None:
             self.stats.missed_reads += 1
-        if kind == "control" and (meas is not None or self.autopilot.initialized):
+        if (kind == "control" or probe) and (meas is not None or self.autopilot.initialized):
             if meas is not None:
                 if not self._initialized:
                     self.autopilot.reset(meas)
@@ -172,6 +195,9 @@ class Loop:
                 self.supervisor.observe_result(result.fallbacks)
             e = self.autopilot.estimators
             est = (e["pitch"].position, e["roll"].position, e["vertical"].position)
+            if probe:  # solved to watch the solver recover, but the hover command is what goes out
+                cmd = HOVER_COMMAND
+                self.autopilot.applied_hover()
         else:
             cmd = HOVER_COMMAND
             stage["estimate"] = 0.0
@@ -184,10 +210,12 @@ class Loop:
         if kind != "idle":
             try:
                 self.transport.send(cmd)
+                self._link_errors_in_row = 0
             except (LinkError, OSError) as exc:  # a lost link must not crash the loop
                 self.send_errors += 1
                 if self.send_errors == 1 or self.send_errors % 100 == 0:
                     self.event("send_error", f"{type(exc).__name__}: {exc} ({self.send_errors} so far)")
+                self._link_error(f"send: {exc}", exc)
         t4 = perf()
         stage["send"] = (t4 - t3) * 1e6
         self.last_command = cmd
@@ -205,6 +233,14 @@ class Loop:
         if self.on_step is not None:
             self.on_step(rec)
         return rec
+
+    def _link_error(self, what: str, exc: BaseException) -> None:
+        self._link_errors_in_row += 1
+        if self._link_errors_in_row == 1:
+            self.event("link_error", what)
+        if self.max_link_errors is not None and self._link_errors_in_row >= self.max_link_errors:
+            raise LinkError(f"{self.transport.uri}: {self._link_errors_in_row} link errors in a row, "
+                            f"giving up ({what})") from exc
 
     def run(self, duration: float) -> LoopStats:
         n = int(round(duration / self.clock.period))

@@ -229,3 +229,17 @@ def test_command_line_server_flies():
             if proc.poll() is None:
                 proc.kill()
                 proc.wait(5)
+
+
+def test_sim_over_a_dead_sitl_stops_with_a_link_error_not_a_hang(server):
+    from flightctl.links.base import LinkError
+    from flightctl.sim import run_sim
+
+    def kill_at_1s(rec):
+        if rec.t >= 1.0 and server.running:
+            server.stop()
+
+    t0 = time.monotonic()
+    with pytest.raises(LinkError, match="link errors in a row"):
+        run_sim("hover", duration=60.0, link=server.uri, on_step=kill_at_1s)
+    assert time.monotonic() - t0 < 15.0  # three 1 s timeouts, not 59 of them

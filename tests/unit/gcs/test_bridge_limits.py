@@ -174,3 +174,18 @@ def test_setup_signing_when_disarmed_persists_the_new_key(tmp_path):
     finally:
         bridge.close()
         link.close()
+
+
+def test_failsafe_timeouts_that_would_skip_the_hover_stage_are_denied():
+    bridge, ap, loop, link = build()
+    try:
+        sup = bridge.sup
+        bridge.set_param(0.0, "FS_LINK_TO", 8.0)  # > FS_LAND_TO (5 s): hover stage would vanish
+        assert sup.cfg.link_timeout == pytest.approx(0.5)
+        assert bridge.face.param("FS_LINK_TO") == pytest.approx(0.5)
+        assert any(e.kind == "param_denied" for e in loop.stats.events)
+        bridge.set_param(0.0, "FS_LINK_TO", 1.0)
+        assert sup.cfg.link_timeout == pytest.approx(1.0)
+    finally:
+        bridge.close()
+        link.close()
