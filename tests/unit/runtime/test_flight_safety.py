@@ -54,9 +54,9 @@ def test_ground_station_hold_during_a_mission_is_not_undone():
 
 
 class RaisingAfter(InprocTransport):
-    def __init__(self, uri="inproc://", t_fail=5.0, exc=OSError("network is down"), **kw):
+    def __init__(self, uri="inproc://", t_fail=5.0, **kw):
         super().__init__(uri, **kw)
-        self.t_fail, self.exc = t_fail, exc
+        self.t_fail, self.exc = t_fail, OSError("network is down")
 
     def _read_state(self, timeout):
         if self.plant.t >= self.t_fail:
