@@ -356,8 +356,10 @@ class MavlinkTransport(Transport):
                              self.takeoff_alt) == M.MAV_RESULT_ACCEPTED:
                 self._phase = "takeoff"
         elif name == "land":
+            # in the air: never block the loop on the ACK (the pending command is retried by _service
+            # at every send); arm/take-off still wait, but only on the ground before the flight
             self._phase = "landing"
-            self._command(M.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan)
+            self._start_command(M.MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan)
         elif name == "emergency":
             self._phase = "idle"
             self._emergency = True
