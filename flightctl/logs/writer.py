@@ -215,6 +215,9 @@ class McapLogger:
 
     def raw_datagram(self, t: float, direction: str, data: bytes) -> None:
         if self.raw and self._accepting:
+            if len(self._q) >= self.queue_size:  # bounded like the steps (events/params are rare: kept)
+                self.stats.dropped += 1
+                return
             self._q.append(("raw", float(t), str(direction), bytes(data)))
 
     def close(self, final: Mapping[str, Any] | None = None) -> None:
