@@ -138,6 +138,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
                       mavlink_key=args.mavlink_key, log_raw=args.log_raw)
     except LinkError as exc:
         print(f"flightctl: link error: {exc}", file=sys.stderr)
+        _error_doc(args, "link", str(exc))
         return 3
     _emit(args, doc, fly_summary(doc))
     return 0 if doc["final_state"] in ("LANDED",) else 1
@@ -249,6 +250,13 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _error_doc(args: argparse.Namespace, kind: str, message: str) -> None:
+    """With ``--json -`` a consumer still gets one JSON document: the error."""
+    if getattr(args, "json", None) == "-":
+        json.dump({"error": {"kind": kind, "message": message}}, sys.stdout)
+        sys.stdout.write("\n")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -256,9 +264,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args))
     except ConfigError as exc:
         print(f"flightctl: config error: {exc}", file=sys.stderr)
+        _error_doc(args, "config", str(exc))
         return 2
     except (ValueError, OSError) as exc:
         print(f"flightctl: error: {exc}", file=sys.stderr)
+        _error_doc(args, "error", str(exc))
         return 2
 
 

@@ -118,3 +118,10 @@ def test_shifting_the_vertical_tf_minus_20pct_destabilizes_z_at_q20():
     res = run_sim("hover-perturbed", plant_overrides={"pole_shift": -0.2, "pole_shift_axes": ["z"]},
                   duration=20).result
     assert res["metrics"]["final_abs_error"]["z"] > 1.0
+
+
+def test_cli_error_is_still_one_json_document_on_stdout():
+    p = _cli("sim", "--scenario", "hover", "--set", "mpc.pitch.N=0", "--json", "-")
+    assert p.returncode == 2
+    doc = json.loads(p.stdout)
+    assert doc["error"]["kind"] == "config" and "mpc.pitch.N" in doc["error"]["message"]
