@@ -163,6 +163,19 @@ class PlantState:
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
+def add_measurement_noise(tr: PlantState, p: Any, rng: np.random.Generator) -> PlantState:
+    """White Gaussian noise on position, velocity and attitude, with the std of ``p`` (any plant's
+    params with ``position_noise``, ``velocity_noise``, ``attitude_noise``). The draws are made in
+    the same order whatever the stds, so the same seed gives the same numbers on every plant/link."""
+    pn = np.array(p.position_noise) * rng.standard_normal(3)
+    vn = np.array(p.velocity_noise) * rng.standard_normal(3)
+    an = p.attitude_noise * rng.standard_normal(3) if p.attitude_noise > 0 else np.zeros(3)
+    pos = (tr.position[0] + float(pn[0]), tr.position[1] + float(pn[1]), tr.position[2] + float(pn[2]))
+    vel = (tr.velocity[0] + float(vn[0]), tr.velocity[1] + float(vn[1]), tr.velocity[2] + float(vn[2]))
+    att = (tr.attitude[0] + float(an[0]), tr.attitude[1] + float(an[1]), tr.attitude[2] + float(an[2]))
+    return PlantState(tr.t, pos, vel, att, tr.gamma, tr.wind)
+
+
 class _Axis:
     """One axis: velocity TF states w (body frame) and the position increment map."""
 
@@ -273,15 +286,7 @@ class LinearPlant:
 
     def measure(self) -> PlantState:
         """The truth plus white measurement noise (seeded)."""
-        tr = self.truth()
-        p = self.params
-        pn = np.array(p.position_noise) * self.rng.standard_normal(3)
-        vn = np.array(p.velocity_noise) * self.rng.standard_normal(3)
-        an = p.attitude_noise * self.rng.standard_normal(3) if p.attitude_noise > 0 else np.zeros(3)
-        pos = tuple(float(v + n) for v, n in zip(tr.position, pn, strict=True))
-        vel = tuple(float(v + n) for v, n in zip(tr.velocity, vn, strict=True))
-        att = tuple(float(v + n) for v, n in zip(tr.attitude, an, strict=True))
-        return PlantState(tr.t, pos, vel, att, tr.gamma, tr.wind)  # type: ignore[arg-type]
+        return add_measurement_noise(self.truth(), self.params, self.rng)
 
     # ---- the SITL firmware's plant protocol (sitl.plant.protocol.SitlPlant) -------------------------
     def arm(self, on: bool) -> None:

@@ -58,7 +58,7 @@ import numpy as np
 from scipy import signal
 
 from sitl.integrators import zoh_discretize
-from sitl.plant.linear import UNIT_SCALE, Gust, PlantState
+from sitl.plant.linear import UNIT_SCALE, Gust, PlantState, add_measurement_noise
 
 PLANT_RATE_HZ = 2000.0
 LINEAR_ONLY_OPTIONS = ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma")
@@ -432,16 +432,8 @@ class NonlinearPlant:
                           (self.wind[0], self.wind[1], self.wind[2]))
 
     def measure(self) -> PlantState:
-        """The truth plus white measurement noise (seeded), as the linear plant."""
-        tr = self.truth()
-        p = self.params
-        pn = np.array(p.position_noise) * self.rng.standard_normal(3)
-        vn = np.array(p.velocity_noise) * self.rng.standard_normal(3)
-        an = p.attitude_noise * self.rng.standard_normal(3) if p.attitude_noise > 0 else np.zeros(3)
-        pos = tuple(float(v + e) for v, e in zip(tr.position, pn, strict=True))
-        vel = tuple(float(v + e) for v, e in zip(tr.velocity, vn, strict=True))
-        att = tuple(float(v + e) for v, e in zip(tr.attitude, an, strict=True))
-        return PlantState(tr.t, pos, vel, att, tr.gamma, tr.wind)  # type: ignore[arg-type]
+        """The truth plus white measurement noise (seeded), exactly as the linear plant draws it."""
+        return add_measurement_noise(self.truth(), self.params, self.rng)
 
     # ---- helpers ------------------------------------------------------------------------------
     def euler(self) -> tuple[float, float, float]:
