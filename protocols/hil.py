@@ -47,8 +47,10 @@ not know them just ignores the TUNNEL frames and reads the standard messages. TU
 
 from __future__ import annotations
 
+import binascii
 import json
 import math
+import re
 import struct
 from dataclasses import dataclass, field
 from typing import Any
@@ -77,11 +79,14 @@ __all__ = [
     "STATUS_FLYING",
     "STATUS_LANDED",
     "STATUS_LANDING",
+    "FASTPATH",
     "Decoded",
     "HilCommand",
     "HilState",
     "HilTruth",
+    "crc16_mcrf4xx",
     "decode",
+    "decode_pymavlink",
     "encode_command",
     "encode_error",
     "encode_setup",
@@ -163,9 +168,202 @@ class Decoded:
     other: list[Any] = field(default_factory=list)
 
 
+# -- the fast path: struct + table-free C CRC for exactly the frames of this link ---------------------
+#
+# pymavlink's generated classes build a message object per frame (and per decode an object with a
+# list per array field): ~100 us per step on each side. The frames this link exchanges are few and
+# fixed, so they are built and parsed here with one ``struct`` call each. Everything comes from the
+# pymavlink classes at import time (msgid, CRC_EXTRA, wire order, formats); the bytes are MAVLink 2
+# frames byte for byte identical to ``msg.pack(codec)`` (tests/unit/protocols/test_hil_fastpath.py).
+# A datagram the fast parser does not fully recognise (another msgid, a signed or MAVLink 1 frame, a
+# bad CRC, garbage, a truncated frame, an over-long payload, a codec that checks signatures) goes
+# the pymavlink way as a whole, so every unusual input is judged and counted exactly as before.
+
+FASTPATH = True
+"""Encode/decode the per-step frames without pymavlink objects (False: pymavlink for everything)."""
+
+_STX2 = 0xFD
+_HDR = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid lo16, msgid hi8
+_CRC = struct.Struct("<H")
+_FMT_TOKEN = re.compile(r"(\d*)([a-zA-Z?])")
+
+
+def _rev8(b: int) -> int:
+    return int(f"{b:08b}"[::-1], 2)
+
+
+_REV8 = bytes(_rev8(b) for b in range(256))
+
+
+def _make_table() -> tuple[int, ...]:
+    tab = []
+    for b in range(256):
+        c = b
+        for _ in range(8):
+            c = (c >> 1) ^ 0x8408 if c & 1 else c >> 1
+        tab.append(c)
+    return tuple(tab)
+
+
+CRC_TABLE = _make_table()
+"""CRC-16/MCRF4XX (X.25 as MAVLink uses it: reflected poly 0x8408, init 0xFFFF, no final xor) by byte."""
+
+
+def crc16_mcrf4xx_table(data: bytes, crc: int = 0xFFFF) -> int:
+    """The reference CRC, one table look-up per byte (pure Python; the tests check :func:`crc16_mcrf4xx`)."""
+    tab = CRC_TABLE
+    for b in data:
+        crc = (crc >> 8) ^ tab[(crc ^ b) & 0xFF]
+    return crc
+
+
+def crc16_mcrf4xx(data: bytes, crc: int = 0xFFFF) -> int:
+    """CRC-16/MCRF4XX in C: the reflected CRC is ``binascii.crc_hqx`` (poly 0x1021, not reflected) of the
+    bit-reversed bytes, bit-reversed (init 0xFFFF is its own reverse). ~1 us for a 100-byte frame."""
+    r = binascii.crc_hqx(data.translate(_REV8), (_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8])
+    return (_REV8[r & 0xFF] << 8) | _REV8[r >> 8]
+
+
+class _Spec:
+    """One message's wire layout, from its pymavlink class. ``wire``: the payload struct, with every
+    uint8[N] array as one ``Ns`` item (same bytes, one Python object); ``at[name]`` = (index of the
+    field's first item in ``wire.unpack(...)``, item count)."""
+
+    __slots__ = ("at", "crc_extra", "extra", "msgid", "name", "perm", "plan", "size", "wire")
+
+    def __init__(self, cls: Any) -> None:
+        self.name: str = cls.msgname
+        self.msgid: int = int(cls.id)
+        self.crc_extra: int = int(cls.crc_extra)
+        self.extra = bytes((self.crc_extra,))
+        fmt = cls.unpacker.format
+        fmt = fmt.decode() if isinstance(fmt, bytes) else str(fmt)
+        if not fmt.startswith("<"):
+            raise ValueError(f"{self.name}: unexpected format {fmt!r}")
+        tokens = _FMT_TOKEN.findall(fmt[1:])
+        names = list(cls.ordered_fieldnames)
+        if len(tokens) != len(names) or "".join(n + c for n, c in tokens) != fmt[1:]:
+            raise ValueError(f"{self.name}: format {fmt!r} does not match {names}")
+        parts: list[str] = []
+        self.at: dict[str, tuple[int, int]] = {}
+        idx = 0
+        for name, (count_s, code) in zip(names, tokens, strict=True):
+            count = int(count_s) if count_s else 1
+            if code == "B" and count > 1:
+                code, items = "s", 1
+            else:
+                items = 1 if code == "s" else count
+            parts.append(f"{count_s}{code}")
+            self.at[name] = (idx, items)
+            idx += items
+        self.wire = struct.Struct("<" + "".join(parts))
+        self.size: int = self.wire.size
+        if self.size != cls.unpacker.size:
+            raise ValueError(f"{self.name}: payload size {self.size} != {cls.unpacker.size}")
+        # encode argument order (the <name>_encode signature) -> wire items: (argument index, is array)
+        order = {n: i for i, n in enumerate(cls.fieldnames)}
+        self.plan = tuple((order[n], self.at[n][1] > 1) for n in names)
+        arrays = any(many for _, many in self.plan)
+        self.perm: tuple[int, ...] | None = None if arrays else tuple(i for i, _ in self.plan)
+
+    def payload(self, args: tuple[Any, ...]) -> bytes:
+        """The full (untruncated) payload from the ``<name>_encode`` arguments (arrays as sequences)."""
+        perm = self.perm
+        if perm is not None:  # no arrays: one permutation
+            return self.wire.pack(*[args[i] for i in perm])
+        flat: list[Any] = []
+        for i, many in self.plan:
+            if many:
+                flat.extend(args[i])
+            else:
+                flat.append(args[i])
+        return self.wire.pack(*flat)
+
+
+_TUN = _Spec(mavlink2.MAVLink_tunnel_message)
+_HAC = _Spec(mavlink2.MAVLink_hil_actuator_controls_message)
+_HSQ = _Spec(mavlink2.MAVLink_hil_state_quaternion_message)
+_LPN = _Spec(mavlink2.MAVLink_local_position_ned_message)
+_ATT = _Spec(mavlink2.MAVLink_attitude_message)
+_ESS = _Spec(mavlink2.MAVLink_extended_sys_state_message)
+_SPECS = {s.msgid: s for s in (_TUN, _HAC, _HSQ, _LPN, _ATT, _ESS)}
+
+# the items decode() reads, by index into Spec.wire.unpack(payload)
+_TUN_PT, _TUN_LEN, _TUN_DATA = _TUN.at["payload_type"][0], _TUN.at["payload_length"][0], _TUN.at["payload"][0]
+_HAC_T, _HAC_FLAGS, _HAC_MODE = _HAC.at["time_usec"][0], _HAC.at["flags"][0], _HAC.at["mode"][0]
+_HAC_CTL = _HAC.at["controls"][0]
+_HSQ_T = _HSQ.at["time_usec"][0]
+_LPN_IDX = tuple(_LPN.at[n][0] for n in ("x", "y", "z", "vx", "vy", "vz"))
+_ATT_IDX = tuple(_ATT.at[n][0] for n in ("roll", "pitch", "yaw"))
+_ESS_LANDED = _ESS.at["landed_state"][0]
+
+
+def _frame(codec: mavlink2.MAVLink, spec: _Spec, payload: bytes) -> bytes:
+    """A MAVLink 2 frame (unsigned) as pymavlink's ``_pack`` builds it, then the sender's seq advanced."""
+    p = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 truncation: trailing zeros, >= 1 byte
+    seq = codec.seq
+    hdr = _HDR.pack(_STX2, len(p), 0, 0, seq, codec.srcSystem, codec.srcComponent, spec.msgid & 0xFFFF,
+                    spec.msgid >> 16)
+    body = hdr + p
+    out = body + _CRC.pack(crc16_mcrf4xx(body[1:] + spec.extra))
+    codec.seq = (seq + 1) & 0xFF
+    codec.total_packets_sent += 1
+    codec.total_bytes_sent += len(out)
+    return out
+
+
+def _slow_frame(codec: mavlink2.MAVLink, msg: Any) -> bytes:
+    out = bytes(msg.pack(codec))
+    codec.seq = (codec.seq + 1) & 0xFF  # pack() does not number frames (only MAVLink.send() does)
+    return out
+
+
+def _fast_tx(codec: mavlink2.MAVLink) -> bool:
+    return FASTPATH and not codec.signing.sign_outgoing
+
+
+def _encode(codec: mavlink2.MAVLink, spec: _Spec, *args: Any) -> bytes:
+    """``codec.<name>_encode(*args).pack(codec)``, on the fast path when the codec does not sign."""
+    if _fast_tx(codec):
+        return _frame(codec, spec, spec.payload(args))
+    return _slow_frame(codec, getattr(codec, spec.name.lower() + "_encode")(*args))
+
+
 def _tunnel(codec: mavlink2.MAVLink, ptype: int, payload: bytes) -> bytes:
     n = len(payload)
-    return bytes(codec.tunnel_encode(0, 0, ptype, n, payload + bytes(128 - n)).pack(codec))
+    if _fast_tx(codec):  # target_system, target_component, payload_type, payload_length, payload
+        return _frame(codec, _TUN, _TUN.payload((0, 0, ptype, n, payload)))
+    return _slow_frame(codec, codec.tunnel_encode(0, 0, ptype, n, payload + bytes(128 - n)))
+
+
+def scan(data: bytes) -> list[tuple[_Spec, bytes]] | None:
+    """The frames of a datagram made only of well-formed, unsigned MAVLink 2 frames of this link's
+    messages, back to back: ``[(spec, full payload)]`` (zero-extended to the message's size).
+    None for anything else (the caller then asks pymavlink)."""
+    n = len(data)
+    if n == 0:
+        return None
+    i = 0
+    out: list[tuple[_Spec, bytes]] = []
+    specs = _SPECS
+    while i < n:
+        if n - i < 12 or data[i] != _STX2 or data[i + 2] or data[i + 3]:  # short, not v2, signed, compat
+            return None
+        plen = data[i + 1]
+        end = i + 12 + plen
+        if end > n:
+            return None
+        spec = specs.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
+        if spec is None or plen > spec.size:
+            return None
+        if crc16_mcrf4xx(data[i + 1:end - 2] + spec.extra) != data[end - 2] | data[end - 1] << 8:
+            return None
+        payload = data[i + 10:end - 2]
+        if plen < spec.size:
+            payload += bytes(spec.size - plen)
+        out.append((spec, payload))
+        i = end
+    return out
 
 
 # -- encoders --------------------------------------------------------------------------------------
@@ -180,12 +378,14 @@ def encode_setup(codec: mavlink2.MAVLink, setup: dict[str, Any]) -> bytes:
     return b"".join(_tunnel(codec, PT_SETUP, bytes((i, len(chunks))) + c) for i, c in enumerate(chunks))
 
 
+_ZERO12 = (0.0,) * 12
+
+
 def encode_command(codec: mavlink2.MAVLink, time_usec: int, controls: tuple[float, float, float, float],
                    flags: int = FLAG_LOCKSTEP, mode: int = 0, exact: bool = True) -> bytes:
     """HIL_ACTUATOR_CONTROLS (+ the float64 companion when ``exact``)."""
     c = [float(v) for v in controls]
-    out = bytes(codec.hil_actuator_controls_encode(int(time_usec), c + [0.0] * 12, mode,
-                                                   flags | FLAG_LOCKSTEP).pack(codec))
+    out = _encode(codec, _HAC, int(time_usec), c + list(_ZERO12), mode, flags | FLAG_LOCKSTEP)
     if exact:
         out += _tunnel(codec, PT_CMD64, _CMD64.pack(*c))
     return out
@@ -212,46 +412,81 @@ def encode_state(codec: mavlink2.MAVLink, meas: HilState, truth: HilTruth, stand
     vn = paper_to_ned_vector(truth.velocity)
     lat, lon, alt = local_ned_to_global(pn, _HOME)
     out = [
-        codec.hil_state_quaternion_encode(
-            t_us, list(q), 0.0, 0.0, 0.0, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1e3)),
-            _i16(vn[0] * 100), _i16(vn[1] * 100), _i16(vn[2] * 100), 0, 0, 0, 0, 0).pack(codec),
+        _encode(codec, _HSQ, t_us, list(q), 0.0, 0.0, 0.0, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                int(round(alt * 1e3)), _i16(vn[0] * 100), _i16(vn[1] * 100), _i16(vn[2] * 100), 0, 0, 0, 0, 0),
     ]
-    if not standard:
-        out.append(_tunnel(codec, PT_STATE64, _STATE64.pack(meas.t, *meas.position, *meas.velocity, *meas.attitude,
-                                                            meas.status & 0xFF)))
-        out.append(_tunnel(codec, PT_TRUTH64, _TRUTH64.pack(truth.t, *truth.position, *truth.velocity,
-                                                            *truth.attitude, truth.gamma, *truth.wind)))
-        return b"".join(bytes(b) for b in out)
-    mp = paper_to_ned_vector(meas.position)
-    mv = paper_to_ned_vector(meas.velocity)
-    ma = paper_to_ned_attitude(meas.attitude)
-    t_ms = (t_us // 1000) & 0xFFFFFFFF
-    out.append(codec.local_position_ned_encode(t_ms, *(_f32_safe(v) for v in mp + mv)).pack(codec))
-    out.append(codec.attitude_encode(t_ms, *(_f32_safe(v) for v in ma), 0.0, 0.0, 0.0).pack(codec))
-    if meas.status & STATUS_LANDING:
-        landed = mavlink2.MAV_LANDED_STATE_LANDING
-    elif meas.status & STATUS_LANDED:
-        landed = mavlink2.MAV_LANDED_STATE_ON_GROUND
-    else:
-        landed = mavlink2.MAV_LANDED_STATE_IN_AIR
-    out.append(codec.extended_sys_state_encode(mavlink2.MAV_VTOL_STATE_UNDEFINED, landed).pack(codec))
+    if standard:
+        mp = paper_to_ned_vector(meas.position)
+        mv = paper_to_ned_vector(meas.velocity)
+        ma = paper_to_ned_attitude(meas.attitude)
+        t_ms = (t_us // 1000) & 0xFFFFFFFF
+        out.append(_encode(codec, _LPN, t_ms, *(_f32_safe(v) for v in mp + mv)))
+        out.append(_encode(codec, _ATT, t_ms, *(_f32_safe(v) for v in ma), 0.0, 0.0, 0.0))
+        if meas.status & STATUS_LANDING:
+            landed = mavlink2.MAV_LANDED_STATE_LANDING
+        elif meas.status & STATUS_LANDED:
+            landed = mavlink2.MAV_LANDED_STATE_ON_GROUND
+        else:
+            landed = mavlink2.MAV_LANDED_STATE_IN_AIR
+        out.append(_encode(codec, _ESS, mavlink2.MAV_VTOL_STATE_UNDEFINED, landed))
     out.append(_tunnel(codec, PT_STATE64, _STATE64.pack(meas.t, *meas.position, *meas.velocity, *meas.attitude,
                                                         meas.status & 0xFF)))
     out.append(_tunnel(codec, PT_TRUTH64, _TRUTH64.pack(truth.t, *truth.position, *truth.velocity,
                                                         *truth.attitude, truth.gamma, *truth.wind)))
-    return b"".join(bytes(b) for b in out)
+    return b"".join(out)
 
 
 def encode_error(codec: mavlink2.MAVLink, text: str) -> bytes:
     """STATUSTEXT, severity ERROR, text cut to the 50 characters the message holds."""
-    return bytes(codec.statustext_encode(mavlink2.MAV_SEVERITY_ERROR, text.encode()[:50]).pack(codec))
+    return _slow_frame(codec, codec.statustext_encode(mavlink2.MAV_SEVERITY_ERROR, text.encode()[:50]))
 
 
 # -- decoder ---------------------------------------------------------------------------------------
+#
+# Both parsers reduce the frames to the same records, (kind, values), which _assemble() turns into
+# a Decoded: so the fast and the pymavlink path cannot disagree on what a datagram means.
+
+_K_TUNNEL, _K_HAC, _K_HSQ, _K_LPN, _K_ATT, _K_ESS = range(6)
+_KIND = {_TUN.name: _K_TUNNEL, _HAC.name: _K_HAC, _HSQ.name: _K_HSQ, _LPN.name: _K_LPN, _ATT.name: _K_ATT,
+         _ESS.name: _K_ESS}
+Record = tuple[int, Any]
 
 
 def _payload(m: Any) -> bytes:
     return bytes(m.payload[: m.payload_length])
+
+
+def _records_fast(frames: list[tuple[_Spec, bytes]]) -> list[Record]:
+    recs: list[Record] = []
+    for spec, payload in frames:
+        v = spec.wire.unpack(payload)
+        if spec is _TUN:
+            recs.append((_K_TUNNEL, (v[_TUN_PT], v[_TUN_DATA][: v[_TUN_LEN]])))
+        elif spec is _HAC:
+            recs.append((_K_HAC, (v[_HAC_T], v[_HAC_CTL:_HAC_CTL + 4], v[_HAC_FLAGS], v[_HAC_MODE])))
+        elif spec is _HSQ:
+            recs.append((_K_HSQ, v[_HSQ_T]))
+        elif spec is _LPN:
+            recs.append((_K_LPN, tuple(v[i] for i in _LPN_IDX)))
+        elif spec is _ATT:
+            recs.append((_K_ATT, tuple(v[i] for i in _ATT_IDX)))
+        else:
+            recs.append((_K_ESS, v[_ESS_LANDED]))
+    return recs
+
+
+def _record_slow(kind: int, m: Any) -> Record:
+    if kind == _K_TUNNEL:
+        return kind, (m.payload_type, _payload(m))
+    if kind == _K_HAC:
+        return kind, (int(m.time_usec), tuple(float(v) for v in m.controls[:4]), int(m.flags), int(m.mode))
+    if kind == _K_HSQ:
+        return kind, m.time_usec
+    if kind == _K_LPN:
+        return kind, (m.x, m.y, m.z, m.vx, m.vy, m.vz)
+    if kind == _K_ATT:
+        return kind, (m.roll, m.pitch, m.yaw)
+    return kind, m.landed_state
 
 
 def decode(codec: mavlink2.MAVLink, data: bytes, exact: bool = True) -> Decoded:
@@ -260,42 +495,26 @@ def decode(codec: mavlink2.MAVLink, data: bytes, exact: bool = True) -> Decoded:
     With ``exact`` the float64 companions win over the float32 standard fields; without, only the
     standard messages feed ``command`` / ``state`` (``truth`` always comes from PT_TRUTH64).
     """
+    if FASTPATH and codec.signing.secret_key is None:
+        frames = scan(bytes(data))
+        if frames is not None:
+            out = Decoded()
+            _assemble(out, _records_fast(frames), exact)
+            return out
+    return decode_pymavlink(codec, data, exact)
+
+
+def decode_pymavlink(codec: mavlink2.MAVLink, data: bytes, exact: bool = True) -> Decoded:
+    """:func:`decode` through pymavlink's parser only (what :func:`decode` falls back to)."""
     msgs, bad = parse_datagram(codec, data)
     out = Decoded(bad=bad)
-    chunks: dict[int, bytes] = {}
-    n_chunks = 0
-    hac = cmd64 = None
-    st64: HilState | None = None
-    lpn = att = ess = hsq = None
+    recs: list[Record] = []
     for m in msgs:
         kind = m.get_type()
         try:
-            if kind == "TUNNEL":
-                pt, pl = m.payload_type, _payload(m)
-                if pt == PT_SETUP and len(pl) >= 2 and pl[1] > 0 and pl[0] < pl[1]:
-                    chunks[pl[0]] = pl[2:]
-                    n_chunks = pl[1]
-                elif pt == PT_CMD64 and len(pl) == _CMD64.size:
-                    cmd64 = _CMD64.unpack(pl)
-                elif pt == PT_STATE64 and len(pl) == _STATE64.size:
-                    v = _STATE64.unpack(pl)
-                    st64 = HilState(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), int(v[10]))
-                elif pt == PT_TRUTH64 and len(pl) == _TRUTH64.size:
-                    v = _TRUTH64.unpack(pl)
-                    out.truth = HilTruth(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), v[10],
-                                         (v[11], v[12], v[13]))
-                else:
-                    out.bad += 1
-            elif kind == "HIL_ACTUATOR_CONTROLS":
-                hac = m
-            elif kind == "HIL_STATE_QUATERNION":
-                hsq = m
-            elif kind == "LOCAL_POSITION_NED":
-                lpn = m
-            elif kind == "ATTITUDE":
-                att = m
-            elif kind == "EXTENDED_SYS_STATE":
-                ess = m
+            k = _KIND.get(kind)
+            if k is not None:
+                recs.append(_record_slow(k, m))
             elif kind == "STATUSTEXT":
                 if m.severity <= mavlink2.MAV_SEVERITY_ERROR:
                     text = m.text
@@ -305,6 +524,47 @@ def decode(codec: mavlink2.MAVLink, data: bytes, exact: bool = True) -> Decoded:
                 out.other.append(m)
         except (AttributeError, TypeError, ValueError, struct.error):
             out.bad += 1
+    _assemble(out, recs, exact)
+    return out
+
+
+def _assemble(out: Decoded, recs: list[Record], exact: bool) -> None:
+    chunks: dict[int, bytes] = {}
+    n_chunks = 0
+    hac: tuple[int, tuple[float, ...], int, int] | None = None
+    cmd64: tuple[float, ...] | None = None
+    st64: HilState | None = None
+    hsq_t: int | None = None
+    lpn: tuple[float, ...] | None = None
+    att: tuple[float, ...] | None = None
+    ess: int | None = None
+    for kind, val in recs:
+        if kind == _K_TUNNEL:
+            pt, pl = val
+            if pt == PT_SETUP and len(pl) >= 2 and pl[1] > 0 and pl[0] < pl[1]:
+                chunks[pl[0]] = pl[2:]
+                n_chunks = pl[1]
+            elif pt == PT_CMD64 and len(pl) == _CMD64.size:
+                cmd64 = _CMD64.unpack(pl)
+            elif pt == PT_STATE64 and len(pl) == _STATE64.size:
+                v = _STATE64.unpack(pl)
+                st64 = HilState(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), int(v[10]))
+            elif pt == PT_TRUTH64 and len(pl) == _TRUTH64.size:
+                v = _TRUTH64.unpack(pl)
+                out.truth = HilTruth(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), v[10],
+                                     (v[11], v[12], v[13]))
+            else:
+                out.bad += 1
+        elif kind == _K_HAC:
+            hac = val
+        elif kind == _K_HSQ:
+            hsq_t = val
+        elif kind == _K_LPN:
+            lpn = val
+        elif kind == _K_ATT:
+            att = val
+        else:
+            ess = val
     if n_chunks:
         if len(chunks) == n_chunks and all(i in chunks for i in range(n_chunks)):
             try:
@@ -318,26 +578,24 @@ def decode(codec: mavlink2.MAVLink, data: bytes, exact: bool = True) -> Decoded:
         else:
             out.bad += 1
     if hac is not None:
-        c32 = tuple(float(v) for v in hac.controls[:4])
+        t_usec, c32, flags, mode = hac
         use64 = exact and cmd64 is not None
         ctl = cmd64 if use64 and cmd64 is not None else c32
-        out.command = HilCommand(int(hac.time_usec), (ctl[0], ctl[1], ctl[2], ctl[3]), int(hac.flags),
-                                 int(hac.mode), use64)
+        out.command = HilCommand(t_usec, (ctl[0], ctl[1], ctl[2], ctl[3]), flags, mode, use64)
     if exact and st64 is not None:
         out.state = st64
-    elif hsq is not None and lpn is not None and att is not None:
-        if ess is not None and ess.landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND:
+    elif hsq_t is not None and lpn is not None and att is not None:
+        if ess is not None and ess == mavlink2.MAV_LANDED_STATE_ON_GROUND:
             status = STATUS_LANDED
         else:
             status = STATUS_FLYING
-            if ess is not None and ess.landed_state == mavlink2.MAV_LANDED_STATE_LANDING:
+            if ess is not None and ess == mavlink2.MAV_LANDED_STATE_LANDING:
                 status |= STATUS_LANDING
         out.state = HilState(
-            hsq.time_usec * 1e-6,
-            ned_to_paper_vector((lpn.x, lpn.y, lpn.z)),
-            ned_to_paper_vector((lpn.vx, lpn.vy, lpn.vz)),
-            ned_to_paper_attitude((att.roll, att.pitch, att.yaw)),
+            hsq_t * 1e-6,
+            ned_to_paper_vector((lpn[0], lpn[1], lpn[2])),
+            ned_to_paper_vector((lpn[3], lpn[4], lpn[5])),
+            ned_to_paper_attitude((att[0], att[1], att[2])),
             status,
             exact=False,
         )
-    return out

@@ -21,6 +21,7 @@ what ``fly`` needs), ``period`` [s] (``fly`` passes its loop period), ``timeout`
 
 from __future__ import annotations
 
+import math
 import socket
 import time
 from dataclasses import dataclass
@@ -96,6 +97,7 @@ class SitlTransport(Transport):
         self.setup.setdefault("standard", _truthy(options.get("standard", q.get("standard", not self.exact))))
         self._codec = new_codec(src_system=1, src_component=1)
         self._sock: socket.socket | None = None
+        self._sock_timeout = math.inf  # what the socket's settimeout() was last set to
         self._state: hil.HilState | None = None
         self._truth: SitlTruth | None = None
         self._fresh = False
@@ -113,6 +115,7 @@ class SitlTransport(Transport):
         except OSError as exc:
             raise LinkError(f"{self.uri}: cannot open UDP socket: {exc}") from exc
         self._sock = sock
+        self._sock_timeout = math.inf
         try:
             dgram = hil.encode_setup(self._codec, self.setup)
             state = self._exchange(dgram, after_us=None, what="setup")
@@ -190,6 +193,9 @@ class SitlTransport(Transport):
         if sock is None:
             raise LinkError(f"{self.uri}: link is not open")
         deadline = time.monotonic() + self.timeout
+        if self._sock_timeout != self.retry:  # one timeout for every receive of the exchange
+            self._sock_timeout = self.retry
+            sock.settimeout(self.retry)
         first = True
         while True:
             if not first:
@@ -217,11 +223,13 @@ class SitlTransport(Transport):
             left = until - time.monotonic()
             if left <= 0.0:
                 return None
-            sock.settimeout(left)
+            if left < self._sock_timeout:  # settimeout() is a syscall: only shorten it when the deadline needs
+                self._sock_timeout = left
+                sock.settimeout(left)
             try:
                 data = sock.recv(_MAX_DATAGRAM)
             except TimeoutError:
-                return None
+                continue  # the deadline decides (the socket's timeout may be shorter than what is left)
             except ConnectionRefusedError:  # nobody listens (yet): keep waiting until the deadline
                 time.sleep(min(left, 0.01))
                 continue
