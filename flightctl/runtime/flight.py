@@ -40,9 +40,9 @@ class FlightConfig:
 
     rate_hz: float = 100.0
     budget_read_us: float = 2000.0
-    budget_estimate_us: float = 300.0
-    budget_control_us: float = 2000.0
-    budget_send_us: float = 1000.0
+    budget_estimate_us: float = 1000.0
+    budget_control_us: float = 3000.0
+    budget_send_us: float = 2000.0
     takeoff_altitude: float = 1.0  # [m] the AR.Drone firmware climbs to ~1 m by itself
     takeoff_timeout: float = 10.0  # [s] give up (land) if not airborne by then
     hover_settle: float = 1.0  # [s] hover before the mission starts
