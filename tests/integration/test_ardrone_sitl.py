@@ -1,7 +1,7 @@
 """flightctl's ardrone:// driver against the SITL's emulated AR.Drone, over real UDP on 127.0.0.1.
 
 Every server binds ephemeral ports on 127.0.0.1 and is stopped in a fixture/finally; nothing is ever
-sent to 192.168.1.1.
+sent to the real drone's address.
 """
 
 import os
@@ -41,14 +41,19 @@ def server() -> Iterator[ArdroneServer]:
         srv.stop()
 
 
-@pytest.fixture
-def link(server: ArdroneServer) -> Iterator[ArdroneTransport]:
+def opened_link(server: ArdroneServer) -> Iterator[ArdroneTransport]:
+    """The driver, bootstrapped against ``server``; closed afterwards (the body of ``link``)."""
     lk = ArdroneTransport(uri(server), connect_timeout=3.0)
     lk.open()
     try:
         yield lk
     finally:
         lk.close()
+
+
+@pytest.fixture
+def link(server: ArdroneServer) -> Iterator[ArdroneTransport]:
+    yield from opened_link(server)
 
 
 def fly_for(lk: ArdroneTransport, seconds: float, cmd: Command = HOVER, until=None) -> VehicleState | None:

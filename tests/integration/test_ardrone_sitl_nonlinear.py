@@ -2,31 +2,28 @@
 
 Same driver (flightctl's ardrone:// transport) and firmware (sitl.firmware.Firmware) as
 test_ardrone_sitl.py; only the plant differs (``ArdroneServer(plant="nonlinear")``). Ephemeral ports,
-servers stopped in finally; nothing is sent to 192.168.1.1.
+servers stopped in finally; nothing is sent to the real drone's address.
 """
 
 import os
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 
 import pytest
+import test_ardrone_sitl as base
 
 from flightctl.links.ardrone import ArdroneTransport
-from flightctl.messages import Command, VehicleState
+from flightctl.messages import Command
 from sitl.firmware import Firmware, Phase
 from sitl.plant.linear import LinearPlant
 from sitl.plant.nonlinear import NonlinearPlant
 from sitl.plant.protocol import SitlPlant
 from sitl.server import ArdroneServer, default_nonlinear_params, default_plant_params
 
-HOVER = Command(0, 0.0, 0.0, 0.0, hover=True)
-
-
-def uri(srv: ArdroneServer) -> str:
-    return f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}"
+# the driver helpers of the linear-plant suite: the same link, flown the same way
+HOVER, fly_for, uri = base.HOVER, base.fly_for, base.uri
 
 
 @pytest.fixture
@@ -40,25 +37,7 @@ def server() -> Iterator[ArdroneServer]:
 
 @pytest.fixture
 def link(server: ArdroneServer) -> Iterator[ArdroneTransport]:
-    lk = ArdroneTransport(uri(server), connect_timeout=3.0)
-    lk.open()
-    try:
-        yield lk
-    finally:
-        lk.close()
-
-
-def fly_for(lk: ArdroneTransport, seconds: float, cmd: Command = HOVER, until=None) -> VehicleState | None:
-    last = None
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        st = lk.read_state(0.03)
-        if st is not None:
-            last = st
-            if until is not None and until(st):
-                return st
-        lk.send(cmd)
-    return last
+    yield from base.opened_link(server)
 
 
 def test_both_plants_satisfy_the_firmware_protocol():
