@@ -4,7 +4,6 @@ machine and failsafes of :mod:`flightctl.runtime.flight`."""
 from __future__ import annotations
 
 import signal
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -17,7 +16,7 @@ from flightctl.config import Section, configs_dir
 from flightctl.control.hybrid import Autopilot, read_autopilot_config
 from flightctl.links import open_link
 from flightctl.messages import FlightState
-from flightctl.runtime.clock import Clock, LockstepClock, WallClock
+from flightctl.runtime.clock import Clock, WallClock
 from flightctl.runtime.flight import FlightConfig, FlightSupervisor, load_mission, read_flight_config
 from flightctl.runtime.loop import Budgets, Loop, StepRecord
 
@@ -215,4 +214,4 @@ def fly_summary(doc: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["run_fly", "fly_summary", "LockstepClock", "sys"]
+__all__ = ["fly_summary", "run_fly"]

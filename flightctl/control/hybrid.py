@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -55,12 +55,6 @@ class AutopilotConfig:
     fuzzy_scaling: FuzzyScaling
     pd: dict[str, PDGains]
     file: str = ""
-    extra: dict[str, float] = field(default_factory=dict)
-
-    def with_gain(self, gain: float) -> AutopilotConfig:
-        from dataclasses import replace
-
-        return replace(self, fuzzy_scaling=replace(self.fuzzy_scaling, gain=gain))
 
 
 def read_autopilot_config(root: Section, controller: str = "hybrid", T: float | None = None) -> AutopilotConfig:

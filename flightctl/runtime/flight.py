@@ -19,10 +19,9 @@ Navdata that returns after a loss is used again at once (the link reconnects its
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -211,7 +210,6 @@ class FlightSupervisor(Reference):
         self._fallbacks_in_row = 0
         self._link_hover = False
         self.done = False
-        self._last_t = 0.0
         self._streak_reported = False
         self._start_pending = False  # take off at the first fresh vehicle state (pre-flight checks)
         self._mission_started = False  # the mission starts once; after an interruption only the GCS resumes it
@@ -469,8 +467,3 @@ def default_log_folder() -> Path:
     """``[log] folder`` of configs/flight.toml (relative to the current directory), default ``logs``."""
     root = load_toml(configs_dir() / "flight.toml")
     return Path(root.sub("log", required=False).string("folder", "logs"))
-
-
-def read_toml_dict(path: Path) -> dict[str, Any]:
-    with path.open("rb") as fh:
-        return tomllib.load(fh)
