@@ -49,6 +49,7 @@ from protocols.can import (
 )
 from sitl.mavlink_vehicle import VehicleModel, VehiclePhase, load_plant_params
 from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState
+from sitl.threaded import ThreadedServer
 
 __all__ = ["CanVehicle", "CanVehicleServer", "main", "parse_can_spec"]
 
@@ -168,7 +169,7 @@ class CanVehicle:
         return self.model.truth()
 
 
-class CanVehicleServer:
+class CanVehicleServer(ThreadedServer):
     """:class:`CanVehicle` on a python-can bus in a daemon thread, in real time.
 
     ``spec`` 'INTERFACE/CHANNEL'. Use from other threads under :attr:`lock`; ``stop()`` is idempotent.
@@ -202,12 +203,6 @@ class CanVehicleServer:
             with contextlib.suppress(Exception):
                 self.bus.shutdown()
             self.bus = None
-
-    def __enter__(self) -> CanVehicleServer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     def truth(self) -> PlantState:
         with self.lock:

@@ -42,7 +42,7 @@ import threading
 import tomllib
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from types import FrameType, TracebackType
+from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -50,6 +50,7 @@ import numpy as np
 from protocols import hil
 from protocols.mavlink import new_codec
 from sitl.plant.linear import LinearPlant, params_from_data
+from sitl.threaded import ThreadedServer
 
 __all__ = ["LockstepServer", "build_plant", "main"]
 
@@ -148,7 +149,7 @@ def _v3(v: Sequence[float]) -> tuple[float, float, float]:
     return (float(v[0]), float(v[1]), float(v[2]))
 
 
-class LockstepServer:
+class LockstepServer(ThreadedServer):
     """UDP lockstep HIL server. ``port=0`` picks a free port (see :attr:`address`).
 
     plant_factory
@@ -205,16 +206,6 @@ class LockstepServer:
         sock, self._sock = self._sock, None
         if sock is not None:
             sock.close()
-
-    def __enter__(self) -> LockstepServer:
-        return self.start()
-
-    def __exit__(self, t: type[BaseException] | None, v: BaseException | None, tb: TracebackType | None) -> None:
-        self.stop()
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
 
     @property
     def address(self) -> Address:

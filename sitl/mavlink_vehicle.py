@@ -78,6 +78,7 @@ from protocols.mavlink import (
 )
 from protocols.mavlink_signing import enable_signing, load_key, signing_counters, signing_timestamp
 from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState, load_params
+from sitl.threaded import ThreadedServer
 
 __all__ = [
     "MavlinkVehicle",
@@ -559,7 +560,7 @@ def _monotonic_us() -> int:
     return time.monotonic_ns() // 1000
 
 
-class MavlinkVehicleServer:
+class MavlinkVehicleServer(ThreadedServer):
     """:class:`MavlinkVehicle` on a UDP socket in a daemon thread, in real time.
 
     ``connstr``: ``udpin:HOST:PORT`` (bind; port 0 = ephemeral, read :attr:`address`) or
@@ -617,12 +618,6 @@ class MavlinkVehicleServer:
             with contextlib.suppress(OSError):
                 self._sock.close()
             self._sock = None
-
-    def __enter__(self) -> MavlinkVehicleServer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
     def truth(self) -> PlantState:
         with self.lock:

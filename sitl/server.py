@@ -53,13 +53,14 @@ import tomllib
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from types import FrameType, TracebackType
+from types import FrameType
 from typing import Any
 
 from sitl.firmware import Firmware, FirmwareConfig
 from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState, load_params
 from sitl.plant.nonlinear import NonlinearParams, NonlinearPlant, load_nonlinear_params
 from sitl.plant.protocol import SitlPlant
+from sitl.threaded import ThreadedServer
 
 __all__ = ["MAX_SUBSCRIBERS", "PLANTS", "ArdroneServer", "default_nonlinear_params", "default_plant_params", "main"]
 
@@ -118,7 +119,7 @@ def _monotonic_us() -> int:
     return time.monotonic_ns() // 1000
 
 
-class ArdroneServer:
+class ArdroneServer(ThreadedServer):
     """An emulated AR.Drone on UDP. Ports 0 pick free ephemeral ports (read them back after start).
 
     Parameters
@@ -226,16 +227,6 @@ class ArdroneServer:
                 with contextlib.suppress(OSError):
                     s.close()
         self._at = self._nav = None
-
-    def __enter__(self) -> ArdroneServer:
-        return self.start()
-
-    def __exit__(self, t: type[BaseException] | None, v: BaseException | None, tb: TracebackType | None) -> None:
-        self.stop()
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
 
     # ---- introspection
 
