@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from flightctl.config import ConfigError, Section, configs_dir, load_toml, resolve_config
 from flightctl.messages import Setpoint
 from flightctl.runtime.loop import Reference
@@ -37,6 +39,25 @@ class ScenarioReference(Reference):
     def __init__(self, steps: list[tuple[float, float, float, float]], sines: list[SineSegment]) -> None:
         self.steps = sorted(steps)
         self.sines = sines
+        # preview() tables: row i+1 is the setpoint from step time i on; row 0 the (0, 0, 0) before any
+        self._step_t = np.array([st[0] for st in self.steps], dtype=float)
+        self._step_v = np.array([(0.0, 0.0, 0.0)] + [st[1:] for st in self.steps], dtype=float)
+        self._offsets: dict[tuple[int, float], np.ndarray] = {}
+
+    def preview(self, t: float, N: int, T: float) -> dict[str, np.ndarray]:
+        """``at(t + k T)`` for k = 1..N, as arrays, vectorized (the loop calls this every step)."""
+        off = self._offsets.get((N, T))
+        if off is None:
+            off = self._offsets[(N, T)] = T * np.arange(1, N + 1)
+        ts = t + off
+        v = self._step_v[np.searchsorted(self._step_t, ts + 1e-9, side="right")]
+        for sg in self.sines:
+            inside = (ts >= sg.start_s) & (ts < sg.end_s)
+            if inside.any():
+                col = {"x": 0, "y": 1}.get(sg.axis, 2)  # at(): anything but x, y adds to z
+                v[:, col] += np.where(inside, sg.amplitude * np.sin(2.0 * math.pi * (ts - sg.start_s) / sg.period_s),
+                                      0.0)
+        return {"pitch": v[:, 0], "roll": v[:, 1], "vertical": v[:, 2]}
 
     def at(self, t: float) -> Setpoint:
         x = y = z = 0.0

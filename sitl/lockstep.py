@@ -22,23 +22,37 @@ ATTITUDE + EXTENDED_SYS_STATE + float64 TUNNEL companions out). Per datagram fro
 
 Robustness: undecodable datagrams are counted in :attr:`LockstepServer.stats` (``malformed``) and
 dropped; one client session at a time (the last setup wins; steps from another address are
-``foreign``). Threading: one daemon thread, 50 ms receive timeout; ``stop()`` is idempotent and joins
-within its timeout (2 s default).
+``foreign``). Threading: ``start()`` serves from one daemon thread, ``serve()`` from the calling thread
+(the command line); both wait at most 50 ms at a time, so ``stop()`` is idempotent and bounded (joins
+within its timeout, 2 s default).
+
+Busy polling (``spin_s``, the command line's ``--spin``, default 2 ms there, 0 = off in the class):
+after each reply the server polls its non-blocking socket for up to ``spin_s`` before it sleeps in
+``select``. On the 2-vCPU machines this runs on, a CPU that went idle for even 50 us comes back running
+Python about 3x slower (measured: ``handle()`` 54 us hot, 141-196 us after a 50 us-1 ms sleep), and a
+lockstep step always idles while the other side computes; polling keeps both ends hot. It is adaptive:
+when the previous request came later than the window (a paced client, ``fly`` at 100 Hz), the server
+does not poll for the next one, so a paced flight costs no spinning CPU. Spin only in a process of its
+own: a polling thread competes for the GIL with the other threads of its process.
 
 Command line (runs until SIGINT/SIGTERM)::
 
     python -m sitl.lockstep [--host 127.0.0.1] [--port 4560] [--plant linear|nonlinear] [--seed N]
-        [--period 0.01]
+        [--period 0.01] [--spin 0.002]
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import math
+import os
+import select
 import signal
 import socket
 import sys
 import threading
+import time
 import tomllib
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -57,6 +71,7 @@ __all__ = ["LockstepServer", "build_plant", "main"]
 _CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 _RECV_S = 0.05
 _MAX_DATAGRAM = 65535
+_yield = getattr(os, "sched_yield", lambda: None)
 # the linear-plant options flightctl.sim.build drops for the 6-DOF plant (physics gives them there)
 _LINEAR_ONLY = ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma", "pole_shift")
 
@@ -131,22 +146,17 @@ class _Session:
         pl.step(controls[0], controls[1], controls[2], controls[3], self.period)
 
     def observe(self, codec: Any) -> bytes:
-        m = self.plant.measure()
-        tr = self.plant.truth()
+        m, tr = self.plant.measure_and_truth()
         status = (hil.STATUS_FLYING if self.flying else hil.STATUS_LANDED)
         if self.emergency:
             status |= hil.STATUS_EMERGENCY
         if self.landing and self.flying:
             status |= hil.STATUS_LANDING
-        meas = hil.HilState(float(m.t), _v3(m.position), _v3(m.velocity), _v3(m.attitude), status)
-        truth = hil.HilTruth(float(tr.t), _v3(tr.position), _v3(tr.velocity), _v3(tr.attitude), float(tr.gamma),
-                             _v3(tr.wind))
+        # the plants' states are tuples of floats already (struct packs numpy floats alike)
+        meas = hil.HilState(m.t, m.position, m.velocity, m.attitude, status)
+        truth = hil.HilTruth(tr.t, tr.position, tr.velocity, tr.attitude, tr.gamma, tr.wind)
         self.reply = hil.encode_state(codec, meas, truth, self.standard)
         return self.reply
-
-
-def _v3(v: Sequence[float]) -> tuple[float, float, float]:
-    return (float(v[0]), float(v[1]), float(v[2]))
 
 
 class LockstepServer(ThreadedServer):
@@ -159,13 +169,19 @@ class LockstepServer(ThreadedServer):
         ``seed`` when one is given), for tests.
     period
         default loop period [s] when the setup names none.
+    spin_s
+        busy-poll window after each reply [s] (module docstring); 0 = always sleep in ``select``.
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = 4560, plant_factory: PlantFactory | None = None,
-                 plant: Any = None, period: float = 0.01, default_plant: str = "linear", seed: int = 0) -> None:
+                 plant: Any = None, period: float = 0.01, default_plant: str = "linear", seed: int = 0,
+                 spin_s: float = 0.0) -> None:
+        if not 0.0 <= spin_s <= 1.0:
+            raise ValueError(f"spin_s {spin_s} outside [0, 1] s")
         self.host = host
         self.port = port
         self.period = float(period)
+        self.spin_s = float(spin_s)
         self.default_plant = default_plant
         self.seed = int(seed)
         self._fixed_plant = plant
@@ -180,22 +196,40 @@ class LockstepServer(ThreadedServer):
                                       "foreign", "malformed", "bad_setups", "ignored", "send_errors")}
 
     # -- lifecycle ----------------------------------------------------------------------------------
-    def start(self) -> LockstepServer:
-        if self._thread is not None:
-            return self
+    def _bind(self) -> socket.socket:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.bind((self.host, self.port))
         except OSError:
             sock.close()
             raise
-        sock.settimeout(_RECV_S)
+        sock.setblocking(False)  # _run polls, then waits in select()
         self._sock = sock
         self.port = sock.getsockname()[1]
         self._stop.clear()
+        return sock
+
+    def start(self) -> LockstepServer:
+        """Bind and serve from a daemon thread (for use beside other code in one process)."""
+        if self._thread is not None:
+            return self
+        self._bind()
         self._thread = threading.Thread(target=self._run, name=f"sitl-lockstep-{self.port}", daemon=True)
         self._thread.start()
         return self
+
+    def serve(self, ready: Callable[[], None] | None = None) -> None:
+        """Bind and serve from the calling thread until :meth:`stop` (e.g. from a signal handler);
+        ``ready`` is called once the socket is bound. Raises OSError when the address is taken."""
+        self._bind()
+        try:
+            if ready is not None:
+                ready()
+            self._run()
+        finally:
+            sock, self._sock = self._sock, None
+            if sock is not None:
+                sock.close()
 
     def stop(self, timeout: float = 2.0) -> None:
         """Idempotent and bounded: stops the thread (joins <= ``timeout`` s) and closes the socket."""
@@ -287,15 +321,29 @@ class LockstepServer(ThreadedServer):
     def _run(self) -> None:
         sock = self._sock
         assert sock is not None
-        while not self._stop.is_set():
+        stop = self._stop
+        spin = self.spin_s
+        clock = time.perf_counter
+        spin_until = 0.0  # poll until then; sleep in select() after
+        replied_at = -math.inf
+        while not stop.is_set():
             try:
                 data, addr = sock.recvfrom(_MAX_DATAGRAM)
-            except TimeoutError:
+            except BlockingIOError:
+                if clock() < spin_until:
+                    _yield()  # if the client shares this CPU, let it run (a bare spin would hold it off)
+                    continue
+                try:
+                    select.select([sock], [], [], _RECV_S)
+                except (OSError, ValueError):  # closed by stop()
+                    if stop.is_set():
+                        break
                 continue
             except OSError:
-                if self._stop.is_set():
+                if stop.is_set():
                     break
                 continue  # e.g. ICMP port unreachable from a vanished client (Linux reports it on recv)
+            arrived = clock()
             reply = self.handle(data, (addr[0], addr[1]))
             if reply:
                 try:
@@ -303,6 +351,11 @@ class LockstepServer(ThreadedServer):
                 except OSError:
                     with self.lock:
                         self._stats["send_errors"] += 1
+            if spin > 0.0:
+                # poll for the next request only if this one came within the window (an unpaced client)
+                now = clock()
+                spin_until = now + spin if arrived - replied_at <= spin else 0.0
+                replied_at = now
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -313,29 +366,30 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="plant when a client's setup names none")
     ap.add_argument("--seed", type=int, default=0, help="seed when a client's setup names none")
     ap.add_argument("--period", type=float, default=0.01, help="loop period [s] when a setup names none")
+    ap.add_argument("--spin", type=float, default=0.002, metavar="S",
+                    help="busy-poll window after each reply [s], 0 = off (see the module docstring)")
     args = ap.parse_args(argv)
-    server = LockstepServer(args.host, args.port, period=args.period, default_plant=args.plant, seed=args.seed)
-    done = threading.Event()
+    if not 0.0 <= args.spin <= 1.0:
+        ap.error(f"--spin {args.spin} outside [0, 1] s")
+    server = LockstepServer(args.host, args.port, period=args.period, default_plant=args.plant, seed=args.seed,
+                            spin_s=args.spin)
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:
-        done.set()
+        server.stop()  # the serve loop sees it at its next poll (or within 50 ms)
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(ValueError):  # not the main thread
             signal.signal(sig, _on_signal)
+
+    def _ready() -> None:
+        print(f"sitl.lockstep: {args.plant} plant, lockstep MAVLink HIL on udp {server.host}:{server.port}",
+              file=sys.stderr, flush=True)
+
     try:
-        server.start()
+        server.serve(_ready)  # in this thread: no GIL shared with a waiting main thread
     except OSError as exc:
         print(f"sitl.lockstep: cannot bind {args.host}:{args.port}: {exc}", file=sys.stderr)
         return 2
-    print(f"sitl.lockstep: {args.plant} plant, lockstep MAVLink HIL on udp {server.host}:{server.port}",
-          file=sys.stderr, flush=True)
-    try:
-        while not done.wait(0.2):
-            if not server.running:
-                return 1
-    finally:
-        server.stop()
     return 0
 
 

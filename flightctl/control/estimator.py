@@ -57,6 +57,10 @@ class LoopEstimator:
         self.L = Pp @ self.Cm.T @ np.linalg.inv(S)  # (n, 2)
         self.A = model.A
         self.b = model.B[:, 0].copy()
+        # update() in one matvec: x+ = (I - L Cm)(A x + b u) + L [p; v] = F [x; u; p; v]
+        ILC = np.eye(n) - self.L @ self.Cm
+        self._F = np.hstack([ILC @ self.A, (ILC @ self.b)[:, None], self.L])
+        self._z = np.zeros(n + 3)
         self.x = np.zeros(n)
         self._initialized = False
 
@@ -73,9 +77,13 @@ class LoopEstimator:
         if not self._initialized:
             self.reset(position, velocity)
             return self.x
-        xp = self.A @ self.x + self.b * u_prev_model
-        innov = np.array([position, velocity]) - self.Cm @ xp
-        self.x = xp + self.L @ innov
+        z = self._z
+        n = self.x.shape[0]
+        z[:n] = self.x
+        z[n] = u_prev_model
+        z[n + 1] = position
+        z[n + 2] = velocity
+        self.x = self._F @ z
         return self.x
 
     def predict(self, u_prev_model: float) -> np.ndarray:

@@ -18,6 +18,10 @@ with xs_k the equilibrium at the previewed reference position r_k. Two formulati
 
 Constraints: |u_k| <= u_max, |u_k - u_{k-1}| <= du_max T (u_{-1} the last applied command),
 p_min <= C x_k <= p_max. The QP is set up once; each step updates only q, l, u (warm started).
+Before the solver, each step checks whether the unconstrained optimum already satisfies every
+constraint (one matvec); if so it *is* the QP's solution (KKT, see ``_setup_unconstrained_check``)
+and the solver is not called: exact, and most steps of a settled flight take it
+(``check_unconstrained = false`` in ``[mpc]`` always calls the solver, for solver benchmarks).
 If OSQP does not report "solved", the step falls back to the unconstrained receding-horizon law
 (eq. (16)), clipped to the input and rate bounds, and says so in the result. This module never
 raises inside ``step``.
@@ -56,6 +60,7 @@ class MPCConfig:
     eps_abs: float = 1e-5
     eps_rel: float = 1e-5
     max_iter: int = 400
+    check_unconstrained: bool = True  # try the exact unconstrained shortcut before the solver
 
 
 def read_mpc_config(root: Section, loop: str) -> MPCConfig:
@@ -74,6 +79,7 @@ def read_mpc_config(root: Section, loop: str) -> MPCConfig:
         eps_abs=top.number("eps_abs", 1e-5, lo=1e-10, hi=1e-1),
         eps_rel=top.number("eps_rel", 1e-5, lo=1e-10, hi=1e-1),
         max_iter=top.integer("max_iter", 400, lo=10, hi=100000),
+        check_unconstrained=top.boolean("check_unconstrained", True),
     )
     if cfg.p_min >= cfg.p_max:
         raise ConfigError(root.file, f"mpc.{loop}.p_min", f"must be < p_max ({cfg.p_max})")
@@ -204,6 +210,8 @@ class LoopMPC:
         self._qz[N] = w_lin
         self.u_prev_m = 0.0
         self.iterations_total = 0
+        self.unconstrained_steps = 0  # steps whose QP was settled by the feasibility check alone
+        self._setup_unconstrained_check()
         self._solver_name = cfg.solver
         self._last_x: np.ndarray | None = None
         if cfg.solver == "osqp":
@@ -216,7 +224,61 @@ class LoopMPC:
             # DAQP takes simple bounds first (all nz variables), then general rows
             self._A_gen = np.ascontiguousarray(self.Acon[self.nz :])
 
+    def _setup_unconstrained_check(self) -> None:
+        """Matrices of the exact shortcut in :meth:`step`, over w = [x0; r_1..r_N].
+
+        U_unc = K_U w is the unconstrained optimum. If it (with slack 0) satisfies every constraint,
+        it is the QP's solution: the cost gradient in U vanishes and the slack's (w_lin > 0) is met by
+        the multiplier of s >= 0, so the KKT conditions hold with every other multiplier 0. The check
+        is one matvec: g = G w stacks U, the moves U_k - U_{k-1} (row 0: U_0, compared against a
+        window around u_prev) and the predicted positions; lo <= g <= hi.
+        """
+        n, N = self.model.n, self.N
+        self._w = np.zeros(n + N)
+        self._z_unc = np.zeros(N + 1)
+        self._K_U = np.hstack([-self._HinvFx, self._HinvFr])
+        self._F_q = np.hstack([self.Fx, -self.Fr])  # q[:N] = F_q w
+        D = np.eye(N) - np.eye(N, k=-1)
+        pos = np.hstack([self.c_phi, np.zeros((N, N))]) + self.c_gam @ self._K_U
+        self._G = np.vstack([self._K_U, D @ self._K_U, pos])
+        du = self.du_step_m if self._has_rate else math.inf
+        self._tol = 1e-9  # strictly inside by this much: a bound touched to rounding goes to the solver
+        self._g_lo = np.concatenate([np.full(N, -self.u_max_m), np.full(N, -du), np.full(N, self.cfg.p_min)])
+        self._g_hi = np.concatenate([np.full(N, self.u_max_m), np.full(N, du), np.full(N, self.cfg.p_max)])
+        self._g_lo += self._tol
+        self._g_hi -= self._tol
+
+    def _unconstrained_if_feasible(self) -> np.ndarray | None:
+        """U_unc when it satisfies every constraint (then it is the exact QP optimum), else None."""
+        N = self.N
+        if self._has_rate:  # row N is U_0 itself: its window is around the last applied command
+            self._g_lo[N] = self.u_prev_m - self.du_step_m + self._tol
+            self._g_hi[N] = self.u_prev_m + self.du_step_m - self._tol
+        g = self._G @ self._w
+        if (g >= self._g_lo).all() and (g <= self._g_hi).all():
+            return g[:N]
+        return None
+
     # -- solver backends ------------------------------------------------------------------------
+    def _solve(self, x0: np.ndarray) -> tuple[np.ndarray | None, int, str]:
+        """The QP for the current ``_w`` = [x0; r]: (solution z or None, iterations, status)."""
+        q = self._qz
+        q[: self.N] = self._F_q @ self._w
+        if not math.isfinite(float(q[: self.N].sum())):  # any NaN/inf in state or reference
+            raise FloatingPointError("non-finite state or reference")
+        self._fill_bounds(x0)
+        if self._solver_name == "osqp":
+            self._solver.update(q=q, l=self._l, u=self._u)
+            res = self._solver.solve(raise_error=False)
+            if res.info.status_val == self._solved:
+                return res.x, int(res.info.iter), "solved"
+            return None, int(res.info.iter), f"fallback:{res.info.status}"
+        x, _f, flag, info = self._daqp.solve(self._H_c, q, self._A_gen, self._u, self._l)
+        iters = int(info.get("iterations", 0))
+        if flag == 1:
+            return np.asarray(x), iters, "solved"
+        return None, iters, f"fallback:daqp_exitflag_{flag}"
+
     def _setup_osqp(self) -> None:
         import osqp
 
@@ -271,52 +333,48 @@ class LoopMPC:
             hi = min(hi, self.u_prev_m + self.du_step_m)
         return min(max(u_m, lo), hi)
 
-    def reference_vector(self, ref: float | np.ndarray) -> np.ndarray:
-        """A constant setpoint or a previewed trajectory, as N positions r_1..r_N [m].
+    def reference_vector(self, ref: float | np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """A constant setpoint or a previewed trajectory, as N positions r_1..r_N [m] (into ``out``).
 
         References are clamped into [p_min, p_max]: a 0.1 s horizon cannot brake a vehicle in
         time, so the position bound is enforced on the goal as well as (softly) in the QP.
         """
+        N = self.N
+        o = np.empty(N) if out is None else out
         if isinstance(ref, float | int):  # the common constant-setpoint case, without array clipping
-            v = min(max(float(ref), self.cfg.p_min), self.cfg.p_max)
-            return np.full(self.N, v)
+            o.fill(min(max(float(ref), self.cfg.p_min), self.cfg.p_max))
+            return o
         r = np.asarray(ref, dtype=float)
         if r.ndim == 0:
-            out = np.full(self.N, float(r))
-        elif r.size >= self.N:
-            out = r[: self.N].copy()
+            o.fill(float(r))
+        elif r.size >= N:
+            o[:] = r[:N]
         else:
-            out = np.concatenate([r, np.full(self.N - r.size, r[-1])])
-        return np.clip(out, self.cfg.p_min, self.cfg.p_max)
+            o[: r.size] = r
+            o[r.size :] = r[-1]
+        np.minimum(o, self.cfg.p_max, out=o)
+        np.maximum(o, self.cfg.p_min, out=o)
+        return o
 
     def step(self, x0: np.ndarray, ref: float | np.ndarray, predict: bool = False) -> MPCStep:
         """One receding-horizon step from state ``x0`` (model state) toward ``ref`` [m]."""
-        rvec = self.reference_vector(ref)
+        n = self.model.n
+        w = self._w
+        w[:n] = x0
+        rvec = self.reference_vector(ref, w[n:])
         t0 = time.perf_counter()
         status = "solved"
         iters = 0
         U: np.ndarray | None = None
         try:
-            q = self._qz
-            q[: self.N] = self.Fx @ x0 - self.Fr @ rvec
-            if not math.isfinite(float(q[: self.N].sum())):  # any NaN/inf in state or reference
-                raise FloatingPointError("non-finite state or reference")
-            self._fill_bounds(x0)
-            if self._solver_name == "osqp":
-                self._solver.update(q=q, l=self._l, u=self._u)
-                res = self._solver.solve(raise_error=False)
-                iters = int(res.info.iter)
-                if res.info.status_val == self._solved:
-                    U = res.x
-                else:
-                    status = f"fallback:{res.info.status}"
+            # a non-finite state or reference fails every comparison: it never passes the check
+            U_unc = self._unconstrained_if_feasible() if self.cfg.check_unconstrained else None
+            if U_unc is not None:
+                self.unconstrained_steps += 1
+                U = self._z_unc
+                U[: self.N] = U_unc  # and slack U[N] = 0: every position bound holds
             else:
-                x, _f, flag, info = self._daqp.solve(self._H_c, q, self._A_gen, self._u, self._l)
-                iters = int(info.get("iterations", 0))
-                if flag == 1:
-                    U = np.asarray(x)
-                else:
-                    status = f"fallback:daqp_exitflag_{flag}"
+                U, iters, status = self._solve(x0)
         except Exception as exc:  # noqa: BLE001 - never raise inside the loop
             status = f"fallback:{type(exc).__name__}"
             U = None

@@ -4,25 +4,32 @@ The SITL is a separate program (``flightctl sitl --lockstep PORT`` = ``python -m
 wire format and handshake in :mod:`protocols.hil`. ``open()`` sends the setup (plant, model, plant
 options, initial position, seed, period: what the scenario builds for ``inproc://``) and receives the
 state at t0. Each ``send(cmd)`` sends HIL_ACTUATOR_CONTROLS stamped with the current simulated time and
-blocks until the SITL answers with the state one period later (resending every ``retry`` s; the SITL
-answers a repeat from its cache, it never steps twice); no answer within ``timeout`` -> ``LinkError``
-(the loop counts it, the failsafes see the missing state). ``read_state`` returns that state, so
-simulated time equals controller time whatever the pacing (unpaced in ``sim``, wall clock in ``fly``).
+returns; the next ``read_state`` waits for the SITL's answer, the state one period later (resending
+every ``retry`` s; the SITL answers a repeat from its cache, it never steps twice), so the loop's own
+bookkeeping of a step overlaps the SITL's plant step. No answer within ``timeout`` -> ``LinkError``
+from ``read_state`` (the loop counts it, the failsafes see the missing state). Simulated time equals
+controller time whatever the pacing (unpaced in ``sim``, wall clock in ``fly``).
 
 With the float64 companions (default) the numbers are those of ``inproc://`` bit for bit; ``?exact=0``
 uses only the standard float32 fields (see :mod:`protocols.hil` on precision).
 
-URI: ``sitl://HOST:PORT[?timeout=S&retry=S&exact=0|1&standard=0|1]`` (default 127.0.0.1:4560,
-timeout 1 s, retry 0.2 s, exact 1, standard = not exact). Options: ``setup`` (dict, see
+URI: ``sitl://HOST:PORT[?timeout=S&retry=S&spin=S&exact=0|1&standard=0|1]`` (default 127.0.0.1:4560,
+timeout 1 s, retry 0.2 s, spin auto, exact 1, standard = not exact). ``spin``: how long a step polls
+its non-blocking socket for the answer before it sleeps in ``select`` (the answer of a lockstep SITL
+comes within ~0.1 ms; a sleeping process wakes slow on a small VM, see :mod:`sitl.lockstep`); ``auto``
+= 2 ms while this process has a single thread, else 0 (a polling thread would starve the others of the
+GIL, and with an in-process SITL that is the very thread it waits for). Options: ``setup`` (dict, see
 :func:`sim_setup`; None = :data:`DEFAULT_SETUP`: the SITL's default plant on the ground at the origin,
-what ``fly`` needs), ``period`` [s] (``fly`` passes its loop period), ``timeout``, ``retry``, ``exact``,
+what ``fly`` needs), ``period`` [s] (``fly`` passes its loop period), ``timeout``, ``retry``, ``spin``, ``exact``,
 ``standard`` (ask the SITL for the float32 LOCAL_POSITION_NED / ATTITUDE / EXTENDED_SYS_STATE too).
 """
 
 from __future__ import annotations
 
-import math
+import os
+import select
 import socket
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -36,6 +43,9 @@ __all__ = ["DEFAULT_SETUP", "SitlTransport", "SitlTruth", "sim_setup"]
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 4560
+_yield = getattr(os, "sched_yield", lambda: None)
+AUTO_SPIN_S = 0.002
+"""``spin=auto``: poll this long for an answer when this process runs no other thread (else 0)."""
 _MAX_DATAGRAM = 65535
 DEFAULT_SETUP: dict[str, Any] = {"v": 1, "initial": [0.0, 0.0, 0.0], "flying": False}
 """The setup sent without an explicit ``setup`` (``flightctl fly --link sitl://...``): the SITL's default
@@ -86,8 +96,16 @@ class SitlTransport(Transport):
         self.timeout = float(options.get("timeout", q.get("timeout", 1.0)))
         self.retry = float(options.get("retry", q.get("retry", 0.2)))
         self.exact = _truthy(options.get("exact", q.get("exact", "1")))
+        spin = str(options.get("spin", q.get("spin", "auto")))
+        self.spin_auto = spin == "auto"
+        try:
+            self.spin = AUTO_SPIN_S if self.spin_auto else float(spin)
+        except ValueError:
+            raise LinkError(f"{uri}: spin must be 'auto' or a number of seconds, not {spin!r}") from None
         if not self.timeout > 0.0 or not self.retry > 0.0:
             raise LinkError(f"{uri}: timeout and retry must be > 0")
+        if not 0.0 <= self.spin <= self.timeout:
+            raise LinkError(f"{uri}: spin must be in [0, timeout]")
         setup = options.get("setup")
         self.setup: dict[str, Any] = dict(setup) if setup is not None else dict(DEFAULT_SETUP)
         if "period" in options:
@@ -97,8 +115,8 @@ class SitlTransport(Transport):
         self.setup.setdefault("standard", _truthy(options.get("standard", q.get("standard", not self.exact))))
         self._codec = new_codec(src_system=1, src_component=1)
         self._sock: socket.socket | None = None
-        self._sock_timeout = math.inf  # what the socket's settimeout() was last set to
         self._state: hil.HilState | None = None
+        self._pending: tuple[bytes, int, float, str] | None = None  # (datagram, its t_us, sent at, what)
         self._truth: SitlTruth | None = None
         self._fresh = False
         self._lost = False
@@ -112,10 +130,10 @@ class SitlTransport(Transport):
         try:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sock.connect((self.host, self.port))
+            sock.setblocking(False)  # _datagram() polls, then waits in select()
         except OSError as exc:
             raise LinkError(f"{self.uri}: cannot open UDP socket: {exc}") from exc
         self._sock = sock
-        self._sock_timeout = math.inf
         try:
             dgram = hil.encode_setup(self._codec, self.setup)
             state = self._exchange(dgram, after_us=None, what="setup")
@@ -126,12 +144,20 @@ class SitlTransport(Transport):
         self._accept(state)
 
     def _close_link(self) -> None:
+        self._pending = None
         sock, self._sock = self._sock, None
         if sock is not None:
             sock.close()
 
     # -- data ---------------------------------------------------------------------------------------
     def _read_state(self, timeout: float) -> VehicleState | None:
+        if self._pending is not None:
+            # lockstep: the answer to the step in flight, waited for up to the link's own timeout (not
+            # the loop's ``timeout``): simulated time never moves without it, so a slow host must not
+            # turn into a missed read
+            self._complete()
+            self._fresh = False
+            return self._vehicle_state()
         if self._fresh or (self._state is not None and not self._lost):
             self._fresh = False
             return self._vehicle_state()
@@ -144,12 +170,24 @@ class SitlTransport(Transport):
         return self._vehicle_state()
 
     def _send(self, cmd: Command) -> None:
+        if self._pending is not None:
+            self._complete()  # one step in flight at a time: a second send first takes the first's answer
         t_us = self._state.t_us if self._state is not None else 0
         mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if self._armed else 0
         dgram = hil.encode_command(self._codec, t_us, (cmd.theta_in, cmd.phi_in, cmd.v_z_in, cmd.yaw_rate),
                                    hil.FLAG_LOCKSTEP | self._events, mode, exact=self.exact)
+        sent_at = self._transmit(dgram)
+        # the answer is taken by the next read_state(): the loop's bookkeeping of this step runs while
+        # the SITL steps the plant
+        self._pending = (dgram, t_us, sent_at, f"step at t={t_us} us")
+        self._fresh = False
+
+    def _complete(self) -> None:
+        pending, self._pending = self._pending, None
+        assert pending is not None
+        dgram, t_us, sent_at, what = pending
         try:
-            state = self._exchange(dgram, after_us=t_us, what=f"step at t={t_us} us")
+            state = self._await(dgram, t_us, sent_at, what)
         except LinkError:
             self._lost, self._fresh = True, False
             raise
@@ -188,31 +226,61 @@ class SitlTransport(Transport):
                             emergency=bool(s.status & hil.STATUS_EMERGENCY), flags=s.status)
 
     def _exchange(self, dgram: bytes, after_us: int | None, what: str) -> tuple[hil.HilState, hil.HilTruth | None]:
-        """Send ``dgram`` (again every ``retry`` s) until a state newer than ``after_us`` arrives."""
+        """Send ``dgram`` and wait for its answer (see :meth:`_await`)."""
+        return self._await(dgram, after_us, self._transmit(dgram), what)
+
+    def _transmit(self, dgram: bytes) -> float:
+        """One datagram out; returns the monotonic time it left."""
         sock = self._sock
         if sock is None:
             raise LinkError(f"{self.uri}: link is not open")
-        deadline = time.monotonic() + self.timeout
-        if self._sock_timeout != self.retry:  # one timeout for every receive of the exchange
-            self._sock_timeout = self.retry
-            sock.settimeout(self.retry)
-        first = True
+        try:
+            sock.send(dgram)
+        except (ConnectionRefusedError, BlockingIOError):
+            pass  # ICMP unreachable from an earlier send / a full buffer: the retry covers it
+        except OSError as exc:
+            raise LinkError(f"{self.uri}: send failed: {exc}") from exc
+        return time.monotonic()
+
+    def _await(self, dgram: bytes, after_us: int | None, sent_at: float,
+               what: str) -> tuple[hil.HilState, hil.HilTruth | None]:
+        """The first state newer than ``after_us``; ``dgram`` (sent at ``sent_at``) is sent again every
+        ``retry`` s; none within ``timeout`` of ``sent_at`` -> LinkError."""
+        deadline = sent_at + self.timeout
+        next_retry = sent_at + self.retry
         while True:
-            if not first:
-                self._health.detail["retries"] += 1
-            first = False
-            try:
-                sock.send(dgram)
-            except OSError as exc:  # ICMP unreachable from an earlier send can surface here
-                if not isinstance(exc, ConnectionRefusedError):
-                    raise LinkError(f"{self.uri}: send failed: {exc}") from exc
-            now = time.monotonic()
-            got = self._receive(min(deadline, now + self.retry), after_us)
+            got = self._receive(min(deadline, next_retry), after_us)
             if got is not None:
                 return got
             if time.monotonic() >= deadline:
                 self._health.detail["timeouts"] += 1
                 raise LinkError(f"{self.uri}: no answer from the SITL to the {what} within {self.timeout:g} s")
+            self._health.detail["retries"] += 1
+            next_retry = self._transmit(dgram) + self.retry
+
+    def _datagram(self, sock: socket.socket, until: float) -> bytes | None:
+        """The next datagram before ``until`` (monotonic): polled for ``spin`` s, then waited for in
+        ``select`` (a blocked process wakes up slow on a small VM; see :mod:`sitl.lockstep`)."""
+        spin = self.spin
+        if self.spin_auto and threading.active_count() > 1:
+            spin = 0.0  # polling would hold the GIL against this process's other threads (an in-process SITL)
+        spin_until = time.monotonic() + spin
+        while True:
+            try:
+                return sock.recv(_MAX_DATAGRAM)
+            except BlockingIOError:
+                pass
+            except ConnectionRefusedError:  # nobody listens (yet): keep waiting until the deadline
+                time.sleep(max(0.0, min(until - time.monotonic(), 0.01)))
+            except OSError as exc:
+                raise LinkError(f"{self.uri}: receive failed: {exc}") from exc
+            now = time.monotonic()
+            if now >= until:
+                return None
+            if now >= spin_until:
+                select.select([sock], [], [], until - now)
+            else:
+                _yield()  # if the SITL shares this CPU, let it run (a bare spin would hold it off)
 
     def _receive(self, until: float, after_us: int | None) -> tuple[hil.HilState, hil.HilTruth | None] | None:
         sock = self._sock
@@ -220,21 +288,9 @@ class SitlTransport(Transport):
             return None
         h = self._health
         while True:
-            left = until - time.monotonic()
-            if left <= 0.0:
+            data = self._datagram(sock, until)
+            if data is None:
                 return None
-            if left < self._sock_timeout:  # settimeout() is a syscall: only shorten it when the deadline needs
-                self._sock_timeout = left
-                sock.settimeout(left)
-            try:
-                data = sock.recv(_MAX_DATAGRAM)
-            except TimeoutError:
-                continue  # the deadline decides (the socket's timeout may be shorter than what is left)
-            except ConnectionRefusedError:  # nobody listens (yet): keep waiting until the deadline
-                time.sleep(min(left, 0.01))
-                continue
-            except OSError as exc:
-                raise LinkError(f"{self.uri}: receive failed: {exc}") from exc
             h.detail["datagrams_rx"] += 1
             d = hil.decode(self._codec, data, exact=self.exact)
             if d.bad:

@@ -145,10 +145,12 @@ class Loop:
         perf = time.perf_counter
         stage: dict[str, float] = {}
         t0 = perf()
+        link_ok = True
         try:
             meas = self.transport.read_state(self.read_timeout)
         except Exception as exc:  # noqa: BLE001 - a failing link is "no state", handled by the failsafes
             meas = None
+            link_ok = False
             self.read_errors += 1
             self._link_error(f"read: {type(exc).__name__}: {exc}", exc)
         if meas is not None and not _finite_state(meas):
@@ -210,7 +212,8 @@ class Loop:
         if kind != "idle":
             try:
                 self.transport.send(cmd)
-                self._link_errors_in_row = 0
+                if link_ok:
+                    self._link_errors_in_row = 0  # a whole step (read and send) went through
             except (LinkError, OSError) as exc:  # a lost link must not crash the loop
                 self.send_errors += 1
                 if self.send_errors == 1 or self.send_errors % 100 == 0:

@@ -166,13 +166,18 @@ class PlantState:
 def add_measurement_noise(tr: PlantState, p: Any, rng: np.random.Generator) -> PlantState:
     """White Gaussian noise on position, velocity and attitude, with the std of ``p`` (any plant's
     params with ``position_noise``, ``velocity_noise``, ``attitude_noise``). The draws are made in
-    the same order whatever the stds, so the same seed gives the same numbers on every plant/link."""
-    pn = np.array(p.position_noise) * rng.standard_normal(3)
-    vn = np.array(p.velocity_noise) * rng.standard_normal(3)
-    an = p.attitude_noise * rng.standard_normal(3) if p.attitude_noise > 0 else np.zeros(3)
-    pos = (tr.position[0] + float(pn[0]), tr.position[1] + float(pn[1]), tr.position[2] + float(pn[2]))
-    vel = (tr.velocity[0] + float(vn[0]), tr.velocity[1] + float(vn[1]), tr.velocity[2] + float(vn[2]))
-    att = (tr.attitude[0] + float(an[0]), tr.attitude[1] + float(an[1]), tr.attitude[2] + float(an[2]))
+    the same order whatever the stds (position, velocity, then attitude when its std is > 0), so the
+    same seed gives the same numbers on every plant/link."""
+    z = rng.standard_normal(9 if p.attitude_noise > 0 else 6).tolist()  # = three draws of 3, in order
+    sp, sv, sa = p.position_noise, p.velocity_noise, p.attitude_noise
+    P, V = tr.position, tr.velocity
+    pos = (P[0] + sp[0] * z[0], P[1] + sp[1] * z[1], P[2] + sp[2] * z[2])
+    vel = (V[0] + sv[0] * z[3], V[1] + sv[1] * z[4], V[2] + sv[2] * z[5])
+    if len(z) == 9:
+        A = tr.attitude
+        att = (A[0] + sa * z[6], A[1] + sa * z[7], A[2] + sa * z[8])
+    else:
+        att = (tr.attitude[0] + 0.0, tr.attitude[1] + 0.0, tr.attitude[2] + 0.0)
     return PlantState(tr.t, pos, vel, att, tr.gamma, tr.wind)
 
 
@@ -191,24 +196,34 @@ class _Axis:
         self.n = n
         self.scale = unit_scale
         self.dc_gain = float(num[-1] / den[-1])
-        self.w = np.zeros(n)
-        self._cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._wu = np.zeros(n + 1)  # [w; u]: the TF states and, in the last slot, the held input
+        self._cache: dict[float, np.ndarray] = {}
+
+    @property
+    def w(self) -> np.ndarray:
+        """The TF states (a view; assign to set them)."""
+        return self._wu[: self.n]
+
+    @w.setter
+    def w(self, value: np.ndarray) -> None:
+        self._wu[: self.n] = value
 
     def step(self, u_model: float, dt: float) -> float:
         """Advance ``dt`` with the input held; returns the body-frame position increment [m]."""
-        m = self._cache.get(dt)
-        if m is None:
-            m = zoh_discretize(self.Ac, self.Bc, dt)
-            self._cache[dt] = m
-        Ad, Bd = m
-        z = np.concatenate(([0.0], self.w))
-        z = Ad @ z + Bd[:, 0] * u_model
-        self.w = z[1:]
+        M = self._cache.get(dt)
+        if M is None:
+            # ZOH of [position increment; w] from a zero increment: [dp; w+] = [Ad[:, 1:] | Bd] [w; u]
+            Ad, Bd = zoh_discretize(self.Ac, self.Bc, dt)
+            M = self._cache[dt] = np.hstack([Ad[:, 1:], Bd])
+        wu = self._wu
+        wu[self.n] = u_model
+        z = M @ wu
+        wu[: self.n] = z[1:]
         return float(z[0])
 
     @property
     def velocity(self) -> float:
-        return float(self.Cv @ self.w)
+        return float(self.Cv @ self._wu[: self.n])
 
 
 class LinearPlant:
@@ -232,6 +247,8 @@ class LinearPlant:
         self.gamma = 0.0
         self.turb = np.zeros(3)
         self.wind = np.zeros(3)
+        self._turbulent = any(v > 0 for v in params.turbulence_std)
+        self._lags: dict[float, tuple[float, float]] = {}  # dt -> (attitude, yaw-rate) lag factors
 
     def reset(self, position: tuple[float, float, float] = (0.0, 0.0, 0.0), t: float = 0.0) -> None:
         self.position = np.array(position, dtype=float)
@@ -240,14 +257,18 @@ class LinearPlant:
         self.t = t
         self.theta = self.phi = self.psi = self.yaw_rate = self.gamma = 0.0
         self.turb = np.zeros(3)
+        self.wind = np.zeros(3)
 
     def step(self, theta_in: float, phi_in: float, v_z_in: float, yaw_rate: float, dt: float) -> None:
         """Advance the plant by ``dt`` [s] with the command held (zero-order hold)."""
         p = self.params
-        a_att = math.exp(-dt / p.attitude_tau) if p.attitude_tau > 0 else 0.0
+        lags = self._lags.get(dt)
+        if lags is None:
+            lags = self._lags[dt] = (math.exp(-dt / p.attitude_tau) if p.attitude_tau > 0 else 0.0,
+                                     math.exp(-dt / p.yaw_tau) if p.yaw_tau > 0 else 0.0)
+        a_att, a_yaw = lags
         self.theta = a_att * self.theta + (1.0 - a_att) * theta_in
         self.phi = a_att * self.phi + (1.0 - a_att) * phi_in
-        a_yaw = math.exp(-dt / p.yaw_tau) if p.yaw_tau > 0 else 0.0
         self.yaw_rate = a_yaw * self.yaw_rate + (1.0 - a_yaw) * yaw_rate
         self.psi += self.yaw_rate * dt
         if p.crosscoupling:
@@ -255,18 +276,22 @@ class LinearPlant:
         else:
             self.gamma = 0.0
         # wind: gusts + AR(1) turbulence, as the steady-state speed each adds [m/s]
-        if any(s > 0 for s in p.turbulence_std):
+        if self._turbulent:
             a = math.exp(-dt / p.turbulence_tau)
             std = np.array(p.turbulence_std)
             self.turb = a * self.turb + std * math.sqrt(1.0 - a * a) * self.rng.standard_normal(3)
-        wind = self.turb.copy()
-        for g in p.gusts:
-            wind[AXES.index(g.axis)] += g.value(self.t)
-        self.wind = wind
+        if self._turbulent or p.gusts:
+            wind = self.turb.copy()
+            for g in p.gusts:
+                wind[AXES.index(g.axis)] += g.value(self.t)
+            self.wind = wind
+            w0, w1, w2 = wind.tolist()
+        else:
+            w0 = w1 = w2 = 0.0  # self.wind stays the zeros it was reset to
         ax, ay, az = self.axes["x"], self.axes["y"], self.axes["z"]
-        ux = theta_in * ax.scale + wind[0] / ax.dc_gain
-        uy = phi_in * ay.scale + wind[1] / ay.dc_gain
-        uz = (v_z_in + self.gamma) * az.scale + wind[2] / az.dc_gain
+        ux = theta_in * ax.scale + w0 / ax.dc_gain
+        uy = phi_in * ay.scale + w1 / ay.dc_gain
+        uz = (v_z_in + self.gamma) * az.scale + w2 / az.dc_gain
         dx_b = ax.step(ux, dt)
         dy_b = ay.step(uy, dt)
         dz = az.step(uz, dt)
@@ -287,6 +312,11 @@ class LinearPlant:
     def measure(self) -> PlantState:
         """The truth plus white measurement noise (seeded)."""
         return add_measurement_noise(self.truth(), self.params, self.rng)
+
+    def measure_and_truth(self) -> tuple[PlantState, PlantState]:
+        """``(measure(), truth())`` with the truth computed once."""
+        tr = self.truth()
+        return add_measurement_noise(tr, self.params, self.rng), tr
 
     # ---- the SITL firmware's plant protocol (sitl.plant.protocol.SitlPlant) -------------------------
     def arm(self, on: bool) -> None:

@@ -435,6 +435,11 @@ class NonlinearPlant:
         """The truth plus white measurement noise (seeded), exactly as the linear plant draws it."""
         return add_measurement_noise(self.truth(), self.params, self.rng)
 
+    def measure_and_truth(self) -> tuple[PlantState, PlantState]:
+        """``(measure(), truth())`` with the truth computed once."""
+        tr = self.truth()
+        return add_measurement_noise(tr, self.params, self.rng), tr
+
     # ---- helpers ------------------------------------------------------------------------------
     def euler(self) -> tuple[float, float, float]:
         """ZYX Euler angles of the body (FLU) attitude: (phi_b, theta_b, psi) [rad]."""

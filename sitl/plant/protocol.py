@@ -32,6 +32,9 @@ class SitlPlant(Protocol):
     def measure(self) -> PlantState:
         """State plus measurement noise."""
 
+    def measure_and_truth(self) -> tuple[PlantState, PlantState]:
+        """``(measure(), truth())`` of one instant, the truth computed once (the lockstep reply)."""
+
     def arm(self, on: bool) -> None:
         """Motors on (take-off) or off (landed, emergency)."""
 

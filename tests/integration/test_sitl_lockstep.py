@@ -105,11 +105,14 @@ def test_lost_server_is_a_link_error_within_the_timeout(server):
     with link:
         link.read_state(0.0)
         link.send(Command(0, 0.0, 0.0, 0.0))
+        assert link.read_state(0.0).t_us == 10_000  # answered
         server.stop()
         t0 = time.monotonic()
+        link.send(Command(0, 0.0, 0.0, 0.0))  # returns at once: the answer is read_state's to wait for
+        assert time.monotonic() - t0 < 0.05
         with pytest.raises(LinkError, match="no answer"):
-            link.send(Command(0, 0.0, 0.0, 0.0))
-        assert time.monotonic() - t0 < 0.6
+            link.read_state(0.0)  # waits the link's timeout (lockstep), not the loop's 0 s
+        assert 0.25 < time.monotonic() - t0 < 0.6
         assert link.read_state(0.01) is None  # no stale state after a lost step: the failsafes see the loss
         h = link.health()
         assert h.detail["timeouts"] == 1 and h.detail["retries"] >= 1
@@ -143,8 +146,8 @@ def test_loop_survives_a_lost_server(server):
         loop.run(0.1)
         server.stop()
         loop.run(0.05)
-    assert loop.stats.missed_reads >= 4 and loop.send_errors == 5
-    assert any(e.kind == "send_error" for e in loop.stats.events)
+    assert loop.stats.missed_reads >= 4 and loop.read_errors >= 4 and loop.send_errors == 0
+    assert any(e.kind == "link_error" and "no answer" in e.detail for e in loop.stats.events)
 
 
 def test_server_counts_malformed_datagrams(server):

@@ -48,3 +48,17 @@ def test_predict_only_advances_the_model():
     x = est.x.copy()
     est.predict(2.0)
     np.testing.assert_allclose(est.x, m.A @ x + m.B[:, 0] * 2.0)
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+def test_fused_update_is_the_predict_then_correct_kalman_step(loop):
+    m = MC.loop_model(loop)
+    est = LoopEstimator(m, EstimatorConfig())
+    est.reset(0.2, 0.1)
+    rng = np.random.default_rng(3)
+    x = est.x.copy()
+    for _ in range(50):
+        u, p, v = (float(a) for a in rng.normal(size=3))
+        xp = m.A @ x + m.B[:, 0] * u
+        x = xp + est.L @ (np.array([p, v]) - est.Cm @ xp)
+        np.testing.assert_allclose(est.update(u, p, v), x, rtol=1e-10, atol=1e-12)

@@ -170,3 +170,34 @@ def test_osqp_backend_settles_too():
         assert s.status == "solved"
         x = m.A @ x + m.B[:, 0] * s.u_model
     assert x[0] == pytest.approx(-1.0, abs=5e-3)
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+def test_unconstrained_shortcut_gives_the_solver_s_answer_step_for_step(loop):
+    """The same closed loop with and without the shortcut: identical commands (to solver precision),
+    with the shortcut taken on the settled part and the solver on the constrained transient."""
+    m, fast = make(loop)
+    _, slow = make(loop, check_unconstrained=False)
+    x = m.steady_state(-20.0)  # far off: saturation, and (pitch, roll) a violated position bound
+    for k in range(600):
+        ref = 2.0 if k < 300 else -0.5
+        a, b = fast.step(x, ref, predict=True), slow.step(x, ref, predict=True)
+        assert a.status == b.status == "solved"
+        assert a.u_model == pytest.approx(b.u_model, abs=1e-8)
+        assert a.position_violation == pytest.approx(b.position_violation, abs=1e-8)
+        np.testing.assert_allclose(a.predicted_positions, b.predicted_positions, atol=1e-8)
+        x = m.A @ x + m.B[:, 0] * a.u_model
+    assert slow.unconstrained_steps == 0
+    assert 0 < fast.unconstrained_steps < 600  # both paths ran (the test can fail either way)
+
+
+def test_unconstrained_shortcut_is_refused_when_a_bound_would_be_violated():
+    m, mpc = make("pitch")
+    x = np.zeros(m.n)
+    s = mpc.step(x, 3.0)  # from rest toward 3 m: the rate bound binds at once
+    assert mpc.unconstrained_steps == 0 and s.iterations > 0
+    assert abs(s.u) <= math.pi / 4 * m.T + 1e-12
+    x = m.steady_state(0.0)
+    mpc.reset(0.0)
+    s = mpc.step(x, 0.0)  # at rest on the setpoint: nothing binds
+    assert mpc.unconstrained_steps == 1 and s.iterations == 0 and s.u == 0.0
