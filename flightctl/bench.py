@@ -3,9 +3,12 @@
 Cases (each p50/p99/max over n samples, microseconds):
 
 * ``hybrid_step_<solver>``: one full outer-loop step (3 Kalman updates + 3 MPC QPs + FIS) in a
-  closed loop on the linear plant (the ``crosscoupling`` manoeuvre, repeated), for DAQP and OSQP;
+  closed loop on the linear plant (the ``crosscoupling`` manoeuvre, repeated), for DAQP and OSQP,
+  as configured (the exact unconstrained shortcut first, the solver when a bound binds);
+* ``hybrid_step_<solver>_always``: the same with ``check_unconstrained = false`` (every QP solved):
+  the baseline of the shortcut;
 * ``explicit_gain``: the unconstrained law of all three loops (three dot products): the floor;
-* ``qp_<solver>_pitch``: one loop's QP alone, same closed loop;
+* ``qp_<solver>_pitch``: one loop's QP alone, same closed loop, always solved (``_always`` run);
 * ``cvxpy_param`` / ``cvxpy_rebuild``: the same pitch QP through cvxpy (parametrized once / rebuilt
   each step), when cvxpy is installed (bench extra);
 * ``fis_exact`` / ``fis_lookup``: one FIS evaluation.
@@ -34,9 +37,11 @@ def _stats(samples_ns: list[int] | np.ndarray) -> dict[str, float]:
             "max_us": float(a.max()), "n": int(a.size)}
 
 
-def _closed_loop(solver: str, steps: int) -> tuple[dict[str, float], dict[str, float], list[np.ndarray]]:
+def _closed_loop(solver: str, steps: int,
+                 check_unconstrained: bool = True) -> tuple[dict[str, float], dict[str, float], list[np.ndarray]]:
     sc = load_scenario("crosscoupling")
-    cfg, plant, _ = build(sc, "hybrid", overrides={"mpc": {"solver": solver}})
+    cfg, plant, _ = build(sc, "hybrid",
+                          overrides={"mpc": {"solver": solver, "check_unconstrained": check_unconstrained}})
     ap = Autopilot(cfg)
     link_T = cfg.T
     step_ns: list[int] = []
@@ -72,8 +77,10 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
     steps = 1000 if quick else 6000
     cases: dict[str, dict[str, float]] = {}
     for solver in ("daqp", "osqp"):
-        s, q, states = _closed_loop(solver, steps)
+        s, _, _ = _closed_loop(solver, steps)
         cases[f"hybrid_step_{solver}"] = s
+        s, q, states = _closed_loop(solver, steps, check_unconstrained=False)
+        cases[f"hybrid_step_{solver}_always"] = s
         cases[f"qp_{solver}_pitch"] = q
     # the floor: explicit unconstrained gains, three loops
     sc = load_scenario("crosscoupling")
@@ -140,7 +147,8 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
     cases["fis_lookup"] = _stats(lk)
     p50 = {k: v["p50_us"] for k, v in cases.items()}
     ratios = {
-        "osqp_over_daqp_step": p50["hybrid_step_osqp"] / p50["hybrid_step_daqp"],
+        "osqp_over_daqp_step": p50["hybrid_step_osqp_always"] / p50["hybrid_step_daqp_always"],
+        "daqp_always_over_shortcut_step": p50["hybrid_step_daqp_always"] / p50["hybrid_step_daqp"],
         "daqp_step_over_explicit": p50["hybrid_step_daqp"] / p50["explicit_gain"],
         "fis_exact_over_lookup": p50["fis_exact"] / p50["fis_lookup"],
     }

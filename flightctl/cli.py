@@ -151,6 +151,8 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     if args.lockstep is not None:
         cmd = [sys.executable, "-m", "sitl.lockstep", "--host", args.host, "--port", str(args.lockstep),
                "--plant", args.plant] + (["--seed", str(args.seed)] if args.seed is not None else [])
+        if args.spin is not None:
+            cmd += ["--spin", str(args.spin)]
         try:
             return subprocess.call(cmd)
         except KeyboardInterrupt:
@@ -233,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--full", action="store_true", help="full navdata mode by default (200 Hz)")
     t.add_argument("--plant", default="linear", choices=("linear", "nonlinear"))
     t.add_argument("--lockstep", type=int, metavar="PORT", help="lockstep MAVLink HIL face for `sim --link sitl://`")
+    t.add_argument("--spin", type=float, metavar="S",
+                   help="--lockstep: busy-poll window after each reply [s] (default 0.002; 0 = never poll)")
     t.add_argument("--mavlink-vehicle", metavar="CONNSTR", help="emulated MAVLink vehicle (for `fly --link mavlink://`)")
     t.add_argument("--mavlink-key", metavar="F", help="MAVLink 2 signing key for --mavlink-vehicle")
     t.add_argument("--can", metavar="IF/CH", help="emulated CAN vehicle, e.g. virtual/vcan0 or socketcan/can0")

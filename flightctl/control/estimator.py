@@ -61,6 +61,7 @@ class LoopEstimator:
         ILC = np.eye(n) - self.L @ self.Cm
         self._F = np.hstack([ILC @ self.A, (ILC @ self.b)[:, None], self.L])
         self._z = np.zeros(n + 3)
+        self._position_is_x0 = bool(np.array_equal(model.C[0], np.eye(n)[0]))  # true for every paper model
         self.x = np.zeros(n)
         self._initialized = False
 
@@ -94,6 +95,8 @@ class LoopEstimator:
 
     @property
     def position(self) -> float:
+        if self._position_is_x0:
+            return float(self.x[0])
         return float(self.model.C[0] @ self.x)
 
     @property

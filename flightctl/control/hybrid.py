@@ -186,9 +186,12 @@ class Autopilot:
         bx, by, _ = self._body((sp.x, sp.y, sp.z))
         refs: dict[str, float | np.ndarray] = {"pitch": bx, "roll": by, "vertical": sp.z}
         if preview is not None and "pitch" in preview and "roll" in preview:
-            c, s = math.cos(self.yaw), math.sin(self.yaw)
-            px, py = preview["pitch"], preview["roll"]
-            refs = {"pitch": c * px + s * py, "roll": -s * px + c * py, "vertical": preview["vertical"]}
+            if self.yaw == 0.0:  # body-yaw frame = world frame: the preview as it is (the MPCs copy it)
+                refs = {"pitch": preview["pitch"], "roll": preview["roll"], "vertical": preview["vertical"]}
+            else:
+                c, s = math.cos(self.yaw), math.sin(self.yaw)
+                px, py = preview["pitch"], preview["roll"]
+                refs = {"pitch": c * px + s * py, "roll": -s * px + c * py, "vertical": preview["vertical"]}
         u_si: dict[str, float] = {}
         statuses: list[LoopStatus] = []
         if self.controller == "pd":

@@ -231,7 +231,8 @@ class LoopMPC:
         it is the QP's solution: the cost gradient in U vanishes and the slack's (w_lin > 0) is met by
         the multiplier of s >= 0, so the KKT conditions hold with every other multiplier 0. The check
         is one matvec: g = G w stacks U, the moves U_k - U_{k-1} (row 0: U_0, compared against a
-        window around u_prev) and the predicted positions; lo <= g <= hi.
+        window around u_prev) and the predicted positions, and lo <= g <= hi is checked as
+        min([G; -G] w - [lo; -hi]) >= 0, three numpy calls in all.
         """
         n, N = self.model.n, self.N
         self._w = np.zeros(n + N)
@@ -240,23 +241,26 @@ class LoopMPC:
         self._F_q = np.hstack([self.Fx, -self.Fr])  # q[:N] = F_q w
         D = np.eye(N) - np.eye(N, k=-1)
         pos = np.hstack([self.c_phi, np.zeros((N, N))]) + self.c_gam @ self._K_U
-        self._G = np.vstack([self._K_U, D @ self._K_U, pos])
+        G = np.vstack([self._K_U, D @ self._K_U, pos])
         du = self.du_step_m if self._has_rate else math.inf
         self._tol = 1e-9  # strictly inside by this much: a bound touched to rounding goes to the solver
-        self._g_lo = np.concatenate([np.full(N, -self.u_max_m), np.full(N, -du), np.full(N, self.cfg.p_min)])
-        self._g_hi = np.concatenate([np.full(N, self.u_max_m), np.full(N, du), np.full(N, self.cfg.p_max)])
-        self._g_lo += self._tol
-        self._g_hi -= self._tol
+        lo = np.concatenate([np.full(N, -self.u_max_m), np.full(N, -du), np.full(N, self.cfg.p_min)]) + self._tol
+        hi = np.concatenate([np.full(N, self.u_max_m), np.full(N, du), np.full(N, self.cfg.p_max)]) - self._tol
+        keep = np.isfinite(np.concatenate([lo, -hi]))  # an infinite bound is no row
+        keep[N] = keep[4 * N] = self._has_rate  # the u_prev window rows (lo and hi side of U_0)
+        self._G2 = np.vstack([G, -G])[keep]
+        self._b2 = np.concatenate([lo, -hi])[keep]
+        self._rate_lo = int(np.count_nonzero(keep[:N])) if self._has_rate else -1  # their rows in _b2
+        self._rate_hi = int(np.count_nonzero(keep[: 4 * N])) if self._has_rate else -1
 
     def _unconstrained_if_feasible(self) -> np.ndarray | None:
         """U_unc when it satisfies every constraint (then it is the exact QP optimum), else None."""
-        N = self.N
-        if self._has_rate:  # row N is U_0 itself: its window is around the last applied command
-            self._g_lo[N] = self.u_prev_m - self.du_step_m + self._tol
-            self._g_hi[N] = self.u_prev_m + self.du_step_m - self._tol
-        g = self._G @ self._w
-        if (g >= self._g_lo).all() and (g <= self._g_hi).all():
-            return g[:N]
+        if self._has_rate:  # U_0 is compared against a window around the last applied command
+            self._b2[self._rate_lo] = self.u_prev_m - self.du_step_m + self._tol
+            self._b2[self._rate_hi] = -(self.u_prev_m + self.du_step_m - self._tol)
+        w = self._w
+        if np.minimum.reduce(self._G2 @ w - self._b2) >= 0.0:  # NaN compares false: never accepted
+            return self._K_U @ w
         return None
 
     # -- solver backends ------------------------------------------------------------------------
@@ -352,8 +356,10 @@ class LoopMPC:
         else:
             o[: r.size] = r
             o[r.size :] = r[-1]
-        np.minimum(o, self.cfg.p_max, out=o)
-        np.maximum(o, self.cfg.p_min, out=o)
+        if self._pmax_finite:
+            np.minimum(o, self.cfg.p_max, out=o)
+        if self._pmin_finite:
+            np.maximum(o, self.cfg.p_min, out=o)
         return o
 
     def step(self, x0: np.ndarray, ref: float | np.ndarray, predict: bool = False) -> MPCStep:

@@ -116,7 +116,8 @@ class SitlTransport(Transport):
         self._codec = new_codec(src_system=1, src_component=1)
         self._sock: socket.socket | None = None
         self._state: hil.HilState | None = None
-        self._pending: tuple[bytes, int, float, str] | None = None  # (datagram, its t_us, sent at, what)
+        # the step in flight: (datagram, its t_us, sent at, what, the event bits it carries)
+        self._pending: tuple[bytes, int, float, str, int] | None = None
         self._truth: SitlTruth | None = None
         self._fresh = False
         self._lost = False
@@ -179,19 +180,21 @@ class SitlTransport(Transport):
         sent_at = self._transmit(dgram)
         # the answer is taken by the next read_state(): the loop's bookkeeping of this step runs while
         # the SITL steps the plant
-        self._pending = (dgram, t_us, sent_at, f"step at t={t_us} us")
+        self._pending = (dgram, t_us, sent_at, f"step at t={t_us} us", self._events)
         self._fresh = False
 
     def _complete(self) -> None:
         pending, self._pending = self._pending, None
         assert pending is not None
-        dgram, t_us, sent_at, what = pending
+        dgram, t_us, sent_at, what, events = pending
         try:
             state = self._await(dgram, t_us, sent_at, what)
         except LinkError:
             self._lost, self._fresh = True, False
             raise
-        self._events = 0  # applied by the SITL exactly once (its time_usec dedup covers our retries)
+        # applied by the SITL exactly once (its time_usec dedup covers our retries); an action taken
+        # while this step was in flight stays for the next one
+        self._events &= ~events
         self._accept(state)
 
     def truth(self) -> SitlTruth | None:

@@ -37,7 +37,10 @@ class Budgets:
 
 
 def _finite_state(s: VehicleState) -> bool:
-    return all(math.isfinite(v) for v in (*s.position, *s.velocity, *s.attitude))
+    p, v, a = s.position, s.velocity, s.attitude
+    # one sum: a NaN or an infinity anywhere makes it non-finite (a finite overflow to inf would need
+    # values near 1e308, which are as invalid)
+    return math.isfinite(p[0] + p[1] + p[2] + v[0] + v[1] + v[2] + a[0] + a[1] + a[2])
 
 
 class Reference:
@@ -223,13 +226,19 @@ class Loop:
         stage["send"] = (t4 - t3) * 1e6
         self.last_command = cmd
         compute = stage["estimate"] + stage["control"]
-        overrun = any(stage[s] > self.budgets.of(s) for s in STAGES)
+        b = self.budgets
+        overrun = (stage["read"] > b.read or stage["estimate"] > b.estimate or stage["control"] > b.control
+                   or stage["send"] > b.send)
+        st = self.stats
         if overrun:
-            self.stats.overruns += 1
-        self.stats.steps += 1
-        self.stats.compute_us.append(compute)
-        for s in STAGES:
-            self.stats.stage_us[s].append(stage[s])
+            st.overruns += 1
+        st.steps += 1
+        st.compute_us.append(compute)
+        su = st.stage_us
+        su["read"].append(stage["read"])
+        su["estimate"].append(stage["estimate"])
+        su["control"].append(stage["control"])
+        su["send"].append(stage["send"])
         lateness = self.clock.wait_next()
         self.stats.lateness_s.append(lateness)
         rec = StepRecord(t, sp, meas, est, result, cmd, stage, lateness, overrun, truth)

@@ -246,3 +246,54 @@ def test_sim_over_a_dead_sitl_stops_with_a_link_error_not_a_hang(server):
     with pytest.raises(LinkError, match="link errors in a row"):
         run_sim("hover", duration=60.0, link=server.uri, on_step=kill_at_1s)
     assert time.monotonic() - t0 < 15.0  # three 1 s timeouts, not 59 of them
+
+
+def test_polling_server_in_this_thread_serves_and_stops_from_another_thread():
+    """serve() (the command line's way) runs the loop in the calling thread; stop() from elsewhere
+    ends it within its bound. The server polls (spin_s > 0); the client polls too: spin=auto sees the
+    second thread and does not."""
+    srv = LockstepServer(port=0, spin_s=0.002)
+    bound = threading.Event()
+    th = threading.Thread(target=srv.serve, args=(bound.set,), daemon=True)
+    th.start()
+    try:
+        assert bound.wait(2.0)
+        link = SitlTransport(srv.uri, setup={"initial": [0.0, 0.0, 1.0]})
+        assert link.spin_auto
+        with link:
+            for _ in range(20):
+                link.read_state(0.0)
+                link.send(Command(0, 0.0, 0.0, 0.0))
+            assert link.read_state(0.0).t_us == 200_000
+        assert srv.stats["steps"] == 20
+    finally:
+        t0 = time.monotonic()
+        srv.stop()
+        th.join(2.0)
+        assert not th.is_alive() and time.monotonic() - t0 < 1.0
+
+
+def test_spin_option_is_checked():
+    assert SitlTransport("sitl://127.0.0.1:1?spin=0").spin == 0.0
+    assert SitlTransport("sitl://127.0.0.1:1?spin=0.001").spin == 0.001
+    for bad in ("fast", "-1", "5"):  # not a number; < 0; > timeout (1 s)
+        with pytest.raises(LinkError, match="spin"):
+            SitlTransport(f"sitl://127.0.0.1:1?spin={bad}")
+    with pytest.raises(ValueError, match="spin_s"):
+        LockstepServer(port=0, spin_s=-0.1)
+
+
+def test_command_line_rejects_a_bad_spin():
+    r = subprocess.run([sys.executable, "-m", "sitl.lockstep", "--port", "0", "--spin", "-1"],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "--spin" in r.stderr
+
+
+def test_an_action_taken_while_a_step_is_in_flight_goes_with_the_next_step(server):
+    with SitlTransport(server.uri, setup={"initial": [0.0, 0.0, 0.0], "flying": False}) as link:
+        assert not link.read_state(0.0).flying
+        link.send(Command(0, 0.0, 0.0, 0.0))  # in flight, without the take-off
+        link.takeoff()  # between send and read: the answer to the first step must not swallow it
+        assert not link.read_state(0.0).flying
+        link.send(Command(0, 0.0, 0.0, 0.5))
+        assert link.read_state(0.0).flying

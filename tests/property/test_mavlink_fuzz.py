@@ -229,6 +229,7 @@ def test_sitl_client_receive_path_only_raises_link_error(dgrams: list[bytes], ex
     t = SitlTransport("sitl://127.0.0.1:9", exact="1" if exact else "0")
     a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
     try:
+        a.setblocking(False)  # as the transport's own socket
         t._sock = a
         for d in dgrams:
             if d:
