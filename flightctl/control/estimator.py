@@ -79,7 +79,7 @@ class LoopEstimator:
             self.reset(position, velocity)
             return self.x
         z = self._z
-        n = self.x.shape[0]
+        n = self.model.n
         z[:n] = self.x
         z[n] = u_prev_model
         z[n + 1] = position

@@ -32,9 +32,6 @@ class Budgets:
     control: float = 1000.0
     send: float = 500.0
 
-    def of(self, stage: str) -> float:
-        return float(getattr(self, stage))
-
 
 def _finite_state(s: VehicleState) -> bool:
     p, v, a = s.position, s.velocity, s.attitude

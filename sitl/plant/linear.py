@@ -176,7 +176,7 @@ def add_measurement_noise(tr: PlantState, p: Any, rng: np.random.Generator) -> P
     if len(z) == 9:
         A = tr.attitude
         att = (A[0] + sa * z[6], A[1] + sa * z[7], A[2] + sa * z[8])
-    else:
+    else:  # + 0.0 as the zero noise it replaces: -0.0 becomes 0.0, so the numbers stay the same
         att = (tr.attitude[0] + 0.0, tr.attitude[1] + 0.0, tr.attitude[2] + 0.0)
     return PlantState(tr.t, pos, vel, att, tr.gamma, tr.wind)
 
