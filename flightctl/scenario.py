@@ -8,6 +8,7 @@ added on one axis.
 
 from __future__ import annotations
 
+import bisect
 import copy
 import math
 from dataclasses import dataclass
@@ -43,9 +44,24 @@ class ScenarioReference(Reference):
         self._step_t = np.array([st[0] for st in self.steps], dtype=float)
         self._step_v = np.array([(0.0, 0.0, 0.0)] + [st[1:] for st in self.steps], dtype=float)
         self._offsets: dict[tuple[int, float], np.ndarray] = {}
+        self._step_list = self._step_t.tolist()
+        self._flat: dict[tuple[int, int], dict[str, np.ndarray]] = {}  # (step row, N) -> read-only arrays
 
     def preview(self, t: float, N: int, T: float) -> dict[str, np.ndarray]:
-        """``at(t + k T)`` for k = 1..N, as arrays, vectorized (the loop calls this every step)."""
+        """``at(t + k T)`` for k = 1..N, as arrays (read-only), vectorized (the loop calls this every step)."""
+        t1, tN = t + T + 1e-9, t + N * T + 1e-9
+        row = bisect.bisect_right(self._step_list, t1)
+        if row == bisect.bisect_right(self._step_list, tN) and not any(
+                tN >= sg.start_s and t1 - 2e-9 < sg.end_s for sg in self.sines):
+            flat = self._flat.get((row, N))  # the whole horizon on one setpoint, no sine: a constant
+            if flat is None:
+                flat = {}
+                for i, k in enumerate(("pitch", "roll", "vertical")):
+                    a = np.full(N, self._step_v[row, i])
+                    a.flags.writeable = False
+                    flat[k] = a
+                self._flat[(row, N)] = flat
+            return flat
         off = self._offsets.get((N, T))
         if off is None:
             off = self._offsets[(N, T)] = T * np.arange(1, N + 1)

@@ -379,13 +379,29 @@ def encode_setup(codec: mavlink2.MAVLink, setup: dict[str, Any]) -> bytes:
 
 
 _ZERO12 = (0.0,) * 12
+# HIL_ACTUATOR_CONTROLS wire items with every field zero (ints 0, controls 0.0): the per-step encoder
+# fills time, the 4 controls, mode and flags in a copy instead of walking the generic field plan
+_HAC_TEMPLATE: list[Any] = [0] * sum(k for _, k in _HAC.at.values())
+_HAC_TEMPLATE[_HAC_CTL:_HAC_CTL + 16] = [0.0] * 16
+
+
+def _hac_payload(time_usec: int, c: list[float], mode: int, flags: int) -> bytes:
+    v = _HAC_TEMPLATE.copy()
+    v[_HAC_T] = time_usec
+    v[_HAC_CTL:_HAC_CTL + 4] = c
+    v[_HAC_MODE] = mode
+    v[_HAC_FLAGS] = flags
+    return _HAC.wire.pack(*v)
 
 
 def encode_command(codec: mavlink2.MAVLink, time_usec: int, controls: tuple[float, float, float, float],
                    flags: int = FLAG_LOCKSTEP, mode: int = 0, exact: bool = True) -> bytes:
     """HIL_ACTUATOR_CONTROLS (+ the float64 companion when ``exact``)."""
     c = [float(v) for v in controls]
-    out = _encode(codec, _HAC, int(time_usec), c + list(_ZERO12), mode, flags | FLAG_LOCKSTEP)
+    if _fast_tx(codec):
+        out = _frame(codec, _HAC, _hac_payload(int(time_usec), c, mode, flags | FLAG_LOCKSTEP))
+    else:
+        out = _encode(codec, _HAC, int(time_usec), c + list(_ZERO12), mode, flags | FLAG_LOCKSTEP)
     if exact:
         out += _tunnel(codec, PT_CMD64, _CMD64.pack(*c))
     return out

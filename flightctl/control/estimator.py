@@ -61,6 +61,7 @@ class LoopEstimator:
         ILC = np.eye(n) - self.L @ self.Cm
         self._F = np.hstack([ILC @ self.A, (ILC @ self.b)[:, None], self.L])
         self._z = np.zeros(n + 3)
+        self._n = n
         self._position_is_x0 = bool(np.array_equal(model.C[0], np.eye(n)[0]))  # true for every paper model
         self.x = np.zeros(n)
         self._initialized = False
@@ -79,7 +80,7 @@ class LoopEstimator:
             self.reset(position, velocity)
             return self.x
         z = self._z
-        n = self.model.n
+        n = self._n
         z[:n] = self.x
         z[n] = u_prev_model
         z[n + 1] = position

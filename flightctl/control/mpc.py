@@ -235,7 +235,9 @@ class LoopMPC:
         min([G; -G] w - [lo; -hi]) >= 0, three numpy calls in all.
         """
         n, N = self.model.n, self.N
+        self._n = n
         self._w = np.zeros(n + N)
+        self._w_ref = self._w[n:]  # the reference part of w (a view)
         self._z_unc = np.zeros(N + 1)
         self._K_U = np.hstack([-self._HinvFx, self._HinvFr])
         self._F_q = np.hstack([self.Fx, -self.Fr])  # q[:N] = F_q w
@@ -348,6 +350,10 @@ class LoopMPC:
         if isinstance(ref, float | int):  # the common constant-setpoint case, without array clipping
             o.fill(min(max(float(ref), self.cfg.p_min), self.cfg.p_max))
             return o
+        if type(ref) is np.ndarray and ref.shape == (N,) and self._pmax_finite and self._pmin_finite:
+            np.minimum(ref, self.cfg.p_max, out=o)  # a preview of the horizon's length: clamp in place
+            np.maximum(o, self.cfg.p_min, out=o)
+            return o
         r = np.asarray(ref, dtype=float)
         if r.ndim == 0:
             o.fill(float(r))
@@ -364,10 +370,9 @@ class LoopMPC:
 
     def step(self, x0: np.ndarray, ref: float | np.ndarray, predict: bool = False) -> MPCStep:
         """One receding-horizon step from state ``x0`` (model state) toward ``ref`` [m]."""
-        n = self.model.n
         w = self._w
-        w[:n] = x0
-        rvec = self.reference_vector(ref, w[n:])
+        w[: self._n] = x0
+        rvec = self.reference_vector(ref, self._w_ref)
         t0 = time.perf_counter()
         status = "solved"
         iters = 0

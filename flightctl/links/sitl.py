@@ -31,7 +31,6 @@ import select
 import socket
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any
 
 from flightctl.links.base import LinkError, Transport
@@ -53,16 +52,8 @@ plant, model, plant options and seed, on the ground at (0, 0, 0), not flying -- 
 controller's, exactly as ``fly`` over ``inproc://``."""
 
 
-@dataclass(frozen=True, slots=True)
-class SitlTruth:
-    """The SITL plant's noise-free state (the fields of ``sitl.plant.linear.PlantState``)."""
-
-    t: float
-    position: tuple[float, float, float]
-    velocity: tuple[float, float, float]
-    attitude: tuple[float, float, float]
-    gamma: float = 0.0
-    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+SitlTruth = hil.HilTruth
+"""The SITL plant's noise-free state (the fields of ``sitl.plant.linear.PlantState``), as decoded."""
 
 
 def sim_setup(plant: str, config_data: dict[str, Any], plant_options: dict[str, Any],
@@ -216,7 +207,7 @@ class SitlTransport(Transport):
         state, truth = st
         self._state = state
         if truth is not None:
-            self._truth = SitlTruth(truth.t, truth.position, truth.velocity, truth.attitude, truth.gamma, truth.wind)
+            self._truth = truth
         self._fresh = True
         self._lost = False
 
