@@ -184,7 +184,8 @@ def add_measurement_noise(tr: PlantState, p: Any, rng: np.random.Generator) -> P
 class _Axis:
     """One axis: velocity TF states w (body frame) and the position increment map."""
 
-    def __init__(self, num: tuple[float, ...], den: tuple[float, ...], unit_scale: float) -> None:
+    def __init__(self, num: tuple[float, ...], den: tuple[float, ...], unit_scale: float,
+                 wu: np.ndarray | None = None) -> None:
         A, B, C, _ = signal.tf2ss(np.array(num), np.array(den))
         n = A.shape[0]
         self.Ac = np.zeros((n + 1, n + 1))
@@ -196,7 +197,9 @@ class _Axis:
         self.n = n
         self.scale = unit_scale
         self.dc_gain = float(num[-1] / den[-1])
-        self._wu = np.zeros(n + 1)  # [w; u]: the TF states and, in the last slot, the held input
+        # [w; u]: the TF states and, in the last slot, the held input (a view into the plant's stacked
+        # buffer when given, so that the plant can step all axes in one matvec)
+        self._wu = np.zeros(n + 1) if wu is None else wu
         self._cache: dict[float, np.ndarray] = {}
 
     @property
@@ -208,13 +211,17 @@ class _Axis:
     def w(self, value: np.ndarray) -> None:
         self._wu[: self.n] = value
 
-    def step(self, u_model: float, dt: float) -> float:
-        """Advance ``dt`` with the input held; returns the body-frame position increment [m]."""
+    def transition(self, dt: float) -> np.ndarray:
+        """[dp; w+] = M [w; u]: the ZOH of [position increment; w] from a zero increment over ``dt``."""
         M = self._cache.get(dt)
         if M is None:
-            # ZOH of [position increment; w] from a zero increment: [dp; w+] = [Ad[:, 1:] | Bd] [w; u]
             Ad, Bd = zoh_discretize(self.Ac, self.Bc, dt)
             M = self._cache[dt] = np.hstack([Ad[:, 1:], Bd])
+        return M
+
+    def step(self, u_model: float, dt: float) -> float:
+        """Advance ``dt`` with the input held; returns the body-frame position increment [m]."""
+        M = self.transition(dt)
         wu = self._wu
         wu[self.n] = u_model
         z = M @ wu
@@ -232,12 +239,25 @@ class LinearPlant:
     def __init__(self, params: LinearPlantParams, seed: int = 0) -> None:
         self.params = params
         self.rng = np.random.default_rng(seed)
+        dens = {a: shift_poles(params.tfs[a][1], params.pole_shift if a in params.pole_shift_axes else 0.0)
+                for a in AXES}
+        # the axes' [w; u] buffers side by side in one array: step() advances all three in one matvec
+        sizes = [len(dens[a]) for a in AXES]  # n + 1 per axis (n = the TF order)
+        self._wu = np.zeros(sum(sizes))
+        offs = np.cumsum([0, *sizes]).tolist()
         self.axes = {
-            a: _Axis(params.tfs[a][0],
-                     shift_poles(params.tfs[a][1], params.pole_shift if a in params.pole_shift_axes else 0.0),
-                     UNIT_SCALE[params.units[a]])
-            for a in AXES
+            a: _Axis(params.tfs[a][0], dens[a], UNIT_SCALE[params.units[a]], self._wu[offs[i]:offs[i + 1]])
+            for i, a in enumerate(AXES)
         }
+        for i, a in enumerate(AXES):
+            if self.axes[a].n + 1 != sizes[i]:
+                raise ValueError(f"axis {a}: TF order {self.axes[a].n} != len(den) - 1")
+        self._offs = offs
+        self._u_slots = [offs[i + 1] - 1 for i in range(3)]  # where each axis holds u (and gets dp back)
+        self._stacked: dict[float, np.ndarray] = {}
+        self._Cv = np.zeros((3, len(self._wu)))  # body velocities of the three axes from the buffer
+        for i, a in enumerate(AXES):
+            self._Cv[i, offs[i]:offs[i + 1] - 1] = self.axes[a].Cv
         self.t = 0.0
         self.position = np.zeros(3)
         self.theta = 0.0
@@ -289,22 +309,38 @@ class LinearPlant:
         else:
             w0 = w1 = w2 = 0.0  # self.wind stays the zeros it was reset to
         ax, ay, az = self.axes["x"], self.axes["y"], self.axes["z"]
-        ux = theta_in * ax.scale + w0 / ax.dc_gain
-        uy = phi_in * ay.scale + w1 / ay.dc_gain
-        uz = (v_z_in + self.gamma) * az.scale + w2 / az.dc_gain
-        dx_b = ax.step(ux, dt)
-        dy_b = ay.step(uy, dt)
-        dz = az.step(uz, dt)
+        wu = self._wu
+        ix, iy, iz = self._u_slots
+        wu[ix] = theta_in * ax.scale + w0 / ax.dc_gain
+        wu[iy] = phi_in * ay.scale + w1 / ay.dc_gain
+        wu[iz] = (v_z_in + self.gamma) * az.scale + w2 / az.dc_gain
+        z = self._transition(dt) @ wu  # every axis's [w+; dp] in its [w; u] slots
+        wu[:] = z
+        dx_b, dy_b, dz = float(z[ix]), float(z[iy]), float(z[iz])
         c, s = math.cos(self.psi), math.sin(self.psi)
         self.position[0] += c * dx_b - s * dy_b
         self.position[1] += s * dx_b + c * dy_b
         self.position[2] += dz
         self.t += dt
 
+    def _transition(self, dt: float) -> np.ndarray:
+        """The axes' transitions over ``dt`` as one block-diagonal matrix on the stacked buffer, each
+        block's rows reordered so that w+ lands on w and the position increment on u's slot."""
+        M = self._stacked.get(dt)
+        if M is None:
+            M = np.zeros((len(self._wu), len(self._wu)))
+            for i, a in enumerate(AXES):
+                o, e = self._offs[i], self._offs[i + 1]
+                Ma = self.axes[a].transition(dt)  # rows [dp; w+]
+                M[o:e - 1, o:e] = Ma[1:]
+                M[e - 1, o:e] = Ma[0]
+            self._stacked[dt] = M
+        return M
+
     def truth(self) -> PlantState:
-        vxb, vyb = self.axes["x"].velocity, self.axes["y"].velocity
+        vxb, vyb, vz = (self._Cv @ self._wu).tolist()
         c, s = math.cos(self.psi), math.sin(self.psi)
-        vel = (c * vxb - s * vyb, s * vxb + c * vyb, self.axes["z"].velocity)
+        vel = (c * vxb - s * vyb, s * vxb + c * vyb, vz)
         pos = (float(self.position[0]), float(self.position[1]), float(self.position[2]))
         wind = (float(self.wind[0]), float(self.wind[1]), float(self.wind[2]))
         return PlantState(self.t, pos, vel, (self.phi, self.theta, self.psi), self.gamma, wind)
