@@ -67,3 +67,20 @@ def test_one_cosine_gust_pushes_in_its_direction():
 def test_unknown_plant_option_is_an_error():
     with pytest.raises(ValueError, match="unknown plant option"):
         apply_options(load_params(PAPER), {"gravity": 3})
+
+
+def test_stacked_step_equals_each_axis_stepped_on_its_own():
+    """The plant steps its three axes in one block-diagonal matvec; each axis alone gives the same."""
+    p = load_params(PAPER, {"crosscoupling": False, "attitude_tau": 0.0, "yaw_tau": 0.0})
+    plant = LinearPlant(p)
+    alone = {a: LinearPlant(p).axes[a] for a in ("x", "y", "z")}
+    pos = np.zeros(3)
+    rng = np.random.default_rng(2)
+    for _ in range(200):
+        th, ph, vz = (float(v) for v in rng.normal(scale=0.2, size=3))
+        plant.step(th, ph, vz, 0.0, 0.01)
+        pos += [alone["x"].step(th * alone["x"].scale, 0.01), alone["y"].step(ph * alone["y"].scale, 0.01),
+                alone["z"].step(vz * alone["z"].scale, 0.01)]
+        tr = plant.truth()
+        np.testing.assert_allclose(tr.position, pos, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(tr.velocity, [alone[a].velocity for a in ("x", "y", "z")], rtol=1e-12, atol=1e-12)
