@@ -219,19 +219,6 @@ class _Axis:
             M = self._cache[dt] = np.hstack([Ad[:, 1:], Bd])
         return M
 
-    def step(self, u_model: float, dt: float) -> float:
-        """Advance ``dt`` with the input held; returns the body-frame position increment [m]."""
-        M = self.transition(dt)
-        wu = self._wu
-        wu[self.n] = u_model
-        z = M @ wu
-        wu[: self.n] = z[1:]
-        return float(z[0])
-
-    @property
-    def velocity(self) -> float:
-        return float(self.Cv @ self._wu[: self.n])
-
 
 class LinearPlant:
     """The linear SITL plant. Inputs in SI: theta_in, phi_in [rad], v_z_in [m/s], yaw_rate [rad/s]."""

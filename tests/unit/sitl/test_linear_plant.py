@@ -70,17 +70,22 @@ def test_unknown_plant_option_is_an_error():
 
 
 def test_stacked_step_equals_each_axis_stepped_on_its_own():
-    """The plant steps its three axes in one block-diagonal matvec; each axis alone gives the same."""
+    """The plant steps its three axes in one block-diagonal matvec; each axis's own ZOH transition,
+    [dp; w+] = M [w; u], applied alone gives the same positions and velocities."""
     p = load_params(PAPER, {"crosscoupling": False, "attitude_tau": 0.0, "yaw_tau": 0.0})
     plant = LinearPlant(p)
-    alone = {a: LinearPlant(p).axes[a] for a in ("x", "y", "z")}
+    axes = [plant.axes[a] for a in ("x", "y", "z")]
+    w = [np.zeros(ax.n) for ax in axes]
     pos = np.zeros(3)
     rng = np.random.default_rng(2)
     for _ in range(200):
-        th, ph, vz = (float(v) for v in rng.normal(scale=0.2, size=3))
-        plant.step(th, ph, vz, 0.0, 0.01)
-        pos += [alone["x"].step(th * alone["x"].scale, 0.01), alone["y"].step(ph * alone["y"].scale, 0.01),
-                alone["z"].step(vz * alone["z"].scale, 0.01)]
+        cmd = [float(v) for v in rng.normal(scale=0.2, size=3)]
+        plant.step(cmd[0], cmd[1], cmd[2], 0.0, 0.01)
+        for i, ax in enumerate(axes):
+            z = ax.transition(0.01) @ np.append(w[i], cmd[i] * ax.scale)
+            pos[i] += z[0]
+            w[i] = z[1:]
         tr = plant.truth()
         np.testing.assert_allclose(tr.position, pos, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(tr.velocity, [alone[a].velocity for a in ("x", "y", "z")], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(tr.velocity, [float(ax.Cv @ wi) for ax, wi in zip(axes, w, strict=True)],
+                                   rtol=1e-12, atol=1e-12)
