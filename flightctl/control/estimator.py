@@ -74,6 +74,15 @@ class LoopEstimator:
             self.x += cv * (velocity / float(cv @ cv))
         self._initialized = True
 
+    @property
+    def initialized(self) -> bool:
+        return self._initialized
+
+    @property
+    def update_matrix(self) -> np.ndarray:
+        """F of ``x+ = F [x; u_prev; p_meas; v_meas]`` (one predict-and-correct), shape (n, n + 3)."""
+        return self._F
+
     def update(self, u_prev_model: float, position: float, velocity: float) -> np.ndarray:
         """Predict with the last applied input, correct with the measurements; returns the state."""
         if not self._initialized:

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightctl.config import LOOPS, Section
+from flightctl.control.batched import BatchedEstimators, BatchedShortcut, ShortcutStep
 from flightctl.control.estimator import EstimatorConfig, LoopEstimator, read_estimator_config
 from flightctl.control.fuzzy import FuzzyCompensator, FuzzyConfig
 from flightctl.control.mpc import LoopMPC, MPCConfig, read_mpc_config
@@ -106,6 +107,24 @@ class Autopilot:
         self._u_model = {loop: 0.0 for loop in LOOPS}  # last applied input, model units
         self._meas: VehicleState | None = None
         self.yaw = 0.0
+        # the three loops' matvecs stacked (same math, one numpy call each); off = the per-loop path
+        self.batched = True
+        self._est_batch = BatchedEstimators([self.estimators[loop] for loop in LOOPS])
+        self._shortcut: BatchedShortcut | None = None
+        self._shortcut_of: tuple[LoopMPC, ...] = ()
+        self._shortcut_us = 0.0
+        self._rebuild_shortcut()
+
+    def _rebuild_shortcut(self) -> None:
+        mpcs = tuple(self.mpcs[loop] for loop in LOOPS)
+        self._shortcut_of = mpcs
+        self._shortcut = BatchedShortcut(mpcs) if all(m.cfg.check_unconstrained for m in mpcs) else None
+
+    def replace_mpc(self, loop: str, mpc: LoopMPC) -> None:
+        """Swap one loop's MPC (a live parameter change) and rebuild the batched check now, between
+        two steps, so the next control step does not pay for it."""
+        self.mpcs[loop] = mpc
+        self._rebuild_shortcut()
 
     # -- live parameters -------------------------------------------------------------------------
     def set_fuzzy_gain(self, gain: float) -> None:
@@ -162,8 +181,13 @@ class Autopilot:
         self._rotate_estimates(meas.attitude[2])
         self.yaw = meas.attitude[2]
         pos, vel = self._body(meas.position), self._body(meas.velocity)
+        est = self.estimators
+        u = self._u_model
+        if (self.batched and self._est_batch.ready()
+                and self._est_batch.update([u["pitch"], u["roll"], u["vertical"]], list(pos), list(vel))):
+            return {"pitch": est["pitch"].x, "roll": est["roll"].x, "vertical": est["vertical"].x}
         return {
-            loop: self.estimators[loop].update(self._u_model[loop], pos[AXIS_INDEX[loop]], vel[AXIS_INDEX[loop]])
+            loop: est[loop].update(self._u_model[loop], pos[AXIS_INDEX[loop]], vel[AXIS_INDEX[loop]])
             for loop in LOOPS
         }
 
@@ -171,6 +195,21 @@ class Autopilot:
         """Advance every estimate one period without a measurement."""
         for loop in LOOPS:
             self.estimators[loop].predict(self._u_model[loop])
+
+    def _batched_steps(self, refs: dict[str, float | np.ndarray]) -> list[ShortcutStep | None] | None:
+        """The batched shortcut for every loop (None per loop = that loop needs its solver), or None
+        when the batch is off (``check_unconstrained = false``)."""
+        mpcs, built = self.mpcs, self._shortcut_of
+        if not (mpcs["pitch"] is built[0] and mpcs["roll"] is built[1] and mpcs["vertical"] is built[2]):
+            self._rebuild_shortcut()  # an MPC was swapped without replace_mpc()
+        sc = self._shortcut
+        if sc is None:
+            return None
+        est = self.estimators
+        out = sc.step([est["pitch"].x, est["roll"].x, est["vertical"].x],
+                      [refs["pitch"], refs["roll"], refs["vertical"]])
+        self._shortcut_us = sc.check_us / 3.0  # the one check's time, shared by the three loops
+        return out
 
     @property
     def initialized(self) -> bool:
@@ -206,7 +245,14 @@ class Autopilot:
                 u_si[loop] = u_m / self.models[loop].input_scale
                 statuses.append(LoopStatus(loop, "pd", 0, (time.perf_counter() - t0) * 1e6))
         else:
-            for loop in LOOPS:
+            quick = self._batched_steps(refs) if self.batched and not predict else None
+            for i, loop in enumerate(LOOPS):
+                q = quick[i] if quick is not None else None
+                if q is not None:  # settled by the batched unconstrained check: exact, no solver
+                    self._u_model[loop] = q.u_model
+                    u_si[loop] = q.u_model / self.models[loop].input_scale
+                    statuses.append(LoopStatus(loop, "solved", 0, self._shortcut_us, False))
+                    continue
                 res = self.mpcs[loop].step(self.estimators[loop].x, refs[loop], predict)
                 u_si[loop] = res.u
                 self._u_model[loop] = res.u_model

@@ -255,6 +255,23 @@ class LoopMPC:
         self._rate_lo = int(np.count_nonzero(keep[:N])) if self._has_rate else -1  # their rows in _b2
         self._rate_hi = int(np.count_nonzero(keep[: 4 * N])) if self._has_rate else -1
 
+    def shortcut_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """The shortcut's check as rows over ``[x0; r_1..r_N; u_prev]`` with a constant right-hand
+        side: ``G @ [x0; r; u_prev] - b >= 0`` (every row) iff the unconstrained optimum is feasible.
+        The last applied input (model units) moves from the right-hand side into the matrix: what
+        :class:`flightctl.control.batched.BatchedShortcut` stacks for all loops."""
+        G = np.hstack([self._G2, np.zeros((self._G2.shape[0], 1))])
+        b = self._b2.copy()
+        if self._has_rate:  # U_0 - u_prev >= -du + tol and u_prev - U_0 >= -du + tol
+            G[self._rate_lo, -1] = -1.0
+            G[self._rate_hi, -1] = 1.0
+            b[self._rate_lo] = b[self._rate_hi] = -self.du_step_m + self._tol
+        return G, b
+
+    def shortcut_first_move(self) -> np.ndarray:
+        """Row of the unconstrained optimum's first move over ``[x0; r_1..r_N]`` (model units)."""
+        return np.asarray(self._K_U[0]).copy()
+
     def _unconstrained_if_feasible(self) -> np.ndarray | None:
         """U_unc when it satisfies every constraint (then it is the exact QP optimum), else None."""
         if self._has_rate:  # U_0 is compared against a window around the last applied command
@@ -332,7 +349,8 @@ class LoopMPC:
         """First move of the unconstrained optimum (model units)."""
         return float(-self.k_N @ x0 + self.k_r @ ref)
 
-    def _clip(self, u_m: float) -> float:
+    def clip(self, u_m: float) -> float:
+        """``u_m`` (model units) clipped to the input bound and the rate window around the last input."""
         lo, hi = -self.u_max_m, self.u_max_m
         if self._has_rate:
             lo = max(lo, self.u_prev_m - self.du_step_m)
@@ -394,14 +412,14 @@ class LoopMPC:
         if U is not None:
             violation = max(0.0, float(U[self.N]))
             u_raw = float(U[0])
-            u_m = self._clip(u_raw)
+            u_m = self.clip(u_raw)
         else:
             try:
-                u_m = self._clip(self.unconstrained_model(x0, rvec))
+                u_m = self.clip(self.unconstrained_model(x0, rvec))
                 if not math.isfinite(u_m):
-                    u_m = self._clip(self.u_prev_m)
+                    u_m = self.clip(self.u_prev_m)
             except Exception:  # noqa: BLE001
-                u_m = self._clip(self.u_prev_m)
+                u_m = self.clip(self.u_prev_m)
         solve_us = (time.perf_counter() - t0) * 1e6
         self.u_prev_m = u_m
         self.iterations_total += iters

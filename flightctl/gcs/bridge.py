@@ -291,7 +291,7 @@ class GcsBridge:
             new = LoopMPC(old.model, cfg)  # built between two steps: never inside the hot path
             u_prev = old.u_prev_m / old.scale
             new.reset(max(-cfg.u_max, min(cfg.u_max, u_prev)))  # a tighter UMAX clips the last command
-            ap.mpcs[loop] = new
+            ap.replace_mpc(loop, new)
         elif name in ("FS_LINK_TO", "FS_LAND_TO"):
             link_to = value if name == "FS_LINK_TO" else sup.cfg.link_timeout
             land_to = value if name == "FS_LAND_TO" else sup.cfg.land_timeout

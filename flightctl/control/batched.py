@@ -1,0 +1,182 @@
+"""The three loops' per-step linear algebra in one matvec each, for the hot path of the autopilot.
+
+Each loop keeps its own :class:`~flightctl.control.estimator.LoopEstimator` and
+:class:`~flightctl.control.mpc.LoopMPC` (the paper's three MPCs, their solvers and their state);
+this module only stacks the parts of a step that are plain matvecs, block-diagonally, so that a
+step of all three loops costs the numpy-call overhead of one:
+
+* :class:`BatchedEstimators`: the steady-state Kalman updates ``x+ = F_a [x_a; u_a; p_a; v_a]`` of
+  every loop as one matvec over ``Z = [x_1..x_L; u_1..u_L; p_1..p_L; v_1..v_L]``.
+* :class:`BatchedShortcut`: the MPCs' exact unconstrained shortcut (see
+  ``LoopMPC._setup_unconstrained_check``): every loop's feasibility check ``[G; -G] w_a - b_a >= 0``
+  and first move ``u0_a = K_U[0] w_a`` as one matvec each over
+  ``W = [x_1..x_L; r_1..r_L; u_prev_1..u_prev_L]``. The last applied input enters ``W`` (instead of
+  the per-loop right-hand side the single-loop check rewrites every step), so the stacked right-hand
+  side is constant. A loop whose check fails takes its own ``LoopMPC.step`` (the solver), exactly as
+  without this module.
+
+The arithmetic is the per-loop arithmetic; only the order of the floating-point sums inside a
+matvec differs (the tests compare against the per-loop path to 1e-9 over whole flights). Units as
+in the per-loop classes: model units (deg or m/s for inputs), metres for positions.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from flightctl.control.estimator import LoopEstimator
+from flightctl.control.mpc import LoopMPC
+
+__all__ = ["BatchedEstimators", "BatchedShortcut", "ShortcutStep"]
+
+
+class BatchedEstimators:
+    """``LoopEstimator.update`` of every loop at once (all must be initialized; see :meth:`ready`)."""
+
+    def __init__(self, estimators: Sequence[LoopEstimator]) -> None:
+        self.estimators = tuple(estimators)
+        L = len(self.estimators)
+        ns = [e.model.n for e in self.estimators]
+        nx = sum(ns)
+        self.nx = nx
+        self._slices = []
+        F = np.zeros((nx, nx + 3 * L))
+        o = 0
+        for a, (e, n) in enumerate(zip(self.estimators, ns, strict=True)):
+            Fa = e.update_matrix  # (n, n + 3): columns x, u, p, v
+            F[o:o + n, o:o + n] = Fa[:, :n]
+            F[o:o + n, nx + a] = Fa[:, n]
+            F[o:o + n, nx + L + a] = Fa[:, n + 1]
+            F[o:o + n, nx + 2 * L + a] = Fa[:, n + 2]
+            self._slices.append(slice(o, o + n))
+            o += n
+        self._F = F
+        self._Z = np.zeros(nx + 3 * L)
+        self._pairs = tuple(zip(self.estimators, self._slices, strict=True))
+
+    def ready(self) -> bool:
+        """True when every estimator is initialized (before that, ``update`` resets them one by one)."""
+        return all(e.initialized for e in self.estimators)
+
+    def update(self, inputs: list[float], positions: list[float], velocities: list[float]) -> bool:
+        """Predict with the last applied inputs (model units), correct with the measured positions [m]
+        and velocities [m/s], one value per loop in the order of the estimators. Returns False, and
+        changes nothing, when the result is not finite: a NaN/inf of one loop would spread through
+        the dense matvec into the others, so the caller updates each loop alone then."""
+        Z = self._Z
+        for e, sl in self._pairs:
+            Z[sl] = e.x
+        Z[self.nx:] = inputs + positions + velocities
+        X = self._F @ Z
+        if not math.isfinite(float(X.sum())):
+            return False
+        for e, sl in self._pairs:
+            e.x = X[sl]
+        return True
+
+
+class ShortcutStep:
+    """One loop's outcome from the batched check: ``u_model`` (clipped first move, model units) and
+    ``u_raw`` (the unconstrained optimum's first move before the clip)."""
+
+    __slots__ = ("u_model", "u_raw")
+
+    def __init__(self, u_model: float, u_raw: float) -> None:
+        self.u_model = u_model
+        self.u_raw = u_raw
+
+
+class BatchedShortcut:
+    """The unconstrained shortcut of every loop's MPC as one check (see the module docstring)."""
+
+    def __init__(self, mpcs: Sequence[LoopMPC]) -> None:
+        self.mpcs = tuple(mpcs)
+        L = len(self.mpcs)
+        ns = [m.model.n for m in self.mpcs]
+        Ns = [m.N for m in self.mpcs]
+        nx, nr = sum(ns), sum(Ns)
+        ncol = nx + nr + L
+        blocks_G: list[np.ndarray] = []
+        blocks_b: list[np.ndarray] = []
+        K0 = np.zeros((L, ncol))
+        self._x_slices: list[slice] = []
+        self._r_slices: list[slice] = []
+        r_lo, r_hi = np.empty(nr), np.empty(nr)
+        starts = []
+        ox, orr, rows = 0, nx, 0
+        for a, (m, n, N) in enumerate(zip(self.mpcs, ns, Ns, strict=True)):
+            G2, b2 = m.shortcut_rows()  # over w_a = [x_a; r_a; u_prev_a], constant right-hand side
+            G = np.zeros((G2.shape[0], ncol))
+            G[:, ox:ox + n] = G2[:, :n]
+            G[:, orr:orr + N] = G2[:, n:n + N]
+            G[:, nx + nr + a] = G2[:, n + N]
+            blocks_G.append(G)
+            blocks_b.append(b2)
+            starts.append(rows)
+            rows += G2.shape[0]
+            k0 = m.shortcut_first_move()  # over [x_a; r_a]
+            K0[a, ox:ox + n] = k0[:n]
+            K0[a, orr:orr + N] = k0[n:]
+            self._x_slices.append(slice(ox, ox + n))
+            self._r_slices.append(slice(orr, orr + N))
+            r_lo[orr - nx:orr - nx + N] = m.cfg.p_min
+            r_hi[orr - nx:orr - nx + N] = m.cfg.p_max
+            ox += n
+            orr += N
+        self._G = np.ascontiguousarray(np.vstack(blocks_G))
+        self._b = np.concatenate(blocks_b)
+        self._K0 = K0
+        self._starts = np.array(starts, dtype=np.intp)
+        self._W = np.zeros(ncol)
+        self._R = self._W[nx:nx + nr]  # all references, contiguous (a view)
+        self._r_lo, self._r_hi = r_lo, r_hi
+        self._u_slice = slice(nx + nr, ncol)
+        self._plan = tuple(zip(self.mpcs, self._x_slices, self._r_slices, Ns, strict=True))
+        self.batched_steps = 0  # steps whose every loop was settled by the one check
+        self.check_us = 0.0  # the last check's wall time [us]
+
+    def step(self, states: Sequence[np.ndarray], refs: Sequence[float | np.ndarray]) -> list[ShortcutStep | None]:
+        """Check every loop at state ``states[a]`` (model state) toward ``refs[a]`` (a position [m] or
+        a previewed sequence); a loop whose unconstrained optimum is feasible gets its step (the
+        MPC's last input and shortcut counter are updated as ``LoopMPC.step`` does), the others
+        None (the caller runs their ``LoopMPC.step``)."""
+        t0 = time.perf_counter()
+        W = self._W
+        for (m, xs, rs, N), x, ref in zip(self._plan, states, refs, strict=True):
+            W[xs] = x
+            if type(ref) is np.ndarray and ref.ndim == 1 and ref.shape[0] >= N:
+                W[rs] = ref[:N]
+            else:
+                m.reference_vector(ref, W[rs])
+        R = self._R
+        np.minimum(R, self._r_hi, out=R)  # clamped into [p_min, p_max] as LoopMPC.reference_vector does
+        np.maximum(R, self._r_lo, out=R)
+        W[self._u_slice] = [m.u_prev_m for m in self.mpcs]
+        g = self._G @ W
+        g -= self._b
+        u0 = (self._K0 @ W).tolist()
+        out: list[ShortcutStep | None]
+        if np.minimum.reduce(g) >= 0.0:  # NaN compares false: a non-finite input never passes
+            self.batched_steps += 1
+            ok = [True] * len(u0)
+        elif math.isfinite(float(W.sum())):  # which loops hold (each loop's rows are its own segment)
+            ok = [v >= 0.0 for v in np.minimum.reduceat(g, self._starts).tolist()]
+        else:
+            # a NaN/inf of one loop spreads through the dense matvec (0 * nan = nan) into every row:
+            # leave every loop to its own step(), which judges its own inputs
+            ok = [False] * len(u0)
+        out = []
+        for m, u, good in zip(self.mpcs, u0, ok, strict=True):
+            if good and math.isfinite(u):
+                u_m = m.clip(u)
+                m.u_prev_m = u_m
+                m.unconstrained_steps += 1
+                out.append(ShortcutStep(u_m, u))
+            else:
+                out.append(None)
+        self.check_us = (time.perf_counter() - t0) * 1e6
+        return out
