@@ -57,20 +57,24 @@ class BatchedEstimators:
         self._F = F
         self._Z = np.zeros(nx + 3 * L)
         self._pairs = tuple(zip(self.estimators, self._slices, strict=True))
+        self._ready = False
 
     def ready(self) -> bool:
         """True when every estimator is initialized (before that, ``update`` resets them one by one)."""
-        return all(e.initialized for e in self.estimators)
+        if not self._ready:  # an estimator never goes back to uninitialized: once true, stays true
+            self._ready = all(e.initialized for e in self.estimators)
+        return self._ready
 
-    def update(self, inputs: list[float], positions: list[float], velocities: list[float]) -> bool:
+    def update(self, upv: list[float]) -> bool:
         """Predict with the last applied inputs (model units), correct with the measured positions [m]
-        and velocities [m/s], one value per loop in the order of the estimators. Returns False, and
-        changes nothing, when the result is not finite: a NaN/inf of one loop would spread through
-        the dense matvec into the others, so the caller updates each loop alone then."""
+        and velocities [m/s]: ``upv`` = [u_1..u_L, p_1..p_L, v_1..v_L], loops in the order of the
+        estimators. Returns False, and changes nothing, when the result is not finite: a NaN/inf of
+        one loop would spread through the dense matvec into the others, so the caller updates each
+        loop alone then."""
         Z = self._Z
         for e, sl in self._pairs:
             Z[sl] = e.x
-        Z[self.nx:] = inputs + positions + velocities
+        Z[self.nx:] = upv
         X = self._F @ Z
         if not math.isfinite(float(X.sum())):
             return False

@@ -152,6 +152,8 @@ class Autopilot:
     # -- frames ------------------------------------------------------------------------------------
     def _body(self, v: tuple[float, float, float]) -> tuple[float, float, float]:
         """World (x fwd at take-off, y left) -> body-yaw frame at the current yaw; z unchanged."""
+        if self.yaw == 0.0:  # the same numbers as the rotation by cos 0 = 1, sin 0 = 0 (for finite v)
+            return v
         c, s = math.cos(self.yaw), math.sin(self.yaw)
         return (c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2])
 
@@ -184,7 +186,7 @@ class Autopilot:
         est = self.estimators
         u = self._u_model
         if (self.batched and self._est_batch.ready()
-                and self._est_batch.update([u["pitch"], u["roll"], u["vertical"]], list(pos), list(vel))):
+                and self._est_batch.update([u["pitch"], u["roll"], u["vertical"], *pos, *vel])):
             return {"pitch": est["pitch"].x, "roll": est["roll"].x, "vertical": est["vertical"].x}
         return {
             loop: est[loop].update(self._u_model[loop], pos[AXIS_INDEX[loop]], vel[AXIS_INDEX[loop]])

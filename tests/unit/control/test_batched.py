@@ -87,7 +87,7 @@ def test_batched_kalman_update_equals_each_loop_alone():
     assert batch.ready()
     for _ in range(50):
         u, p, v = rng.normal(size=3).tolist(), rng.normal(size=3).tolist(), rng.normal(size=3).tolist()
-        batch.update(u, p, v)
+        batch.update(u + p + v)
         ref = [e.update_matrix @ np.concatenate([x, [u[i], p[i], v[i]]])
                for i, (e, x) in enumerate(zip(est, ref, strict=True))]
         for e, x in zip(est, ref, strict=True):
