@@ -214,6 +214,12 @@ class Autopilot:
         return out
 
     @property
+    def horizon(self) -> int:
+        """The longest MPC horizon [steps]: how far the loop previews the reference."""
+        m = self.mpcs
+        return max(m["pitch"].N, m["roll"].N, m["vertical"].N)
+
+    @property
     def initialized(self) -> bool:
         return self._meas is not None
 

@@ -144,6 +144,17 @@ class Loop:
         t = self.clock.now()
         perf = time.perf_counter
         stage: dict[str, float] = {}
+        ref_sp: Setpoint | None = None
+        ref_prev: dict[str, np.ndarray] | None = None
+        ref_us = 0.0
+        if self.supervisor is None:
+            # without a supervisor the reference depends on t only: take it before the read, so in
+            # lockstep it is computed while the SITL steps the plant (its time counts as control)
+            tr = perf()
+            ref_sp = self.reference.at(t)
+            if self.preview and self.autopilot.controller != "pd":
+                ref_prev = self.reference.preview(t, self.autopilot.horizon, self.clock.period)
+            ref_us = (perf() - tr) * 1e6
         t0 = perf()
         link_ok = True
         try:
@@ -171,7 +182,7 @@ class Loop:
             probe = decision.probe
         else:
             kind, sp_opt, yaw_rate = ("control" if meas is not None else "hover"), None, 0.0
-        sp = sp_opt if sp_opt is not None else self.reference.at(t)
+        sp = sp_opt if sp_opt is not None else (ref_sp if ref_sp is not None else self.reference.at(t))
         if meas is None:
             self.stats.missed_reads += 1
         if (kind == "control" or probe) and (meas is not None or self.autopilot.initialized):
@@ -184,13 +195,12 @@ class Loop:
                 self.autopilot.predict()  # no fresh measurement this period: predict only
             t2 = perf()
             stage["estimate"] = (t2 - t1) * 1e6
-            prev = None
-            if self.preview and self.autopilot.controller != "pd":
-                prev = self.reference.preview(t, max(m.N for m in self.autopilot.mpcs.values()),
-                                              self.clock.period)
+            prev = ref_prev
+            if prev is None and self.preview and self.autopilot.controller != "pd":
+                prev = self.reference.preview(t, self.autopilot.horizon, self.clock.period)
             result = self.autopilot.control(sp, prev)
             t3 = perf()
-            stage["control"] = (t3 - t2) * 1e6
+            stage["control"] = (t3 - t2) * 1e6 + ref_us
             cmd = replace(result.command, yaw_rate=yaw_rate) if yaw_rate else result.command
             self.stats.fallbacks += result.fallbacks
             if self.supervisor is not None:
