@@ -52,12 +52,12 @@ import json
 import math
 import re
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 from protocols.mavlink import (
-    euler_to_quaternion,
-    local_ned_to_global,
+    EARTH_RADIUS_M,
     mavlink2,
     ned_to_paper_attitude,
     ned_to_paper_vector,
@@ -91,6 +91,7 @@ __all__ = [
     "encode_error",
     "encode_setup",
     "encode_state",
+    "encode_state_values",
 ]
 
 PT_SETUP = 0xF1C0
@@ -184,7 +185,10 @@ FASTPATH = True
 
 _STX2 = 0xFD
 _HDR = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid lo16, msgid hi8
+_HDR9 = struct.Struct("<BBBBBBHB")  # the same without the magic (the part the CRC covers)
+_MAGIC = bytes((_STX2,))
 _CRC = struct.Struct("<H")
+_BE16 = struct.Struct(">H")
 _FMT_TOKEN = re.compile(r"(\d*)([a-zA-Z?])")
 
 
@@ -229,13 +233,15 @@ class _Spec:
     uint8[N] array as one ``Ns`` item (same bytes, one Python object); ``at[name]`` = (index of the
     field's first item in ``wire.unpack(...)``, item count)."""
 
-    __slots__ = ("at", "crc_extra", "extra", "msgid", "name", "perm", "plan", "size", "wire")
+    __slots__ = ("at", "crc_extra", "extra", "fields", "msgid", "name", "offset", "perm", "plan", "size", "wire",
+                 "xrev")
 
     def __init__(self, cls: Any) -> None:
         self.name: str = cls.msgname
         self.msgid: int = int(cls.id)
         self.crc_extra: int = int(cls.crc_extra)
         self.extra = bytes((self.crc_extra,))
+        self.xrev = bytes((_REV8[self.crc_extra],))  # CRC_EXTRA bit-reversed, for crc_hqx on reversed bytes
         fmt = cls.unpacker.format
         fmt = fmt.decode() if isinstance(fmt, bytes) else str(fmt)
         if not fmt.startswith("<"):
@@ -246,8 +252,12 @@ class _Spec:
             raise ValueError(f"{self.name}: format {fmt!r} does not match {names}")
         parts: list[str] = []
         self.at: dict[str, tuple[int, int]] = {}
+        self.offset: dict[str, int] = {}  # byte offset of each field in the (full) payload
+        self.fields: tuple[tuple[str, int, str], ...] = tuple(
+            (n, int(c) if c else 1, code) for n, (c, code) in zip(names, tokens, strict=True))
         idx = 0
         for name, (count_s, code) in zip(names, tokens, strict=True):
+            self.offset[name] = struct.calcsize("<" + "".join(parts))
             count = int(count_s) if count_s else 1
             if code == "B" and count > 1:
                 code, items = "s", 1
@@ -298,18 +308,71 @@ _ATT_IDX = tuple(_ATT.at[n][0] for n in ("roll", "pitch", "yaw"))
 _ESS_LANDED = _ESS.at["landed_state"][0]
 
 
+def _live_struct(spec: _Spec, live: dict[str, int]) -> struct.Struct:
+    """``spec``'s payload with only the fields in ``live`` packed (``live[name]`` = how many leading items of
+    the field; the rest of it and every other field are pad bytes, i.e. zero) and cut after the last live
+    field. For the per-step messages whose other fields are always 0 / 0.0 (all-zero bytes): the same
+    bytes as the full payload up to that point, from one ``pack`` of just the values that change."""
+    parts: list[str] = []
+    pending = 0  # pad bytes not yet written (dropped when no live field follows)
+    for name, count, code in spec.fields:
+        item = struct.calcsize("<" + ("B" if code == "s" else code))
+        if code == "s":  # a char[N] / uint8[N] field is one item of N bytes
+            item, count = count, 1
+        k = min(live.get(name, 0), count)
+        if k:
+            if pending:
+                parts.append(f"{pending}x")
+                pending = 0
+            parts.append(f"{k}{code}" if k > 1 else code)
+        pending += (count - k) * item
+    unknown = set(live) - {n for n, _, _ in spec.fields}
+    if unknown:
+        raise ValueError(f"{spec.name}: no fields {sorted(unknown)}")
+    return struct.Struct("<" + "".join(parts))
+
+
+# the per-step messages packed and parsed by their live fields only (see _live_struct); the tests check
+# the bytes against pymavlink's
+_HAC_STEP = _live_struct(_HAC, {"time_usec": 1, "flags": 1, "controls": 4, "mode": 1})  # encode_command
+_HAC_HEAD = _live_struct(_HAC, {"time_usec": 1, "flags": 1, "controls": 4})  # what decode reads, but mode
+_HAC_MODE_AT = _HAC.offset["mode"]
+_HSQ_STEP = _live_struct(_HSQ, {"time_usec": 1, "attitude_quaternion": 4, "lat": 1, "lon": 1, "alt": 1, "vx": 1,
+                                "vy": 1, "vz": 1})
+_TUN_HEAD = _live_struct(_TUN, {"payload_type": 1, "target_system": 1, "target_component": 1, "payload_length": 1})
+_TUN_DATA_AT, _TUN_LEN_AT, _TUN_PT_AT = (_TUN.offset[n] for n in ("payload", "payload_length", "payload_type"))
+_TUN_CODES = {n: code for n, _, code in _TUN.fields}
+if _TUN_HEAD.size != _TUN_DATA_AT or _TUN_CODES["payload_type"] != "H" or _TUN_CODES["payload_length"] != "B":
+    raise ValueError(f"TUNNEL layout {_TUN.wire.format} is not the one the fast path reads")
+# the heads of the three float64 companions: payload_type, target 0/0, payload_length
+_CMD64_HEAD = _TUN_HEAD.pack(PT_CMD64, 0, 0, _CMD64.size)
+_STATE64_HEAD = _TUN_HEAD.pack(PT_STATE64, 0, 0, _STATE64.size)
+_TRUTH64_HEAD = _TUN_HEAD.pack(PT_TRUTH64, 0, 0, _TRUTH64.size)
+
+
+def _frames(codec: mavlink2.MAVLink, parts: list[tuple[_Spec, bytes]]) -> bytes:
+    """Unsigned MAVLink 2 frames, numbered from the sender's seq on, as pymavlink's ``_pack`` builds each:
+    the payload cut after its last non-zero byte (>= 1 byte), CRC-16/MCRF4XX over header (without the
+    magic), payload and CRC_EXTRA. One C ``translate`` per frame reverses the bits for ``crc_hqx``."""
+    seq = codec.seq
+    sysid, compid = codec.srcSystem, codec.srcComponent
+    out: list[bytes] = []
+    for spec, payload in parts:
+        p = payload.rstrip(b"\x00") or payload[:1]
+        core = _HDR9.pack(len(p), 0, 0, seq, sysid, compid, spec.msgid & 0xFFFF, spec.msgid >> 16) + p
+        r = binascii.crc_hqx(spec.xrev, binascii.crc_hqx(core.translate(_REV8), 0xFFFF))
+        out.append(_MAGIC + core + _BE16.pack(r).translate(_REV8))  # = the reflected CRC, little endian
+        seq = (seq + 1) & 0xFF
+    data = b"".join(out)
+    codec.seq = seq
+    codec.total_packets_sent += len(parts)
+    codec.total_bytes_sent += len(data)
+    return data
+
+
 def _frame(codec: mavlink2.MAVLink, spec: _Spec, payload: bytes) -> bytes:
     """A MAVLink 2 frame (unsigned) as pymavlink's ``_pack`` builds it, then the sender's seq advanced."""
-    p = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 truncation: trailing zeros, >= 1 byte
-    seq = codec.seq
-    hdr = _HDR.pack(_STX2, len(p), 0, 0, seq, codec.srcSystem, codec.srcComponent, spec.msgid & 0xFFFF,
-                    spec.msgid >> 16)
-    body = hdr + p
-    out = body + _CRC.pack(crc16_mcrf4xx(body[1:] + spec.extra))
-    codec.seq = (seq + 1) & 0xFF
-    codec.total_packets_sent += 1
-    codec.total_bytes_sent += len(out)
-    return out
+    return _frames(codec, [(spec, payload)])
 
 
 def _slow_frame(codec: mavlink2.MAVLink, msg: Any) -> bytes:
@@ -343,6 +406,9 @@ def scan(data: bytes) -> list[tuple[_Spec, bytes]] | None:
     n = len(data)
     if n == 0:
         return None
+    # every byte bit-reversed once (one C call): each frame's CRC is then crc_hqx over a slice of it
+    rd = data.translate(_REV8)
+    crc_hqx = binascii.crc_hqx
     i = 0
     out: list[tuple[_Spec, bytes]] = []
     specs = _SPECS
@@ -356,7 +422,8 @@ def scan(data: bytes) -> list[tuple[_Spec, bytes]] | None:
         spec = specs.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
         if spec is None or plen > spec.size:
             return None
-        if crc16_mcrf4xx(data[i + 1:end - 2] + spec.extra) != data[end - 2] | data[end - 1] << 8:
+        # the frame's CRC (reflected, little endian) with its bytes bit-reversed is crc_hqx's, big endian
+        if crc_hqx(spec.xrev, crc_hqx(rd[i + 1:end - 2], 0xFFFF)) != rd[end - 2] << 8 | rd[end - 1]:
             return None
         payload = data[i + 10:end - 2]
         if plen < spec.size:
@@ -379,31 +446,20 @@ def encode_setup(codec: mavlink2.MAVLink, setup: dict[str, Any]) -> bytes:
 
 
 _ZERO12 = (0.0,) * 12
-# HIL_ACTUATOR_CONTROLS wire items with every field zero (ints 0, controls 0.0): the per-step encoder
-# fills time, the 4 controls, mode and flags in a copy instead of walking the generic field plan
-_HAC_TEMPLATE: list[Any] = [0] * sum(k for _, k in _HAC.at.values())
-_HAC_TEMPLATE[_HAC_CTL:_HAC_CTL + 16] = [0.0] * 16
-
-
-def _hac_payload(time_usec: int, c: list[float], mode: int, flags: int) -> bytes:
-    v = _HAC_TEMPLATE.copy()
-    v[_HAC_T] = time_usec
-    v[_HAC_CTL:_HAC_CTL + 4] = c
-    v[_HAC_MODE] = mode
-    v[_HAC_FLAGS] = flags
-    return _HAC.wire.pack(*v)
 
 
 def encode_command(codec: mavlink2.MAVLink, time_usec: int, controls: tuple[float, float, float, float],
                    flags: int = FLAG_LOCKSTEP, mode: int = 0, exact: bool = True) -> bytes:
-    """HIL_ACTUATOR_CONTROLS (+ the float64 companion when ``exact``)."""
-    c = [float(v) for v in controls]
+    """HIL_ACTUATOR_CONTROLS (+ the float64 companion when ``exact``); ``controls`` as in the module doc."""
+    c0, c1, c2, c3 = [float(v) for v in controls]
     if _fast_tx(codec):
-        out = _frame(codec, _HAC, _hac_payload(int(time_usec), c, mode, flags | FLAG_LOCKSTEP))
-    else:
-        out = _encode(codec, _HAC, int(time_usec), c + list(_ZERO12), mode, flags | FLAG_LOCKSTEP)
+        parts = [(_HAC, _HAC_STEP.pack(int(time_usec), flags | FLAG_LOCKSTEP, c0, c1, c2, c3, mode))]
+        if exact:
+            parts.append((_TUN, _CMD64_HEAD + _CMD64.pack(c0, c1, c2, c3)))
+        return _frames(codec, parts)
+    out = _encode(codec, _HAC, int(time_usec), [c0, c1, c2, c3, *_ZERO12], mode, flags | FLAG_LOCKSTEP)
     if exact:
-        out += _tunnel(codec, PT_CMD64, _CMD64.pack(*c))
+        out += _tunnel(codec, PT_CMD64, _CMD64.pack(c0, c1, c2, c3))
     return out
 
 
@@ -421,34 +477,84 @@ def encode_state(codec: mavlink2.MAVLink, meas: HilState, truth: HilTruth, stand
     ``standard=False`` (a setup's ``"standard": false``, what an exact client asks for) leaves out
     LOCAL_POSITION_NED, ATTITUDE and EXTENDED_SYS_STATE: half the encode/decode cost per step.
     """
-    t_us = meas.t_us
-    roll, pitch, yaw = paper_to_ned_attitude(truth.attitude)
-    q = euler_to_quaternion(roll, pitch, yaw)
-    pn = paper_to_ned_vector(truth.position)
-    vn = paper_to_ned_vector(truth.velocity)
-    lat, lon, alt = local_ned_to_global(pn, _HOME)
-    out = [
-        _encode(codec, _HSQ, t_us, list(q), 0.0, 0.0, 0.0, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                int(round(alt * 1e3)), _i16(vn[0] * 100), _i16(vn[1] * 100), _i16(vn[2] * 100), 0, 0, 0, 0, 0),
-    ]
+    return encode_state_values(
+        codec, (meas.t, *meas.position, *meas.velocity, *meas.attitude), meas.status,
+        (truth.t, *truth.position, *truth.velocity, *truth.attitude, truth.gamma, *truth.wind), standard)
+
+
+_TWO_PI = 2.0 * math.pi
+_LON_RADIUS_M = EARTH_RADIUS_M * max(math.cos(math.radians(_HOME[0])), 1e-9)  # local_ned_to_global's, at _HOME
+
+
+def _hsq_fields(truth: Sequence[float]) -> tuple[float, float, float, float, int, int, int, int, int, int]:
+    """HIL_STATE_QUATERNION's non-zero fields but time, from the truth values (layout of PT_TRUTH64): the
+    NED attitude quaternion (w, x, y, z), lat, lon [1e-7 deg], alt [mm] around :data:`_HOME`, NED velocity
+    [cm/s] (clamped to int16, 0 when not finite).
+
+    ``paper_to_ned_attitude`` -> ``euler_to_quaternion``, ``paper_to_ned_vector`` -> ``local_ned_to_global``
+    and ``_i16`` inlined, operation for operation (the same floats: the tests compare with them), since
+    their calls and tuples were a third of a state reply's encoding."""
+    x, y, z = float(truth[1]), float(truth[2]), float(truth[3])
+    vx, vy, vz = float(truth[4]), -float(truth[5]), -float(truth[6])  # NED
+    cos, sin = math.cos, math.sin
+    roll, pitch = -float(truth[7]), -float(truth[8])
+    yaw = (-float(truth[9]) + math.pi) % _TWO_PI - math.pi  # wrap_pi
+    cr, sr = cos(roll / 2), sin(roll / 2)
+    cp, sp = cos(pitch / 2), sin(pitch / 2)
+    cy, sy = cos(yaw / 2), sin(yaw / 2)
+    lat = _HOME[0] + math.degrees(x / EARTH_RADIUS_M)
+    lon = _HOME[1] + math.degrees(-y / _LON_RADIUS_M)
+    alt = _HOME[2] - (-z)
+    isfinite = math.isfinite
+    vx, vy, vz = vx * 100, vy * 100, vz * 100
+    vxi = max(-32768, min(32767, round(vx))) if isfinite(vx) else 0
+    vyi = max(-32768, min(32767, round(vy))) if isfinite(vy) else 0
+    vzi = max(-32768, min(32767, round(vz))) if isfinite(vz) else 0
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, round(lat * 1e7), round(lon * 1e7), round(alt * 1e3), vxi, vyi, vzi)
+
+
+def _standard_args(meas: Sequence[float], t_us: int, status: int) -> list[tuple[_Spec, tuple[Any, ...]]]:
+    """LOCAL_POSITION_NED, ATTITUDE, EXTENDED_SYS_STATE (their ``_encode`` arguments) of the measurement."""
+    mp = paper_to_ned_vector((meas[1], meas[2], meas[3]))
+    mv = paper_to_ned_vector((meas[4], meas[5], meas[6]))
+    ma = paper_to_ned_attitude((meas[7], meas[8], meas[9]))
+    t_ms = (t_us // 1000) & 0xFFFFFFFF
+    if status & STATUS_LANDING:
+        landed = mavlink2.MAV_LANDED_STATE_LANDING
+    elif status & STATUS_LANDED:
+        landed = mavlink2.MAV_LANDED_STATE_ON_GROUND
+    else:
+        landed = mavlink2.MAV_LANDED_STATE_IN_AIR
+    return [(_LPN, (t_ms, *(_f32_safe(v) for v in mp + mv))),
+            (_ATT, (t_ms, *(_f32_safe(v) for v in ma), 0.0, 0.0, 0.0)),
+            (_ESS, (mavlink2.MAV_VTOL_STATE_UNDEFINED, landed))]
+
+
+def encode_state_values(codec: mavlink2.MAVLink, meas: Sequence[float], status: int, truth: Sequence[float],
+                        standard: bool = True) -> bytes:
+    """:func:`encode_state` from flat values, as the SITL has them (no HilState / HilTruth built).
+
+    ``meas`` = (t [s], x, y, z [m], vx, vy, vz [m/s], phi, theta, psi [rad]): the measured state, paper
+    frame (:class:`HilState`'s fields in order, as in PT_STATE64); ``status`` = STATUS_* bits; ``truth`` =
+    the same 10 truth values then gamma [m/s] and the wind x, y, z [m/s] (:class:`HilTruth`, PT_TRUTH64).
+    """
+    t_us = round(meas[0] * 1e6)
+    q0, q1, q2, q3, lat, lon, alt, vx, vy, vz = _hsq_fields(truth)
+    st64 = _STATE64.pack(*meas, status & 0xFF)
+    tr64 = _TRUTH64.pack(*truth)
+    if _fast_tx(codec):  # every frame from its live fields in one _frames call
+        parts = [(_HSQ, _HSQ_STEP.pack(t_us, q0, q1, q2, q3, lat, lon, alt, vx, vy, vz))]
+        if standard:
+            parts.extend((spec, spec.payload(args)) for spec, args in _standard_args(meas, t_us, status))
+        parts.append((_TUN, _STATE64_HEAD + st64))
+        parts.append((_TUN, _TRUTH64_HEAD + tr64))
+        return _frames(codec, parts)
+    out = [_encode(codec, _HSQ, t_us, [q0, q1, q2, q3], 0.0, 0.0, 0.0, lat, lon, alt, vx, vy, vz, 0, 0, 0, 0, 0)]
     if standard:
-        mp = paper_to_ned_vector(meas.position)
-        mv = paper_to_ned_vector(meas.velocity)
-        ma = paper_to_ned_attitude(meas.attitude)
-        t_ms = (t_us // 1000) & 0xFFFFFFFF
-        out.append(_encode(codec, _LPN, t_ms, *(_f32_safe(v) for v in mp + mv)))
-        out.append(_encode(codec, _ATT, t_ms, *(_f32_safe(v) for v in ma), 0.0, 0.0, 0.0))
-        if meas.status & STATUS_LANDING:
-            landed = mavlink2.MAV_LANDED_STATE_LANDING
-        elif meas.status & STATUS_LANDED:
-            landed = mavlink2.MAV_LANDED_STATE_ON_GROUND
-        else:
-            landed = mavlink2.MAV_LANDED_STATE_IN_AIR
-        out.append(_encode(codec, _ESS, mavlink2.MAV_VTOL_STATE_UNDEFINED, landed))
-    out.append(_tunnel(codec, PT_STATE64, _STATE64.pack(meas.t, *meas.position, *meas.velocity, *meas.attitude,
-                                                        meas.status & 0xFF)))
-    out.append(_tunnel(codec, PT_TRUTH64, _TRUTH64.pack(truth.t, *truth.position, *truth.velocity,
-                                                        *truth.attitude, truth.gamma, *truth.wind)))
+        out.extend(_encode(codec, spec, *args) for spec, args in _standard_args(meas, t_us, status))
+    out.append(_tunnel(codec, PT_STATE64, st64))
+    out.append(_tunnel(codec, PT_TRUTH64, tr64))
     return b"".join(out)
 
 
@@ -514,10 +620,40 @@ def decode(codec: mavlink2.MAVLink, data: bytes, exact: bool = True) -> Decoded:
     if FASTPATH and codec.signing.secret_key is None:
         frames = scan(bytes(data))
         if frames is not None:
-            out = Decoded()
-            _assemble(out, _records_fast(frames), exact)
+            out = _decode_step(frames, exact)
+            if out is None:
+                out = Decoded()
+                _assemble(out, _records_fast(frames), exact)
             return out
     return decode_pymavlink(codec, data, exact)
+
+
+def _decode_step(frames: list[tuple[_Spec, bytes]], exact: bool) -> Decoded | None:
+    """The two datagrams of every lockstep step, exactly as :func:`encode_command` (exact) and
+    :func:`encode_state` (``standard=False``) build them, read straight from the payloads: what
+    :func:`_assemble` makes of them, without the records. None for any other sequence of frames (or
+    companions of another type / length), which then take the general way."""
+    if len(frames) == 2:
+        (s0, p0), (s1, p1) = frames
+        if (s0 is _HAC and s1 is _TUN and p1[_TUN_LEN_AT] == _CMD64.size
+                and p1[_TUN_PT_AT] | p1[_TUN_PT_AT + 1] << 8 == PT_CMD64):
+            t_usec, flags, c0, c1, c2, c3 = _HAC_HEAD.unpack_from(p0)
+            ctl = _CMD64.unpack_from(p1, _TUN_DATA_AT) if exact else (c0, c1, c2, c3)
+            return Decoded(command=HilCommand(t_usec, ctl, flags, p0[_HAC_MODE_AT], exact))
+    elif len(frames) == 3:
+        (s0, _), (s1, p1), (s2, p2) = frames
+        if (s0 is _HSQ and s1 is _TUN and s2 is _TUN
+                and p1[_TUN_LEN_AT] == _STATE64.size and p1[_TUN_PT_AT] | p1[_TUN_PT_AT + 1] << 8 == PT_STATE64
+                and p2[_TUN_LEN_AT] == _TRUTH64.size and p2[_TUN_PT_AT] | p2[_TUN_PT_AT + 1] << 8 == PT_TRUTH64):
+            v = _TRUTH64.unpack_from(p2, _TUN_DATA_AT)
+            truth = HilTruth(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), v[10],
+                             (v[11], v[12], v[13]))
+            if not exact:  # the float32 state needs LOCAL_POSITION_NED + ATTITUDE: none here
+                return Decoded(truth=truth)
+            v = _STATE64.unpack_from(p1, _TUN_DATA_AT)
+            state = HilState(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), v[10])
+            return Decoded(state=state, truth=truth)
+    return None
 
 
 def decode_pymavlink(codec: mavlink2.MAVLink, data: bytes, exact: bool = True) -> Decoded:

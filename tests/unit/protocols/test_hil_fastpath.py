@@ -1,5 +1,6 @@
 """The struct fast path of protocols.hil: real MAVLink 2 both ways, identical to the pymavlink path."""
 
+import math
 import random
 import struct
 
@@ -7,7 +8,13 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from protocols import hil
-from protocols.mavlink import new_codec
+from protocols.mavlink import (
+    euler_to_quaternion,
+    local_ned_to_global,
+    new_codec,
+    paper_to_ned_attitude,
+    paper_to_ned_vector,
+)
 from protocols.mavlink_signing import enable_signing
 
 CTL = (0.1234567890123, -0.0987654321987, 0.333333333333333, 1e-9 + 0.5)
@@ -175,3 +182,166 @@ def test_flipped_bits_agree_with_pymavlink():
         a, s = hil.decode(c, data), hil.decode_pymavlink(c, data)
         assert (a.setup, a.command, a.state, a.truth, a.error, a.bad, a.ignored) == \
             (s.setup, s.command, s.state, s.truth, s.error, s.bad, s.ignored)
+
+
+# -- the per-step encoders and decoders against the code they replaced -------------------------------
+
+SPECIAL = (0.0, -0.0, 1e-300, -2.5, 3.0 * math.pi, -7.0 * math.pi, math.pi, -math.pi, 400.0, -400.0, 1e6, math.nan,
+           math.inf, -math.inf)
+
+
+def _reference_state(codec, meas, truth, standard=True):
+    """encode_state as it was before the fast path: the protocols.mavlink frame helpers, pymavlink's
+    encoders and ``pack``, one frame after the other."""
+    def i16(v):
+        return max(-32768, min(32767, round(v))) if math.isfinite(v) else 0
+
+    def f32(v):
+        return v if math.isfinite(v) and abs(v) < 3.0e38 else float("nan")
+
+    def tunnel(pt, data):
+        return codec.tunnel_encode(0, 0, pt, len(data), data + bytes(128 - len(data)))
+
+    t_us = round(meas.t * 1e6)
+    q = euler_to_quaternion(*paper_to_ned_attitude(truth.attitude))
+    vn = paper_to_ned_vector(truth.velocity)
+    lat, lon, alt = local_ned_to_global(paper_to_ned_vector(truth.position), (0.0, 0.0, 0.0))
+    msgs = [codec.hil_state_quaternion_encode(t_us, list(q), 0.0, 0.0, 0.0, int(round(lat * 1e7)),
+                                              int(round(lon * 1e7)), int(round(alt * 1e3)), i16(vn[0] * 100),
+                                              i16(vn[1] * 100), i16(vn[2] * 100), 0, 0, 0, 0, 0)]
+    if standard:
+        t_ms = (t_us // 1000) & 0xFFFFFFFF
+        mp, mv = paper_to_ned_vector(meas.position), paper_to_ned_vector(meas.velocity)
+        msgs.append(codec.local_position_ned_encode(t_ms, *(f32(v) for v in mp + mv)))
+        msgs.append(codec.attitude_encode(t_ms, *(f32(v) for v in paper_to_ned_attitude(meas.attitude)), 0.0, 0.0,
+                                          0.0))
+        landed = (mavlink2.MAV_LANDED_STATE_LANDING if meas.status & hil.STATUS_LANDING
+                  else mavlink2.MAV_LANDED_STATE_ON_GROUND if meas.status & hil.STATUS_LANDED
+                  else mavlink2.MAV_LANDED_STATE_IN_AIR)
+        msgs.append(codec.extended_sys_state_encode(mavlink2.MAV_VTOL_STATE_UNDEFINED, landed))
+    msgs.append(tunnel(hil.PT_STATE64, struct.pack("<10dB", meas.t, *meas.position, *meas.velocity,
+                                                    *meas.attitude, meas.status & 0xFF)))
+    msgs.append(tunnel(hil.PT_TRUTH64, struct.pack("<14d", truth.t, *truth.position, *truth.velocity,
+                                                    *truth.attitude, truth.gamma, *truth.wind)))
+    out = b""
+    for m in msgs:
+        out += bytes(m.pack(codec))
+        codec.seq = (codec.seq + 1) & 0xFF
+    return out
+
+
+def _random_pair(rng, special=False):
+    def val(scale):
+        return rng.choice(SPECIAL) if special and rng.random() < 0.3 else rng.gauss(0, scale)
+
+    t = rng.randrange(0, 2**33) * 1e-6
+    meas = hil.HilState(t, *(tuple(val(5) for _ in range(3)) for _ in range(3)), rng.choice([1, 2, 5, 9, 12]))
+    truth = hil.HilTruth(t, *(tuple(val(5) for _ in range(3)) for _ in range(3)), val(1),
+                         tuple(val(1) for _ in range(3)))
+    return meas, truth
+
+
+@pytest.mark.parametrize("standard", [True, False])
+def test_state_bytes_equal_the_encoder_they_replaced(standard):
+    """HIL_STATE_QUATERNION's fields computed inline (quaternion, lat/lon/alt, clamped cm/s), the same
+    integers and float32s as the protocols.mavlink helpers gave, on random and special values."""
+    rng = random.Random(11)
+    checked = 0
+    for k in range(600):
+        meas, truth = _random_pair(rng, special=k % 2 == 1)
+        fast, ref = new_codec(2, 3), new_codec(2, 3)
+        fast.seq = ref.seq = k % 256
+        try:
+            expected = _reference_state(ref, meas, truth, standard)
+        except (ValueError, OverflowError, struct.error) as exc:  # lat/lon of inf/nan: both refuse
+            with pytest.raises(type(exc)):
+                hil.encode_state(fast, meas, truth, standard)
+            continue
+        assert hil.encode_state(fast, meas, truth, standard) == expected and fast.seq == ref.seq
+        checked += 1
+    assert checked > 400
+
+
+def test_state_values_equal_the_dataclass_encoder():
+    rng = random.Random(5)
+    for _ in range(50):
+        meas, truth = _random_pair(rng)
+        m = (meas.t, *meas.position, *meas.velocity, *meas.attitude)
+        tr = (truth.t, *truth.position, *truth.velocity, *truth.attitude, truth.gamma, *truth.wind)
+        for standard in (True, False):
+            for fast in (True, False):
+                hil.FASTPATH = fast
+                a, b = new_codec(), new_codec()
+                assert hil.encode_state_values(a, m, meas.status, tr, standard) == \
+                    hil.encode_state(b, meas, truth, standard)
+    hil.FASTPATH = True
+
+
+def test_live_struct_packs_what_the_full_payload_packs():
+    s = hil._live_struct(hil._HAC, {"time_usec": 1, "controls": 2})
+    assert s.format == "<Q8x2f"  # flags are padding, the 14 other controls and mode cut off
+    full = hil._HAC.payload((5, [1.5, -2.0] + [0.0] * 14, 0, 0))
+    assert full.startswith(s.pack(5, 1.5, -2.0)) and full[s.size:] == bytes(len(full) - s.size)
+    with pytest.raises(ValueError, match="no fields"):
+        hil._live_struct(hil._HAC, {"no_such_field": 1})
+
+
+def _general(data, exact):
+    """decode()'s general fast path (records + _assemble) on the same frames."""
+    out = hil.Decoded()
+    hil._assemble(out, hil._records_fast(hil.scan(data)), exact)
+    return out
+
+
+@pytest.mark.parametrize("exact", [True, False])
+def test_step_datagrams_take_the_shortcut_and_mean_the_same(exact):
+    rng = random.Random(9)
+    c = new_codec()
+    for _ in range(100):
+        ctl = tuple(rng.uniform(-3, 3) for _ in range(4))
+        cmd = hil.encode_command(c, rng.randrange(2**40), ctl, rng.randrange(16) | 1, rng.choice([0, 128]))
+        meas, truth = _random_pair(rng)
+        reply = hil.encode_state(c, meas, truth, standard=False)
+        for data in (cmd, reply):
+            frames = hil.scan(data)
+            assert hil._decode_step(frames, exact) is not None  # the shortcut is taken...
+            got = hil.decode(c, data, exact)
+            assert got == _general(data, exact) == hil.decode_pymavlink(c, data, exact)  # ...to the same result
+    z3 = (0.0, 0.0, 0.0)
+    zero = hil.encode_state(c, hil.HilState(0.0, z3, z3, z3), hil.HilTruth(0.0, z3, z3, z3))
+    assert hil.decode(c, zero, exact) == hil.decode_pymavlink(c, zero, exact)  # truncated zero payloads
+
+
+def _tunnel_frame(c, pt, data, declared=None):
+    n = len(data) if declared is None else declared
+    return hil._frame(c, hil._TUN, hil._TUN.payload((0, 0, pt, n, data)))
+
+
+def test_other_frame_sequences_take_the_general_way():
+    c = new_codec()
+    cmd = hil.encode_command(c, 7, CTL)
+    hac = hil.encode_command(c, 7, CTL, exact=False)
+    reply = hil.encode_state(c, MEAS, TRUTH, standard=False)
+    hsq = reply[:12 + reply[1]]  # its first frame, HIL_STATE_QUATERNION
+    st64 = struct.pack("<10dB", MEAS.t, *MEAS.position, *MEAS.velocity, *MEAS.attitude, 1)
+    tr64 = struct.pack("<14d", 1.0, *range(13))
+    cases = [
+        hac + _tunnel_frame(c, hil.PT_STATE64, st64),  # a companion of another type
+        hac + _tunnel_frame(c, hil.PT_CMD64, struct.pack("<3d", 1.0, 2.0, 3.0)),  # too short: bad
+        hac + _tunnel_frame(c, hil.PT_CMD64, struct.pack("<4d", *CTL), declared=31),  # declared length wrong
+        _tunnel_frame(c, hil.PT_CMD64, struct.pack("<4d", *CTL)) + hac,  # swapped
+        hac + hac,
+        hac,
+        hsq + _tunnel_frame(c, hil.PT_TRUTH64, tr64) + _tunnel_frame(c, hil.PT_STATE64, st64),  # swapped
+        hsq + _tunnel_frame(c, hil.PT_STATE64, st64) + _tunnel_frame(c, hil.PT_STATE64, st64),
+        hsq + _tunnel_frame(c, hil.PT_STATE64, st64[:-1]) + _tunnel_frame(c, hil.PT_TRUTH64, tr64),
+        hsq + _tunnel_frame(c, hil.PT_STATE64, st64) + _tunnel_frame(c, hil.PT_CMD64, tr64[:32]),
+        cmd + _tunnel_frame(c, hil.PT_SETUP, b"\x00\x01{}"),  # three frames, not a reply
+        hsq + cmd,
+    ]
+    for data in cases:
+        frames = hil.scan(data)
+        assert frames is not None
+        for exact in (True, False):
+            assert hil._decode_step(frames, exact) is None
+            assert hil.decode(c, data, exact) == hil.decode_pymavlink(c, data, exact)
