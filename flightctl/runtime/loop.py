@@ -202,11 +202,6 @@ class Loop:
             t3 = perf()
             stage["control"] = (t3 - t2) * 1e6 + ref_us
             cmd = replace(result.command, yaw_rate=yaw_rate) if yaw_rate else result.command
-            self.stats.fallbacks += result.fallbacks
-            if self.supervisor is not None:
-                self.supervisor.observe_result(result.fallbacks)
-            e = self.autopilot.estimators
-            est = (e["pitch"].position, e["roll"].position, e["vertical"].position)
             if probe:  # solved to watch the solver recover, but the hover command is what goes out
                 cmd = HOVER_COMMAND
                 self.autopilot.applied_hover()
@@ -231,6 +226,14 @@ class Loop:
                 self._link_error(f"send: {exc}", exc)
         t4 = perf()
         stage["send"] = (t4 - t3) * 1e6
+        # bookkeeping that the command does not wait for (in lockstep it overlaps the SITL's step)
+        if result is not None:
+            n_fb = result.fallbacks
+            self.stats.fallbacks += n_fb
+            if self.supervisor is not None:
+                self.supervisor.observe_result(n_fb)
+            e = self.autopilot.estimators
+            est = (e["pitch"].position, e["roll"].position, e["vertical"].position)
         self.last_command = cmd
         compute = stage["estimate"] + stage["control"]
         b = self.budgets
