@@ -181,6 +181,21 @@ def add_measurement_noise(tr: PlantState, p: Any, rng: np.random.Generator) -> P
     return PlantState(tr.t, pos, vel, att, tr.gamma, tr.wind)
 
 
+def add_measurement_noise_values(tr: list[float], p: Any, rng: np.random.Generator) -> list[float]:
+    """:func:`add_measurement_noise` on flat values: ``tr`` = (t, x, y, z, vx, vy, vz, phi, theta, psi, ...)
+    [s, m, m/s, rad] (a :meth:`LinearPlant.truth_values` list; items past psi are ignored) -> the measured
+    (t, x, y, z, vx, vy, vz, phi, theta, psi). The same draws and the same float operations, in the same
+    order, as :func:`add_measurement_noise` (the tests compare the two)."""
+    z = rng.standard_normal(9 if p.attitude_noise > 0 else 6).tolist()
+    sp, sv, sa = p.position_noise, p.velocity_noise, p.attitude_noise
+    if len(z) == 9:
+        a0, a1, a2 = tr[7] + sa * z[6], tr[8] + sa * z[7], tr[9] + sa * z[8]
+    else:  # + 0.0 as the zero noise it replaces: -0.0 becomes 0.0, so the numbers stay the same
+        a0, a1, a2 = tr[7] + 0.0, tr[8] + 0.0, tr[9] + 0.0
+    return [tr[0], tr[1] + sp[0] * z[0], tr[2] + sp[1] * z[1], tr[3] + sp[2] * z[2],
+            tr[4] + sv[0] * z[3], tr[5] + sv[1] * z[4], tr[6] + sv[2] * z[5], a0, a1, a2]
+
+
 class _Axis:
     """One axis: velocity TF states w (body frame) and the position increment map."""
 
@@ -331,6 +346,23 @@ class LinearPlant:
         pos = (float(self.position[0]), float(self.position[1]), float(self.position[2]))
         wind = (float(self.wind[0]), float(self.wind[1]), float(self.wind[2]))
         return PlantState(self.t, pos, vel, (self.phi, self.theta, self.psi), self.gamma, wind)
+
+    def truth_values(self) -> list[float]:
+        """:meth:`truth` as one flat list: t [s], position x, y, z [m], velocity x, y, z [m/s], attitude
+        phi, theta, psi [rad], gamma [m/s], wind x, y, z [m/s] (world frame; the PT_TRUTH64 layout of
+        ``protocols.hil``): the same floats, without the tuples and the dataclass."""
+        vxb, vyb, vz = (self._Cv @ self._wu).tolist()
+        c, s = math.cos(self.psi), math.sin(self.psi)
+        x, y, z = self.position.tolist()
+        w0, w1, w2 = self.wind.tolist()
+        return [self.t, x, y, z, c * vxb - s * vyb, s * vxb + c * vyb, vz, self.phi, self.theta, self.psi,
+                self.gamma, w0, w1, w2]
+
+    def measure_and_truth_values(self) -> tuple[list[float], list[float]]:
+        """``(measure(), truth())`` as flat lists (:func:`add_measurement_noise_values`,
+        :meth:`truth_values`): the same numbers and the same noise draws, for the lockstep SITL's reply."""
+        tr = self.truth_values()
+        return add_measurement_noise_values(tr, self.params, self.rng), tr
 
     def measure(self) -> PlantState:
         """The truth plus white measurement noise (seeded)."""

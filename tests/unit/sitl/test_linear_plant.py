@@ -89,3 +89,39 @@ def test_stacked_step_equals_each_axis_stepped_on_its_own():
         np.testing.assert_allclose(tr.position, pos, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(tr.velocity, [float(ax.Cv @ wi) for ax, wi in zip(axes, w, strict=True)],
                                    rtol=1e-12, atol=1e-12)
+
+
+NOISE_OPTIONS = [
+    {},
+    {"position_noise": [0.01, 0.02, 0.03], "velocity_noise": 0.05, "attitude_noise": 0.001},
+    {"position_noise": [0.0, 0.0, 0.005], "velocity_noise": [0.01, 0.01, 0.01], "attitude_noise": 0.0,
+     "turbulence_std": [0.2, 0.1, 0.3],
+     "gusts": [{"axis": "z", "start_s": 0.2, "length_s": 0.5, "amplitude": -0.4}]},
+]
+
+
+def _flat(st):
+    return [st.t, *st.position, *st.velocity, *st.attitude, st.gamma, *st.wind]
+
+
+@pytest.mark.parametrize("opts", NOISE_OPTIONS)
+def test_flat_values_are_the_plant_states_bit_for_bit(opts):
+    """truth_values / measure_and_truth_values (the lockstep SITL's) = truth / measure_and_truth: the same
+    floats (signs of zero included) and the same noise draws, step after step."""
+    p = apply_options(load_params(PAPER), opts)
+    a, b = LinearPlant(p, seed=4), LinearPlant(p, seed=4)
+    for pl in (a, b):
+        pl.reset((0.5, -0.25, 1.0))
+    rng = np.random.default_rng(1)
+    for k in range(120):
+        u = rng.normal(0, 0.2, 4).tolist()
+        a.step(*u, 0.01)
+        b.step(*u, 0.01)
+        if k == 60:  # attitude -0.0 + noise 0.0: must come out +0.0 in both
+            a.phi = b.phi = -0.0
+        assert a.truth_values() == _flat(a.truth())
+        m_vals, t_vals = a.measure_and_truth_values()
+        m, tr = b.measure_and_truth()
+        assert t_vals == _flat(tr) and m_vals == _flat(m)[:10]
+        assert [math.copysign(1.0, v) for v in m_vals] == [math.copysign(1.0, v) for v in _flat(m)[:10]]
+    assert a.rng.standard_normal() == b.rng.standard_normal()  # as many draws taken by both
