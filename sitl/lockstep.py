@@ -122,6 +122,10 @@ class _Session:
         self.addr = addr
         self.prev_t_us: int | None = None
         self.reply = b""
+        # (measured, truth) as flat lists (sitl.plant.linear.LinearPlant.measure_and_truth_values), when
+        # the plant has it; else its PlantStates are flattened here
+        self._values: Callable[[], tuple[Sequence[float], Sequence[float]]] | None = getattr(
+            plant, "measure_and_truth_values", None)
 
     @property
     def t_us(self) -> int:
@@ -148,16 +152,19 @@ class _Session:
         pl.step(controls[0], controls[1], controls[2], controls[3], self.period)
 
     def observe(self, codec: Any) -> bytes:
-        m, tr = self.plant.measure_and_truth()
         status = (hil.STATUS_FLYING if self.flying else hil.STATUS_LANDED)
         if self.emergency:
             status |= hil.STATUS_EMERGENCY
         if self.landing and self.flying:
             status |= hil.STATUS_LANDING
-        # the plants' states are tuples of floats already (struct packs numpy floats alike)
-        meas = hil.HilState(m.t, m.position, m.velocity, m.attitude, status)
-        truth = hil.HilTruth(tr.t, tr.position, tr.velocity, tr.attitude, tr.gamma, tr.wind)
-        self.reply = hil.encode_state(codec, meas, truth, self.standard)
+        values = self._values
+        if values is not None:  # the plant's flat lists straight into the encoder: no dataclasses between
+            m, tr = values()
+        else:
+            ms, ts = self.plant.measure_and_truth()
+            m = (ms.t, *ms.position, *ms.velocity, *ms.attitude)
+            tr = (ts.t, *ts.position, *ts.velocity, *ts.attitude, ts.gamma, *ts.wind)
+        self.reply = hil.encode_state_values(codec, m, status, tr, self.standard)
         return self.reply
 
 
