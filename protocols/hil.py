@@ -233,12 +233,13 @@ class _Spec:
     uint8[N] array as one ``Ns`` item (same bytes, one Python object); ``at[name]`` = (index of the
     field's first item in ``wire.unpack(...)``, item count)."""
 
-    __slots__ = ("at", "crc_extra", "extra", "fields", "msgid", "name", "offset", "perm", "plan", "size", "wire",
-                 "xrev")
+    __slots__ = ("at", "crc_extra", "extra", "fields", "msgid", "msgid_hi", "msgid_lo", "name", "offset", "perm",
+                 "plan", "size", "wire", "xrev")
 
     def __init__(self, cls: Any) -> None:
         self.name: str = cls.msgname
         self.msgid: int = int(cls.id)
+        self.msgid_lo, self.msgid_hi = self.msgid & 0xFFFF, self.msgid >> 16  # as the header packs them
         self.crc_extra: int = int(cls.crc_extra)
         self.extra = bytes((self.crc_extra,))
         self.xrev = bytes((_REV8[self.crc_extra],))  # CRC_EXTRA bit-reversed, for crc_hqx on reversed bytes
@@ -356,12 +357,13 @@ def _frames(codec: mavlink2.MAVLink, parts: list[tuple[_Spec, bytes]]) -> bytes:
     magic), payload and CRC_EXTRA. One C ``translate`` per frame reverses the bits for ``crc_hqx``."""
     seq = codec.seq
     sysid, compid = codec.srcSystem, codec.srcComponent
+    crc_hqx, hdr, be16, rev = binascii.crc_hqx, _HDR9.pack, _BE16.pack, _REV8
     out: list[bytes] = []
     for spec, payload in parts:
         p = payload.rstrip(b"\x00") or payload[:1]
-        core = _HDR9.pack(len(p), 0, 0, seq, sysid, compid, spec.msgid & 0xFFFF, spec.msgid >> 16) + p
-        r = binascii.crc_hqx(spec.xrev, binascii.crc_hqx(core.translate(_REV8), 0xFFFF))
-        out.append(_MAGIC + core + _BE16.pack(r).translate(_REV8))  # = the reflected CRC, little endian
+        core = hdr(len(p), 0, 0, seq, sysid, compid, spec.msgid_lo, spec.msgid_hi) + p
+        r = crc_hqx(spec.xrev, crc_hqx(core.translate(rev), 0xFFFF))
+        out += (_MAGIC, core, be16(r).translate(rev))  # be16(r) bit-reversed = the reflected CRC, little endian
         seq = (seq + 1) & 0xFF
     data = b"".join(out)
     codec.seq = seq
