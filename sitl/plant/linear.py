@@ -270,7 +270,9 @@ class LinearPlant:
         self.turb = np.zeros(3)
         self.wind = np.zeros(3)
         self._turbulent = any(v > 0 for v in params.turbulence_std)
-        self._lags: dict[float, tuple[float, float]] = {}  # dt -> (attitude, yaw-rate) lag factors
+        # dt -> (attitude lag factor, yaw-rate lag factor, stacked transition)
+        self._per_dt: dict[float, tuple[float, float, np.ndarray]] = {}
+        self._axes_xyz = (self.axes["x"], self.axes["y"], self.axes["z"])
 
     def reset(self, position: tuple[float, float, float] = (0.0, 0.0, 0.0), t: float = 0.0) -> None:
         self.position = np.array(position, dtype=float)
@@ -284,19 +286,20 @@ class LinearPlant:
     def step(self, theta_in: float, phi_in: float, v_z_in: float, yaw_rate: float, dt: float) -> None:
         """Advance the plant by ``dt`` [s] with the command held (zero-order hold)."""
         p = self.params
-        lags = self._lags.get(dt)
-        if lags is None:
-            lags = self._lags[dt] = (math.exp(-dt / p.attitude_tau) if p.attitude_tau > 0 else 0.0,
-                                     math.exp(-dt / p.yaw_tau) if p.yaw_tau > 0 else 0.0)
-        a_att, a_yaw = lags
-        self.theta = a_att * self.theta + (1.0 - a_att) * theta_in
-        self.phi = a_att * self.phi + (1.0 - a_att) * phi_in
-        self.yaw_rate = a_yaw * self.yaw_rate + (1.0 - a_yaw) * yaw_rate
-        self.psi += self.yaw_rate * dt
+        per_dt = self._per_dt.get(dt)
+        if per_dt is None:  # what depends on dt only: the lag factors and the stacked transition
+            per_dt = self._per_dt[dt] = (math.exp(-dt / p.attitude_tau) if p.attitude_tau > 0 else 0.0,
+                                         math.exp(-dt / p.yaw_tau) if p.yaw_tau > 0 else 0.0, self._transition(dt))
+        a_att, a_yaw, M = per_dt
+        # the same operations as ever, on locals: each attribute of self is read once and written once
+        theta = self.theta = a_att * self.theta + (1.0 - a_att) * theta_in
+        phi = self.phi = a_att * self.phi + (1.0 - a_att) * phi_in
+        yr = self.yaw_rate = a_yaw * self.yaw_rate + (1.0 - a_yaw) * yaw_rate
+        psi = self.psi = self.psi + yr * dt
         if p.crosscoupling:
-            self.gamma = -p.c_gamma * (1.0 - math.cos(self.theta) * math.cos(self.phi))
+            gamma = self.gamma = -p.c_gamma * (1.0 - math.cos(theta) * math.cos(phi))
         else:
-            self.gamma = 0.0
+            gamma = self.gamma = 0.0
         # wind: gusts + AR(1) turbulence, as the steady-state speed each adds [m/s]
         if self._turbulent:
             a = math.exp(-dt / p.turbulence_tau)
@@ -310,19 +313,22 @@ class LinearPlant:
             w0, w1, w2 = wind.tolist()
         else:
             w0 = w1 = w2 = 0.0  # self.wind stays the zeros it was reset to
-        ax, ay, az = self.axes["x"], self.axes["y"], self.axes["z"]
+        ax, ay, az = self._axes_xyz
         wu = self._wu
         ix, iy, iz = self._u_slots
         wu[ix] = theta_in * ax.scale + w0 / ax.dc_gain
         wu[iy] = phi_in * ay.scale + w1 / ay.dc_gain
-        wu[iz] = (v_z_in + self.gamma) * az.scale + w2 / az.dc_gain
-        z = self._transition(dt) @ wu  # every axis's [w+; dp] in its [w; u] slots
+        wu[iz] = (v_z_in + gamma) * az.scale + w2 / az.dc_gain
+        z = M @ wu  # every axis's [w+; dp] in its [w; u] slots
         wu[:] = z
-        dx_b, dy_b, dz = float(z[ix]), float(z[iy]), float(z[iz])
-        c, s = math.cos(self.psi), math.sin(self.psi)
-        self.position[0] += c * dx_b - s * dy_b
-        self.position[1] += s * dx_b + c * dy_b
-        self.position[2] += dz
+        zl = z.tolist()
+        dx_b, dy_b, dz = zl[ix], zl[iy], zl[iz]
+        c, s = math.cos(psi), math.sin(psi)
+        pos = self.position
+        x, y, h = pos.tolist()  # float64 + float64 in Python: the sums numpy made in place before
+        pos[0] = x + (c * dx_b - s * dy_b)
+        pos[1] = y + (s * dx_b + c * dy_b)
+        pos[2] = h + dz
         self.t += dt
 
     def _transition(self, dt: float) -> np.ndarray:
