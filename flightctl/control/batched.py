@@ -131,9 +131,10 @@ class BatchedShortcut:
             r_hi[orr - nx:orr - nx + N] = m.cfg.p_max
             ox += n
             orr += N
-        self._G = np.ascontiguousarray(np.vstack(blocks_G))
-        self._b = np.concatenate(blocks_b)
-        self._K0 = K0
+        # the first-move rows ride along at the bottom of the check's matrix: one matvec gives both
+        self._m = rows
+        self._G = np.ascontiguousarray(np.vstack(blocks_G + [K0]))
+        self._b = np.concatenate(blocks_b + [np.zeros(L)])
         self._starts = np.array(starts, dtype=np.intp)
         self._W = np.zeros(ncol)
         self._R = self._W[nx:nx + nr]  # all references, contiguous (a view)
@@ -160,9 +161,11 @@ class BatchedShortcut:
         np.minimum(R, self._r_hi, out=R)  # clamped into [p_min, p_max] as LoopMPC.reference_vector does
         np.maximum(R, self._r_lo, out=R)
         W[self._u_slice] = [m.u_prev_m for m in self.mpcs]
-        g = self._G @ W
-        g -= self._b
-        u0 = (self._K0 @ W).tolist()
+        gu = self._G @ W
+        gu -= self._b
+        m_rows = self._m
+        g = gu[:m_rows]
+        u0 = gu[m_rows:].tolist()  # the unconstrained optimum's first moves (b is 0 on those rows)
         out: list[ShortcutStep | None]
         if np.minimum.reduce(g) >= 0.0:  # NaN compares false: a non-finite input never passes
             self.batched_steps += 1
@@ -176,10 +179,11 @@ class BatchedShortcut:
         out = []
         for m, u, good in zip(self.mpcs, u0, ok, strict=True):
             if good and math.isfinite(u):
-                u_m = m.clip(u)
-                m.u_prev_m = u_m
+                # the check held the input and rate bounds with the margin tol (1e-9), so LoopMPC's
+                # final clip would return u unchanged: it is skipped
+                m.u_prev_m = u
                 m.unconstrained_steps += 1
-                out.append(ShortcutStep(u_m, u))
+                out.append(ShortcutStep(u, u))
             else:
                 out.append(None)
         self.check_us = (time.perf_counter() - t0) * 1e6

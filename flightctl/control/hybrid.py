@@ -113,6 +113,7 @@ class Autopilot:
         self._shortcut: BatchedShortcut | None = None
         self._shortcut_of: tuple[LoopMPC, ...] = ()
         self._shortcut_us = 0.0
+        self._input_scale = tuple(self.models[loop].input_scale for loop in LOOPS)
         self._rebuild_shortcut()
 
     def _rebuild_shortcut(self) -> None:
@@ -258,7 +259,7 @@ class Autopilot:
                 q = quick[i] if quick is not None else None
                 if q is not None:  # settled by the batched unconstrained check: exact, no solver
                     self._u_model[loop] = q.u_model
-                    u_si[loop] = q.u_model / self.models[loop].input_scale
+                    u_si[loop] = q.u_model / self._input_scale[i]
                     statuses.append(LoopStatus(loop, "solved", 0, self._shortcut_us, False))
                     continue
                 res = self.mpcs[loop].step(self.estimators[loop].x, refs[loop], predict)

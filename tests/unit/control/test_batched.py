@@ -121,6 +121,8 @@ def test_batched_check_accepts_exactly_when_each_loops_own_check_does():
             m.reference_vector(r, m._w_ref)
             U = m._unconstrained_if_feasible()
             want.append(None if U is None else float(U[0]))
+            if U is not None:
+                assert m.clip(float(U[0])) == float(U[0])  # feasible: the final clip is the identity
         for m, u in zip(mpcs, uprev, strict=True):
             m.u_prev_m = u  # _unconstrained_if_feasible does not move it; step() below does
         got = sc.step(states, refs)
