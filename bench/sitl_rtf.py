@@ -139,6 +139,9 @@ def _codec_profile(n: int) -> dict[str, float]:
 
 
 def run(quick: bool = False) -> dict[str, Any]:
+    from sitl.blas import single_threaded_blas
+
+    single_threaded_blas()  # as the flightctl command line does (see sitl.blas)
     sim_s = 5.0 if quick else 20.0
     repeats = 1 if quick else 3
     r_in, run_in = _sim("inproc://", sim_s, repeats)

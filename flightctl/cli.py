@@ -11,6 +11,7 @@ from typing import Any, TextIO
 
 from flightctl import __version__
 from flightctl.config import ConfigError
+from sitl.blas import single_threaded_blas
 
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
@@ -264,6 +265,7 @@ def _error_doc(args: argparse.Namespace, kind: str, message: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    single_threaded_blas()  # small matrices only: BLAS threads would just spin beside the loop (sitl.blas)
     try:
         return int(args.func(args))
     except ConfigError as exc:

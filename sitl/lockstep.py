@@ -65,6 +65,7 @@ import numpy as np
 
 from protocols import hil
 from protocols.mavlink import new_codec
+from sitl.blas import single_threaded_blas
 from sitl.plant.linear import LinearPlant, params_from_data
 from sitl.threaded import ThreadedServer
 
@@ -380,6 +381,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not 0.0 <= args.spin <= 1.0:
         ap.error(f"--spin {args.spin} outside [0, 1] s")
+    single_threaded_blas()  # an idle BLAS worker spins ~0.1 s after each plant build (sitl.blas)
     server = LockstepServer(args.host, args.port, period=args.period, default_plant=args.plant, seed=args.seed,
                             spin_s=args.spin)
 
