@@ -70,8 +70,9 @@ def test_sitl_gives_the_same_numbers_as_inproc(server, name):
     ref = run_sim(name, duration=DURATION)
     got = _over_sitl(name, server.uri)
     a, b = ref.trace.arrays(), got.trace.arrays()
+    why = f"events {got.result['events']}, server {server.stats}"  # what to look at if this ever differs
     for key in ("t", "pos", "vel", "meas", "att", "cmd", "gamma"):
-        np.testing.assert_array_equal(a[key], b[key], err_msg=key)  # bit for bit
+        np.testing.assert_array_equal(a[key], b[key], err_msg=f"{key}; {why}")  # bit for bit
     assert json.dumps(ref.result["metrics"], sort_keys=True) == json.dumps(got.result["metrics"], sort_keys=True)
     assert got.result["loop"]["steps"] == round(DURATION / 0.01) and got.result["events"] == []
     assert server.stats["steps"] == round(DURATION / 0.01) and server.stats["malformed"] == 0
