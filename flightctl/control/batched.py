@@ -9,7 +9,7 @@ step of all three loops costs the numpy-call overhead of one:
   every loop as one matvec over ``Z = [x_1..x_L; u_1..u_L; p_1..p_L; v_1..v_L]``.
 * :class:`BatchedShortcut`: the MPCs' exact unconstrained shortcut (see
   ``LoopMPC._setup_unconstrained_check``): every loop's feasibility check ``[G; -G] w_a - b_a >= 0``
-  and first move ``u0_a = K_U[0] w_a`` as one matvec each over
+  and its first move ``u0_a = K_U[0] w_a``, all in one matvec over
   ``W = [x_1..x_L; r_1..r_L; u_prev_1..u_prev_L]``. The last applied input enters ``W`` (instead of
   the per-loop right-hand side the single-loop check rewrites every step), so the stacked right-hand
   side is constant. A loop whose check fails takes its own ``LoopMPC.step`` (the solver), exactly as

@@ -18,32 +18,28 @@ def _autopilot(overrides=None, controller="hybrid"):
     return Autopilot(cfg), plant
 
 
-def _fly(batched: bool, yaw: float = 0.0, steps: int = 1500, overrides=None):
+def _fly(fly_linear, batched: bool, yaw: float = 0.0, steps: int = 1500, overrides=None):
     """Closed loop on the linear plant through big set-point steps (bounds active, solver used)."""
     ap, plant = _autopilot(overrides)
     ap.batched = batched
-    plant.reset((0.0, 0.0, 1.0))
-    plant.psi = yaw
     cmds, statuses = [], []
-    for k in range(steps):
-        m = plant.measure()
-        vs = VehicleState(k * 10_000, m.position, m.velocity, m.attitude)
-        if k == 0:
-            ap.reset(vs)
-        ap.estimate(vs)
-        sp = Setpoint(k * 10_000, 2.5, -2.0, 1.6) if k < 700 else Setpoint(k * 10_000, -1.0, 0.5, 0.8)
-        res = ap.control(sp)
+
+    def setpoint(k):
+        return Setpoint(k * 10_000, 2.5, -2.0, 1.6) if k < 700 else Setpoint(k * 10_000, -1.0, 0.5, 0.8)
+
+    def record(res, _plant):
         c = res.command
         cmds.append((c.theta_in, c.phi_in, c.v_z_in, c.u_F))
         statuses.append(tuple(s.status for s in res.loops))
-        plant.step(c.theta_in, c.phi_in, c.v_z_in, 0.0, 0.01)
+
+    fly_linear(ap, plant, setpoint, steps, yaw, record)
     return np.array(cmds), statuses, ap
 
 
 @pytest.mark.parametrize("yaw", [0.0, 0.7])
-def test_batched_path_commands_equal_the_per_loop_path_over_a_flight(yaw):
-    fast, st_fast, ap_fast = _fly(True, yaw)
-    slow, st_slow, ap_slow = _fly(False, yaw)
+def test_batched_path_commands_equal_the_per_loop_path_over_a_flight(fly_linear, yaw):
+    fast, st_fast, ap_fast = _fly(fly_linear, True, yaw)
+    slow, st_slow, ap_slow = _fly(fly_linear, False, yaw)
     np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-9)
     assert st_fast == st_slow
     sc = ap_fast._shortcut

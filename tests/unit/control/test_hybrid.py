@@ -16,30 +16,18 @@ def autopilot(controller="hybrid"):
     return Autopilot(cfg)
 
 
-def fly(yaw: float, controller="hybrid", steps=2500):
+def fly(fly_linear, yaw: float, controller="hybrid", steps=2500):
     """Closed loop on the linear plant with the vehicle yawed by ``yaw`` from take-off."""
-    sc = load_scenario("setpoints")
-    cfg, plant, _ = build(sc, controller)
-    plant.reset((0.0, 0.0, 1.0))
-    plant.psi = yaw
-    ap = Autopilot(cfg)
+    cfg, plant, _ = build(load_scenario("setpoints"), controller)
     xs = []
-    for k in range(steps):
-        m = plant.measure()
-        vs = VehicleState(k * 10_000, m.position, m.velocity, m.attitude)
-        if k == 0:
-            ap.reset(vs)
-        ap.estimate(vs)
-        res = ap.control(Setpoint(k * 10_000, 1.0, 1.0, 1.2))
-        c = res.command
-        plant.step(c.theta_in, c.phi_in, c.v_z_in, 0.0, 0.01)
-        xs.append(plant.truth().position)
+    fly_linear(Autopilot(cfg), plant, lambda k: Setpoint(k * 10_000, 1.0, 1.0, 1.2), steps, yaw,
+               lambda res, pl: xs.append(pl.truth().position))
     return np.array(xs)
 
 
-def test_at_yaw_90_the_roll_dynamics_move_world_x_and_the_pitch_dynamics_world_y():
-    ref = fly(0.0)
-    got = fly(math.pi / 2)
+def test_at_yaw_90_the_roll_dynamics_move_world_x_and_the_pitch_dynamics_world_y(fly_linear):
+    ref = fly(fly_linear, 0.0)
+    got = fly(fly_linear, math.pi / 2)
     # facing world +y, body x is world y (pitch TF) and body -y is world x (roll TF): the axes swap
     np.testing.assert_allclose(got[:, 0], ref[:, 1], atol=2e-3)
     np.testing.assert_allclose(got[:, 1], ref[:, 0], atol=2e-3)
@@ -47,8 +35,8 @@ def test_at_yaw_90_the_roll_dynamics_move_world_x_and_the_pitch_dynamics_world_y
 
 
 @pytest.mark.parametrize("yaw", [math.pi, -2.0, 0.7])
-def test_any_heading_settles_without_overshoot(yaw):
-    got = fly(yaw)
+def test_any_heading_settles_without_overshoot(fly_linear, yaw):
+    got = fly(fly_linear, yaw)
     assert np.abs(got[-1] - [1.0, 1.0, 1.2]).max() < 0.01
     assert got[:, 0].max() < 1.05 and got[:, 1].max() < 1.05  # measured <= 2.8 % at yaw 0
 
