@@ -184,10 +184,9 @@ FASTPATH = True
 """Encode/decode the per-step frames without pymavlink objects (False: pymavlink for everything)."""
 
 _STX2 = 0xFD
-_HDR = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid lo16, msgid hi8
-_HDR9 = struct.Struct("<BBBBBBHB")  # the same without the magic (the part the CRC covers)
+_HDR9 = struct.Struct("<BBBBBBHB")  # len, incompat, compat, seq, sysid, compid, msgid lo16, msgid hi8 (the
+# MAVLink 2 header without its magic: the part the CRC covers)
 _MAGIC = bytes((_STX2,))
-_CRC = struct.Struct("<H")
 _BE16 = struct.Struct(">H")
 _FMT_TOKEN = re.compile(r"(\d*)([a-zA-Z?])")
 

@@ -31,8 +31,8 @@ after each reply the server polls its non-blocking socket for up to ``spin_s`` b
 ``select``. On the 2-vCPU machines this runs on, a CPU that went idle for even 50 us comes back running
 Python about 3x slower (measured: ``handle()`` 54 us hot, 141-196 us after a 50 us-1 ms sleep), and a
 lockstep step always idles while the other side computes; polling keeps both ends hot. Each empty
-poll calls ``sched_yield``: when the kernel puts client and server on one CPU (it did for the first
-~100 ms of every run here), a bare spin would hold the other off for its whole window. It is adaptive:
+poll calls ``sched_yield``: when the kernel puts client and server on one CPU (it does at times), a
+bare spin would hold the other off for its whole window. It is adaptive:
 when the previous request came later than the window (a paced client, ``fly`` at 100 Hz), the server
 does not poll for the next one, so a paced flight costs no spinning CPU. Spin only in a process of its
 own: a polling thread competes for the GIL with the other threads of its process.

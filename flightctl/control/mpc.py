@@ -213,7 +213,6 @@ class LoopMPC:
         self.unconstrained_steps = 0  # steps whose QP was settled by the feasibility check alone
         self._setup_unconstrained_check()
         self._solver_name = cfg.solver
-        self._last_x: np.ndarray | None = None
         if cfg.solver == "osqp":
             self._setup_osqp()
         else:
@@ -270,7 +269,7 @@ class LoopMPC:
 
     def shortcut_first_move(self) -> np.ndarray:
         """Row of the unconstrained optimum's first move over ``[x0; r_1..r_N]`` (model units)."""
-        return np.asarray(self._K_U[0]).copy()
+        return self._K_U[0].copy()
 
     def _unconstrained_if_feasible(self) -> np.ndarray | None:
         """U_unc when it satisfies every constraint (then it is the exact QP optimum), else None."""

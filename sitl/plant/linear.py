@@ -167,25 +167,16 @@ def add_measurement_noise(tr: PlantState, p: Any, rng: np.random.Generator) -> P
     """White Gaussian noise on position, velocity and attitude, with the std of ``p`` (any plant's
     params with ``position_noise``, ``velocity_noise``, ``attitude_noise``). The draws are made in
     the same order whatever the stds (position, velocity, then attitude when its std is > 0), so the
-    same seed gives the same numbers on every plant/link."""
-    z = rng.standard_normal(9 if p.attitude_noise > 0 else 6).tolist()  # = three draws of 3, in order
-    sp, sv, sa = p.position_noise, p.velocity_noise, p.attitude_noise
-    P, V = tr.position, tr.velocity
-    pos = (P[0] + sp[0] * z[0], P[1] + sp[1] * z[1], P[2] + sp[2] * z[2])
-    vel = (V[0] + sv[0] * z[3], V[1] + sv[1] * z[4], V[2] + sv[2] * z[5])
-    if len(z) == 9:
-        A = tr.attitude
-        att = (A[0] + sa * z[6], A[1] + sa * z[7], A[2] + sa * z[8])
-    else:  # + 0.0 as the zero noise it replaces: -0.0 becomes 0.0, so the numbers stay the same
-        att = (tr.attitude[0] + 0.0, tr.attitude[1] + 0.0, tr.attitude[2] + 0.0)
-    return PlantState(tr.t, pos, vel, att, tr.gamma, tr.wind)
+    same seed gives the same numbers on every plant/link. (:func:`add_measurement_noise_values` on the
+    state's values.)"""
+    m = add_measurement_noise_values([tr.t, *tr.position, *tr.velocity, *tr.attitude], p, rng)
+    return PlantState(tr.t, (m[1], m[2], m[3]), (m[4], m[5], m[6]), (m[7], m[8], m[9]), tr.gamma, tr.wind)
 
 
 def add_measurement_noise_values(tr: list[float], p: Any, rng: np.random.Generator) -> list[float]:
-    """:func:`add_measurement_noise` on flat values: ``tr`` = (t, x, y, z, vx, vy, vz, phi, theta, psi, ...)
+    """The measurement noise on flat values: ``tr`` = (t, x, y, z, vx, vy, vz, phi, theta, psi, ...)
     [s, m, m/s, rad] (a :meth:`LinearPlant.truth_values` list; items past psi are ignored) -> the measured
-    (t, x, y, z, vx, vy, vz, phi, theta, psi). The same draws and the same float operations, in the same
-    order, as :func:`add_measurement_noise` (the tests compare the two)."""
+    (t, x, y, z, vx, vy, vz, phi, theta, psi); draws as :func:`add_measurement_noise` says."""
     z = rng.standard_normal(9 if p.attitude_noise > 0 else 6).tolist()
     sp, sv, sa = p.position_noise, p.velocity_noise, p.attitude_noise
     if len(z) == 9:
@@ -346,12 +337,9 @@ class LinearPlant:
         return M
 
     def truth(self) -> PlantState:
-        vxb, vyb, vz = (self._Cv @ self._wu).tolist()
-        c, s = math.cos(self.psi), math.sin(self.psi)
-        vel = (c * vxb - s * vyb, s * vxb + c * vyb, vz)
-        pos = (float(self.position[0]), float(self.position[1]), float(self.position[2]))
-        wind = (float(self.wind[0]), float(self.wind[1]), float(self.wind[2]))
-        return PlantState(self.t, pos, vel, (self.phi, self.theta, self.psi), self.gamma, wind)
+        v = self.truth_values()
+        return PlantState(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), v[10],
+                          (v[11], v[12], v[13]))
 
     def truth_values(self) -> list[float]:
         """:meth:`truth` as one flat list: t [s], position x, y, z [m], velocity x, y, z [m/s], attitude
