@@ -31,8 +31,9 @@ STUDIES = ("discretize", "poles", "fuzzy-gain", "noise", "robustness", "fis-arx"
 SLOW = {"noise", "robustness", "fuzzy-gain --plant nonlinear"}
 
 # keys whose values are timings or paths: they depend on the machine, not on the computation
+# (overruns count compute times that passed their budget on this machine)
 _VOLATILE = {"compute_us", "jitter_us", "solve_us", "wall_s", "log", "plots", "stage_us", "lateness_us",
-             "machine", "elapsed_s"}
+             "machine", "elapsed_s", "overruns"}
 
 
 def _clean(doc: Any) -> Any:
@@ -102,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--compare", nargs=2, metavar=("BEFORE", "AFTER"))
     args = p.parse_args(argv)
     if args.compare:
-        before, after = (json.loads(open(f).read()) for f in args.compare)
+        before, after = (_clean(json.loads(open(f).read())) for f in args.compare)
         common = sorted(set(before) & set(after))
         diffs = [d for k in common for d in diff(before[k], after[k], k)]
         for d in diffs:
