@@ -33,7 +33,7 @@ SLOW = {"noise", "robustness", "fuzzy-gain --plant nonlinear"}
 # keys whose values are timings or paths: they depend on the machine, not on the computation
 # (overruns count compute times that passed their budget on this machine)
 _VOLATILE = {"compute_us", "jitter_us", "solve_us", "wall_s", "log", "plots", "stage_us", "lateness_us",
-             "machine", "elapsed_s", "overruns"}
+             "machine", "elapsed_s", "runtime_s", "overruns"}
 
 
 def _clean(doc: Any) -> Any:
