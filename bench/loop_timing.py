@@ -1,4 +1,4 @@
-"""Loop timing at 100 Hz against the SITL drone over loopback UDP (issue 3), JSON on stdout.
+"""Loop timing at 100 Hz against the SITL drone over loopback UDP, JSON on stdout.
 
 Runs the one loop with the wall clock for ``--duration`` seconds of hover mission (default 30 s)
 through the real AR.Drone driver against ``python -m sitl.server`` (a separate process, as in a

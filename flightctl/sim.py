@@ -103,7 +103,7 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
             on_step: Any = None, log: str | Path | None = None, link: str = "inproc://") -> SimRun:
     """Fly ``scenario`` in lockstep, in process (``inproc://``) or against the lockstep SITL
     (``sitl://HOST:PORT``, started with ``flightctl sitl --lockstep PORT``); returns the trace and
-    the DESIGN.md sim JSON. Both links give the same numbers for the same scenario and seed."""
+    the sim JSON (README, Commands). Both links give the same numbers for the same scenario and seed."""
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     cfg, lin, merged = build(sc, controller, seed, overrides, plant_overrides, plant)
     autopilot = Autopilot(cfg)

@@ -26,7 +26,7 @@ What signing does here (MAVLink 2 signing, ``mavlink/mavlink:doc/MAVLink2.md``; 
   2015-01-01 00:00 UTC, first 48 bits of SHA-256(key + frame + link id + timestamp)).
 * Incoming frames: a good signature is accepted; an unsigned or wrongly signed frame is accepted
   only if the accept callback allows its message id (:func:`allow_unsigned`: HEARTBEAT and
-  RADIO_STATUS by default, as PX4 and the issue require; :func:`reject_unsigned` allows nothing).
+  RADIO_STATUS by default, as PX4 does; :func:`reject_unsigned` allows nothing).
   Rejected frames surface from ``parse_buffer`` as ``BAD_DATA`` with reason ``Invalid signature``
   and are counted in ``codec.signing.reject_count`` (unsigned or bad signature) and
   ``badsig_count`` (signed, signature wrong); :func:`signing_counters` reads them.

@@ -28,7 +28,7 @@ within its timeout, 2 s default).
 
 Busy polling (``spin_s``, the command line's ``--spin``, default 2 ms there, 0 = off in the class):
 after each reply the server polls its non-blocking socket for up to ``spin_s`` before it sleeps in
-``select``. On the 2-vCPU machines this runs on, a CPU that went idle for even 50 us comes back running
+``select``. On a 2-core machine (measured 2026-12-14), a CPU that went idle for even 50 us comes back running
 Python about 3x slower (measured: ``handle()`` 54 us hot, 141-196 us after a 50 us-1 ms sleep), and a
 lockstep step always idles while the other side computes; polling keeps both ends hot. Each empty
 poll calls ``sched_yield``: when the kernel puts client and server on one CPU (it does at times), a

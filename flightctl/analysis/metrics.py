@@ -30,7 +30,7 @@ def _settle(t: np.ndarray, err: np.ndarray, band: float) -> float:
 
 
 def tracking_metrics(t: np.ndarray, ref: np.ndarray, pos: np.ndarray, T: float) -> dict[str, dict[str, float]]:
-    """``ref`` and ``pos`` are (n, 3) arrays of x, y, z [m]; returns the DESIGN.md metric dict."""
+    """``ref`` and ``pos`` are (n, 3) arrays of x, y, z [m]; returns the ``metrics`` dict of the sim JSON."""
     out: dict[str, dict[str, float]] = {k: {} for k in
                                         ("ise", "rmse", "max_abs_error", "final_abs_error", "overshoot_pct",
                                          "settling_time_s")}

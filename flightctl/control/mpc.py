@@ -1,4 +1,4 @@
-"""Constrained linear MPC for one loop (paper Sec. III-A and V-B), condensed QP solved by OSQP.
+"""Constrained linear MPC for one loop (paper Sec. III-A and V-B), condensed QP solved by DAQP or OSQP.
 
 Decision variable: the input sequence U = [u_0 ... u_{N-1}] in model units (deg for pitch/roll,
 m/s for vertical). Predictions X = Phi x_0 + Gamma U (x_1..x_N, eq. (13)). Cost (9):
@@ -22,9 +22,14 @@ Before the solver, each step checks whether the unconstrained optimum already sa
 constraint (one matvec); if so it *is* the QP's solution (KKT, see ``_setup_unconstrained_check``)
 and the solver is not called: exact, and most steps of a settled flight take it
 (``check_unconstrained = false`` in ``[mpc]`` always calls the solver, for solver benchmarks).
-If OSQP does not report "solved", the step falls back to the unconstrained receding-horizon law
+If the solver does not report "solved", the step falls back to the unconstrained receding-horizon law
 (eq. (16)), clipped to the input and rate bounds, and says so in the result. This module never
 raises inside ``step``.
+
+Solver (``[mpc] solver``): ``configs/paper.toml`` sets ``"daqp"``, the default configuration
+(dual active-set, exact; the README's Performance section has the comparison). ``"osqp"`` stays
+first-class (set up once, warm-started, only the vectors updated each step); it is also what
+:class:`MPCConfig` and :func:`read_mpc_config` fall back to when a config has no ``solver`` key.
 """
 
 from __future__ import annotations
@@ -216,7 +221,7 @@ class LoopMPC:
         if cfg.solver == "osqp":
             self._setup_osqp()
         else:
-            import daqp  # optional extra
+            import daqp  # a runtime dependency (pyproject.toml); imported only when chosen
 
             self._daqp = daqp
             self._H_c = np.ascontiguousarray(self.Hz)

@@ -11,7 +11,7 @@ transport's default peer). What the ground station asked for is read with
 
 Identity: system 1, component 1 (MAV_COMP_ID_AUTOPILOT1), MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_GENERIC,
 MAVLink 2. ``custom_mode`` in PX4's layout (``protocols.mavlink``), decoded by MAVSDK for generic
-autopilots too. See ``../shared/mavlink-notes.md`` for what MAVSDK, MAVProxy and QGC check.
+autopilots too. See ``docs/mavlink-vehicle.md`` for what MAVSDK, MAVProxy and QGC check.
 
 Flight state -> mode shown in HEARTBEAT (PX4 names)::
 

@@ -18,7 +18,7 @@ URI format::
 The link moves bytes; frames are pymavlink's generated MAVLink 2 dialect through
 :func:`protocols.mavlink.new_codec` (never ``mavutil``, whose dialect switch is process-global).
 
-Sequence (``../shared/mavlink-notes.md`` §1.3: every COMMAND_LONG waits 0.5 s for its COMMAND_ACK and is
+Sequence (``docs/mavlink-vehicle.md``, Commands: every COMMAND_LONG waits 0.5 s for its COMMAND_ACK and is
 retried up to 3 times, so vehicle handlers are idempotent; ``MAV_RESULT_IN_PROGRESS`` extends the wait
 to 3 s):
 

@@ -41,7 +41,7 @@ forward through the inverse of the motor lag and the rotor aerodynamic damping, 
 attitude feedback on top (rate loop inside an attitude loop). The vertical loop likewise feeds forward
 m v_d' + d v_d (d: the inflow damping of the plant) through the motor lag, plus P feedback on v_z
 with the hover thrust derived from the plant. Around hover the small-signal response therefore is
-G_id(s) (the physics notes' F(s) = G_id / G_cl prefilter, realised as model matching) while tilt,
+G_id(s) (the F(s) = G_id / G_cl prefilter of docs/physics.md, realised as model matching) while tilt,
 saturation, inflow and drag stay physical. The thrust command is *not* divided by cos(theta)cos(phi):
 the cross-coupling altitude drop comes out of the physics and the P loop only partly rejects it.
 """

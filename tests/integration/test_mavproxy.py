@@ -1,10 +1,10 @@
 """A stock MAVProxy connects to flightctl, arms it, takes off, lands, and sees it disarm.
 
-MAVProxy is pinned in ``requirements-gcs-test.txt`` (``MAVProxy==1.8.75``). It runs headless as a
+MAVProxy is pinned in the Makefile (``MAVProxy==1.8.75``). It runs headless as a
 subprocess: no console, no map, HOME and the working directory in a temporary folder (so no
 ~/.mavinit.scr and no stray logs). Commands are typed on its stdin once it has printed
 "Detected vehicle": ``--cmd=`` with ``--master=udpin:`` loses the commands, because they run before
-MAVProxy knows the peer (see ../shared/mavlink-notes.md). MAVProxy listens (``udpin:``); flightctl
+MAVProxy knows the peer (see docs/mavlink-vehicle.md). MAVProxy listens (``udpin:``); flightctl
 sends to it with ``--gcs udpout:127.0.0.1:PORT``. MAVProxy forwards the vehicle's traffic to
 ``--out``, where a pymavlink observer checks the vehicle really climbed. Skipped when MAVProxy is
 not installed.

@@ -1,6 +1,6 @@
 """A stock MAVSDK client flies flightctl over the GCS face like a real vehicle.
 
-MAVSDK-Python is pinned in ``requirements-gcs-test.txt`` (``mavsdk==4.1.0``: the native ctypes binding
+MAVSDK-Python is pinned in the ``gcs-test`` extra (``mavsdk==4.1.0``: the native ctypes binding
 around libcmavsdk.so, no mavsdk_server / gRPC process). MAVSDK listens (``udpin://``), so flightctl
 sends to it with ``--gcs udpout:127.0.0.1:PORT``. MAVSDK's own identity (sysid 245 / compid 190) is
 used unchanged: the face answers commands from any ground station.

@@ -2,7 +2,7 @@
 UNSUPPORTED within 0.5 s, so QGC's progress bar never waits out a retry timer.
 
 What QGC sends (``mavlink/qgroundcontrol:src/Vehicle/InitialConnectStateMachine.cc`` and the managers
-it drives; see ../shared/mavlink-notes.md §1.3/1.4), as system 255 component 190:
+it drives; see docs/mavlink-vehicle.md), as system 255 component 190:
 
 1. REQUEST_MESSAGE(AUTOPILOT_VERSION) to component 1 (and MAV_CMD_REQUEST_PROTOCOL_VERSION).
 2. Standard modes: REQUEST_MESSAGE(AVAILABLE_MODES = 435, p2 = mode index 1) (``StandardModes::requestMode``).

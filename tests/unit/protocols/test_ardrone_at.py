@@ -34,7 +34,7 @@ from protocols.ardrone.at import (
     split_datagram,
 )
 
-# ---- float-as-int32 (ardrone-protocol.md 2.2)
+# ---- float-as-int32 (docs/ardrone-protocol.md, Arguments)
 
 
 @pytest.mark.parametrize(
@@ -141,7 +141,7 @@ def test_pcmd_out_of_range_parses_as_sent() -> None:
     assert cmd.roll == 2.0 and not cmd.in_range()
 
 
-# ---- other commands, literal wire forms from at_msgs.h and the notes
+# ---- other commands, literal wire forms from at_msgs.h and docs/ardrone-protocol.md
 
 
 @pytest.mark.parametrize(

@@ -1,4 +1,4 @@
-"""Safety behaviour of the supervisor and the loop (review findings), flown over inproc:// in lockstep."""
+"""Safety behaviour of the supervisor and the loop, flown over inproc:// in lockstep."""
 
 import math
 from dataclasses import replace

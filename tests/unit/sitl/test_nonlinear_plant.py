@@ -21,7 +21,7 @@ def test_hover_trim_thrust_equals_weight_and_hover_holds():
     p = pl.params
     T, lam = pl.rotor_thrust(p.omega_hover, 0.0, 0.0)
     assert 4 * T == pytest.approx(p.mass * p.gravity, rel=5e-3)
-    # closed-form hover inflow of the physics notes: lambda_i = (sigma a / 16) [sqrt(1 + 64 theta0 / (3 sigma a)) - 1]
+    # closed-form hover inflow (docs/physics.md): lambda_i = (sigma a / 16) [sqrt(1 + 64 theta0 / (3 sigma a)) - 1]
     sa = p.solidity * p.lift_slope
     assert lam == pytest.approx(sa / 16 * (math.sqrt(1 + 64 * p.theta0 / (3 * sa)) - 1), rel=1e-9)
     assert p.theta0 == pytest.approx(trim_theta0(p.mass, p.gravity, p.rho, p.radius, p.solidity, p.lift_slope,
