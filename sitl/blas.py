@@ -3,7 +3,7 @@
 Every matrix of the control core and the plants is at most ~100 x 100, so BLAS threads never speed
 anything up here; they cost. After any multithreaded BLAS call (the MPC's set-up products, a plant
 build) OpenBLAS keeps its worker threads busy-waiting for new work for about 0.1 s (measured: 110 ms
-of CPU after one 300 x 300 product). On a 2-vCPU machine that third busy thread takes a CPU from one
+of CPU after one 300 x 300 product). On a 2-core machine that third busy thread takes a CPU from one
 of the two lockstep processes, which poll for each other's datagrams: the first ~60 steps of a
 ``sitl://`` flight took ~2 ms each instead of ~0.1 ms. threadpoolctl (a small, well-kept library
 from the scikit-learn developers) sets the pool size of every loaded BLAS / OpenMP runtime -- numpy

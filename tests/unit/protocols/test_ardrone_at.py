@@ -63,7 +63,7 @@ def test_float_to_int_rejects_out_of_float32_range() -> None:
         float_to_int(1e39)
 
 
-# ---- REF (2.5)
+# ---- REF (docs/ardrone-protocol.md, AT*REF bits)
 
 
 def test_ref_constants() -> None:
@@ -97,7 +97,7 @@ def test_ref_high_bit_round_trips_as_signed() -> None:
     assert parse_command(b"AT*REF=5,2147483648") == r  # %u spelling
 
 
-# ---- PCMD / PCMD_MAG (2.6)
+# ---- PCMD / PCMD_MAG (docs/ardrone-protocol.md, AT*PCMD flag and scaling)
 
 
 def test_pcmd_encoding() -> None:
@@ -213,7 +213,7 @@ def test_bool_is_not_an_int_field() -> None:
         Ref(True)  # type: ignore[arg-type]
 
 
-# ---- datagrams and liberal parsing (2.1, section 6)
+# ---- datagrams and liberal parsing (docs/ardrone-protocol.md, Framing; developer guide section 6)
 
 
 def test_dev_guide_multi_command_example_with_lf() -> None:
@@ -347,7 +347,7 @@ def test_pack_datagrams_refuses_oversized_command() -> None:
         pack_datagrams([Config(1, "k", "v" * MAX_DATAGRAM)])
 
 
-# ---- sequence helpers (2.3)
+# ---- sequence helpers (docs/ardrone-protocol.md, Sequence numbers)
 
 
 def test_sequence_counter() -> None:
