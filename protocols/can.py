@@ -64,6 +64,8 @@ from enum import IntEnum, IntFlag
 
 import can
 
+from protocols.units import wrap_pi
+
 __all__ = [
     "Action",
     "CanChecksumError",
@@ -239,10 +241,6 @@ def _u8(value: int, name: str) -> int:
     return int(value)
 
 
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 _STATE_LSB = {FrameId.POSITION: POS_LSB, FrameId.VELOCITY: VEL_LSB, FrameId.ATTITUDE: ANGLE_LSB}
 
 
@@ -278,7 +276,7 @@ def encode(frame: Frame) -> can.Message:
             raise CanUnknownIdError(f"{frame.frame_id!r} is not a state frame")
         vals = list(frame.values)
         if frame.frame_id == FrameId.ATTITUDE:
-            vals[2] = _wrap_pi(vals[2])
+            vals[2] = wrap_pi(vals[2])
         names = ("a", "b", "c")
         body = _STATE.pack(*(_scale(v, lsb, f"{frame.frame_id.name}.{n}") for v, n in zip(vals, names, strict=True)),
                            _u8(frame.seq, "seq"), 0)[:7]

@@ -15,6 +15,7 @@ What lives here
   :class:`Px4Main`, :class:`Px4AutoSub`, :func:`encode_custom_mode`, :func:`decode_custom_mode`,
   :data:`MODE_NAMES`.
 * Frame conversions between flightctl's paper frame and NED. NED exists only at this boundary.
+  (:func:`wrap_pi` and :func:`euler_to_quaternion` are :mod:`protocols.units`', re-exported here.)
 
 Frames
 ------
@@ -43,6 +44,8 @@ import math
 from enum import IntEnum
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from protocols.units import euler_to_quaternion, wrap_pi
 
 __all__ = [
     "MODE_NAMES",
@@ -183,11 +186,6 @@ def mode_from_name(name: str) -> tuple[int, int]:
 # frames
 
 
-def wrap_pi(angle: float) -> float:
-    """Angle wrapped into [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def paper_to_ned_vector(v: tuple[float, float, float]) -> tuple[float, float, float]:
     """Position or velocity: paper (fwd, left, up) -> NED (north=fwd, east=right, down)."""
     return (float(v[0]), -float(v[1]), -float(v[2]))
@@ -206,19 +204,6 @@ def paper_to_ned_attitude(att: tuple[float, float, float]) -> tuple[float, float
 def ned_to_paper_attitude(att: tuple[float, float, float]) -> tuple[float, float, float]:
     """(roll, pitch, yaw) NED -> (phi, theta, psi) paper, psi wrapped into [-pi, pi)."""
     return (-float(att[0]), -float(att[1]), wrap_pi(-float(att[2])))
-
-
-def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """NED Z-Y-X Euler angles -> quaternion (w, x, y, z), as ATTITUDE_QUATERNION / HOME_POSITION want."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
 
 
 def local_ned_to_global(

@@ -73,6 +73,7 @@ from protocols.ardrone.session import (
     NavdataReceived,
     NavdataTimeout,
 )
+from protocols.units import wrap_pi
 
 __all__ = ["ArdroneTransport", "Scaling", "command_to_pcmd", "demo_to_si", "load_vehicle", "navdata_to_state"]
 
@@ -154,10 +155,6 @@ def demo_to_si(demo: NavdataDemo) -> DemoSI:
     )
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def navdata_to_state(
     nav: Navdata, t_us: int, position_xy: tuple[float, float] = (0.0, 0.0), psi0: float = 0.0
 ) -> VehicleState | None:
@@ -172,7 +169,7 @@ def navdata_to_state(
         return None
     si = demo_to_si(demo)
     phi, theta, psi = si.attitude
-    psi = _wrap(psi - psi0)
+    psi = wrap_pi(psi - psi0)
     vxb, vyb, vz = si.body_velocity
     c, s = math.cos(psi), math.sin(psi)
     state = nav.state

@@ -32,6 +32,7 @@ from mcap.writer import CompressionType, Writer
 
 from flightctl import __version__
 from flightctl.logs.schemas import CHANNELS, STAGES
+from protocols.units import euler_to_quaternion
 
 DEFAULT_BUDGETS_US = {"read": 2000.0, "estimate": 200.0, "control": 1000.0, "send": 500.0}
 GAIN_PARAM_NAMES = ("fuzzy_gain", "G_F", "fuzzy.gain", "gain")
@@ -81,11 +82,8 @@ def _rpy(v: Any) -> dict[str, float | None]:
 
 
 def _quat(roll: float, pitch: float, yaw: float) -> dict[str, float]:
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return {"x": sr * cp * cy - cr * sp * sy, "y": cr * sp * cy + sr * cp * sy,
-            "z": cr * cp * sy - sr * sp * cy, "w": cr * cp * cy + sr * sp * sy}
+    w, x, y, z = euler_to_quaternion(roll, pitch, yaw)
+    return {"x": x, "y": y, "z": z, "w": w}
 
 
 def _meta_str(v: Any) -> str:

@@ -28,6 +28,7 @@ import numpy as np
 from flightctl.config import ConfigError, Section, configs_dir, load_toml
 from flightctl.messages import FlightState, Setpoint, VehicleState
 from flightctl.runtime.loop import Reference
+from protocols.units import wrap_pi
 
 if TYPE_CHECKING:
     from flightctl.runtime.loop import Loop
@@ -458,7 +459,7 @@ class FlightSupervisor(Reference):
             return Decision("hover", sp, probe=True)  # keep solving (not sending) to see it recover
         yaw_rate = 0.0
         if m is not None:
-            err = (sp.yaw - m.attitude[2] + math.pi) % (2 * math.pi) - math.pi
+            err = wrap_pi(sp.yaw - m.attitude[2])
             yaw_rate = float(np.clip(cfg.yaw_gain * err, -cfg.yaw_rate_max, cfg.yaw_rate_max))
         return Decision("control", sp, yaw_rate)
 

@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
+from protocols.units import unit_quaternion_to_euler
 from sitl.integrators import zoh_discretize
 from sitl.plant.linear import UNIT_SCALE, Gust, PlantState, add_measurement_noise
 
@@ -444,12 +445,7 @@ class NonlinearPlant:
     def euler(self) -> tuple[float, float, float]:
         """ZYX Euler angles of the body (FLU) attitude: (phi_b, theta_b, psi) [rad]."""
         _, _, _, _, _, _, w, x, y, z, _, _, _ = self.s
-        R20 = 2.0 * (x * z - w * y)
-        R21 = 2.0 * (y * z + w * x)
-        R22 = 1.0 - 2.0 * (x * x + y * y)
-        R10 = 2.0 * (x * y + w * z)
-        R00 = 1.0 - 2.0 * (y * y + z * z)
-        return math.atan2(R21, R22), math.asin(max(-1.0, min(1.0, -R20))), math.atan2(R10, R00)
+        return unit_quaternion_to_euler(w, x, y, z)
 
     @property
     def body_rates(self) -> tuple[float, float, float]:
