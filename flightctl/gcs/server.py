@@ -7,6 +7,9 @@ Connection strings (pymavlink style):
 * ``udpin:HOST:PORT`` (alias ``udp:``): bind HOST:PORT; streams go to the last sender (nothing is
   streamed until someone has spoken).
 
+An empty HOST is 127.0.0.1 for ``udpout`` and every interface for ``udpin``
+(:mod:`protocols.connstr`, the one parser).
+
 :meth:`GcsServer.poll` never blocks: it drains the socket into the face, runs one face tick with the
 telemetry and sends what the tick produced, then returns the requests the ground station made. Send
 errors (nobody listening yet: ECONNREFUSED from an ICMP port-unreachable) are counted and ignored.
@@ -15,34 +18,19 @@ errors (nobody listening yet: ECONNREFUSED from an ICMP port-unreachable) are co
 from __future__ import annotations
 
 import socket
-from dataclasses import dataclass
 
 from flightctl.gcs.face import GcsFace, GcsRequest, Telemetry
+from protocols.connstr import ConnStr
+from protocols.connstr import parse_connstr as _parse_connstr
 
 MAX_DATAGRAMS_PER_POLL = 256
-
-
-@dataclass(frozen=True, slots=True)
-class ConnStr:
-    mode: str  # "udpout" or "udpin"
-    host: str
-    port: int
+GCS_KINDS = ("udpout", "udpin")
 
 
 def parse_connstr(connstr: str) -> ConnStr:
-    """``udpout:HOST:PORT`` / ``udpin:HOST:PORT`` / ``udp:HOST:PORT`` -> :class:`ConnStr`; ValueError else."""
-    parts = connstr.strip().split(":")
-    if len(parts) != 3 or parts[0] not in ("udpout", "udpin", "udp"):
-        raise ValueError(f"unsupported GCS connection string {connstr!r} (use udpout:HOST:PORT or udpin:HOST:PORT)")
-    mode = "udpin" if parts[0] == "udp" else parts[0]
-    host = parts[1] or ("127.0.0.1" if mode == "udpout" else "0.0.0.0")
-    try:
-        port = int(parts[2])
-    except ValueError:
-        raise ValueError(f"bad port in {connstr!r}") from None
-    if not 0 <= port <= 65535 or (mode == "udpout" and port == 0):
-        raise ValueError(f"bad port in {connstr!r}")
-    return ConnStr(mode, host, port)
+    """A GCS connection string (``udpout:`` or ``udpin:``/``udp:`` HOST:PORT, the host rule of
+    :mod:`protocols.connstr`) -> :class:`~protocols.connstr.ConnStr`; ConnStrError (a ValueError) else."""
+    return _parse_connstr(connstr, GCS_KINDS)
 
 
 class GcsServer:
@@ -60,7 +48,7 @@ class GcsServer:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.setblocking(False)
-            if self.conn.mode == "udpin":
+            if self.conn.kind == "udpin":
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
                 sock.bind((self.conn.host, self.conn.port))
             else:
@@ -102,7 +90,7 @@ class GcsServer:
             self.rx_datagrams += 1
             before = self.face.accepted_messages
             self.face.receive(data, now_us, (addr[0], addr[1]))
-            if self.conn.mode == "udpin" and self.face.accepted_messages > before:
+            if self.conn.kind == "udpin" and self.face.accepted_messages > before:
                 self._peer = (addr[0], addr[1])  # only a valid (and, with signing, signed) message moves the stream
         for data, to in self.face.tick(now_us, telemetry):
             dest = to if isinstance(to, tuple) else self._peer

@@ -11,6 +11,7 @@ URI format::
              udpout:HOST:PORT   send to HOST:PORT from an ephemeral port (e.g. PX4's 14540 API port)
              tcp:HOST:PORT      TCP client (ArduPilot SITL's tcp:127.0.0.1:5760)
              serial:DEVICE:BAUD or DEVICE,BAUD (e.g. /dev/ttyACM0,57600; needs pyserial)
+             (parsed by :mod:`protocols.connstr`: an empty HOST is 0.0.0.0 for udpin, else 127.0.0.1)
     sysid/compid  our identity (255 = the GCS id ArduPilot's FS_GCS watches, 191 =
              MAV_COMP_ID_ONBOARD_COMPUTER); target = the vehicle's sysid (default: the first
              autopilot heartbeat); rate = requested ATTITUDE / LOCAL_POSITION_NED rate [Hz].
@@ -45,7 +46,7 @@ SET_ATTITUDE_TARGET mapping (the paper's command -> MAVLink)
 ------------------------------------------------------------
 
 * ``q``: the NED attitude (roll, pitch, yaw) = (-phi_in, -theta_in, yaw_now) as a quaternion
-  (w, x, y, z), :func:`protocols.mavlink.euler_to_quaternion`; ``yaw_now`` is the last ATTITUDE yaw,
+  (w, x, y, z), :func:`protocols.units.euler_to_quaternion`; ``yaw_now`` is the last ATTITUDE yaw,
   so a vehicle that ignores ``body_yaw_rate`` holds its heading.
 * ``body_yaw_rate`` = -yaw_rate (NED yaw is clockwise); roll and pitch rates ignored:
   ``type_mask = 0b011`` (BODY_ROLL_RATE_IGNORE | BODY_PITCH_RATE_IGNORE).
@@ -91,10 +92,10 @@ from typing import Any
 
 from flightctl.links.base import LinkError, Transport
 from flightctl.messages import Command, VehicleState
+from protocols.connstr import ConnStrError, parse_connstr
 from protocols.mavlink import (
     Px4Main,
     decode_custom_mode,
-    euler_to_quaternion,
     mavlink2,
     ned_to_paper_attitude,
     ned_to_paper_vector,
@@ -102,8 +103,9 @@ from protocols.mavlink import (
     parse_datagram,
 )
 from protocols.mavlink_signing import enable_signing, load_key, signing_timestamp
+from protocols.units import climb_rate_to_thrust, euler_to_quaternion, wrap_pi
 
-__all__ = ["MavlinkTransport", "climb_rate_to_thrust", "command_to_attitude_target", "parse_connstr"]
+__all__ = ["MavlinkTransport", "command_to_attitude_target"]
 
 M = mavlink2
 FORCE_DISARM = 21196.0
@@ -112,14 +114,6 @@ TYPEMASK_RATES_IGNORED = (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                           | M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE)
 _RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
                  5: "IN_PROGRESS", 6: "CANCELLED"}
-
-
-def climb_rate_to_thrust(v_z: float, climb_max: float = 2.5, descent_max: float = 1.5) -> float:
-    """v_z_in [m/s, up] -> SET_ATTITUDE_TARGET thrust in ArduPilot's climb-rate convention (0.5 = hold)."""
-    if not math.isfinite(v_z):
-        return 0.5
-    t = 0.5 + 0.5 * v_z / (climb_max if v_z >= 0 else descent_max)
-    return min(1.0, max(0.0, t))
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,29 +135,6 @@ def command_to_attitude_target(cmd: Command, yaw_ned: float, climb_max: float = 
     q = euler_to_quaternion(-cmd.phi_in, -cmd.theta_in, yaw_ned)
     return AttitudeTargetFields(q, -cmd.yaw_rate, climb_rate_to_thrust(cmd.v_z_in, climb_max, descent_max),
                                 TYPEMASK_RATES_IGNORED)
-
-
-def parse_connstr(connstr: str) -> tuple[str, str, int]:
-    """'udpin:H:P' / 'udpout:H:P' / 'tcp:H:P' / 'serial:DEV:BAUD' / 'DEV,BAUD' -> (kind, host|device, port|baud)."""
-    kind, sep, rest = connstr.partition(":")
-    if kind in ("udp", "udpin", "udpout", "tcp") and sep:
-        host, _, port = rest.rpartition(":")
-        if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-            raise LinkError(f"{connstr!r}: want {kind}:HOST:PORT")
-        return ("udpin" if kind == "udp" else kind), host, int(port)
-    if kind == "serial" and sep:
-        dev, _, baud = rest.rpartition(":")
-        if not dev:
-            dev, baud = rest, "57600"
-        if not baud.isdigit():
-            raise LinkError(f"{connstr!r}: want serial:DEVICE:BAUD")
-        return "serial", dev, int(baud)
-    if connstr.startswith("/") or connstr.upper().startswith("COM"):
-        dev, _, baud = connstr.partition(",")
-        if baud and not baud.isdigit():
-            raise LinkError(f"{connstr!r}: want DEVICE,BAUD")
-        return "serial", dev, int(baud or 57600)
-    raise LinkError(f"{connstr!r}: not a connection string (udpin:/udpout:/tcp:HOST:PORT, serial:DEV:BAUD)")
 
 
 def _now_us() -> int:
@@ -197,7 +168,11 @@ class MavlinkTransport(Transport):
         super().__init__("mavlink://" + (f"?{query}" if query else ""), **options)
         self.uri = uri
         self.connstr = uri[len("mavlink://"):].split("?", 1)[0]
-        self.kind, self.addr_host, self.addr_port = parse_connstr(self.connstr)
+        try:
+            conn = parse_connstr(self.connstr)
+        except ConnStrError as exc:
+            raise LinkError(f"{uri!r}: {exc}") from exc
+        self.kind, self.addr_host, self.addr_port = conn.kind, conn.host, conn.port
 
         def opt(name: str, default: float) -> float:
             v = options.get(name, self.query.get(name, default))
@@ -581,7 +556,7 @@ class MavlinkTransport(Transport):
         dx, dy, dz = (pos[0] - self._origin[0], pos[1] - self._origin[1], pos[2] - self._origin[2])
         rel = (c * dx + s * dy, -s * dx + c * dy, dz)
         vrel = (c * vel[0] + s * vel[1], -s * vel[0] + c * vel[1], vel[2])
-        psi_rel = (psi - self._psi0 + math.pi) % (2 * math.pi) - math.pi
+        psi_rel = wrap_pi(psi - self._psi0)
         battery = self._battery if self._battery is not None else self._sys_battery
         self._newest = VehicleState(
             t_us=_now_us(), position=rel, velocity=vrel, attitude=(phi, theta, psi_rel),

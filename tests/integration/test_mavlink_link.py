@@ -7,10 +7,11 @@ import time
 import pytest
 
 from flightctl.fly import run_fly
-from flightctl.links.mavlink import MavlinkTransport, climb_rate_to_thrust, command_to_attitude_target
+from flightctl.links.mavlink import MavlinkTransport, command_to_attitude_target
 from flightctl.messages import Command
 from protocols.mavlink import new_codec
-from sitl.mavlink_vehicle import MavlinkVehicleServer, quaternion_to_euler, thrust_to_climb_rate
+from protocols.units import climb_rate_to_thrust, quaternion_to_euler, thrust_to_climb_rate
+from sitl.mavlink_vehicle import MavlinkVehicleServer
 
 MISSION = """
 [mission]
