@@ -2,7 +2,7 @@
 
 ``python -m sitl.can_vehicle --can virtual/vcan0`` (python-can's in-process ``virtual`` interface;
 ``socketcan/can0`` or ``socketcan/vcan0`` on Linux). The flight logic is
-:class:`sitl.mavlink_vehicle.VehicleModel` (same life cycle as the MAVLink vehicle):
+:class:`sitl.vehicle_model.VehicleModel` (same life cycle as the MAVLink vehicle):
 
 * CONTROLLER_HEARTBEAT (0x101): executes ``action`` when ``action_seq`` differs from the last one
   executed (ARM, DISARM, TAKEOFF to ``takeoff_alt`` or 1 m, LAND, EMERGENCY = motors cut) and echoes
@@ -47,9 +47,10 @@ from protocols.can import (
     decode,
     encode,
 )
-from sitl.mavlink_vehicle import VehicleModel, VehiclePhase, load_plant_params
+from sitl.config import linear_plant_params
 from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState
 from sitl.threaded import ThreadedServer
+from sitl.vehicle_model import VehicleModel, VehiclePhase
 
 __all__ = ["CanVehicle", "CanVehicleServer", "main", "parse_can_spec"]
 
@@ -178,7 +179,7 @@ class CanVehicleServer(ThreadedServer):
     def __init__(self, spec: str, *, seed: int = 0, plant_params: LinearPlantParams | None = None,
                  rate_hz: float = 100.0) -> None:
         self.interface, self.channel = parse_can_spec(spec)
-        plant = LinearPlant(plant_params or load_plant_params(), seed=seed)
+        plant = LinearPlant(plant_params or linear_plant_params(), seed=seed)
         plant.reset((0.0, 0.0, 0.0))
         self.vehicle = CanVehicle(VehicleModel(plant))
         self.period_us = int(1e6 / rate_hz)
@@ -244,7 +245,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--paper", default=None)
     ap.add_argument("--sitl", default=None)
     args = ap.parse_args(argv)
-    srv = CanVehicleServer(args.can, seed=args.seed, plant_params=load_plant_params(args.paper, args.sitl),
+    srv = CanVehicleServer(args.can, seed=args.seed, plant_params=linear_plant_params(args.paper, args.sitl),
                            rate_hz=args.rate)
     done = threading.Event()
 

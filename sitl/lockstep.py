@@ -55,9 +55,7 @@ import socket
 import sys
 import threading
 import time
-import tomllib
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from types import FrameType
 from typing import Any
 
@@ -66,12 +64,12 @@ import numpy as np
 from protocols import hil
 from protocols.mavlink import new_codec
 from sitl.blas import single_threaded_blas
-from sitl.plant.linear import LinearPlant, params_from_data
+from sitl.config import linear_plant_params, nonlinear_plant_params, plant_options
+from sitl.plant.linear import LinearPlant
 from sitl.threaded import ThreadedServer
 
 __all__ = ["LockstepServer", "build_plant", "main"]
 
-_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 _RECV_S = 0.05
 _MAX_DATAGRAM = 65535
 _yield = getattr(os, "sched_yield", lambda: None)
@@ -82,31 +80,19 @@ Address = tuple[str, int]
 PlantFactory = Callable[[dict[str, Any]], Any]
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
-    with path.open("rb") as fh:
-        return tomllib.load(fh)
-
-
 def build_plant(setup: dict[str, Any], default_plant: str = "linear", default_seed: int = 0) -> Any:
     """The plant a setup describes, built exactly as ``flightctl.sim.build`` builds it (not yet reset)."""
     kind = str(setup.get("plant", default_plant))
     seed = int(setup.get("seed", default_seed))
-    if "options" in setup:
-        opts = dict(setup["options"] or {})
-    else:
-        sitl_toml = _CONFIGS / "sitl.toml"
-        opts = dict(_read_toml(sitl_toml).get("plant", {})) if sitl_toml.exists() else {}
+    opts = dict(setup["options"] or {}) if "options" in setup else plant_options()
     if kind == "linear":
-        model = setup.get("model")
-        data = {"model": model} if model is not None else _read_toml(_CONFIGS / "paper.toml")
-        return LinearPlant(params_from_data(data, opts), seed=seed)
+        return LinearPlant(linear_plant_params(options=opts, model=setup.get("model")), seed=seed)
     if kind == "nonlinear":
-        from sitl.plant.nonlinear import NonlinearPlant, load_nonlinear_params
+        from sitl.plant.nonlinear import NonlinearPlant
 
         for ignored in _LINEAR_ONLY:
             opts.pop(ignored, None)
-        return NonlinearPlant(load_nonlinear_params(_CONFIGS / "ardrone2_physics.toml", _CONFIGS / "paper.toml", opts),
-                              seed=seed)
+        return NonlinearPlant(nonlinear_plant_params(options=opts), seed=seed)
     raise ValueError(f"plant {kind!r} not one of linear, nonlinear")
 
 

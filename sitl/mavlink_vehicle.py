@@ -24,7 +24,7 @@ Frames: LOCAL_POSITION_NED / ATTITUDE are NED (``protocols.mavlink`` converts fr
 frame: x_ned = x, y_ned = -y, z_ned = -z; roll = -phi, pitch = -theta, yaw = -psi); the EKF origin is
 the plant's start point.
 
-Life cycle (:class:`VehicleModel`, shared with :mod:`sitl.can_vehicle`)::
+Life cycle (:class:`sitl.vehicle_model.VehicleModel`, shared with :mod:`sitl.can_vehicle`)::
 
     LANDED --arm + takeoff--> TAKEOFF (climb to the altitude) --reached--> HOLD (AUTO.LOITER)
     HOLD/TAKEOFF --DO_SET_MODE OFFBOARD + fresh setpoints--> CONTROL (OFFBOARD)
@@ -41,30 +41,25 @@ Command line (runs until SIGINT/SIGTERM)::
     python -m sitl.mavlink_vehicle udpout:127.0.0.1:14560   # streams to a flightctl listening there
 
 ``udpin:HOST:PORT`` binds and answers whoever sent last; ``udpout:HOST:PORT`` sends to HOST:PORT
-(from an ephemeral port) and takes commands from anyone answering. Only UDP is served.
+(from an ephemeral port) and takes commands from anyone answering. Only UDP is served (an empty
+HOST: every interface for ``udpin``, 127.0.0.1 for ``udpout``; :mod:`protocols.connstr`).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import math
 import select
 import signal
 import socket
 import sys
 import threading
 import time
-import tomllib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from enum import IntEnum
-from pathlib import Path
 from types import FrameType
 from typing import Any
 
-import numpy as np
-
+from protocols.connstr import parse_connstr
 from protocols.mavlink import (
     Px4AutoSub,
     Px4Main,
@@ -77,21 +72,16 @@ from protocols.mavlink import (
     parse_datagram,
 )
 from protocols.mavlink_signing import enable_signing, load_key, signing_counters, signing_timestamp
-from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState, load_params
+from protocols.units import quaternion_to_euler, thrust_to_climb_rate
+from sitl.config import linear_plant_params
+from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState
 from sitl.threaded import ThreadedServer
+from sitl.vehicle_model import VehicleModel, VehiclePhase
 
-__all__ = [
-    "MavlinkVehicle",
-    "MavlinkVehicleServer",
-    "VehicleModel",
-    "VehiclePhase",
-    "load_plant_params",
-    "main",
-    "quaternion_to_euler",
-    "thrust_to_climb_rate",
-]
+__all__ = ["MavlinkVehicle", "MavlinkVehicleServer", "SERVED_KINDS", "main"]
 
-_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+SERVED_KINDS = ("udpin", "udpout")
+"""The connection strings :class:`MavlinkVehicleServer` serves (:mod:`protocols.connstr`)."""
 M = mavlink2
 FORCE_DISARM = 21196.0
 DEFAULT_INTERVALS_US = {
@@ -102,249 +92,6 @@ DEFAULT_INTERVALS_US = {
     M.MAVLINK_MSG_ID_SYS_STATUS: 500_000,
     M.MAVLINK_MSG_ID_BATTERY_STATUS: 500_000,
 }
-
-
-def load_plant_params(paper: Path | str | None = None, sitl: Path | str | None = None) -> LinearPlantParams:
-    """Plant params from configs/paper.toml ``[model]`` + configs/sitl.toml ``[plant]``."""
-    sitl_path = Path(sitl) if sitl else _CONFIGS / "sitl.toml"
-    data: dict[str, Any] = {}
-    if sitl_path.exists():
-        with sitl_path.open("rb") as fh:
-            data = tomllib.load(fh)
-    return load_params(Path(paper) if paper else _CONFIGS / "paper.toml", dict(data.get("plant", {})))
-
-
-def quaternion_to_euler(q: Sequence[float]) -> tuple[float, float, float]:
-    """Quaternion (w, x, y, z) -> Z-Y-X Euler (roll, pitch, yaw) [rad]; inverse of
-    :func:`protocols.mavlink.euler_to_quaternion`. A non-unit quaternion is normalized."""
-    w, x, y, z = (float(c) for c in q)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    if not math.isfinite(n) or n < 1e-9:
-        raise ValueError(f"not a rotation quaternion: {tuple(q)}")
-    w, x, y, z = w / n, x / n, y / n, z / n
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
-
-
-def thrust_to_climb_rate(thrust: float, climb_max: float = 2.5, descent_max: float = 1.5) -> float:
-    """ArduPilot's SET_ATTITUDE_TARGET thrust-as-climb-rate (GUID_OPTIONS = 0) -> climb rate [m/s, up]."""
-    t = min(1.0, max(0.0, float(thrust))) if math.isfinite(thrust) else 0.5
-    if t >= 0.5:
-        return (t - 0.5) * 2.0 * climb_max
-    return -(0.5 - t) * 2.0 * descent_max
-
-
-class VehiclePhase(IntEnum):
-    """Same values as ``protocols.can.Phase``."""
-
-    LANDED = 0
-    TAKEOFF = 1
-    HOLD = 2
-    CONTROL = 3
-    LANDING = 4
-    EMERGENCY = 5
-
-
-_AIRBORNE = (VehiclePhase.TAKEOFF, VehiclePhase.HOLD, VehiclePhase.CONTROL, VehiclePhase.LANDING)
-
-
-@dataclass(frozen=True, slots=True)
-class AttitudeTarget:
-    """A held command in the plant's terms (paper frame, SI) and when it arrived [us]."""
-
-    theta_in: float
-    phi_in: float
-    v_z_in: float
-    yaw_rate: float
-    t_us: int
-
-
-class VehicleModel:
-    """The vehicle's flight logic on the linear plant. Pure: time comes in as ``now_us``.
-
-    Results of requests: "" = accepted, else the reason it was denied.
-    """
-
-    def __init__(self, plant: LinearPlant, *, substep_us: int = 5_000, default_alt: float = 1.0,
-                 offboard_loss_s: float = 1.0, proof_of_life_s: float = 0.5, landing_vz: float = 0.7,
-                 takeoff_vz_max: float = 1.0, battery_drain_pct_s: float = 0.12) -> None:
-        self.plant = plant
-        self.substep_us = substep_us
-        self.default_alt = default_alt
-        self.offboard_loss_us = int(offboard_loss_s * 1e6)
-        self.proof_of_life_us = int(proof_of_life_s * 1e6)
-        self.landing_vz = landing_vz
-        self.takeoff_vz_max = takeoff_vz_max
-        self.battery_drain = battery_drain_pct_s
-        self.phase = VehiclePhase.LANDED
-        self.armed = False
-        self.takeoff_alt = default_alt
-        self.battery_pct = 100.0
-        self.target: AttitudeTarget | None = None
-        self.events: list[str] = []
-        self._t_us: int | None = None
-        pos = plant.position
-        plant.reset((float(pos[0]), float(pos[1]), 0.0), t=plant.t)
-
-    # ---- state
-    @property
-    def airborne(self) -> bool:
-        return self.phase in _AIRBORNE
-
-    def truth(self) -> PlantState:
-        return self.plant.truth()
-
-    def measure(self) -> PlantState:
-        """Noisy measurement in the air; at rest, exact, on the ground."""
-        return self.plant.measure() if self.airborne else self.plant.truth()
-
-    def _event(self, text: str) -> None:
-        self.events.append(text)
-        if len(self.events) > 1000:
-            del self.events[:500]
-
-    # ---- requests
-    def arm(self, now_us: int) -> str:
-        self.advance(now_us)
-        if self.phase == VehiclePhase.EMERGENCY:
-            return "emergency"
-        if not self.armed:
-            if self.phase != VehiclePhase.LANDED:
-                return "not on the ground"
-            self.armed = True
-            self._event("armed")
-        return ""
-
-    def disarm(self, now_us: int, force: bool = False) -> str:
-        self.advance(now_us)
-        if self.airborne:
-            if not force:
-                return "in the air (force = 21196 cuts the motors)"
-            self._cut()
-            return ""
-        if self.armed:
-            self.armed = False
-            self._event("disarmed")
-        return ""
-
-    def takeoff(self, now_us: int, altitude: float | None = None) -> str:
-        self.advance(now_us)
-        if self.phase in (VehiclePhase.TAKEOFF, VehiclePhase.HOLD, VehiclePhase.CONTROL):
-            return ""  # a retry: already going up / up
-        if self.phase != VehiclePhase.LANDED:
-            return f"busy ({self.phase.name})"
-        if not self.armed:
-            return "not armed"
-        alt = altitude if altitude is not None and math.isfinite(altitude) and altitude > 0 else self.default_alt
-        if alt > 10.0:
-            return f"altitude {alt:g} m above 10 m"
-        self.takeoff_alt = alt
-        self.phase = VehiclePhase.TAKEOFF
-        self._event(f"takeoff to {alt:.2f} m")
-        return ""
-
-    def land(self, now_us: int) -> str:
-        self.advance(now_us)
-        if self.phase in (VehiclePhase.TAKEOFF, VehiclePhase.HOLD, VehiclePhase.CONTROL):
-            self.phase = VehiclePhase.LANDING
-            self._event("landing")
-        return ""
-
-    def set_control(self, now_us: int) -> str:
-        """Enter CONTROL (OFFBOARD): armed, airborne and a setpoint within the proof-of-life window."""
-        self.advance(now_us)
-        if self.phase == VehiclePhase.CONTROL:
-            return ""
-        if self.phase not in (VehiclePhase.TAKEOFF, VehiclePhase.HOLD):
-            return f"not in the air ({self.phase.name})"
-        tg = self.target
-        if tg is None or now_us - tg.t_us > self.proof_of_life_us:
-            return "no setpoint stream (stream first, then switch)"
-        self.phase = VehiclePhase.CONTROL
-        self._event("offboard")
-        return ""
-
-    def set_hold(self, now_us: int) -> str:
-        self.advance(now_us)
-        if self.phase == VehiclePhase.CONTROL:
-            self.phase = VehiclePhase.HOLD
-            self._event("hold")
-        return ""
-
-    def setpoint(self, now_us: int, theta_in: float, phi_in: float, v_z_in: float, yaw_rate: float) -> None:
-        self.advance(now_us)
-        vals = (theta_in, phi_in, v_z_in, yaw_rate)
-        if all(math.isfinite(v) for v in vals):
-            self.target = AttitudeTarget(theta_in, phi_in, v_z_in, yaw_rate, now_us)
-
-    def command_fresh(self, now_us: int) -> bool:
-        tg = self.target
-        return tg is not None and now_us - tg.t_us <= self.offboard_loss_us
-
-    # ---- time
-    def advance(self, now_us: int) -> None:
-        """Integrate the plant up to ``now_us`` in ``substep_us`` steps (times never go back)."""
-        if self._t_us is None:
-            self._t_us = now_us
-            return
-        sub = self.substep_us
-        while self._t_us + sub <= now_us:
-            self._t_us += sub
-            self._step(sub / 1e6, self._t_us)
-
-    def _cut(self) -> None:
-        self.phase = VehiclePhase.LANDED
-        self.armed = False
-        self.target = None
-        self._to_ground()
-        self._event("motors cut")
-
-    def _to_ground(self) -> None:
-        psi, t = self.plant.psi, self.plant.t
-        pos = self.plant.position
-        self.plant.reset((float(pos[0]), float(pos[1]), 0.0), t=t)
-        self.plant.psi = psi
-
-    def _inputs(self, now_us: int) -> tuple[float, float, float, float]:
-        z = float(self.plant.position[2])
-        p = self.phase
-        if p == VehiclePhase.TAKEOFF:
-            return 0.0, 0.0, min(self.takeoff_vz_max, max(0.2, 3.0 * (self.takeoff_alt - z))), 0.0
-        if p == VehiclePhase.LANDING:
-            return 0.0, 0.0, -self.landing_vz, 0.0
-        if p == VehiclePhase.CONTROL:
-            if not self.command_fresh(now_us):
-                self.phase = VehiclePhase.HOLD
-                self._event("offboard setpoint lost: hold")
-                return 0.0, 0.0, 0.0, 0.0
-            tg = self.target
-            assert tg is not None
-            return tg.theta_in, tg.phi_in, tg.v_z_in, tg.yaw_rate
-        return 0.0, 0.0, 0.0, 0.0
-
-    def _step(self, dt: float, now_us: int) -> None:
-        if not self.airborne:
-            self.plant.t += dt
-            return
-        u = self._inputs(now_us)
-        self.plant.step(u[0], u[1], u[2], u[3], dt)
-        self.battery_pct = max(0.0, self.battery_pct - self.battery_drain * dt)
-        z = float(self.plant.position[2])
-        if z < 0.0:
-            self.plant.position[2] = 0.0
-            zax = self.plant.axes["z"]
-            zax.w = np.zeros(zax.n)
-        if self.phase == VehiclePhase.TAKEOFF and z >= self.takeoff_alt - 0.05:
-            self.phase = VehiclePhase.HOLD
-            self._event("takeoff complete: hold")
-        elif self.phase == VehiclePhase.LANDING and z <= 0.02:
-            self.phase = VehiclePhase.LANDED
-            self.armed = False
-            self.target = None
-            self._to_ground()
-            self._event("landed, disarmed")
 
 
 _PHASE_MODE = {
@@ -548,14 +295,6 @@ class MavlinkVehicle:
         return signing_counters(self.codec)
 
 
-def _parse_udp(connstr: str) -> tuple[str, str, int]:
-    kind, _, rest = connstr.partition(":")
-    host, _, port = rest.rpartition(":")
-    if kind not in ("udpin", "udpout", "udp") or not host or not port.isdigit():
-        raise ValueError(f"{connstr!r}: the MAVLink vehicle serves udpin:HOST:PORT or udpout:HOST:PORT")
-    return ("udpin" if kind == "udp" else kind), host, int(port)
-
-
 def _monotonic_us() -> int:
     return time.monotonic_ns() // 1000
 
@@ -571,8 +310,9 @@ class MavlinkVehicleServer(ThreadedServer):
     def __init__(self, connstr: str, *, seed: int = 0, plant_params: LinearPlantParams | None = None,
                  key: bytes | None = None, rate_hz: float = 50.0, climb_max: float = 2.5,
                  descent_max: float = 1.5) -> None:
-        self.kind, self.host, self.port = _parse_udp(connstr)
-        plant = LinearPlant(plant_params or load_plant_params(), seed=seed)
+        conn = parse_connstr(connstr, SERVED_KINDS)
+        self.kind, self.host, self.port = conn.kind, conn.host, conn.port
+        plant = LinearPlant(plant_params or linear_plant_params(), seed=seed)
         plant.reset((0.0, 0.0, 0.0))
         self.vehicle = MavlinkVehicle(VehicleModel(plant), key=key, rate_hz=rate_hz, climb_max=climb_max,
                                       descent_max=descent_max)
@@ -670,7 +410,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--sitl", default=None)
     args = ap.parse_args(argv)
     key = load_key(args.mavlink_key) if args.mavlink_key else None
-    srv = MavlinkVehicleServer(args.connstr, seed=args.seed, plant_params=load_plant_params(args.paper, args.sitl),
+    srv = MavlinkVehicleServer(args.connstr, seed=args.seed, plant_params=linear_plant_params(args.paper, args.sitl),
                                key=key, rate_hz=args.rate, climb_max=args.climb_max, descent_max=args.descent_max)
     done = threading.Event()
 

@@ -49,16 +49,15 @@ import socket
 import sys
 import threading
 import time
-import tomllib
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import FrameType
-from typing import Any
 
+from sitl.config import firmware_options, linear_plant_params, nonlinear_plant_params
 from sitl.firmware import Firmware, FirmwareConfig
-from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState, load_params
-from sitl.plant.nonlinear import NonlinearParams, NonlinearPlant, load_nonlinear_params
+from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState
+from sitl.plant.nonlinear import NonlinearParams, NonlinearPlant
 from sitl.plant.protocol import SitlPlant
 from sitl.threaded import ThreadedServer
 
@@ -71,40 +70,22 @@ MAX_SUBSCRIBERS = 4
 MAX_WAKEUP = 64
 """A navdata-port payload longer than this [bytes] is not a request: counted malformed."""
 _LOOP_S = 0.005
-_CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 Address = tuple[str, int]
-
-
-def _read_toml(path: Path) -> dict[str, Any]:
-    if not path.exists():
-        return {}
-    with path.open("rb") as fh:
-        return tomllib.load(fh)
 
 
 def default_plant_params(
     paper: Path | str | None = None, sitl: Path | str | None = None
 ) -> tuple[LinearPlantParams, FirmwareConfig]:
     """Plant params from paper.toml + sitl.toml ``[plant]``, firmware config from ``[firmware]``."""
-    sitl_data = _read_toml(Path(sitl) if sitl else _CONFIGS / "sitl.toml")
-    params = load_params(Path(paper) if paper else _CONFIGS / "paper.toml", dict(sitl_data.get("plant", {})))
-    fw = FirmwareConfig.from_table(dict(sitl_data.get("firmware", {})))
-    return params, fw
+    return linear_plant_params(paper, sitl), FirmwareConfig.from_table(firmware_options(sitl))
 
 
 def default_nonlinear_params(
     paper: Path | str | None = None, sitl: Path | str | None = None, physics: Path | str | None = None
 ) -> tuple[NonlinearParams, FirmwareConfig]:
     """6-DOF plant params from ardrone2_physics.toml + paper.toml + sitl.toml ``[plant]`` (linear-only keys ignored)."""
-    sitl_data = _read_toml(Path(sitl) if sitl else _CONFIGS / "sitl.toml")
-    params = load_nonlinear_params(
-        Path(physics) if physics else _CONFIGS / "ardrone2_physics.toml",
-        Path(paper) if paper else _CONFIGS / "paper.toml",
-        dict(sitl_data.get("plant", {})),
-    )
-    fw = FirmwareConfig.from_table(dict(sitl_data.get("firmware", {})))
-    return params, fw
+    return nonlinear_plant_params(paper, sitl, physics), FirmwareConfig.from_table(firmware_options(sitl))
 
 
 class _ManualClock:

@@ -28,13 +28,15 @@ from flightctl.links.sitl import SitlTransport
 from protocols import hil
 from protocols.mavlink import new_codec
 from protocols.mavlink_signing import enable_signing
+from sitl.config import linear_plant_params
 from sitl.lockstep import LockstepServer
-from sitl.mavlink_vehicle import MavlinkVehicle, VehicleModel, load_plant_params
+from sitl.mavlink_vehicle import MavlinkVehicle
 from sitl.plant.linear import LinearPlant
+from sitl.vehicle_model import VehicleModel
 
 KEY = bytes(range(1, 33))
 ADDR = ("127.0.0.1", 14550)
-PLANT_PARAMS = load_plant_params()
+PLANT_PARAMS = linear_plant_params()
 SETTINGS = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                             HealthCheck.function_scoped_fixture])
 

@@ -5,9 +5,9 @@ import math
 import pytest
 
 from protocols.ardrone.navdata import CtrlState, DroneState, HoveringState, decode_navdata
+from sitl.config import CONFIGS
 from sitl.firmware import Firmware, FirmwareConfig, Phase
 from sitl.plant.linear import LinearPlant, load_params
-from sitl.server import _CONFIGS
 
 MS = 1000
 TAKEOFF = b"AT*REF=%d,290718208\r"
@@ -16,7 +16,7 @@ EMERG = b"AT*REF=%d,290717952\r"
 
 
 def make(**cfg):
-    params = load_params(_CONFIGS / "paper.toml", {})
+    params = load_params(CONFIGS / "paper.toml", {})
     return Firmware(LinearPlant(params, seed=1), FirmwareConfig(**cfg))
 
 
