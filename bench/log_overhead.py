@@ -20,13 +20,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from flightctl.metrics import percentile_summary
 
 
 def _pct(a: list[float]) -> dict[str, float]:
-    x = np.asarray(a, dtype=float)
-    return {"p50": float(np.percentile(x, 50)), "p90": float(np.percentile(x, 90)),
-            "p99": float(np.percentile(x, 99)), "max": float(np.max(x)), "mean": float(np.mean(x))}
+    return percentile_summary(a, (50, 90, 99), mean=True)
 
 
 def paced(duration: float, log_path: Path | None) -> dict[str, Any]:

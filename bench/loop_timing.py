@@ -1,4 +1,4 @@
-"""Loop timing at 100 Hz against the SITL drone over loopback UDP (issue 3), JSON on stdout.
+"""Loop timing at 100 Hz against the SITL drone over loopback UDP, JSON on stdout.
 
 Runs the one loop with the wall clock for ``--duration`` seconds of hover mission (default 30 s)
 through the real AR.Drone driver against ``python -m sitl.server`` (a separate process, as in a
@@ -19,10 +19,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from flightctl.fly import run_fly
-from flightctl.runtime.loop import STAGES
+from flightctl.messages import STAGES
+from flightctl.metrics import percentile_summary
 
 
 def _free_port() -> int:
@@ -60,8 +59,7 @@ def _fly(uri: str, mission: Path, duration: float) -> dict[str, Any]:
         doc = run_fly(uri, mission, install_signals=False, max_duration=duration + 30.0)
     finally:
         fly_mod.Loop.step = orig  # type: ignore[method-assign]
-    split = {s: {"p50": float(np.percentile(v, 50)), "p99": float(np.percentile(v, 99)), "max": float(np.max(v))}
-             for s, v in stages.items() if v}
+    split = {s: percentile_summary(v) for s, v in stages.items() if v}
     return _case(doc, split)
 
 

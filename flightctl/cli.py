@@ -1,16 +1,16 @@
-"""``flightctl`` command line. With ``--json -`` stdout carries exactly one JSON document and every
-human line (status, tables, warnings) goes to stderr."""
+"""flightctl command line: fly, simulate, analyze, review logs, benchmark. With --json - stdout carries
+exactly one JSON document and every human line (status, tables, warnings) goes to stderr."""
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 from flightctl import __version__
 from flightctl.config import ConfigError
+from flightctl.report import bench_table, emit, error_doc, fly_summary, sim_summary
 from sitl.blas import single_threaded_blas
 
 
@@ -35,41 +35,6 @@ def _parse_set(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def _emit(args: argparse.Namespace, doc: dict[str, Any], human: str) -> None:
-    from flightctl.analysis.metrics import json_safe
-
-    if getattr(args, "json", None) == "-":
-        print(human, file=sys.stderr)
-        json.dump(json_safe(doc), sys.stdout, indent=1)
-        sys.stdout.write("\n")
-    else:
-        print(human)
-        if getattr(args, "json", None):
-            Path(args.json).write_text(json.dumps(json_safe(doc), indent=1))
-
-
-def _human_stream(args: argparse.Namespace) -> TextIO:
-    return sys.stderr if getattr(args, "json", None) == "-" else sys.stdout
-
-
-def metrics_table(result: dict[str, Any]) -> str:
-    m = result["metrics"]
-    lines = [f"{'metric':<18}{'x':>10}{'y':>10}{'z':>10}"]
-    for key in ("ise", "rmse", "max_abs_error", "final_abs_error", "overshoot_pct", "settling_time_s"):
-        vals = []
-        for ax in "xyz":
-            v = m[key][ax]
-            vals.append(f"{v:>10.4f}" if v is not None and v == v else f"{'n/a':>10}")
-        lines.append(f"{key:<18}" + "".join(vals))
-    lp = result["loop"]
-    lines.append(
-        f"loop: {lp['steps']} steps, {lp['overruns']} overruns, {lp['fallbacks']} fallbacks, "
-        f"compute p50 {lp['compute_us']['p50']:.0f} us p99 {lp['compute_us']['p99']:.0f} us "
-        f"max {lp['compute_us']['max']:.0f} us"
-    )
-    return "\n".join(lines)
-
-
 def cmd_sim(args: argparse.Namespace) -> int:
     from flightctl.sim import run_sim
 
@@ -78,8 +43,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     run = run_sim(args.scenario, controller=args.controller, plant=args.plant, duration=args.duration,
                   seed=args.seed, overrides=overrides, plant_overrides=plant_over, log=args.log, link=args.link)
     res = run.result
-    human = (f"scenario {res['scenario']} ({run.scenario.figure}) controller {res['controller']} "
-             f"plant {res['plant']} seed {res['seed']} {res['duration_s']:.1f} s\n" + metrics_table(res))
+    human = sim_summary(res, run.scenario.figure)
     if args.plot:
         from flightctl.plots import sim_panel
 
@@ -87,7 +51,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
                         Path(args.plot) / f"sim-{res['scenario']}-{res['controller']}.png")
         human += f"\nplot: {png}"
         res["plots"] = [str(png)]
-    _emit(args, res, human)
+    emit(res, human, args.json)
     return 0
 
 
@@ -104,7 +68,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             return 2
         kw["plant"] = args.plant
     doc, human = fn(**kw)
-    _emit(args, doc, human)
+    emit(doc, human, args.json)
     return 0
 
 
@@ -112,16 +76,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from flightctl.bench import run_bench
 
     doc = run_bench(quick=args.quick)
-    lines = [f"{'case':<28}{'p50 us':>10}{'p99 us':>10}{'max us':>10}{'n':>8}"]
-    for name, c in doc["cases"].items():
-        lines.append(f"{name:<28}{c['p50_us']:>10.1f}{c['p99_us']:>10.1f}{c['max_us']:>10.1f}{c['n']:>8}")
-    lines.append("ratios: " + ", ".join(f"{k}={v:.2f}" for k, v in doc["ratios"].items()))
-    _emit(args, doc, "\n".join(lines))
+    emit(doc, bench_table(doc), args.json)
     return 0
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
-    from flightctl.fly import fly_summary, run_fly
+    from flightctl.fly import run_fly
     from flightctl.links import LinkError
 
     try:
@@ -139,9 +99,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
                       mavlink_key=args.mavlink_key, log_raw=args.log_raw)
     except LinkError as exc:
         print(f"flightctl: link error: {exc}", file=sys.stderr)
-        _error_doc(args, "link", str(exc))
+        error_doc("link", str(exc), args.json)
         return 3
-    _emit(args, doc, fly_summary(doc))
+    emit(doc, fly_summary(doc), args.json)
     return 0 if doc["final_state"] in ("LANDED",) else 1
 
 
@@ -255,13 +215,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _error_doc(args: argparse.Namespace, kind: str, message: str) -> None:
-    """With ``--json -`` a consumer still gets one JSON document: the error."""
-    if getattr(args, "json", None) == "-":
-        json.dump({"error": {"kind": kind, "message": message}}, sys.stdout)
-        sys.stdout.write("\n")
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -270,11 +223,11 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args))
     except ConfigError as exc:
         print(f"flightctl: config error: {exc}", file=sys.stderr)
-        _error_doc(args, "config", str(exc))
+        error_doc("config", str(exc), getattr(args, "json", None))
         return 2
     except (ValueError, OSError) as exc:
         print(f"flightctl: error: {exc}", file=sys.stderr)
-        _error_doc(args, "error", str(exc))
+        error_doc("error", str(exc), getattr(args, "json", None))
         return 2
 
 

@@ -149,6 +149,21 @@ def load_toml(path: str | Path) -> Section:
     return Section(data, p)
 
 
+def paper_path() -> Path:
+    """``configs/paper.toml``: every number of the paper (models, MPC, FIS, estimator, studies)."""
+    return configs_dir() / "paper.toml"
+
+
+def paper_config() -> Section:
+    """``configs/paper.toml`` parsed (freshly, each call) and validated like :func:`load_toml`."""
+    return load_toml(paper_path())
+
+
+def paper_data() -> dict[str, Any]:
+    """The tables of ``configs/paper.toml`` as a plain dict (a new one each call: callers may merge into it)."""
+    return paper_config().raw()
+
+
 def resolve_config(name_or_path: str | Path, folder: str = "") -> Path:
     """A config given by path, or by bare name under ``configs/<folder>``."""
     p = Path(name_or_path)

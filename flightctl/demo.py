@@ -14,9 +14,9 @@ import sys
 import time
 from pathlib import Path
 
-from flightctl.cli import metrics_table
-from flightctl.fly import fly_summary, run_fly
+from flightctl.fly import run_fly
 from flightctl.plots import sim_panel
+from flightctl.report import fly_summary, metrics_table
 from flightctl.sim import run_sim
 
 

@@ -11,13 +11,14 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from flightctl.analysis.metrics import tracking_metrics
-from flightctl.config import Section, configs_dir
+from flightctl.config import configs_dir, paper_config, paper_data, paper_path
 from flightctl.control.hybrid import Autopilot, read_autopilot_config
 from flightctl.links import open_link
 from flightctl.messages import FlightState
+from flightctl.metrics import percentile_summary, tracking_metrics
+from flightctl.mission import load_mission, mission_path
 from flightctl.runtime.clock import Clock, WallClock
-from flightctl.runtime.flight import FlightConfig, FlightSupervisor, load_mission, read_flight_config
+from flightctl.runtime.flight import FlightConfig, FlightSupervisor, read_flight_config
 from flightctl.runtime.loop import Budgets, Loop, StepRecord
 
 
@@ -30,7 +31,6 @@ class FlyTrace:
 
 
 def _inproc_options(T: float) -> dict[str, Any]:
-    from flightctl.sim import paper_data
     from sitl.plant.linear import LinearPlant, params_from_data
 
     plant = LinearPlant(params_from_data(paper_data()), seed=0)
@@ -48,11 +48,8 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
     fc = flight_cfg or read_flight_config()
     hz = rate or fc.rate_hz
     T = 1.0 / hz
-    import tomllib
-
-    with (configs_dir() / "paper.toml").open("rb") as fh:
-        data = tomllib.load(fh)
-    ap_cfg = read_autopilot_config(Section(data, configs_dir() / "paper.toml"), controller, T=T)
+    paper = paper_config()
+    ap_cfg = read_autopilot_config(paper, controller, T=T)
     autopilot = Autopilot(ap_cfg)
     opts = dict(link_options or {})
     key: bytes | None = None
@@ -75,16 +72,14 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
     trace = FlyTrace()
     logger: Any = None
     if log is not None:
-        from flightctl.logs.writer import McapLogger
-        from flightctl.sim import run_metadata
+        from flightctl.logs.writer import McapLogger, run_metadata
 
-        attach = {"paper.toml": (configs_dir() / "paper.toml").read_bytes(),
+        attach = {"paper.toml": paper_path().read_bytes(),
                   "flight.toml": (configs_dir() / "flight.toml").read_bytes()}
         if ms is not None and mission is not None:
-            from flightctl.runtime.flight import mission_path
-
             attach[mission_path(mission).name] = mission_path(mission).read_bytes()
-        logger = McapLogger(log, metadata=run_metadata(None, ap_cfg, link_uri, 0, data), attachments=attach,
+        logger = McapLogger(log, metadata=run_metadata("", ap_cfg.controller, ap_cfg.T, link_uri, 0, paper.raw()),
+                            attachments=attach,
                             period_s=T, raw=log_raw, fuzzy_gain=ap_cfg.fuzzy_scaling.gain,
                             budgets={"read": fc.budget_read_us, "estimate": fc.budget_estimate_us,
                                      "control": fc.budget_control_us, "send": fc.budget_send_us})
@@ -160,12 +155,7 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
         if status is not None:
             status.write("\n")
     stats = loop.stats
-    if trace.t:
-        metrics = tracking_metrics(np.array(trace.t), np.array(trace.ref), np.array(trace.pos), T)
-    else:
-        metrics = {k: {a: float("nan") for a in "xyz"} for k in
-                   ("ise", "rmse", "max_abs_error", "final_abs_error", "overshoot_pct", "settling_time_s")}
-    lat = np.array(stats.lateness_s) * 1e6 if stats.lateness_s else np.zeros(1)
+    metrics = tracking_metrics(np.array(trace.t), np.array(trace.ref), np.array(trace.pos), T)
     doc = {
         "scenario": ms.name if ms is not None else None,
         "mission": ms.name if ms is not None else None,
@@ -177,8 +167,7 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
         "final_state": sup.state.value,
         "metrics": metrics,
         "loop": {**stats.summary(), "rate_hz": hz, "send_errors": loop.send_errors,
-                 "jitter_us": {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
-                               "max": float(lat.max())}},
+                 "jitter_us": percentile_summary(np.array(stats.lateness_s) * 1e6, empty=0.0)},
         "time_in_state_s": {k: round(v, 3) for k, v in sup.time_in_state.items() if v > 0},
         "failsafes": sup.failsafes,
         "events": [{"t": e.t, "kind": e.kind, "detail": e.detail} for e in stats.events],
@@ -201,17 +190,4 @@ def status_line(sup: FlightSupervisor, rec: StepRecord, loop: Loop) -> str:
             f"err {err:.2f} m  step {c:.0f} us  overruns {loop.stats.overruns}")
 
 
-def fly_summary(doc: dict[str, Any]) -> str:
-    from flightctl.cli import metrics_table
-
-    lines = [f"flight over {doc['link']}: mission {doc['mission']}, final state {doc['final_state']}, "
-             f"{doc['duration_s']:.1f} s", "tracking during the mission:", metrics_table(doc)]
-    lines.append(f"jitter p50 {doc['loop']['jitter_us']['p50']:.0f} us p99 {doc['loop']['jitter_us']['p99']:.0f} us; "
-                 f"time in state {doc['time_in_state_s']}")
-    lines.append(f"failsafes: {doc['failsafes'] or 'none'}; link {doc['link_health']}")
-    for e in doc["events"]:
-        lines.append(f"  {e['t']:7.2f} s  {e['kind']:<16} {e['detail']}")
-    return "\n".join(lines)
-
-
-__all__ = ["fly_summary", "run_fly"]
+__all__ = ["run_fly", "status_line"]

@@ -15,6 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from enum import StrEnum
 
+STAGES = ("read", "estimate", "control", "send")  # the loop's timed stages, in order (timing records, logs)
+
 
 class FlightState(StrEnum):
     """Flight state machine of the runtime (LANDED -> TAKING_OFF -> HOVERING -> MISSION -> LANDING)."""

@@ -19,7 +19,7 @@ import numpy as np
 
 from flightctl.config import ConfigError, Section, configs_dir, load_toml, resolve_config
 from flightctl.messages import Setpoint
-from flightctl.runtime.loop import Reference
+from flightctl.reference import Reference
 
 
 @dataclass(frozen=True)

@@ -2,26 +2,20 @@
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from flightctl.analysis.metrics import tracking_metrics
-from flightctl.config import Section, configs_dir
+from flightctl.config import Section, configs_dir, paper_data, paper_path
 from flightctl.control.hybrid import Autopilot, AutopilotConfig, read_autopilot_config
 from flightctl.links.inproc import InprocTransport
+from flightctl.metrics import tracking_metrics
 from flightctl.runtime.clock import LockstepClock
 from flightctl.runtime.loop import Budgets, Loop, StepRecord
 from flightctl.scenario import Scenario, deep_merge, load_scenario
 from sitl.plant.linear import LinearPlant, params_from_data
-
-
-def paper_data() -> dict[str, Any]:
-    with (configs_dir() / "paper.toml").open("rb") as fh:
-        return tomllib.load(fh)
 
 
 @dataclass
@@ -76,7 +70,7 @@ def build(scenario: Scenario, controller: str | None = None, seed: int | None = 
     data = deep_merge(paper_data(), scenario.overrides)
     if overrides:
         data = deep_merge(data, overrides)
-    root = Section(data, configs_dir() / "paper.toml")
+    root = Section(data, paper_path())
     cfg = read_autopilot_config(root, controller or scenario.controller)
     popts = dict(scenario.plant)
     if plant_overrides:
@@ -89,8 +83,8 @@ def build(scenario: Scenario, controller: str | None = None, seed: int | None = 
 
         for ignored in ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma", "pole_shift", "pole_shift_axes"):
             popts.pop(ignored, None)  # linear-plant options: on the 6-DOF plant these come from physics
-        pl = NonlinearPlant(load_nonlinear_params(configs_dir() / "ardrone2_physics.toml",
-                                                  configs_dir() / "paper.toml", popts), seed=sd)
+        pl = NonlinearPlant(load_nonlinear_params(configs_dir() / "ardrone2_physics.toml", paper_path(), popts),
+                            seed=sd)
     else:
         raise ValueError(f"plant {plant!r} not one of {PLANTS}")
     pl.reset(scenario.initial)
@@ -103,7 +97,7 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
             on_step: Any = None, log: str | Path | None = None, link: str = "inproc://") -> SimRun:
     """Fly ``scenario`` in lockstep, in process (``inproc://``) or against the lockstep SITL
     (``sitl://HOST:PORT``, started with ``flightctl sitl --lockstep PORT``); returns the trace and
-    the DESIGN.md sim JSON. Both links give the same numbers for the same scenario and seed."""
+    the sim JSON document. Both links give the same numbers for the same scenario and seed."""
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     cfg, lin, merged = build(sc, controller, seed, overrides, plant_overrides, plant)
     autopilot = Autopilot(cfg)
@@ -133,11 +127,11 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
 
     dur = sc.duration_s if duration is None else duration
     if log is not None:
-        from flightctl.logs.writer import McapLogger
+        from flightctl.logs.writer import McapLogger, run_metadata
 
-        logger = McapLogger(log, metadata=run_metadata(sc, cfg, link, sd, merged),
+        logger = McapLogger(log, metadata=run_metadata(sc.name, cfg.controller, cfg.T, link, sd, merged),
                             attachments={Path(sc.file).name: Path(sc.file).read_bytes(),
-                                         "paper.toml": (configs_dir() / "paper.toml").read_bytes()},
+                                         "paper.toml": paper_path().read_bytes()},
                             period_s=cfg.T, fuzzy_gain=cfg.fuzzy_scaling.gain)
     with transport:
         # in lockstep the send stage advances the simulated plant: it is not the controller's cost
@@ -172,14 +166,3 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
         result["log"] = str(log)
     return SimRun(sc, cfg, trace, result, loop)
 
-
-def run_metadata(sc: Scenario | None, cfg: AutopilotConfig, link: str, seed: int,
-                 config_data: dict[str, Any]) -> dict[str, Any]:
-    """Metadata records of a log: what ran, with which resolved configs."""
-    import json
-
-    return {
-        "run": {"scenario": sc.name if sc is not None else "", "controller": cfg.controller, "link": link,
-                "seed": str(seed), "T": str(cfg.T)},
-        "config": {"paper.toml (resolved)": json.dumps(config_data, default=str)},
-    }

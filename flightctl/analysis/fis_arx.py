@@ -51,7 +51,7 @@ import numpy as np
 from scipy import signal
 
 from flightctl.analysis.noise import fuzzy_from_config
-from flightctl.config import configs_dir, load_toml
+from flightctl.config import paper_config
 from flightctl.control.fuzzy import FuzzyCompensator
 
 T = 0.01
@@ -210,7 +210,7 @@ def fis_arx_study(
 ) -> tuple[dict[str, Any], str]:
     """Identify G_1, G_2 of the FIS by ARX least squares; validate with noisy inputs."""
     t_start = time.perf_counter()
-    root = load_toml(configs_dir() / "paper.toml")
+    root = paper_config()
     fis, fscal = fuzzy_from_config(root)
     out_gain = fscal["gain"] * fscal["output_scale"]
     rng = np.random.default_rng(seed)

@@ -78,11 +78,12 @@ import numpy as np
 import scipy.linalg
 from scipy import signal
 
-from flightctl.config import LOOPS, Section, configs_dir, load_toml
+from flightctl.config import LOOPS, Section, paper_config
 from flightctl.control.estimator import EstimatorConfig, LoopEstimator, read_estimator_config
 from flightctl.control.fuzzy import FuzzyCompensator, FuzzyConfig
 from flightctl.control.mpc import LoopMPC, MPCConfig, read_mpc_config
 from flightctl.control.pd import PDController, PDGains
+from flightctl.metrics import settling_time
 from flightctl.model.tf import LoopModel, read_model_config
 
 ENTRIES = ("input", "measurement")
@@ -116,7 +117,7 @@ def read_setups(root: Section | None = None, solver: str | None = None) -> dict[
 
     ``solver`` overrides ``[mpc] solver`` ("osqp" or "daqp"); None keeps the configured one.
     """
-    root = load_toml(configs_dir() / "paper.toml") if root is None else root
+    root = paper_config() if root is None else root
     mc = read_model_config(root)
     est = read_estimator_config(root)
     pds = root.sub("pd")
@@ -234,16 +235,6 @@ def pd_loop(model: LoopModel, gains: PDGains, entry: str) -> LinearLoop:
 # ------------------------------------------------------------------------------------------------
 # step responses and the PD of similar settling time
 # ------------------------------------------------------------------------------------------------
-def settling_time(y: np.ndarray, T: float, final: float = 1.0, band: float = 0.02) -> float:
-    """Time after which |y - final| stays within ``band * |final|`` (nan if never)."""
-    out = np.nonzero(np.abs(y - final) > band * abs(final))[0]
-    if out.size == 0:
-        return 0.0
-    if out[-1] >= y.size - 1:
-        return math.nan
-    return float((out[-1] + 1) * T)
-
-
 def _tf_step(num: np.ndarray, den: np.ndarray, n: int) -> np.ndarray:
     num = np.atleast_1d(np.asarray(num, dtype=float))
     den = np.atleast_1d(np.asarray(den, dtype=float))
@@ -285,10 +276,11 @@ def pd_linear_step(model: LoopModel, gains: PDGains, duration: float = 60.0,
 
 
 def step_summary(y: np.ndarray, T: float) -> dict[str, float]:
+    """2 % settling time (:func:`flightctl.metrics.settling_time`, from sample 0) and overshoot of a unit step."""
     if not np.all(np.isfinite(y)):
         return {"settling_time_s": math.nan, "overshoot_pct": math.nan}
     return {
-        "settling_time_s": settling_time(y, T),
+        "settling_time_s": settling_time(T, y - 1.0, 0.02),
         "overshoot_pct": max(0.0, float(np.max(y) - 1.0) * 100.0),
     }
 
@@ -711,7 +703,7 @@ def noise_study(
     ``mpc_solver`` overrides the configured QP solver of the constrained MPC.
     """
     t_start = time.perf_counter()
-    root = load_toml(configs_dir() / "paper.toml")
+    root = paper_config()
     setups = read_setups(root, mpc_solver)
     fis, fscal = fuzzy_from_config(root)
     similar = {loop: similar_settling_pd(setups[loop]) for loop in loops}

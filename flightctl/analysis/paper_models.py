@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from flightctl.config import LOOPS, configs_dir, load_toml
+from flightctl.config import LOOPS, paper_config
 from flightctl.control.mpc import FORMULATIONS, read_mpc_config, unconstrained_gain
 from flightctl.model.tf import discretize_tf, read_model_config
 
@@ -16,7 +16,7 @@ PAPER_FORMULATION = {"pitch": "output", "roll": "paper", "vertical": "paper"}
 
 
 def _paper_root() -> Any:
-    return load_toml(configs_dir() / "paper.toml")
+    return paper_config()
 
 
 def discretize_study(plot_dir: Path | None = None, T: float | None = None) -> tuple[dict[str, Any], str]:

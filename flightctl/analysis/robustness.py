@@ -28,7 +28,8 @@ Two kinds of model error, the controller always designed on the nominal model:
    perturbed TF + integrator, built here with scipy via :func:`position_model`).
 
 Step metrics (per run, e = r - p, T = 0.01 s): overshoot [% of the step], 2 % settling time [s]
-(nan if not settled within the window), final error (mean |e| over the last 0.5 s) [m],
+(:func:`flightctl.metrics.settling_time`, band 2 % of the step, counted from t = 0; nan if not
+settled within the window), final error (mean |e| over the last 0.5 s) [m],
 ISE = sum e^2 T [m^2 s], 10-90 % rise time [s], and a ``diverged`` flag (|p| > 10 m or the
 final error above half the step).
 """
@@ -45,10 +46,11 @@ import numpy as np
 from scipy import signal
 
 from flightctl.analysis.noise import LoopSetup, read_setups
-from flightctl.config import LOOPS, TFConfig, configs_dir, load_toml
+from flightctl.config import LOOPS, TFConfig, paper_config
 from flightctl.control.estimator import LoopEstimator
 from flightctl.control.mpc import LoopMPC
 from flightctl.control.pd import PDController
+from flightctl.metrics import settling_time
 from flightctl.model.tf import LoopModel, position_model
 from sitl.plant.linear import shift_poles
 
@@ -165,12 +167,7 @@ def step_metrics(run: StepRun, T: float) -> dict[str, Any]:
     }
     if finite:
         out["overshoot_pct"] = max(0.0, float(np.max((p - r) * np.sign(r))) / abs(r) * 100.0)
-        band = 0.02 * abs(r)
-        outside = np.nonzero(np.abs(e) > band)[0]
-        if outside.size == 0:
-            out["settling_time_s"] = 0.0
-        elif outside[-1] < p.size - 1:
-            out["settling_time_s"] = float(run.t[outside[-1] + 1])
+        out["settling_time_s"] = settling_time(run.t, e, 0.02 * abs(r))
         out["final_error_m"] = float(np.mean(np.abs(e[-n_final:])))
         out["ise"] = float(np.sum(e * e) * T)
         i10 = np.nonzero(p * np.sign(r) >= 0.1 * abs(r))[0]
@@ -208,7 +205,7 @@ def robustness_study(
 ) -> tuple[dict[str, Any], str]:
     """Pole-shift and multiplicative-uncertainty robustness of the nominal-model MPC."""
     t_start = time.perf_counter()
-    root = load_toml(configs_dir() / "paper.toml")
+    root = paper_config()
     setups = read_setups(root)
     rob = root.sub("robustness")
     wa_num = rob.numbers("W_a_num")

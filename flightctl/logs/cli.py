@@ -6,6 +6,8 @@ import argparse
 import sys
 from typing import Any
 
+from flightctl.report import emit
+
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``log`` on the ``flightctl`` subparsers."""
@@ -30,14 +32,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def cmd_log(args: argparse.Namespace) -> int:
-    from flightctl.cli import _emit
     from flightctl.logs.review import LogError, export_csv, plot, read_log, summary, summary_text
 
     try:
         log = read_log(args.file)
         if args.log_command == "summary":
             doc = summary(args.file, log=log)
-            _emit(args, doc, summary_text(doc))
+            emit(doc, summary_text(doc), args.json)
             return 0
         warn = "".join(f"WARNING: {w}\n" for w in log.warnings)
         if args.log_command == "plot":
@@ -45,7 +46,7 @@ def cmd_log(args: argparse.Namespace) -> int:
         else:
             files = export_csv(args.file, args.csv, topics=args.topic, log=log)
         doc = {"file": args.file, "files": [str(f) for f in files], "warnings": log.warnings}
-        _emit(args, doc, warn + "\n".join(f"wrote {f}" for f in files))
+        emit(doc, warn + "\n".join(f"wrote {f}" for f in files), args.json)
         return 0
     except LogError as exc:
         print(f"flightctl log: error: {exc}", file=sys.stderr)

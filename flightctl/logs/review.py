@@ -19,10 +19,11 @@ from typing import Any
 
 import numpy as np
 
-from flightctl.analysis.metrics import AXES, setpoint_changes, tracking_metrics
+from flightctl.messages import STAGES
+from flightctl.metrics import AXES, percentile_summary, setpoint_changes, tracking_metrics
+from flightctl.report import metrics_table
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-STAGES = ("read", "estimate", "control", "send")
 
 
 class LogError(Exception):
@@ -153,11 +154,7 @@ def read_log(path: str | Path) -> LogData:
 
 # ------------------------------------------------------------------------------------------ summary
 def _pct(a: np.ndarray) -> dict[str, float]:
-    a = a[np.isfinite(a)] if a.size else a
-    if a.size == 0:
-        return {"p50": float("nan"), "p99": float("nan"), "max": float("nan"), "mean": float("nan")}
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(np.max(a)),
-            "mean": float(np.mean(a))}
+    return percentile_summary(a, mean=True)
 
 
 def _xyz(d: dict[str, Any] | None) -> tuple[float, float, float]:
@@ -235,11 +232,7 @@ def summary(path: str | Path, log: LogData | None = None) -> dict[str, Any]:
     else:
         t0 = t1 = duration = 0.0
     arr = tracking_arrays(log)
-    if arr["t"].size:
-        metrics = tracking_metrics(arr["t"], arr["ref"], arr["pos"], T)
-    else:
-        metrics = {k: {a: float("nan") for a in AXES} for k in
-                   ("ise", "rmse", "max_abs_error", "final_abs_error", "overshoot_pct", "settling_time_s")}
+    metrics = tracking_metrics(arr["t"], arr["ref"], arr["pos"], T)
     events = log.messages.get("/events", [])
     cmds = log.messages.get("/command", [])
     timing = log.messages.get("/timing", [])
@@ -274,7 +267,7 @@ def summary(path: str | Path, log: LogData | None = None) -> dict[str, Any]:
         link.update(lh)
     compute = np.array([_num(m["stage_us"].get("estimate", 0.0)) + _num(m["stage_us"].get("control", 0.0))
                         for m in timing], dtype=float)
-    cp = _pct(compute)
+    cp = percentile_summary(compute)
     loop_doc = {"steps": len(states), "overruns": int(sum(1 for m in timing if m.get("overrun"))),
                 "fallbacks": int(sum(int(c.get("fallbacks", 0)) for c in cmds)),
                 "missed_reads": int(sum(1 for s in states if s.get("measured") is None)),
@@ -333,8 +326,6 @@ def _metrics_equal(a: dict[str, Any], b: dict[str, Any]) -> bool:
 
 
 def summary_text(doc: dict[str, Any]) -> str:
-    from flightctl.cli import metrics_table
-
     lines = [f"{doc['file']}: {doc['controller']} controller, {doc['duration_s']:.2f} s, {doc['steps']} steps, "
              f"flightctl {doc['flightctl_version']} ({(doc['git_revision'] or 'no git')[:10]})"]
     for w in doc["warnings"]:

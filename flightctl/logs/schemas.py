@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from flightctl.messages import STAGES
+
 NUM: dict[str, Any] = {"type": ["number", "null"]}
 INT: dict[str, Any] = {"type": "integer"}
 BOOL: dict[str, Any] = {"type": "boolean"}
@@ -32,8 +34,6 @@ def _xyz(nullable: bool = False) -> dict[str, Any]:
 def _rpy() -> dict[str, Any]:
     return _obj({"roll": NUM, "pitch": NUM, "yaw": NUM})
 
-
-STAGES = ("read", "estimate", "control", "send")
 
 STATE = _obj({
     "t": NUM,
@@ -104,4 +104,4 @@ CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
     "/log": ("foxglove.Log", FOXGLOVE_LOG),
 }
 
-__all__ = ["CHANNELS", "STAGES"]
+__all__ = ["CHANNELS"]

@@ -31,7 +31,8 @@ from typing import IO, Any
 from mcap.writer import CompressionType, Writer
 
 from flightctl import __version__
-from flightctl.logs.schemas import CHANNELS, STAGES
+from flightctl.logs.schemas import CHANNELS
+from flightctl.messages import STAGES
 
 DEFAULT_BUDGETS_US = {"read": 2000.0, "estimate": 200.0, "control": 1000.0, "send": 500.0}
 GAIN_PARAM_NAMES = ("fuzzy_gain", "G_F", "fuzzy.gain", "gain")
@@ -62,6 +63,15 @@ def git_revision(timeout: float = 2.0) -> str | None:
         return None
     rev = out.stdout.strip()
     return rev if out.returncode == 0 and rev else None
+
+
+def run_metadata(scenario: str, controller: str, T: float, link: str, seed: int,
+                 config_data: dict[str, Any]) -> dict[str, Any]:
+    """Metadata records of a log: what ran (scenario, "" for a mission flight), with which resolved configs."""
+    return {
+        "run": {"scenario": scenario, "controller": controller, "link": link, "seed": str(seed), "T": str(T)},
+        "config": {"paper.toml (resolved)": json.dumps(config_data, default=str)},
+    }
 
 
 def _f(v: Any) -> float | None:
@@ -428,4 +438,4 @@ class McapLogger:
                     "orientation": _quat(ta[0], ta[1], ta[2])}})
 
 
-__all__ = ["McapLogger", "LogStats", "git_revision", "pick_compression"]
+__all__ = ["McapLogger", "LogStats", "git_revision", "pick_compression", "run_metadata"]

@@ -17,10 +17,10 @@ import numpy as np
 
 from flightctl.control.hybrid import Autopilot
 from flightctl.links.base import LinkError, Transport
-from flightctl.messages import HOVER_COMMAND, Command, Event, Setpoint, StepResult, VehicleState
+from flightctl.messages import HOVER_COMMAND, STAGES, Command, Event, Setpoint, StepResult, VehicleState
+from flightctl.metrics import percentile_summary
+from flightctl.reference import Reference
 from flightctl.runtime.clock import Clock
-
-STAGES = ("read", "estimate", "control", "send")
 
 
 @dataclass(frozen=True)
@@ -38,22 +38,6 @@ def _finite_state(s: VehicleState) -> bool:
     # one sum: a NaN or an infinity anywhere makes it non-finite (a finite overflow to inf would need
     # values near 1e308, which are as invalid)
     return math.isfinite(p[0] + p[1] + p[2] + v[0] + v[1] + v[2] + a[0] + a[1] + a[2])
-
-
-class Reference:
-    """Setpoint source: ``at(t)`` and ``preview(t, N, T)`` positions over the horizon."""
-
-    def at(self, t: float) -> Setpoint:
-        raise NotImplementedError
-
-    def preview(self, t: float, N: int, T: float) -> dict[str, np.ndarray]:
-        ts = t + T * np.arange(1, N + 1)
-        pts = [self.at(float(tt)) for tt in ts]
-        return {
-            "pitch": np.array([p.x for p in pts]),
-            "roll": np.array([p.y for p in pts]),
-            "vertical": np.array([p.z for p in pts]),
-        }
 
 
 @dataclass
@@ -84,17 +68,12 @@ class LoopStats:
     events: list[Event] = field(default_factory=list)
 
     def summary(self) -> dict[str, object]:
-        c = np.array(self.compute_us) if self.compute_us else np.zeros(1)
         return {
             "steps": self.steps,
             "overruns": self.overruns,
             "fallbacks": self.fallbacks,
             "missed_reads": self.missed_reads,
-            "compute_us": {
-                "p50": float(np.percentile(c, 50)),
-                "p99": float(np.percentile(c, 99)),
-                "max": float(np.max(c)),
-            },
+            "compute_us": percentile_summary(self.compute_us, empty=0.0),
         }
 
 

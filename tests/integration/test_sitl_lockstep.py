@@ -37,8 +37,8 @@ def _over_sitl(name, uri, plant="linear", **link_options):
     """``run_sim(name, link=uri)`` once sim.py takes a link; until then the same loop built here."""
     if "link" in inspect.signature(run_sim).parameters and not link_options:
         return run_sim(name, plant=plant, duration=DURATION, link=uri)
-    from flightctl.analysis.metrics import tracking_metrics
     from flightctl.control.hybrid import Autopilot
+    from flightctl.metrics import tracking_metrics
     from flightctl.runtime.clock import LockstepClock
     from flightctl.runtime.loop import Budgets, Loop
     from flightctl.scenario import load_scenario

@@ -10,7 +10,7 @@ import pytest
 from scipy import signal
 
 from flightctl.analysis.fis_arx import ArxModel, arx_fit, fis_arx_study, fit_percent, multistep
-from flightctl.analysis.metrics import json_safe
+from flightctl.report import json_safe
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-from flightctl.analysis.metrics import json_safe
 from flightctl.analysis.noise import (
     ENTRIES,
     LYAPUNOV_TOL_DB,
@@ -29,6 +28,7 @@ from flightctl.analysis.noise import (
 )
 from flightctl.config import LOOPS, configs_dir, load_toml
 from flightctl.control.estimator import LoopEstimator
+from flightctl.report import json_safe
 
 
 @pytest.fixture(scope="module")

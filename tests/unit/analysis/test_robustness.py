@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from flightctl.analysis.metrics import json_safe
 from flightctl.analysis.noise import LoopSetup, read_setups
 from flightctl.analysis.robustness import (
     StepRun,
@@ -25,6 +24,7 @@ from flightctl.analysis.robustness import (
 )
 from flightctl.config import LOOPS
 from flightctl.control.estimator import LoopEstimator
+from flightctl.report import json_safe
 
 WA_NUM = (0.3491, 0.0)
 WA_DEN = (1.0, 0.3491)

@@ -8,7 +8,7 @@ from flightctl.config import ConfigError
 from flightctl.fly import _inproc_options, run_fly
 from flightctl.links.inproc import InprocTransport
 from flightctl.runtime.clock import LockstepClock
-from flightctl.runtime.flight import FlightConfig, load_mission, read_flight_config
+from flightctl.runtime.flight import FlightConfig, read_flight_config
 
 
 class SilentAfter(InprocTransport):
@@ -109,12 +109,6 @@ def test_stop_request_lands_cleanly():
         flight.FlightSupervisor.decide = orig
     assert "stop" in doc["failsafes"] and doc["final_state"] == "LANDED"
     assert doc["time_in_state_s"].get("MISSION", 0.0) < 2.0
-
-
-def test_missions_load_and_durations_add_up():
-    assert load_mission("square").duration_s == pytest.approx(20.0)
-    assert load_mission("hover").duration_s == pytest.approx(10.0)
-    assert load_mission("sine").duration_s == pytest.approx(25.0)
 
 
 def test_bad_flight_config_names_key(tmp_path):

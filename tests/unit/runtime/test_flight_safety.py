@@ -8,9 +8,10 @@ import pytest
 from flightctl.fly import _inproc_options, run_fly
 from flightctl.links.inproc import InprocTransport
 from flightctl.messages import FlightState
+from flightctl.mission import load_mission
 from flightctl.runtime import flight
 from flightctl.runtime.clock import LockstepClock
-from flightctl.runtime.flight import FlightSupervisor, load_mission, read_flight_config
+from flightctl.runtime.flight import FlightSupervisor, read_flight_config
 
 
 def test_stop_before_start_never_takes_off():
