@@ -1,76 +1,10 @@
-"""Real-time factor of the nonlinear plant (2 kHz Heun + 500 Hz firmware) and the linear plant: alone, closed loop.
-
-Prints JSON ``{"cases": {...}, "ratios": {"nonlinear_rtf": x, "linear_rtf": y, "nonlinear_sim_rtf": ...,
-"linear_sim_rtf": ...}}``; ``--quick`` runs shorter. RTF = simulated seconds / wall seconds (best of 3).
-
-* plant alone (``nonlinear_rtf``, ``linear_rtf``): each plant stepped at the controller period
-  (0.01 s) with a slowly varying command, so the nonlinear one does 20 substeps per call;
-* closed loop (``*_sim_rtf``): ``flightctl.sim.run_sim`` of the ``crosscoupling`` scenario (hybrid
-  MPC + FIS autopilot, 3 Kalman filters + 3 QPs + FIS per 10 ms step) on each plant, wall time of the
-  whole call (build + run + metrics), its duration cut to ``sim_s`` seconds.
-"""
-
-from __future__ import annotations
+"""Real-time factor of the nonlinear and linear plants, alone and in a closed loop; prints JSON
+(see flightctl.bench.plant_rtf). ``--quick`` runs shorter."""
 
 import json
-import math
 import sys
-import time
-from typing import Any
 
-from flightctl.config import configs_dir
-from flightctl.sim import run_sim
-from sitl.plant.linear import LinearPlant, load_params
-from sitl.plant.nonlinear import NonlinearPlant, load_nonlinear_params
-
-
-def _rtf(plant: Any, sim_s: float, dt: float = 0.01, repeats: int = 3) -> float:
-    best = math.inf
-    n = round(sim_s / dt)
-    for _ in range(repeats):
-        plant.reset((0.0, 0.0, 1.0))
-        t0 = time.perf_counter()
-        for k in range(n):
-            t = k * dt
-            plant.step(0.05 * math.sin(t), 0.05 * math.cos(0.7 * t), 0.1 * math.sin(0.5 * t), 0.0, dt)
-        best = min(best, time.perf_counter() - t0)
-    return sim_s / best
-
-
-def _sim_rtf(plant: str, sim_s: float, scenario: str = "crosscoupling", repeats: int = 3) -> float:
-    best = math.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        run_sim(scenario, controller="hybrid", plant=plant, duration=sim_s)
-        best = min(best, time.perf_counter() - t0)
-    return sim_s / best
-
-
-def run(quick: bool = False) -> dict[str, Any]:
-    cfg = configs_dir()
-    sim_s = 2.0 if quick else 10.0
-    nl = NonlinearPlant(load_nonlinear_params(cfg / "ardrone2_physics.toml", cfg / "paper.toml"))
-    lin = LinearPlant(load_params(cfg / "paper.toml"))
-    r_nl = _rtf(nl, sim_s)
-    r_lin = _rtf(lin, sim_s)
-    loop_s = 5.0 if quick else 30.0
-    s_nl = _sim_rtf("nonlinear", loop_s, repeats=1 if quick else 3)
-    s_lin = _sim_rtf("linear", loop_s, repeats=1 if quick else 3)
-    return {
-        "cases": {
-            "nonlinear_plant": {"rtf": round(r_nl, 2), "plant_rate_hz": 2000.0,
-                                "firmware_rate_hz": nl.params.fw_rate_hz, "step_dt_s": 0.01, "sim_s": sim_s},
-            "linear_plant": {"rtf": round(r_lin, 2), "step_dt_s": 0.01, "sim_s": sim_s},
-            "nonlinear_sim": {"rtf": round(s_nl, 2), "scenario": "crosscoupling", "controller": "hybrid",
-                              "sim_s": loop_s},
-            "linear_sim": {"rtf": round(s_lin, 2), "scenario": "crosscoupling", "controller": "hybrid",
-                           "sim_s": loop_s},
-        },
-        "ratios": {"nonlinear_rtf": round(r_nl, 2), "linear_rtf": round(r_lin, 2),
-                   "nonlinear_sim_rtf": round(s_nl, 2), "linear_sim_rtf": round(s_lin, 2),
-                   "nonlinear_over_linear_sim": round(s_nl / s_lin, 3)},
-    }
-
+from flightctl.bench.plant_rtf import run
 
 if __name__ == "__main__":
     json.dump(run(quick="--quick" in sys.argv), sys.stdout, indent=1)

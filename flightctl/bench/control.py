@@ -1,4 +1,4 @@
-"""``flightctl bench`` / ``make bench``: the control step against its baselines, in one run.
+"""The control step against its baselines, in one run (the ``cases`` of ``flightctl bench``).
 
 Cases (each p50/p99/max over n samples, microseconds):
 
@@ -16,10 +16,6 @@ Cases (each p50/p99/max over n samples, microseconds):
 
 from __future__ import annotations
 
-import math
-import os
-import platform
-import sys
 import time
 from typing import Any
 
@@ -27,14 +23,16 @@ import numpy as np
 
 from flightctl.control.fuzzy import FuzzyCompensator, FuzzyConfig
 from flightctl.control.hybrid import Autopilot
+from flightctl.messages import VehicleState
+from flightctl.metrics import percentile_summary
 from flightctl.scenario import load_scenario
 from flightctl.sim import build
 
 
 def _stats(samples_ns: list[int] | np.ndarray) -> dict[str, float]:
     a = np.asarray(samples_ns, dtype=float) / 1e3
-    return {"p50_us": float(np.percentile(a, 50)), "p99_us": float(np.percentile(a, 99)),
-            "max_us": float(a.max()), "n": int(a.size)}
+    s = percentile_summary(a)
+    return {"p50_us": s["p50"], "p99_us": s["p99"], "max_us": s["max"], "n": int(a.size)}
 
 
 def _closed_loop(solver: str, steps: int,
@@ -47,8 +45,6 @@ def _closed_loop(solver: str, steps: int,
     step_ns: list[int] = []
     qp_ns: list[int] = []
     states: list[np.ndarray] = []
-    from flightctl.messages import VehicleState
-
     period = int(round(sc.duration_s / link_T))
     first = True
     for k in range(steps):
@@ -73,7 +69,8 @@ def _closed_loop(solver: str, steps: int,
     return _stats(step_ns), _stats(qp_ns), states
 
 
-def run_bench(quick: bool = False) -> dict[str, Any]:
+def run(quick: bool = False) -> dict[str, Any]:
+    """``{"cases": {name: {p50_us, p99_us, max_us, n}}, "ratios": {...}}`` of the control step."""
     steps = 1000 if quick else 6000
     cases: dict[str, dict[str, float]] = {}
     for solver in ("daqp", "osqp"):
@@ -155,25 +152,4 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
     if "cvxpy_param" in p50:
         ratios["cvxpy_param_over_daqp_qp"] = p50["cvxpy_param"] / p50["qp_daqp_pitch"]
         ratios["cvxpy_rebuild_over_daqp_qp"] = p50["cvxpy_rebuild"] / p50["qp_daqp_pitch"]
-    try:  # plant real-time factors (issue 6): bench/plant_rtf.py
-        import importlib.util
-
-        from flightctl.config import project_root
-
-        for name in ("plant_rtf", "sitl_rtf"):  # issue 6: nonlinear/linear_rtf; issue 4: sitl_udp_rtf/inproc_rtf
-            spec = importlib.util.spec_from_file_location(name, project_root() / "bench" / f"{name}.py")
-            if spec is not None and spec.loader is not None:
-                mod = importlib.util.module_from_spec(spec)
-                spec.loader.exec_module(mod)
-                rtf = mod.run(quick)
-                ratios.update({k: v for k, v in rtf.get("ratios", {}).items() if isinstance(v, int | float)})
-    except Exception as exc:  # noqa: BLE001 - the control bench stands on its own
-        ratios["plant_rtf_error"] = float("nan")
-        print(f"bench: plant RTF skipped: {exc}", file=sys.stderr)
-    return {
-        "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(),
-                    "platform": platform.platform(), "machine": platform.machine()},
-        "targets_us": {"hybrid_step_p50": 200, "hybrid_step_p99": 1000, "qp_p50": 60, "fis_lookup": 2},
-        "cases": cases,
-        "ratios": {k: (v if math.isfinite(v) else None) for k, v in ratios.items()},
-    }
+    return {"cases": cases, "ratios": ratios}

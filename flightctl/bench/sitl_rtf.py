@@ -1,0 +1,179 @@
+"""Real-time factor of a lockstep flight over ``sitl://`` (UDP, the SITL in its own process) and over
+``inproc://``, side by side, same scenario; plus where the time of one ``sitl://`` step goes.
+
+``run(quick)`` returns ``{"cases": {...}, "profile_us": {...}, "ratios": {"sitl_udp_rtf": x,
+"inproc_rtf": y, "sitl_over_inproc": x / y, "sitl_link_only_rtf": z}}``; ``quick`` runs shorter. RTF = simulated
+seconds / wall seconds of ``flightctl.sim.run_sim`` (build + run + metrics), best of ``repeats``.
+
+* ``sitl_udp`` / ``inproc``: ``run_sim("setpoints", duration=sim_s, link=...)`` -- the hybrid MPC + FIS
+  autopilot on the linear plant (seed of the scenario), the SITL started as ``python -m sitl.lockstep``
+  on a free 127.0.0.1 port and stopped (SIGTERM, then kill) in ``finally``;
+* ``sitl_link_only``: the same link stepped with a constant command and no controller: the floor the
+  link and the SITL process set;
+* ``profile_us`` (per step, p50): ``client_encode`` (HIL_ACTUATOR_CONTROLS + float64 companion),
+  ``client_decode`` (the state reply), ``server_handle`` (decode + plant step + measure + encode, in
+  process), ``round_trip`` (one ``send`` + ``read_state`` over UDP: both ends plus two datagrams and
+  two process wake-ups), ``controller`` (the loop's estimate + control stages during ``sitl_udp``).
+
+``flightctl bench`` merges the ``ratios`` into its own. A program that runs this measurement calls
+``sitl.blas.single_threaded_blas()`` first, as the ``flightctl`` command line does (see :mod:`sitl.blas`).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SCENARIO = "setpoints"
+
+
+def _sitl_search_path() -> str:
+    """The folder the ``sitl`` package of this process is imported from (the child imports the same)."""
+    spec = importlib.util.find_spec("sitl")
+    if spec is None or spec.origin is None:
+        raise RuntimeError("the sitl package is not importable")
+    return str(Path(spec.origin).resolve().parent.parent)
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class SitlProcess:
+    """``python -m sitl.lockstep`` on 127.0.0.1:PORT in a child process; always stopped on exit."""
+
+    def __init__(self, port: int | None = None) -> None:
+        self.port = port or _free_port()
+        self.proc: subprocess.Popen[bytes] | None = None
+
+    @property
+    def uri(self) -> str:
+        return f"sitl://127.0.0.1:{self.port}"
+
+    def __enter__(self) -> SitlProcess:
+        env = dict(os.environ)
+        env["PYTHONPATH"] = _sitl_search_path() + os.pathsep + env.get("PYTHONPATH", "")
+        self.proc = subprocess.Popen([sys.executable, "-m", "sitl.lockstep", "--host", "127.0.0.1",
+                                      "--port", str(self.port)], env=env,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        assert self.proc.stderr is not None
+        line = self.proc.stderr.readline().decode(errors="replace")  # "sitl.lockstep: ... on udp HOST:PORT"
+        if "lockstep" not in line or self.proc.poll() is not None:
+            self.__exit__()
+            raise RuntimeError(f"sitl.lockstep did not start: {line.strip()!r}")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        p, self.proc = self.proc, None
+        if p is None:
+            return
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(timeout=5)
+        if p.stderr is not None:
+            p.stderr.close()
+
+
+def _sim(link: str, sim_s: float, repeats: int) -> tuple[float, Any]:
+    from flightctl.sim import run_sim
+
+    best, run = math.inf, None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        run = run_sim(SCENARIO, controller="hybrid", plant="linear", duration=sim_s, link=link)
+        best = min(best, time.perf_counter() - t0)
+    return sim_s / best, run
+
+
+def _link_only(uri: str, sim_s: float) -> tuple[float, np.ndarray]:
+    from flightctl.links.sitl import SitlTransport
+    from flightctl.messages import Command
+
+    n = round(sim_s / 0.01)
+    rt = np.empty(n)
+    with SitlTransport(uri, period=0.01) as link:
+        link.takeoff()
+        cmd = Command(0, 0.01, 0.0, 0.1, 0.0)
+        t0 = time.perf_counter()
+        for k in range(n):
+            a = time.perf_counter()
+            link.send(cmd)
+            link.read_state(0.0)
+            rt[k] = time.perf_counter() - a
+        wall = time.perf_counter() - t0
+    return sim_s / wall, rt * 1e6
+
+
+def _codec_profile(n: int) -> dict[str, float]:
+    from protocols import hil
+    from protocols.mavlink import new_codec
+    from sitl.lockstep import LockstepServer
+
+    srv = LockstepServer(port=0)  # handle() only: no socket, no thread
+    client = new_codec(1, 1)
+    addr = ("127.0.0.1", 1)
+    reply = srv.handle(hil.encode_setup(client, {"v": 1, "initial": [0.0, 0.0, 1.0], "standard": False}), addr)
+    assert reply is not None and srv.session is not None
+    enc, dec, hdl = np.empty(n), np.empty(n), np.empty(n)
+    pc = time.perf_counter
+    for k in range(n):
+        a = pc()
+        dgram = hil.encode_command(client, srv.session.t_us, (0.01, 0.0, 0.1, 0.0))
+        b = pc()
+        out = srv.handle(dgram, addr)
+        c = pc()
+        assert out is not None
+        hil.decode(client, out)
+        d = pc()
+        enc[k], hdl[k], dec[k] = b - a, c - b, d - c
+    return {"client_encode": float(np.median(enc) * 1e6), "server_handle": float(np.median(hdl) * 1e6),
+            "client_decode": float(np.median(dec) * 1e6)}
+
+
+def run(quick: bool = False) -> dict[str, Any]:
+    sim_s = 5.0 if quick else 20.0
+    repeats = 1 if quick else 3
+    r_in, run_in = _sim("inproc://", sim_s, repeats)
+    with SitlProcess() as sitl:
+        r_udp, run_udp = _sim(sitl.uri, sim_s, repeats)
+        r_link, rt = _link_only(sitl.uri, sim_s)
+    prof = _codec_profile(500 if quick else 2000)
+    st = run_udp.loop.stats
+    ctrl = np.array(st.stage_us["estimate"]) + np.array(st.stage_us["control"])
+    prof.update({"round_trip": float(np.median(rt)), "round_trip_p99": float(np.percentile(rt, 99)),
+                 "controller": float(np.median(ctrl)),
+                 "loop_send_sitl": float(np.median(st.stage_us["send"])),
+                 "loop_send_inproc": float(np.median(run_in.loop.stats.stage_us["send"]))})
+    same = json.dumps(run_udp.result["metrics"], sort_keys=True) == json.dumps(run_in.result["metrics"], sort_keys=True)
+    return {
+        "cases": {
+            "sitl_udp": {"rtf": round(r_udp, 2), "scenario": SCENARIO, "plant": "linear", "controller": "hybrid",
+                         "sim_s": sim_s, "server": "python -m sitl.lockstep (separate process)"},
+            "inproc": {"rtf": round(r_in, 2), "scenario": SCENARIO, "plant": "linear", "controller": "hybrid",
+                       "sim_s": sim_s},
+            "sitl_link_only": {"rtf": round(r_link, 2), "sim_s": sim_s, "controller": None},
+            "same_metrics": same,
+        },
+        "profile_us": {k: round(v, 1) for k, v in prof.items()},
+        "target": {"sitl_udp_rtf": 50.0, "goal": 100.0},
+        "ratios": {"sitl_udp_rtf": round(r_udp, 2), "inproc_rtf": round(r_in, 2),
+                   "sitl_over_inproc": round(r_udp / r_in, 3), "sitl_link_only_rtf": round(r_link, 2)},
+    }
+
