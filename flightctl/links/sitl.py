@@ -7,8 +7,9 @@ state at t0. Each ``send(cmd)`` sends HIL_ACTUATOR_CONTROLS stamped with the cur
 returns; the next ``read_state`` waits for the SITL's answer, the state one period later (resending
 every ``retry`` s; the SITL answers a repeat from its cache, it never steps twice), so the loop's own
 bookkeeping of a step overlaps the SITL's plant step. No answer within ``timeout`` -> ``LinkError``
-from ``read_state`` (the loop counts it, the failsafes see the missing state). Simulated time equals
-controller time whatever the pacing (unpaced in ``sim``, wall clock in ``fly``).
+from ``read_state`` (the loop counts it, the failsafes see the missing state). ``close()`` does not wait
+for the answer to a step still in flight: the SITL may take that last step after the link has closed.
+Simulated time equals controller time whatever the pacing (unpaced in ``sim``, wall clock in ``fly``).
 
 With the float64 companions (default) the numbers are those of ``inproc://`` bit for bit; ``?exact=0``
 uses only the standard float32 fields (see :mod:`protocols.hil` on precision).

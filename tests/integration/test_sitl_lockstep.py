@@ -1,6 +1,5 @@
 """sitl:// over real UDP on 127.0.0.1: one loop, one plant -> the same numbers as inproc://."""
 
-import inspect
 import json
 import math
 import socket
@@ -11,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import wait_until
 
 from flightctl.links import open_link
 from flightctl.links.base import LinkError
@@ -34,9 +34,7 @@ def server():
 
 
 def _over_sitl(name, uri, plant="linear", **link_options):
-    """``run_sim(name, link=uri)`` once sim.py takes a link; until then the same loop built here."""
-    if "link" in inspect.signature(run_sim).parameters and not link_options:
-        return run_sim(name, plant=plant, duration=DURATION, link=uri)
+    """The loop of ``run_sim(name, link=uri)``, built here to pass link options the URI does not carry."""
     from flightctl.analysis.metrics import tracking_metrics
     from flightctl.control.hybrid import Autopilot
     from flightctl.runtime.clock import LockstepClock
@@ -52,36 +50,91 @@ def _over_sitl(name, uri, plant="linear", **link_options):
     with link:
         loop = Loop(link, Autopilot(cfg), LockstepClock(cfg.T), sc.reference, budgets=Budgets(send=float("inf")),
                     preview=sc.preview, on_step=trace.add)
-        stats = loop.run(DURATION)
+        loop.run(DURATION)
     arr = trace.arrays()
-    result = {"metrics": tracking_metrics(arr["t"], arr["ref"], arr["pos"], cfg.T), "loop": stats.summary(),
-              "events": [{"t": e.t, "kind": e.kind, "detail": e.detail} for e in stats.events]}
+    return tracking_metrics(arr["t"], arr["ref"], arr["pos"], cfg.T)
 
-    class Run:
-        pass
 
-    run = Run()
-    run.result, run.trace = result, trace
-    return run
+class SlowServer(LockstepServer):
+    """A lockstep SITL that takes ``delay`` s before it handles its ``nth`` datagram (1 = the setup, k + 1
+    = step k when nothing was resent): a host too busy to answer at once, where it matters."""
+
+    def __init__(self, nth: int, delay: float, **kw):
+        super().__init__(port=0, **kw)
+        self.nth, self.delay = nth, delay
+
+    def handle(self, data, addr):
+        if self.stats["datagrams"] + 1 == self.nth:
+            time.sleep(self.delay)  # the slow host itself, not a wait for something
+        return super().handle(data, addr)
+
+
+def _assert_same_as_inproc(name, uri, server):
+    """``sim`` over ``uri`` gives the numbers of ``inproc://`` bit for bit; returns the link's health detail."""
+    ref = run_sim(name, duration=DURATION)
+    got = run_sim(name, duration=DURATION, link=uri)
+    health = dict(got.loop.transport.health().detail)
+    a, b = ref.trace.arrays(), got.trace.arrays()
+    why = f"events {got.result['events']}, link {health}, server {server.stats}"  # what to look at if this differs
+    for key in ("t", "pos", "vel", "meas", "att", "cmd", "gamma"):
+        np.testing.assert_array_equal(a[key], b[key], err_msg=f"{key}; {why}")  # bit for bit
+    assert json.dumps(ref.result["metrics"], sort_keys=True) == json.dumps(got.result["metrics"], sort_keys=True)
+    steps = round(DURATION / 0.01)
+    assert got.result["loop"]["steps"] == steps and got.result["events"] == [], why
+    # the last step's answer is never awaited (the loop ends after its send): the SITL may take it
+    # after the link has closed, so its counter is waited for, not read at once
+    wait_until(lambda: server.stats["steps"] >= steps, 5.0, f"the SITL to count {steps} steps; {why}")
+    assert server.stats["steps"] == steps and server.stats["malformed"] == 0, why
+    return health
 
 
 @pytest.mark.parametrize("name", ["hover", "setpoints"])
 def test_sitl_gives_the_same_numbers_as_inproc(server, name):
-    ref = run_sim(name, duration=DURATION)
-    got = _over_sitl(name, server.uri)
-    a, b = ref.trace.arrays(), got.trace.arrays()
-    why = f"events {got.result['events']}, server {server.stats}"  # what to look at if this ever differs
-    for key in ("t", "pos", "vel", "meas", "att", "cmd", "gamma"):
-        np.testing.assert_array_equal(a[key], b[key], err_msg=f"{key}; {why}")  # bit for bit
-    assert json.dumps(ref.result["metrics"], sort_keys=True) == json.dumps(got.result["metrics"], sort_keys=True)
-    assert got.result["loop"]["steps"] == round(DURATION / 0.01) and got.result["events"] == []
-    assert server.stats["steps"] == round(DURATION / 0.01) and server.stats["malformed"] == 0
+    _assert_same_as_inproc(name, server.uri, server)
+
+
+@pytest.mark.parametrize("nth", [1, 2, 137, 501], ids=["setup", "step0", "step136", "last-step"])
+def test_a_slow_answer_and_the_resends_it_causes_change_no_number(nth):
+    """A SITL slower than the link's retry: the client resends, the SITL rebuilds the same plant (a setup)
+    or answers from its cache (a step), the extra answers are dropped as stale; the numbers stay
+    those of ``inproc://`` bit for bit."""
+    srv = SlowServer(nth, 0.25).start()
+    try:
+        health = _assert_same_as_inproc("setpoints", srv.uri + "?retry=0.05", srv)
+        stats = srv.stats
+    finally:
+        srv.stop()
+    if nth == 501:  # the last step is never awaited: nothing resent, the SITL takes it late
+        assert health["retries"] == 0 and stats["duplicates"] == 0
+        return
+    assert health["retries"] >= 2 and health["timeouts"] == 0
+    if nth == 1:
+        assert stats["setups"] == 1 + health["retries"]  # every resent setup rebuilt the same plant
+    else:
+        assert stats["duplicates"] == health["retries"] and stats["setups"] == 1
+    assert health["stale_replies"] == health["retries"]
+
+
+def test_the_step_in_flight_at_close_reaches_the_sitl_after_close():
+    """``close()`` does not wait for the answer to the last ``send``: the SITL counts that step only once
+    it gets to it. Read at once, its counter is one short (what made the comparison above fail now
+    and then on a busy host); waited for, it is exact."""
+    srv = SlowServer(11, 0.3).start()  # datagram 11 = step 9, the 10th
+    try:
+        with SitlTransport(srv.uri, setup={"initial": [0.0, 0.0, 1.0]}) as link:
+            for _ in range(10):
+                link.read_state(0.0)
+                link.send(Command(0, 0.0, 0.0, 0.0))
+        assert srv.stats["steps"] == 9  # closed, the 10th step still on its way
+        assert wait_until(lambda: srv.stats["steps"] == 10, 2.0, "the SITL to take the step sent before close")
+    finally:
+        srv.stop()
 
 
 def test_float32_only_link_stays_within_1e5_relative(server):
     """Without the float64 companions the controller sees float32 numbers: close, not identical."""
     ref = run_sim("setpoints", duration=DURATION).result["metrics"]
-    got = _over_sitl("setpoints", server.uri, exact=False).result["metrics"]
+    got = _over_sitl("setpoints", server.uri, exact=False)
     for key, per_axis in ref.items():
         for ax, v in per_axis.items():
             w = got[key][ax]
@@ -155,10 +208,8 @@ def test_server_counts_malformed_datagrams(server):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         for junk in (b"", b"\x00" * 10, b"\xfd\xff" + bytes(300), b"hello sitl"):
             s.sendto(junk, server.address)
-        deadline = time.monotonic() + 2.0
-        while server.stats["malformed"] < 3 and time.monotonic() < deadline:
-            time.sleep(0.01)
-    assert server.stats["malformed"] >= 3 and server.running
+        wait_until(lambda: server.stats["malformed"] >= 3, 2.0, "the SITL to count 3 malformed datagrams")
+    assert server.running
 
 
 def test_client_counts_malformed_datagrams():
