@@ -91,37 +91,90 @@ def test_stacked_step_equals_each_axis_stepped_on_its_own():
                                    rtol=1e-12, atol=1e-12)
 
 
-NOISE_OPTIONS = [
-    {},
-    {"position_noise": [0.01, 0.02, 0.03], "velocity_noise": 0.05, "attitude_noise": 0.001},
-    {"position_noise": [0.0, 0.0, 0.005], "velocity_noise": [0.01, 0.01, 0.01], "attitude_noise": 0.0,
-     "turbulence_std": [0.2, 0.1, 0.3],
-     "gusts": [{"axis": "z", "start_s": 0.2, "length_s": 0.5, "amplitude": -0.4}]},
-]
-
-
 def _flat(st):
     return [st.t, *st.position, *st.velocity, *st.attitude, st.gamma, *st.wind]
 
 
-@pytest.mark.parametrize("opts", NOISE_OPTIONS)
-def test_flat_values_are_the_plant_states_bit_for_bit(opts):
-    """truth_values / measure_and_truth_values (the lockstep SITL's) = truth / measure_and_truth: the same
-    floats (signs of zero included) and the same noise draws, step after step."""
-    p = apply_options(load_params(PAPER), opts)
-    a, b = LinearPlant(p, seed=4), LinearPlant(p, seed=4)
-    for pl in (a, b):
-        pl.reset((0.5, -0.25, 1.0))
-    rng = np.random.default_rng(1)
-    for k in range(120):
-        u = rng.normal(0, 0.2, 4).tolist()
-        a.step(*u, 0.01)
-        b.step(*u, 0.01)
-        if k == 60:  # attitude -0.0 + noise 0.0: must come out +0.0 in both
-            a.phi = b.phi = -0.0
-        assert a.truth_values() == _flat(a.truth())
-        m_vals, t_vals = a.measure_and_truth_values()
-        m, tr = b.measure_and_truth()
-        assert t_vals == _flat(tr) and m_vals == _flat(m)[:10]
-        assert [math.copysign(1.0, v) for v in m_vals] == [math.copysign(1.0, v) for v in _flat(m)[:10]]
-    assert a.rng.standard_normal() == b.rng.standard_normal()  # as many draws taken by both
+def _zoh_output(num, den, u, integrate=False):
+    """scipy's own ZOH discretisation of num/den (times 1/s with ``integrate``): the output after len(u) steps."""
+    den_ = [*den, 0.0] if integrate else list(den)
+    A, B, C, D, _ = signal.cont2discrete(signal.tf2ss(num, den_), 0.01, method="zoh")
+    _, y, _ = signal.dlsim((A, B, C, D, 0.01), np.append(u, 0.0))
+    return float(y[-1, 0])
+
+
+def test_truth_is_the_world_frame_state_of_the_transfer_functions_in_its_documented_layout():
+    """Yaw to 0.5 rad, then tilt and climb: the flat truth (t, x, y, z, vx, vy, vz, phi, theta, psi, gamma,
+    wind) against scipy's ZOH of the paper's TFs, body axes turned by psi into the world frame."""
+    p = load_params(PAPER, {"crosscoupling": False, "attitude_tau": 0.0, "yaw_tau": 0.0})
+    plant = LinearPlant(p)
+    plant.reset((0.5, -0.25, 1.0))
+    for _ in range(100):
+        plant.step(0.0, 0.0, 0.0, 0.5, 0.01)  # yaw only: nothing moves
+    theta, phi, vz_in = math.radians(5.0), math.radians(-3.0), 0.2
+    for _ in range(200):
+        plant.step(theta, phi, vz_in, 0.0, 0.01)
+    u = {"x": np.full(200, 5.0), "y": np.full(200, -3.0), "z": np.full(200, vz_in)}  # model units: deg, deg, m/s
+    body_v = {a: _zoh_output(*p.tfs[a], u[a]) for a in "xyz"}
+    body_p = {a: _zoh_output(*p.tfs[a], u[a], integrate=True) for a in "xyz"}
+    c, s = math.cos(0.5), math.sin(0.5)
+    want = [3.0,
+            0.5 + c * body_p["x"] - s * body_p["y"], -0.25 + s * body_p["x"] + c * body_p["y"], 1.0 + body_p["z"],
+            c * body_v["x"] - s * body_v["y"], s * body_v["x"] + c * body_v["y"], body_v["z"],
+            phi, theta, 0.5, 0.0, 0.0, 0.0, 0.0]
+    assert body_p["x"] > 0.5 and body_p["y"] < -0.1 and body_p["z"] > 0.1  # it did move, each axis its way
+    for got in (plant.truth_values(), _flat(plant.truth())):
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-10)
+
+
+def test_truth_carries_gamma_and_the_gust_wind():
+    tilt = math.radians(20)
+    p = load_params(PAPER, {"attitude_tau": 0.0, "gusts": [{"axis": "y", "start_s": 0.0, "length_s": 2.0,
+                                                             "amplitude": 1.5}]})
+    plant = LinearPlant(p)
+    for _ in range(101):  # the last step starts at t = 1.0 s, the gust's peak
+        plant.step(tilt, 0.0, 0.0, 0.0, 0.01)
+    v = plant.truth_values()
+    assert v[10] == pytest.approx(-3.2 * (1.0 - math.cos(tilt)), rel=1e-12)  # gamma = -c (1 - cos theta cos phi)
+    assert v[11:14] == pytest.approx([0.0, 1.5, 0.0], abs=1e-12)
+
+
+NOISE = {"position_noise": [0.01, 0.02, 0.03], "velocity_noise": 0.05, "attitude_noise": 0.001}
+
+
+def test_measurement_noise_is_the_configured_std_times_the_seeded_draws_in_order():
+    """Each measurement takes 9 standard normals from the plant's seeded generator: position x, y, z,
+    velocity x, y, z, attitude phi, theta, psi, times their std, whichever form is asked for."""
+    p = load_params(PAPER, NOISE)
+    plant = LinearPlant(p, seed=4)
+    plant.reset((0.5, -0.25, 1.0))
+    ref = np.random.default_rng(4)
+    std = [0.01, 0.02, 0.03, 0.05, 0.05, 0.05, 0.001, 0.001, 0.001]
+    for k in range(30):
+        plant.step(0.1, -0.05, 0.2, 0.3, 0.01)
+        if k % 3 == 0:
+            m, tr = plant.measure_and_truth_values()
+        elif k % 3 == 1:
+            ms, ts = plant.measure_and_truth()
+            m, tr = _flat(ms)[:10], _flat(ts)
+        else:
+            tr, m = plant.truth_values(), _flat(plant.measure())[:10]
+        z = ref.standard_normal(9)
+        assert m[0] == tr[0]
+        assert m[1:] == [t + sd * zi for t, sd, zi in zip(tr[1:10], std, z.tolist(), strict=True)]
+        assert 0 < max(abs(a - b) for a, b in zip(m[1:], tr[1:10], strict=True)) < 0.2
+    assert plant.rng.standard_normal() == ref.standard_normal()  # no draw more, none fewer
+
+
+def test_without_attitude_noise_six_draws_and_the_attitude_exact_with_zero_signed_plus():
+    p = load_params(PAPER, {**NOISE, "attitude_noise": 0.0})
+    plant = LinearPlant(p, seed=9)
+    ref = np.random.default_rng(9)
+    plant.step(0.1, 0.0, 0.0, 0.0, 0.01)
+    plant.phi = -0.0
+    for m, tr in (plant.measure_and_truth_values(), (_flat(plant.measure())[:10], plant.truth_values())):
+        z = ref.standard_normal(6).tolist()
+        assert m[1:4] == [tr[1] + 0.01 * z[0], tr[2] + 0.02 * z[1], tr[3] + 0.03 * z[2]]
+        assert m[7:10] == tr[7:10] and math.copysign(1.0, tr[7]) == -1.0
+        assert math.copysign(1.0, m[7]) == 1.0  # -0.0 + the zero noise: +0.0, as a noisy sum would round
+    assert plant.rng.standard_normal() == ref.standard_normal()
