@@ -28,8 +28,14 @@ SETTLE = {
 }
 
 
-def test_all_six_scenarios_exist():
-    assert set(SETTLE) <= set(list_scenarios())
+NONLINEAR_ONLY = {"altitude-hold-nonlinear"}  # pinned on the 6-DOF plant, below
+
+
+def test_every_scenario_has_its_bounds_pinned():
+    """A scenario added without a row in SETTLE (or removed with its row left) fails here: each one is flown
+    against measured bounds, none only listed."""
+    assert set(list_scenarios()) == set(SETTLE) | NONLINEAR_ONLY
+    assert len(SETTLE) == 6  # the paper's six linear-plant scenarios
 
 
 @pytest.mark.parametrize("name", sorted(SETTLE))
