@@ -11,9 +11,10 @@ import struct
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import pytest
+from helpers import wait_until
 
 from flightctl.links.ardrone import ArdroneTransport
 from flightctl.messages import Command, VehicleState
@@ -79,9 +80,8 @@ def take_off(lk: ArdroneTransport) -> VehicleState:
 
 def test_bootstrap_configures_and_trims(server: ArdroneServer, link: ArdroneTransport):
     assert link.session.ready
-    end = time.monotonic() + 2.0  # FTRIM is the last datagram of open(): let the server thread take it
-    while server.firmware.ftrims == 0 and time.monotonic() < end:
-        time.sleep(0.01)
+    # FTRIM is the last datagram of open(): the server thread takes it in its own time
+    wait_until(lambda: server.firmware.ftrims > 0, 2.0, "the drone to take the FTRIM")
     with server.lock:
         fw = server.firmware
         assert (fw.euler_angle_max, fw.control_vz_max, fw.altitude_max) == (0.52, 1000.0, 3000.0)
@@ -154,15 +154,25 @@ def test_at_silence_sets_com_watchdog_then_hovers_then_lands():
             nav = obs.latest(0.2)
             assert DroneState.COM_WATCHDOG in nav.state  # > 50 ms without AT
             assert nav.demo is not None and nav.demo.major == CtrlState.FLYING
-            time.sleep(max(0.0, 0.75 - (time.monotonic() - t0)))
-            nav = obs.latest(0.1)
-            assert nav.demo is not None and nav.demo.major == CtrlState.HOVERING and nav.demo.minor == 8  # LOST_COM
+
+            def in_state(*majors: CtrlState, minor: int | None = None) -> Callable[[], Navdata | None]:
+                def seen() -> Navdata | None:
+                    n = obs.latest(0.02)
+                    ok = n.demo is not None and n.demo.major in majors and minor in (None, n.demo.minor)
+                    return n if ok else None
+                return seen
+
+            nav = wait_until(in_state(CtrlState.HOVERING, minor=8), 3.0, "navdata to show HOVERING / LOST_COM")
+            assert time.monotonic() - t0 > 0.55  # the com-lost timer's 0.6 s, not at once
             assert DroneState.COM_LOST in nav.state
-            with srv.lock:
-                assert srv.firmware.inputs.theta_in == 0.0
-            time.sleep(max(0.0, 1.35 - (time.monotonic() - t0)))
-            nav = obs.latest(0.1)
-            assert nav.demo is not None and nav.demo.major in (CtrlState.TRANS_LANDING, CtrlState.LANDED)
+
+            def pcmd_forgotten() -> bool:
+                with srv.lock:  # the firmware's next plant step after LOST_COM holds zero attitude
+                    return srv.firmware.inputs.theta_in == 0.0
+
+            wait_until(pcmd_forgotten, 1.0, "the drone to drop the last PCMD after LOST_COM")
+            wait_until(in_state(CtrlState.TRANS_LANDING, CtrlState.LANDED), 3.0, "navdata to show landing")
+            assert time.monotonic() - t0 > 1.15  # 0.6 s more of com-lost hover first
     finally:
         if obs is not None:
             obs.close()
@@ -171,15 +181,15 @@ def test_at_silence_sets_com_watchdog_then_hovers_then_lands():
 
 def test_link_loss_read_state_returns_none(server: ArdroneServer, link: ArdroneTransport):
     assert link.read_state(1.0) is not None
-    server.navdata_enabled = False
-    time.sleep(0.1)
+    server.navdata_enabled = False  # from the server's next packet on; one it was sending may still come
+    link.read_state(0.1)  # takes that one, if any (on 127.0.0.1 it is there within microseconds)
     last = link.health().last_rx_us
     t_end = time.monotonic() + 1.3
     results = []
     while time.monotonic() < t_end:
         results.append(link.read_state(0.1))
         link.send(HOVER)
-    assert all(r is None for r in results[1:])
+    assert results and all(r is None for r in results)
     h = link.health()
     assert h.last_rx_us == last and h.detail["navdata_timeouts"] >= 1 and h.detail["link_lost"] == 1
     server.navdata_enabled = True
@@ -250,7 +260,8 @@ def test_third_party_client_raw_at_strings(server: ArdroneServer):
         boot = decode_navdata(data, require_checksum=True)
         assert boot.bootstrap and boot.sequence >= 1 and len(data) == 24
         cmd.sendto(b'AT*CTRL=0,5,0\rAT*CONFIG=1,"general:navdata_demo","TRUE"\r', at)
-        time.sleep(0.2)
+        wait_until(lambda: DroneState.COMMAND in decode_navdata(nav.recv(4096)).state, 2.0,
+                   "the CONFIG's ACK bit in navdata")  # as a real client waits before it clears it
         cmd.sendto(b"AT*CTRL=2,5,0\r", at)
         cmd.sendto(b"AT*REF=3,290718208\r", at)  # take off (constant bits set)
         seq = _ref_pcmd_loop(cmd, at, 4, [b"AT*REF=%d,512\r", b"AT*PCMD=%d,0,0,0,0,0\r"], 4.5)  # node: bare 512

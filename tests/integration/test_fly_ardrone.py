@@ -4,6 +4,7 @@ the wall clock (the same code path as a real flight)."""
 from dataclasses import replace
 
 import pytest
+from helpers import wait_until
 
 from flightctl.fly import run_fly
 from flightctl.runtime.flight import read_flight_config
@@ -82,9 +83,5 @@ def test_lost_navdata_hovers_then_lands(drone, tmp_path):
     fs = {e["detail"].split(":")[0]: e["t"] for e in doc["events"] if e["kind"] == "failsafe"}
     assert 1.4 <= fs["link_lost_land"] - fs["link_lost_hover"] <= 1.7  # 2.0 s - 0.5 s
     drone.navdata_enabled = True
-    import time
-
-    t_end = time.monotonic() + 6
-    while drone.truth().position[2] > 0.05 and time.monotonic() < t_end:
-        time.sleep(0.1)
-    assert drone.truth().position[2] <= 0.05  # the land command got through: it came down
+    # the land command got through: it came down
+    wait_until(lambda: drone.truth().position[2] <= 0.05, 6.0, "the drone to come down to 5 cm after the land")

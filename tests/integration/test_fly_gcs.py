@@ -10,6 +10,7 @@ import threading
 import time
 
 import pytest
+from helpers import wait_until
 from pymavlink import mavutil
 
 from flightctl.fly import run_fly
@@ -86,7 +87,8 @@ def test_ground_station_arms_takes_off_moves_and_lands(gcs_and_vehicle):
     wait(gs, lambda m: m.landed_state == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND, 15.0, "EXTENDED_SYS_STATE")
     wait(gs, lambda m: not m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 5.0, "HEARTBEAT")
     done.set()
-    time.sleep(0.5)
+    doc = wait_until(lambda: result.get("doc"), 20.0, "flightctl fly to end after the stop")
+    assert doc["final_state"] == "LANDED"
 
 
 def test_param_set_changes_the_live_fuzzy_gain(gcs_and_vehicle):
@@ -99,7 +101,5 @@ def test_param_set_changes_the_live_fuzzy_gain(gcs_and_vehicle):
     m = wait(gs, lambda m: m.param_id == "FUZZY_GAIN", 2.0, "PARAM_VALUE")
     assert m.param_value == pytest.approx(0.5)
     done.set()
-    th_end = time.monotonic() + 10
-    while "doc" not in result and time.monotonic() < th_end:
-        time.sleep(0.1)
-    assert any(e["kind"] == "param" and "FUZZY_GAIN = 0.5" in e["detail"] for e in result["doc"]["events"])
+    doc = wait_until(lambda: result.get("doc"), 10.0, "flightctl fly to end after the stop")
+    assert any(e["kind"] == "param" and "FUZZY_GAIN = 0.5" in e["detail"] for e in doc["events"])

@@ -11,6 +11,7 @@ import threading
 import time
 
 import pytest
+from helpers import wait_until
 from pymavlink import mavutil
 
 from flightctl.fly import run_fly
@@ -134,10 +135,9 @@ def test_ground_station_flies_the_lockstep_sitl(rig):
     assert srv.stats["steps"] > 100  # the SITL did the stepping, in lockstep
     assert srv.stats["out_of_sequence"] == 0
     done.set()
-    end = time.monotonic() + 10
-    while "doc" not in result and "error" not in result and time.monotonic() < end:
-        time.sleep(0.1)
-    doc = result["doc"]
+    wait_until(lambda: "doc" in result or "error" in result, 10.0, "flightctl fly to end after the stop")
+    doc = result.get("doc")
+    assert doc is not None, result.get("error")
     assert doc["link"].startswith("sitl://") and doc["final_state"] == "LANDED"
     assert any(e["kind"] == "param" and e["detail"].startswith("MPC_X_UMAX = 0.4") for e in doc["events"])
     assert any(e["kind"] == "security" and "unauthenticated" in e["detail"] for e in doc["events"])

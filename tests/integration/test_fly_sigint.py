@@ -4,7 +4,8 @@ import json
 import signal
 import subprocess
 import sys
-import time
+
+from helpers import wait_until
 
 from sitl.server import ArdroneServer
 
@@ -19,11 +20,9 @@ def test_sigint_lands_then_exits_cleanly(tmp_path):
         proc = subprocess.Popen([sys.executable, "-m", "flightctl.cli", "fly", "--link", uri, "--mission", "square",
                                  "--no-log", "--json", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                 text=True)
-        end = time.monotonic() + 20
-        while srv.truth().position[2] < 0.8 and time.monotonic() < end:
-            time.sleep(0.1)
-        assert srv.truth().position[2] >= 0.8, "never took off"
-        time.sleep(2.0)  # into the mission
+        wait_until(lambda: srv.truth().position[2] >= 0.8, 20.0, "the drone to take off to 0.8 m")
+        # into the mission: on its first leg, toward x = 1.5 m
+        wait_until(lambda: srv.truth().position[0] > 0.3, 20.0, "the square mission to fly the drone past x = 0.3 m")
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
         assert proc.returncode == 0, err[-2000:]

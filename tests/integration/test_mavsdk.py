@@ -20,6 +20,7 @@ import time
 from typing import Any
 
 import pytest
+from helpers import wait_until
 
 mavsdk = pytest.importorskip("mavsdk", reason="MAVSDK-Python not installed (pip install -r requirements-gcs-test.txt)")
 if not mavsdk.__version__.startswith("4."):
@@ -28,7 +29,7 @@ if not mavsdk.__version__.startswith("4."):
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.info import InfoAsync  # noqa: E402
-from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, PositionNedYaw  # noqa: E402
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync  # noqa: E402
 
@@ -85,6 +86,23 @@ async def first(agen: Any, pred: Any = lambda v: True, timeout: float = 5.0, wha
         await agen.aclose()
 
 
+async def until_accepted(call: Any, timeout: float, what: str) -> Any:
+    """``await call()`` again while it raises ``OffboardError``; not accepted within ``timeout`` s ->
+    AssertionError naming ``what`` (the async twin of ``helpers.wait_until``: a MAVSDK call is awaited)."""
+
+    async def _retry() -> Any:
+        while True:
+            try:
+                return await call()
+            except OffboardError:
+                await asyncio.sleep(0.05)  # poll interval
+
+    try:
+        return await asyncio.wait_for(_retry(), timeout)
+    except TimeoutError:
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}") from None
+
+
 async def fly_script(port: int, log: list[str]) -> dict[str, Any]:
     seen: dict[str, Any] = {}
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
@@ -136,8 +154,7 @@ async def fly_script(port: int, log: list[str]) -> dict[str, Any]:
 
             # offboard: a setpoint first (MAVSDK streams it at 20 Hz), then start (DO_SET_MODE 6, 0)
             await offboard.set_position_ned(PositionNedYaw(0.0, 0.0, -1.0, 0.0))
-            await asyncio.sleep(0.3)
-            await offboard.start()
+            await until_accepted(offboard.start, 3.0, "offboard start (denied until our setpoints arrive)")
             mode = await first(tel.subscribe_flight_mode(), lambda f: f == FlightMode.OFFBOARD, 3.0,
                                "flight_mode OFFBOARD")
             seen["offboard_mode"] = mode
@@ -189,11 +206,9 @@ def test_mavsdk_flies_takeoff_offboard_land(vehicle):
     assert seen["battery"].remaining_percent > 0
     assert seen["health"].is_armable
     done.set()
-    end = time.monotonic() + 15
-    while "doc" not in result and "error" not in result and time.monotonic() < end:
-        time.sleep(0.1)
+    wait_until(lambda: "doc" in result or "error" in result, 15.0, "flightctl fly to end after the stop")
     doc = result.get("doc")
-    assert doc is not None
+    assert doc is not None, result.get("error")
     assert doc["final_state"] == "LANDED"
     assert not [f for f in doc["failsafes"] if f.startswith("offboard_loss")], doc["failsafes"]
     assert any(e["kind"] == "param" and e["detail"].startswith("FUZZY_GAIN = ") for e in doc["events"])
