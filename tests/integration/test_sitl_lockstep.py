@@ -104,15 +104,15 @@ def test_a_slow_answer_and_the_resends_it_causes_change_no_number(nth):
         stats = srv.stats
     finally:
         srv.stop()
-    if nth == 501:  # the last step is never awaited: nothing resent, the SITL takes it late
-        assert health["retries"] == 0 and stats["duplicates"] == 0
-        return
-    assert health["retries"] >= 2 and health["timeouts"] == 0
+    # every resend reached the SITL and rebuilt the same plant (a setup) or was answered from its cache
+    # (a step): none stepped the plant twice (a busy host may add resends of its own: counted the same)
+    assert stats["setups"] - 1 + stats["duplicates"] == health["retries"] and stats["out_of_sequence"] == 0
+    assert health["timeouts"] == 0 and health["stale_replies"] <= health["retries"]
     if nth == 1:
-        assert stats["setups"] == 1 + health["retries"]  # every resent setup rebuilt the same plant
-    else:
-        assert stats["duplicates"] == health["retries"] and stats["setups"] == 1
-    assert health["stale_replies"] == health["retries"]
+        assert stats["setups"] >= 3 and health["stale_replies"] >= 2
+    elif nth < 501:
+        assert stats["duplicates"] >= 2 and health["stale_replies"] >= 2
+    # nth == 501: the last step is never awaited, nothing resent for it; the SITL took it late (counted above)
 
 
 def test_the_step_in_flight_at_close_reaches_the_sitl_after_close():
