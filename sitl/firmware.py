@@ -3,7 +3,7 @@
 Pure: no sockets, no clocks, no threads. Time comes in as ``now_us`` (microseconds, any monotonic
 origin); the UDP front door is :mod:`sitl.server`. The protocol state machine (AT parsing,
 sequence filter, REF latch, CONFIG ACK bit, COM_WATCHDOG/COM_LOST timers, navdata framing) is
-:class:`protocols.ardrone.session.DroneSession`; this module is what the drone *does* with it, on
+:class:`protocols.ardrone.drone.DroneSession`; this module is what the drone *does* with it, on
 top of a plant that plays the airframe and its inner loops: any :class:`sitl.plant.protocol.SitlPlant`
 (the linear :class:`sitl.plant.linear.LinearPlant` or the 6-DOF :class:`sitl.plant.nonlinear.NonlinearPlant`),
 driven only through that protocol (``step``, ``truth``, ``arm``, ``hold_on_ground``, ``clamp_to_ground``, ``t``).
@@ -58,6 +58,20 @@ import enum
 import math
 from dataclasses import dataclass, field, replace
 
+from protocols.ardrone.drone import DroneSession
+from protocols.ardrone.events import (
+    ComLost,
+    ComLostLanding,
+    ComRestored,
+    ConfigSet,
+    DroneEvent,
+    Emergency,
+    FlatTrim,
+    Land,
+    Move,
+    Takeoff,
+)
+from protocols.ardrone.link import COM_INPUT_LANDING_TIME_S, COM_LOST_US, COM_WATCHDOG_BIT_US
 from protocols.ardrone.navdata import (
     HEALTHY_STATE,
     CtrlState,
@@ -71,22 +85,6 @@ from protocols.ardrone.navdata import (
     Watchdog,
     Wifi,
     ctrl_state,
-)
-from protocols.ardrone.session import (
-    COM_INPUT_LANDING_TIME_S,
-    COM_LOST_US,
-    COM_WATCHDOG_BIT_US,
-    ComLost,
-    ComLostLanding,
-    ComRestored,
-    ConfigSet,
-    DroneEvent,
-    DroneSession,
-    Emergency,
-    FlatTrim,
-    Land,
-    Move,
-    Takeoff,
 )
 from sitl.plant.linear import PlantState
 from sitl.plant.protocol import SitlPlant

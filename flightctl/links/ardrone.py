@@ -64,15 +64,9 @@ from flightctl.config import configs_dir
 from flightctl.links.base import LinkError, Transport
 from flightctl.messages import Command, VehicleState
 from protocols.ardrone.at import AtCommand, Ftrim, Pcmd, PcmdFlag, Ref
+from protocols.ardrone.client import ClientSession
+from protocols.ardrone.events import BootstrapComplete, ConfigAck, ConfigTimeout, NavdataReceived, NavdataTimeout
 from protocols.ardrone.navdata import CtrlState, DroneState, Navdata, NavdataDemo
-from protocols.ardrone.session import (
-    BootstrapComplete,
-    ClientSession,
-    ConfigAck,
-    ConfigTimeout,
-    NavdataReceived,
-    NavdataTimeout,
-)
 
 __all__ = ["ArdroneTransport", "Scaling", "command_to_pcmd", "demo_to_si", "load_vehicle", "navdata_to_state"]
 

@@ -83,6 +83,7 @@ __all__ = [
     "Unknown",
     "float_to_int",
     "int_to_float",
+    "pack_chunks",
     "pack_datagrams",
     "parse_command",
     "parse_datagram",
@@ -556,8 +557,9 @@ def _valid_raw_arg(a: str) -> bool:
 # Packing
 
 
-def _pack_chunks(chunks: Iterable[bytes], limit: int = MAX_DATAGRAM) -> list[bytes]:
-    """Greedily concatenate pre-encoded chunks into datagrams of at most ``limit`` bytes."""
+def pack_chunks(chunks: Iterable[bytes], limit: int = MAX_DATAGRAM) -> list[bytes]:
+    """Greedily concatenate pre-encoded commands (``cmd.encode()``) into datagrams of at most ``limit``
+    bytes, in order, none split (what :func:`pack_datagrams` does after encoding)."""
     out: list[bytes] = []
     cur = bytearray()
     for chunk in chunks:
@@ -578,7 +580,7 @@ def pack_datagrams(commands: Iterable[AtCommand], limit: int = MAX_DATAGRAM) -> 
     Each datagram is at most ``limit`` bytes (default 1024) and no command is split. Raises
     :class:`ValueError` if a single command alone is longer than ``limit``.
     """
-    return _pack_chunks((c.encode() for c in commands), limit)
+    return pack_chunks((c.encode() for c in commands), limit)
 
 
 # --------------------------------------------------------------------------------------------

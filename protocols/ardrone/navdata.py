@@ -22,7 +22,7 @@ nothing else:
 * the checksum option, when present, has size 8, matches, and is the last thing in the packet
   (trailing bytes after it would be unverified). A packet without it is accepted unless
   ``require_checksum=True``: a real drone always sends it, so :class:`ClientSession
-  <protocols.ardrone.session.ClientSession>` requires it (as node-ar-drone and pyardrone do),
+  <protocols.ardrone.client.ClientSession>` requires it (as node-ar-drone and pyardrone do),
   but hand-made packets in the wild (clj-drone's tests) omit it;
 * the options we interpret because a driver needs them, DEMO (tag 0, 148 bytes) and TIME
   (tag 1, 8 bytes), must have exactly their SDK size.
@@ -908,7 +908,7 @@ def encode_navdata(
     adds more options; bootstrap mode sends none. Raises :class:`ValueError` for out-of-range
     fields or a packet over :data:`NAVDATA_MAX_SIZE` bytes. This is a faithful codec: it
     encodes whatever options it is given, tag 27 included (the emulated drone's
-    :class:`DroneSession <protocols.ardrone.session.DroneSession>` is what refuses to send it).
+    :class:`DroneSession <protocols.ardrone.drone.DroneSession>` is what refuses to send it).
     """
     for name, v in (("state", int(state)), ("sequence", sequence), ("vision_flag", vision_flag)):
         _int(name, v, "I")

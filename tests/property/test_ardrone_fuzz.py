@@ -34,6 +34,8 @@ from protocols.ardrone.at import (
     pack_datagrams,
     parse_datagram,
 )
+from protocols.ardrone.client import ClientSession
+from protocols.ardrone.drone import DroneSession
 from protocols.ardrone.navdata import (
     NAVDATA_HEADER,
     NAVDATA_HEADER2,
@@ -52,7 +54,6 @@ from protocols.ardrone.navdata import (
     encode_navdata,
     navdata_checksum,
 )
-from protocols.ardrone.session import ClientSession, DroneSession
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "ardrone"
 CAPTURES = [p.read_bytes() for p in sorted(FIXTURES.glob("*.bin"))]

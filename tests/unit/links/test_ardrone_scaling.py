@@ -7,8 +7,8 @@ import pytest
 from flightctl.links.ardrone import Scaling, command_to_pcmd, demo_to_si, navdata_to_state
 from flightctl.messages import Command
 from protocols.ardrone.at import PcmdFlag, parse_command
+from protocols.ardrone.events import Move
 from protocols.ardrone.navdata import DroneState, NavdataDemo, decode_navdata, encode_navdata
-from protocols.ardrone.session import Move
 from sitl.firmware import move_to_inputs, plant_to_demo
 from sitl.plant.linear import PlantState
 

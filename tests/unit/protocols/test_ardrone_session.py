@@ -20,6 +20,34 @@ from protocols.ardrone.at import (
     Ref,
     parse_datagram,
 )
+from protocols.ardrone.client import ClientSession, ClientState
+from protocols.ardrone.drone import DroneSession
+from protocols.ardrone.events import (
+    BootstrapComplete,
+    Calibrate,
+    ComLost,
+    ComLostLanding,
+    CommandReceived,
+    ComRestored,
+    ConfigAck,
+    ConfigRequested,
+    ConfigSet,
+    ConfigTimeout,
+    CtrlAck,
+    Emergency,
+    FlatTrim,
+    Land,
+    Malformed,
+    Move,
+    NavdataReceived,
+    NavdataRequested,
+    NavdataTimeout,
+    SequenceRejected,
+    Takeoff,
+    WatchdogReset,
+    WatchdogSet,
+)
+from protocols.ardrone.link import NAVDATA_REQUEST, NavdataMode
 from protocols.ardrone.navdata import (
     HEALTHY_STATE,
     CtrlState,
@@ -33,36 +61,6 @@ from protocols.ardrone.navdata import (
     ctrl_state,
     decode_navdata,
     encode_navdata,
-)
-from protocols.ardrone.session import (
-    NAVDATA_REQUEST,
-    BootstrapComplete,
-    Calibrate,
-    ClientSession,
-    ClientState,
-    ComLost,
-    ComLostLanding,
-    CommandReceived,
-    ComRestored,
-    ConfigAck,
-    ConfigRequested,
-    ConfigSet,
-    ConfigTimeout,
-    CtrlAck,
-    DroneSession,
-    Emergency,
-    FlatTrim,
-    Land,
-    Malformed,
-    Move,
-    NavdataMode,
-    NavdataReceived,
-    NavdataRequested,
-    NavdataTimeout,
-    SequenceRejected,
-    Takeoff,
-    WatchdogReset,
-    WatchdogSet,
 )
 
 FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "ardrone"
