@@ -57,7 +57,7 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
     opts = dict(link_options or {})
     key: bytes | None = None
     if mavlink_key is not None:
-        from protocols.mavlink_signing import load_key
+        from flightctl.signing import load_key
 
         key = load_key(mavlink_key)
         if link_uri.startswith("mavlink:"):

@@ -44,6 +44,8 @@ from enum import IntEnum
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from protocols.codec import MavlinkCodec
+
 __all__ = [
     "MODE_NAMES",
     "Px4AutoSub",
@@ -70,14 +72,13 @@ EARTH_RADIUS_M = 6378137.0
 # codec
 
 
-def new_codec(src_system: int = 1, src_component: int = 1) -> mavlink2.MAVLink:
-    """A MAVLink 2 encoder/decoder with no file attached and robust parsing on.
+def new_codec(src_system: int = 1, src_component: int = 1, *, fastpath: bool = True) -> MavlinkCodec:
+    """A MAVLink 2 encoder/decoder with no file attached and robust parsing on
+    (:class:`protocols.codec.MavlinkCodec`; ``fastpath``: its option for :mod:`protocols.hil`).
 
     Encode with ``msg.pack(codec)`` (``codec.<name>_encode(...)`` builds ``msg``).
     """
-    codec = mavlink2.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
-    codec.robust_parsing = True
-    return codec
+    return MavlinkCodec(src_system, src_component, fastpath=fastpath)
 
 
 def parse_datagram(codec: mavlink2.MAVLink, data: bytes) -> tuple[list[mavlink2.MAVLink_message], int]:

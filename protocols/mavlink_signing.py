@@ -1,13 +1,15 @@
-"""MAVLink 2 message signing on a pymavlink codec (``protocols.mavlink.new_codec``): sans-IO helpers.
+"""MAVLink 2 message signing on a flightctl codec (``protocols.mavlink.new_codec``): sans-IO helpers.
 
-No sockets and no clocks: the caller passes the clock as ``timestamp_fn`` (see
-:func:`signing_timestamp`). Used by both MAVLink faces of flightctl (the GCS face and the
-``mavlink://`` vehicle link) and by the SITL's MAVLink vehicle.
+No sockets, no clocks and no files: the caller passes the clock as ``timestamp_fn`` (see
+:func:`signing_timestamp`) and the bytes of a key file to :func:`parse_key`; reading and writing key
+and timestamp files is ``flightctl.signing``'s (the SITL reads its key file itself). Used by both
+MAVLink faces of flightctl (the GCS face and the ``mavlink://`` vehicle link) and by the SITL's
+MAVLink vehicle.
 
-Key file (``--mavlink-key FILE``)
----------------------------------
+Key file content (``--mavlink-key FILE``)
+-----------------------------------------
 
-:func:`load_key` accepts a file holding the 32-byte secret in either form:
+:func:`parse_key` accepts the 32-byte secret in either form:
 
 * **hex**: 64 hex digits (upper or lower case), optionally with a ``0x`` prefix, surrounding
   whitespace and a trailing newline (what ``openssl rand -hex 32 > key`` or ``python -c "import
@@ -15,8 +17,7 @@ Key file (``--mavlink-key FILE``)
 * **raw**: exactly 32 bytes (``head -c 32 /dev/urandom > key``).
 
 Anything else raises :class:`SigningKeyError`. An all-zero key is refused (PX4 treats it as
-"signing disabled"). The file should be mode 0600; a group/world readable file is reported by
-:func:`key_file_warning` (the caller decides whether to warn).
+"signing disabled").
 
 What signing does here (MAVLink 2 signing, ``mavlink/mavlink:doc/MAVLink2.md``; pymavlink's
 ``MAVLink.check_signature``)
@@ -26,7 +27,7 @@ What signing does here (MAVLink 2 signing, ``mavlink/mavlink:doc/MAVLink2.md``; 
   2015-01-01 00:00 UTC, first 48 bits of SHA-256(key + frame + link id + timestamp)).
 * Incoming frames: a good signature is accepted; an unsigned or wrongly signed frame is accepted
   only if the accept callback allows its message id (:func:`allow_unsigned`: HEARTBEAT and
-  RADIO_STATUS by default, as PX4 and the issue require; :func:`reject_unsigned` allows nothing).
+  RADIO_STATUS by default, as PX4 does; :func:`reject_unsigned` allows nothing).
   Rejected frames surface from ``parse_buffer`` as ``BAD_DATA`` with reason ``Invalid signature``
   and are counted in ``codec.signing.reject_count`` (unsigned or bad signature) and
   ``badsig_count`` (signed, signature wrong); :func:`signing_counters` reads them.
@@ -34,15 +35,15 @@ What signing does here (MAVLink 2 signing, ``mavlink/mavlink:doc/MAVLink2.md``; 
   more than 60 s behind our own timestamp is rejected (pymavlink).
 * **Forged-timestamp lock-out fixed**: pymavlink records a stream's timestamp *before* it checks
   the signature, so one forged frame with a huge timestamp would make every later genuine frame
-  "old". :func:`enable_signing` wraps ``check_signature`` so that the stream table is restored
-  when the signature is wrong (only a correctly signed frame moves a stream forward).
-* Restarts (``SigningState``, :func:`state_path`, :class:`SigningStateStore`): the highest timestamp
-  sent or accepted and every stream's last accepted timestamp are persisted in ``KEY.timestamp``
-  (JSON, next to the key file, mode 0600, written atomically at most every ``min_interval_s`` and on
-  close) and restored at start (:func:`restore_state`), so a restarted vehicle sends timestamps above
-  the last run's and rejects a replay of any frame the last run accepted -- without it a fresh stream
-  table accepts any captured frame less than 60 s old. Residual window: frames accepted in the last
-  ``min_interval_s`` before a crash (a clean close always saves).
+  "old". The codec's own ``check_signature`` (:class:`protocols.codec.MavlinkCodec`) restores the
+  stream table when the signature is wrong (only a correctly signed frame moves a stream forward);
+  :func:`enable_signing` therefore takes only such a codec.
+* Restarts (:class:`SigningState`, :func:`codec_state`, :func:`restore_state`): the highest timestamp
+  sent or accepted and every stream's last accepted timestamp, as a value (JSON with
+  :meth:`SigningState.to_json`), restored at start so a restarted vehicle sends timestamps above the
+  last run's and rejects a replay of any frame the last run accepted -- without it a fresh stream
+  table accepts any captured frame less than 60 s old. Where it is kept (``KEY.timestamp``, written
+  atomically at most every few seconds and on close) is ``flightctl.signing``'s business.
 * Our own timestamp never falls behind the clock: pymavlink only adds 1 (10 us) per signed frame,
   so a long-running sender at 100 frames/s would lag real time by ~1 s per s and a freshly started
   peer would reject it as a stale new stream after a minute. :func:`enable_signing` makes
@@ -52,17 +53,14 @@ What signing does here (MAVLink 2 signing, ``mavlink/mavlink:doc/MAVLink2.md``; 
 from __future__ import annotations
 
 import binascii
-import contextlib
 import json
-import os
-import stat
-import tempfile
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from protocols.codec import MavlinkCodec
 
 __all__ = [
     "DEFAULT_UNSIGNED_OK",
@@ -70,23 +68,16 @@ __all__ = [
     "SIGNING_EPOCH_UNIX",
     "SigningKeyError",
     "SigningState",
-    "SigningStateStore",
     "allow_unsigned",
+    "codec_state",
     "disable_signing",
     "enable_signing",
-    "key_file_warning",
-    "load_key",
     "make_allow_unsigned",
     "parse_key",
-    "codec_state",
-    "load_state",
     "reject_unsigned",
     "restore_state",
-    "save_key",
-    "save_state",
     "signing_counters",
     "signing_timestamp",
-    "state_path",
 ]
 
 KEY_LEN = 32
@@ -100,7 +91,7 @@ HEARTBEAT lets a peer be discovered before its signing is set up)."""
 
 
 class SigningKeyError(ValueError):
-    """The key file is missing, unreadable or does not hold a 32-byte key."""
+    """A key (or a key file's content) that is not a usable 32-byte secret."""
 
 
 def parse_key(data: bytes) -> bytes:
@@ -123,29 +114,6 @@ def parse_key(data: bytes) -> bytes:
     if key == bytes(KEY_LEN):
         raise SigningKeyError("the all-zero key means 'signing disabled' (PX4); use a random key")
     return key
-
-
-def load_key(path: str | os.PathLike[str]) -> bytes:
-    """Read a key file (hex or raw, see the module docstring) -> the 32-byte secret."""
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise SigningKeyError(f"cannot read MAVLink key file {os.fspath(path)!r}: {exc}") from exc
-    try:
-        return parse_key(data)
-    except SigningKeyError as exc:
-        raise SigningKeyError(f"{os.fspath(path)}: {exc}") from exc
-
-
-def key_file_warning(path: str | os.PathLike[str]) -> str | None:
-    """A warning text if the key file is readable by group or others, else None."""
-    try:
-        mode = Path(path).stat().st_mode
-    except OSError:
-        return None
-    if mode & (stat.S_IRWXG | stat.S_IRWXO):
-        return f"MAVLink key file {os.fspath(path)} is readable by others (mode {stat.S_IMODE(mode):o}); chmod 600 it"
-    return None
 
 
 def signing_timestamp(unix_s: float) -> int:
@@ -190,7 +158,7 @@ class _ClockedSigning(mavlink2.MAVLinkSigning):
 
 
 def enable_signing(
-    codec: mavlink2.MAVLink,
+    codec: MavlinkCodec,
     key: bytes,
     link_id: int = 0,
     timestamp_fn: Callable[[], int] | None = None,
@@ -200,13 +168,17 @@ def enable_signing(
 ) -> None:
     """Turn MAVLink 2 signing on for ``codec`` (both directions).
 
-    key: the 32-byte secret (:func:`load_key`). link_id: 0..255, our link's id in the signature
+    codec: a :class:`protocols.codec.MavlinkCodec` (``protocols.mavlink.new_codec``), whose
+    ``check_signature`` keeps forged timestamps out of the replay table (TypeError for another codec).
+    key: the 32-byte secret (:func:`parse_key`). link_id: 0..255, our link's id in the signature
     (use a different one per physical link). timestamp_fn: returns the current signing timestamp
     (:func:`signing_timestamp` of the wall clock; None = a counter starting at 0, for tests).
     allow_unsigned_callback: which unsigned/badly signed message ids still pass (default
     :func:`allow_unsigned`; pass :func:`reject_unsigned` to reject all). Counters are kept in
     ``codec.signing`` (:func:`signing_counters`).
     """
+    if not isinstance(codec, MavlinkCodec):
+        raise TypeError(f"signing needs a protocols.mavlink.new_codec codec, not {type(codec).__name__}")
     if len(key) != KEY_LEN:
         raise SigningKeyError(f"signing key must be {KEY_LEN} bytes, got {len(key)}")
     if not 0 <= int(link_id) <= 255:
@@ -221,7 +193,6 @@ def enable_signing(
     signing.sign_outgoing = sign_outgoing
     signing.allow_unsigned_callback = allow_unsigned_callback
     codec.signing = signing
-    _guard_check_signature(codec)
 
 
 def disable_signing(codec: mavlink2.MAVLink) -> None:
@@ -229,31 +200,6 @@ def disable_signing(codec: mavlink2.MAVLink) -> None:
     codec.signing.secret_key = None
     codec.signing.sign_outgoing = False
     codec.signing.allow_unsigned_callback = None
-
-
-def _guard_check_signature(codec: mavlink2.MAVLink) -> None:
-    """Wrap ``codec.check_signature`` so that a frame failing the signature leaves the stream table as
-    it was (pymavlink stores the timestamp first; see the module docstring)."""
-    if getattr(codec, "_flightctl_guarded", False):
-        return
-    original = codec.check_signature
-
-    def check_signature(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
-        table = codec.signing.stream_timestamps
-        stream_key = (msgbuf[-13], src_system, src_component)
-        had = stream_key in table
-        before = table.get(stream_key)
-        ok = bool(original(msgbuf, src_system, src_component))
-        if not ok:
-            if had:
-                assert before is not None
-                table[stream_key] = before
-            else:
-                table.pop(stream_key, None)
-        return ok
-
-    codec.check_signature = check_signature  # type: ignore[method-assign]
-    codec._flightctl_guarded = True  # type: ignore[attr-defined]
 
 
 def signing_counters(codec: mavlink2.MAVLink) -> dict[str, int]:
@@ -268,7 +214,7 @@ def signing_counters(codec: mavlink2.MAVLink) -> dict[str, int]:
 
 
 # ---------------------------------------------------------------------------------------------------
-# persistence across restarts
+# state that must survive a restart (stored by flightctl.signing)
 
 StreamKey = tuple[int, int, int]  # (link id, sysid, compid), pymavlink's stream table key
 
@@ -303,47 +249,6 @@ class SigningState:
         return cls(ts, streams)
 
 
-def state_path(key_path: str | os.PathLike[str]) -> Path:
-    """``KEY.timestamp``: where the signing state of the key file ``key_path`` is kept."""
-    p = Path(key_path)
-    return p.with_name(p.name + ".timestamp")
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o600)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
-def load_state(path: str | os.PathLike[str]) -> SigningState:
-    """The state saved at ``path``; an empty state when the file is missing or unreadable."""
-    try:
-        return SigningState.from_json(Path(path).read_text())
-    except (OSError, ValueError, TypeError, AttributeError):
-        return SigningState()
-
-
-def save_state(path: str | os.PathLike[str], state: SigningState) -> None:
-    """Write ``state`` atomically (tmp file + rename, mode 0600)."""
-    _atomic_write(Path(path), state.to_json().encode())
-
-
-def save_key(path: str | os.PathLike[str], key: bytes) -> None:
-    """Write a 32-byte key as 64 hex digits + newline, atomically, mode 0600 (SETUP_SIGNING)."""
-    if len(key) != KEY_LEN:
-        raise SigningKeyError(f"signing key must be {KEY_LEN} bytes, got {len(key)}")
-    _atomic_write(Path(path), binascii.hexlify(key) + b"\n")
-
-
 def codec_state(*codecs: mavlink2.MAVLink) -> SigningState:
     """The signing state of one or more codecs (the highest timestamps, the union of stream tables)."""
     out = SigningState()
@@ -364,38 +269,3 @@ def restore_state(codec: mavlink2.MAVLink, state: SigningState) -> None:
     for k, v in state.streams.items():
         if v > table.get(k, -1):
             table[k] = v
-
-
-class SigningStateStore:
-    """Saves a :class:`SigningState` to ``path`` at most every ``min_interval_s`` (caller's clock)."""
-
-    def __init__(self, path: str | os.PathLike[str], min_interval_s: float = 5.0) -> None:
-        self.path = Path(path)
-        self.min_interval_s = float(min_interval_s)
-        self.saved = load_state(self.path)
-        self._last_save: float | None = None
-        self.writes = 0
-        self.errors = 0
-
-    def load(self) -> SigningState:
-        return self.saved
-
-    def maybe_save(self, state: SigningState, now_s: float) -> bool:
-        """Save when ``min_interval_s`` passed since the last save and something moved; True if written."""
-        if self._last_save is not None and now_s - self._last_save < self.min_interval_s:
-            return False
-        self._last_save = now_s
-        return self.save(state)
-
-    def save(self, state: SigningState) -> bool:
-        merged = self.saved.merge(state)
-        if merged == self.saved and self.path.exists():
-            return False
-        try:
-            save_state(self.path, merged)
-        except OSError:
-            self.errors += 1
-            return False
-        self.saved = merged
-        self.writes += 1
-        return True

@@ -76,7 +76,7 @@ from protocols.mavlink import (
     paper_to_ned_vector,
     parse_datagram,
 )
-from protocols.mavlink_signing import enable_signing, load_key, signing_counters, signing_timestamp
+from protocols.mavlink_signing import SigningKeyError, enable_signing, parse_key, signing_counters, signing_timestamp
 from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState, load_params
 from sitl.threaded import ThreadedServer
 
@@ -658,6 +658,19 @@ class MavlinkVehicleServer(ThreadedServer):
             self._send(out)
 
 
+def read_key_file(path: str) -> bytes:
+    """The 32-byte signing key in the file ``path`` (64 hex digits or 32 raw bytes,
+    :func:`protocols.mavlink_signing.parse_key`); :class:`SigningKeyError` naming the file otherwise."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise SigningKeyError(f"cannot read MAVLink key file {path!r}: {exc}") from exc
+    try:
+        return parse_key(data)
+    except SigningKeyError as exc:
+        raise SigningKeyError(f"{path}: {exc}") from exc
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m sitl.mavlink_vehicle", description=__doc__.split("\n")[0])
     ap.add_argument("connstr", help="udpin:HOST:PORT or udpout:HOST:PORT")
@@ -669,7 +682,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--paper", default=None)
     ap.add_argument("--sitl", default=None)
     args = ap.parse_args(argv)
-    key = load_key(args.mavlink_key) if args.mavlink_key else None
+    key = read_key_file(args.mavlink_key) if args.mavlink_key else None
     srv = MavlinkVehicleServer(args.connstr, seed=args.seed, plant_params=load_plant_params(args.paper, args.sitl),
                                key=key, rate_hz=args.rate, climb_max=args.climb_max, descent_max=args.descent_max)
     done = threading.Event()

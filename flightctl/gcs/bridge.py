@@ -29,7 +29,7 @@ name), COM_DL_LOSS_T and NAV_DLL_ACT (GCS heartbeat loss [s] and action: 0 conti
 Signing: without a key a ``security`` event says commands are unauthenticated (the face also tells
 the ground station). With a key and its file (``key_path``) the signing state is loaded from
 ``KEY.timestamp`` at start and saved at most every :data:`SIGNING_SAVE_S` wall seconds and on close
-(``protocols.mavlink_signing.SigningStateStore``); a key installed by SETUP_SIGNING (disarmed only) is
+(``flightctl.signing.SigningStateStore``); a key installed by SETUP_SIGNING (disarmed only) is
 written to the key file (0600) and logged.
 """
 
@@ -58,6 +58,7 @@ from flightctl.gcs.face import (
 from flightctl.gcs.server import GcsServer
 from flightctl.messages import FlightState, Setpoint
 from flightctl.runtime.flight import FlightSupervisor
+from flightctl.signing import wall_timestamp
 
 AXIS_LOOP = {"X": "pitch", "Y": "roll", "Z": "vertical"}
 SIGNING_SAVE_S = 5.0
@@ -135,17 +136,18 @@ class GcsBridge:
             from flightctl.config import ConfigError
 
             raise ConfigError(configs_dir() / "flight.toml", "gcs.gcs_sysid", "an id or a list of ids in [1, 255]")
-        self.face = GcsFace(param_table(sup, autopilot), gcs_sysid=ids, announce_states=True)
+        self.face = GcsFace(param_table(sup, autopilot), gcs_sysid=ids, announce_states=True,
+                            signing_clock=wall_timestamp)
         self.key_path = os.fspath(key_path) if key_path is not None else None
         self._store: Any = None
         if signing_key is None and self.key_path is not None:
-            from protocols.mavlink_signing import load_key
+            from flightctl.signing import load_key
 
             signing_key = load_key(self.key_path)
         if signing_key is not None:
             state = None
             if self.key_path is not None:
-                from protocols.mavlink_signing import SigningStateStore, state_path
+                from flightctl.signing import SigningStateStore, state_path
 
                 self._store = SigningStateStore(state_path(self.key_path), SIGNING_SAVE_S)
                 state = self._store.load()
@@ -179,7 +181,7 @@ class GcsBridge:
             self.loop.event("security", "SETUP_SIGNING: new key applied for this run only (no key file)")
             self.face.statustext(Severity.WARNING, "New key not persisted: no key file")
             return
-        from protocols.mavlink_signing import SigningStateStore, save_key, state_path
+        from flightctl.signing import SigningStateStore, save_key, state_path
 
         try:
             save_key(self.key_path, key)

@@ -64,7 +64,9 @@ component are ignored.
 Signing (:meth:`GcsFace.enable_signing`, ``protocols.mavlink_signing``): with a key every frame sent is
 signed and only correctly signed input passes (unsigned HEARTBEAT / RADIO_STATUS excepted); replays
 (a timestamp not above the stream's last) are rejected, also across restarts when the runtime passes
-the saved ``SigningState`` (:meth:`GcsFace.signing_state` to save it). Without a key
+the saved ``SigningState`` (:meth:`GcsFace.signing_state` to save it). Signatures are stamped by the
+``signing_clock`` the face is given (``flightctl.signing.wall_timestamp`` for a live face; none: they
+count up from the saved state or SETUP_SIGNING's initial timestamp). Without a key
 :attr:`GcsFace.unauthenticated` is True and the first HEARTBEAT from a ground station (``gcs_sysid``,
 MAV_TYPE_GCS) gets a STATUSTEXT
 WARNING "Signing off: commands are unauthenticated". SETUP_SIGNING is refused (STATUSTEXT) while armed
@@ -349,6 +351,7 @@ class GcsFace:
         announce_states: bool = True,
         version: tuple[int, int, int] = (0, 1, 0),
         uid: int = 0x464C_4354_4C00_0001,
+        signing_clock: Callable[[], int] | None = None,
     ) -> None:
         self.sysid = sysid
         self.compid = compid
@@ -398,6 +401,9 @@ class GcsFace:
         self._signing_key: bytes | None = None
         self._signing_link_id = 0
         self._signing_fn: Callable[[], int] | None = None
+        # the signing timestamp source (10 us units since 2015-01-01 UTC), the only clock the face reads;
+        # None: no clock, timestamps count signed frames up from a saved state or SETUP_SIGNING's
+        self._signing_clock = signing_clock
         self._new_key: bytes | None = None
         self._contact = False  # a foreign system has spoken (the unsigned warning goes out once then)
         self.counters = _Counters()
@@ -410,13 +416,12 @@ class GcsFace:
 
         Unsigned HEARTBEAT and RADIO_STATUS are still accepted, as the MAVLink signing spec allows.
         ``state``: a ``protocols.mavlink_signing.SigningState`` saved by the last run (timestamps start
-        above it, its streams reject replays); ``timestamp_fn``: the signing clock (default wall clock).
+        above it, its streams reject replays); ``timestamp_fn``: the signing clock (default: the
+        face's ``signing_clock``).
         """
-        import time
+        from protocols.mavlink_signing import enable_signing, restore_state
 
-        from protocols.mavlink_signing import enable_signing, restore_state, signing_timestamp
-
-        fn = timestamp_fn if timestamp_fn is not None else (lambda: signing_timestamp(time.time()))
+        fn = timestamp_fn if timestamp_fn is not None else self._signing_clock
         for codec in (self._tx, self._rx):
             enable_signing(codec, key, link_id=link_id, timestamp_fn=fn)
             if state is not None:

@@ -70,7 +70,7 @@ landed = EXTENDED_SYS_STATE ON_GROUND (or, before one arrives, disarmed); flying
 landed; battery from BATTERY_STATUS ``battery_remaining`` (else SYS_STATUS); ``flags`` = base_mode |
 landed_state << 8. Time stamps are this host's monotonic clock at reception.
 
-Signing: option ``key`` (32 bytes) or ``key_file`` (:func:`protocols.mavlink_signing.load_key`):
+Signing: option ``key`` (32 bytes) or ``key_file`` (:func:`flightctl.signing.load_key`):
 outgoing frames are signed; unsigned or wrongly signed frames but HEARTBEAT / RADIO_STATUS are
 rejected and counted (``detail["signing_rejected"]``, ``["signing_badsig"]``), not "malformed".
 
@@ -91,6 +91,7 @@ from typing import Any
 
 from flightctl.links.base import LinkError, Transport
 from flightctl.messages import Command, VehicleState
+from flightctl.signing import load_key
 from protocols.mavlink import (
     Px4Main,
     decode_custom_mode,
@@ -101,7 +102,7 @@ from protocols.mavlink import (
     new_codec,
     parse_datagram,
 )
-from protocols.mavlink_signing import enable_signing, load_key, signing_timestamp
+from protocols.mavlink_signing import enable_signing, signing_timestamp
 
 __all__ = ["MavlinkTransport", "climb_rate_to_thrust", "command_to_attitude_target", "parse_connstr"]
 

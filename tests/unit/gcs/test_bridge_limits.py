@@ -14,8 +14,9 @@ from flightctl.links.inproc import InprocTransport
 from flightctl.runtime.clock import LockstepClock
 from flightctl.runtime.flight import FlightSupervisor, read_flight_config
 from flightctl.runtime.loop import Budgets, Loop
+from flightctl.signing import load_key, load_state, state_path
 from protocols.mavlink import new_codec, parse_datagram
-from protocols.mavlink_signing import enable_signing, load_key, load_state, signing_timestamp, state_path
+from protocols.mavlink_signing import enable_signing, signing_timestamp
 
 T = 0.01
 KEY = bytes(range(1, 33))

@@ -12,12 +12,16 @@ KEY = bytes(range(1, 33))
 ADDR = ("127.0.0.1", 14550)
 
 
+def wall() -> int:
+    return signing_timestamp(time.time())
+
+
 def arm_cmd(codec):
     return codec.command_long_encode(1, 1, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0).pack(codec)
 
 
 def test_signed_arm_is_accepted_and_unsigned_arm_is_rejected_and_counted():
-    face = GcsFace()
+    face = GcsFace(signing_clock=wall)
     face.enable_signing(KEY)
     unsigned = new_codec(255, 190)
     face.receive(arm_cmd(unsigned), 0, ADDR)
@@ -25,7 +29,7 @@ def test_signed_arm_is_accepted_and_unsigned_arm_is_rejected_and_counted():
     assert face.next_request() is None
     assert face.signing_rejected() >= 1
     signed = new_codec(255, 190)
-    enable_signing(signed, KEY, timestamp_fn=lambda: signing_timestamp(time.time()))
+    enable_signing(signed, KEY, timestamp_fn=wall)
     face.receive(arm_cmd(signed), 1000, ADDR)
     out = face.tick(1000, Telemetry(t_us=1000))
     assert isinstance(face.next_request(), Arm)
@@ -37,10 +41,10 @@ def test_signed_arm_is_accepted_and_unsigned_arm_is_rejected_and_counted():
 
 
 def test_wrong_key_is_rejected():
-    face = GcsFace()
+    face = GcsFace(signing_clock=wall)
     face.enable_signing(KEY)
     other = new_codec(255, 190)
-    enable_signing(other, bytes(32 * [7]), timestamp_fn=lambda: signing_timestamp(time.time()))
+    enable_signing(other, bytes(32 * [7]), timestamp_fn=wall)
     face.receive(arm_cmd(other), 0, ADDR)
     face.tick(0, Telemetry(t_us=0))
     assert face.next_request() is None and face.signing_rejected() >= 1

@@ -6,16 +6,9 @@ from pymavlink.dialects.v20 import common as m
 
 from flightctl.gcs import Arm, GcsFace, Telemetry
 from flightctl.gcs.face import UNAUTHENTICATED_TEXT
+from flightctl.signing import SigningStateStore, load_state, save_state, state_path
 from protocols.mavlink import new_codec, parse_datagram
-from protocols.mavlink_signing import (
-    SigningState,
-    SigningStateStore,
-    enable_signing,
-    load_state,
-    save_state,
-    signing_timestamp,
-    state_path,
-)
+from protocols.mavlink_signing import SigningState, enable_signing, signing_timestamp
 
 KEY = bytes(range(1, 33))
 KEY2 = bytes(range(101, 133))
@@ -60,7 +53,7 @@ def texts(out, key=None):
 
 
 def test_without_a_key_the_first_gcs_heartbeat_gets_one_unauthenticated_warning():
-    face = GcsFace()
+    face = GcsFace(signing_clock=wall)
     assert face.unauthenticated and not face.signing
     out = face.tick(0, Telemetry(t_us=0))
     assert UNAUTHENTICATED_TEXT not in texts(out)  # nobody spoke yet
@@ -74,7 +67,7 @@ def test_without_a_key_the_first_gcs_heartbeat_gets_one_unauthenticated_warning(
 
 
 def test_with_a_key_there_is_no_unauthenticated_warning():
-    face = GcsFace()
+    face = GcsFace(signing_clock=wall)
     face.enable_signing(KEY)
     assert not face.unauthenticated and face.signing
     face.receive(heartbeat(gcs()), 0, ADDR)
@@ -82,7 +75,7 @@ def test_with_a_key_there_is_no_unauthenticated_warning():
 
 
 def test_a_replayed_signed_command_is_rejected_by_the_face():
-    face = GcsFace()
+    face = GcsFace(signing_clock=wall)
     face.enable_signing(KEY)
     frame = arm_cmd(gcs())
     face.receive(frame, 0, ADDR)
@@ -96,7 +89,7 @@ def test_a_replayed_signed_command_is_rejected_by_the_face():
 
 
 def test_a_forged_high_timestamp_does_not_lock_out_the_genuine_station():
-    face = GcsFace()
+    face = GcsFace(signing_clock=wall)
     face.enable_signing(KEY)
     forger = gcs(bytes(32 * [9]), fn=lambda: wall() + 10**9)
     face.receive(arm_cmd(forger), 0, ADDR)
@@ -109,7 +102,7 @@ def test_a_forged_high_timestamp_does_not_lock_out_the_genuine_station():
 
 def test_a_restart_with_the_saved_state_rejects_the_last_runs_frames(tmp_path):
     frame = arm_cmd(gcs())
-    face = GcsFace()
+    face = GcsFace(signing_clock=wall)
     face.enable_signing(KEY)
     face.receive(frame, 0, ADDR)
     face.tick(0, Telemetry(t_us=0))
@@ -118,13 +111,13 @@ def test_a_restart_with_the_saved_state_rejects_the_last_runs_frames(tmp_path):
     assert path.name == "key.timestamp"
     save_state(path, face.signing_state())
     # without the saved state a fresh face accepts the captured frame (it is < 60 s old): the window
-    fresh = GcsFace()
+    fresh = GcsFace(signing_clock=wall)
     fresh.enable_signing(KEY)
     fresh.receive(frame, 0, ADDR)
     fresh.tick(0, Telemetry(t_us=0))
     assert requests(fresh) == [Arm(True)]
     # with it the replay is rejected, and a new genuine frame passes
-    restarted = GcsFace()
+    restarted = GcsFace(signing_clock=wall)
     restarted.enable_signing(KEY, state=load_state(path))
     restarted.receive(frame, 0, ADDR)
     restarted.tick(0, Telemetry(t_us=0))
@@ -135,12 +128,12 @@ def test_a_restart_with_the_saved_state_rejects_the_last_runs_frames(tmp_path):
 
 
 def test_our_timestamps_start_above_the_saved_ones_even_without_a_clock():
-    face = GcsFace()
+    face = GcsFace(signing_clock=wall)
     face.enable_signing(KEY, timestamp_fn=lambda: 0)
     face.tick(0, Telemetry(t_us=0))
     first = face.signing_state().timestamp
     assert first > 0  # one per signed frame sent
-    again = GcsFace()
+    again = GcsFace(signing_clock=wall)
     again.enable_signing(KEY, state=SigningState(first), timestamp_fn=lambda: 0)
     out = again.tick(0, Telemetry(t_us=0))
     data = out[0][0]
@@ -149,7 +142,7 @@ def test_our_timestamps_start_above_the_saved_ones_even_without_a_clock():
 
 
 def test_setup_signing_is_refused_while_armed_and_for_the_zero_key():
-    face = GcsFace()
+    face = GcsFace(signing_clock=wall)
     face.enable_signing(KEY)
     c = gcs()
     face.receive(setup_signing(c, KEY2), 0, ADDR)
@@ -166,7 +159,7 @@ def test_setup_signing_is_refused_while_armed_and_for_the_zero_key():
 
 
 def test_setup_signing_when_disarmed_switches_the_key_and_hands_it_over():
-    face = GcsFace()
+    face = GcsFace(signing_clock=wall)
     face.enable_signing(KEY)
     face.receive(setup_signing(gcs(), KEY2, wall()), 0, ADDR)
     out = face.tick(0, Telemetry(t_us=0))
@@ -181,7 +174,7 @@ def test_setup_signing_when_disarmed_switches_the_key_and_hands_it_over():
 
 
 def test_unsigned_setup_signing_is_rejected_when_signing_is_on():
-    face = GcsFace()
+    face = GcsFace(signing_clock=wall)
     face.enable_signing(KEY)
     face.receive(setup_signing(gcs(None), KEY2), 0, ADDR)
     face.tick(0, Telemetry(t_us=0))
@@ -189,7 +182,7 @@ def test_unsigned_setup_signing_is_rejected_when_signing_is_on():
 
 
 def test_setup_signing_without_a_key_turns_signing_on():
-    face = GcsFace()
+    face = GcsFace(signing_clock=wall)
     face.receive(setup_signing(gcs(None), KEY2), 0, ADDR)
     face.tick(0, Telemetry(t_us=0))
     assert face.take_new_key() == KEY2 and face.signing

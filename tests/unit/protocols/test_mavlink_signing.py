@@ -1,15 +1,13 @@
-"""protocols/mavlink_signing.py: key files, signed frames accepted, unsigned/forged rejected and counted."""
-
-import os
+"""protocols/mavlink_signing.py: key bytes, signed frames accepted, unsigned/forged rejected and counted."""
 
 import pytest
 
+from protocols.codec import MavlinkCodec
 from protocols.mavlink import mavlink2, new_codec, parse_datagram
 from protocols.mavlink_signing import (
     SigningKeyError,
     disable_signing,
     enable_signing,
-    load_key,
     parse_key,
     reject_unsigned,
     signing_counters,
@@ -19,24 +17,23 @@ from protocols.mavlink_signing import (
 KEY = bytes(range(1, 33))
 
 
-def test_load_key_hex_and_raw(tmp_path):
-    hexfile = tmp_path / "k.hex"
-    hexfile.write_text(KEY.hex().upper() + "\n")
-    assert load_key(hexfile) == KEY
-    (tmp_path / "k0x").write_text("0x" + KEY.hex())
-    assert load_key(tmp_path / "k0x") == KEY
-    raw = tmp_path / "k.bin"
-    raw.write_bytes(KEY)
-    assert load_key(raw) == KEY
-    with pytest.raises(SigningKeyError):
-        parse_key(b"abc")
-    with pytest.raises(SigningKeyError):
-        parse_key(bytes(32))  # all zero = disabled
-    with pytest.raises(SigningKeyError):
-        load_key(tmp_path / "missing")
-    odd = os.urandom(31)
-    with pytest.raises(SigningKeyError):
-        parse_key(odd)
+def test_parse_key_hex_and_raw():
+    assert parse_key(KEY.hex().upper().encode() + b"\n") == KEY
+    assert parse_key(b"  0x" + KEY.hex().encode() + b"\r\n") == KEY
+    assert parse_key(KEY) == KEY
+    raw_spaces = b" " * 31 + b"\n"  # 32 raw bytes that strip to nothing are still 32 raw bytes
+    assert parse_key(raw_spaces) == raw_spaces
+    for bad in (b"abc", bytes(32), b"00" * 32, KEY[:31], KEY + b"\x00", b"g" * 64, b""):
+        with pytest.raises(SigningKeyError):
+            parse_key(bad)
+
+
+def test_signing_needs_the_flightctl_codec():
+    with pytest.raises(TypeError, match="new_codec"):
+        enable_signing(mavlink2.MAVLink(None), KEY)
+    c = new_codec()
+    assert isinstance(c, MavlinkCodec) and c.robust_parsing and c.fastpath
+    assert not new_codec(fastpath=False).fastpath
 
 
 def _cmd(codec):
@@ -88,6 +85,16 @@ def test_replay_rejected_and_forged_timestamp_does_not_lock_out():
     enable_signing(forger, bytes(range(3, 35)), link_id=1, timestamp_fn=lambda: 10**12)
     assert parse_datagram(rx, _cmd(forger))[0] == []
     assert len(parse_datagram(rx, _cmd(tx))[0]) == 1  # genuine frames still get through
+
+
+def test_a_forged_first_frame_does_not_open_its_stream():
+    tx, rx = _pair(clock=lambda: 1000)
+    forger = new_codec(255, 190)
+    enable_signing(forger, bytes(range(3, 35)), link_id=1, timestamp_fn=lambda: 10**12)
+    assert parse_datagram(rx, _cmd(forger))[0] == []
+    assert rx.signing.stream_timestamps == {}  # the forged timestamp left no trace
+    assert len(parse_datagram(rx, _cmd(tx))[0]) == 1
+    assert rx.signing.stream_timestamps == {(1, 255, 190): tx.signing.timestamp - 1}
 
 
 def test_timestamp_follows_the_clock_and_disable():
