@@ -1,6 +1,8 @@
 """Sans-IO codec of the lockstep SITL link (``sitl://``): MAVLink 2 HIL messages plus float64 companions.
 
 Shared by both ends (client ``flightctl.links.sitl``, server ``sitl.lockstep``); no sockets, no clocks.
+Every function takes the sender's or receiver's codec (:func:`protocols.mavlink.new_codec`); its
+``fastpath`` option picks the struct fast path below or pymavlink for everything.
 Every UDP datagram carries whole MAVLink 2 frames (several per datagram) and is decoded on its own.
 
 Lockstep exchange (PX4's simulator interface turned around: here the *controller* drives time)::
@@ -56,6 +58,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from protocols.codec import MavlinkCodec
 from protocols.mavlink import (
     EARTH_RADIUS_M,
     mavlink2,
@@ -79,12 +82,10 @@ __all__ = [
     "STATUS_FLYING",
     "STATUS_LANDED",
     "STATUS_LANDING",
-    "FASTPATH",
     "Decoded",
     "HilCommand",
     "HilState",
     "HilTruth",
-    "crc16_mcrf4xx",
     "decode",
     "decode_pymavlink",
     "encode_command",
@@ -169,7 +170,7 @@ class Decoded:
     other: list[Any] = field(default_factory=list)
 
 
-# -- the fast path: struct + table-free C CRC for exactly the frames of this link ---------------------
+# -- the fast path: struct + C CRC (binascii.crc_hqx) for exactly the frames of this link -------------
 #
 # pymavlink's generated classes build a message object per frame (and per decode an object with a
 # list per array field): ~100 us per step on each side. The frames this link exchanges are few and
@@ -178,10 +179,9 @@ class Decoded:
 # frames byte for byte identical to ``msg.pack(codec)`` (tests/unit/protocols/test_hil_fastpath.py).
 # A datagram the fast parser does not fully recognise (another msgid, a signed or MAVLink 1 frame, a
 # bad CRC, garbage, a truncated frame, an over-long payload, a codec that checks signatures) goes
-# the pymavlink way as a whole, so every unusual input is judged and counted exactly as before.
-
-FASTPATH = True
-"""Encode/decode the per-step frames without pymavlink objects (False: pymavlink for everything)."""
+# the pymavlink way as a whole, so every unusual input is judged and counted exactly as before. It is
+# the codec's option (``MavlinkCodec.fastpath``, on by default): a codec built with ``fastpath=False``
+# encodes and decodes everything with pymavlink.
 
 _STX2 = 0xFD
 _HDR9 = struct.Struct("<BBBBBBHB")  # len, incompat, compat, seq, sysid, compid, msgid lo16, msgid hi8 (the
@@ -196,35 +196,6 @@ def _rev8(b: int) -> int:
 
 
 _REV8 = bytes(_rev8(b) for b in range(256))
-
-
-def _make_table() -> tuple[int, ...]:
-    tab = []
-    for b in range(256):
-        c = b
-        for _ in range(8):
-            c = (c >> 1) ^ 0x8408 if c & 1 else c >> 1
-        tab.append(c)
-    return tuple(tab)
-
-
-CRC_TABLE = _make_table()
-"""CRC-16/MCRF4XX (X.25 as MAVLink uses it: reflected poly 0x8408, init 0xFFFF, no final xor) by byte."""
-
-
-def crc16_mcrf4xx_table(data: bytes, crc: int = 0xFFFF) -> int:
-    """The reference CRC, one table look-up per byte (pure Python; the tests check :func:`crc16_mcrf4xx`)."""
-    tab = CRC_TABLE
-    for b in data:
-        crc = (crc >> 8) ^ tab[(crc ^ b) & 0xFF]
-    return crc
-
-
-def crc16_mcrf4xx(data: bytes, crc: int = 0xFFFF) -> int:
-    """CRC-16/MCRF4XX in C: the reflected CRC is ``binascii.crc_hqx`` (poly 0x1021, not reflected) of the
-    bit-reversed bytes, bit-reversed (init 0xFFFF is its own reverse). ~1 us for a 100-byte frame."""
-    r = binascii.crc_hqx(data.translate(_REV8), (_REV8[crc & 0xFF] << 8) | _REV8[crc >> 8])
-    return (_REV8[r & 0xFF] << 8) | _REV8[r >> 8]
 
 
 class _Spec:
@@ -350,7 +321,7 @@ _STATE64_HEAD = _TUN_HEAD.pack(PT_STATE64, 0, 0, _STATE64.size)
 _TRUTH64_HEAD = _TUN_HEAD.pack(PT_TRUTH64, 0, 0, _TRUTH64.size)
 
 
-def _frames(codec: mavlink2.MAVLink, parts: list[tuple[_Spec, bytes]]) -> bytes:
+def _frames(codec: MavlinkCodec, parts: list[tuple[_Spec, bytes]]) -> bytes:
     """Unsigned MAVLink 2 frames, numbered from the sender's seq on, as pymavlink's ``_pack`` builds each:
     the payload cut after its last non-zero byte (>= 1 byte), CRC-16/MCRF4XX over header (without the
     magic), payload and CRC_EXTRA. One C ``translate`` per frame reverses the bits for ``crc_hqx``."""
@@ -371,29 +342,29 @@ def _frames(codec: mavlink2.MAVLink, parts: list[tuple[_Spec, bytes]]) -> bytes:
     return data
 
 
-def _frame(codec: mavlink2.MAVLink, spec: _Spec, payload: bytes) -> bytes:
+def _frame(codec: MavlinkCodec, spec: _Spec, payload: bytes) -> bytes:
     """A MAVLink 2 frame (unsigned) as pymavlink's ``_pack`` builds it, then the sender's seq advanced."""
     return _frames(codec, [(spec, payload)])
 
 
-def _slow_frame(codec: mavlink2.MAVLink, msg: Any) -> bytes:
+def _slow_frame(codec: MavlinkCodec, msg: Any) -> bytes:
     out = bytes(msg.pack(codec))
     codec.seq = (codec.seq + 1) & 0xFF  # pack() does not number frames (only MAVLink.send() does)
     return out
 
 
-def _fast_tx(codec: mavlink2.MAVLink) -> bool:
-    return FASTPATH and not codec.signing.sign_outgoing
+def _fast_tx(codec: MavlinkCodec) -> bool:
+    return codec.fastpath and not codec.signing.sign_outgoing
 
 
-def _encode(codec: mavlink2.MAVLink, spec: _Spec, *args: Any) -> bytes:
+def _encode(codec: MavlinkCodec, spec: _Spec, *args: Any) -> bytes:
     """``codec.<name>_encode(*args).pack(codec)``, on the fast path when the codec does not sign."""
     if _fast_tx(codec):
         return _frame(codec, spec, spec.payload(args))
     return _slow_frame(codec, getattr(codec, spec.name.lower() + "_encode")(*args))
 
 
-def _tunnel(codec: mavlink2.MAVLink, ptype: int, payload: bytes) -> bytes:
+def _tunnel(codec: MavlinkCodec, ptype: int, payload: bytes) -> bytes:
     n = len(payload)
     if _fast_tx(codec):  # target_system, target_component, payload_type, payload_length, payload
         return _frame(codec, _TUN, _TUN.payload((0, 0, ptype, n, payload)))
@@ -437,7 +408,7 @@ def scan(data: bytes) -> list[tuple[_Spec, bytes]] | None:
 # -- encoders --------------------------------------------------------------------------------------
 
 
-def encode_setup(codec: mavlink2.MAVLink, setup: dict[str, Any]) -> bytes:
+def encode_setup(codec: MavlinkCodec, setup: dict[str, Any]) -> bytes:
     """The setup as JSON in TUNNEL PT_SETUP chunks, one datagram (<= 255 chunks of 126 bytes)."""
     raw = json.dumps(setup, separators=(",", ":"), sort_keys=True, allow_nan=False).encode()
     chunks = [raw[i:i + _CHUNK] for i in range(0, len(raw), _CHUNK)] or [b""]
@@ -449,7 +420,7 @@ def encode_setup(codec: mavlink2.MAVLink, setup: dict[str, Any]) -> bytes:
 _ZERO12 = (0.0,) * 12
 
 
-def encode_command(codec: mavlink2.MAVLink, time_usec: int, controls: tuple[float, float, float, float],
+def encode_command(codec: MavlinkCodec, time_usec: int, controls: tuple[float, float, float, float],
                    flags: int = FLAG_LOCKSTEP, mode: int = 0, exact: bool = True) -> bytes:
     """HIL_ACTUATOR_CONTROLS (+ the float64 companion when ``exact``); ``controls`` as in the module doc."""
     c0, c1, c2, c3 = [float(v) for v in controls]
@@ -472,7 +443,7 @@ def _i16(v: float) -> int:
     return max(-32768, min(32767, round(v))) if math.isfinite(v) else 0
 
 
-def encode_state(codec: mavlink2.MAVLink, meas: HilState, truth: HilTruth, standard: bool = True) -> bytes:
+def encode_state(codec: MavlinkCodec, meas: HilState, truth: HilTruth, standard: bool = True) -> bytes:
     """The state reply: standard messages (truth, measured float32) + the float64 companions.
 
     ``standard=False`` (a setup's ``"standard": false``, what an exact client asks for) leaves out
@@ -532,7 +503,7 @@ def _standard_args(meas: Sequence[float], t_us: int, status: int) -> list[tuple[
             (_ESS, (mavlink2.MAV_VTOL_STATE_UNDEFINED, landed))]
 
 
-def encode_state_values(codec: mavlink2.MAVLink, meas: Sequence[float], status: int, truth: Sequence[float],
+def encode_state_values(codec: MavlinkCodec, meas: Sequence[float], status: int, truth: Sequence[float],
                         standard: bool = True) -> bytes:
     """:func:`encode_state` from flat values, as the SITL has them (no HilState / HilTruth built).
 
@@ -559,7 +530,7 @@ def encode_state_values(codec: mavlink2.MAVLink, meas: Sequence[float], status: 
     return b"".join(out)
 
 
-def encode_error(codec: mavlink2.MAVLink, text: str) -> bytes:
+def encode_error(codec: MavlinkCodec, text: str) -> bytes:
     """STATUSTEXT, severity ERROR, text cut to the 50 characters the message holds."""
     return _slow_frame(codec, codec.statustext_encode(mavlink2.MAV_SEVERITY_ERROR, text.encode()[:50]))
 
@@ -612,13 +583,13 @@ def _record_slow(kind: int, m: Any) -> Record:
     return kind, m.landed_state
 
 
-def decode(codec: mavlink2.MAVLink, data: bytes, exact: bool = True) -> Decoded:
+def decode(codec: MavlinkCodec, data: bytes, exact: bool = True) -> Decoded:
     """Decode one datagram of either direction. Never raises; garbage is counted in ``bad``.
 
     With ``exact`` the float64 companions win over the float32 standard fields; without, only the
     standard messages feed ``command`` / ``state`` (``truth`` always comes from PT_TRUTH64).
     """
-    if FASTPATH and codec.signing.secret_key is None:
+    if codec.fastpath and codec.signing.secret_key is None:
         frames = scan(bytes(data))
         if frames is not None:
             out = _decode_step(frames, exact)
@@ -657,7 +628,7 @@ def _decode_step(frames: list[tuple[_Spec, bytes]], exact: bool) -> Decoded | No
     return None
 
 
-def decode_pymavlink(codec: mavlink2.MAVLink, data: bytes, exact: bool = True) -> Decoded:
+def decode_pymavlink(codec: MavlinkCodec, data: bytes, exact: bool = True) -> Decoded:
     """:func:`decode` through pymavlink's parser only (what :func:`decode` falls back to)."""
     msgs, bad = parse_datagram(codec, data)
     out = Decoded(bad=bad)

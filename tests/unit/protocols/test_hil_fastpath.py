@@ -1,4 +1,6 @@
-"""The struct fast path of protocols.hil: real MAVLink 2 both ways, identical to the pymavlink path."""
+"""The struct fast path of protocols.hil: real MAVLink 2 both ways, identical to the pymavlink path.
+
+The path is the codec's option: ``new_codec(fastpath=False)`` encodes and decodes with pymavlink only."""
 
 import math
 import random
@@ -22,13 +24,6 @@ MEAS = hil.HilState(1.23, (0.1, -0.2, 1.1), (0.01, 0.02, -0.03), (0.05, -0.04, 3
 TRUTH = hil.HilTruth(1.23, (0.11, -0.21, 1.09), (0.015, 0.025, -0.035), (0.051, -0.041, 3.49), -0.01, (0.3, 0.0, -0.1))
 
 
-@pytest.fixture(autouse=True)
-def _fast():
-    hil.FASTPATH = True
-    yield
-    hil.FASTPATH = True
-
-
 ENCODERS = {
     "command": lambda c: hil.encode_command(c, 1_230_000, CTL, hil.FLAG_LOCKSTEP | hil.EVT_LAND, mode=128),
     "command32": lambda c: hil.encode_command(c, 5, CTL, exact=False),
@@ -44,21 +39,36 @@ ENCODERS = {
 def _pair(fn, seq=250):
     out = []
     for fast in (True, False):
-        hil.FASTPATH = fast
-        c = new_codec(3, 7)
+        c = new_codec(3, 7, fastpath=fast)
         c.seq = seq
         out.append((fn(c), c.seq))
-    hil.FASTPATH = True
     return out
 
 
-def test_crc_matches_pymavlink_and_table():
-    rng = random.Random(1)
-    for n in (0, 1, 2, 13, 100, 255, 300):
-        data = bytes(rng.randrange(256) for _ in range(n))
-        ref = mavlink2.x25crc(data).crc
-        assert hil.crc16_mcrf4xx(data) == ref == hil.crc16_mcrf4xx_table(data)
-    assert hil.crc16_mcrf4xx(b"123456789") == 0x6F91  # CRC-16/MCRF4XX check value
+def _frames_of(data):
+    """Split unsigned MAVLink 2 frames: [(msgid, frame bytes)]."""
+    out, i = [], 0
+    while i < len(data):
+        assert data[i] == 0xFD and data[i + 2] == 0
+        end = i + 12 + data[i + 1]
+        out.append((data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16, data[i:end]))
+        i = end
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(ENCODERS))
+def test_fast_frames_carry_the_mavlink_crc(name):
+    """Each frame's checksum is X.25 (pymavlink's x25crc) over header, payload and the message's
+    CRC_EXTRA, as the MAVLink 2 serialization spec defines it (the fast path computes it with crc_hqx on
+    bit-reversed bytes)."""
+    data = ENCODERS[name](new_codec(2, 9))
+    frames = _frames_of(data)
+    assert frames
+    for msgid, frame in frames:
+        crc = mavlink2.x25crc(frame[1:-2])
+        crc.accumulate(bytes((mavlink2.mavlink_map[msgid].crc_extra,)))
+        assert int.from_bytes(frame[-2:], "little") == crc.crc
+    assert mavlink2.x25crc(b"123456789").crc == 0x6F91  # the CRC-16/MCRF4XX check value: the reference is X.25
 
 
 def test_crc_extra_and_layout_come_from_pymavlink():
@@ -90,7 +100,6 @@ def test_sequence_numbers_advance_per_sender():
 
 @pytest.mark.parametrize("name", sorted(ENCODERS))
 def test_pymavlink_parses_fast_bytes(name):
-    hil.FASTPATH = True
     tx = new_codec(9, 8)
     data = ENCODERS[name](tx)
     rx = new_codec()
@@ -109,9 +118,7 @@ def test_pymavlink_parses_fast_bytes(name):
 @pytest.mark.parametrize("name", sorted(ENCODERS))
 @pytest.mark.parametrize("exact", [True, False])
 def test_fast_decode_equals_pymavlink_decode(name, exact):
-    hil.FASTPATH = False
-    data = ENCODERS[name](new_codec())  # pymavlink-packed bytes into the fast parser
-    hil.FASTPATH = True
+    data = ENCODERS[name](new_codec(fastpath=False))  # pymavlink-packed bytes into the fast parser
     assert hil.scan(data) is not None
     c = new_codec()
     fast, slow = hil.decode(c, data, exact=exact), hil.decode_pymavlink(c, data, exact=exact)
@@ -262,19 +269,13 @@ def test_state_bytes_equal_the_encoder_they_replaced(standard):
     assert checked > 400
 
 
-def test_state_values_equal_the_dataclass_encoder():
-    rng = random.Random(5)
-    for _ in range(50):
-        meas, truth = _random_pair(rng)
-        m = (meas.t, *meas.position, *meas.velocity, *meas.attitude)
-        tr = (truth.t, *truth.position, *truth.velocity, *truth.attitude, truth.gamma, *truth.wind)
-        for standard in (True, False):
-            for fast in (True, False):
-                hil.FASTPATH = fast
-                a, b = new_codec(), new_codec()
-                assert hil.encode_state_values(a, m, meas.status, tr, standard) == \
-                    hil.encode_state(b, meas, truth, standard)
-    hil.FASTPATH = True
+def test_a_codec_without_the_fast_path_decodes_with_pymavlink_only():
+    """``fastpath=False`` is honoured per codec, side by side with a fast one in the same process:
+    pymavlink's parser (which counts what it parses on the codec) runs on the slow codec only."""
+    good = hil.encode_command(new_codec(), 7, CTL)  # two frames
+    slow, fast = new_codec(fastpath=False), new_codec()
+    assert hil.decode(slow, good) == hil.decode(fast, good)
+    assert (slow.total_packets_received, fast.total_packets_received) == (2, 0)
 
 
 def test_live_struct_packs_what_the_full_payload_packs():
