@@ -662,7 +662,8 @@ def read_key_file(path: str) -> bytes:
     """The 32-byte signing key in the file ``path`` (64 hex digits or 32 raw bytes,
     :func:`protocols.mavlink_signing.parse_key`); :class:`SigningKeyError` naming the file otherwise."""
     try:
-        data = Path(path).read_bytes()
+        with open(path, "rb") as fh:
+            data = fh.read()
     except OSError as exc:
         raise SigningKeyError(f"cannot read MAVLink key file {path!r}: {exc}") from exc
     try:

@@ -64,3 +64,19 @@ def test_wall_timestamp_is_the_signing_time_of_now():
     before = signing_timestamp(time.time())
     ts = wall_timestamp()
     assert before <= ts <= signing_timestamp(time.time())
+
+
+def test_the_sitl_vehicle_reads_the_same_key_files(tmp_path):
+    """sitl/ reads its key file itself (it imports nothing from flightctl): same forms, same errors."""
+    from sitl.mavlink_vehicle import read_key_file
+
+    path = tmp_path / "key"
+    save_key(path, KEY)
+    assert read_key_file(str(path)) == load_key(path) == KEY
+    (tmp_path / "raw").write_bytes(KEY)
+    assert read_key_file(str(tmp_path / "raw")) == KEY
+    (tmp_path / "zero").write_text("00" * 32)
+    with pytest.raises(SigningKeyError, match="zero"):
+        read_key_file(str(tmp_path / "zero"))
+    with pytest.raises(SigningKeyError, match="cannot read"):
+        read_key_file(str(tmp_path / "missing"))
