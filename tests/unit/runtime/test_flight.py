@@ -92,7 +92,7 @@ def test_low_battery_lands():
     assert doc["final_state"] == "LANDED"
 
 
-def test_stop_request_lands_cleanly():
+def test_stop_request_lands_cleanly(monkeypatch):
     from flightctl.runtime import flight
 
     orig = flight.FlightSupervisor.decide
@@ -102,11 +102,8 @@ def test_stop_request_lands_cleanly():
             self.request_stop("signal SIGTERM")
         return orig(self, t, meas)
 
-    flight.FlightSupervisor.decide = decide
-    try:
-        doc = fly("square")
-    finally:
-        flight.FlightSupervisor.decide = orig
+    monkeypatch.setattr(flight.FlightSupervisor, "decide", decide)
+    doc = fly("square")
     assert "stop" in doc["failsafes"] and doc["final_state"] == "LANDED"
     assert doc["time_in_state_s"].get("MISSION", 0.0) < 2.0
 

@@ -1,0 +1,244 @@
+"""The supervisor's decision table, walked row by row: one case per row (a few rows have a second case).
+
+Each case puts a real :class:`FlightSupervisor` in a state, feeds one vehicle state (or none) to
+``decide`` and checks everything that period does: the decision, the state after, the failsafes and
+events recorded (with their text), the link flight actions called and ``done``. ``row`` names the row
+of ``flightctl.runtime.flight.TRANSITIONS`` the case is about.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import pytest
+
+from flightctl.fly import _inproc_options
+from flightctl.links.inproc import InprocTransport
+from flightctl.messages import FlightState, Setpoint, VehicleState
+from flightctl.runtime.flight import FlightConfig, FlightSupervisor, load_mission
+
+S = FlightState
+TO, HOV, MIS, LDG, LDD, EMG = S.TAKING_OFF, S.HOVERING, S.MISSION, S.LANDING, S.LANDED, S.EMERGENCY
+
+
+class RecordingLink(InprocTransport):
+    """The in-process link, recording the flight actions the supervisor calls."""
+
+    def __init__(self) -> None:
+        super().__init__("inproc://", **_inproc_options(0.01))
+        self.actions: list[str] = []
+
+    def arm(self) -> None:
+        self.actions.append("arm")
+        super().arm()
+
+    def _action(self, name: str) -> None:  # takeoff, land, emergency
+        self.actions.append(name)
+        super()._action(name)
+
+
+class LoopSurface:
+    """What the supervisor uses of the loop: the transport and the event sink."""
+
+    def __init__(self) -> None:
+        self.transport = RecordingLink()
+        self.events: list[tuple[str, str]] = []
+
+    def event(self, kind: str, detail: str = "") -> None:
+        self.events.append((kind, detail))
+
+
+def air(z: float = 1.0, battery: float = 80.0, yaw: float = 0.0, x: float = 0.0) -> VehicleState:
+    return VehicleState(0, (x, 0.0, z), (0.0, 0.0, 0.0), (0.0, 0.0, yaw), battery, landed=False, flying=True)
+
+
+def ground(battery: float = 80.0) -> VehicleState:
+    return VehicleState(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), battery, landed=True, flying=False)
+
+
+EMERGENCY_STATE = VehicleState(0, (0.0, 0.0, 0.5), (0.0, 0.0, 0.0), emergency=True)
+
+
+@dataclass(frozen=True)
+class Case:
+    row: str
+    state: FlightState
+    t: float
+    meas: VehicleState | None
+    setup: dict[str, Any] = field(default_factory=dict)  # supervisor attributes set before decide
+    mission: bool = False  # fly the square mission
+    gcs_mode: bool = False
+    autonomous: bool = False
+    # what the period does
+    kind: str = "control"
+    probe: bool = False
+    setpoint: tuple[float, float, float, float] | None | str = "any"  # (x, y, z, yaw); "any": not checked
+    yaw_rate: float = 0.0
+    after: FlightState | None = None  # None: unchanged
+    failsafes: tuple[str, ...] = ()
+    events: tuple[tuple[str, str], ...] = ()
+    actions: tuple[str, ...] = ()
+    done: bool = False
+    check: dict[str, Any] = field(default_factory=dict)  # supervisor attributes after decide
+    variant: str = ""
+
+    @property
+    def id(self) -> str:
+        return self.row + (f"/{self.variant}" if self.variant else "")
+
+
+def fs(kind: str, detail: str) -> tuple[str, str]:
+    return ("failsafe", f"{kind}: {detail}")
+
+
+def st(old: FlightState, new: FlightState, why: str) -> tuple[str, str]:
+    return ("state", f"{old.value} -> {new.value} ({why})")
+
+
+SILENT = {"last_fresh_t": 1.0}  # no vehicle state since t = 1 s
+
+CASES = [
+    # any state -------------------------------------------------------------------------------------
+    Case("state_back", HOV, 2.0, air(), {"_link_hover": True, "state_since": 1.5}, gcs_mode=True,
+         events=(("link", "vehicle state is back"),), check={"_link_hover": False}),
+    Case("vehicle_emergency", HOV, 2.0, EMERGENCY_STATE, gcs_mode=True, kind="idle", after=EMG,
+         failsafes=("emergency",), done=True,
+         events=(fs("emergency", "vehicle reports emergency"), st(HOV, EMG, "vehicle emergency"))),
+    Case("emergency", EMG, 2.0, air(), kind="idle", done=True),
+    Case("stop", MIS, 3.0, air(), {"stop_requested": True, "landing_reason": "signal SIGTERM",
+                                   "_mission_started": True}, mission=True,
+         kind="hover", setpoint=None, after=LDG, failsafes=("stop",), actions=("land",),
+         events=(fs("stop", "signal SIGTERM"), st(MIS, LDG, "signal SIGTERM"))),
+    # on the ground ---------------------------------------------------------------------------------
+    Case("start_no_state_timeout", LDD, 10.5, None, {"_start_pending": True, "last_fresh_t": 0.0},
+         mission=True, kind="idle", failsafes=("no_vehicle_state",), done=True,
+         events=(fs("no_vehicle_state", "no vehicle state for 10 s"),), check={"_start_pending": False}),
+    Case("start_no_state", LDD, 3.0, None, {"_start_pending": True, "last_fresh_t": 0.0}, mission=True,
+         kind="idle", check={"_start_pending": True}),
+    Case("start_stop", LDD, 0.5, ground(), {"_start_pending": True, "stop_requested": True,
+                                            "landing_reason": "signal SIGINT"}, mission=True,
+         kind="idle", done=True, events=(("stop", "signal SIGINT before take-off: staying on the ground"),),
+         check={"_start_pending": False}),
+    Case("start_low_battery", LDD, 0.5, ground(battery=10.0), {"_start_pending": True}, mission=True,
+         kind="idle", done=True, failsafes=("low_battery",),
+         events=(fs("low_battery", "10 % < 15 %: take-off refused"),), check={"_start_pending": False}),
+    Case("take_off", LDD, 0.5, ground(), {"_start_pending": True}, mission=True,
+         kind="control", setpoint=(0.0, 0.0, 1.0, 0.0), after=TO, actions=("arm", "takeoff"),
+         events=(st(LDD, TO, "take-off to 1.00 m"),), check={"_start_pending": False, "state_since": 0.5}),
+    Case("auto_disarm", LDD, 2.6, ground(), {"armed": True, "state_since": 2.0}, gcs_mode=True,
+         kind="idle", events=(("armed", "disarmed after landing"),), check={"armed": False}),
+    Case("auto_disarm", LDD, 2.4, ground(), {"armed": True, "state_since": 2.0}, gcs_mode=True,
+         kind="idle", check={"armed": True}, variant="too_soon"),
+    Case("wait_for_gcs", LDD, 5.0, ground(), gcs_mode=True, kind="idle"),
+    Case("wait_for_gcs", LDD, 5.0, ground(), {"stop_requested": True}, gcs_mode=True, kind="idle", done=True,
+         variant="stop"),
+    Case("after_flight", LDD, 30.0, ground(), mission=True, kind="idle", done=True),
+    # link loss -------------------------------------------------------------------------------------
+    Case("link_lost_land", HOV, 6.0, None, dict(SILENT, _link_hover=True), mission=True,
+         kind="hover", setpoint=None, after=LDG, failsafes=("link_lost_land",), actions=("land",),
+         events=(fs("link_lost_land", "no vehicle state for 5.00 s"), st(HOV, LDG, "link lost"))),
+    Case("link_lost_hover", MIS, 1.5, None, dict(SILENT, _mission_started=True), mission=True,
+         kind="hover", setpoint=None, failsafes=("link_lost_hover",),
+         events=(fs("link_lost_hover", "no vehicle state for 0.50 s"),), check={"_link_hover": True}),
+    Case("link_lost_hover", LDG, 1.5, None, dict(SILENT), mission=True, kind="hover", setpoint=None,
+         failsafes=("link_lost_hover",), events=(fs("link_lost_hover", "no vehicle state for 0.50 s"),),
+         variant="landing"),
+    Case("link_lost_give_up", LDG, 16.0, None, dict(SILENT, _link_hover=True), mission=True,
+         kind="hover", setpoint=None, done=True),
+    Case("link_silent", TO, 2.0, None, dict(SILENT, _link_hover=True), mission=True, kind="hover",
+         setpoint=None),
+    Case("link_silent", LDG, 15.9, None, dict(SILENT, _link_hover=True), mission=True, kind="hover",
+         setpoint=None, variant="landing"),
+    # in the air ------------------------------------------------------------------------------------
+    Case("low_battery", MIS, 3.0, air(battery=10.0), {"_mission_started": True}, mission=True,
+         kind="hover", setpoint=None, after=LDG, failsafes=("low_battery",), actions=("land",),
+         events=(fs("low_battery", "10 % < 15 %"), st(MIS, LDG, "low battery"))),
+    Case("streak_begins", HOV, 2.0, air(), {"_fallbacks_in_row": 20, "hold": Setpoint(0, 0.5, 0.0, 1.0)},
+         gcs_mode=True, kind="hover", probe=True, setpoint=(0.5, 0.0, 1.0, 0.0),
+         failsafes=("solver_fallback_streak",),
+         events=(fs("solver_fallback_streak", "20 fallbacks in a row: hover"),), check={"_streak_reported": True}),
+    Case("streak_ends", HOV, 2.0, air(), {"_fallbacks_in_row": 0, "_streak_reported": True}, gcs_mode=True,
+         events=(("solver", "solver recovered: control resumed"),), check={"_streak_reported": False}),
+    # taking off ------------------------------------------------------------------------------------
+    Case("airborne", TO, 2.0, air(z=0.8, x=0.1), mission=True, kind="hover", setpoint=None, after=HOV,
+         events=(st(TO, HOV, "airborne at 0.80 m"),), check={"hold": Setpoint(2_000_000, 0.1, 0.0, 1.0)}),
+    Case("takeoff_timeout", TO, 10.5, ground(), mission=True, kind="hover", setpoint=None, after=LDG,
+         failsafes=("takeoff_timeout",), actions=("land",),
+         events=(fs("takeoff_timeout", "not airborne after 10 s"), st(TO, LDG, "take-off timeout"))),
+    Case("firmware_climb", TO, 2.0, air(z=0.3), mission=True, autonomous=True, kind="hover", setpoint=None),
+    Case("climb_streak", TO, 2.0, air(z=0.3, yaw=0.4), {"_fallbacks_in_row": 25, "_streak_reported": True},
+         mission=True, kind="hover", probe=True, setpoint=(0.0, 0.0, 1.0, 0.0)),
+    Case("climb", TO, 2.0, air(z=0.3, yaw=0.4), mission=True, setpoint=(0.0, 0.0, 1.0, 0.0), yaw_rate=0.0,
+         check={"hold": Setpoint(2_000_000, 0.0, 0.0, 1.0)}),
+    # landing ---------------------------------------------------------------------------------------
+    Case("touch_down", LDG, 4.0, ground(), mission=True, kind="idle", after=LDD, done=True,
+         events=(st(LDG, LDD, "touch-down"),)),
+    Case("touch_down", LDG, 4.0, ground(), gcs_mode=True, kind="idle", after=LDD,
+         events=(st(LDG, LDD, "touch-down"),), variant="gcs"),
+    Case("land_wait_over", LDG, 10.5, air(z=0.5), mission=True, kind="hover", setpoint=None, done=True,
+         events=(("land_wait", "gave up waiting for LANDED"),)),
+    Case("land_wait_over", LDG, 10.5, air(z=0.5), gcs_mode=True, kind="hover", setpoint=None,
+         events=(("land_wait", "gave up waiting for LANDED"),), variant="gcs"),
+    Case("landing", LDG, 4.0, air(z=0.5), mission=True, kind="hover", setpoint=None),
+    # mission and hover -----------------------------------------------------------------------------
+    Case("mission_complete", MIS, 21.0, air(), {"_mission_started": True}, mission=True, kind="hover",
+         setpoint=None, after=LDG, actions=("land",), events=(st(MIS, LDG, "mission complete"),),
+         check={"hold": Setpoint(21_000_000, 0.0, 0.0, 1.0)}),
+    Case("start_mission", HOV, 1.0, air(), mission=True, setpoint=(1.5, 0.0, 1.0, 0.0), after=MIS,
+         events=(st(HOV, MIS, "mission square"),), check={"_mission_started": True}),
+    Case("start_mission", HOV, 1.0, air(), {"_mission_started": True, "hold": Setpoint(0, 0.2, 0.0, 1.0)},
+         mission=True, setpoint=(0.2, 0.0, 1.0, 0.0), variant="already_flown"),
+    Case("no_mission", HOV, 1.0, air(), {"hold": Setpoint(0, 0.2, 0.0, 1.0)}, kind="control",
+         setpoint=(0.2, 0.0, 1.0, 0.0), after=LDG, actions=("land",), events=(st(HOV, LDG, "no mission"),)),
+    Case("hold_streak", MIS, 3.0, air(), {"_mission_started": True, "_fallbacks_in_row": 30,
+                                           "_streak_reported": True}, mission=True, kind="hover", probe=True,
+         setpoint=(1.5, 0.0, 1.0, 0.0)),
+    Case("fly", HOV, 2.0, air(yaw=0.2), {"hold": Setpoint(0, 0.5, 0.0, 1.0, 0.0)}, gcs_mode=True,
+         setpoint=(0.5, 0.0, 1.0, 0.0), yaw_rate=-0.3),
+    Case("fly", HOV, 2.0, air(yaw=2.0), {"hold": Setpoint(0, 0.5, 0.0, 1.0, 0.0)}, gcs_mode=True,
+         setpoint=(0.5, 0.0, 1.0, 0.0), yaw_rate=-1.0, variant="yaw_rate_max"),
+]
+
+
+def supervisor(case: Case) -> tuple[FlightSupervisor, LoopSurface]:
+    mission = load_mission("square") if case.mission else None
+    sup = FlightSupervisor(FlightConfig(), mission, autonomous_takeoff=case.autonomous, gcs_mode=case.gcs_mode)
+    loop = LoopSurface()
+    sup.attach(loop)  # type: ignore[arg-type]
+    sup.state = case.state
+    sup.state_since = 0.0
+    sup.last_state_t = case.t - 0.01
+    sup.last_fresh_t = case.t - 0.01
+    for name, value in case.setup.items():
+        setattr(sup, name, value)
+    return sup, loop
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_row(case: Case) -> None:
+    sup, loop = supervisor(case)
+    failsafes_before = list(sup.failsafes)
+    d = sup.decide(case.t, case.meas)
+    assert (d.kind, d.probe) == (case.kind, case.probe)
+    if case.setpoint != "any":
+        got = None if d.setpoint is None else (d.setpoint.x, d.setpoint.y, d.setpoint.z, d.setpoint.yaw)
+        assert got == case.setpoint
+    if d.setpoint is not None:
+        assert d.setpoint.t_us == round(case.t * 1e6)
+    assert d.yaw_rate == pytest.approx(case.yaw_rate, abs=1e-12)
+    assert sup.state == (case.after or case.state)
+    assert sup.failsafes[len(failsafes_before):] == list(case.failsafes)
+    assert loop.events == list(case.events)
+    assert loop.transport.actions == list(case.actions)
+    assert sup.done is case.done
+    for name, value in case.check.items():
+        assert getattr(sup, name) == value, name
+
+
+def test_time_in_state_counts_the_period_before_the_transition() -> None:
+    sup, _ = supervisor(Case("take_off", LDD, 0.5, ground(), {"_start_pending": True}, mission=True))
+    sup.decide(0.5, ground())
+    sup.decide(0.75, air(z=0.3))
+    assert sup.time_in_state[LDD.value] == pytest.approx(0.01)
+    assert sup.time_in_state[TO.value] == pytest.approx(0.25)
