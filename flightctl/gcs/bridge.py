@@ -57,10 +57,25 @@ from flightctl.gcs.face import (
 )
 from flightctl.gcs.server import GcsServer
 from flightctl.messages import FlightState, Setpoint
-from flightctl.runtime.flight import FlightSupervisor
+from flightctl.runtime.flight import FailsafeDoc, FlightSupervisor
 
 AXIS_LOOP = {"X": "pitch", "Y": "roll", "Z": "vertical"}
 SIGNING_SAVE_S = 5.0
+COM_OF_LOSS_T = 1.0  # [s] default offboard setpoint-stream loss time
+COM_DL_LOSS_T = 10.0  # [s] default ground-station heartbeat loss time
+NAV_DLL_ACT = 1  # default action on heartbeat loss: 0 continue, 1 hold, 2 land
+DLL_ACTIONS = ("continue", "hold", "land")
+
+# the failsafes :meth:`GcsBridge.step` applies, as the README's failsafe table shows them
+FAILSAFES: tuple[FailsafeDoc, ...] = (
+    FailsafeDoc(("offboard_loss_hold", "offboard_loss_land"),
+                f"offboard setpoint stream lost for COM_OF_LOSS_T ({COM_OF_LOSS_T:g} s, `--gcs`)",
+                "hold, then land after `land_timeout`"),
+    FailsafeDoc(tuple(f"gcs_lost_{a}" for a in DLL_ACTIONS),
+                f"GCS heartbeat lost for COM_DL_LOSS_T ({COM_DL_LOSS_T:g} s, `--gcs`)",
+                "NAV_DLL_ACT: " + ", ".join(f"{i} {a}" + (" (default)" if i == NAV_DLL_ACT else "")
+                                            for i, a in enumerate(DLL_ACTIONS))),
+)
 # constraint-limit ranges per axis: (UMAX, DUMAX, PMAX)
 _LIMITS = {
     "X": ((0.01, math.pi / 2), (0.0, 20.0), (0.0, 100.0)),
@@ -96,9 +111,9 @@ def param_table(sup: FlightSupervisor, autopilot: Any) -> dict[str, ParamSpec]:
         t[f"MPC_{ax}_PMAX"] = _spec(_pmax(ax, cfg), plo, phi)
     t["FS_LINK_TO"] = ParamSpec(sup.cfg.link_timeout, 0.05, 10.0)
     t["FS_LAND_TO"] = ParamSpec(sup.cfg.land_timeout, 0.1, 60.0)
-    t["COM_OF_LOSS_T"] = ParamSpec(1.0, 0.1, 60.0)
-    t["COM_DL_LOSS_T"] = ParamSpec(10.0, 1.0, 300.0)
-    t["NAV_DLL_ACT"] = ParamSpec(1.0, 0.0, 2.0, integer=True)
+    t["COM_OF_LOSS_T"] = ParamSpec(COM_OF_LOSS_T, 0.1, 60.0)
+    t["COM_DL_LOSS_T"] = ParamSpec(COM_DL_LOSS_T, 1.0, 300.0)
+    t["NAV_DLL_ACT"] = ParamSpec(float(NAV_DLL_ACT), 0.0, len(DLL_ACTIONS) - 1.0, integer=True)
     return t
 
 
@@ -240,8 +255,8 @@ class GcsBridge:
             if not self._gcs_lost_acted:
                 self._gcs_lost_acted = True
                 act = int(face.param("NAV_DLL_ACT"))
-                sup.failsafes.append(f"gcs_lost_{('continue', 'hold', 'land')[act]}")
-                self.loop.event("failsafe", f"gcs heartbeat lost: action {('continue', 'hold', 'land')[act]}")
+                sup.failsafes.append(f"gcs_lost_{DLL_ACTIONS[act]}")
+                self.loop.event("failsafe", f"gcs heartbeat lost: action {DLL_ACTIONS[act]}")
                 if act == 1:
                     sup.gcs_hold(t, "ground station lost")
                 elif act == 2:
@@ -305,4 +320,4 @@ class GcsBridge:
         self.loop.event("param", f"{name} = {value:g}")
 
 
-__all__ = ["GcsBridge", "LOOPS", "SIGNING_SAVE_S", "mpc_config_with", "param_table"]
+__all__ = ["FAILSAFES", "GcsBridge", "LOOPS", "SIGNING_SAVE_S", "mpc_config_with", "param_table"]

@@ -3,25 +3,23 @@
 States: LANDED -> TAKING_OFF -> HOVERING -> MISSION -> LANDING -> LANDED, plus EMERGENCY. Every
 transition is an event. The supervisor is asked once per loop iteration what to do
 (:meth:`FlightSupervisor.decide`): fly the autopilot toward a setpoint, send the hover command,
-or send nothing. It calls the link's flight actions (take-off, land, emergency) itself.
+or send nothing. It calls the link's flight actions (arm, take-off, land) itself.
 
-Failsafes (thresholds in ``configs/flight.toml``, all in seconds of the loop's clock):
-
-* no vehicle state for ``link_timeout`` (0.5 s) -> hover command (never fly a stale setpoint);
-* no vehicle state for ``land_timeout`` (5 s) -> land;
-* ``fallback_streak`` consecutive solver fallbacks -> hover until the solver recovers;
-* battery below ``low_battery_pct`` -> land;
-* a stop request (Ctrl-C / SIGTERM) -> land, then the loop ends when landed (or after
-  ``land_wait`` s).
-Navdata that returns after a loss is used again at once (the link reconnects itself).
+What it decides is the transition table :data:`TRANSITIONS`: rows of (states, conditions) ->
+(action, what the loop does, reason), tried in a fixed priority order (described above the table).
+The failsafes among them (thresholds in ``configs/flight.toml``, in seconds of the loop's clock)
+are listed in :data:`FAILSAFES`, which the README's failsafe table is checked against. Navdata
+that returns after a loss is used again at once (the link reconnects itself).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -183,6 +181,210 @@ class Decision:
     probe: bool = False
 
 
+# ---- the transition table ------------------------------------------------------------------------
+class When(StrEnum):
+    """A condition of a transition row (its test: ``_CONDITIONS`` at the end of this module)."""
+
+    ALWAYS = "always"
+    STATE_BACK = "state_back"  # a vehicle state arrived while the link-loss hover was on
+    VEHICLE_EMERGENCY = "vehicle_emergency"  # this period's vehicle state reports an emergency
+    STOP = "stop"  # a stop (Ctrl-C, SIGTERM) was requested
+    NO_STOP = "no_stop"
+    START_PENDING = "start_pending"  # start() ran, the take-off waits for a fresh vehicle state
+    NO_STATE = "no_state"  # no vehicle state this period
+    TAKEOFF_TIMED_OUT = "takeoff_timed_out"  # more than takeoff_timeout in this state
+    LOW_BATTERY = "low_battery"  # this period's vehicle state: battery below low_battery_pct
+    GCS_MODE = "gcs_mode"  # no mission: the ground station commands the flight
+    STANDALONE = "standalone"  # not gcs_mode
+    DISARM_DUE = "disarm_due"  # armed, and LANDED for more than 0.5 s after a flight (PX4's auto-disarm)
+    SILENT_HOVER = "silent_hover"  # no vehicle state for link_timeout
+    SILENT_LAND = "silent_land"  # no vehicle state for land_timeout
+    SILENT_GIVE_UP = "silent_give_up"  # no vehicle state for land_timeout + land_wait
+    LINK_LOSS_NEW = "link_loss_new"  # this silence is not reported yet
+    STREAK = "streak"  # fallback_streak or more solver fallbacks in a row
+    STREAK_BEGINS = "streak_begins"  # exactly fallback_streak in a row, not reported yet
+    STREAK_ENDED = "streak_ended"  # fewer than fallback_streak, and a streak was reported
+    AIRBORNE = "airborne"  # last state: flying, not landed, z >= 70 % of min(take-off altitude, 1 m)
+    AUTONOMOUS_TAKEOFF = "autonomous_takeoff"  # the vehicle's firmware climbs by itself
+    MISSION_PENDING = "mission_pending"  # a mission is loaded and has not been started
+    NO_MISSION = "no_mission"
+    SETTLED = "settled"  # hover_settle or more in this state
+    MISSION_FINISHED = "mission_finished"  # the mission's last leg is over
+    TOUCHED_DOWN = "touched_down"  # the last vehicle state says landed
+    LAND_WAIT_OVER = "land_wait_over"  # more than land_wait in this state
+
+
+class Do(StrEnum):
+    """What a row does (``FlightSupervisor._do_<value>``)."""
+
+    NOTHING = "nothing"
+    CLEAR_LINK_LOSS = "clear_link_loss"  # the link-loss hover ends
+    EMERGENCY = "emergency"  # -> EMERGENCY
+    END = "end"  # the flight is over (done)
+    STAY_DOWN = "stay_down"  # no take-off: the take-off is no longer pending, the flight is over
+    TAKE_OFF = "take_off"  # arm, take off -> TAKING_OFF
+    DISARM = "disarm"
+    WAIT = "wait"  # on the ground for the ground station: over once a stop is requested
+    LAND = "land"  # the land action -> LANDING (ends offboard control)
+    FLAG_LINK_LOSS = "flag_link_loss"  # remember the silence is reported (until a state is back)
+    FLAG_STREAK = "flag_streak"  # remember the fallback streak is reported
+    CLEAR_STREAK = "clear_streak"
+    HOLD_HERE = "hold_here"  # hold (x, y) of the last state at the take-off altitude -> HOVERING
+    CLIMB = "climb"  # hold (0, 0, take-off altitude)
+    START_MISSION = "start_mission"  # -> MISSION, from its first leg
+    FINISH_MISSION = "finish_mission"  # hold the mission's last setpoint, land -> LANDING
+    TOUCH_DOWN = "touch_down"  # -> LANDED; over unless the ground station may fly again
+    STOP_WAITING = "stop_waiting"  # over unless the ground station may fly again
+
+
+class Out(StrEnum):
+    """What the loop does this period; NEXT: not decided by this row, evaluation goes on."""
+
+    NEXT = "next"
+    IDLE = "idle"  # send nothing
+    HOVER = "hover"  # the hover command
+    PROBE = "probe"  # the hover command; still solve (not send) toward the setpoint to see the solver recover
+    STEER = "steer"  # control toward the setpoint, no yaw-rate command (take-off climb)
+    FLY = "fly"  # control toward the setpoint, yaw rate from the yaw error
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One row: in one of ``states``, when every condition of ``when`` holds, ``do`` and ``out``.
+
+    ``reason``: why the state changes (the ``state`` event's detail); ``failsafe``: the failsafe kind
+    recorded (``failsafes`` of the fly JSON and a ``failsafe`` event), or ``event``: a plain event kind;
+    ``note``: that failsafe's or event's detail. Texts are templates over the fields of
+    ``FlightSupervisor._fields``.
+    """
+
+    name: str
+    states: frozenset[FlightState]
+    when: tuple[When, ...]
+    do: Do
+    out: Out = Out.NEXT
+    reason: str = ""
+    failsafe: str = ""
+    event: str = ""
+    note: str = ""
+
+
+_S = FlightState
+ANY = frozenset(_S)
+FLYING = frozenset((_S.TAKING_OFF, _S.HOVERING, _S.MISSION))  # in the air, not on the way down
+IN_AIR = FLYING | {_S.LANDING}
+_LANDED, _TAKING_OFF, _LANDING = frozenset({_S.LANDED}), frozenset({_S.TAKING_OFF}), frozenset({_S.LANDING})
+_HOVERING, _MISSION, _EMERGENCY = frozenset({_S.HOVERING}), frozenset({_S.MISSION}), frozenset({_S.EMERGENCY})
+_W, _D, _O = When, Do, Out
+TAKEOFF_REASON = "take-off to {takeoff_alt:.2f} m"
+
+# Evaluated top to bottom, each period, against the current state: a row that changes the state
+# hands over to the rows below it in the new state; the first row whose ``out`` is not NEXT ends the
+# period. So earlier rows win: emergency, then a stop request, then the ground rules, link loss,
+# low battery, the solver streak, and the rules of each flight state. Every state ends in an ALWAYS
+# row. The per-state blocks are ordered TAKING_OFF, LANDING, MISSION, HOVERING: a HOVERING row that
+# starts the mission or lands goes on to the last two rows (fly this period), not to the rows of
+# the state it entered.
+TRANSITIONS: tuple[Transition, ...] = (
+    # any state
+    Transition("state_back", ANY, (_W.STATE_BACK,), _D.CLEAR_LINK_LOSS, event="link", note="vehicle state is back"),
+    Transition("vehicle_emergency", ANY - {_S.EMERGENCY}, (_W.VEHICLE_EMERGENCY,), _D.EMERGENCY,
+               reason="vehicle emergency", failsafe="emergency", note="vehicle reports emergency"),
+    Transition("emergency", _EMERGENCY, (_W.ALWAYS,), _D.END, _O.IDLE),
+    # before the link-loss rows: AT/commands often still get through when navdata is lost
+    Transition("stop", FLYING, (_W.STOP,), _D.LAND,
+               reason="{landing_reason}", failsafe="stop", note="{landing_reason}"),
+    # on the ground (decide() runs after start(): LANDED without a pending take-off is after a flight)
+    Transition("start_no_state_timeout", _LANDED,
+               (_W.START_PENDING, _W.NO_STATE, _W.TAKEOFF_TIMED_OUT), _D.STAY_DOWN, _O.IDLE,
+               failsafe="no_vehicle_state", note="no vehicle state for {takeoff_timeout:.0f} s"),
+    Transition("start_no_state", _LANDED, (_W.START_PENDING, _W.NO_STATE), _D.NOTHING, _O.IDLE),
+    Transition("start_stop", _LANDED, (_W.START_PENDING, _W.STOP), _D.STAY_DOWN, _O.IDLE,
+               event="stop", note="{landing_reason} before take-off: staying on the ground"),
+    Transition("start_low_battery", _LANDED, (_W.START_PENDING, _W.LOW_BATTERY), _D.STAY_DOWN,
+               _O.IDLE, failsafe="low_battery", note="{battery:.0f} % < {low_battery_pct:.0f} %: take-off refused"),
+    Transition("take_off", _LANDED, (_W.START_PENDING,), _D.TAKE_OFF, reason=TAKEOFF_REASON),
+    Transition("auto_disarm", _LANDED, (_W.GCS_MODE, _W.DISARM_DUE), _D.DISARM,
+               event="armed", note="disarmed after landing"),
+    Transition("wait_for_gcs", _LANDED, (_W.GCS_MODE,), _D.WAIT, _O.IDLE),
+    Transition("after_flight", _LANDED, (_W.ALWAYS,), _D.END, _O.IDLE),
+    # link loss: hover after link_timeout, land after land_timeout
+    Transition("link_lost_land", FLYING, (_W.SILENT_LAND,), _D.LAND, _O.HOVER,
+               reason="link lost", failsafe="link_lost_land", note="no vehicle state for {silent:.2f} s"),
+    Transition("link_lost_hover", IN_AIR, (_W.SILENT_HOVER, _W.LINK_LOSS_NEW), _D.FLAG_LINK_LOSS,
+               failsafe="link_lost_hover", note="no vehicle state for {silent:.2f} s"),
+    Transition("link_lost_give_up", _LANDING, (_W.SILENT_HOVER, _W.SILENT_GIVE_UP), _D.END,
+               _O.HOVER),
+    Transition("link_silent", IN_AIR, (_W.SILENT_HOVER,), _D.NOTHING, _O.HOVER),
+    Transition("low_battery", FLYING, (_W.LOW_BATTERY,), _D.LAND,
+               reason="low battery", failsafe="low_battery", note="{battery:.0f} % < {low_battery_pct:.0f} %"),
+    # solver fallback streak: reported once when it begins, and when it ends
+    Transition("streak_begins", IN_AIR, (_W.STREAK_BEGINS,), _D.FLAG_STREAK,
+               failsafe="solver_fallback_streak", note="{fallbacks} fallbacks in a row: hover"),
+    Transition("streak_ends", IN_AIR, (_W.STREAK_ENDED,), _D.CLEAR_STREAK,
+               event="solver", note="solver recovered: control resumed"),
+    # TAKING_OFF
+    Transition("airborne", _TAKING_OFF, (_W.AIRBORNE,), _D.HOLD_HERE, _O.HOVER,
+               reason="airborne at {z:.2f} m"),
+    Transition("takeoff_timeout", _TAKING_OFF, (_W.TAKEOFF_TIMED_OUT,), _D.LAND, _O.HOVER,
+               reason="take-off timeout", failsafe="takeoff_timeout",
+               note="not airborne after {takeoff_timeout:.0f} s"),
+    Transition("firmware_climb", _TAKING_OFF, (_W.AUTONOMOUS_TAKEOFF,), _D.NOTHING, _O.HOVER),
+    Transition("climb_streak", _TAKING_OFF, (_W.STREAK,), _D.CLIMB, _O.PROBE),
+    Transition("climb", _TAKING_OFF, (_W.ALWAYS,), _D.CLIMB, _O.STEER),
+    # LANDING
+    Transition("touch_down", _LANDING, (_W.TOUCHED_DOWN,), _D.TOUCH_DOWN, _O.IDLE,
+               reason="touch-down"),
+    Transition("land_wait_over", _LANDING, (_W.LAND_WAIT_OVER,), _D.STOP_WAITING, _O.HOVER,
+               event="land_wait", note="gave up waiting for LANDED"),
+    Transition("landing", _LANDING, (_W.ALWAYS,), _D.NOTHING, _O.HOVER),
+    # MISSION
+    Transition("mission_complete", _MISSION, (_W.MISSION_FINISHED,), _D.FINISH_MISSION, _O.HOVER,
+               reason="mission complete"),
+    # HOVERING (the mission starts once; after an interruption only the ground station restarts it)
+    Transition("start_mission", _HOVERING, (_W.MISSION_PENDING, _W.SETTLED, _W.NO_STOP),
+               _D.START_MISSION, reason="mission {mission}"),
+    Transition("no_mission", _HOVERING, (_W.NO_MISSION, _W.STANDALONE, _W.SETTLED), _D.LAND,
+               reason="no mission"),
+    # HOVERING, MISSION (and LANDING in the period a HOVERING row landed)
+    Transition("hold_streak", _HOVERING | _MISSION | _LANDING, (_W.STREAK,), _D.NOTHING, _O.PROBE),
+    Transition("fly", _HOVERING | _MISSION | _LANDING, (_W.ALWAYS,), _D.NOTHING, _O.FLY),
+)
+
+
+@dataclass(frozen=True)
+class FailsafeDoc:
+    """A failsafe as the README's table shows it: ``trigger`` (a template over ``FlightConfig``'s
+    fields), ``action``, and the failsafe kinds it records."""
+
+    kinds: tuple[str, ...]
+    trigger: str
+    action: str
+
+    def row(self, cfg: FlightConfig | None = None) -> tuple[str, str, str]:
+        """(trigger, action, kinds) as the README table's cells."""
+        trigger = self.trigger.format(**asdict(cfg if cfg is not None else FlightConfig()))
+        return trigger, self.action, ", ".join(f"`{k}`" for k in self.kinds)
+
+
+# every failsafe kind of TRANSITIONS, in the order the README lists them
+FAILSAFES: tuple[FailsafeDoc, ...] = (
+    FailsafeDoc(("link_lost_hover",), "no vehicle state for `link_timeout` ({link_timeout:g} s)",
+                "hover command (never a stale setpoint)"),
+    FailsafeDoc(("link_lost_land",), "no vehicle state for `land_timeout` ({land_timeout:g} s)", "land"),
+    FailsafeDoc(("solver_fallback_streak",), "`fallback_streak` ({fallback_streak}) consecutive solver fallbacks",
+                "hover until the solver recovers"),
+    FailsafeDoc(("low_battery",), "battery below `low_battery_pct` ({low_battery_pct:g} %)",
+                "land; on the ground, take-off refused"),
+    FailsafeDoc(("stop",), "Ctrl-C / SIGTERM", "land, then exit cleanly (before take-off: stay on the ground)"),
+    FailsafeDoc(("takeoff_timeout",), "not airborne `takeoff_timeout` ({takeoff_timeout:g} s) after take-off",
+                "land"),
+    FailsafeDoc(("no_vehicle_state",), "no vehicle state for `takeoff_timeout` ({takeoff_timeout:g} s) before take-off",
+                "stay on the ground, exit"),
+    FailsafeDoc(("emergency",), "the vehicle reports an emergency (motors cut)", "EMERGENCY: send nothing, exit"),
+)
+
+
 class FlightSupervisor(Reference):
     """Decides each iteration; also the loop's setpoint source (``Reference``)."""
 
@@ -212,6 +414,7 @@ class FlightSupervisor(Reference):
         self.done = False
         self._streak_reported = False
         self._start_pending = False  # take off at the first fresh vehicle state (pre-flight checks)
+        self.fired: tuple[str, ...] = ()  # the names of the rows that fired in the last period
         self._mission_started = False  # the mission starts once; after an interruption only the GCS resumes it
 
     # Reference interface: the loop asks for the setpoint of the current mode
@@ -278,10 +481,10 @@ class FlightSupervisor(Reference):
             self._event("action_error", f"{name}: {type(exc).__name__}: {exc}")
             return False
 
-    def _takeoff(self, t: float) -> None:
+    def _takeoff(self, t: float, why: str) -> None:
         self._action("arm")
         self._action("takeoff")
-        self.transition(t, FlightState.TAKING_OFF, f"take-off to {self.takeoff_alt:.2f} m")
+        self.transition(t, FlightState.TAKING_OFF, why)
 
     # -- ground-station requests (flightctl.fly applies GcsFace requests through these) -----------
     def gcs_arm(self, t: float, arm: bool) -> str:
@@ -307,7 +510,7 @@ class FlightSupervisor(Reference):
             return "" if self.state in (FlightState.TAKING_OFF, FlightState.HOVERING) else "busy"
         self.takeoff_alt = self.cfg.takeoff_altitude if altitude is None else altitude
         self.hold = None
-        self._takeoff(t)
+        self._takeoff(t, TAKEOFF_REASON.format(takeoff_alt=self.takeoff_alt))
         return ""
 
     def start_mission(self, t: float, why: str) -> None:
@@ -341,126 +544,198 @@ class FlightSupervisor(Reference):
         self.offboard = False
 
     def decide(self, t: float, meas: VehicleState | None) -> Decision:
-        cfg = self.cfg
+        """This period's decision: the first row of :data:`TRANSITIONS` that ends it (see there)."""
         if self.last_state_t is not None:
             self.time_in_state[self.state.value] += t - self.last_state_t
         self.last_state_t = t
         if meas is not None:
             self.last_fresh_t = t
             self.last_meas = meas
-            if self._link_hover:
-                self._link_hover = False
-                self._event("link", "vehicle state is back")
-            if meas.emergency and self.state != FlightState.EMERGENCY:
-                self._failsafe(t, "emergency", "vehicle reports emergency")
-                self.transition(t, FlightState.EMERGENCY, "vehicle emergency")
-        silent = t - self.last_fresh_t
-        st = self.state
-        if st == FlightState.EMERGENCY:
-            self.done = True
-            return Decision("idle")
-        if self.stop_requested and st not in (FlightState.LANDING, FlightState.LANDED):
-            # before the link-loss branch: AT/commands often still get through when navdata is lost
-            self._failsafe(t, "stop", self.landing_reason)
-            self._land(t, self.landing_reason)
-            st = self.state
-        if st == FlightState.LANDED and self._start_pending:
-            if meas is None:
-                if t - self.state_since > cfg.takeoff_timeout:
-                    self._failsafe(t, "no_vehicle_state", f"no vehicle state for {cfg.takeoff_timeout:.0f} s")
-                    self._start_pending = False
-                    self.done = True
-                return Decision("idle")
-            self._start_pending = False
-            if self.stop_requested:
-                self._event("stop", f"{self.landing_reason} before take-off: staying on the ground")
-                self.done = True
-                return Decision("idle")
-            if meas.battery_pct < cfg.low_battery_pct:
-                self._failsafe(t, "low_battery", f"{meas.battery_pct:.0f} % < {cfg.low_battery_pct:.0f} %: "
-                               "take-off refused")
-                self.done = True
-                return Decision("idle")
-            self._takeoff(t)
-            st = self.state
-        if st == FlightState.LANDED:
-            if self.gcs_mode:
-                if self.armed and self.state_since > 0 and t - self.state_since > 0.5:
-                    self.armed = False  # auto-disarm after touch-down, like PX4
-                    self._event("armed", "disarmed after landing")
-                self.done = self.stop_requested
+        return self._run(_Period(t, meas, t - self.last_fresh_t), _ROWS_AFTER[self.state, -1], [])
+
+    def _run(self, now: _Period, rows: tuple[_Compiled, ...], fired: list[str]) -> Decision:
+        """Try ``rows`` (of the current state) in order; see :data:`TRANSITIONS`."""
+        state = self.state
+        for index, row, tests, action in rows:
+            for test in tests:
+                if not test(self, now):
+                    break
             else:
-                self.done = True  # only reached after a flight: decide() runs after start()
+                fired.append(row.name)
+                if row.failsafe:
+                    self._failsafe(now.t, row.failsafe, self._text(row.note, now))
+                elif row.event:
+                    self._event(row.event, self._text(row.note, now))
+                action(self, now.t, self._text(row.reason, now) if row.reason else "")
+                if row.out is not _NEXT:
+                    self.fired = tuple(fired)
+                    return self._decision(row.out, now.t)
+                if self.state is not state:  # go on with the rows below this one, in the new state
+                    return self._run(now, _ROWS_AFTER[self.state, index], fired)
+        raise AssertionError(f"no transition ends the period in {self.state.value}")  # every state has one
+
+    def _decision(self, out: Out, t: float) -> Decision:
+        if out is Out.IDLE:
             return Decision("idle")
-        # link loss: hover after link_timeout, land after land_timeout
-        if silent >= cfg.land_timeout and st != FlightState.LANDING:
-            self._failsafe(t, "link_lost_land", f"no vehicle state for {silent:.2f} s")
-            self._land(t, "link lost")
-            return Decision("hover")
-        if silent >= cfg.link_timeout:
-            if not self._link_hover:
-                self._link_hover = True
-                self._failsafe(t, "link_lost_hover", f"no vehicle state for {silent:.2f} s")
-            if st == FlightState.LANDING and silent >= cfg.land_timeout + cfg.land_wait:
-                self.done = True
-            return Decision("hover")
-        if meas is not None and meas.battery_pct < cfg.low_battery_pct and st not in (FlightState.LANDING,):
-            self._failsafe(t, "low_battery", f"{meas.battery_pct:.0f} % < {cfg.low_battery_pct:.0f} %")
-            self._land(t, "low battery")
-        st = self.state
-        m = self.last_meas
-        streak = self._fallbacks_in_row >= cfg.fallback_streak
-        if streak and self._fallbacks_in_row == cfg.fallback_streak and not self._streak_reported:
-            self._streak_reported = True
-            self._failsafe(t, "solver_fallback_streak", f"{self._fallbacks_in_row} fallbacks in a row: hover")
-        if not streak and self._streak_reported:
-            self._streak_reported = False
-            self._event("solver", "solver recovered: control resumed")
-        if st == FlightState.TAKING_OFF:
-            alt = self.takeoff_alt
-            airborne = m is not None and m.flying and not m.landed and m.position[2] >= 0.7 * min(alt, 1.0)
-            if airborne and m is not None:
-                self.hold = Setpoint(round(t * 1e6), m.position[0], m.position[1], alt)
-                self.transition(t, FlightState.HOVERING, f"airborne at {m.position[2]:.2f} m")
-                return Decision("hover")
-            if t - self.state_since > cfg.takeoff_timeout:
-                self._failsafe(t, "takeoff_timeout", f"not airborne after {cfg.takeoff_timeout:.0f} s")
-                self._land(t, "take-off timeout")
-                return Decision("hover")
-            if self.autonomous_takeoff:
-                return Decision("hover")  # the firmware climbs by itself
-            self.hold = Setpoint(round(t * 1e6), 0.0, 0.0, alt)
-            return Decision("hover" if streak else "control", self.at(t), probe=streak)
-        if st == FlightState.HOVERING:
-            if (self.mission is not None and not self._mission_started and t - self.state_since >= cfg.hover_settle
-                    and not self.stop_requested):
-                self.start_mission(t, f"mission {self.mission.name}")
-            elif self.mission is None and not self.gcs_mode and t - self.state_since >= cfg.hover_settle:
-                self._land(t, "no mission")
-        elif st == FlightState.MISSION:
-            assert self.mission is not None
-            if t >= self.mission.finished_at:
-                last = self.mission.at(t)
-                self.hold = last
-                self._land(t, "mission complete")
-                return Decision("hover")
-        elif st == FlightState.LANDING:
-            if m is not None and m.landed:
-                self.transition(t, FlightState.LANDED, "touch-down")
-                self.done = not self.gcs_mode or self.stop_requested
-                return Decision("idle")
-            if t - self.state_since > cfg.land_wait:
-                self._event("land_wait", "gave up waiting for LANDED")
-                self.done = not self.gcs_mode or self.stop_requested
+        if out is Out.HOVER:
             return Decision("hover")
         sp = self.at(t)
-        if streak:
+        if out is Out.PROBE:
             return Decision("hover", sp, probe=True)  # keep solving (not sending) to see it recover
+        if out is Out.STEER:
+            return Decision("control", sp)
+        cfg = self.cfg
+        m = self.last_meas
         yaw_rate = 0.0
         if m is not None:
             err = (sp.yaw - m.attitude[2] + math.pi) % (2 * math.pi) - math.pi
             yaw_rate = float(np.clip(cfg.yaw_gain * err, -cfg.yaw_rate_max, cfg.yaw_rate_max))
         return Decision("control", sp, yaw_rate)
+
+    def _fields(self, now: _Period) -> dict[str, object]:
+        """What the texts of a row may name."""
+        cfg, m = self.cfg, self.last_meas
+        return {
+            "silent": now.silent,
+            "battery": now.meas.battery_pct if now.meas is not None else math.nan,
+            "low_battery_pct": cfg.low_battery_pct,
+            "takeoff_timeout": cfg.takeoff_timeout,
+            "takeoff_alt": self.takeoff_alt,
+            "fallbacks": self._fallbacks_in_row,
+            "z": m.position[2] if m is not None else math.nan,
+            "landing_reason": self.landing_reason,
+            "mission": self.mission.name if self.mission is not None else "",
+        }
+
+    def _text(self, template: str, now: _Period) -> str:
+        return template.format(**self._fields(now)) if "{" in template else template
+
+    # -- the table's actions: (t, reason) ------------------------------------------------------------
+    def _do_nothing(self, t: float, why: str) -> None:
+        pass
+
+    def _do_clear_link_loss(self, t: float, why: str) -> None:
+        self._link_hover = False
+
+    def _do_emergency(self, t: float, why: str) -> None:
+        self.transition(t, FlightState.EMERGENCY, why)
+
+    def _do_end(self, t: float, why: str) -> None:
+        self.done = True
+
+    def _do_stay_down(self, t: float, why: str) -> None:
+        self._start_pending = False
+        self.done = True
+
+    def _do_take_off(self, t: float, why: str) -> None:
+        self._start_pending = False
+        self._takeoff(t, why)
+
+    def _do_disarm(self, t: float, why: str) -> None:
+        self.armed = False  # auto-disarm after touch-down, like PX4
+
+    def _do_wait(self, t: float, why: str) -> None:
+        self.done = self.stop_requested
+
+    def _do_land(self, t: float, why: str) -> None:
+        self._land(t, why)
+
+    def _do_flag_link_loss(self, t: float, why: str) -> None:
+        self._link_hover = True
+
+    def _do_flag_streak(self, t: float, why: str) -> None:
+        self._streak_reported = True
+
+    def _do_clear_streak(self, t: float, why: str) -> None:
+        self._streak_reported = False
+
+    def _do_hold_here(self, t: float, why: str) -> None:
+        m = self.last_meas
+        assert m is not None  # AIRBORNE needs a vehicle state
+        self.hold = Setpoint(round(t * 1e6), m.position[0], m.position[1], self.takeoff_alt)
+        self.transition(t, FlightState.HOVERING, why)
+
+    def _do_climb(self, t: float, why: str) -> None:
+        self.hold = Setpoint(round(t * 1e6), 0.0, 0.0, self.takeoff_alt)
+
+    def _do_start_mission(self, t: float, why: str) -> None:
+        self.start_mission(t, why)
+
+    def _do_finish_mission(self, t: float, why: str) -> None:
+        assert self.mission is not None
+        self.hold = self.mission.at(t)
+        self._land(t, why)
+
+    def _do_touch_down(self, t: float, why: str) -> None:
+        self.transition(t, FlightState.LANDED, why)
+        self._do_stop_waiting(t, why)
+
+    def _do_stop_waiting(self, t: float, why: str) -> None:
+        self.done = not self.gcs_mode or self.stop_requested
+
+
+class _Period(NamedTuple):
+    """What the conditions of one period see besides the supervisor: the time, this period's vehicle
+    state (None: none arrived) and the time since the last one."""
+
+    t: float
+    meas: VehicleState | None
+    silent: float
+
+
+def _airborne(s: FlightSupervisor, p: _Period) -> bool:
+    m = s.last_meas
+    return m is not None and m.flying and not m.landed and m.position[2] >= 0.7 * min(s.takeoff_alt, 1.0)
+
+
+def _mission_finished(s: FlightSupervisor, p: _Period) -> bool:
+    assert s.mission is not None  # MISSION is entered with a mission only
+    return p.t >= s.mission.finished_at
+
+
+_CONDITIONS: dict[When, Callable[[FlightSupervisor, _Period], bool]] = {
+    When.ALWAYS: lambda s, p: True,
+    When.STATE_BACK: lambda s, p: p.meas is not None and s._link_hover,
+    When.VEHICLE_EMERGENCY: lambda s, p: p.meas is not None and p.meas.emergency,
+    When.STOP: lambda s, p: s.stop_requested,
+    When.NO_STOP: lambda s, p: not s.stop_requested,
+    When.START_PENDING: lambda s, p: s._start_pending,
+    When.NO_STATE: lambda s, p: p.meas is None,
+    When.TAKEOFF_TIMED_OUT: lambda s, p: p.t - s.state_since > s.cfg.takeoff_timeout,
+    When.LOW_BATTERY: lambda s, p: p.meas is not None and p.meas.battery_pct < s.cfg.low_battery_pct,
+    When.GCS_MODE: lambda s, p: s.gcs_mode,
+    When.STANDALONE: lambda s, p: not s.gcs_mode,
+    When.DISARM_DUE: lambda s, p: s.armed and s.state_since > 0 and p.t - s.state_since > 0.5,
+    When.SILENT_HOVER: lambda s, p: p.silent >= s.cfg.link_timeout,
+    When.SILENT_LAND: lambda s, p: p.silent >= s.cfg.land_timeout,
+    When.SILENT_GIVE_UP: lambda s, p: p.silent >= s.cfg.land_timeout + s.cfg.land_wait,
+    When.LINK_LOSS_NEW: lambda s, p: not s._link_hover,
+    When.STREAK: lambda s, p: s._fallbacks_in_row >= s.cfg.fallback_streak,
+    When.STREAK_BEGINS: lambda s, p: s._fallbacks_in_row == s.cfg.fallback_streak and not s._streak_reported,
+    When.STREAK_ENDED: lambda s, p: s._fallbacks_in_row < s.cfg.fallback_streak and s._streak_reported,
+    When.AIRBORNE: _airborne,
+    When.AUTONOMOUS_TAKEOFF: lambda s, p: s.autonomous_takeoff,
+    When.MISSION_PENDING: lambda s, p: s.mission is not None and not s._mission_started,
+    When.NO_MISSION: lambda s, p: s.mission is None,
+    When.SETTLED: lambda s, p: p.t - s.state_since >= s.cfg.hover_settle,
+    When.MISSION_FINISHED: _mission_finished,
+    When.TOUCHED_DOWN: lambda s, p: s.last_meas is not None and s.last_meas.landed,
+    When.LAND_WAIT_OVER: lambda s, p: p.t - s.state_since > s.cfg.land_wait,
+}
+_ACTIONS: dict[Do, Callable[[FlightSupervisor, float, str], None]] = {
+    d: getattr(FlightSupervisor, f"_do_{d.value}") for d in Do
+}
+# the table with its conditions and actions looked up once (a missing one fails at import)
+_Compiled = tuple[int, Transition, tuple[Callable[[FlightSupervisor, _Period], bool], ...],
+                  Callable[[FlightSupervisor, float, str], None]]
+_COMPILED: tuple[_Compiled, ...] = tuple(
+    (i, row, tuple(_CONDITIONS[w] for w in row.when if w is not When.ALWAYS), _ACTIONS[row.do])
+    for i, row in enumerate(TRANSITIONS))
+# the rows of each state below row ``index`` (-1: all of them), in table order
+_ROWS_AFTER: dict[tuple[FlightState, int], tuple[_Compiled, ...]] = {
+    (s, index): tuple(c for c in _COMPILED if c[0] > index and s in c[1].states)
+    for s in FlightState for index in range(-1, len(TRANSITIONS))}
+_NEXT = Out.NEXT
 
 
 def default_log_folder() -> Path:

@@ -16,7 +16,15 @@ import pytest
 from flightctl.fly import _inproc_options
 from flightctl.links.inproc import InprocTransport
 from flightctl.messages import FlightState, Setpoint, VehicleState
-from flightctl.runtime.flight import FlightConfig, FlightSupervisor, load_mission
+from flightctl.runtime.flight import (
+    FAILSAFES,
+    TRANSITIONS,
+    FlightConfig,
+    FlightSupervisor,
+    Out,
+    When,
+    load_mission,
+)
 
 S = FlightState
 TO, HOV, MIS, LDG, LDD, EMG = S.TAKING_OFF, S.HOVERING, S.MISSION, S.LANDING, S.LANDED, S.EMERGENCY
@@ -82,6 +90,7 @@ class Case:
     done: bool = False
     check: dict[str, Any] = field(default_factory=dict)  # supervisor attributes after decide
     variant: str = ""
+    fires: bool = True  # False: a variant where the row's condition just fails
 
     @property
     def id(self) -> str:
@@ -129,7 +138,7 @@ CASES = [
     Case("auto_disarm", LDD, 2.6, ground(), {"armed": True, "state_since": 2.0}, gcs_mode=True,
          kind="idle", events=(("armed", "disarmed after landing"),), check={"armed": False}),
     Case("auto_disarm", LDD, 2.4, ground(), {"armed": True, "state_since": 2.0}, gcs_mode=True,
-         kind="idle", check={"armed": True}, variant="too_soon"),
+         kind="idle", check={"armed": True}, variant="too_soon", fires=False),
     Case("wait_for_gcs", LDD, 5.0, ground(), gcs_mode=True, kind="idle"),
     Case("wait_for_gcs", LDD, 5.0, ground(), {"stop_requested": True}, gcs_mode=True, kind="idle", done=True,
          variant="stop"),
@@ -188,7 +197,7 @@ CASES = [
     Case("start_mission", HOV, 1.0, air(), mission=True, setpoint=(1.5, 0.0, 1.0, 0.0), after=MIS,
          events=(st(HOV, MIS, "mission square"),), check={"_mission_started": True}),
     Case("start_mission", HOV, 1.0, air(), {"_mission_started": True, "hold": Setpoint(0, 0.2, 0.0, 1.0)},
-         mission=True, setpoint=(0.2, 0.0, 1.0, 0.0), variant="already_flown"),
+         mission=True, setpoint=(0.2, 0.0, 1.0, 0.0), variant="already_flown", fires=False),
     Case("no_mission", HOV, 1.0, air(), {"hold": Setpoint(0, 0.2, 0.0, 1.0)}, kind="control",
          setpoint=(0.2, 0.0, 1.0, 0.0), after=LDG, actions=("land",), events=(st(HOV, LDG, "no mission"),)),
     Case("hold_streak", MIS, 3.0, air(), {"_mission_started": True, "_fallbacks_in_row": 30,
@@ -242,3 +251,32 @@ def test_time_in_state_counts_the_period_before_the_transition() -> None:
     sup.decide(0.75, air(z=0.3))
     assert sup.time_in_state[LDD.value] == pytest.approx(0.01)
     assert sup.time_in_state[TO.value] == pytest.approx(0.25)
+
+
+# ---- the table itself ------------------------------------------------------------------------------
+def test_every_row_has_a_case_and_every_case_a_row() -> None:
+    rows = [r.name for r in TRANSITIONS]
+    assert len(set(rows)) == len(rows)
+    assert {c.row for c in CASES} == set(rows)
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_the_case_fires_its_row(case: Case) -> None:
+    sup, _ = supervisor(case)
+    sup.decide(case.t, case.meas)
+    assert (case.row in sup.fired) is case.fires, sup.fired
+    assert [r.out for r in TRANSITIONS if r.name in sup.fired][-1] is not Out.NEXT  # the last one decided
+
+
+def test_every_state_ends_in_an_unconditional_row() -> None:
+    """No period can fall off the table, whatever state a row hands over to."""
+    for state in FlightState:
+        rows = [r for r in TRANSITIONS if state in r.states]
+        assert rows[-1].when == (When.ALWAYS,) and rows[-1].out is not Out.NEXT, state
+
+
+def test_failsafe_rows_and_the_failsafe_list_name_the_same_kinds() -> None:
+    in_table = {r.failsafe for r in TRANSITIONS if r.failsafe}
+    documented = [k for d in FAILSAFES for k in d.kinds]
+    assert len(documented) == len(set(documented))
+    assert in_table == set(documented)
