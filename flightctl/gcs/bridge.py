@@ -213,7 +213,7 @@ class GcsBridge:
         sp = sup.at(t) if sup.state in (FlightState.HOVERING, FlightState.MISSION, FlightState.TAKING_OFF) else None
         c = self.loop.stats.compute_us[-1] if self.loop.stats.compute_us else 0.0
         return Telemetry(
-            t_us=round(t * 1e6), flight_state=sup.state.value, armed=sup.armed,
+            t_us=round(t * 1e6), flight_state=sup.state, armed=sup.armed,
             position=m.position if m is not None else (0.0, 0.0, 0.0),
             velocity=m.velocity if m is not None else (0.0, 0.0, 0.0),
             attitude=m.attitude if m is not None else (0.0, 0.0, 0.0),

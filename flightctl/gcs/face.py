@@ -87,9 +87,10 @@ import struct
 from collections import deque
 from collections.abc import Callable, Hashable, Iterable, Mapping
 from dataclasses import dataclass, field
-from enum import IntEnum
+from enum import Enum, IntEnum
 from typing import Any
 
+from flightctl.messages import FlightState
 from protocols.mavlink import (
     MODE_NAMES,
     Px4AutoSub,
@@ -119,9 +120,10 @@ Addr = Hashable | None
 class Telemetry:
     """What the face shows, paper frame (x fwd, y left, z up), SI units.
 
-    flight_state: a ``flightctl.messages.FlightState`` value (LANDED, TAKING_OFF, HOVERING, MISSION,
-        LANDING, EMERGENCY). position/velocity [m, m/s]; attitude (phi, theta, psi) [rad];
-        battery_pct [0..100]; battery_v [V] or None; load_pct: outer-loop budget use [%];
+    flight_state: a ``flightctl.messages.FlightState`` (LANDED, TAKING_OFF, HOVERING, MISSION, LANDING,
+        EMERGENCY; its string value is accepted and converted). position/velocity [m, m/s]; attitude
+        (phi, theta, psi) [rad]; battery_pct [0..100]; battery_v [V] or None; load_pct: outer-loop
+        budget use [%];
         setpoint (x, y, z) [m] or None; home (lat deg, lon deg, alt m AMSL) from config; landed: on
         the ground. can_arm: pre-arm checks pass (SYS_STATUS PREARM_CHECK bit; ARM DENIED when
         False). offboard: the runtime is following GCS setpoints. mission_loaded: AUTO.MISSION
@@ -129,7 +131,7 @@ class Telemetry:
     """
 
     t_us: int
-    flight_state: str = "LANDED"
+    flight_state: FlightState = FlightState.LANDED
     armed: bool = False
     position: tuple[float, float, float] = (0.0, 0.0, 0.0)
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -143,6 +145,10 @@ class Telemetry:
     can_arm: bool = True
     offboard: bool = False
     mission_loaded: bool = False
+
+    def __post_init__(self) -> None:
+        if type(self.flight_state) is not FlightState:  # a string at the edge (JSON, tests): convert it
+            object.__setattr__(self, "flight_state", FlightState(self.flight_state))
 
 
 @dataclass(frozen=True, slots=True)
@@ -279,7 +285,7 @@ _DEDUPED = {
     m.MAV_CMD_NAV_LAND,
     m.MAV_CMD_DO_SET_MODE,
 }
-AIRBORNE = ("TAKING_OFF", "HOVERING", "MISSION", "LANDING")
+AIRBORNE = frozenset((FlightState.TAKING_OFF, FlightState.HOVERING, FlightState.MISSION, FlightState.LANDING))
 
 # SET_POSITION_TARGET type_mask bits (POSITION_TARGET_TYPEMASK)
 _IGNORE_XYZ = 0b111
@@ -298,6 +304,14 @@ def _clip_int(x: float, lo: int, hi: int) -> int:
 
 
 # ---------------------------------------------------------------------------------------------------
+
+
+class _To(Enum):
+    """Whom an inbound message must be addressed to for the face to handle it."""
+
+    COMPONENT = "component"  # target_system and target_component: ours or 0 (broadcast)
+    SYSTEM = "system"  # target_system: ours or 0
+    ANYONE = "anyone"  # no addressing check (the handler may have its own)
 
 
 @dataclass
@@ -388,7 +402,7 @@ class GcsFace:
         self._next_due: dict[int, int] = {}
         self._boot_us: int | None = None
         self._tel: Telemetry | None = None
-        self._shown_state: tuple[str, bool] | None = None
+        self._shown_state: tuple[FlightState, bool] | None = None
 
         self._sp_last_us: int | None = None
         self._gcs_last_us: int | None = None
@@ -620,8 +634,8 @@ class GcsFace:
             if tel.armed != old_armed:
                 self.statustext(Severity.INFO, "Armed" if tel.armed else "Disarmed")
             if tel.flight_state != old_state:
-                sev = Severity.CRITICAL if tel.flight_state == "EMERGENCY" else Severity.INFO
-                self.statustext(sev, f"Flight state {old_state} -> {tel.flight_state}")
+                sev = Severity.CRITICAL if tel.flight_state is FlightState.EMERGENCY else Severity.INFO
+                self.statustext(sev, f"Flight state {old_state.value} -> {tel.flight_state.value}")
         self._shown_state = shown
 
     # mode shown -------------------------------------------------------------------------------------
@@ -629,75 +643,111 @@ class GcsFace:
     def current_mode(self, tel: Telemetry, now_us: int) -> tuple[int, int]:
         """The PX4 (main, sub) the HEARTBEAT shows for ``tel`` (see the module docstring)."""
         st = tel.flight_state
-        if st == "TAKING_OFF":
+        if st is FlightState.TAKING_OFF:
             return int(Px4Main.AUTO), int(Px4AutoSub.TAKEOFF)
-        if st in ("LANDING", "EMERGENCY"):
+        if st in (FlightState.LANDING, FlightState.EMERGENCY):
             return int(Px4Main.AUTO), int(Px4AutoSub.LAND)
         offboard = tel.offboard or (self._offboard_selected and self.offboard_active(now_us))
         if offboard:
             return OFFBOARD
-        if st == "MISSION":
+        if st is FlightState.MISSION:
             return int(Px4Main.AUTO), int(Px4AutoSub.MISSION)
         return self._hold_mode
 
     # handling ---------------------------------------------------------------------------------------
 
     def _handle(self, item: _Inbound, tel: Telemetry) -> None:
-        msg, addr, now_us = item.msg, item.addr, item.now_us
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if isinstance(msg, m.MAVLink_command_long_message):
-            if self._for_us(msg.target_system, msg.target_component):
-                p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-                self._command(msg.command, p, None, msg.confirmation, src, addr, tel, now_us)
-        elif isinstance(msg, m.MAVLink_command_int_message):
-            if self._for_us(msg.target_system, msg.target_component):
-                p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
-                self._command(msg.command, p, msg.frame, 0, src, addr, tel, now_us)
-        elif isinstance(msg, m.MAVLink_set_position_target_local_ned_message):
-            if self._for_us(msg.target_system, msg.target_component):
-                self._setpoint(msg, tel, now_us)
-        elif isinstance(msg, m.MAVLink_param_request_list_message):
-            if self._for_us(msg.target_system, msg.target_component):
-                for name in self._param_names:
-                    self._out.append((self._param_value(name), addr))
-        elif isinstance(msg, m.MAVLink_param_request_read_message):
-            if self._for_us(msg.target_system, msg.target_component):
-                self._param_read(msg, addr, now_us)
-        elif isinstance(msg, m.MAVLink_param_set_message):
-            if self._for_us(msg.target_system, msg.target_component):
-                self._param_set(msg, addr, now_us)
-        elif isinstance(msg, m.MAVLink_set_mode_message):
-            if self._for_us(msg.target_system):
-                if msg.base_mode & m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                    main, sub = decode_custom_mode(msg.custom_mode)
-                    self._set_mode(main, sub, tel, now_us)
-                else:
-                    self._warn_limited("set_mode", "SET_MODE needs a custom mode", now_us)
-        elif isinstance(msg, m.MAVLink_mission_request_list_message):
-            if self._for_us(msg.target_system, msg.target_component):
-                self._out.append((self._tx.mission_count_encode(src[0], src[1], 0, msg.mission_type), addr))
-        elif isinstance(msg, m.MAVLink_mission_count_message):
-            if self._for_us(msg.target_system, msg.target_component):
-                res = m.MAV_MISSION_ACCEPTED if msg.count == 0 else m.MAV_MISSION_UNSUPPORTED
-                if msg.count:
-                    self._warn_limited("mission", "Mission upload not supported", now_us)
-                self._out.append((self._tx.mission_ack_encode(src[0], src[1], res, msg.mission_type), addr))
-        elif isinstance(msg, m.MAVLink_mission_clear_all_message):
-            if self._for_us(msg.target_system, msg.target_component):
-                ack = self._tx.mission_ack_encode(src[0], src[1], m.MAV_MISSION_ACCEPTED, msg.mission_type)
-                self._out.append((ack, addr))
-        elif isinstance(msg, m.MAVLink_timesync_message):
-            if msg.tc1 == 0:
-                self._out.append((self._tx.timesync_encode(now_us * 1000, msg.ts1), addr))
-        elif isinstance(msg, m.MAVLink_ping_message):
-            if msg.target_system == 0:
-                self._out.append((self._tx.ping_encode(msg.time_usec, msg.seq, src[0], src[1]), addr))
-        elif isinstance(msg, m.MAVLink_file_transfer_protocol_message):
-            if self._for_us(msg.target_system, msg.target_component):
-                self._ftp_nak(msg, src, addr)
-        elif isinstance(msg, m.MAVLink_setup_signing_message):
-            if self._for_us(msg.target_system, msg.target_component):
-                self._setup_signing(msg, tel)
+        """Hand one message to its handler in :attr:`_inbound_handlers` (others are ignored)."""
+        msg = item.msg
+        entry = self._inbound_handlers.get(type(msg))  # pymavlink message classes have no subclasses
+        if entry is None:
+            return
+        to, handler = entry
+        if to is _To.COMPONENT and not self._for_us(msg.target_system, msg.target_component):
+            return
+        if to is _To.SYSTEM and not self._for_us(msg.target_system):
+            return
+        handler(self, msg, (msg.get_srcSystem(), msg.get_srcComponent()), item.addr, tel, item.now_us)
+
+    # inbound handlers: (message, its sender's (sysid, compid), its address, telemetry, now) ------------
+
+    def _on_command_long(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+        self._command(msg.command, p, None, msg.confirmation, src, addr, tel, now_us)
+
+    def _on_command_int(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
+        p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+        self._command(msg.command, p, msg.frame, 0, src, addr, tel, now_us)
+
+    def _on_set_position_target(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry,
+                                now_us: int) -> None:
+        self._setpoint(msg, tel, now_us)
+
+    def _on_param_request_list(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry,
+                               now_us: int) -> None:
+        for name in self._param_names:
+            self._out.append((self._param_value(name), addr))
+
+    def _on_param_request_read(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry,
+                               now_us: int) -> None:
+        self._param_read(msg, addr, now_us)
+
+    def _on_param_set(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
+        self._param_set(msg, addr, now_us)
+
+    def _on_set_mode(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
+        if msg.base_mode & m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            main, sub = decode_custom_mode(msg.custom_mode)
+            self._set_mode(main, sub, tel, now_us)
+        else:
+            self._warn_limited("set_mode", "SET_MODE needs a custom mode", now_us)
+
+    def _on_mission_request_list(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry,
+                                 now_us: int) -> None:
+        self._out.append((self._tx.mission_count_encode(src[0], src[1], 0, msg.mission_type), addr))
+
+    def _on_mission_count(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
+        res = m.MAV_MISSION_ACCEPTED if msg.count == 0 else m.MAV_MISSION_UNSUPPORTED
+        if msg.count:
+            self._warn_limited("mission", "Mission upload not supported", now_us)
+        self._out.append((self._tx.mission_ack_encode(src[0], src[1], res, msg.mission_type), addr))
+
+    def _on_mission_clear_all(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry,
+                              now_us: int) -> None:
+        ack = self._tx.mission_ack_encode(src[0], src[1], m.MAV_MISSION_ACCEPTED, msg.mission_type)
+        self._out.append((ack, addr))
+
+    def _on_timesync(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
+        if msg.tc1 == 0:
+            self._out.append((self._tx.timesync_encode(now_us * 1000, msg.ts1), addr))
+
+    def _on_ping(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
+        if msg.target_system == 0:
+            self._out.append((self._tx.ping_encode(msg.time_usec, msg.seq, src[0], src[1]), addr))
+
+    def _on_file_transfer(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
+        self._ftp_nak(msg, src, addr)
+
+    def _on_setup_signing(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
+        self._setup_signing(msg, tel)
+
+    # message type -> (whom it must be addressed to, handler); HEARTBEAT is handled on arrival
+    _inbound_handlers: dict[type, tuple[_To, Callable[..., None]]] = {
+        m.MAVLink_command_long_message: (_To.COMPONENT, _on_command_long),
+        m.MAVLink_command_int_message: (_To.COMPONENT, _on_command_int),
+        m.MAVLink_set_position_target_local_ned_message: (_To.COMPONENT, _on_set_position_target),
+        m.MAVLink_param_request_list_message: (_To.COMPONENT, _on_param_request_list),
+        m.MAVLink_param_request_read_message: (_To.COMPONENT, _on_param_request_read),
+        m.MAVLink_param_set_message: (_To.COMPONENT, _on_param_set),
+        m.MAVLink_set_mode_message: (_To.SYSTEM, _on_set_mode),
+        m.MAVLink_mission_request_list_message: (_To.COMPONENT, _on_mission_request_list),
+        m.MAVLink_mission_count_message: (_To.COMPONENT, _on_mission_count),
+        m.MAVLink_mission_clear_all_message: (_To.COMPONENT, _on_mission_clear_all),
+        m.MAVLink_timesync_message: (_To.ANYONE, _on_timesync),
+        m.MAVLink_ping_message: (_To.ANYONE, _on_ping),  # answered when target_system is 0 (a broadcast)
+        m.MAVLink_file_transfer_protocol_message: (_To.COMPONENT, _on_file_transfer),
+        m.MAVLink_setup_signing_message: (_To.COMPONENT, _on_setup_signing),
+    }
 
     def _setup_signing(self, msg: Any, tel: Telemetry) -> None:
         """SETUP_SIGNING: refused while armed or for the all-zero key; else the key is applied to both
@@ -771,7 +821,7 @@ class GcsFace:
         ok, denied, unsupported = m.MAV_RESULT_ACCEPTED, m.MAV_RESULT_DENIED, m.MAV_RESULT_UNSUPPORTED
         if command == m.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] == 1.0:
-                if not tel.can_arm or tel.flight_state == "EMERGENCY":
+                if not tel.can_arm or tel.flight_state is FlightState.EMERGENCY:
                     self.statustext(Severity.WARNING, "Arming denied: pre-arm checks failed")
                     return denied
                 self._requests.append(Arm(True))
@@ -841,8 +891,8 @@ class GcsFace:
         if not tel.armed:
             self.statustext(Severity.WARNING, "Takeoff denied: disarmed")
             return m.MAV_RESULT_DENIED
-        if tel.flight_state not in ("LANDED", "TAKING_OFF"):
-            self.statustext(Severity.WARNING, f"Takeoff denied: {tel.flight_state}")
+        if tel.flight_state not in (FlightState.LANDED, FlightState.TAKING_OFF):
+            self.statustext(Severity.WARNING, f"Takeoff denied: {tel.flight_state.value}")
             return m.MAV_RESULT_DENIED
         self._offboard_selected = False
         self._requests.append(Takeoff(alt))
@@ -857,7 +907,8 @@ class GcsFace:
         if pair == OFFBOARD and not self.offboard_active(now_us):
             self.statustext(Severity.WARNING, "Offboard denied: stream setpoints first")
             return m.MAV_RESULT_DENIED
-        if pair == (Px4Main.AUTO, Px4AutoSub.MISSION) and not (tel.mission_loaded or tel.flight_state == "MISSION"):
+        in_mission = tel.flight_state is FlightState.MISSION
+        if pair == (Px4Main.AUTO, Px4AutoSub.MISSION) and not (tel.mission_loaded or in_mission):
             self.statustext(Severity.WARNING, "Mission denied: no mission loaded")
             return m.MAV_RESULT_DENIED
         if pair == (Px4Main.AUTO, Px4AutoSub.TAKEOFF) and not tel.armed:
@@ -980,7 +1031,7 @@ class GcsFace:
 
     def _heartbeat(self, tel: Telemetry, now_us: int) -> Any:
         base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m.MAV_MODE_FLAG_SAFETY_ARMED if tel.armed else 0)
-        if tel.flight_state == "EMERGENCY":
+        if tel.flight_state is FlightState.EMERGENCY:
             status = m.MAV_STATE_EMERGENCY
         else:
             status = m.MAV_STATE_ACTIVE if tel.armed else m.MAV_STATE_STANDBY
@@ -988,7 +1039,7 @@ class GcsFace:
         return self._tx.heartbeat_encode(m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_GENERIC, base, custom, status, 3)
 
     def _sys_status(self, tel: Telemetry, now_us: int) -> Any:
-        armable = tel.can_arm and tel.flight_state != "EMERGENCY"
+        armable = tel.can_arm and tel.flight_state is not FlightState.EMERGENCY
         health = SENSORS if armable else SENSORS & ~m.MAV_SYS_STATUS_PREARM_CHECK
         volt = _clip_int(tel.battery_v * 1000.0, 0, 65534) if tel.battery_v is not None else 65535
         pct = _clip_int(tel.battery_pct, 0, 100) if math.isfinite(tel.battery_pct) else -1
@@ -1032,9 +1083,9 @@ class GcsFace:
 
     def _extended_sys_state(self, tel: Telemetry, now_us: int) -> Any:
         st = tel.flight_state
-        if st == "TAKING_OFF":
+        if st is FlightState.TAKING_OFF:
             landed = m.MAV_LANDED_STATE_TAKEOFF
-        elif st == "LANDING" and not tel.landed:
+        elif st is FlightState.LANDING and not tel.landed:
             landed = m.MAV_LANDED_STATE_LANDING
         elif tel.landed:
             landed = m.MAV_LANDED_STATE_ON_GROUND
