@@ -1,35 +1,38 @@
 """Links by URI scheme: a lazy registry table, never choose-by-trial (see ``base.Transport``).
 
-Adding a link is one module with a ``Transport`` subclass and one entry here.
+Adding a link is one module with a ``Transport`` subclass and one entry here; the contract suite
+(``tests/contract``) then runs against it too.
 """
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 from urllib.parse import urlsplit
 
 from flightctl.links.base import LinkError, Transport
+from flightctl.registry import LazyRegistry, UnknownNameError
 
-REGISTRY: dict[str, tuple[str, str]] = {
+REGISTRY: LazyRegistry[type[Transport]] = LazyRegistry("link scheme", {
     "inproc": ("flightctl.links.inproc", "InprocTransport"),
     "ardrone": ("flightctl.links.ardrone", "ArdroneTransport"),
     "mavlink": ("flightctl.links.mavlink", "MavlinkTransport"),
     "can": ("flightctl.links.can", "CanTransport"),
     "sitl": ("flightctl.links.sitl", "SitlTransport"),
-}
+})
 
 
 def link_class(uri: str) -> type[Transport]:
-    scheme = urlsplit(uri).scheme
-    if scheme not in REGISTRY:
-        raise LinkError(f"unknown link scheme {scheme!r} in {uri!r}; known: {sorted(REGISTRY)}")
-    module, name = REGISTRY[scheme]
+    """The :class:`Transport` subclass for ``uri``'s scheme; LinkError (naming ``uri``) if there is none."""
     try:
-        cls = getattr(importlib.import_module(module), name)
+        scheme = urlsplit(uri).scheme
+    except ValueError as exc:
+        raise LinkError(f"{uri!r}: not a link URI: {exc}") from exc
+    try:
+        return REGISTRY[scheme]
+    except UnknownNameError as exc:
+        raise LinkError(f"{uri!r}: {exc}") from None
     except (ImportError, AttributeError) as exc:
-        raise LinkError(f"link {scheme}:// is not available: {exc}") from exc
-    return cls  # type: ignore[no-any-return]
+        raise LinkError(f"{uri!r}: link {scheme}:// is not available: {exc}") from exc
 
 
 def open_link(uri: str, **options: Any) -> Transport:

@@ -5,16 +5,22 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["McapLogger", "LogError", "read_log", "summary", "plot", "export_csv"]
+from flightctl.registry import LazyRegistry
+
+# lazy: importing flightctl.logs does not import mcap/matplotlib
+_NAMES: LazyRegistry[Any] = LazyRegistry("flightctl.logs name", {
+    "McapLogger": ("flightctl.logs.writer", "McapLogger"),
+    "LogError": ("flightctl.logs.review", "LogError"),
+    "read_log": ("flightctl.logs.review", "read_log"),
+    "summary": ("flightctl.logs.review", "summary"),
+    "plot": ("flightctl.logs.review", "plot"),
+    "export_csv": ("flightctl.logs.review", "export_csv"),
+})
+
+__all__ = list(_NAMES)
 
 
-def __getattr__(name: str) -> Any:  # lazy: importing flightctl.logs does not import mcap/matplotlib
-    if name == "McapLogger":
-        from flightctl.logs.writer import McapLogger
-
-        return McapLogger
-    if name in ("LogError", "read_log", "summary", "plot", "export_csv"):
-        from flightctl.logs import review
-
-        return getattr(review, name)
-    raise AttributeError(name)
+def __getattr__(name: str) -> Any:
+    if name not in _NAMES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return _NAMES[name]
