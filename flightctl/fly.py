@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import signal
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -14,7 +15,7 @@ import numpy as np
 from flightctl.analysis.metrics import tracking_metrics
 from flightctl.config import Section, configs_dir
 from flightctl.control.hybrid import Autopilot, read_autopilot_config
-from flightctl.links import open_link
+from flightctl.links import Transport, open_link
 from flightctl.messages import FlightState
 from flightctl.runtime.clock import Clock, WallClock
 from flightctl.runtime.flight import FlightConfig, FlightSupervisor, load_mission, read_flight_config
@@ -38,13 +39,23 @@ def _inproc_options(T: float) -> dict[str, Any]:
     return {"plant": plant, "period": T, "flying": False}
 
 
-def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None, controller: str = "hybrid",
+LinkFactory = Callable[..., Transport]
+"""``(uri, **options) -> Transport`` (a :class:`Transport` subclass is one)."""
+
+
+def run_fly(link: str | Transport, mission: str | Path | None, rate: float | None = None, controller: str = "hybrid",
             flight_cfg: FlightConfig | None = None, max_duration: float = 600.0, status: TextIO | None = None,
             link_options: dict[str, Any] | None = None, clock: Clock | None = None,
             install_signals: bool = True, log: str | Path | None = None,
             gcs: str | None = None, stop: Any = None, mavlink_key: str | Path | None = None,
-            log_raw: bool = False) -> dict[str, Any]:
-    """Fly ``mission`` over ``link_uri``; returns the fly JSON (sim keys + link, final_state, events)."""
+            log_raw: bool = False, link_factory: LinkFactory | None = None) -> dict[str, Any]:
+    """Fly ``mission`` over ``link``; returns the fly JSON (sim keys + link, final_state, events).
+
+    ``link``: a URI, built through the link registry (or by ``link_factory`` with the options
+    ``run_fly`` derives from the URI: the in-process plant, the loop period, the signing key); or a
+    :class:`Transport` built by the caller (not yet open; no ``link_options``). Either way ``run_fly``
+    opens and closes it.
+    """
     fc = flight_cfg or read_flight_config()
     hz = rate or fc.rate_hz
     T = 1.0 / hz
@@ -55,6 +66,7 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
     ap_cfg = read_autopilot_config(Section(data, configs_dir() / "paper.toml"), controller, T=T)
     autopilot = Autopilot(ap_cfg)
     opts = dict(link_options or {})
+    link_uri = link.uri if isinstance(link, Transport) else link
     key: bytes | None = None
     if mavlink_key is not None:
         from protocols.mavlink_signing import load_key
@@ -62,13 +74,17 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
         key = load_key(mavlink_key)
         if link_uri.startswith("mavlink:"):
             opts.setdefault("key_file", str(mavlink_key))
-    if link_uri.startswith("inproc:") and "plant" not in opts:
-        opts.update(_inproc_options(T))
-    if link_uri.startswith("sitl:"):
-        opts.setdefault("period", T)  # the SITL steps by the loop period (its default setup: ground, origin)
-    link = open_link(link_uri, **opts)
+    if isinstance(link, Transport):
+        if link_options or link_factory is not None:
+            raise ValueError("run_fly: link_options and link_factory are for a link given by URI")
+    else:
+        if link_uri.startswith("inproc:") and "plant" not in opts:
+            opts.update(_inproc_options(T))
+        if link_uri.startswith("sitl:"):
+            opts.setdefault("period", T)  # the SITL steps by the loop period (its default setup: ground, origin)
+        link = (link_factory or open_link)(link_uri, **opts)
     ms = load_mission(mission) if mission is not None else None
-    sup = FlightSupervisor(fc, ms, autonomous_takeoff=bool(getattr(link, "autonomous_takeoff", False)),
+    sup = FlightSupervisor(fc, ms, autonomous_takeoff=link.autonomous_takeoff,
                            gcs_mode=gcs is not None and ms is None)
     clk = clock or WallClock(T)
     budgets = Budgets(fc.budget_read_us, fc.budget_estimate_us, fc.budget_control_us, fc.budget_send_us)
@@ -96,7 +112,7 @@ def run_fly(link_uri: str, mission: str | Path | None, rate: float | None = None
             tr = rec.truth
             trace.t.append(rec.t)
             trace.ref.append((rec.setpoint.x, rec.setpoint.y, rec.setpoint.z))
-            trace.pos.append(tr.position if tr is not None else rec.measured.position)  # type: ignore[attr-defined]
+            trace.pos.append(tr.position if tr is not None else rec.measured.position)
         trace.states.append(sup.state.value)
 
     old_handlers: dict[int, Any] = {}

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Protocol
 
 
 class FlightState(StrEnum):
@@ -46,6 +47,34 @@ class VehicleState:
     flags: int = 0
     flying: bool = True
     emergency: bool = False
+
+
+class Truth(Protocol):
+    """A simulated vehicle's noise-free state at time ``t`` [s] (what ``Transport.truth()`` returns:
+    metrics and plots of a simulation read it; a real vehicle has none).
+
+    Frames and units as :class:`VehicleState`; ``gamma`` [m/s] is the cross-coupling at the v_z_in
+    input, ``wind`` [m/s] the world-frame wind. A structural type: the SITL plants' ``PlantState`` and
+    the lockstep link's decoded ``HilTruth`` are truths as they are, without a copy per step.
+    """
+
+    @property
+    def t(self) -> float: ...
+
+    @property
+    def position(self) -> tuple[float, float, float]: ...
+
+    @property
+    def velocity(self) -> tuple[float, float, float]: ...
+
+    @property
+    def attitude(self) -> tuple[float, float, float]: ...
+
+    @property
+    def gamma(self) -> float: ...
+
+    @property
+    def wind(self) -> tuple[float, float, float]: ...
 
 
 @dataclass(frozen=True, slots=True)

@@ -43,10 +43,10 @@ class SimTrace:
         self.t.append(rec.t)
         self.ref.append((rec.setpoint.x, rec.setpoint.y, rec.setpoint.z))
         if tr is not None:
-            self.pos.append(tr.position)  # type: ignore[attr-defined]
-            self.vel.append(tr.velocity)  # type: ignore[attr-defined]
-            self.att.append(tr.attitude)  # type: ignore[attr-defined]
-            self.gamma.append(tr.gamma)  # type: ignore[attr-defined]
+            self.pos.append(tr.position)
+            self.vel.append(tr.velocity)
+            self.att.append(tr.attitude)
+            self.gamma.append(tr.gamma)
         m = rec.measured
         self.meas.append(m.position if m is not None else (np.nan, np.nan, np.nan))
         c = rec.command

@@ -45,7 +45,8 @@ the last moment the drone was on the ground (psi = 0 at take-off, as flightctl.m
 Health: ``packets_rx`` counts states returned; ``malformed`` undecodable navdata; ``foreign``
 datagrams from any address but HOST:navdata (dropped); ``stale`` navdata dropped as out of order
 (by sequence); ``detail`` has ``navdata_datagrams``, ``at_datagrams``, ``navdata_timeouts``,
-``link_lost`` (1 while no navdata for 1 s), ``config_timeouts``, ``bad_commands``.
+``link_lost`` (1 while no navdata for 1 s), ``config_timeouts``, ``bad_commands`` (non-finite
+commands, rejected by :meth:`Transport.send`).
 """
 
 from __future__ import annotations
@@ -61,7 +62,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from flightctl.config import configs_dir
-from flightctl.links.base import LinkError, Transport
+from flightctl.links.base import FlightAction, LinkError, Transport
 from flightctl.messages import Command, VehicleState
 from protocols.ardrone.at import AtCommand, Ftrim, Pcmd, PcmdFlag, Ref
 from protocols.ardrone.navdata import CtrlState, DroneState, Navdata, NavdataDemo
@@ -260,7 +261,6 @@ class ArdroneTransport(Transport):
         d = self._health.detail
         for k in ("navdata_datagrams", "at_datagrams", "navdata_timeouts", "link_lost", "config_timeouts"):
             d[k] = 0
-        d["bad_commands"] = 0
 
     # ---- properties
 
@@ -317,15 +317,11 @@ class ArdroneTransport(Transport):
                 return self._newest
 
     def _send(self, cmd: Command) -> None:
-        vals = (cmd.theta_in, cmd.phi_in, cmd.v_z_in, cmd.yaw_rate)
-        if not all(math.isfinite(v) for v in vals):
-            self._health.detail["bad_commands"] += 1
         self._send_at([command_to_pcmd(cmd, self.scaling)])
         self._tick()
 
-    def _action(self, name: str) -> None:
-        if not self._open:
-            raise LinkError(f"{self.uri}: {name} on a link that is not open")
+    def _action(self, name: FlightAction) -> None:
+        # "arm": nothing to send, the AR.Drone arms on take-off
         if name == "takeoff":
             self._send_at([Ref(0, takeoff=True)] * REF_REPEATS, separate=True)
         elif name == "land":

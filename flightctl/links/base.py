@@ -3,17 +3,36 @@
 Modelled on python-can's ``BusABC``: the base class owns context-manager use, an idempotent
 ``close()``, the health counters and argument checks; a link implements a few ``_hooks``.
 Links are chosen by URI scheme through the lazy registry in ``flightctl.links``.
+
+The contract every link keeps (``tests/contract`` checks it against each registered scheme):
+
+* a URI the link cannot use raises :class:`LinkError` naming the URI, from the constructor;
+* ``read_state``, ``send`` and the flight actions on a link that is not open (never opened, or
+  closed) raise :class:`LinkError`; ``open()`` twice is one open, ``close()`` twice (or on a link
+  never opened) is fine, a closed link does not reopen; ``with link:`` opens and closes it;
+* ``read_state(timeout)`` returns within about ``timeout`` when nothing arrives (a lockstep link
+  waits for the answer to the step in flight up to its own timeout, then raises LinkError);
+* ``send`` of a command with a non-finite value raises :class:`LinkError` and sends nothing
+  (counted in ``health().detail["bad_commands"]``);
+* ``health()`` is a copy: changing it changes nothing in the link;
+* ``truth()`` is the simulated vehicle's noise-free state (:class:`~flightctl.messages.Truth`), None on
+  a real vehicle; ``autonomous_takeoff`` says whether the vehicle climbs to its take-off height by
+  itself after ``takeoff()`` (MAVLink, CAN) or the controller flies the climb (AR.Drone, simulations).
 """
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 from urllib.parse import parse_qs, urlsplit
 
-from flightctl.messages import Command, LinkHealth, VehicleState
+from flightctl.messages import Command, LinkHealth, Truth, VehicleState
+
+FlightAction = Literal["arm", "takeoff", "land", "emergency"]
+"""The flight actions a link takes (``Transport.arm()`` ... ``emergency()``; the ``_action`` hook's names)."""
 
 
 class LinkError(RuntimeError):
@@ -24,17 +43,24 @@ class Transport(ABC):
     """A vehicle link. Units and frames as in :mod:`flightctl.messages`."""
 
     scheme: ClassVar[str] = ""
+    autonomous_takeoff: ClassVar[bool] = False
+    """True: after ``takeoff()`` the vehicle climbs to its take-off height by itself; False: the
+    controller flies the climb."""
 
     def __init__(self, uri: str, **options: Any) -> None:
-        parts = urlsplit(uri)
+        try:
+            parts = urlsplit(uri)
+            port = parts.port  # range-checked by urllib
+        except ValueError as exc:
+            raise LinkError(f"{uri!r}: bad URI: {exc}") from exc
         if parts.scheme != self.scheme:
             raise LinkError(f"{type(self).__name__} takes {self.scheme}:// URIs, got {uri!r}")
         self.uri = uri
         self.host = parts.hostname or ""
-        self.port = parts.port
+        self.port = port
         self.query = {k: v[-1] for k, v in parse_qs(parts.query).items()}
         self.options = options
-        self._health = LinkHealth()
+        self._health = LinkHealth(detail={"bad_commands": 0})
         self._open = False
         self._closed = False
         # optional tap on the raw bytes ("rx"/"tx", datagram), e.g. the MCAP logger's /link/raw
@@ -82,29 +108,47 @@ class Transport(ABC):
         return state
 
     def send(self, cmd: Command) -> None:
+        """Send one command; a non-finite value is rejected (LinkError), nothing is sent."""
         if not self._open:
             raise LinkError(f"{self.uri}: send on a link that is not open")
+        if not (math.isfinite(cmd.theta_in) and math.isfinite(cmd.phi_in) and math.isfinite(cmd.v_z_in)
+                and math.isfinite(cmd.yaw_rate)):
+            self._health.detail["bad_commands"] = self._health.detail.get("bad_commands", 0) + 1
+            raise LinkError(f"{self.uri}: non-finite command not sent (theta_in={cmd.theta_in}, "
+                            f"phi_in={cmd.phi_in}, v_z_in={cmd.v_z_in}, yaw_rate={cmd.yaw_rate})")
         self._send(cmd)
         self._health.packets_tx += 1
 
     def health(self) -> LinkHealth:
+        """A copy of the counters (changing it changes nothing in the link)."""
         return replace(self._health, detail=dict(self._health.detail))
+
+    def truth(self) -> Truth | None:
+        """The simulated vehicle's noise-free state now (for metrics and plots); None on a real vehicle."""
+        return None
 
     # -- flight actions (links without them land/take off by command only) -------------------------
     def arm(self) -> None:
         """Arm the motors (a no-op for vehicles that arm on take-off, like the AR.Drone)."""
+        self._do_action("arm")
 
     def takeoff(self) -> None:
-        self._action("takeoff")
+        self._do_action("takeoff")
 
     def land(self) -> None:
-        self._action("land")
+        self._do_action("land")
 
     def emergency(self) -> None:
-        self._action("emergency")
+        self._do_action("emergency")
 
-    def _action(self, name: str) -> None:
-        """Hook for flight actions; the default accepts them (in-process plants fly already)."""
+    def _do_action(self, name: FlightAction) -> None:
+        if not self._open:
+            raise LinkError(f"{self.uri}: {name} on a link that is not open")
+        self._action(name)
+
+    def _action(self, name: FlightAction) -> None:
+        """Hook for flight actions (called on an open link only); the default accepts them (in-process
+        plants fly already)."""
 
     # -- hooks -------------------------------------------------------------------------------------
     @abstractmethod

@@ -12,8 +12,8 @@ URI format::
 
 Frames (all layouts, scales and ranges in :mod:`protocols.can`): ``send(Command)`` sends
 CONTROLLER_HEARTBEAT (0x101, seq, HOVER flag, the latest action request) and then COMMAND (0x100,
-theta_in / phi_in / v_z_in / yaw_rate as scaled int16; values are clipped to the frame's range and a
-non-finite command is sent as hover, counted in ``detail["bad_commands"]``). The vehicle sends
+theta_in / phi_in / v_z_in / yaw_rate as scaled int16; values are clipped to the frame's range; a
+non-finite command is rejected by :meth:`Transport.send`, counted in ``detail["bad_commands"]``). The vehicle sends
 POSITION / VELOCITY / ATTITUDE / STATUS (0x200..0x203) sharing one sequence number; a
 :class:`VehicleState` is produced when all four of one sequence number are in. No unit or frame
 conversion: the frame map is in the paper frame and SI already.
@@ -40,7 +40,7 @@ from urllib.parse import urlsplit
 
 import can
 
-from flightctl.links.base import LinkError, Transport
+from flightctl.links.base import FlightAction, LinkError, Transport
 from flightctl.messages import Command, VehicleState
 from protocols.can import (
     ALT_LSB,
@@ -168,27 +168,19 @@ class CanTransport(Transport):
                 return self._newest
 
     def _send(self, cmd: Command) -> None:
-        vals = (cmd.theta_in, cmd.phi_in, cmd.v_z_in, cmd.yaw_rate)
-        if not all(math.isfinite(v) for v in vals):
-            self._health.detail["bad_commands"] += 1
         frame, hover = command_frame(cmd)
         self._hover = hover
         self._heartbeat()
         self._tx(encode(frame))
 
-    def _action(self, name: str) -> None:
-        if not self._open:
-            raise LinkError(f"{self.uri}: {name} on a link that is not open")
-        action = {"takeoff": Action.TAKEOFF, "land": Action.LAND, "emergency": Action.EMERGENCY}[name]
-        if name == "emergency":
+    def _action(self, name: FlightAction) -> None:
+        action = {"arm": Action.ARM, "takeoff": Action.TAKEOFF, "land": Action.LAND,
+                  "emergency": Action.EMERGENCY}[name]
+        if name == "arm":
+            self._emergency = False
+        elif name == "emergency":
             self._emergency = True
         self._request(action)
-
-    def arm(self) -> None:
-        if not self._open:
-            raise LinkError(f"{self.uri}: arm on a link that is not open")
-        self._emergency = False
-        self._request(Action.ARM)
 
     # ---- internals
     def _request(self, action: Action) -> None:

@@ -16,9 +16,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from flightctl.links.base import LinkError, Transport
-from flightctl.messages import Command, VehicleState
-from sitl.plant.linear import LinearPlant, PlantState
+from flightctl.links.base import FlightAction, LinkError, Transport
+from flightctl.messages import Command, Truth, VehicleState
+from sitl.plant.linear import LinearPlant
 
 
 class InprocTransport(Transport):
@@ -28,17 +28,15 @@ class InprocTransport(Transport):
         super().__init__(uri, **options)
         plant = options.get("plant")
         if plant is None:
-            raise LinkError("inproc:// needs a plant= option (the sim builds it from the scenario)")
+            raise LinkError(f"{uri!r}: inproc:// needs a plant= option (the sim builds it from the scenario)")
         self.plant: LinearPlant = plant
         self.period = float(options.get("period", 0.01))
         if not 0.0 < self.period <= 1.0:
-            raise LinkError(f"inproc:// period {self.period} outside (0, 1] s")
+            raise LinkError(f"{uri!r}: period {self.period} outside (0, 1] s")
         self._last_cmd = Command(0, 0.0, 0.0, 0.0)
         self.flying = bool(options.get("flying", True))
         self.landing = False
         self.emergency_cut = False
-
-    autonomous_takeoff = False
 
     def _open_link(self) -> None:
         pass
@@ -58,7 +56,7 @@ class InprocTransport(Transport):
             emergency=self.emergency_cut,
         )
 
-    def _action(self, name: str) -> None:
+    def _action(self, name: FlightAction) -> None:
         if name == "takeoff" and not self.emergency_cut:
             self.flying, self.landing = True, False
         elif name == "land":
@@ -78,6 +76,6 @@ class InprocTransport(Transport):
             return
         self.plant.step(cmd.theta_in, cmd.phi_in, cmd.v_z_in, cmd.yaw_rate, self.period)
 
-    def truth(self) -> PlantState:
+    def truth(self) -> Truth:
         """The plant's noise-free state (for metrics and plots; real links have none)."""
         return self.plant.truth()

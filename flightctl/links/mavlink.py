@@ -89,7 +89,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from flightctl.links.base import LinkError, Transport
+from flightctl.links.base import FlightAction, LinkError, Transport
 from flightctl.messages import Command, VehicleState
 from protocols.mavlink import (
     Px4Main,
@@ -197,7 +197,10 @@ class MavlinkTransport(Transport):
         super().__init__("mavlink://" + (f"?{query}" if query else ""), **options)
         self.uri = uri
         self.connstr = uri[len("mavlink://"):].split("?", 1)[0]
-        self.kind, self.addr_host, self.addr_port = parse_connstr(self.connstr)
+        try:
+            self.kind, self.addr_host, self.addr_port = parse_connstr(self.connstr)
+        except (LinkError, ValueError) as exc:
+            raise LinkError(f"{uri!r}: {exc}") from None
 
         def opt(name: str, default: float) -> float:
             v = options.get(name, self.query.get(name, default))
@@ -212,7 +215,7 @@ class MavlinkTransport(Transport):
         self.sysid = int(opt("sysid", 255))
         self.compid = int(opt("compid", M.MAV_COMP_ID_ONBOARD_COMPUTER))
         tgt = options.get("target", self.query.get("target"))
-        self.target: int | None = int(tgt) if tgt is not None else None
+        self.target: int | None = int(opt("target", 0)) if tgt is not None else None
         self.rate = opt("rate", 50.0)
         self.climb_max = opt("climb_max", 2.5)
         self.descent_max = opt("descent_max", 1.5)
@@ -339,18 +342,14 @@ class MavlinkTransport(Transport):
                 self._start_command(M.MAV_CMD_DO_SET_MODE, float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
                                     float(Px4Main.OFFBOARD), 0.0)
 
-    def arm(self) -> None:
-        if not self._open:
-            raise LinkError(f"{self.uri}: arm on a link that is not open")
-        self._emergency = False
-        if self.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA:
-            self._command(M.MAV_CMD_DO_SET_MODE, float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(ARDUPILOT_GUIDED))
-        self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-
-    def _action(self, name: str) -> None:
-        if not self._open:
-            raise LinkError(f"{self.uri}: {name} on a link that is not open")
-        if name == "takeoff":
+    def _action(self, name: FlightAction) -> None:
+        if name == "arm":
+            self._emergency = False
+            if self.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA:
+                self._command(M.MAV_CMD_DO_SET_MODE, float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                              float(ARDUPILOT_GUIDED))
+            self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        elif name == "takeoff":
             self._stream_since = None
             if self._command(M.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan,
                              self.takeoff_alt) == M.MAV_RESULT_ACCEPTED:

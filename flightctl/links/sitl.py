@@ -33,7 +33,7 @@ import threading
 import time
 from typing import Any
 
-from flightctl.links.base import LinkError, Transport
+from flightctl.links.base import FlightAction, LinkError, Transport
 from flightctl.messages import Command, VehicleState
 from protocols import hil
 from protocols.mavlink import mavlink2, new_codec
@@ -77,26 +77,28 @@ def _truthy(v: Any) -> bool:
 
 class SitlTransport(Transport):
     scheme = "sitl"
-    autonomous_takeoff = False
 
     def __init__(self, uri: str = f"sitl://{DEFAULT_HOST}:{DEFAULT_PORT}", **options: Any) -> None:
         super().__init__(uri, **options)
         self.host = self.host or DEFAULT_HOST
         self.port: int = self.port or DEFAULT_PORT
         q = self.query
-        self.timeout = float(options.get("timeout", q.get("timeout", 1.0)))
-        self.retry = float(options.get("retry", q.get("retry", 0.2)))
+        try:
+            self.timeout = float(options.get("timeout", q.get("timeout", 1.0)))
+            self.retry = float(options.get("retry", q.get("retry", 0.2)))
+        except (TypeError, ValueError) as exc:
+            raise LinkError(f"{uri!r}: timeout and retry must be numbers of seconds: {exc}") from None
         self.exact = _truthy(options.get("exact", q.get("exact", "1")))
         spin = str(options.get("spin", q.get("spin", "auto")))
         self.spin_auto = spin == "auto"
         try:
             self.spin = AUTO_SPIN_S if self.spin_auto else float(spin)
         except ValueError:
-            raise LinkError(f"{uri}: spin must be 'auto' or a number of seconds, not {spin!r}") from None
+            raise LinkError(f"{uri!r}: spin must be 'auto' or a number of seconds, not {spin!r}") from None
         if not self.timeout > 0.0 or not self.retry > 0.0:
-            raise LinkError(f"{uri}: timeout and retry must be > 0")
+            raise LinkError(f"{uri!r}: timeout and retry must be > 0")
         if not 0.0 <= self.spin <= self.timeout:
-            raise LinkError(f"{uri}: spin must be in [0, timeout]")
+            raise LinkError(f"{uri!r}: spin must be in [0, timeout]")
         setup = options.get("setup")
         self.setup: dict[str, Any] = dict(setup) if setup is not None else dict(DEFAULT_SETUP)
         if "period" in options:
@@ -193,11 +195,11 @@ class SitlTransport(Transport):
         return self._truth
 
     # -- flight actions: events on the next step ------------------------------------------------------
-    def arm(self) -> None:
-        self._armed = True
-
-    def _action(self, name: str) -> None:
-        bit = {"takeoff": hil.EVT_TAKEOFF, "land": hil.EVT_LAND, "emergency": hil.EVT_EMERGENCY}.get(name, 0)
+    def _action(self, name: FlightAction) -> None:
+        if name == "arm":
+            self._armed = True
+            return
+        bit = {"takeoff": hil.EVT_TAKEOFF, "land": hil.EVT_LAND, "emergency": hil.EVT_EMERGENCY}[name]
         self._events |= bit
         if name == "takeoff":
             self._armed = True

@@ -30,6 +30,7 @@ from flightctl.messages import FlightState, Setpoint, VehicleState
 from flightctl.runtime.loop import Reference
 
 if TYPE_CHECKING:
+    from flightctl.links.base import FlightAction
     from flightctl.runtime.loop import Loop
 
 
@@ -267,12 +268,14 @@ class FlightSupervisor(Reference):
             return
         self._start_pending = True  # take off once a fresh state passes the pre-flight checks
 
-    def _action(self, name: str) -> bool:
+    def _action(self, name: FlightAction) -> bool:
         """A link flight action that never raises into the loop; False (and an event) if it failed."""
         if self._loop is None:
             return True
+        link = self._loop.transport
+        act = {"arm": link.arm, "takeoff": link.takeoff, "land": link.land, "emergency": link.emergency}[name]
         try:
-            getattr(self._loop.transport, name)()
+            act()
             return True
         except Exception as exc:  # noqa: BLE001 - a failed action is a failsafe matter, not a crash
             self._event("action_error", f"{name}: {type(exc).__name__}: {exc}")

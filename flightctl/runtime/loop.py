@@ -17,7 +17,7 @@ import numpy as np
 
 from flightctl.control.hybrid import Autopilot
 from flightctl.links.base import LinkError, Transport
-from flightctl.messages import HOVER_COMMAND, Command, Event, Setpoint, StepResult, VehicleState
+from flightctl.messages import HOVER_COMMAND, Command, Event, Setpoint, StepResult, Truth, VehicleState
 from flightctl.runtime.clock import Clock
 
 STAGES = ("read", "estimate", "control", "send")
@@ -69,7 +69,7 @@ class StepRecord:
     stage_us: dict[str, float]
     lateness_s: float
     overrun: bool
-    truth: object | None = None
+    truth: Truth | None = None
 
 
 @dataclass
@@ -125,7 +125,6 @@ class Loop:
         self.stats = LoopStats()
         self.last_command: Command = HOVER_COMMAND
         self._initialized = False
-        self._truth = getattr(transport, "truth", None)
         self.supervisor = supervisor
         self.send_errors = 0
         self.read_errors = 0
@@ -171,7 +170,7 @@ class Loop:
             meas = None
         t1 = perf()
         stage["read"] = (t1 - t0) * 1e6
-        truth = self._truth() if self._truth is not None else None
+        truth = self.transport.truth()
         t1 = perf()
         result: StepResult | None = None
         est = (float("nan"),) * 3

@@ -26,24 +26,9 @@ class SilentAfter(InprocTransport):
 
 
 def fly(mission="square", link=None, cfg=None, max_duration=120.0):
-    cfg = cfg or read_flight_config()
-    opts = {"link_options": {}} if link is None else {}
-    if link is not None:
-        from flightctl import links
-
-        links.REGISTRY["inproc-test"] = (__name__, "_Factory")
-        _Factory.instance = link
-        return run_fly("inproc-test://", mission, flight_cfg=cfg, clock=LockstepClock(0.01),
-                       install_signals=False, max_duration=max_duration)
-    return run_fly("inproc://", mission, flight_cfg=cfg, clock=LockstepClock(0.01), install_signals=False,
-                   max_duration=max_duration, **opts)
-
-
-class _Factory:
-    instance = None
-
-    def __new__(cls, uri, **kw):
-        return cls.instance
+    """Fly over ``link`` (a Transport, injected) or, without one, ``inproc://`` built by ``run_fly``."""
+    return run_fly("inproc://" if link is None else link, mission, flight_cfg=cfg or read_flight_config(),
+                   clock=LockstepClock(0.01), install_signals=False, max_duration=max_duration)
 
 
 def kinds(doc):
@@ -92,7 +77,7 @@ def test_low_battery_lands():
     assert doc["final_state"] == "LANDED"
 
 
-def test_stop_request_lands_cleanly():
+def test_stop_request_lands_cleanly(monkeypatch):
     from flightctl.runtime import flight
 
     orig = flight.FlightSupervisor.decide
@@ -102,11 +87,8 @@ def test_stop_request_lands_cleanly():
             self.request_stop("signal SIGTERM")
         return orig(self, t, meas)
 
-    flight.FlightSupervisor.decide = decide
-    try:
-        doc = fly("square")
-    finally:
-        flight.FlightSupervisor.decide = orig
+    monkeypatch.setattr(flight.FlightSupervisor, "decide", decide)
+    doc = fly("square")
     assert "stop" in doc["failsafes"] and doc["final_state"] == "LANDED"
     assert doc["time_in_state_s"].get("MISSION", 0.0) < 2.0
 

@@ -15,6 +15,7 @@ from flightctl.runtime.flight import FlightSupervisor, load_mission, read_flight
 
 def test_stop_before_start_never_takes_off():
     link = InprocTransport("inproc://", **_inproc_options(0.01))
+    link.open()  # an action would reach the hook
     sup = FlightSupervisor(read_flight_config(), load_mission("square"), autonomous_takeoff=False)
     taken = []
     link._action = lambda name: taken.append(name)  # type: ignore[method-assign]
@@ -31,7 +32,7 @@ def test_stop_before_start_never_takes_off():
     assert sup.done and sup.state == FlightState.LANDED and "takeoff" not in taken
 
 
-def test_ground_station_hold_during_a_mission_is_not_undone():
+def test_ground_station_hold_during_a_mission_is_not_undone(monkeypatch):
     orig = flight.FlightSupervisor.decide
     seen = {}
 
@@ -44,11 +45,8 @@ def test_ground_station_hold_during_a_mission_is_not_undone():
             self.gcs_land(t)
         return orig(self, t, meas)
 
-    flight.FlightSupervisor.decide = decide
-    try:
-        doc = run_fly("inproc://", "square", clock=LockstepClock(0.01), install_signals=False)
-    finally:
-        flight.FlightSupervisor.decide = orig
+    monkeypatch.setattr(flight.FlightSupervisor, "decide", decide)
+    doc = run_fly("inproc://", "square", clock=LockstepClock(0.01), install_signals=False)
     assert seen["state"] == FlightState.HOVERING  # still holding 3 s later, mission not restarted
     assert doc["final_state"] == "LANDED"
 
@@ -73,19 +71,8 @@ class NaNAfter(InprocTransport):
 
 
 def _fly(link, cfg=None, mission="square"):
-    from flightctl import links
-
-    links.REGISTRY["inproc-safety"] = (__name__, "_Factory")
-    _Factory.instance = link
-    return run_fly("inproc-safety://", mission, flight_cfg=cfg or read_flight_config(), clock=LockstepClock(0.01),
+    return run_fly(link, mission, flight_cfg=cfg or read_flight_config(), clock=LockstepClock(0.01),
                    install_signals=False, max_duration=60.0)
-
-
-class _Factory:
-    instance = None
-
-    def __new__(cls, uri, **kw):
-        return cls.instance
 
 
 @pytest.mark.parametrize("link_cls", [RaisingAfter, NaNAfter])
@@ -96,7 +83,7 @@ def test_a_failing_or_poisoned_link_is_no_state_then_hover_then_land(link_cls):
     assert link.landing or not link.flying  # the land action reached the vehicle
 
 
-def test_stop_during_link_loss_lands_at_once():
+def test_stop_during_link_loss_lands_at_once(monkeypatch):
     class Silent(InprocTransport):
         def _read_state(self, timeout):
             return None if self.plant.t >= 5.0 else super()._read_state(timeout)
@@ -108,11 +95,8 @@ def test_stop_during_link_loss_lands_at_once():
             self.request_stop("signal SIGTERM")
         return orig(self, t, meas)
 
-    flight.FlightSupervisor.decide = decide
-    try:
-        doc = _fly(Silent(**_inproc_options(0.01)))
-    finally:
-        flight.FlightSupervisor.decide = orig
+    monkeypatch.setattr(flight.FlightSupervisor, "decide", decide)
+    doc = _fly(Silent(**_inproc_options(0.01)))
     landing = next(e["t"] for e in doc["events"] if e["kind"] == "state" and "-> LANDING" in e["detail"])
     assert landing == pytest.approx(6.0, abs=0.02)  # not at land_timeout (10 s)
 
