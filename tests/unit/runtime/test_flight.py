@@ -58,6 +58,26 @@ def test_link_loss_hovers_then_lands():
     assert link.plant.truth().position[2] <= 0.05  # it did come down
 
 
+def test_a_link_factory_gets_the_options_run_fly_derives_from_the_uri():
+    built = []
+
+    def factory(uri, **options):
+        built.append(SilentAfter(uri, silent_from=6.0, **options))  # the in-process plant and period come in
+        return built[-1]
+
+    doc = run_fly("inproc://", "square", clock=LockstepClock(0.01), install_signals=False, max_duration=60.0,
+                  link_factory=factory)
+    assert len(built) == 1 and built[0].period == 0.01 and not built[0].is_open  # run_fly closed it
+    assert doc["failsafes"][:2] == ["link_lost_hover", "link_lost_land"] and doc["link"] == "inproc://"
+
+
+def test_an_injected_link_takes_no_link_options():
+    link = SilentAfter(**_inproc_options(0.01))
+    with pytest.raises(ValueError, match="link_options"):
+        run_fly(link, "square", clock=LockstepClock(0.01), install_signals=False, link_options={"period": 0.02})
+    assert not link.is_open
+
+
 def test_short_dropout_recovers_and_mission_completes():
     link = SilentAfter(silent_from=6.0, silent_until=6.3, **_inproc_options(0.01))
     doc = fly("square", link=link)
