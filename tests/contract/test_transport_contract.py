@@ -13,7 +13,7 @@ from flightctl.links.base import LinkError, Transport
 from flightctl.messages import HOVER_COMMAND, Command, VehicleState
 
 BOUND_S = 5.0
-"""Generous wall-clock bound for "returns, does not hang" (a shared 2-core machine under load)."""
+"""Generous wall-clock bound for "returns, does not hang" (a 2-core machine under load)."""
 
 
 def _first_state(link: Transport, within: float = BOUND_S) -> VehicleState:
