@@ -90,7 +90,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from flightctl.links.base import LinkError, Transport
+from flightctl.links.base import FlightAction, LinkError, Transport
 from flightctl.messages import Command, VehicleState
 from flightctl.signing import load_key
 from protocols.connstr import ConnStrError, parse_connstr
@@ -188,7 +188,7 @@ class MavlinkTransport(Transport):
         self.sysid = int(opt("sysid", 255))
         self.compid = int(opt("compid", M.MAV_COMP_ID_ONBOARD_COMPUTER))
         tgt = options.get("target", self.query.get("target"))
-        self.target: int | None = int(tgt) if tgt is not None else None
+        self.target: int | None = int(opt("target", 0)) if tgt is not None else None
         self.rate = opt("rate", 50.0)
         self.climb_max = opt("climb_max", 2.5)
         self.descent_max = opt("descent_max", 1.5)
@@ -315,18 +315,14 @@ class MavlinkTransport(Transport):
                 self._start_command(M.MAV_CMD_DO_SET_MODE, float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
                                     float(Px4Main.OFFBOARD), 0.0)
 
-    def arm(self) -> None:
-        if not self._open:
-            raise LinkError(f"{self.uri}: arm on a link that is not open")
-        self._emergency = False
-        if self.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA:
-            self._command(M.MAV_CMD_DO_SET_MODE, float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(ARDUPILOT_GUIDED))
-        self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-
-    def _action(self, name: str) -> None:
-        if not self._open:
-            raise LinkError(f"{self.uri}: {name} on a link that is not open")
-        if name == "takeoff":
+    def _action(self, name: FlightAction) -> None:
+        if name == "arm":
+            self._emergency = False
+            if self.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA:
+                self._command(M.MAV_CMD_DO_SET_MODE, float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+                              float(ARDUPILOT_GUIDED))
+            self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        elif name == "takeoff":
             self._stream_since = None
             if self._command(M.MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 0.0, math.nan, math.nan, math.nan,
                              self.takeoff_alt) == M.MAV_RESULT_ACCEPTED:

@@ -17,7 +17,7 @@ import numpy as np
 
 from flightctl.control.hybrid import Autopilot
 from flightctl.links.base import LinkError, Transport
-from flightctl.messages import HOVER_COMMAND, STAGES, Command, Event, Setpoint, StepResult, VehicleState
+from flightctl.messages import HOVER_COMMAND, STAGES, Command, Event, Setpoint, StepResult, Truth, VehicleState
 from flightctl.metrics import percentile_summary
 from flightctl.reference import Reference
 from flightctl.runtime.clock import Clock
@@ -53,7 +53,7 @@ class StepRecord:
     stage_us: dict[str, float]
     lateness_s: float
     overrun: bool
-    truth: object | None = None
+    truth: Truth | None = None
 
 
 @dataclass
@@ -104,7 +104,6 @@ class Loop:
         self.stats = LoopStats()
         self.last_command: Command = HOVER_COMMAND
         self._initialized = False
-        self._truth = getattr(transport, "truth", None)
         self.supervisor = supervisor
         self.send_errors = 0
         self.read_errors = 0
@@ -150,7 +149,7 @@ class Loop:
             meas = None
         t1 = perf()
         stage["read"] = (t1 - t0) * 1e6
-        truth = self._truth() if self._truth is not None else None
+        truth = self.transport.truth()
         t1 = perf()
         result: StepResult | None = None
         est = (float("nan"),) * 3

@@ -26,24 +26,9 @@ class SilentAfter(InprocTransport):
 
 
 def fly(mission="square", link=None, cfg=None, max_duration=120.0):
-    cfg = cfg or read_flight_config()
-    opts = {"link_options": {}} if link is None else {}
-    if link is not None:
-        from flightctl import links
-
-        links.REGISTRY["inproc-test"] = (__name__, "_Factory")
-        _Factory.instance = link
-        return run_fly("inproc-test://", mission, flight_cfg=cfg, clock=LockstepClock(0.01),
-                       install_signals=False, max_duration=max_duration)
-    return run_fly("inproc://", mission, flight_cfg=cfg, clock=LockstepClock(0.01), install_signals=False,
-                   max_duration=max_duration, **opts)
-
-
-class _Factory:
-    instance = None
-
-    def __new__(cls, uri, **kw):
-        return cls.instance
+    """Fly over ``link`` (a Transport, injected) or, without one, ``inproc://`` built by ``run_fly``."""
+    return run_fly("inproc://" if link is None else link, mission, flight_cfg=cfg or read_flight_config(),
+                   clock=LockstepClock(0.01), install_signals=False, max_duration=max_duration)
 
 
 def kinds(doc):
@@ -71,6 +56,26 @@ def test_link_loss_hovers_then_lands():
     assert ev["link_lost_hover"] == pytest.approx(6.5, abs=0.02)
     assert ev["link_lost_land"] == pytest.approx(11.0, abs=0.02)
     assert link.plant.truth().position[2] <= 0.05  # it did come down
+
+
+def test_a_link_factory_gets_the_options_run_fly_derives_from_the_uri():
+    built = []
+
+    def factory(uri, **options):
+        built.append(SilentAfter(uri, silent_from=6.0, **options))  # the in-process plant and period come in
+        return built[-1]
+
+    doc = run_fly("inproc://", "square", clock=LockstepClock(0.01), install_signals=False, max_duration=60.0,
+                  link_factory=factory)
+    assert len(built) == 1 and built[0].period == 0.01 and not built[0].is_open  # run_fly closed it
+    assert doc["failsafes"][:2] == ["link_lost_hover", "link_lost_land"] and doc["link"] == "inproc://"
+
+
+def test_an_injected_link_takes_no_link_options():
+    link = SilentAfter(**_inproc_options(0.01))
+    with pytest.raises(ValueError, match="link_options"):
+        run_fly(link, "square", clock=LockstepClock(0.01), install_signals=False, link_options={"period": 0.02})
+    assert not link.is_open
 
 
 def test_short_dropout_recovers_and_mission_completes():

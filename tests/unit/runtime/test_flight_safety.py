@@ -16,6 +16,7 @@ from flightctl.runtime.flight import FlightSupervisor, read_flight_config
 
 def test_stop_before_start_never_takes_off():
     link = InprocTransport("inproc://", **_inproc_options(0.01))
+    link.open()  # an action would reach the hook
     sup = FlightSupervisor(read_flight_config(), load_mission("square"), autonomous_takeoff=False)
     taken = []
     link._action = lambda name: taken.append(name)  # type: ignore[method-assign]
@@ -71,19 +72,8 @@ class NaNAfter(InprocTransport):
 
 
 def _fly(link, cfg=None, mission="square"):
-    from flightctl import links
-
-    links.REGISTRY["inproc-safety"] = (__name__, "_Factory")
-    _Factory.instance = link
-    return run_fly("inproc-safety://", mission, flight_cfg=cfg or read_flight_config(), clock=LockstepClock(0.01),
+    return run_fly(link, mission, flight_cfg=cfg or read_flight_config(), clock=LockstepClock(0.01),
                    install_signals=False, max_duration=60.0)
-
-
-class _Factory:
-    instance = None
-
-    def __new__(cls, uri, **kw):
-        return cls.instance
 
 
 @pytest.mark.parametrize("link_cls", [RaisingAfter, NaNAfter])
