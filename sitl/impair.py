@@ -29,8 +29,11 @@ import heapq
 import random
 import re
 from dataclasses import dataclass, fields
+from typing import Any, Generic, TypeVar
 
 __all__ = ["Channel", "ImpairSpec", "LinkImpairment", "Outages", "parse_duration"]
+
+T = TypeVar("T")
 
 _DURATION = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(s|ms|us)?\s*$")
 _UNIT_S = {None: 1.0, "s": 1.0, "ms": 1e-3, "us": 1e-6}
@@ -197,15 +200,16 @@ class Outages:
         return iv is not None
 
 
-class Channel:
+class Channel(Generic[T]):
     """One direction of an impaired link: ``submit`` datagrams as they are sent, collect them from
-    ``due`` when they arrive (in arrival order; equal arrival times keep the sending order)."""
+    ``due`` when they arrive (in arrival order; equal arrival times keep the sending order). An item
+    is the datagram, or whatever the server carries with it (its address, its socket)."""
 
     def __init__(self, spec: ImpairSpec, rng: random.Random, outages: Outages) -> None:
         self.spec = spec
         self._rng = rng
         self._outages = outages
-        self._queue: list[tuple[int, int, bytes]] = []  # (arrival us, submission number, datagram)
+        self._queue: list[tuple[int, int, T]] = []  # (arrival us, submission number, datagram)
         self._n = 0
         self._bad = False  # Gilbert-Elliott state
         self._last_delivered = -1
@@ -233,7 +237,7 @@ class Channel:
             d += self._rng.uniform(-s.jitter_s, s.jitter_s)
         return now_us + max(0, round(d * 1e6))
 
-    def submit(self, data: bytes, now_us: int) -> None:
+    def submit(self, data: T, now_us: int) -> None:
         self.stats["submitted"] += 1
         if self._outages.down(now_us):
             self.stats["lost_outage"] += 1
@@ -248,11 +252,11 @@ class Channel:
             t = self._arrival(now_us)
             if t > now_us:
                 self.stats["delayed"] += 1
-            heapq.heappush(self._queue, (t, self._n, data))
+            heapq.heappush(self._queue, (t, self._n, data))  # n is unique: items are never compared
         self._n += 1
 
-    def due(self, now_us: int) -> list[bytes]:
-        out = []
+    def due(self, now_us: int) -> list[T]:
+        out: list[T] = []
         q = self._queue
         while q and q[0][0] <= now_us:
             _, n, data = heapq.heappop(q)
@@ -278,8 +282,8 @@ class LinkImpairment:
         self.seed = seed
         # string seeds are hashed with SHA-512 by random.Random: stable across runs and platforms
         self.outages = Outages(self.spec, random.Random(f"impair/{seed}/outage"))
-        self.up = Channel(self.spec, random.Random(f"impair/{seed}/up"), self.outages)
-        self.down = Channel(self.spec, random.Random(f"impair/{seed}/down"), self.outages)
+        self.up: Channel[Any] = Channel(self.spec, random.Random(f"impair/{seed}/up"), self.outages)
+        self.down: Channel[Any] = Channel(self.spec, random.Random(f"impair/{seed}/down"), self.outages)
 
     def next_due_us(self) -> int | None:
         times = [t for t in (self.up.next_due_us(), self.down.next_due_us()) if t is not None]
