@@ -57,6 +57,7 @@ from types import FrameType
 from typing import Any
 
 from sitl.firmware import Firmware, FirmwareConfig
+from sitl.impair import ImpairSpec, LinkImpairment
 from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState, load_params
 from sitl.plant.nonlinear import NonlinearParams, NonlinearPlant, load_nonlinear_params
 from sitl.plant.protocol import SitlPlant
@@ -138,6 +139,10 @@ class ArdroneServer(ThreadedServer):
         :class:`FirmwareConfig` (watchdog timings, battery...); default from configs/sitl.toml.
     plant:
         ``"linear"`` (the identified TFs, default) or ``"nonlinear"`` (the 6-DOF physics plant).
+    impair:
+        Link impairments (:mod:`sitl.impair`, e.g. ``"loss=0.1,delay=20ms,jitter=10ms"``) applied to
+        every datagram in both directions: AT commands and navdata requests on their way in, navdata
+        on its way out. Seeded by ``impair_seed`` (default ``seed``).
     """
 
     def __init__(
@@ -150,6 +155,8 @@ class ArdroneServer(ThreadedServer):
         realtime: bool = True,
         firmware: FirmwareConfig | None = None,
         plant: str = "linear",
+        impair: ImpairSpec | str | None = None,
+        impair_seed: int | None = None,
     ) -> None:
         if plant not in PLANTS:
             raise ValueError(f"plant {plant!r} not one of {PLANTS}")
@@ -183,6 +190,11 @@ class ArdroneServer(ThreadedServer):
         self._subscribers: OrderedDict[Address, int] = OrderedDict()
         self.navdata_enabled = True
         """Set False to stop sending navdata (emulates a link loss drone -> client)."""
+        spec = ImpairSpec.parse(impair) if isinstance(impair, str) else impair
+        self.impairment: LinkImpairment | None = (
+            LinkImpairment(spec, seed if impair_seed is None else impair_seed)
+            if spec is not None and not spec.clean else None)
+        """What the link does to datagrams (None: a perfect link); its ``stats()`` count it."""
         self._stats = {
             "at_rx": 0,
             "at_malformed": 0,
@@ -278,6 +290,12 @@ class ArdroneServer(ThreadedServer):
             self._clock.now_us += round(dt_s * 1e6)
             self.firmware.advance(self._clock.now_us)
 
+    def impairment_stats(self) -> dict[str, object] | None:
+        """What the impairment did (``up`` = AT commands and navdata requests, ``down`` = navdata),
+        or None on a perfect link."""
+        with self.lock:
+            return None if self.impairment is None else self.impairment.stats()
+
     def send_raw_navdata(self, data: bytes) -> None:
         """Send ``data`` from the navdata socket to every subscriber (fault injection in tests)."""
         with self.lock:
@@ -294,6 +312,9 @@ class ArdroneServer(ThreadedServer):
                 timeout = _LOOP_S
                 with self.lock:
                     nxt = self.firmware.next_navdata_us
+                    if self.impairment is not None:
+                        due = self.impairment.next_due_us()
+                        nxt = due if nxt is None else nxt if due is None else min(nxt, due)
                     if nxt is not None and self.realtime:
                         timeout = min(timeout, max(0.0, (nxt - self._clock()) / 1e6))
                 try:
@@ -306,12 +327,22 @@ class ArdroneServer(ThreadedServer):
                     self._drain(sock, is_at=sock is at)
                 with self.lock:
                     now = self._clock()
+                    imp = self.impairment
+                    if imp is not None:
+                        for is_at, data, addr in imp.up.due(now):
+                            self._receive(is_at, data, addr, now)
                     self.firmware.advance(now)
                     pkt = self.firmware.navdata(now)
                     if pkt is not None and self.navdata_enabled:
                         for addr in list(self._subscribers):
-                            self._sendto(pkt, addr)
                             self._stats["navdata_tx"] += 1
+                            if imp is None:
+                                self._sendto(pkt, addr)
+                            else:
+                                imp.down.submit((pkt, addr), now)
+                    if imp is not None:
+                        for data, addr in imp.down.due(now):
+                            self._sendto(data, addr)
             except Exception:  # noqa: BLE001 - the loop must survive anything a peer causes
                 if self._stop.is_set():
                     return
@@ -330,22 +361,31 @@ class ArdroneServer(ThreadedServer):
                 continue
             with self.lock:
                 now = self._clock()
-                if is_at:
-                    self._stats["at_rx"] += 1
-                    before = self.firmware.session.malformed
-                    self.firmware.receive_at(data, now)
-                    if self.firmware.session.malformed != before:
-                        self._stats["at_malformed"] += 1
-                elif len(data) > MAX_WAKEUP:
-                    self._stats["navdata_malformed"] += 1
+                a = (str(addr[0]), int(addr[1]))
+                if self.impairment is None:
+                    self._receive(is_at, data, a, now)
                 else:
-                    self._stats["wakeups"] += 1
-                    a = (str(addr[0]), int(addr[1]))
-                    self._subscribers.pop(a, None)
-                    self._subscribers[a] = now
-                    while len(self._subscribers) > MAX_SUBSCRIBERS:
-                        self._subscribers.popitem(last=False)
-                    self.firmware.receive_wakeup(data, now)
+                    self.impairment.up.submit((is_at, data, a), now)
+                    for due_at, due_data, due_addr in self.impairment.up.due(now):
+                        self._receive(due_at, due_data, due_addr, now)
+
+    def _receive(self, is_at: bool, data: bytes, addr: Address, now: int) -> None:
+        """A datagram that reached the drone (after the impairment, if any). Under :attr:`lock`."""
+        if is_at:
+            self._stats["at_rx"] += 1
+            before = self.firmware.session.malformed
+            self.firmware.receive_at(data, now)
+            if self.firmware.session.malformed != before:
+                self._stats["at_malformed"] += 1
+        elif len(data) > MAX_WAKEUP:
+            self._stats["navdata_malformed"] += 1
+        else:
+            self._stats["wakeups"] += 1
+            self._subscribers.pop(addr, None)
+            self._subscribers[addr] = now
+            while len(self._subscribers) > MAX_SUBSCRIBERS:
+                self._subscribers.popitem(last=False)
+            self.firmware.receive_wakeup(data, now)
 
     def _sendto(self, data: bytes, addr: Address) -> None:
         nav = self._nav
@@ -374,7 +414,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--plant", choices=PLANTS, default="linear",
                     help="linear: the identified TFs (default); nonlinear: the 6-DOF physics plant")
     ap.add_argument("--physics", default=None, help="nonlinear plant physics (default configs/ardrone2_physics.toml)")
+    ap.add_argument("--impair", metavar="SPEC", default=None,
+                    help="seeded link impairments in both directions, e.g. loss=0.1,delay=20ms,jitter=10ms,"
+                         "dup=0.01,burst=4,outage=0.3s/5s (see sitl/impair.py)")
     args = ap.parse_args(list(argv) if argv is not None else None)
+    try:
+        impair = ImpairSpec.parse(args.impair) if args.impair else None
+    except ValueError as exc:
+        ap.error(str(exc))
 
     params: LinearPlantParams | NonlinearParams
     if args.plant == "linear":
@@ -384,7 +431,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.full:
         fw = FirmwareConfig(**{**{f: getattr(fw, f) for f in fw.__dataclass_fields__}, "full_options": True})
     server = ArdroneServer(args.host, args.at_port, args.navdata_port, params, seed=args.seed, firmware=fw,
-                           plant=args.plant)
+                           plant=args.plant, impair=impair)
     done = threading.Event()
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:
@@ -394,7 +441,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         server.start()
         at, nav = server.at_address, server.navdata_address
-        print(f"sitl: AR.Drone on {at[0]} AT {at[1]} navdata {nav[1]}, {args.plant} plant (Ctrl-C to stop)",
+        print(f"sitl: AR.Drone on {at[0]} AT {at[1]} navdata {nav[1]}, {args.plant} plant"
+              + (f", link impaired: {impair}" if impair is not None else "") + " (Ctrl-C to stop)",
               file=sys.stderr, flush=True)
         while not done.wait(0.2):
             pass
@@ -403,6 +451,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     print(f"sitl: stopped {server.stats}", file=sys.stderr, flush=True)
+    if server.impairment is not None:
+        print(f"sitl: impairment {server.impairment_stats()}", file=sys.stderr, flush=True)
     return 0
 
 
