@@ -31,7 +31,9 @@ from typing import IO, Any
 from mcap.writer import CompressionType, Writer
 
 from flightctl import __version__
-from flightctl.logs.schemas import CHANNELS, STAGES
+from flightctl.logs.schemas import CHANNELS
+from flightctl.messages import STAGES
+from protocols.units import euler_to_quaternion
 
 DEFAULT_BUDGETS_US = {"read": 2000.0, "estimate": 200.0, "control": 1000.0, "send": 500.0}
 GAIN_PARAM_NAMES = ("fuzzy_gain", "G_F", "fuzzy.gain", "gain")
@@ -64,6 +66,15 @@ def git_revision(timeout: float = 2.0) -> str | None:
     return rev if out.returncode == 0 and rev else None
 
 
+def run_metadata(scenario: str, controller: str, T: float, link: str, seed: int,
+                 config_data: dict[str, Any]) -> dict[str, Any]:
+    """Metadata records of a log: what ran (scenario, "" for a mission flight), with which resolved configs."""
+    return {
+        "run": {"scenario": scenario, "controller": controller, "link": link, "seed": str(seed), "T": str(T)},
+        "config": {"paper.toml (resolved)": json.dumps(config_data, default=str)},
+    }
+
+
 def _f(v: Any) -> float | None:
     """A float for JSON: NaN/inf -> None."""
     if v is None:
@@ -81,11 +92,8 @@ def _rpy(v: Any) -> dict[str, float | None]:
 
 
 def _quat(roll: float, pitch: float, yaw: float) -> dict[str, float]:
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return {"x": sr * cp * cy - cr * sp * sy, "y": cr * sp * cy + sr * cp * sy,
-            "z": cr * cp * sy - sr * sp * cy, "w": cr * cp * cy + sr * sp * sy}
+    w, x, y, z = euler_to_quaternion(roll, pitch, yaw)
+    return {"x": x, "y": y, "z": z, "w": w}
 
 
 def _meta_str(v: Any) -> str:
@@ -428,4 +436,4 @@ class McapLogger:
                     "orientation": _quat(ta[0], ta[1], ta[2])}})
 
 
-__all__ = ["McapLogger", "LogStats", "git_revision", "pick_compression"]
+__all__ = ["McapLogger", "LogStats", "git_revision", "pick_compression", "run_metadata"]

@@ -41,7 +41,7 @@ forward through the inverse of the motor lag and the rotor aerodynamic damping, 
 attitude feedback on top (rate loop inside an attitude loop). The vertical loop likewise feeds forward
 m v_d' + d v_d (d: the inflow damping of the plant) through the motor lag, plus P feedback on v_z
 with the hover thrust derived from the plant. Around hover the small-signal response therefore is
-G_id(s) (the physics notes' F(s) = G_id / G_cl prefilter, realised as model matching) while tilt,
+G_id(s) (the F(s) = G_id / G_cl prefilter of docs/physics.md, realised as model matching) while tilt,
 saturation, inflow and drag stay physical. The thrust command is *not* divided by cos(theta)cos(phi):
 the cross-coupling altitude drop comes out of the physics and the P loop only partly rejects it.
 """
@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 from scipy import signal
 
+from protocols.units import unit_quaternion_to_euler
 from sitl.integrators import zoh_discretize
 from sitl.plant.linear import UNIT_SCALE, Gust, PlantState, add_measurement_noise
 
@@ -444,12 +445,7 @@ class NonlinearPlant:
     def euler(self) -> tuple[float, float, float]:
         """ZYX Euler angles of the body (FLU) attitude: (phi_b, theta_b, psi) [rad]."""
         _, _, _, _, _, _, w, x, y, z, _, _, _ = self.s
-        R20 = 2.0 * (x * z - w * y)
-        R21 = 2.0 * (y * z + w * x)
-        R22 = 1.0 - 2.0 * (x * x + y * y)
-        R10 = 2.0 * (x * y + w * z)
-        R00 = 1.0 - 2.0 * (y * y + z * z)
-        return math.atan2(R21, R22), math.asin(max(-1.0, min(1.0, -R20))), math.atan2(R10, R00)
+        return unit_quaternion_to_euler(w, x, y, z)
 
     @property
     def body_rates(self) -> tuple[float, float, float]:
