@@ -14,6 +14,7 @@ from typing import Any
 import pytest
 
 from flightctl.fly import _inproc_options
+from flightctl.links.base import FlightAction
 from flightctl.links.inproc import InprocTransport
 from flightctl.messages import FlightState, Setpoint, VehicleState
 from flightctl.mission import load_mission
@@ -37,11 +38,7 @@ class RecordingLink(InprocTransport):
         super().__init__("inproc://", **_inproc_options(0.01))
         self.actions: list[str] = []
 
-    def arm(self) -> None:
-        self.actions.append("arm")
-        super().arm()
-
-    def _action(self, name: str) -> None:  # takeoff, land, emergency
+    def _action(self, name: FlightAction) -> None:  # arm, takeoff, land, emergency (on an open link)
         self.actions.append(name)
         super()._action(name)
 
@@ -51,6 +48,7 @@ class LoopSurface:
 
     def __init__(self) -> None:
         self.transport = RecordingLink()
+        self.transport.open()  # flight actions are refused on a link that is not open
         self.events: list[tuple[str, str]] = []
 
     def event(self, kind: str, detail: str = "") -> None:
