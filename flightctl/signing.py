@@ -55,10 +55,7 @@ def load_key(path: str | os.PathLike[str]) -> bytes:
         data = Path(path).read_bytes()
     except OSError as exc:
         raise SigningKeyError(f"cannot read MAVLink key file {os.fspath(path)!r}: {exc}") from exc
-    try:
-        return parse_key(data)
-    except SigningKeyError as exc:
-        raise SigningKeyError(f"{os.fspath(path)}: {exc}") from exc
+    return parse_key(data, os.fspath(path))
 
 
 def key_file_warning(path: str | os.PathLike[str]) -> str | None:

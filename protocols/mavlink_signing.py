@@ -94,8 +94,18 @@ class SigningKeyError(ValueError):
     """A key (or a key file's content) that is not a usable 32-byte secret."""
 
 
-def parse_key(data: bytes) -> bytes:
-    """The 32-byte secret from a key file's content (hex text or 32 raw bytes)."""
+def parse_key(data: bytes, source: str | None = None) -> bytes:
+    """The 32-byte secret from a key file's content (hex text or 32 raw bytes). ``source`` (the
+    file's name) starts the message of the :class:`SigningKeyError` raised for a bad key."""
+    try:
+        return _parse_key(data)
+    except SigningKeyError as exc:
+        if source is None:
+            raise
+        raise SigningKeyError(f"{source}: {exc}") from exc
+
+
+def _parse_key(data: bytes) -> bytes:
     text = data.strip()
     if text[:2].lower() == b"0x":
         text = text[2:]

@@ -406,10 +406,7 @@ def read_key_file(path: str) -> bytes:
             data = fh.read()
     except OSError as exc:
         raise SigningKeyError(f"cannot read MAVLink key file {path!r}: {exc}") from exc
-    try:
-        return parse_key(data)
-    except SigningKeyError as exc:
-        raise SigningKeyError(f"{path}: {exc}") from exc
+    return parse_key(data, path)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
