@@ -130,6 +130,12 @@ def cmd_sitl(args: argparse.Namespace) -> int:
                "--at-port", str(args.at_port), "--navdata-port", str(args.navdata_port), *seed]
         if args.full:
             cmd.append("--full")
+        if args.impair:
+            cmd += ["--impair", args.impair]
+        if args.truth_log:
+            cmd += ["--truth-log", args.truth_log]
+        if args.velocity_bias:
+            cmd += ["--velocity-bias", args.velocity_bias]
     else:
         print("flightctl sitl: choose a face: --ardrone, --lockstep PORT, --mavlink-vehicle CONNSTR or --can IF/CH",
               file=sys.stderr)
@@ -202,6 +208,15 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--mavlink-key", metavar="F", help="MAVLink 2 signing key for --mavlink-vehicle")
     t.add_argument("--can", metavar="IF/CH", help="emulated CAN vehicle, e.g. virtual/vcan0 or socketcan/can0")
     t.add_argument("--seed", type=int)
+    t.add_argument("--impair", metavar="SPEC",
+                   help="--ardrone: seeded link impairments, e.g. loss=0.1,delay=20ms,jitter=10ms,dup=0.01,"
+                        "burst=4,outage=0.3s/5s (counts reported at exit and in the truth log)")
+    t.add_argument("--truth-log", metavar="F.mcap",
+                   help="--ardrone: record the true state at 100 Hz, the navdata sequence and the impairment's "
+                        "counts (for `flightctl log summary FLIGHT.mcap --truth F.mcap`)")
+    t.add_argument("--velocity-bias", metavar="VX,VY",
+                   help="--ardrone: optical-flow velocity bias [m/s] on the navdata velocities, body frame "
+                        "(x forward, y left), e.g. 0.03,0")
     t.set_defaults(func=cmd_sitl)
 
     from flightctl.logs.cli import add_parser as add_log_parser

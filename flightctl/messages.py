@@ -38,6 +38,8 @@ class VehicleState:
     velocity: (v_x, v_y, v_z) [m/s], world frame.
     attitude: (phi, theta, psi) = (roll, pitch, yaw) [rad]; positive pitch moves the vehicle to +x,
         positive roll moves it to +y (the sign convention of the paper's TFs).
+    seq: the sequence number of the packet the state came from (the AR.Drone navdata sequence), or
+        None when the link has none; logs record it so a flight lines up with the SITL's truth log.
     """
 
     t_us: int
@@ -49,6 +51,7 @@ class VehicleState:
     flags: int = 0
     flying: bool = True
     emergency: bool = False
+    seq: int | None = None
 
 
 class Truth(Protocol):

@@ -46,7 +46,9 @@ why ardrone_autonomy negates theta, psi, vy and vz for its x-forward/y-left/z-up
       theta_mdeg = -deg(theta) * 1000   phi_mdeg = -deg(phi) * 1000   psi_mdeg = -deg(psi) * 1000
       vx = v_xb * 1000   vy = -v_yb * 1000   vz = -v_z * 1000   altitude = z * 1000
 
-  with (v_xb, v_yb) the plant's world velocity rotated by -psi into the body-yaw frame.
+  with (v_xb, v_yb) the plant's world velocity rotated by -psi into the body-yaw frame. A configured
+  optical-flow bias (``velocity_bias_x``, ``velocity_bias_y`` [m/s], body frame x forward, y left) is
+  added while airborne: ``vx += bias_x * 1000``, ``vy -= bias_y * 1000``.
 
 PCMD with the progressive flag (bit 0) clear means hover: the firmware commands zero attitude and
 zero vertical speed (the linear plant then settles; it has no position hold of its own).
@@ -133,6 +135,10 @@ class FirmwareConfig:
     while airborne [%/s] and the VBAT_LOW threshold [%]. watchdog_bit_us, com_lost_us,
     com_watchdog_s: the :class:`DroneSession` watchdog timings (shorten them in tests).
     full_options: in full navdata mode also send euler_angles, watchdog and wifi blocks.
+    velocity_bias_x, velocity_bias_y: the optical-flow velocity bias [m/s] added to the navdata
+    velocities while airborne, in the body (yaw) frame, x forward and y left (flightctl's axes; the
+    navdata ``vy`` points right, so a positive ``velocity_bias_y`` lowers it). A real drone's is
+    0.01-0.05 m/s; dead reckoning on the navdata velocities drifts by it. Default 0.
     """
 
     euler_angle_max: float = 0.209
@@ -150,6 +156,8 @@ class FirmwareConfig:
     com_lost_us: int = COM_LOST_US
     com_watchdog_s: float = COM_INPUT_LANDING_TIME_S
     full_options: bool = False
+    velocity_bias_x: float = 0.0
+    velocity_bias_y: float = 0.0
     extra: dict[str, object] = field(default_factory=dict)
 
     @classmethod
@@ -349,6 +357,9 @@ class Firmware:
         self._frames += 1
         meas = self.plant.measure() if self.airborne else self.plant.truth()  # on the ground: at rest, z = 0
         demo = plant_to_demo(meas, ctrl=self.ctrl_state(), battery_pct=self.battery_pct, num_frames=self._frames)
+        bx, by = self.cfg.velocity_bias_x, self.cfg.velocity_bias_y
+        if self.airborne and (bx or by):  # optical-flow bias, body frame (navdata vy points right)
+            demo = replace(demo, vx=demo.vx + bx * 1000.0, vy=demo.vy - by * 1000.0)
         options: list[NavdataOption] = []
         if self.cfg.full_options:
             options = [

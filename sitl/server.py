@@ -27,6 +27,7 @@ Command line (runs until SIGINT/SIGTERM)::
     python -m sitl.server --ardrone --host 127.0.0.1 --at-port 5556 --navdata-port 5554 [--full]
         [--seed N] [--paper configs/paper.toml] [--sitl configs/sitl.toml]
         [--plant linear|nonlinear] [--physics configs/ardrone2_physics.toml]
+        [--impair SPEC] [--truth-log F.mcap] [--velocity-bias VX,VY]
 
 Plant transfer functions come from ``configs/paper.toml`` (``[model]``), plant options
 (cross-coupling, noise, gusts) from the ``[plant]`` table of ``configs/sitl.toml`` and firmware options
@@ -36,6 +37,12 @@ TFs; the linear-model-only ``[plant]`` options (crosscoupling, c_gamma, attitude
 come from physics and are ignored, the noise/gust/turbulence ones apply to both. ``--full`` adds the
 euler_angles / watchdog / wifi option blocks to full-mode navdata (the rate and mode follow the client's
 ``general:navdata_demo``).
+
+Ground truth: ``--truth-log F.mcap`` records the plant's true state at 100 Hz beside the flight
+(:mod:`sitl.truthlog`), with the sequence number of every navdata packet sent so that a flight log
+lines up with it, and what ``--impair`` did to the link. ``--velocity-bias VX,VY`` [m/s] adds the
+optical-flow velocity bias of a real drone to the navdata velocities (body frame: x forward, y left;
+see :mod:`sitl.firmware`), so the client's dead reckoning drifts as it would in flight.
 """
 
 from __future__ import annotations
@@ -43,6 +50,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
+import math
 import select
 import signal
 import socket
@@ -51,6 +59,7 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 
@@ -61,8 +70,18 @@ from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState
 from sitl.plant.nonlinear import NonlinearParams, NonlinearPlant
 from sitl.plant.protocol import SitlPlant
 from sitl.threaded import ThreadedServer
+from sitl.truthlog import TruthLogger
 
-__all__ = ["MAX_SUBSCRIBERS", "PLANTS", "ArdroneServer", "default_nonlinear_params", "default_plant_params", "main"]
+__all__ = [
+    "MAX_SUBSCRIBERS",
+    "PLANTS",
+    "TRUTH_PERIOD_US",
+    "ArdroneServer",
+    "default_nonlinear_params",
+    "default_plant_params",
+    "main",
+    "parse_velocity_bias",
+]
 
 PLANTS = ("linear", "nonlinear")
 
@@ -71,6 +90,10 @@ MAX_SUBSCRIBERS = 4
 MAX_WAKEUP = 64
 """A navdata-port payload longer than this [bytes] is not a request: counted malformed."""
 _LOOP_S = 0.005
+TRUTH_PERIOD_US = 10_000
+"""The truth log's sample period [us] (100 Hz)."""
+TRUTH_IMPAIRMENT_PERIOD_US = 1_000_000
+"""How often the truth log records the impairment's counts [us]."""
 
 Address = tuple[str, int]
 
@@ -138,6 +161,8 @@ class ArdroneServer(ThreadedServer):
         plant: str = "linear",
         impair: ImpairSpec | str | None = None,
         impair_seed: int | None = None,
+        truth_log: str | Path | None = None,
+        velocity_bias: tuple[float, float] | None = None,
     ) -> None:
         if plant not in PLANTS:
             raise ValueError(f"plant {plant!r} not one of {PLANTS}")
@@ -159,7 +184,11 @@ class ArdroneServer(ThreadedServer):
         self.plant_kind = plant
         """``"linear"`` or ``"nonlinear"``."""
         self._want = (at_port, navdata_port)
-        self.firmware = Firmware(model, firmware or default_fw)
+        fw_cfg = firmware or default_fw
+        if velocity_bias is not None:
+            fw_cfg = replace(fw_cfg or FirmwareConfig(), velocity_bias_x=float(velocity_bias[0]),
+                             velocity_bias_y=float(velocity_bias[1]))
+        self.firmware = Firmware(model, fw_cfg)
         self.lock = threading.RLock()
         """Hold it to touch :attr:`firmware` from another thread."""
         self.realtime = realtime
@@ -185,6 +214,18 @@ class ArdroneServer(ThreadedServer):
             "send_errors": 0,
             "loop_errors": 0,
         }
+        self.truth_log: TruthLogger | None = None
+        """The ground-truth recorder (None without ``truth_log``)."""
+        self._truth_path = None if truth_log is None else Path(truth_log)
+        self._truth_meta = {"plant": plant, "seed": str(seed), "impair": "" if spec is None else str(spec),
+                            "velocity_bias": f"{self.firmware.cfg.velocity_bias_x:g},"
+                                             f"{self.firmware.cfg.velocity_bias_y:g}"}
+        self._next_truth_us: int | None = None
+        self._next_imp_us: int | None = None
+        self._last_nav: tuple[int, int] | None = None  # (seq, send time us) of the last navdata sent
+        self._last_phase = self.firmware.phase
+        self._last_outages = 0
+        self._last_subscribers = 0
 
     # ---- lifecycle
 
@@ -204,6 +245,8 @@ class ArdroneServer(ThreadedServer):
         at.setblocking(False)
         nav.setblocking(False)
         self._at, self._nav = at, nav
+        if self._truth_path is not None and self.truth_log is None:
+            self.truth_log = TruthLogger(self._truth_path, metadata=self._truth_meta)
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="ardrone-sitl", daemon=True)
         self._thread.start()
@@ -220,6 +263,16 @@ class ArdroneServer(ThreadedServer):
                 with contextlib.suppress(OSError):
                     s.close()
         self._at = self._nav = None
+        tl, self.truth_log = self.truth_log, None
+        if tl is not None:
+            with self.lock:
+                now = self._clock()
+                if self.impairment is not None:
+                    tl.impairment(now, self.impairment.stats(), final=True)
+                result: dict[str, object] = {"stats": self._stats_locked()}
+                if self.impairment is not None:
+                    result["impairment"] = self.impairment.stats()
+            tl.close(result)
 
     # ---- introspection
 
@@ -244,10 +297,13 @@ class ArdroneServer(ThreadedServer):
         """Counters (a copy): datagrams received/sent, malformed ones, send errors; plus the
         session's accepted/rejected AT command counts."""
         with self.lock:
-            out = dict(self._stats)
-            out["at_commands"] = self.firmware.session.commands_accepted
-            out["at_rejected"] = self.firmware.session.commands_rejected
-            out["at_malformed_commands"] = self.firmware.session.malformed
+            return self._stats_locked()
+
+    def _stats_locked(self) -> dict[str, int]:
+        out = dict(self._stats)
+        out["at_commands"] = self.firmware.session.commands_accepted
+        out["at_rejected"] = self.firmware.session.commands_rejected
+        out["at_malformed_commands"] = self.firmware.session.malformed
         return out
 
     @property
@@ -296,6 +352,8 @@ class ArdroneServer(ThreadedServer):
                     if self.impairment is not None:
                         due = self.impairment.next_due_us()
                         nxt = due if nxt is None else nxt if due is None else min(nxt, due)
+                    if self._next_truth_us is not None:
+                        nxt = self._next_truth_us if nxt is None else min(nxt, self._next_truth_us)
                     if nxt is not None and self.realtime:
                         timeout = min(timeout, max(0.0, (nxt - self._clock()) / 1e6))
                 try:
@@ -315,6 +373,10 @@ class ArdroneServer(ThreadedServer):
                     self.firmware.advance(now)
                     pkt = self.firmware.navdata(now)
                     if pkt is not None and self.navdata_enabled:
+                        self._last_nav = (self.firmware.session.navdata_sequence, now)
+                        if self.truth_log is not None:
+                            self.truth_log.navdata(now, self._last_nav[0], self.firmware.time_us,
+                                                   len(self._subscribers))
                         for addr in list(self._subscribers):
                             self._stats["navdata_tx"] += 1
                             if imp is None:
@@ -324,11 +386,44 @@ class ArdroneServer(ThreadedServer):
                     if imp is not None:
                         for data, addr in imp.down.due(now):
                             self._sendto(data, addr)
+                    if self.truth_log is not None:
+                        self._record_truth(now)
             except Exception:  # noqa: BLE001 - the loop must survive anything a peer causes
                 if self._stop.is_set():
                     return
                 self._stats["loop_errors"] += 1
                 time.sleep(_LOOP_S)
+
+    def _record_truth(self, now: int) -> None:
+        """The truth log's share of a loop turn (under :attr:`lock`): the 100 Hz sample when due, the
+        impairment counts each second, firmware phase changes, outages and new subscribers."""
+        tl = self.truth_log
+        assert tl is not None
+        fw = self.firmware
+        if fw.phase is not self._last_phase:
+            tl.event(now, "phase", f"{self._last_phase.value} -> {fw.phase.value}")
+            self._last_phase = fw.phase
+        n_sub = len(self._subscribers)
+        if n_sub != self._last_subscribers:
+            tl.event(now, "subscribers", f"{n_sub} navdata subscriber(s)")
+            self._last_subscribers = n_sub
+        imp = self.impairment
+        if imp is not None and imp.outages.count != self._last_outages:
+            self._last_outages = imp.outages.count
+            tl.event(now, "outage", f"link outage {self._last_outages} began ({imp.spec.outage_s:g} s)")
+        if self._next_truth_us is None:
+            self._next_truth_us = now
+            self._next_imp_us = now + TRUTH_IMPAIRMENT_PERIOD_US
+        if now >= self._next_truth_us:
+            nav = self._last_nav
+            t_plant = fw.time_us if fw.time_us is not None else now
+            tl.truth(t_plant, fw.truth(), fw.inputs, fw.phase.value, None if nav is None else nav[0],
+                     None if nav is None else nav[1])
+            nxt = self._next_truth_us + TRUTH_PERIOD_US
+            self._next_truth_us = nxt if nxt > now else now + TRUTH_PERIOD_US
+        if imp is not None and self._next_imp_us is not None and now >= self._next_imp_us:
+            tl.impairment(now, imp.stats())
+            self._next_imp_us = now + TRUTH_IMPAIRMENT_PERIOD_US
 
     def _drain(self, sock: socket.socket, *, is_at: bool) -> None:
         for _ in range(256):
@@ -381,6 +476,18 @@ class ArdroneServer(ThreadedServer):
 # ---- command line
 
 
+def parse_velocity_bias(text: str) -> tuple[float, float]:
+    """``"0.03,-0.01"`` -> (0.03, -0.01) [m/s]; ValueError unless two finite numbers."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        vx, vy = (float(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"--velocity-bias {text!r}: give VX,VY in m/s, e.g. 0.03,0") from None
+    if not (math.isfinite(vx) and math.isfinite(vy)):
+        raise ValueError(f"--velocity-bias {text!r}: values must be finite")
+    return vx, vy
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m sitl.server --ardrone ...``: serve until SIGINT/SIGTERM, then exit 0."""
     ap = argparse.ArgumentParser(prog="python -m sitl.server", description="flightctl SITL: emulated AR.Drone 2.0")
@@ -398,11 +505,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--impair", metavar="SPEC", default=None,
                     help="seeded link impairments in both directions, e.g. loss=0.1,delay=20ms,jitter=10ms,"
                          "dup=0.01,burst=4,outage=0.3s/5s (see sitl/impair.py)")
+    ap.add_argument("--truth-log", metavar="F.mcap", default=None,
+                    help="write the ground truth (100 Hz true state, navdata sequence, impairment counts) to F.mcap")
+    ap.add_argument("--velocity-bias", metavar="VX,VY", default=None,
+                    help="optical-flow velocity bias [m/s] added to the navdata velocities while airborne, "
+                         "body frame (x forward, y left), e.g. 0.03,0")
     args = ap.parse_args(list(argv) if argv is not None else None)
     try:
         impair = ImpairSpec.parse(args.impair) if args.impair else None
     except ValueError as exc:
         ap.error(str(exc))
+    bias: tuple[float, float] | None = None
+    if args.velocity_bias is not None:
+        try:
+            bias = parse_velocity_bias(args.velocity_bias)
+        except ValueError as exc:
+            ap.error(str(exc))
 
     params: LinearPlantParams | NonlinearParams
     if args.plant == "linear":
@@ -412,7 +530,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.full:
         fw = FirmwareConfig(**{**{f: getattr(fw, f) for f in fw.__dataclass_fields__}, "full_options": True})
     server = ArdroneServer(args.host, args.at_port, args.navdata_port, params, seed=args.seed, firmware=fw,
-                           plant=args.plant, impair=impair)
+                           plant=args.plant, impair=impair, truth_log=args.truth_log, velocity_bias=bias)
     done = threading.Event()
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:
@@ -423,7 +541,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         server.start()
         at, nav = server.at_address, server.navdata_address
         print(f"sitl: AR.Drone on {at[0]} AT {at[1]} navdata {nav[1]}, {args.plant} plant"
-              + (f", link impaired: {impair}" if impair is not None else "") + " (Ctrl-C to stop)",
+              + (f", link impaired: {impair}" if impair is not None else "")
+              + (f", velocity bias {bias[0]:g},{bias[1]:g} m/s" if bias is not None else "")
+              + (f", truth log {args.truth_log}" if args.truth_log else "") + " (Ctrl-C to stop)",
               file=sys.stderr, flush=True)
         while not done.wait(0.2):
             pass

@@ -179,6 +179,7 @@ def navdata_to_state(
         flags=int(state),
         flying=DroneState.FLY in state and not emergency,
         emergency=emergency,
+        seq=nav.sequence,
     )
 
 
@@ -458,6 +459,7 @@ class ArdroneTransport(Transport):
                     flags=st.flags,
                     flying=st.flying,
                     emergency=st.emergency,
+                    seq=st.seq,
                 )
         self._dr_t_us = t_us
         self._newest = st

@@ -15,11 +15,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="log_command", required=True)
     s = sub.add_parser("summary", help="duration, tracking metrics, states, failsafes, timing, link")
     s.add_argument("file", help="F.mcap")
+    s.add_argument("--truth", metavar="TRUTH.mcap",
+                   help="the SITL's truth log (`flightctl sitl --ardrone --truth-log`): adds truth_metrics and "
+                        "estimate_error")
     s.add_argument("--json", metavar="FILE|-")
     s.set_defaults(func=cmd_log)
     pl = sub.add_parser("plot", help="PNGs: setpoint vs actual, attitude/commands, u_F, timing, events")
     pl.add_argument("file", help="F.mcap")
     pl.add_argument("--out", required=True, metavar="DIR")
+    pl.add_argument("--truth", metavar="TRUTH.mcap", help="draw the SITL's true position beside the estimate")
     pl.add_argument("--json", metavar="FILE|-")
     pl.set_defaults(func=cmd_log)
     e = sub.add_parser("export", help="one CSV per channel")
@@ -32,17 +36,18 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def cmd_log(args: argparse.Namespace) -> int:
-    from flightctl.logs.review import LogError, export_csv, plot, read_log, summary, summary_text
+    from flightctl.logs.review import LogError, export_csv, plot, read_log, read_truth, summary, summary_text
 
     try:
         log = read_log(args.file)
+        truth = read_truth(args.truth) if getattr(args, "truth", None) else None
         if args.log_command == "summary":
-            doc = summary(args.file, log=log)
+            doc = summary(args.file, log=log, truth=truth)
             emit(doc, summary_text(doc), args.json)
             return 0
         warn = "".join(f"WARNING: {w}\n" for w in log.warnings)
         if args.log_command == "plot":
-            files = plot(args.file, args.out, log=log)
+            files = plot(args.file, args.out, log=log, truth=truth)
         else:
             files = export_csv(args.file, args.csv, topics=args.topic, log=log)
         doc = {"file": args.file, "files": [str(f) for f in files], "warnings": log.warnings}

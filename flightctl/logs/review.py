@@ -220,8 +220,11 @@ def time_in_states(events: list[dict[str, Any]], t0: float, t1: float) -> dict[s
     return {k: round(v, 6) for k, v in out.items() if v > 0}
 
 
-def summary(path: str | Path, log: LogData | None = None) -> dict[str, Any]:
-    """The engineer's first questions about a flight, as one JSON-able dict (``metrics`` = sim keys)."""
+def summary(path: str | Path, log: LogData | None = None, truth: str | Path | LogData | None = None) -> dict[str, Any]:
+    """The engineer's first questions about a flight, as one JSON-able dict (``metrics`` = sim keys).
+
+    ``truth``: a SITL truth log (path or :func:`read_truth` result); adds ``truth_metrics``,
+    ``estimate_error``, ``measured_error`` and ``truth_alignment`` (:func:`truth_report`)."""
     log = log or read_log(path)
     states = log.messages.get("/state", [])
     t_state = log.times("/state")
@@ -311,6 +314,14 @@ def summary(path: str | Path, log: LogData | None = None) -> dict[str, Any]:
     rm = result_meta.get("metrics")
     if isinstance(rm, dict):
         out["metrics_match_result"] = _metrics_equal(metrics, rm)
+    if truth is not None:
+        tr = truth_report(log, truth if isinstance(truth, LogData) else read_truth(truth))
+        out["truth_file"] = tr["truth_file"]
+        out["truth_alignment"] = tr["alignment"]
+        out["truth_metrics"] = tr["truth_metrics"]
+        out["estimate_error"] = tr["estimate_error"]
+        out["measured_error"] = tr["measured_error"]
+        out["warnings"] = out["warnings"] + [f"truth log: {w}" for w in tr["truth_warnings"]]
     return out
 
 
@@ -348,7 +359,175 @@ def summary_text(doc: dict[str, Any]) -> str:
     lines.append(f"lateness p50 {la['p50']:.0f} us p99 {la['p99']:.0f} us max {la['max']:.0f} us")
     lines.append(f"link: {doc['link']}")
     lines.append(f"events: {doc['events']['by_kind'] or 'none'}; log drops {doc['log'].get('dropped')}")
+    if "truth_metrics" in doc:
+        al = doc["truth_alignment"]
+        lines.append(f"truth {doc['truth_file']}: aligned by {al['method']}, {al['steps_in_truth']} of {al['steps']} "
+                     f"steps, {al['seq_matched']} navdata sequence numbers matched; navdata age at step p50 "
+                     f"{al['navdata_age_at_step_ms']['p50']:.1f} ms")
+        lines.append("tracking (true position):")
+        lines.append(metrics_table({"metrics": doc["truth_metrics"], "loop": doc["loop"]}).rsplit("\n", 1)[0])
+        for key, lbl in (("estimate_error", "estimate - truth"), ("measured_error", "measured - truth")):
+            e = doc[key]
+            lines.append(f"{lbl:<18}" + "  ".join(f"{ax} rmse {e['rmse'][ax]:.4f} max {e['max'][ax]:.4f}"
+                                                  for ax in AXES) + f"  ({e['steps']} steps)")
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------ ground truth
+TRUTH_TOPIC = "/truth"
+NAVDATA_TOPIC = "/truth/navdata"
+
+
+def read_truth(path: str | Path) -> LogData:
+    """A SITL truth log (``flightctl sitl --ardrone --truth-log``), read like a flight log (a file cut
+    short is read up to its last complete chunk). LogError if it holds no ``/truth`` channel."""
+    truth = read_log(path)
+    if TRUTH_TOPIC not in truth.schemas:
+        raise LogError(f"{truth.path}: not a SITL truth log (no {TRUTH_TOPIC} channel)")
+    return truth
+
+
+def _stats_xyz(err: np.ndarray) -> dict[str, Any]:
+    """rmse, max (absolute) and mean (signed) per axis of an (n, 3) error array."""
+    out: dict[str, Any] = {"rmse": {}, "max": {}, "mean": {}, "steps": int(err.shape[0])}
+    for i, ax in enumerate(AXES):
+        e = err[:, i]
+        e = e[np.isfinite(e)]
+        out["rmse"][ax] = float(np.sqrt(np.mean(e * e))) if e.size else float("nan")
+        out["max"][ax] = float(np.max(np.abs(e))) if e.size else float("nan")
+        out["mean"][ax] = float(np.mean(e)) if e.size else float("nan")
+    return out
+
+
+@dataclass(frozen=True)
+class TruthAlignment:
+    """How a flight log lines up with a truth log: flight step time ``t`` [s] is SITL clock ``t + t0_s``.
+
+    method: ``"clock"`` (the flight log records its loop's monotonic origin, the SITL's clock on the same
+    machine) or ``"navdata_seq"`` (the origin found from the navdata packets the flight used: each step
+    comes after the packet whose sequence number it records was sent). ``seq_sent_s`` maps a navdata
+    sequence number to the SITL time it was sent, ``seq_truth_s`` to the plant time it shows.
+    """
+
+    t0_s: float
+    method: str
+    seq_sent_s: dict[int, float]
+    seq_truth_s: dict[int, float]
+    truth_t: np.ndarray
+    truth_pos: np.ndarray
+
+    def truth_at(self, t_flight: np.ndarray) -> np.ndarray:
+        """The true position (n, 3) at flight times ``t_flight`` [s] (linear interpolation; nan outside)."""
+        tt = np.asarray(t_flight, dtype=float) + self.t0_s
+        out = np.full((tt.size, 3), np.nan)
+        if self.truth_t.size < 2:
+            return out
+        inside = (tt >= self.truth_t[0]) & (tt <= self.truth_t[-1])
+        for i in range(3):
+            out[inside, i] = np.interp(tt[inside], self.truth_t, self.truth_pos[:, i])
+        return out
+
+    def truth_at_sitl(self, t_sitl: np.ndarray) -> np.ndarray:
+        return self.truth_at(np.asarray(t_sitl, dtype=float) - self.t0_s)
+
+
+def align_truth(log: LogData, truth: LogData) -> TruthAlignment:
+    """Line ``log`` up with ``truth`` by time (the flight's monotonic origin, if it recorded one) and by the
+    navdata sequence numbers its states record. LogError when neither is there."""
+    rows = truth.messages.get(TRUTH_TOPIC, [])
+    tt = np.array([_num(r.get("t")) for r in rows], dtype=float)
+    tp = np.array([_xyz(r.get("position")) for r in rows], dtype=float).reshape(-1, 3)
+    order = np.argsort(tt, kind="stable")
+    tt, tp = tt[order], tp[order]
+    sent: dict[int, float] = {}
+    shown: dict[int, float] = {}
+    for r in truth.messages.get(NAVDATA_TOPIC, []):
+        if r.get("seq") is None:
+            continue
+        sent[int(r["seq"])] = _num(r.get("t"))
+        if r.get("truth_t_us") is not None:
+            shown[int(r["seq"])] = float(r["truth_t_us"]) / 1e6
+    raw_t0 = log.metadata.get("clock", {}).get("monotonic_t0_s")
+    if raw_t0:
+        return TruthAlignment(float(raw_t0), "clock", sent, shown, tt, tp)
+    lower = [sent[int(m["seq"])] - _num(s["t"]) for s in log.messages.get("/state", [])
+             if (m := s.get("measured")) and m.get("seq") is not None and int(m["seq"]) in sent]
+    if not lower:
+        raise LogError(f"{log.path.name} cannot be lined up with {truth.path.name}: the flight log records neither "
+                       "its clock origin nor navdata sequence numbers that the truth log sent")
+    # every step reads a packet already sent: t + t0 >= sent time, tight for the freshest packet
+    return TruthAlignment(float(max(lower)), "navdata_seq", sent, shown, tt, tp)
+
+
+def truth_report(log: LogData, truth: LogData) -> dict[str, Any]:
+    """What the truth says about a flight, plus how the two files were aligned.
+
+    ``truth_metrics``: the tracking metrics (keys of ``metrics``, on the same steps) against the true
+    position at each step's time. ``estimate_error``: the estimate minus the true position (``rmse``,
+    ``max`` of the absolute value and signed ``mean`` per axis) over every MISSION step (every step
+    without flight states). ``measured_error``: the measured position minus the truth at the plant time
+    its navdata packet showed, found by sequence number (the dead reckoning's own drift, free of the
+    link's delay). ``alignment``: method and origin, steps inside the truth log, navdata sequence numbers
+    matched, the age of the packet each step used (step time minus send time) and its delay (the link's
+    receive stamp minus the send time)."""
+    al = align_truth(log, truth)
+    T = period_of(log)
+    arr = tracking_arrays(log)
+    states = log.messages.get("/state", [])
+    use_states = any(s.get("flight_state") for s in states)
+    sp_t = {m["t"] for m in log.messages.get("/setpoint", [])}
+    t_m, est = [], []
+    for s in states:
+        if s["t"] not in sp_t or (use_states and s.get("flight_state") != "MISSION"):
+            continue  # every MISSION step: the estimate is there between navdata packets too
+        t_m.append(_num(s["t"]))
+        est.append(_xyz(s.get("estimate")))
+    t_est = np.array(t_m, dtype=float)
+    est_a = np.array(est, dtype=float).reshape(-1, 3)
+    true_pos = al.truth_at(arr["t"])
+    inside = np.all(np.isfinite(true_pos), axis=1)
+    truth_metrics = tracking_metrics(arr["t"][inside], arr["ref"][inside], true_pos[inside], T)
+    true_est = al.truth_at(t_est)
+    ok = np.all(np.isfinite(true_est), axis=1) & np.all(np.isfinite(est_a), axis=1)
+    estimate_error = _stats_xyz(est_a[ok] - true_est[ok])
+    # by the navdata sequence: the measurement against the truth it was built from, and the link's delay
+    meas_err, delays, ages = [], [], []
+    matched = 0
+    seq_steps = 0
+    for s in states:
+        m = s.get("measured")
+        if not m or m.get("seq") is None:
+            continue
+        seq_steps += 1
+        seq = int(m["seq"])
+        if seq not in al.seq_sent_s:
+            continue
+        matched += 1
+        sent = al.seq_sent_s[seq]
+        ages.append(_num(s["t"]) + al.t0_s - sent)
+        if al.method == "clock":
+            delays.append(_num(m.get("t_us")) / 1e6 - sent)
+        t_shown = al.seq_truth_s.get(seq)
+        if t_shown is not None and s.get("flight_state") == "MISSION":
+            tr = al.truth_at_sitl(np.array([t_shown]))[0]
+            meas_err.append(np.array(_xyz(m.get("position"))) - tr)
+    me = np.array(meas_err, dtype=float).reshape(-1, 3)
+
+    def _ms(v: list[float]) -> dict[str, float]:
+        return {k: (x * 1e3 if x == x else x) for k, x in percentile_summary(np.array(v, dtype=float)).items()}
+
+    return {
+        "truth_file": str(truth.path),
+        "truth_complete": truth.complete,
+        "truth_warnings": truth.warnings,
+        "alignment": {"method": al.method, "t0_s": al.t0_s, "truth_samples": int(al.truth_t.size),
+                      "steps_in_truth": int(np.sum(inside)), "steps": int(arr["t"].size),
+                      "seq_steps": seq_steps, "seq_matched": matched,
+                      "navdata_age_at_step_ms": _ms(ages), "navdata_delay_ms": _ms(delays)},
+        "truth_metrics": truth_metrics,
+        "estimate_error": estimate_error,
+        "measured_error": _stats_xyz(me),
+    }
 
 
 # ------------------------------------------------------------------------------------------ plots
@@ -358,8 +537,10 @@ def _event_lines(ax: Any, events: list[dict[str, Any]]) -> None:
         ax.axvline(e["t"], color=colors.get(e.get("kind", ""), "0.5"), lw=0.8, ls="--", alpha=0.7)
 
 
-def plot(path: str | Path, out_dir: str | Path, log: LogData | None = None) -> list[Path]:
-    """PNG figures an engineer looks at first; returns their paths."""
+def plot(path: str | Path, out_dir: str | Path, log: LogData | None = None,
+         truth: str | Path | LogData | None = None) -> list[Path]:
+    """PNG figures an engineer looks at first; returns their paths. With ``truth`` (a SITL truth log), the
+    tracking figure draws the true position beside the estimate."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -377,6 +558,12 @@ def plot(path: str | Path, out_dir: str | Path, log: LogData | None = None) -> l
     files: list[Path] = []
     ts = log.times("/state")
     tsp = log.times("/setpoint")
+    sitl_t = sitl_pos = None
+    if truth is not None:
+        al = align_truth(log, truth if isinstance(truth, LogData) else read_truth(truth))
+        keep = (al.truth_t >= al.t0_s + (ts[0] if ts.size else 0.0)) & (
+            al.truth_t <= al.t0_s + (ts[-1] if ts.size else 0.0))
+        sitl_t, sitl_pos = al.truth_t[keep] - al.t0_s, al.truth_pos[keep]
 
     # 1. setpoint vs actual
     fig, axs = plt.subplots(3, 1, sharex=True, figsize=(10, 8))
@@ -389,6 +576,8 @@ def plot(path: str | Path, out_dir: str | Path, log: LogData | None = None) -> l
         if any(s.get("truth") for s in states):
             ax.plot(ts, [(_xyz(s["truth"]["position"])[i] if s.get("truth") else float("nan")) for s in states],
                     lw=1.0, label="truth")
+        if sitl_t is not None and sitl_pos is not None:
+            ax.plot(sitl_t, sitl_pos[:, i], lw=1.0, color="tab:red", label="truth (SITL log)")
         _event_lines(ax, events)
         ax.set_ylabel(f"{ax_name} [m]")
         ax.grid(alpha=0.3)
@@ -535,4 +724,5 @@ def export_csv(path: str | Path, out_dir: str | Path, topics: list[str] | None =
     return files
 
 
-__all__ = ["LogData", "LogError", "read_log", "summary", "summary_text", "plot", "export_csv", "tracking_arrays"]
+__all__ = ["LogData", "LogError", "TruthAlignment", "align_truth", "export_csv", "plot", "read_log", "read_truth",
+           "summary", "summary_text", "tracking_arrays", "truth_report"]

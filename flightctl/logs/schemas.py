@@ -41,7 +41,9 @@ STATE = _obj({
     "estimate": _xyz(),
     "measured": _obj({
         "t_us": INT, "position": _xyz(), "velocity": _xyz(), "attitude": _rpy(), "battery_pct": NUM,
-        "landed": BOOL, "flying": BOOL, "emergency": BOOL, "flags": INT}, nullable=True),
+        "landed": BOOL, "flying": BOOL, "emergency": BOOL, "flags": INT,
+        "seq": {"type": ["integer", "null"]}}, required=["t_us", "position", "velocity", "attitude", "battery_pct",
+                                                         "landed", "flying", "emergency", "flags"], nullable=True),
     "truth": _obj({"position": _xyz(), "velocity": _xyz(), "attitude": _rpy(), "gamma": NUM, "wind": _xyz()},
                   nullable=True),
 }, title="flightctl.State")

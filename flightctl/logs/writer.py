@@ -166,6 +166,8 @@ class McapLogger:
         self._ev_n = 0
         self._sup: Any = None
         self._ap: Any = None
+        self._clock: Any = None
+        self._clock_sent = False
         self._compression = pick_compression() if compression is None else compression
         self._fh: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._w = Writer(self._fh, chunk_size=chunk_size, compression=self._compression)
@@ -193,6 +195,7 @@ class McapLogger:
         self._ev_n = len(self._ev_src)
         self._sup = getattr(loop, "supervisor", None)
         self._ap = getattr(loop, "autopilot", None)
+        self._clock = getattr(loop, "clock", None)
         return self
 
     def on_step(self, rec: Any) -> None:
@@ -200,6 +203,11 @@ class McapLogger:
         if not self._accepting:
             return
         q = self._q
+        if not self._clock_sent:
+            self._clock_sent = True
+            t0 = getattr(self._clock, "t0", None)  # a wall clock's monotonic origin, fixed by the first step
+            if isinstance(t0, float):
+                q.append(("clock", t0))
         if self._ev_src is not None and len(self._ev_src) > self._ev_n:
             for e in self._ev_src[self._ev_n:]:
                 q.append(("event", e.t, e.kind, e.detail))
@@ -326,6 +334,9 @@ class McapLogger:
                 self._write_event(item[1], item[2], item[3])
             elif kind == "param":
                 self._write_param(item[1], item[2], item[3])
+            elif kind == "clock":
+                # t = 0 of the loop on the machine's monotonic clock: lines a flight up with the SITL's truth log
+                self._w.add_metadata("clock", {"monotonic_t0_s": repr(float(item[1])), "source": "monotonic"})
             elif kind == "raw":
                 self._write_msg("/link/raw", item[1], {"t": item[1], "direction": item[2], "length": len(item[3]),
                                                        "data_b64": base64.b64encode(item[3]).decode()})
@@ -381,7 +392,8 @@ class McapLogger:
         if m is not None:
             meas = {"t_us": int(m.t_us), "position": _xyz(m.position), "velocity": _xyz(m.velocity),
                     "attitude": _rpy(m.attitude), "battery_pct": _f(m.battery_pct), "landed": bool(m.landed),
-                    "flying": bool(m.flying), "emergency": bool(m.emergency), "flags": int(m.flags)}
+                    "flying": bool(m.flying), "emergency": bool(m.emergency), "flags": int(m.flags),
+                    "seq": getattr(m, "seq", None)}
         truth = None
         if tr is not None:
             truth = {"position": _xyz(tr.position), "velocity": _xyz(tr.velocity), "attitude": _rpy(tr.attitude),
