@@ -4,6 +4,7 @@ exactly one JSON document and every human line (status, tables, warnings) goes t
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 from typing import Any
@@ -107,17 +108,12 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 def cmd_sitl(args: argparse.Namespace) -> int:
     """Run the SITL drone as its own program (sitl imports nothing from flightctl)."""
-    import subprocess
-
     if args.lockstep is not None:
         cmd = [sys.executable, "-m", "sitl.lockstep", "--host", args.host, "--port", str(args.lockstep),
                "--plant", args.plant] + (["--seed", str(args.seed)] if args.seed is not None else [])
         if args.spin is not None:
             cmd += ["--spin", str(args.spin)]
-        try:
-            return subprocess.call(cmd)
-        except KeyboardInterrupt:
-            return 0
+        return _run_sitl_child(cmd)
     seed = ["--seed", str(args.seed)] if args.seed is not None else []
     if args.mavlink_vehicle is not None:
         cmd = [sys.executable, "-m", "sitl.mavlink_vehicle", args.mavlink_vehicle, *seed]
@@ -140,10 +136,32 @@ def cmd_sitl(args: argparse.Namespace) -> int:
         print("flightctl sitl: choose a face: --ardrone, --lockstep PORT, --mavlink-vehicle CONNSTR or --can IF/CH",
               file=sys.stderr)
         return 2
+    return _run_sitl_child(cmd)
+
+
+def _run_sitl_child(cmd: list[str]) -> int:
+    """Run the SITL program, forwarding SIGINT/SIGTERM to it and waiting for it to stop (it closes its truth
+    log and prints what the impairment did on the way out); returns its exit code."""
+    import signal
+    import subprocess
+    from types import FrameType
+
+    proc = subprocess.Popen(cmd)
+
+    def _forward(signum: int, frame: FrameType | None) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(signum)
+
+    old = {s: signal.signal(s, _forward) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        return subprocess.call(cmd)
-    except KeyboardInterrupt:
-        return 0
+        rc = proc.wait()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5.0)
+    return 0 if rc in (0, -signal.SIGINT, -signal.SIGTERM) else rc
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -196,3 +196,29 @@ def test_garbage_never_raises():
     for junk in (b"", b"\xff" * 2000, b"AT*REF=", b"AT*PCMD=1,1,x,y\r\n", bytes(range(256))):
         fw.receive_at(junk, 0)
     assert fw.phase is Phase.LANDED and fw.session.malformed >= 4
+
+
+def test_velocity_bias_is_added_to_navdata_velocities_in_the_body_frame_while_airborne():
+    clean, biased = make(), make(velocity_bias_x=0.03, velocity_bias_y=-0.02)
+    for fw in (clean, biased):
+        fw.receive_wakeup(b"\x01", 0)
+        fw.receive_at(b'AT*CONFIG=1,"general:navdata_demo","TRUE"\r', 0)
+        demo = decode_navdata(fw.build_navdata(0)).demo
+        assert demo is not None and demo.vx == 0.0 and demo.vy == 0.0  # on the ground: at rest, no bias
+    d0, d1 = Driver(clean), Driver(biased)
+    for fw, d in ((clean, d0), (biased, d1)):  # same seed, same commands: the same plant and the same noise
+        d.seq = 1
+        d.at(TAKEOFF)
+        d.run(8.0, pcmd(flag=0), until=lambda fw=fw: fw.phase is Phase.HOVERING)
+    assert d0.t == d1.t and biased.phase is Phase.HOVERING
+    a, b = decode_navdata(clean.build_navdata(d0.t)).demo, decode_navdata(biased.build_navdata(d1.t)).demo
+    assert a is not None and b is not None
+    assert b.vx - a.vx == pytest.approx(30.0, abs=1e-3)  # mm/s, forward
+    assert b.vy - a.vy == pytest.approx(20.0, abs=1e-3)  # navdata vy points right: y-left bias -0.02 -> +20
+    assert b.vz == a.vz and b.altitude == a.altitude
+    assert clean.truth().velocity == biased.truth().velocity  # the bias is in the sensor, not the airframe
+
+
+def test_velocity_bias_from_the_firmware_table():
+    cfg = FirmwareConfig.from_table({"velocity_bias_x": 0.05, "velocity_bias_y": 0})
+    assert (cfg.velocity_bias_x, cfg.velocity_bias_y) == (0.05, 0.0)
