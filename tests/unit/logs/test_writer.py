@@ -153,3 +153,23 @@ def test_close_is_idempotent_and_context_manager(tmp_path: Path) -> None:
     log = read_log(tmp_path / "c.mcap")
     assert log.complete and log.messages["/events"][0]["detail"] == "LANDED -> TAKING_OFF"
     assert "result" not in log.metadata
+
+
+def test_navdata_sequence_and_the_wall_clock_origin_are_recorded(tmp_path: Path) -> None:
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from flightctl.runtime.clock import WallClock
+
+    recs: list = []
+    run_sim("hover", duration=0.05, on_step=recs.append)
+    clock = WallClock(0.01)
+    lg = McapLogger(tmp_path / "s.mcap", metadata={}, fsync=False)
+    lg.attach(SimpleNamespace(stats=SimpleNamespace(events=[]), clock=clock))
+    for i, r in enumerate(recs):
+        lg.on_step(replace(r, measured=replace(r.measured, seq=100 + i)) if i % 2 else r)
+    lg.close()
+    log = read_log(tmp_path / "s.mcap")
+    seqs = [s["measured"]["seq"] for s in log.messages["/state"]]
+    assert seqs == [100 + i if i % 2 else None for i in range(len(recs))]
+    assert float(log.metadata["clock"]["monotonic_t0_s"]) == clock.t0  # the loop's t = 0 on the monotonic clock
