@@ -376,6 +376,9 @@ def summary_text(doc: dict[str, Any]) -> str:
 # ------------------------------------------------------------------------------------------ ground truth
 TRUTH_TOPIC = "/truth"
 NAVDATA_TOPIC = "/truth/navdata"
+MAX_NAVDATA_AGE_S = 5.0
+"""A step that records navdata sequence N matches the truth log's packet N only if that packet was sent at
+most this long [s] before the step (sequence numbers restart with every SITL run)."""
 
 
 def read_truth(path: str | Path) -> LogData:
@@ -502,9 +505,12 @@ def truth_report(log: LogData, truth: LogData) -> dict[str, Any]:
         seq = int(m["seq"])
         if seq not in al.seq_sent_s:
             continue
-        matched += 1
         sent = al.seq_sent_s[seq]
-        ages.append(_num(s["t"]) + al.t0_s - sent)
+        age = _num(s["t"]) + al.t0_s - sent
+        if not -0.01 <= age <= MAX_NAVDATA_AGE_S:  # the number, but not the packet: another flight's
+            continue
+        matched += 1
+        ages.append(age)
         if al.method == "clock":
             delays.append(_num(m.get("t_us")) / 1e6 - sent)
         t_shown = al.seq_truth_s.get(seq)
@@ -512,6 +518,9 @@ def truth_report(log: LogData, truth: LogData) -> dict[str, Any]:
             tr = al.truth_at_sitl(np.array([t_shown]))[0]
             meas_err.append(np.array(_xyz(m.get("position"))) - tr)
     me = np.array(meas_err, dtype=float).reshape(-1, 3)
+    if not np.any(inside) and matched == 0 and t_est.size:
+        raise LogError(f"{log.path.name} and {truth.path.name} do not overlap in time and share no navdata packet: "
+                       "not the truth of this flight?")
 
     def _ms(v: list[float]) -> dict[str, float]:
         return {k: (x * 1e3 if x == x else x) for k, x in percentile_summary(np.array(v, dtype=float)).items()}

@@ -19,7 +19,7 @@ import pytest
 
 from flightctl.cli import main as cli_main
 from flightctl.fly import run_fly
-from flightctl.logs.review import align_truth, read_log, read_truth, summary
+from flightctl.logs.review import LogError, align_truth, read_log, read_truth, summary
 from sitl.server import ArdroneServer
 
 MISSION = """
@@ -110,6 +110,9 @@ def test_estimate_error_small_when_clean_and_grows_with_velocity_bias(clean: dic
     c_gap = c["truth_metrics"]["rmse"]["x"] - c["metrics"]["rmse"]["x"]
     b_gap = b["truth_metrics"]["rmse"]["x"] - b["metrics"]["rmse"]["x"]
     assert abs(c_gap) < 0.03 and b_gap > c_gap + 0.02
+    # another flight's truth log: the sequence numbers repeat (every SITL run counts from 1), the packets do not
+    with pytest.raises(LogError, match="do not overlap"):
+        summary(biased["flight"], truth=clean["truth"])
 
 
 def test_log_cli_summary_and_plot_with_truth_and_a_truncated_truth_log(clean: dict[str, Any],
