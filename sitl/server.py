@@ -242,11 +242,16 @@ class ArdroneServer(ThreadedServer):
             at.close()
             nav.close()
             raise
+        if self._truth_path is not None and self.truth_log is None:
+            try:
+                self.truth_log = TruthLogger(self._truth_path, metadata=self._truth_meta)  # (re)written per start
+            except OSError:
+                at.close()
+                nav.close()
+                raise
         at.setblocking(False)
         nav.setblocking(False)
         self._at, self._nav = at, nav
-        if self._truth_path is not None and self.truth_log is None:
-            self.truth_log = TruthLogger(self._truth_path, metadata=self._truth_meta)
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="ardrone-sitl", daemon=True)
         self._thread.start()

@@ -148,3 +148,14 @@ def test_velocity_bias_argument() -> None:
             parse_velocity_bias(bad)
     with pytest.raises(SystemExit):
         main(["--ardrone", "--velocity-bias", "fast"])
+
+
+def test_an_unwritable_truth_log_fails_start_and_frees_the_ports(tmp_path: Path) -> None:
+    (tmp_path / "file").write_text("")
+    srv = ArdroneServer(at_port=0, navdata_port=0, truth_log=tmp_path / "file" / "truth.mcap")
+    with pytest.raises(OSError):
+        srv.start()
+    assert srv.truth_log is None
+    with pytest.raises(RuntimeError, match="not started"):
+        _ = srv.at_address
+    srv.stop()  # still idempotent
