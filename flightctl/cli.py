@@ -4,6 +4,7 @@ exactly one JSON document and every human line (status, tables, warnings) goes t
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 from typing import Any
@@ -107,17 +108,12 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 def cmd_sitl(args: argparse.Namespace) -> int:
     """Run the SITL drone as its own program (sitl imports nothing from flightctl)."""
-    import subprocess
-
     if args.lockstep is not None:
         cmd = [sys.executable, "-m", "sitl.lockstep", "--host", args.host, "--port", str(args.lockstep),
                "--plant", args.plant] + (["--seed", str(args.seed)] if args.seed is not None else [])
         if args.spin is not None:
             cmd += ["--spin", str(args.spin)]
-        try:
-            return subprocess.call(cmd)
-        except KeyboardInterrupt:
-            return 0
+        return _run_sitl_child(cmd)
     seed = ["--seed", str(args.seed)] if args.seed is not None else []
     if args.mavlink_vehicle is not None:
         cmd = [sys.executable, "-m", "sitl.mavlink_vehicle", args.mavlink_vehicle, *seed]
@@ -130,14 +126,42 @@ def cmd_sitl(args: argparse.Namespace) -> int:
                "--at-port", str(args.at_port), "--navdata-port", str(args.navdata_port), *seed]
         if args.full:
             cmd.append("--full")
+        if args.impair:
+            cmd += ["--impair", args.impair]
+        if args.truth_log:
+            cmd += ["--truth-log", args.truth_log]
+        if args.velocity_bias:
+            cmd += ["--velocity-bias", args.velocity_bias]
     else:
         print("flightctl sitl: choose a face: --ardrone, --lockstep PORT, --mavlink-vehicle CONNSTR or --can IF/CH",
               file=sys.stderr)
         return 2
+    return _run_sitl_child(cmd)
+
+
+def _run_sitl_child(cmd: list[str]) -> int:
+    """Run the SITL program, forwarding SIGINT/SIGTERM to it and waiting for it to stop (it closes its truth
+    log and prints what the impairment did on the way out); returns its exit code."""
+    import signal
+    import subprocess
+    from types import FrameType
+
+    proc = subprocess.Popen(cmd)
+
+    def _forward(signum: int, frame: FrameType | None) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(signum)
+
+    old = {s: signal.signal(s, _forward) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        return subprocess.call(cmd)
-    except KeyboardInterrupt:
-        return 0
+        rc = proc.wait()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5.0)
+    return 0 if rc in (0, -signal.SIGINT, -signal.SIGTERM) else rc
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -202,6 +226,15 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--mavlink-key", metavar="F", help="MAVLink 2 signing key for --mavlink-vehicle")
     t.add_argument("--can", metavar="IF/CH", help="emulated CAN vehicle, e.g. virtual/vcan0 or socketcan/can0")
     t.add_argument("--seed", type=int)
+    t.add_argument("--impair", metavar="SPEC",
+                   help="--ardrone: seeded link impairments, e.g. loss=0.1,delay=20ms,jitter=10ms,dup=0.01,"
+                        "burst=4,outage=0.3s/5s (counts reported at exit and in the truth log)")
+    t.add_argument("--truth-log", metavar="F.mcap",
+                   help="--ardrone: record the true state at 100 Hz, the navdata sequence and the impairment's "
+                        "counts (for `flightctl log summary FLIGHT.mcap --truth F.mcap`)")
+    t.add_argument("--velocity-bias", metavar="VX,VY",
+                   help="--ardrone: optical-flow velocity bias [m/s] on the navdata velocities, body frame "
+                        "(x forward, y left), e.g. 0.03,0")
     t.set_defaults(func=cmd_sitl)
 
     from flightctl.logs.cli import add_parser as add_log_parser
