@@ -13,25 +13,41 @@ from flightctl.config import ConfigError
 from flightctl.report import bench_table, emit, error_doc, fly_summary, sim_summary
 from sitl.blas import single_threaded_blas
 
+COMMAND_LINE = "<command line>"
+
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
-    """``--set a.b=1.5`` -> {"a": {"b": 1.5}} (values parsed as TOML scalars)."""
+    """``--set a.b=1.5`` -> {"a": {"b": 1.5}} (values parsed as TOML scalars). Every key must name a
+    key of paper.toml, or ``plant.OPTION``: an unknown one is a ConfigError with the nearest valid key."""
     import tomllib
+
+    from flightctl.config import check_paper_overrides
+    from flightctl.scenario import check_plant_options
 
     out: dict[str, Any] = {}
     for item in items:
         if "=" not in item:
-            raise ConfigError("<command line>", item, "--set takes KEY=VALUE")
+            raise ConfigError(COMMAND_LINE, item, "--set takes KEY=VALUE")
         key, value = item.split("=", 1)
+        key = key.strip()
+        parts = key.split(".")
+        if not all(parts):
+            raise ConfigError(COMMAND_LINE, key, "--set takes a dotted KEY (e.g. fuzzy.gain)")
         try:
             parsed = tomllib.loads(f"v = {value}")["v"]
         except tomllib.TOMLDecodeError:
             parsed = value
         node = out
-        parts = key.split(".")
         for p in parts[:-1]:
             node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ConfigError(COMMAND_LINE, key, "is set as a value and as a table")
         node[parts[-1]] = parsed
+    plant = out.get("plant", {})
+    if not isinstance(plant, dict):
+        raise ConfigError(COMMAND_LINE, "plant", "is a table: set plant.OPTION=VALUE")
+    check_plant_options(plant, COMMAND_LINE)
+    check_paper_overrides({k: v for k, v in out.items() if k != "plant"}, COMMAND_LINE)
     return out
 
 

@@ -7,9 +7,10 @@ user can fix the file without reading code.
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,6 +38,42 @@ class ConfigError(ValueError):
         super().__init__(f"{file}: {key}: {problem}")
 
 
+def unknown_key(file: str | Path, key: str, known: Iterable[str]) -> ConfigError:
+    """The error for an unknown dotted ``key``: names the nearest of ``known`` (the valid names at
+    that level, difflib) or, when none is close, lists them."""
+    *parent, name = key.split(".")
+    names = sorted(set(known))
+    close = difflib.get_close_matches(name, names, n=1, cutoff=0.6)
+    prefix = ".".join(parent) + "." if parent else ""
+    if close:
+        hint = f"did you mean {prefix}{close[0]}?"
+    else:
+        hint = f"valid keys{' of ' + '.'.join(parent) if parent else ''}: {', '.join(names) or 'none'}"
+    return ConfigError(file, key, f"unknown key; {hint}")
+
+
+def check_keys(data: Mapping[str, Any], known: Iterable[str], file: str | Path, path: str = "") -> None:
+    """Every key of the table ``data`` (at dotted ``path``) must be one of ``known``."""
+    names = tuple(known)
+    for key in data:
+        if key not in names:
+            raise unknown_key(file, f"{path}.{key}" if path else str(key), names)
+
+
+def check_tree(data: Mapping[str, Any], schema: Mapping[str, Any], file: str | Path, path: str = "") -> None:
+    """Every key of ``data``, at any depth, must exist in ``schema`` (a table of the same shape, e.g.
+    a shipped config file): tables are compared key by key, anything else is a value."""
+    check_keys(data, schema.keys(), file, path)
+    for key, value in data.items():
+        dotted = f"{path}.{key}" if path else str(key)
+        ref = schema[key]
+        if isinstance(ref, Mapping):
+            if isinstance(value, Mapping):
+                check_tree(value, ref, file, dotted)
+        elif isinstance(value, Mapping):
+            raise ConfigError(file, dotted, "is a value, not a table")
+
+
 class Section:
     """Read-only view of a TOML table that knows its file and dotted path, for error messages."""
 
@@ -53,6 +90,12 @@ class Section:
 
     def keys(self) -> list[str]:
         return list(self._data.keys())
+
+    def check_keys(self, *known: str) -> Section:
+        """Reject any key of this table that is not one of ``known`` (the names its reader reads):
+        ConfigError naming the file, the dotted key and the nearest valid key. Returns ``self``."""
+        check_keys(self._data, known, self.file, self.path)
+        return self
 
     def sub(self, name: str, required: bool = True) -> Section:
         value = self._data.get(name)
@@ -154,9 +197,24 @@ def paper_path() -> Path:
     return configs_dir() / "paper.toml"
 
 
+PAPER_TABLES = ("model", "mpc", "estimator", "fuzzy", "pd", "robustness", "fis_arx", "paper_poles")
+"""The tables of ``paper.toml``. Each reader checks the keys of the tables it reads (model:
+``flightctl.model.tf``; mpc, estimator, fuzzy, pd: ``flightctl.control``; robustness, fis_arx,
+paper_poles: ``flightctl.analysis``)."""
+
+
 def paper_config() -> Section:
-    """``configs/paper.toml`` parsed (freshly, each call) and validated like :func:`load_toml`."""
-    return load_toml(paper_path())
+    """``configs/paper.toml`` parsed (freshly, each call) and validated like :func:`load_toml`; a
+    table that is not one of :data:`PAPER_TABLES` is an error."""
+    root = load_toml(paper_path())
+    return root.check_keys(*PAPER_TABLES)
+
+
+def check_paper_overrides(overrides: Mapping[str, Any], file: str | Path, path: str = "") -> None:
+    """Overrides of ``paper.toml`` (a scenario's ``[overrides.*]``, ``--set``): every dotted key must
+    name a key of the shipped ``paper.toml`` (the schema: its readers reject any key they do not
+    read). ConfigError names ``file``, the dotted key (under ``path``) and the nearest valid key."""
+    check_tree(overrides, paper_config().raw(), file, path)
 
 
 def paper_data() -> dict[str, Any]:

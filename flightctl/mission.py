@@ -3,6 +3,8 @@
 A mission is a list of ``[[leg]]`` rows played in order, times relative to the mission start:
 waypoints (``kind = "waypoint"``: x, y, z [m], ``yaw_deg``, held for ``hold_s``) and sine legs
 (``kind = "sine"``: one axis, amplitude [m], period and duration [s], around ``center``).
+An unknown key (a waypoint key on a sine leg too) is a ConfigError naming the file, the dotted key
+and the nearest valid key.
 """
 
 from __future__ import annotations
@@ -14,6 +16,11 @@ from pathlib import Path
 from flightctl.config import ConfigError, Section, configs_dir, load_toml
 from flightctl.messages import Setpoint
 from flightctl.reference import Reference
+
+MISSION_TABLES = ("mission", "leg")
+MISSION_KEYS = ("name", "description")
+WAYPOINT_KEYS = ("kind", "x", "y", "z", "yaw_deg", "hold_s")
+SINE_KEYS = ("kind", "axis", "amplitude", "period_s", "duration_s", "center")
 
 
 @dataclass(frozen=True)
@@ -80,12 +87,13 @@ def mission_path(path: str | Path) -> Path:
 
 def load_mission(path: str | Path) -> MissionReference:
     p = mission_path(path)
-    root = load_toml(p)
+    root = load_toml(p).check_keys(*MISSION_TABLES)
     legs: list[Waypoint | SineLeg] = []
     raw = root.raw()
     for i, row in enumerate(raw.get("leg", [])):
         s = Section(row, p, f"leg[{i}]")
         kind = s.string("kind", "waypoint", ("waypoint", "sine"))
+        s.check_keys(*(WAYPOINT_KEYS if kind == "waypoint" else SINE_KEYS))
         if kind == "waypoint":
             legs.append(Waypoint(s.number("x", 0.0, -3.0, 3.0), s.number("y", 0.0, -3.0, 3.0),
                                  s.number("z", 1.0, 0.2, 3.0), math.radians(s.number("yaw_deg", 0.0, -180, 180)),
@@ -97,7 +105,7 @@ def load_mission(path: str | Path) -> MissionReference:
                                 (c[0], c[1], c[2])))
     if not legs:
         raise ConfigError(p, "leg", "a mission needs at least one [[leg]]")
-    name = root.sub("mission", required=False).string("name", p.stem)
+    name = root.sub("mission", required=False).check_keys(*MISSION_KEYS).string("name", p.stem)
     return MissionReference(name, legs)
 
 

@@ -4,6 +4,11 @@ A scenario names the figure it reproduces, the duration, the controller, the ini
 overrides of ``paper.toml`` (``[overrides.*]``), plant options (``[plant]``), and the reference:
 piecewise-constant ``[[setpoint]]`` rows (from time ``t`` on) plus optional ``[[sine]]`` segments
 added on one axis.
+
+Every key is checked: an unknown one is a ConfigError naming the file, the dotted key and the
+nearest valid key. ``[overrides.*]`` may name any key of ``paper.toml``
+(:func:`flightctl.config.check_paper_overrides`), ``[plant]`` any plant option
+(:data:`sitl.plant.linear.PLANT_OPTIONS`).
 """
 
 from __future__ import annotations
@@ -17,9 +22,24 @@ from typing import Any
 
 import numpy as np
 
-from flightctl.config import ConfigError, Section, configs_dir, load_toml, resolve_config
+from flightctl.config import (
+    ConfigError,
+    Section,
+    check_keys,
+    check_paper_overrides,
+    configs_dir,
+    load_toml,
+    resolve_config,
+)
 from flightctl.messages import Setpoint
 from flightctl.reference import Reference
+from sitl.config import SitlConfigError, check_physics
+from sitl.plant.linear import PLANT_OPTIONS
+
+SCENARIO_TABLES = ("scenario", "overrides", "plant", "setpoint", "sine")
+SCENARIO_KEYS = ("name", "figure", "description", "duration_s", "controller", "initial", "seed", "preview")
+SETPOINT_KEYS = ("t", "x", "y", "z")
+SINE_KEYS = ("axis", "amplitude", "period_s", "start_s", "end_s")
 
 
 @dataclass(frozen=True)
@@ -119,20 +139,36 @@ def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def check_plant_options(options: dict[str, Any], file: str | Path, path: str = "plant") -> None:
+    """Every key of a ``[plant]`` table (a scenario's, or ``--set plant.*``) is a plant option, or
+    ``physics`` (the 6-DOF plant's physics tables, merged over ``ardrone2_physics.toml``)."""
+    check_keys(options, (*PLANT_OPTIONS, "physics"), file, path)
+    physics = options.get("physics")
+    if physics is not None:
+        try:
+            check_physics(physics, file)
+        except SitlConfigError as exc:
+            raise ConfigError(file, f"{path}.physics.{exc.key}", exc.problem) from None
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
     path = resolve_config(name_or_path, "scenarios")
-    root = load_toml(path)
-    sc = root.sub("scenario")
+    root = load_toml(path).check_keys(*SCENARIO_TABLES)
+    sc = root.sub("scenario").check_keys(*SCENARIO_KEYS)
+    overrides = root.sub("overrides", required=False).raw()
+    check_paper_overrides(overrides, path, "overrides")
+    plant = root.sub("plant", required=False).raw()
+    check_plant_options(plant, path)
     steps = []
     for i, row in enumerate(root.raw().get("setpoint", [])):
-        s = Section(row, path, f"setpoint[{i}]")
+        s = Section(row, path, f"setpoint[{i}]").check_keys(*SETPOINT_KEYS)
         steps.append((s.number("t", lo=0.0), s.number("x", 0.0, -100, 100), s.number("y", 0.0, -100, 100),
                       s.number("z", 0.0, -100, 100)))
     if not steps:
         raise ConfigError(path, "setpoint", "at least one [[setpoint]] row is required")
     sines = []
     for i, row in enumerate(root.raw().get("sine", [])):
-        s = Section(row, path, f"sine[{i}]")
+        s = Section(row, path, f"sine[{i}]").check_keys(*SINE_KEYS)
         sines.append(SineSegment(s.string("axis", choices=("x", "y", "z")), s.number("amplitude", lo=-10, hi=10),
                                  s.number("period_s", lo=0.0, hi=1e4, lo_open=True), s.number("start_s", 0.0, lo=0.0),
                                  s.number("end_s", 1e9, lo=0.0)))
@@ -146,8 +182,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         controller=sc.string("controller", "hybrid", ("hybrid", "mpc", "pd")),
         initial=(initial[0], initial[1], initial[2]),
         seed=sc.integer("seed", 0, lo=0),
-        overrides=root.sub("overrides", required=False).raw(),
-        plant=root.sub("plant", required=False).raw(),
+        overrides=overrides,
+        plant=plant,
         reference=ScenarioReference(steps, sines),
         preview=sc.boolean("preview", True),
     )

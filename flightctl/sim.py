@@ -8,13 +8,13 @@ from typing import Any
 
 import numpy as np
 
-from flightctl.config import Section, configs_dir, paper_data, paper_path
+from flightctl.config import Section, check_paper_overrides, configs_dir, paper_data, paper_path
 from flightctl.control.hybrid import Autopilot, AutopilotConfig, read_autopilot_config
 from flightctl.links.inproc import InprocTransport
 from flightctl.metrics import tracking_metrics
 from flightctl.runtime.clock import LockstepClock
 from flightctl.runtime.loop import Budgets, Loop, StepRecord
-from flightctl.scenario import Scenario, deep_merge, load_scenario
+from flightctl.scenario import Scenario, check_plant_options, deep_merge, load_scenario
 from sitl.plant.linear import LinearPlant, params_from_data
 
 
@@ -69,11 +69,13 @@ def build(scenario: Scenario, controller: str | None = None, seed: int | None = 
           plant: str = "linear") -> tuple[AutopilotConfig, Any, dict[str, Any]]:
     data = deep_merge(paper_data(), scenario.overrides)
     if overrides:
+        check_paper_overrides(overrides, "<overrides>")
         data = deep_merge(data, overrides)
     root = Section(data, paper_path())
     cfg = read_autopilot_config(root, controller or scenario.controller)
     popts = dict(scenario.plant)
     if plant_overrides:
+        check_plant_options(plant_overrides, "<plant overrides>")
         popts.update(plant_overrides)
     sd = scenario.seed if seed is None else seed
     if plant == "linear":

@@ -11,6 +11,12 @@ and CAN vehicles) reads them through here:
   Optional: a missing file is no options;
 * ``ardrone2_physics.toml``: the 6-DOF plant's physics (:mod:`sitl.plant.nonlinear`).
 
+An unknown key in any of them is a :class:`SitlConfigError` naming the file, the dotted key and the
+nearest valid key (``sitl.toml: plant.c_gama: unknown key; did you mean plant.c_gamma?``): the keys
+of ``sitl.toml`` are those its readers take (:data:`sitl.plant.linear.PLANT_OPTIONS`, the fields of
+:class:`sitl.firmware.FirmwareConfig`, :data:`SERVER_KEYS`); a physics file may hold the keys of the
+shipped ``ardrone2_physics.toml`` (plus :data:`PHYSICS_OPTIONAL`, read with a derived default).
+
 Each function takes an explicit path for its file (``None`` = the default in :data:`CONFIGS`), as the
 ``--paper`` / ``--sitl`` / ``--physics`` options give them; the plants' own loaders
 (:func:`sitl.plant.linear.load_params`, :func:`sitl.plant.nonlinear.load_nonlinear_params`) read the
@@ -19,17 +25,22 @@ model and physics files they are given.
 
 from __future__ import annotations
 
+import difflib
 import tomllib
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from sitl.plant.linear import LinearPlantParams, load_params, params_from_data
+from sitl.plant.linear import PLANT_OPTIONS, LinearPlantParams, load_params, params_from_data
 
 if TYPE_CHECKING:
     from sitl.plant.nonlinear import NonlinearParams
 
 __all__ = [
     "CONFIGS",
+    "SitlConfigError",
+    "check_physics",
+    "check_sitl_toml",
     "config_path",
     "firmware_options",
     "linear_plant_params",
@@ -44,6 +55,66 @@ CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 PathLike = Path | str
 
+SITL_TABLES = ("plant", "firmware", "server")
+SERVER_KEYS = ("host", "at_port", "navdata_port")
+"""``[server]`` of ``sitl.toml``: the defaults of the ``--host`` / ``--at-port`` / ``--navdata-port`` options."""
+PHYSICS_OPTIONAL = {"rotor": ("omega_max",)}
+"""Physics keys the 6-DOF loader reads that the shipped file leaves to their derived default."""
+
+
+class SitlConfigError(ValueError):
+    """A bad key in a SITL config file: names the file, the dotted key and what is wrong."""
+
+    def __init__(self, file: PathLike, key: str, problem: str) -> None:
+        self.file = str(file)
+        self.key = key
+        self.problem = problem
+        super().__init__(f"{file}: {key}: {problem}")
+
+
+def _unknown(file: PathLike, key: str, known: Iterable[str]) -> SitlConfigError:
+    *parent, name = key.split(".")
+    names = sorted(set(known))
+    close = difflib.get_close_matches(name, names, n=1, cutoff=0.6)
+    prefix = ".".join(parent) + "." if parent else ""
+    hint = f"did you mean {prefix}{close[0]}?" if close else f"valid keys: {', '.join(names) or 'none'}"
+    return SitlConfigError(file, key, f"unknown key; {hint}")
+
+
+def check_keys(table: Mapping[str, Any], known: Iterable[str], file: PathLike, path: str = "") -> None:
+    """Every key of ``table`` (at dotted ``path``) must be one of ``known``; SitlConfigError otherwise."""
+    names = tuple(known)
+    if not isinstance(table, Mapping):
+        raise SitlConfigError(file, path, "must be a table")
+    for key in table:
+        if key not in names:
+            raise _unknown(file, f"{path}.{key}" if path else str(key), names)
+
+
+def _firmware_keys() -> tuple[str, ...]:
+    from sitl.firmware import FirmwareConfig
+
+    return tuple(f for f in FirmwareConfig.__dataclass_fields__ if f != "extra")
+
+
+def check_sitl_toml(data: Mapping[str, Any], file: PathLike) -> None:
+    """The tables and keys of a ``sitl.toml`` (as parsed) are all known; SitlConfigError otherwise."""
+    check_keys(data, SITL_TABLES, file)
+    check_keys(data.get("plant", {}), PLANT_OPTIONS, file, "plant")
+    check_keys(data.get("firmware", {}), _firmware_keys(), file, "firmware")
+    check_keys(data.get("server", {}), SERVER_KEYS, file, "server")
+
+
+def check_physics(data: Mapping[str, Any], file: PathLike) -> None:
+    """A physics file (as parsed) holds only keys of the shipped ``ardrone2_physics.toml`` (and
+    :data:`PHYSICS_OPTIONAL`); SitlConfigError otherwise."""
+    schema = read_toml(CONFIGS / "ardrone2_physics.toml")
+    check_keys(data, schema, file)
+    for table, value in data.items():
+        ref = schema[table]
+        if isinstance(ref, Mapping):
+            check_keys(value, (*ref, *PHYSICS_OPTIONAL.get(table, ())), file, table)
+
 
 def config_path(name: str, path: PathLike | None = None) -> Path:
     """``path`` when given, else the default file ``name`` in :data:`CONFIGS`."""
@@ -51,15 +122,24 @@ def config_path(name: str, path: PathLike | None = None) -> Path:
 
 
 def read_toml(path: PathLike) -> dict[str, Any]:
-    """A TOML file's contents (FileNotFoundError when it is missing)."""
+    """A TOML file's contents (FileNotFoundError when it is missing; a syntax error is a
+    SitlConfigError naming the file)."""
     with Path(path).open("rb") as fh:
-        return tomllib.load(fh)
+        try:
+            return tomllib.load(fh)
+        except tomllib.TOMLDecodeError as exc:
+            raise SitlConfigError(path, "<file>", f"TOML syntax error: {exc}") from None
 
 
 def load_sitl_toml(sitl: PathLike | None = None) -> dict[str, Any]:
-    """``sitl.toml`` (default :data:`CONFIGS`), ``{}`` when the file does not exist."""
+    """``sitl.toml`` (default :data:`CONFIGS`), ``{}`` when the file does not exist; its keys checked
+    (:func:`check_sitl_toml`)."""
     path = config_path("sitl.toml", sitl)
-    return read_toml(path) if path.exists() else {}
+    if not path.exists():
+        return {}
+    data = read_toml(path)
+    check_sitl_toml(data, path)
+    return data
 
 
 def plant_options(sitl: PathLike | None = None) -> dict[str, Any]:
@@ -91,4 +171,6 @@ def nonlinear_plant_params(paper: PathLike | None = None, sitl: PathLike | None 
     from sitl.plant.nonlinear import load_nonlinear_params  # the 6-DOF plant only when asked for
 
     opts = plant_options(sitl) if options is None else options
-    return load_nonlinear_params(config_path("ardrone2_physics.toml", physics), config_path("paper.toml", paper), opts)
+    phys = config_path("ardrone2_physics.toml", physics)
+    check_physics(read_toml(phys), phys)
+    return load_nonlinear_params(phys, config_path("paper.toml", paper), opts)

@@ -238,7 +238,7 @@ def fis_arx_study(
                  "inputs": ("pitch", "roll")},
     }
     structures = {"G1_pitch_only": (2, 1, 1), "G2_roll_only": (2, 1, 1), "mimo": (2, 2, 1)}
-    paper = root.sub("fis_arx").sub("paper")
+    paper = root.sub("fis_arx").check_keys("paper").sub("paper").check_keys("G1_num", "G1_den", "G2_num", "G2_den")
     paper_g = {
         "G1": (np.array(paper.numbers("G1_num")), np.array(paper.numbers("G1_den"))),
         "G2": (np.array(paper.numbers("G2_num")), np.array(paper.numbers("G2_den"))),

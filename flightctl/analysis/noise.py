@@ -120,14 +120,14 @@ def read_setups(root: Section | None = None, solver: str | None = None) -> dict[
     root = paper_config() if root is None else root
     mc = read_model_config(root)
     est = read_estimator_config(root)
-    pds = root.sub("pd")
+    pds = root.sub("pd").check_keys(*LOOPS)
     out: dict[str, LoopSetup] = {}
     for loop in LOOPS:
         model = mc.loop_model(loop)
         cfg = read_mpc_config(root, loop)
         if solver is not None:
             cfg = replace(cfg, solver=solver)
-        s = pds.sub(loop)
+        s = pds.sub(loop).check_keys("kp", "kd", "kf")
         gains = PDGains(s.number("kp"), s.number("kd"), s.number("kf"))
         mpc = LoopMPC(model, cfg)
         out[loop] = LoopSetup(loop, model, cfg, gains, est, mpc.k_N.copy(), float(mpc.k_r.sum()))
@@ -635,7 +635,7 @@ def exact_gains(setup: LoopSetup, pd_similar: PDGains, pd_low_noise: PDGains | N
 # FIS
 # ------------------------------------------------------------------------------------------------
 def fuzzy_from_config(root: Section) -> tuple[FuzzyCompensator, dict[str, float]]:
-    fz = root.sub("fuzzy")
+    fz = root.sub("fuzzy").check_keys("gain", "n_mfs", "theta_ref", "phi_ref", "output_scale")
     cfg = FuzzyConfig(n_mfs=fz.integer("n_mfs", 6), gain=fz.number("gain"),
                       output_scale=fz.number("output_scale"))
     scal = {"gain": cfg.gain, "output_scale": cfg.output_scale,

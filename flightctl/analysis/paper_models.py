@@ -70,6 +70,7 @@ def pole_match_error(ours: np.ndarray, paper: np.ndarray) -> float:
 def poles_study(plot_dir: Path | None = None, horizons: range = range(2, 13)) -> tuple[dict[str, Any], str]:
     root = _paper_root()
     mc = read_model_config(root)
+    root.sub("paper_poles").check_keys(*LOOPS)
     paper = {loop: np.array([complex(a, b) for a, b in root.raw()["paper_poles"][loop]]) for loop in LOOPS}
     doc: dict[str, Any] = {"loops": {}, "paper_N10": {k: _pairs(v) for k, v in paper.items()},
                            "paper_match": {}}

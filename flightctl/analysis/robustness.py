@@ -207,7 +207,7 @@ def robustness_study(
     t_start = time.perf_counter()
     root = paper_config()
     setups = read_setups(root)
-    rob = root.sub("robustness")
+    rob = root.sub("robustness").check_keys("pole_shift", "W_a_num", "W_a_den")
     wa_num = rob.numbers("W_a_num")
     wa_den = rob.numbers("W_a_den")
 

@@ -65,7 +65,7 @@ def read_autopilot_config(root: Section, controller: str = "hybrid", T: float | 
     model = read_model_config(root)
     period = model.T if T is None else T
     mpc = {loop: read_mpc_config(root, loop) for loop in LOOPS}
-    fz = root.sub("fuzzy")
+    fz = root.sub("fuzzy").check_keys("gain", "n_mfs", "theta_ref", "phi_ref", "output_scale")
     gain = fz.number("gain", lo=0.0, hi=5.0)
     fuzzy_cfg = FuzzyConfig(n_mfs=fz.integer("n_mfs", 6, lo=2, hi=15), gain=gain,
                             output_scale=fz.number("output_scale", lo=0.0, hi=50.0))
@@ -76,9 +76,9 @@ def read_autopilot_config(root: Section, controller: str = "hybrid", T: float | 
         gain=gain,
     )
     pd = {}
-    pds = root.sub("pd")
+    pds = root.sub("pd").check_keys(*LOOPS)
     for loop in LOOPS:
-        s = pds.sub(loop)
+        s = pds.sub(loop).check_keys("kp", "kd", "kf")
         pd[loop] = PDGains(
             kp=s.number("kp", lo=0.0, hi=1e6),
             kd=s.number("kd", lo=0.0, hi=1e6),

@@ -42,7 +42,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
-from flightctl.config import ConfigError, Section
+from flightctl.config import LOOPS, ConfigError, Section
 from flightctl.model.tf import LoopModel
 
 FORMULATIONS = ("tracking", "paper", "output")
@@ -69,8 +69,9 @@ class MPCConfig:
 
 
 def read_mpc_config(root: Section, loop: str) -> MPCConfig:
-    top = root.sub("mpc")
-    sec = top.sub(loop)
+    top = root.sub("mpc").check_keys("formulation", "solver", "eps_abs", "eps_rel", "max_iter",
+                                     "check_unconstrained", *LOOPS)
+    sec = top.sub(loop).check_keys("Q", "R", "N", "u_max", "du_max", "p_min", "p_max")
     cfg = MPCConfig(
         Q=sec.number("Q", lo=0.0, hi=1e9, lo_open=True),
         R=sec.number("R", lo=0.0, hi=1e9, lo_open=True),

@@ -139,7 +139,8 @@ def mpc_config_with(ax: str, cfg: Any, suffix: str, value: float) -> Any:
 class GcsBridge:
     def __init__(self, connstr: str, sup: FlightSupervisor, autopilot: Any, loop: Any,
                  signing_key: bytes | None = None, key_path: str | os.PathLike[str] | None = None) -> None:
-        root = load_toml(configs_dir() / "flight.toml").sub("gcs", required=False)
+        root = load_toml(configs_dir() / "flight.toml").sub("gcs", required=False).check_keys(
+            "gcs_sysid", "home_lat", "home_lon", "home_alt")
         self.home = (root.number("home_lat", 47.397742, -90, 90), root.number("home_lon", 8.545594, -180, 180),
                      root.number("home_alt", 488.0, -500, 9000))
         self.sup = sup

@@ -61,7 +61,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from flightctl.config import configs_dir
+from flightctl.config import check_keys, configs_dir
 from flightctl.links.base import FlightAction, LinkError, Transport
 from flightctl.messages import Command, VehicleState
 from protocols.ardrone.at import AtCommand, Ftrim, Pcmd, PcmdFlag, Ref
@@ -182,6 +182,15 @@ def navdata_to_state(
     )
 
 
+VEHICLE_KEYS: dict[str, tuple[str, ...]] = {
+    "ardrone": ("euler_angle_max", "control_vz_max", "control_yaw", "altitude_max", "navdata_demo", "ftrim"),
+    # [link] and [failsafe] document the drone's defaults; the URI and flight.toml set what is used
+    "link": ("host", "at_port", "navdata_port", "local_navdata_port", "connect_timeout_s", "config_timeout_s"),
+    "failsafe": ("navdata_timeout_s", "low_battery_pct"),
+}
+"""The tables of ``ardrone2.toml`` and their keys; any other key is a ConfigError."""
+
+
 def load_vehicle(path: str | None = None) -> dict[str, Any]:
     """The ``[ardrone]`` table of configs/ardrone2.toml (or ``path``); {} if the file is missing."""
     p = configs_dir() / "ardrone2.toml" if path is None else path
@@ -190,6 +199,9 @@ def load_vehicle(path: str | None = None) -> dict[str, Any]:
             data = tomllib.load(fh)
     except FileNotFoundError:
         return {}
+    check_keys(data, VEHICLE_KEYS, p)
+    for table, keys in VEHICLE_KEYS.items():
+        check_keys(data.get(table, {}), keys, p, table)
     return dict(data.get("ardrone", {}))
 
 

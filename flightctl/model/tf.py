@@ -136,17 +136,17 @@ class ModelConfig:
 
 
 def read_model_config(root: Section) -> ModelConfig:
-    sec = root.sub("model")
+    sec = root.sub("model").check_keys("T", *LOOPS)
     T = sec.number("T", lo=1e-4, hi=1.0)
     tfs: dict[str, TFConfig] = {}
     units: dict[str, str] = {}
     paper: dict[str, PaperDiscrete] = {}
     for loop in LOOPS:
-        ls = sec.sub(loop)
+        ls = sec.sub(loop).check_keys("num", "den", "input_unit", "paper_discrete")
         tfs[loop] = read_tf(ls)
         units[loop] = ls.string("input_unit", choices=tuple(INPUT_UNITS))
         if ls.has("paper_discrete"):
-            ps = ls.sub("paper_discrete")
+            ps = ls.sub("paper_discrete").check_keys("gain", "num_factors", "den_factors")
             nf = ps.raw().get("num_factors", [])
             df = ps.raw().get("den_factors", [])
             paper[loop] = PaperDiscrete(

@@ -55,14 +55,20 @@ class FlightConfig:
     yaw_rate_max: float = 1.0  # [rad/s]
 
 
+FLIGHT_TABLES = ("loop", "budgets_us", "takeoff", "failsafe", "yaw", "log", "gcs")
+"""The tables of ``flight.toml`` ([gcs]: read by the MAVLink face, :mod:`flightctl.gcs.bridge`)."""
+
+
 def read_flight_config(path: str | Path | None = None) -> FlightConfig:
     p = Path(path) if path is not None else configs_dir() / "flight.toml"
-    root = load_toml(p)
-    loop = root.sub("loop", required=False)
-    b = root.sub("budgets_us", required=False)
-    to = root.sub("takeoff", required=False)
-    fs = root.sub("failsafe", required=False)
-    yw = root.sub("yaw", required=False)
+    root = load_toml(p).check_keys(*FLIGHT_TABLES)
+    loop = root.sub("loop", required=False).check_keys("rate_hz")
+    b = root.sub("budgets_us", required=False).check_keys("read", "estimate", "control", "send")
+    to = root.sub("takeoff", required=False).check_keys("altitude", "timeout", "hover_settle")
+    fs = root.sub("failsafe", required=False).check_keys("link_timeout", "land_timeout", "fallback_streak",
+                                                         "low_battery_pct", "land_wait")
+    yw = root.sub("yaw", required=False).check_keys("gain", "rate_max")
+    root.sub("log", required=False).check_keys("folder")  # read by default_log_folder
     d = FlightConfig()
     cfg = FlightConfig(
         rate_hz=loop.number("rate_hz", d.rate_hz, lo=1.0, hi=1000.0),

@@ -98,6 +98,11 @@ def params_from_data(data: dict[str, Any], overrides: dict[str, Any] | None = No
     return apply_options(params, overrides or {})
 
 
+PLANT_OPTIONS = ("crosscoupling", "c_gamma", "attitude_tau", "yaw_tau", "pole_shift", "pole_shift_axes",
+                 "turbulence_std", "turbulence_tau", "position_noise", "velocity_noise", "attitude_noise", "gusts")
+"""The keys of a ``[plant]`` table (:func:`apply_options`; the 6-DOF plant takes the same names)."""
+
+
 def apply_options(params: LinearPlantParams, opts: dict[str, Any]) -> LinearPlantParams:
     """Apply a ``[plant]`` table (scenario or sitl.toml) to the params; unknown keys are errors."""
     kw: dict[str, Any] = {}
