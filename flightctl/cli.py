@@ -139,6 +139,8 @@ def cmd_sitl(args: argparse.Namespace) -> int:
         cmd = [sys.executable, "-m", "sitl.mavlink_vehicle", args.mavlink_vehicle, *seed]
         if args.mavlink_key:
             cmd += ["--mavlink-key", args.mavlink_key]
+        if getattr(args, "impair", None):  # the `sitl` subcommand's --impair (shared with --ardrone)
+            cmd += ["--impair", args.impair]
     elif args.can is not None:
         cmd = [sys.executable, "-m", "sitl.can_vehicle", "--can", args.can, *seed]
     elif args.ardrone:

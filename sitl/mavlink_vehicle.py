@@ -35,9 +35,15 @@ Life cycle (:class:`sitl.vehicle_model.VehicleModel`, shared with :mod:`sitl.can
 Signing: ``--mavlink-key FILE`` signs everything sent and rejects unsigned / badly signed frames but
 HEARTBEAT and RADIO_STATUS (:mod:`protocols.mavlink_signing`).
 
+Impairment: ``--impair SPEC`` (:mod:`sitl.impair`, the spec of ``sitl --ardrone --impair``, e.g.
+``loss=0.1,delay=20ms,jitter=10ms``) makes the socket a lossy telemetry radio link: every datagram in
+(commands, setpoints) and out (telemetry, ACKs) goes through a seeded
+:class:`~sitl.impair.LinkImpairment` (``up`` = ground -> vehicle, ``down`` = vehicle -> ground). What
+it did is counted (:meth:`MavlinkVehicleServer.impairment_stats`) and printed at exit.
+
 Command line (runs until SIGINT/SIGTERM)::
 
-    python -m sitl.mavlink_vehicle udpin:127.0.0.1:14560 [--seed N] [--rate 50] [--mavlink-key F]
+    python -m sitl.mavlink_vehicle udpin:127.0.0.1:14560 [--seed N] [--rate 50] [--mavlink-key F] [--impair SPEC]
     python -m sitl.mavlink_vehicle udpout:127.0.0.1:14560   # streams to a flightctl listening there
 
 ``udpin:HOST:PORT`` binds and answers whoever sent last; ``udpout:HOST:PORT`` sends to HOST:PORT
@@ -74,6 +80,7 @@ from protocols.mavlink import (
 from protocols.mavlink_signing import SigningKeyError, enable_signing, parse_key, signing_counters, signing_timestamp
 from protocols.units import quaternion_to_euler, thrust_to_climb_rate
 from sitl.config import linear_plant_params
+from sitl.impair import ImpairSpec, LinkImpairment
 from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState
 from sitl.threaded import ThreadedServer
 from sitl.vehicle_model import VehicleModel, VehiclePhase
@@ -304,12 +311,15 @@ class MavlinkVehicleServer(ThreadedServer):
 
     ``connstr``: ``udpin:HOST:PORT`` (bind; port 0 = ephemeral, read :attr:`address`) or
     ``udpout:HOST:PORT``. Access the vehicle from other threads under :attr:`lock`.
-    ``stop()`` is idempotent and bounded.
+    ``stop()`` is idempotent and bounded. ``impair`` (a spec string or :class:`~sitl.impair.ImpairSpec`)
+    sends both directions through a :class:`~sitl.impair.LinkImpairment` seeded by ``impair_seed``
+    (default ``seed``).
     """
 
     def __init__(self, connstr: str, *, seed: int = 0, plant_params: LinearPlantParams | None = None,
                  key: bytes | None = None, rate_hz: float = 50.0, climb_max: float = 2.5,
-                 descent_max: float = 1.5) -> None:
+                 descent_max: float = 1.5, impair: ImpairSpec | str | None = None,
+                 impair_seed: int | None = None) -> None:
         conn = parse_connstr(connstr, SERVED_KINDS)
         self.kind, self.host, self.port = conn.kind, conn.host, conn.port
         plant = LinearPlant(plant_params or linear_plant_params(), seed=seed)
@@ -323,6 +333,10 @@ class MavlinkVehicleServer(ThreadedServer):
         self._stop = threading.Event()
         self.send_enabled = True
         """False: telemetry is not sent (tests cut the stream)."""
+        spec = ImpairSpec.parse(impair) if isinstance(impair, str) else impair
+        self.impairment: LinkImpairment | None = (
+            LinkImpairment(spec, seed if impair_seed is None else impair_seed)
+            if spec is not None and not spec.clean else None)
 
     @property
     def address(self) -> tuple[str, int]:
@@ -363,13 +377,47 @@ class MavlinkVehicleServer(ThreadedServer):
         with self.lock:
             return self.vehicle.model.truth()
 
-    def _send(self, datagrams: list[bytes]) -> None:
+    def impairment_stats(self) -> dict[str, object] | None:
+        """What the impairment did (``up`` = ground -> vehicle, ``down`` = vehicle -> ground), or None."""
+        with self.lock:
+            return None if self.impairment is None else self.impairment.stats()
+
+    def _send(self, datagrams: list[bytes], now_us: int | None = None) -> None:
         s, peer = self._sock, self._peer
         if s is None or peer is None or not self.send_enabled:
+            return
+        imp = self.impairment
+        if imp is not None:
+            now = _monotonic_us() if now_us is None else now_us
+            with self.lock:
+                for d in datagrams:
+                    imp.down.submit((d, peer), now)
             return
         for d in datagrams:
             with contextlib.suppress(OSError):
                 s.sendto(d, peer)
+
+    def _deliver(self, s: socket.socket, now_us: int) -> None:
+        """Impaired link: hand the datagrams due by ``now_us`` to the vehicle and to the ground."""
+        imp = self.impairment
+        if imp is None:
+            return
+        with self.lock:
+            arrived = imp.up.due(now_us)
+            sent = imp.down.due(now_us)
+        for data, addr in arrived:
+            self._hear(data, addr, now_us)
+        for d, peer in sent:
+            with contextlib.suppress(OSError):
+                s.sendto(d, peer)
+
+    def _hear(self, data: bytes, addr: tuple[str, int], now_us: int) -> None:
+        """A datagram that reached the vehicle (after the impairment, if any)."""
+        if self.kind == "udpin":
+            self._peer = addr
+        with self.lock:
+            replies = self.vehicle.receive(data, now_us)
+        self._send(replies, now_us)
 
     def _run(self) -> None:
         s = self._sock
@@ -388,14 +436,17 @@ class MavlinkVehicleServer(ThreadedServer):
                         break
                     except OSError:
                         continue
-                    if self.kind == "udpin":
-                        self._peer = (str(addr[0]), int(addr[1]))
-                    with self.lock:
-                        replies = self.vehicle.receive(data, now)
-                    self._send(replies)
+                    a = (str(addr[0]), int(addr[1]))
+                    if self.impairment is None:
+                        self._hear(data, a, now)
+                    else:
+                        with self.lock:
+                            self.impairment.up.submit((data, a), now)
+            now = _monotonic_us()
             with self.lock:
-                out = self.vehicle.tick(_monotonic_us())
-            self._send(out)
+                out = self.vehicle.tick(now)
+            self._send(out, now)
+            self._deliver(s, now)
 
 
 def read_key_file(path: str) -> bytes:
@@ -422,10 +473,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--descent-max", type=float, default=1.5, help="thrust 0.0 descent rate [m/s] (WPNAV_SPEED_DN)")
     ap.add_argument("--paper", default=None)
     ap.add_argument("--sitl", default=None)
+    ap.add_argument("--impair", metavar="SPEC", default=None,
+                    help="seeded link impairments in both directions (a telemetry radio link), e.g. "
+                         "loss=0.1,delay=20ms,jitter=10ms,dup=0.01,burst=4,outage=0.3s/5s (see sitl/impair.py)")
     args = ap.parse_args(argv)
     key = read_key_file(args.mavlink_key) if args.mavlink_key else None
+    try:
+        impair = ImpairSpec.parse(args.impair) if args.impair else None
+    except ValueError as exc:
+        ap.error(str(exc))
     srv = MavlinkVehicleServer(args.connstr, seed=args.seed, plant_params=linear_plant_params(args.paper, args.sitl),
-                               key=key, rate_hz=args.rate, climb_max=args.climb_max, descent_max=args.descent_max)
+                               key=key, rate_hz=args.rate, climb_max=args.climb_max, descent_max=args.descent_max,
+                               impair=impair)
     done = threading.Event()
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:
@@ -436,12 +495,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     srv.start()
     h, p = srv.address
     print(f"MAVLink vehicle ({srv.kind}) on {h}:{p}" + (f" -> {srv.host}:{srv.port}" if srv.kind == "udpout" else "")
-          + (", signed" if key else ""), file=sys.stderr, flush=True)
+          + (", signed" if key else "") + (f", link impaired: {impair}" if srv.impairment is not None else ""),
+          file=sys.stderr, flush=True)
     try:
         while not done.wait(0.2):
             pass
     finally:
         srv.stop()
+        if srv.impairment is not None:
+            print(f"sitl: impairment {srv.impairment_stats()}", file=sys.stderr, flush=True)
     return 0
 
 
