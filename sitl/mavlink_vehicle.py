@@ -480,11 +480,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     key = read_key_file(args.mavlink_key) if args.mavlink_key else None
     try:
         impair = ImpairSpec.parse(args.impair) if args.impair else None
-    except ValueError as exc:
-        ap.error(str(exc))
-    srv = MavlinkVehicleServer(args.connstr, seed=args.seed, plant_params=linear_plant_params(args.paper, args.sitl),
-                               key=key, rate_hz=args.rate, climb_max=args.climb_max, descent_max=args.descent_max,
-                               impair=impair)
+        params = linear_plant_params(args.paper, args.sitl)
+    except (ValueError, OSError) as exc:  # a bad spec or config file: one line, not a traceback
+        print(f"sitl: {exc}", file=sys.stderr)
+        return 2
+    srv = MavlinkVehicleServer(args.connstr, seed=args.seed, plant_params=params, key=key, rate_hz=args.rate,
+                               climb_max=args.climb_max, descent_max=args.descent_max, impair=impair)
     done = threading.Event()
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:

@@ -57,8 +57,9 @@ def test_shipped_sitl_files_load() -> None:
     assert nonlinear_plant_params().mass > 0
 
 
-def test_sitl_server_refuses_a_bad_sitl_toml(tmp_path: Path) -> None:
+def test_mavlink_vehicle_refuses_a_bad_sitl_toml(tmp_path: Path) -> None:
     bad = _copy_with(tmp_path, "sitl.toml", "c_gamma = 3.2", "c_gama = 3.2")
-    r = subprocess.run([sys.executable, "-m", "sitl.server", "--ardrone", "--sitl", str(bad), "--at-port", "0",
-                        "--navdata-port", "0"], capture_output=True, text=True, timeout=60)
-    assert r.returncode != 0 and "did you mean plant.c_gamma?" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "sitl.mavlink_vehicle", "udpin:127.0.0.1:0", "--sitl", str(bad)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr == f"sitl: {bad}: plant.c_gama: unknown key; did you mean plant.c_gamma?\n"
