@@ -2,7 +2,11 @@
 
 Every number of the paper lives in ``configs/paper.toml``; scenarios live in ``configs/scenarios/``.
 A bad value raises :class:`ConfigError` naming the file, the dotted key and the allowed range, so a
-user can fix the file without reading code.
+user can fix the file without reading code. So does an unknown key, with the nearest valid one
+(``<command line>: fuzzy.gian: unknown key; did you mean fuzzy.gain?``): each reader declares the
+keys of the tables it reads (:meth:`Section.check_keys`), and overrides of ``paper.toml`` (a
+scenario's ``[overrides.*]``, ``--set``) must name keys of the shipped file
+(:func:`check_paper_overrides`).
 """
 
 from __future__ import annotations
