@@ -55,9 +55,11 @@ from flightctl.gcs.face import (
     Takeoff,
     Telemetry,
 )
+from flightctl.gcs.mission_protocol import MissionCleared, MissionSetCurrent, MissionUploaded, items_from_mission
 from flightctl.gcs.server import GcsServer
 from flightctl.messages import FlightState, Setpoint
 from flightctl.runtime.flight import FailsafeDoc, FlightSupervisor
+from flightctl.runtime.plan import PlanReference
 from flightctl.signing import wall_timestamp
 
 AXIS_LOOP = {"X": "pitch", "Y": "roll", "Z": "vertical"}
@@ -171,6 +173,11 @@ class GcsBridge:
         else:
             loop.event("security", "MAVLink signing off: ground-station commands are unauthenticated")
         self.server = GcsServer(connstr, self.face)
+        if sup.mission is not None:  # a --mission is offered for download: the ground station shows it
+            try:
+                self.face.load_mission(items_from_mission(sup.mission, sup.takeoff_alt), self.home)
+            except ValueError as exc:
+                loop.event("mission", f"--mission not offered for download: {exc}")
         self._offboard_held = False
         self._gcs_lost_acted = False
         self._offboard_stale_since: float | None = None
@@ -214,6 +221,7 @@ class GcsBridge:
         m = sup.last_meas
         sp = sup.at(t) if sup.state in (FlightState.HOVERING, FlightState.MISSION, FlightState.TAKING_OFF) else None
         c = self.loop.stats.compute_us[-1] if self.loop.stats.compute_us else 0.0
+        plan = sup.mission if isinstance(sup.mission, PlanReference) else None
         return Telemetry(
             t_us=round(t * 1e6), flight_state=sup.state, armed=sup.armed,
             position=m.position if m is not None else (0.0, 0.0, 0.0),
@@ -224,6 +232,8 @@ class GcsBridge:
             setpoint=(sp.x, sp.y, sp.z) if sp is not None else None,
             home=self.home, landed=sup.state == FlightState.LANDED,
             offboard=sup.offboard, mission_loaded=sup.mission is not None,
+            mission_seq=plan.current_seq if plan is not None else None,
+            mission_done=plan is not None and plan.done,
         )
 
     def step(self, t: float) -> None:
@@ -231,6 +241,11 @@ class GcsBridge:
         for req in self.server.poll(now_us, self.telemetry(t)):
             self.apply(t, req)
         face, sup = self.face, self.sup
+        if isinstance(sup.mission, PlanReference):  # progress: MISSION_ITEM_REACHED as items are reached
+            for seq in sup.mission.take_reached():
+                face.mission.set_current(seq)
+                face.mission_reached(seq)
+                self.loop.event("mission", f"item {seq} reached")
         if face.signing:
             self._new_key(t)
             self._save_signing()
@@ -291,10 +306,22 @@ class GcsBridge:
                 sup.gcs_hold(t, f"mode {name}")
             elif name == "AUTO.TAKEOFF":
                 sup.gcs_takeoff(t, None)
-            elif name == "AUTO.MISSION" and sup.mission is not None and sup.state == FlightState.HOVERING:
-                sup.start_mission(t, "mission (re)started by the ground station")
+            elif name == "AUTO.MISSION":
+                why = sup.gcs_start_mission(t)
+                if why:
+                    face.statustext(Severity.WARNING, f"Mission refused: {why}")
         elif isinstance(req, ParamSet):
             self.set_param(t, req.name, req.value)
+        elif isinstance(req, MissionUploaded):
+            why = sup.gcs_set_mission(t, PlanReference("uploaded", req.steps))
+            if why:
+                face.statustext(Severity.WARNING, f"Mission not taken: {why}")
+        elif isinstance(req, MissionCleared):
+            sup.gcs_clear_mission(t)
+        elif isinstance(req, MissionSetCurrent):
+            why = sup.gcs_set_current(t, req.seq)
+            if why:
+                face.statustext(Severity.WARNING, f"Set current item refused: {why}")
 
     def set_param(self, t: float, name: str, value: float) -> None:
         ap, sup = self.autopilot, self.sup

@@ -92,6 +92,14 @@ from dataclasses import dataclass, field
 from enum import Enum, IntEnum
 from typing import Any
 
+from flightctl.gcs.mission_protocol import (
+    Limits,
+    MissionCleared,
+    MissionItem,
+    MissionProtocol,
+    MissionSetCurrent,
+    MissionUploaded,
+)
 from flightctl.messages import FlightState
 from protocols.mavlink import (
     MODE_NAMES,
@@ -129,7 +137,8 @@ class Telemetry:
         setpoint (x, y, z) [m] or None; home (lat deg, lon deg, alt m AMSL) from config; landed: on
         the ground. can_arm: pre-arm checks pass (SYS_STATUS PREARM_CHECK bit; ARM DENIED when
         False). offboard: the runtime is following GCS setpoints. mission_loaded: AUTO.MISSION
-        can be selected.
+        can be selected. mission_seq: the mission item being flown (None: the face's current item);
+        mission_done: the mission ended (holding at its last item).
     """
 
     t_us: int
@@ -147,6 +156,8 @@ class Telemetry:
     can_arm: bool = True
     offboard: bool = False
     mission_loaded: bool = False
+    mission_seq: int | None = None
+    mission_done: bool = False
 
     def __post_init__(self) -> None:
         if type(self.flight_state) is not FlightState:  # a string at the edge (JSON, tests): convert it
@@ -209,7 +220,8 @@ class ParamSet:
     value: float
 
 
-GcsRequest = Arm | Takeoff | Land | SetMode | SetPosition | ParamSet
+GcsRequest = (Arm | Takeoff | Land | SetMode | SetPosition | ParamSet | MissionUploaded | MissionCleared
+              | MissionSetCurrent)
 
 
 class Severity(IntEnum):
@@ -241,6 +253,7 @@ CAPABILITIES = (
     | m.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
     | m.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | m.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | m.MAV_PROTOCOL_CAPABILITY_MISSION_INT
 )
 
 # message id -> default rate [Hz]; 0 = only on request
@@ -255,6 +268,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
     m.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
     m.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    m.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
     m.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 0.0,
 }
 
@@ -366,6 +380,8 @@ class GcsFace:
         version: tuple[int, int, int] = (0, 1, 0),
         uid: int = 0x464C_4354_4C00_0001,
         signing_clock: Callable[[], int] | None = None,
+        mission_retry_s: float = 0.5,
+        mission_retries: int = 5,
     ) -> None:
         self.sysid = sysid
         self.compid = compid
@@ -421,6 +437,8 @@ class GcsFace:
         self._new_key: bytes | None = None
         self._contact = False  # a foreign system has spoken (the unsigned warning goes out once then)
         self.counters = _Counters()
+        self.mission = MissionProtocol(self._tx, self.statustext, retry_s=mission_retry_s, retries=mission_retries,
+                                       limits=Limits(3.0, takeoff_min, max_altitude))
 
     # --------------------------------------------------------------------------------- public API
 
@@ -524,6 +542,7 @@ class GcsFace:
                 self._bump(f"handler_error:{type(item.msg).__name__}")
                 self._warn_limited("handler", f"gcs: error handling {item.msg.get_type()}: {exc}", now_us)
 
+        self._out.extend(self.mission.tick(now_us))
         out: list[tuple[bytes, Addr]] = []
         for what, addr in self._out:
             msg = self._render(what, tel, now_us) if isinstance(what, int) else what
@@ -547,6 +566,17 @@ class GcsFace:
             self._next_due[msg_id] = nxt if nxt > now_us else now_us + interval
         self.counters.tx_messages += len(out)
         return out
+
+    # missions ---------------------------------------------------------------------------------------
+
+    def load_mission(self, items: tuple[MissionItem, ...], home: tuple[float, float, float]) -> None:
+        """Offer the runtime's own mission (``--mission``) for download, as if it had been uploaded."""
+        self.mission.load(items, home)
+
+    def mission_reached(self, seq: int) -> None:
+        """The vehicle arrived at item ``seq``: MISSION_ITEM_REACHED, then MISSION_CURRENT, to everyone."""
+        self._out.append((self._tx.mission_item_reached_encode(seq), None))
+        self._out.append((m.MAVLINK_MSG_ID_MISSION_CURRENT, None))
 
     # link-loss bookkeeping -------------------------------------------------------------------------
 
@@ -707,20 +737,17 @@ class GcsFace:
         else:
             self._warn_limited("set_mode", "SET_MODE needs a custom mode", now_us)
 
-    def _on_mission_request_list(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry,
-                                 now_us: int) -> None:
-        self._out.append((self._tx.mission_count_encode(src[0], src[1], 0, msg.mission_type), addr))
+    def _on_mission(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
+        """Every mission message goes to :class:`MissionProtocol`; its events become requests."""
+        flying = tel.flight_state is FlightState.MISSION and tel.armed
+        self._out.extend(self.mission.receive(msg, now_us, src, addr, tel.home, flying_mission=flying))
+        self._mission_events()
 
-    def _on_mission_count(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
-        res = m.MAV_MISSION_ACCEPTED if msg.count == 0 else m.MAV_MISSION_UNSUPPORTED
-        if msg.count:
-            self._warn_limited("mission", "Mission upload not supported", now_us)
-        self._out.append((self._tx.mission_ack_encode(src[0], src[1], res, msg.mission_type), addr))
-
-    def _on_mission_clear_all(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry,
-                              now_us: int) -> None:
-        ack = self._tx.mission_ack_encode(src[0], src[1], m.MAV_MISSION_ACCEPTED, msg.mission_type)
-        self._out.append((ack, addr))
+    def _mission_events(self) -> None:
+        for ev in self.mission.take_events():
+            self._requests.append(ev)
+            if isinstance(ev, MissionSetCurrent):
+                self._out.append((m.MAVLINK_MSG_ID_MISSION_CURRENT, None))
 
     def _on_timesync(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
         if msg.tc1 == 0:
@@ -745,9 +772,15 @@ class GcsFace:
         m.MAVLink_param_request_read_message: (_To.COMPONENT, _on_param_request_read),
         m.MAVLink_param_set_message: (_To.COMPONENT, _on_param_set),
         m.MAVLink_set_mode_message: (_To.SYSTEM, _on_set_mode),
-        m.MAVLink_mission_request_list_message: (_To.COMPONENT, _on_mission_request_list),
-        m.MAVLink_mission_count_message: (_To.COMPONENT, _on_mission_count),
-        m.MAVLink_mission_clear_all_message: (_To.COMPONENT, _on_mission_clear_all),
+        m.MAVLink_mission_request_list_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_count_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_clear_all_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_item_int_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_item_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_request_int_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_request_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_ack_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_set_current_message: (_To.COMPONENT, _on_mission),
         m.MAVLink_timesync_message: (_To.ANYONE, _on_timesync),
         m.MAVLink_ping_message: (_To.ANYONE, _on_ping),  # answered when target_system is 0 (a broadcast)
         m.MAVLink_file_transfer_protocol_message: (_To.COMPONENT, _on_file_transfer),
@@ -877,6 +910,20 @@ class GcsFace:
         if command == m.MAV_CMD_GET_HOME_POSITION:
             replies.append((m.MAVLINK_MSG_ID_HOME_POSITION, None))
             return ok
+        if command == m.MAV_CMD_DO_SET_MISSION_CURRENT:
+            if not math.isfinite(p[0]) or not self.mission.request_set_current(int(p[0])):
+                return denied
+            self._mission_events()
+            return ok
+        if command == m.MAV_CMD_MISSION_START:
+            first = p[0]
+            if not (tel.mission_loaded or self.mission.items):
+                self.statustext(Severity.WARNING, "Mission denied: no mission loaded")
+                return denied
+            if math.isfinite(first) and first > 0 and not self.mission.request_set_current(int(first)):
+                return denied
+            self._mission_events()
+            return self._set_mode(int(Px4Main.AUTO), int(Px4AutoSub.MISSION), tel, now_us)
         return unsupported
 
     @staticmethod
@@ -915,6 +962,9 @@ class GcsFace:
         in_mission = tel.flight_state is FlightState.MISSION
         if pair == (Px4Main.AUTO, Px4AutoSub.MISSION) and not (tel.mission_loaded or in_mission):
             self.statustext(Severity.WARNING, "Mission denied: no mission loaded")
+            return m.MAV_RESULT_DENIED
+        if pair == (Px4Main.AUTO, Px4AutoSub.MISSION) and not tel.armed:
+            self.statustext(Severity.WARNING, "Mission denied: disarmed (arm first)")
             return m.MAV_RESULT_DENIED
         if pair == (Px4Main.AUTO, Px4AutoSub.TAKEOFF) and not tel.armed:
             self.statustext(Severity.WARNING, "Takeoff denied: disarmed")
@@ -1129,6 +1179,19 @@ class GcsFace:
             CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.uid & 0xFFFF_FFFF_FFFF_FFFF
         )
 
+    def _mission_current(self, tel: Telemetry, now_us: int) -> Any:
+        n = len(self.mission.items)
+        seq = tel.mission_seq if tel.mission_seq is not None else self.mission.current
+        if n == 0:
+            state = m.MISSION_STATE_NO_MISSION
+        elif tel.mission_done:
+            state = m.MISSION_STATE_COMPLETE
+        elif tel.flight_state is FlightState.MISSION:
+            state = m.MISSION_STATE_ACTIVE
+        else:
+            state = m.MISSION_STATE_NOT_STARTED
+        return self._tx.mission_current_encode(max(0, min(seq, 65535)), n if n else 65535, state, 0)
+
     _renderers: dict[int, Callable[[GcsFace, Telemetry, int], Any]] = {
         m.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
         m.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
@@ -1141,6 +1204,7 @@ class GcsFace:
         m.MAVLINK_MSG_ID_BATTERY_STATUS: _battery_status,
         m.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
         m.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _autopilot_version,
+        m.MAVLINK_MSG_ID_MISSION_CURRENT: _mission_current,
     }
 
     def _statustext_msgs(self, severity: int, text: str) -> list[Any]:
@@ -1160,6 +1224,9 @@ __all__ = [
     "GcsFace",
     "GcsRequest",
     "Land",
+    "MissionCleared",
+    "MissionSetCurrent",
+    "MissionUploaded",
     "ParamSet",
     "ParamSpec",
     "SetMode",

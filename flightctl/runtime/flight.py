@@ -27,6 +27,7 @@ from flightctl.config import ConfigError, configs_dir, load_toml
 from flightctl.messages import FlightState, Setpoint, VehicleState
 from flightctl.mission import MissionReference
 from flightctl.reference import Reference
+from flightctl.runtime.plan import PlanReference
 from protocols.units import wrap_pi
 
 if TYPE_CHECKING:
@@ -127,6 +128,8 @@ class When(StrEnum):
     NO_MISSION = "no_mission"
     SETTLED = "settled"  # hover_settle or more in this state
     MISSION_FINISHED = "mission_finished"  # the mission's last leg is over
+    PLAN = "plan"  # the mission is flown by arrival (uploaded by the ground station: PlanReference)
+    MISSION_HOLDS = "mission_holds"  # the mission ended without a landing (it holds at its last point)
     TOUCHED_DOWN = "touched_down"  # the last vehicle state says landed
     LAND_WAIT_OVER = "land_wait_over"  # more than land_wait in this state
 
@@ -150,6 +153,8 @@ class Do(StrEnum):
     CLIMB = "climb"  # hold (0, 0, take-off altitude)
     START_MISSION = "start_mission"  # -> MISSION, from its first leg
     FINISH_MISSION = "finish_mission"  # hold the mission's last setpoint, land -> LANDING
+    ADVANCE_MISSION = "advance_mission"  # an arrival-flown mission: on to the next item on arrival
+    HOLD_MISSION_END = "hold_mission_end"  # hold the mission's last point -> HOVERING
     TOUCH_DOWN = "touch_down"  # -> LANDED; over unless the ground station may fly again
     STOP_WAITING = "stop_waiting"  # over unless the ground station may fly again
 
@@ -255,7 +260,10 @@ TRANSITIONS: tuple[Transition, ...] = (
     Transition("land_wait_over", _LANDING, (_W.LAND_WAIT_OVER,), _D.STOP_WAITING, _O.HOVER,
                event="land_wait", note="gave up waiting for LANDED"),
     Transition("landing", _LANDING, (_W.ALWAYS,), _D.NOTHING, _O.HOVER),
-    # MISSION
+    # MISSION (an uploaded mission advances on arrival, and ends holding unless it lands or returns)
+    Transition("mission_progress", _MISSION, (_W.PLAN,), _D.ADVANCE_MISSION),
+    Transition("mission_end_hold", _MISSION, (_W.MISSION_FINISHED, _W.MISSION_HOLDS), _D.HOLD_MISSION_END,
+               reason="mission complete: holding at its last item"),
     Transition("mission_complete", _MISSION, (_W.MISSION_FINISHED,), _D.FINISH_MISSION, _O.HOVER,
                reason="mission complete"),
     # HOVERING (the mission starts once; after an interruption only the ground station restarts it)
@@ -353,6 +361,8 @@ class FlightSupervisor(Reference):
         if new == self.state:
             return
         self._event("state", f"{self.state.value} -> {new.value}" + (f" ({why})" if why else ""))
+        if self.state == FlightState.MISSION and isinstance(self.mission, PlanReference):
+            self.mission.pause()  # a mission left (hold, land, setpoint) resumes at its current item
         self.state = new
         self.state_since = t
 
@@ -433,11 +443,74 @@ class FlightSupervisor(Reference):
         return ""
 
     def start_mission(self, t: float, why: str) -> None:
-        """Start (or, from the ground station, restart) the mission from its first leg."""
+        """Start (or, from the ground station, restart) the mission: a TOML mission from its first leg,
+        an uploaded one (:class:`PlanReference`) from its current item."""
         assert self.mission is not None
         self.mission.t0 = t
+        if isinstance(self.mission, PlanReference):
+            m = self.last_meas
+            pos = m.position if m is not None else (0.0, 0.0, self.takeoff_alt)
+            yaw = self.hold.yaw if self.hold is not None else (m.attitude[2] if m is not None else 0.0)
+            self.mission.start(t, pos, yaw)
         self._mission_started = True
+        self.offboard = False
         self.transition(t, FlightState.MISSION, why)
+
+    def gcs_start_mission(self, t: float) -> str:
+        """AUTO.MISSION / MISSION_START: fly the mission; "" or why not. Hovering: now (an uploaded one
+        from its current item). On the ground, armed: take off (to the altitude of a first NAV_TAKEOFF,
+        else the configured one), then start once airborne and settled, like a TOML mission."""
+        if self.mission is None:
+            return "no mission"
+        if self.state == FlightState.MISSION:
+            return ""
+        if self.state == FlightState.HOVERING:
+            self.start_mission(t, "mission started by the ground station")
+            return ""
+        if self.state == FlightState.TAKING_OFF:
+            self._mission_started = False  # starts once airborne and settled
+            return ""
+        if self.state == FlightState.LANDED:
+            if not self.armed:
+                return "not armed"
+            alt = self.mission.takes_off_to if isinstance(self.mission, PlanReference) else None
+            self.takeoff_alt = alt if alt is not None else self.cfg.takeoff_altitude
+            self.hold = None
+            self._mission_started = False
+            self._takeoff(t, TAKEOFF_REASON.format(takeoff_alt=self.takeoff_alt) + " for the mission")
+            return ""
+        return f"busy ({self.state.value})"
+
+    def gcs_set_mission(self, t: float, plan: PlanReference) -> str:
+        """An uploaded mission replaces the current one (never while it is flown); it waits for
+        AUTO.MISSION."""
+        if self.state == FlightState.MISSION:
+            return "flying a mission"
+        self.mission = plan
+        self._mission_started = True  # an uploaded mission never starts by itself
+        self._event("mission", f"uploaded by the ground station: {len(plan.steps)} items")
+        return ""
+
+    def gcs_clear_mission(self, t: float) -> str:
+        if self.state == FlightState.MISSION:
+            return "flying a mission"
+        if self.mission is not None:
+            self.mission = None
+            self._event("mission", "cleared by the ground station")
+        return ""
+
+    def gcs_set_current(self, t: float, seq: int) -> str:
+        """MISSION_SET_CURRENT: the uploaded mission goes on from item ``seq`` (at once in MISSION)."""
+        plan = self.mission
+        if not isinstance(plan, PlanReference):
+            return "only an uploaded mission can jump to an item"
+        index = plan.index_of(seq)
+        if index is None:
+            return f"no item {seq}"
+        m = self.last_meas
+        plan.set_current(index, t, m.position if m is not None else (0.0, 0.0, self.takeoff_alt))
+        self._event("mission", f"current item {seq}")
+        return ""
 
     def gcs_land(self, t: float) -> None:
         self._land(t, "ground station")
@@ -580,6 +653,16 @@ class FlightSupervisor(Reference):
     def _do_start_mission(self, t: float, why: str) -> None:
         self.start_mission(t, why)
 
+    def _do_advance_mission(self, t: float, why: str) -> None:
+        m = self.last_meas
+        if isinstance(self.mission, PlanReference) and m is not None:
+            self.mission.update(t, m.position, m.velocity)
+
+    def _do_hold_mission_end(self, t: float, why: str) -> None:
+        assert self.mission is not None
+        self.hold = self.mission.at(t)
+        self.transition(t, FlightState.HOVERING, why)
+
     def _do_finish_mission(self, t: float, why: str) -> None:
         assert self.mission is not None
         self.hold = self.mission.at(t)
@@ -638,6 +721,8 @@ _CONDITIONS: dict[When, Callable[[FlightSupervisor, _Period], bool]] = {
     When.NO_MISSION: lambda s, p: s.mission is None,
     When.SETTLED: lambda s, p: p.t - s.state_since >= s.cfg.hover_settle,
     When.MISSION_FINISHED: _mission_finished,
+    When.PLAN: lambda s, p: isinstance(s.mission, PlanReference),
+    When.MISSION_HOLDS: lambda s, p: isinstance(s.mission, PlanReference) and not s.mission.lands_at_end,
     When.TOUCHED_DOWN: lambda s, p: s.last_meas is not None and s.last_meas.landed,
     When.LAND_WAIT_OVER: lambda s, p: p.t - s.state_since > s.cfg.land_wait,
 }

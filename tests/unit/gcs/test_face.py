@@ -353,7 +353,8 @@ def test_mission_ftp_timesync_ping(face: GcsFace, gcs: Gcs) -> None:
     face.tick(0, tel())
     for mt in (0, 1, 2):
         gcs.send(gcs.mav.mission_request_list_encode(1, 1, mt), 1)
-    gcs.send(gcs.mav.mission_count_encode(1, 1, 3, 0), 1)
+    gcs.send(gcs.mav.mission_count_encode(1, 1, 3, 0), 1)  # an upload begins: item 0 is requested
+    gcs.send(gcs.mav.mission_count_encode(1, 1, 3, 1), 1)  # no fence: refused, never silently
     gcs.send(gcs.mav.mission_clear_all_encode(1, 1, 0), 1)
     gcs.send(gcs.mav.timesync_encode(0, 123456), 1)
     gcs.send(gcs.mav.ping_encode(777, 5, 0, 0), 1)
@@ -364,8 +365,11 @@ def test_mission_ftp_timesync_ping(face: GcsFace, gcs: Gcs) -> None:
     assert [(c.count, c.mission_type, c.target_system, c.target_component) for c, _ in counts] == [
         (0, 0, 255, 190), (0, 1, 255, 190), (0, 2, 255, 190),
     ]
-    acks = [a.type for a, _ in of_type(out, "MISSION_ACK")]
-    assert acks == [m.MAV_MISSION_UNSUPPORTED, m.MAV_MISSION_ACCEPTED]
+    (req, _), = of_type(out, "MISSION_REQUEST_INT")
+    assert (req.seq, req.mission_type, req.target_system) == (0, 0, 255)
+    acks = [(a.type, a.mission_type) for a, _ in of_type(out, "MISSION_ACK")]
+    assert acks == [(m.MAV_MISSION_UNSUPPORTED, 1), (m.MAV_MISSION_ACCEPTED, 0)]
+    assert not face.mission.uploading  # MISSION_CLEAR_ALL ended the upload
     (ts, _), = of_type(out, "TIMESYNC")
     assert ts.ts1 == 123456 and ts.tc1 == 1_000  # our clock at arrival, in ns
     (ping, _), = of_type(out, "PING")

@@ -26,6 +26,7 @@ from flightctl.runtime.flight import (
     Out,
     When,
 )
+from flightctl.runtime.plan import PlanReference, PlanStep, StepKind
 
 S = FlightState
 TO, HOV, MIS, LDG, LDD, EMG = S.TAKING_OFF, S.HOVERING, S.MISSION, S.LANDING, S.LANDED, S.EMERGENCY
@@ -74,6 +75,7 @@ class Case:
     meas: VehicleState | None
     setup: dict[str, Any] = field(default_factory=dict)  # supervisor attributes set before decide
     mission: bool = False  # fly the square mission
+    plan: str = ""  # fly an uploaded mission of PLANS (started at t = 0 from (0, 0, 1))
     gcs_mode: bool = False
     autonomous: bool = False
     # what the period does
@@ -104,6 +106,11 @@ def st(old: FlightState, new: FlightState, why: str) -> tuple[str, str]:
 
 
 SILENT = {"last_fresh_t": 1.0}  # no vehicle state since t = 1 s
+# uploaded missions (flown by arrival): a waypoint; a landing at a point
+PLANS = {
+    "waypoint": (PlanStep(0, StepKind.WAYPOINT, 1.0, 0.0, 1.0),),
+    "land": (PlanStep(0, StepKind.LAND, 0.5, 0.0),),
+}
 
 CASES = [
     # any state -------------------------------------------------------------------------------------
@@ -192,6 +199,14 @@ CASES = [
     Case("mission_complete", MIS, 21.0, air(), {"_mission_started": True}, mission=True, kind="hover",
          setpoint=None, after=LDG, actions=("land",), events=(st(MIS, LDG, "mission complete"),),
          check={"hold": Setpoint(21_000_000, 0.0, 0.0, 1.0)}),
+    Case("mission_progress", MIS, 2.0, air(), {"_mission_started": True}, plan="waypoint",
+         setpoint=(1.0, 0.0, 1.0, 0.0)),
+    Case("mission_end_hold", MIS, 2.0, air(x=1.0), {"_mission_started": True}, plan="waypoint",
+         setpoint=(1.0, 0.0, 1.0, 0.0), after=HOV, events=(st(MIS, HOV, "mission complete: holding at its last item"),),
+         check={"hold": Setpoint(2_000_000, 1.0, 0.0, 1.0, 0.0)}),
+    Case("mission_complete", MIS, 2.0, air(x=0.5), {"_mission_started": True}, plan="land", kind="hover",
+         setpoint=None, after=LDG, actions=("land",), events=(st(MIS, LDG, "mission complete"),),
+         check={"hold": Setpoint(2_000_000, 0.5, 0.0, 1.0, 0.0)}, variant="uploaded_land"),
     Case("start_mission", HOV, 1.0, air(), mission=True, setpoint=(1.5, 0.0, 1.0, 0.0), after=MIS,
          events=(st(HOV, MIS, "mission square"),), check={"_mission_started": True}),
     Case("start_mission", HOV, 1.0, air(), {"_mission_started": True, "hold": Setpoint(0, 0.2, 0.0, 1.0)},
@@ -210,6 +225,9 @@ CASES = [
 
 def supervisor(case: Case) -> tuple[FlightSupervisor, LoopSurface]:
     mission = load_mission("square") if case.mission else None
+    if case.plan:
+        mission = PlanReference("uploaded", PLANS[case.plan])
+        mission.start(0.0, (0.0, 0.0, 1.0), 0.0)
     sup = FlightSupervisor(FlightConfig(), mission, autonomous_takeoff=case.autonomous, gcs_mode=case.gcs_mode)
     loop = LoopSurface()
     sup.attach(loop)  # type: ignore[arg-type]
