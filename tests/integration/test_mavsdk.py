@@ -212,3 +212,94 @@ def test_mavsdk_flies_takeoff_offboard_land(vehicle):
     assert doc["final_state"] == "LANDED"
     assert not [f for f in doc["failsafes"] if f.startswith("offboard_loss")], doc["failsafes"]
     assert any(e["kind"] == "param" and e["detail"].startswith("FUZZY_GAIN = ") for e in doc["events"])
+
+
+# ---- missions: MAVSDK's Mission plugin --------------------------------------------------------------
+MISSION_NE = ((0.0, 0.0), (0.8, 0.4), (0.8, 0.4))  # north, east [m]: above home, a waypoint, land there
+
+
+def _ne_to_latlon(home: Any, north: float, east: float) -> tuple[float, float]:
+    r = 6378137.0
+    lat = home.latitude_deg + math.degrees(north / r)
+    lon = home.longitude_deg + math.degrees(east / (r * math.cos(math.radians(home.latitude_deg))))
+    return lat, lon
+
+
+async def mission_script(port: int, log: list[str]) -> dict[str, Any]:
+    from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
+
+    seen: dict[str, Any] = {}
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as sdk:
+        await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await sdk.first_autopilot(timeout_s=10.0)
+        assert system is not None, "MAVSDK saw no autopilot heartbeat"
+        tel, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
+        try:
+            home = await first(tel.subscribe_home(), timeout=5.0, what="home")
+            await first(tel.subscribe_health(), lambda h: h.is_armable, 5.0, "health.is_armable")
+            items = []
+            for i, (n, e) in enumerate(MISSION_NE):
+                lat, lon = _ne_to_latlon(home, n, e)
+                items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=1.0,
+                                         acceptance_radius_m=0.15, is_fly_through=False,
+                                         vehicle_action=MissionItem.VehicleAction.LAND if i == 2 else None))
+            seen["uploaded"] = items
+            await asyncio.wait_for(mission.upload_mission(MissionPlan(items)), 10.0)
+            log.append("uploaded")
+            plan = await asyncio.wait_for(mission.download_mission(), 10.0)
+            seen["downloaded"] = list(plan.mission_items)
+            log.append("downloaded")
+
+            progress: list[tuple[int, int]] = []
+
+            async def watch() -> None:
+                async for p in mission.subscribe_mission_progress():
+                    progress.append((p.current, p.total))
+
+            watcher = asyncio.ensure_future(watch())
+            await action.arm()
+            await first(tel.subscribe_armed(), lambda a: a, 3.0, "armed = True")
+            await mission.start_mission()
+            log.append("mission started")
+            await first(tel.subscribe_in_air(), lambda a: a, 8.0, "in_air = True")
+            await first(tel.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 30.0,
+                        "landed_state ON_GROUND after the mission")
+            pv = await first(tel.subscribe_position_velocity_ned(), timeout=3.0, what="position after landing")
+            seen["landed_at"] = (pv.position.north_m, pv.position.east_m)
+            await first(tel.subscribe_armed(), lambda a: not a, 6.0, "armed = False after landing")
+            seen["finished"] = await mission.is_mission_finished()
+            watcher.cancel()
+            seen["progress"] = progress
+            log.append("landed")
+        finally:
+            for plugin in (mission, action, tel):
+                plugin.destroy()
+    return seen
+
+
+def test_mavsdk_mission_upload_download_fly_and_land_at_the_last_item(vehicle):
+    port, result, done = vehicle
+    log: list[str] = []
+    try:
+        seen = asyncio.run(asyncio.wait_for(mission_script(port, log), TEST_BUDGET_S - 10.0))
+    except BaseException as exc:
+        raise AssertionError(f"MAVSDK mission script failed after {log}: {exc!r}") from exc
+    print("progress", seen["progress"], "finished", seen["finished"], "landed at", seen["landed_at"])
+    # the download round trip gives back what was uploaded
+    assert len(seen["downloaded"]) == len(seen["uploaded"])
+    for up, down in zip(seen["uploaded"], seen["downloaded"], strict=True):
+        assert down.latitude_deg == pytest.approx(up.latitude_deg, abs=1e-7)
+        assert down.longitude_deg == pytest.approx(up.longitude_deg, abs=1e-7)
+        assert down.relative_altitude_m == pytest.approx(up.relative_altitude_m, abs=1e-3)
+    # progress events up to the last item, and the landing at it
+    assert seen["progress"], "no mission progress events"
+    assert seen["progress"][-1] == (3, 3) and seen["finished"], seen["progress"]
+    assert [c for c, _ in seen["progress"]] == sorted(c for c, _ in seen["progress"])
+    n, e = MISSION_NE[-1]
+    assert math.hypot(seen["landed_at"][0] - n, seen["landed_at"][1] - e) < 0.25, seen["landed_at"]
+    done.set()
+    wait_until(lambda: "doc" in result or "error" in result, 15.0, "flightctl fly to end after the stop")
+    doc = result.get("doc")
+    assert doc is not None and doc["final_state"] == "LANDED"
+    assert any(e["kind"] == "mission" and e["detail"] == "item 2 reached" for e in doc["events"])
