@@ -951,6 +951,8 @@ class GcsFace:
         return m.MAV_RESULT_ACCEPTED
 
     def _set_mode(self, main: int, sub: int, tel: Telemetry, now_us: int) -> int:
+        if main == Px4Main.AUTO and sub == 0:
+            sub = int(Px4AutoSub.MISSION)  # PX4 reads the AUTO main mode without a sub-mode as AUTO.MISSION
         pair = (main, sub if main == Px4Main.AUTO else 0)
         name = mode_name(*pair)
         if pair not in _SELECTABLE:

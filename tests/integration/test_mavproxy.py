@@ -174,3 +174,72 @@ def test_mavproxy_arms_takes_off_and_lands(tmp_path):
     assert not th.is_alive(), "flightctl fly did not stop"
     assert "error" not in result, result.get("error")
     assert result["doc"]["final_state"] == "LANDED"
+
+
+def test_mavproxy_loads_lists_and_flies_a_waypoint_file(tmp_path):
+    """`wp load` of a QGC WPL 110 file (global, relative altitude, around home), `wp list`, then
+    arm and AUTO: the vehicle takes off, flies to the waypoint, lands there and disarms.
+
+    MAVProxy names modes by ArduCopter's numbers for a non-PX4 autopilot (its `AUTO` is 3, which in
+    PX4's layout is POSCTL), so the script selects PX4's AUTO main mode by number: `mode 4`, which
+    PX4 and flightctl read as AUTO.MISSION.
+    """
+    import math
+
+    lat0, lon0 = 47.397742, 8.545594  # configs/flight.toml [gcs] home
+    north = 0.5
+    lat = lat0 + math.degrees(north / 6378137.0)
+    wp = tmp_path / "mission.txt"
+    wp.write_text(
+        "QGC WPL 110\n"
+        f"0\t1\t3\t22\t0\t0\t0\t0\t{lat0:.8f}\t{lon0:.8f}\t1.000000\t1\n"
+        f"1\t0\t3\t16\t0.5\t0.15\t0\t0\t{lat:.8f}\t{lon0:.8f}\t1.000000\t1\n"
+        f"2\t0\t3\t21\t0\t0\t0\t0\t{lat:.8f}\t{lon0:.8f}\t0.000000\t1\n"
+    )
+    port, obs_port = free_port(), free_port()
+    obs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{obs_port}", source_system=254, dialect="common")
+    mp = MavProxy(f"udpin:127.0.0.1:{port}", f"udpout:127.0.0.1:{obs_port}", tmp_path)
+    done = threading.Event()
+    result: dict[str, Any] = {}
+
+    def fly() -> None:
+        try:
+            result["doc"] = run_fly("inproc://", None, gcs=f"udpout:127.0.0.1:{port}", install_signals=False,
+                                    max_duration=TEST_BUDGET_S, stop=done.is_set)
+        except BaseException as exc:
+            result["error"] = exc
+
+    th = threading.Thread(target=fly, name="flightctl-fly", daemon=True)
+    t0 = time.monotonic()
+    th.start()
+    try:
+        mp.expect("Detected vehicle 1:1", 15.0)
+        mp.expect("Received", 10.0)
+        mp.send(f"wp load {wp}")
+        mp.expect("Loaded 3 waypoints", 5.0)
+        mp.expect("Sent all 3 waypoints", 10.0)
+        mp.send("wp list")
+        mp.expect("Requesting 3 waypoints", 5.0)
+        mp.expect("22 3 47.3977420", 5.0)  # "command frame lat lon alt ...": the items as they were loaded
+        mp.expect("16 3 47.39774", 2.0)
+        mp.expect("21 3 47.39774", 2.0)
+        mp.send("arm throttle")
+        mp.expect("ARMED", 5.0)
+        mp.send("mode 4")
+        observe(obs, lambda m: m.custom_mode == 4 << 16 | 4 << 24, 12.0, "HEARTBEAT")  # AUTO.MISSION airborne
+        observe(obs, lambda m: m.seq == 2, 20.0, "MISSION_ITEM_REACHED")
+        observe(obs, lambda m: m.landed_state == mavutil.mavlink.MAV_LANDED_STATE_ON_GROUND, 15.0,
+                "EXTENDED_SYS_STATE")
+        pos = observe(obs, lambda m: True, 2.0, "LOCAL_POSITION_NED")
+        assert math.hypot(pos.x - north, pos.y) < 0.25, (pos.x, pos.y)
+        mp.expect("DISARMED", 8.0)
+        assert time.monotonic() - t0 < TEST_BUDGET_S
+    finally:
+        done.set()
+        mp.stop()
+        print("\n".join(mp.transcript))
+        th.join(timeout=20)
+        obs.close()
+    assert not th.is_alive(), "flightctl fly did not stop"
+    assert "error" not in result, result.get("error")
+    assert result["doc"]["final_state"] == "LANDED"
