@@ -38,8 +38,12 @@ MAV_CMD_NAV_TAKEOFF (22)               Takeoff(p7 or None for NaN; COMMAND_INT: 
 MAV_CMD_NAV_LAND (21)                  Land() always ACCEPTED (idempotent)
 MAV_CMD_DO_SET_MODE (176)              p1 must have CUSTOM_MODE_ENABLED; (p2, p3) = PX4 (main, sub)
                                        among POSCTL, AUTO.LOITER, AUTO.TAKEOFF, AUTO.LAND,
-                                       AUTO.MISSION (needs Telemetry.mission_loaded), OFFBOARD (needs a
-                                       fresh setpoint stream) -> SetMode(main, sub); others DENIED
+                                       AUTO.MISSION (armed, and a mission loaded; AUTO without a sub-mode
+                                       is AUTO.MISSION, as in PX4), OFFBOARD (needs a fresh setpoint
+                                       stream) -> SetMode(main, sub); others DENIED
+MAV_CMD_MISSION_START (300)            p1 first item (0: the current one) -> MissionSetCurrent, then as
+                                       AUTO.MISSION
+MAV_CMD_DO_SET_MISSION_CURRENT (224)   p1 item -> MissionSetCurrent; DENIED for an item not in the mission
 MAV_CMD_SET_MESSAGE_INTERVAL (511)     p1 id, p2 us (-1 off, 0 default); UNSUPPORTED for ids we
                                        cannot produce
 MAV_CMD_GET_MESSAGE_INTERVAL (510)     MESSAGE_INTERVAL reply
@@ -55,9 +59,10 @@ AUTOPILOT_VERSION advertises PARAM_FLOAT; an accepted set is echoed and becomes 
 one is answered with the unchanged value and a STATUSTEXT), SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED
 only, x/y/z must all be used; velocity/acceleration fields ignored; yaw used unless masked; z in
 [0, max_altitude] and inside geofence_radius, else dropped with a STATUSTEXT), SET_MODE (like
-DO_SET_MODE without an ACK), MISSION_REQUEST_LIST -> MISSION_COUNT 0 for the asked mission type,
-MISSION_COUNT (upload) -> MISSION_ACK (ACCEPTED for 0 items, UNSUPPORTED else), MISSION_CLEAR_ALL ->
-MISSION_ACK ACCEPTED, TIMESYNC (tc1=0) and PING (target 0) answered, FILE_TRANSFER_PROTOCOL NAKed at once
+DO_SET_MODE without an ACK), every mission message (upload, download, clear, set current) ->
+:class:`flightctl.gcs.mission_protocol.MissionProtocol` (:attr:`GcsFace.mission`), whose events become
+requests (MissionUploaded, MissionCleared, MissionSetCurrent); MISSION_CURRENT is streamed at 1 Hz and
+:meth:`GcsFace.mission_reached` sends MISSION_ITEM_REACHED; TIMESYNC (tc1=0) and PING (target 0) answered, FILE_TRANSFER_PROTOCOL NAKed at once
 (FTP is not advertised), HEARTBEAT recorded for GCS-loss. Messages addressed to another system or
 component are ignored.
 
