@@ -62,8 +62,8 @@ only, x/y/z must all be used; velocity/acceleration fields ignored; yaw used unl
 DO_SET_MODE without an ACK), every mission message (upload, download, clear, set current) ->
 :class:`flightctl.gcs.mission_protocol.MissionProtocol` (:attr:`GcsFace.mission`), whose events become
 requests (MissionUploaded, MissionCleared, MissionSetCurrent); MISSION_CURRENT is streamed at 1 Hz and
-:meth:`GcsFace.mission_reached` sends MISSION_ITEM_REACHED; TIMESYNC (tc1=0) and PING (target 0) answered, FILE_TRANSFER_PROTOCOL NAKed at once
-(FTP is not advertised), HEARTBEAT recorded for GCS-loss. Messages addressed to another system or
+:meth:`GcsFace.mission_reached` sends MISSION_ITEM_REACHED; TIMESYNC (tc1=0) and PING (target 0)
+answered, FILE_TRANSFER_PROTOCOL NAKed at once (FTP is not advertised), HEARTBEAT recorded for GCS-loss. Messages addressed to another system or
 component are ignored.
 
 Signing (:meth:`GcsFace.enable_signing`, ``protocols.mavlink_signing``): with a key every frame sent is
