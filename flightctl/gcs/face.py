@@ -63,8 +63,8 @@ DO_SET_MODE without an ACK), every mission message (upload, download, clear, set
 :class:`flightctl.gcs.mission_protocol.MissionProtocol` (:attr:`GcsFace.mission`), whose events become
 requests (MissionUploaded, MissionCleared, MissionSetCurrent); MISSION_CURRENT is streamed at 1 Hz and
 :meth:`GcsFace.mission_reached` sends MISSION_ITEM_REACHED; TIMESYNC (tc1=0) and PING (target 0)
-answered, FILE_TRANSFER_PROTOCOL NAKed at once (FTP is not advertised), HEARTBEAT recorded for GCS-loss. Messages addressed to another system or
-component are ignored.
+answered, FILE_TRANSFER_PROTOCOL NAKed at once (FTP is not advertised), HEARTBEAT recorded for
+GCS-loss. Messages addressed to another system or component are ignored.
 
 Signing (:meth:`GcsFace.enable_signing`, ``protocols.mavlink_signing``): with a key every frame sent is
 signed and only correctly signed input passes (unsigned HEARTBEAT / RADIO_STATUS excepted); replays
