@@ -39,9 +39,10 @@ class Station:
         self.mav = self.conn.mav
         self.seen: list[Any] = []  # every MISSION_ITEM_REACHED and STATUSTEXT so far
         self._hb = 0.0
+        self.silent = False  # True: the ground station's heartbeat stops (a lost GCS)
 
     def heartbeat(self) -> None:
-        if time.monotonic() - self._hb > 0.5:
+        if not self.silent and time.monotonic() - self._hb > 0.5:
             self._hb = time.monotonic()
             self.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 
@@ -240,3 +241,26 @@ def test_a_mission_given_at_start_is_offered_for_download(station) -> None:
     assert st.wait("MISSION_ITEM_INT", lambda m: m.seq == 0).command == mav.MAV_CMD_NAV_TAKEOFF
     st.mav.mission_request_int_send(1, 1, count - 1, 0)
     assert st.wait("MISSION_ITEM_INT", lambda m: m.seq == count - 1).command == mav.MAV_CMD_NAV_LAND
+
+
+def test_the_mission_goes_on_after_gcs_loss_with_nav_dll_act_0(station) -> None:
+    st, result, done = station
+    for name, value in (("COM_DL_LOSS_T", 1.0), ("NAV_DLL_ACT", 0.0)):
+        st.mav.param_set_send(1, 1, name.encode(), value, mav.MAV_PARAM_TYPE_REAL32)
+        assert st.wait("PARAM_VALUE", lambda m, n=name: m.param_id == n).param_value == value
+    mission = [FLIGHT[0], (mav.MAV_CMD_NAV_WAYPOINT, 2.5, 0.15, N, E, -1.0), FLIGHT[2]]
+    assert st.upload(mission).type == mav.MAV_MISSION_ACCEPTED
+    assert st.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mav.MAV_RESULT_ACCEPTED
+    st.wait("HEARTBEAT", lambda m: m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, 3.0)
+    assert st.command(mav.MAV_CMD_DO_SET_MODE, 1, 4, 0).result == mav.MAV_RESULT_ACCEPTED  # AUTO: the mission
+    st.wait_reached(0, 12.0)
+    st.silent = True  # the ground station goes quiet for 2 s: lost after COM_DL_LOSS_T = 1 s
+    st.quiet("HEARTBEAT", 2.0)
+    st.silent = False
+    st.wait_reached(2, 20.0)
+    st.wait("EXTENDED_SYS_STATE", lambda m: m.landed_state == mav.MAV_LANDED_STATE_ON_GROUND, 15.0)
+    done.set()
+    doc = wait_until(lambda: result.get("doc") or result.get("error"), 15.0, "flightctl fly to end")
+    assert "gcs_lost_continue" in doc["failsafes"]
+    assert not [e for e in doc["events"] if e["kind"] == "state" and "MISSION -> HOVERING" in e["detail"]]
+    assert doc["final_state"] == "LANDED"
