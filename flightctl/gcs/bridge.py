@@ -232,9 +232,16 @@ class GcsBridge:
             setpoint=(sp.x, sp.y, sp.z) if sp is not None else None,
             home=self.home, landed=sup.state == FlightState.LANDED,
             offboard=sup.offboard, mission_loaded=sup.mission is not None,
-            mission_seq=plan.current_seq if plan is not None else None,
-            mission_done=plan is not None and plan.done,
+            mission_seq=plan.current_seq if plan is not None else self._toml_seq(t),
+            mission_done=plan is not None and plan.done, mission_paused=plan is not None and plan.paused,
         )
+
+    def _toml_seq(self, t: float) -> int | None:
+        """The item of a ``--mission`` being flown, as offered for download (0 is its NAV_TAKEOFF)."""
+        ms, sup = self.sup.mission, self.sup
+        if ms is None or isinstance(ms, PlanReference) or sup.state != FlightState.MISSION:
+            return None
+        return 1 + max((i for i, s in enumerate(ms.starts) if t - ms.t0 >= s), default=0)
 
     def step(self, t: float) -> None:
         now_us = round(t * 1e6)

@@ -143,7 +143,8 @@ class Telemetry:
         the ground. can_arm: pre-arm checks pass (SYS_STATUS PREARM_CHECK bit; ARM DENIED when
         False). offboard: the runtime is following GCS setpoints. mission_loaded: AUTO.MISSION
         can be selected. mission_seq: the mission item being flown (None: the face's current item);
-        mission_done: the mission ended (holding at its last item).
+        mission_done: the mission ended (holding at its last item); mission_paused: it was left before
+        its end and waits to be resumed.
     """
 
     t_us: int
@@ -163,6 +164,7 @@ class Telemetry:
     mission_loaded: bool = False
     mission_seq: int | None = None
     mission_done: bool = False
+    mission_paused: bool = False
 
     def __post_init__(self) -> None:
         if type(self.flight_state) is not FlightState:  # a string at the edge (JSON, tests): convert it
@@ -1195,6 +1197,8 @@ class GcsFace:
             state = m.MISSION_STATE_COMPLETE
         elif tel.flight_state is FlightState.MISSION:
             state = m.MISSION_STATE_ACTIVE
+        elif tel.mission_paused:
+            state = m.MISSION_STATE_PAUSED
         else:
             state = m.MISSION_STATE_NOT_STARTED
         return self._tx.mission_current_encode(max(0, min(seq, 65535)), n if n else 65535, state, 0)

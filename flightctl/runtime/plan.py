@@ -78,6 +78,7 @@ class PlanReference(MissionReference):
         self.steps = tuple(steps)
         self.index = 0  # the current step
         self.active = False
+        self.started = False  # flown at least once (a pause leaves it started, not active)
         self.done = False
         self.done_at = math.inf
         self.reached: list[int] = []  # seqs reached since the last take_reached()
@@ -94,6 +95,11 @@ class PlanReference(MissionReference):
     def current_seq(self) -> int:
         """The MAVLink seq of the current step (the last one once done)."""
         return self.steps[min(self.index, len(self.steps) - 1)].seq
+
+    @property
+    def paused(self) -> bool:
+        """Started, left before its end (hold, offboard, GCS loss), not flying now."""
+        return self.started and not self.active and not self.done
 
     @property
     def finished_at(self) -> float:
@@ -122,6 +128,7 @@ class PlanReference(MissionReference):
         self.done = False
         self.done_at = math.inf
         self.active = True
+        self.started = True
         self.t0 = t
         self._yaw = yaw
         self._enter(t, position)

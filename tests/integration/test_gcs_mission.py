@@ -168,7 +168,7 @@ def fly_the_mission(st: Station, result: dict[str, Any], done: threading.Event) 
     assert st.command(mav.MAV_CMD_DO_SET_MODE, 1, 4, 3).result == mav.MAV_RESULT_ACCEPTED
     st.wait("HEARTBEAT", lambda m: m.custom_mode == 4 << 16 | 3 << 24, 2.0)
     held = st.wait("MISSION_CURRENT", timeout=2.0)
-    assert held.seq == 1 and held.mission_state != mav.MISSION_STATE_ACTIVE
+    assert (held.seq, held.mission_state) == (1, mav.MISSION_STATE_PAUSED)
     assert st.command(mav.MAV_CMD_DO_SET_MODE, 1, 4, 4).result == mav.MAV_RESULT_ACCEPTED
     st.wait_reached(2, 20.0)  # arrived above the landing point
     st.wait("EXTENDED_SYS_STATE", lambda m: m.landed_state == mav.MAV_LANDED_STATE_ON_GROUND, 15.0)
