@@ -38,8 +38,12 @@ MAV_CMD_NAV_TAKEOFF (22)               Takeoff(p7 or None for NaN; COMMAND_INT: 
 MAV_CMD_NAV_LAND (21)                  Land() always ACCEPTED (idempotent)
 MAV_CMD_DO_SET_MODE (176)              p1 must have CUSTOM_MODE_ENABLED; (p2, p3) = PX4 (main, sub)
                                        among POSCTL, AUTO.LOITER, AUTO.TAKEOFF, AUTO.LAND,
-                                       AUTO.MISSION (needs Telemetry.mission_loaded), OFFBOARD (needs a
-                                       fresh setpoint stream) -> SetMode(main, sub); others DENIED
+                                       AUTO.MISSION (armed, and a mission loaded; AUTO without a sub-mode
+                                       is AUTO.MISSION, as in PX4), OFFBOARD (needs a fresh setpoint
+                                       stream) -> SetMode(main, sub); others DENIED
+MAV_CMD_MISSION_START (300)            p1 first item (0: the current one) -> MissionSetCurrent, then as
+                                       AUTO.MISSION
+MAV_CMD_DO_SET_MISSION_CURRENT (224)   p1 item -> MissionSetCurrent; DENIED for an item not in the mission
 MAV_CMD_SET_MESSAGE_INTERVAL (511)     p1 id, p2 us (-1 off, 0 default); UNSUPPORTED for ids we
                                        cannot produce
 MAV_CMD_GET_MESSAGE_INTERVAL (510)     MESSAGE_INTERVAL reply
@@ -55,11 +59,12 @@ AUTOPILOT_VERSION advertises PARAM_FLOAT; an accepted set is echoed and becomes 
 one is answered with the unchanged value and a STATUSTEXT), SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED
 only, x/y/z must all be used; velocity/acceleration fields ignored; yaw used unless masked; z in
 [0, max_altitude] and inside geofence_radius, else dropped with a STATUSTEXT), SET_MODE (like
-DO_SET_MODE without an ACK), MISSION_REQUEST_LIST -> MISSION_COUNT 0 for the asked mission type,
-MISSION_COUNT (upload) -> MISSION_ACK (ACCEPTED for 0 items, UNSUPPORTED else), MISSION_CLEAR_ALL ->
-MISSION_ACK ACCEPTED, TIMESYNC (tc1=0) and PING (target 0) answered, FILE_TRANSFER_PROTOCOL NAKed at once
-(FTP is not advertised), HEARTBEAT recorded for GCS-loss. Messages addressed to another system or
-component are ignored.
+DO_SET_MODE without an ACK), every mission message (upload, download, clear, set current) ->
+:class:`flightctl.gcs.mission_protocol.MissionProtocol` (:attr:`GcsFace.mission`), whose events become
+requests (MissionUploaded, MissionCleared, MissionSetCurrent); MISSION_CURRENT is streamed at 1 Hz and
+:meth:`GcsFace.mission_reached` sends MISSION_ITEM_REACHED; TIMESYNC (tc1=0) and PING (target 0)
+answered, FILE_TRANSFER_PROTOCOL NAKed at once (FTP is not advertised), HEARTBEAT recorded for
+GCS-loss. Messages addressed to another system or component are ignored.
 
 Signing (:meth:`GcsFace.enable_signing`, ``protocols.mavlink_signing``): with a key every frame sent is
 signed and only correctly signed input passes (unsigned HEARTBEAT / RADIO_STATUS excepted); replays
@@ -92,6 +97,14 @@ from dataclasses import dataclass, field
 from enum import Enum, IntEnum
 from typing import Any
 
+from flightctl.gcs.mission_protocol import (
+    Limits,
+    MissionCleared,
+    MissionItem,
+    MissionProtocol,
+    MissionSetCurrent,
+    MissionUploaded,
+)
 from flightctl.messages import FlightState
 from protocols.mavlink import (
     MODE_NAMES,
@@ -129,7 +142,9 @@ class Telemetry:
         setpoint (x, y, z) [m] or None; home (lat deg, lon deg, alt m AMSL) from config; landed: on
         the ground. can_arm: pre-arm checks pass (SYS_STATUS PREARM_CHECK bit; ARM DENIED when
         False). offboard: the runtime is following GCS setpoints. mission_loaded: AUTO.MISSION
-        can be selected.
+        can be selected. mission_seq: the mission item being flown (None: the face's current item);
+        mission_done: the mission ended (holding at its last item); mission_paused: it was left before
+        its end and waits to be resumed.
     """
 
     t_us: int
@@ -147,6 +162,9 @@ class Telemetry:
     can_arm: bool = True
     offboard: bool = False
     mission_loaded: bool = False
+    mission_seq: int | None = None
+    mission_done: bool = False
+    mission_paused: bool = False
 
     def __post_init__(self) -> None:
         if type(self.flight_state) is not FlightState:  # a string at the edge (JSON, tests): convert it
@@ -209,7 +227,8 @@ class ParamSet:
     value: float
 
 
-GcsRequest = Arm | Takeoff | Land | SetMode | SetPosition | ParamSet
+GcsRequest = (Arm | Takeoff | Land | SetMode | SetPosition | ParamSet | MissionUploaded | MissionCleared
+              | MissionSetCurrent)
 
 
 class Severity(IntEnum):
@@ -241,6 +260,7 @@ CAPABILITIES = (
     | m.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
     | m.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | m.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | m.MAV_PROTOCOL_CAPABILITY_MISSION_INT
 )
 
 # message id -> default rate [Hz]; 0 = only on request
@@ -255,6 +275,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     m.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
     m.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
     m.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    m.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
     m.MAVLINK_MSG_ID_AUTOPILOT_VERSION: 0.0,
 }
 
@@ -366,6 +387,8 @@ class GcsFace:
         version: tuple[int, int, int] = (0, 1, 0),
         uid: int = 0x464C_4354_4C00_0001,
         signing_clock: Callable[[], int] | None = None,
+        mission_retry_s: float = 0.5,
+        mission_retries: int = 5,
     ) -> None:
         self.sysid = sysid
         self.compid = compid
@@ -421,6 +444,8 @@ class GcsFace:
         self._new_key: bytes | None = None
         self._contact = False  # a foreign system has spoken (the unsigned warning goes out once then)
         self.counters = _Counters()
+        self.mission = MissionProtocol(self._tx, self.statustext, retry_s=mission_retry_s, retries=mission_retries,
+                                       limits=Limits(3.0, takeoff_min, max_altitude))
 
     # --------------------------------------------------------------------------------- public API
 
@@ -524,6 +549,7 @@ class GcsFace:
                 self._bump(f"handler_error:{type(item.msg).__name__}")
                 self._warn_limited("handler", f"gcs: error handling {item.msg.get_type()}: {exc}", now_us)
 
+        self._out.extend(self.mission.tick(now_us))
         out: list[tuple[bytes, Addr]] = []
         for what, addr in self._out:
             msg = self._render(what, tel, now_us) if isinstance(what, int) else what
@@ -547,6 +573,17 @@ class GcsFace:
             self._next_due[msg_id] = nxt if nxt > now_us else now_us + interval
         self.counters.tx_messages += len(out)
         return out
+
+    # missions ---------------------------------------------------------------------------------------
+
+    def load_mission(self, items: tuple[MissionItem, ...], home: tuple[float, float, float]) -> None:
+        """Offer the runtime's own mission (``--mission``) for download, as if it had been uploaded."""
+        self.mission.load(items, home)
+
+    def mission_reached(self, seq: int) -> None:
+        """The vehicle arrived at item ``seq``: MISSION_ITEM_REACHED, then MISSION_CURRENT, to everyone."""
+        self._out.append((self._tx.mission_item_reached_encode(seq), None))
+        self._out.append((m.MAVLINK_MSG_ID_MISSION_CURRENT, None))
 
     # link-loss bookkeeping -------------------------------------------------------------------------
 
@@ -707,20 +744,17 @@ class GcsFace:
         else:
             self._warn_limited("set_mode", "SET_MODE needs a custom mode", now_us)
 
-    def _on_mission_request_list(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry,
-                                 now_us: int) -> None:
-        self._out.append((self._tx.mission_count_encode(src[0], src[1], 0, msg.mission_type), addr))
+    def _on_mission(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
+        """Every mission message goes to :class:`MissionProtocol`; its events become requests."""
+        flying = tel.flight_state is FlightState.MISSION and tel.armed
+        self._out.extend(self.mission.receive(msg, now_us, src, addr, tel.home, flying_mission=flying))
+        self._mission_events()
 
-    def _on_mission_count(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
-        res = m.MAV_MISSION_ACCEPTED if msg.count == 0 else m.MAV_MISSION_UNSUPPORTED
-        if msg.count:
-            self._warn_limited("mission", "Mission upload not supported", now_us)
-        self._out.append((self._tx.mission_ack_encode(src[0], src[1], res, msg.mission_type), addr))
-
-    def _on_mission_clear_all(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry,
-                              now_us: int) -> None:
-        ack = self._tx.mission_ack_encode(src[0], src[1], m.MAV_MISSION_ACCEPTED, msg.mission_type)
-        self._out.append((ack, addr))
+    def _mission_events(self) -> None:
+        for ev in self.mission.take_events():
+            self._requests.append(ev)
+            if isinstance(ev, MissionSetCurrent):
+                self._out.append((m.MAVLINK_MSG_ID_MISSION_CURRENT, None))
 
     def _on_timesync(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
         if msg.tc1 == 0:
@@ -745,9 +779,15 @@ class GcsFace:
         m.MAVLink_param_request_read_message: (_To.COMPONENT, _on_param_request_read),
         m.MAVLink_param_set_message: (_To.COMPONENT, _on_param_set),
         m.MAVLink_set_mode_message: (_To.SYSTEM, _on_set_mode),
-        m.MAVLink_mission_request_list_message: (_To.COMPONENT, _on_mission_request_list),
-        m.MAVLink_mission_count_message: (_To.COMPONENT, _on_mission_count),
-        m.MAVLink_mission_clear_all_message: (_To.COMPONENT, _on_mission_clear_all),
+        m.MAVLink_mission_request_list_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_count_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_clear_all_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_item_int_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_item_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_request_int_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_request_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_ack_message: (_To.COMPONENT, _on_mission),
+        m.MAVLink_mission_set_current_message: (_To.COMPONENT, _on_mission),
         m.MAVLink_timesync_message: (_To.ANYONE, _on_timesync),
         m.MAVLink_ping_message: (_To.ANYONE, _on_ping),  # answered when target_system is 0 (a broadcast)
         m.MAVLink_file_transfer_protocol_message: (_To.COMPONENT, _on_file_transfer),
@@ -877,6 +917,20 @@ class GcsFace:
         if command == m.MAV_CMD_GET_HOME_POSITION:
             replies.append((m.MAVLINK_MSG_ID_HOME_POSITION, None))
             return ok
+        if command == m.MAV_CMD_DO_SET_MISSION_CURRENT:
+            if not math.isfinite(p[0]) or not self.mission.request_set_current(int(p[0])):
+                return denied
+            self._mission_events()
+            return ok
+        if command == m.MAV_CMD_MISSION_START:
+            first = p[0]
+            if not (tel.mission_loaded or self.mission.items):
+                self.statustext(Severity.WARNING, "Mission denied: no mission loaded")
+                return denied
+            if math.isfinite(first) and first > 0 and not self.mission.request_set_current(int(first)):
+                return denied
+            self._mission_events()
+            return self._set_mode(int(Px4Main.AUTO), int(Px4AutoSub.MISSION), tel, now_us)
         return unsupported
 
     @staticmethod
@@ -904,6 +958,8 @@ class GcsFace:
         return m.MAV_RESULT_ACCEPTED
 
     def _set_mode(self, main: int, sub: int, tel: Telemetry, now_us: int) -> int:
+        if main == Px4Main.AUTO and sub == 0:
+            sub = int(Px4AutoSub.MISSION)  # PX4 reads the AUTO main mode without a sub-mode as AUTO.MISSION
         pair = (main, sub if main == Px4Main.AUTO else 0)
         name = mode_name(*pair)
         if pair not in _SELECTABLE:
@@ -915,6 +971,9 @@ class GcsFace:
         in_mission = tel.flight_state is FlightState.MISSION
         if pair == (Px4Main.AUTO, Px4AutoSub.MISSION) and not (tel.mission_loaded or in_mission):
             self.statustext(Severity.WARNING, "Mission denied: no mission loaded")
+            return m.MAV_RESULT_DENIED
+        if pair == (Px4Main.AUTO, Px4AutoSub.MISSION) and not tel.armed:
+            self.statustext(Severity.WARNING, "Mission denied: disarmed (arm first)")
             return m.MAV_RESULT_DENIED
         if pair == (Px4Main.AUTO, Px4AutoSub.TAKEOFF) and not tel.armed:
             self.statustext(Severity.WARNING, "Takeoff denied: disarmed")
@@ -1129,6 +1188,21 @@ class GcsFace:
             CAPABILITIES, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.uid & 0xFFFF_FFFF_FFFF_FFFF
         )
 
+    def _mission_current(self, tel: Telemetry, now_us: int) -> Any:
+        n = len(self.mission.items)
+        seq = tel.mission_seq if tel.mission_seq is not None else self.mission.current
+        if n == 0:
+            state = m.MISSION_STATE_NO_MISSION
+        elif tel.mission_done:
+            state = m.MISSION_STATE_COMPLETE
+        elif tel.flight_state is FlightState.MISSION:
+            state = m.MISSION_STATE_ACTIVE
+        elif tel.mission_paused:
+            state = m.MISSION_STATE_PAUSED
+        else:
+            state = m.MISSION_STATE_NOT_STARTED
+        return self._tx.mission_current_encode(max(0, min(seq, 65535)), n if n else 65535, state, 0)
+
     _renderers: dict[int, Callable[[GcsFace, Telemetry, int], Any]] = {
         m.MAVLINK_MSG_ID_HEARTBEAT: _heartbeat,
         m.MAVLINK_MSG_ID_SYS_STATUS: _sys_status,
@@ -1141,6 +1215,7 @@ class GcsFace:
         m.MAVLINK_MSG_ID_BATTERY_STATUS: _battery_status,
         m.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
         m.MAVLINK_MSG_ID_AUTOPILOT_VERSION: _autopilot_version,
+        m.MAVLINK_MSG_ID_MISSION_CURRENT: _mission_current,
     }
 
     def _statustext_msgs(self, severity: int, text: str) -> list[Any]:
@@ -1160,6 +1235,9 @@ __all__ = [
     "GcsFace",
     "GcsRequest",
     "Land",
+    "MissionCleared",
+    "MissionSetCurrent",
+    "MissionUploaded",
     "ParamSet",
     "ParamSpec",
     "SetMode",
