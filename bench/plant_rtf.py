@@ -1,5 +1,6 @@
 """Real-time factor of the nonlinear and linear plants, alone and in a closed loop; prints JSON
-(see flightctl.bench.plant_rtf). ``--quick`` runs shorter."""
+(see flightctl.bench.plant_rtf). ``--quick`` runs shorter; ``--baseline`` also times the nonlinear plant's
+plain-float path (the implementation before its compiled kernel), alternating with the default one."""
 
 import json
 import sys
@@ -7,5 +8,5 @@ import sys
 from flightctl.bench.plant_rtf import run
 
 if __name__ == "__main__":
-    json.dump(run(quick="--quick" in sys.argv), sys.stdout, indent=1)
+    json.dump(run(quick="--quick" in sys.argv, baseline="--baseline" in sys.argv), sys.stdout, indent=1)
     sys.stdout.write("\n")

@@ -15,6 +15,11 @@ carries that sign convention.
 
 Physics (plain-float code: numpy per-call overhead would cost more than the arithmetic)
 ------------------------------------------------------------------------------------
+The substep loop (Heun, motor lag, firmware ticks, ground contact) also exists compiled, in
+:mod:`sitl.plant.nonlinear_kernel`: the same operations in the same order, bit-identical, about 20 times
+faster. ``step`` takes it when numba is installed (the ``fast`` extra) and ``SITL_NUMBA`` is not ``0``;
+numba is imported only when a nonlinear plant is built.
+
 * Rigid body, Newton-Euler: m dv/dt = R F_b + D_parasitic + m g; J dw/dt = M - w x J w, with J
   symmetric about the xz plane (I_xy = I_yz = 0, I_xz allowed). States: world position and
   velocity, quaternion, body rates (13).
@@ -266,12 +271,12 @@ class _RefModel:
         r = len(den_a) - len(num_a)
         if r <= n_deriv:
             self.du[r] = float(rows[r - 1] @ B[:, 0])
-        self.Ad, Bd = zoh_discretize(A, B, dt)
-        self.Bd = Bd[:, 0]
+        Ad, Bd = zoh_discretize(A, B, dt)
+        self.Ad, self.Bd = np.ascontiguousarray(Ad), np.ascontiguousarray(Bd[:, 0])  # contiguous for the kernel
         # the firmware holds what ``derivs`` returns over a tick: evaluate it at mid-tick (no half-tick lag)
         Ah, Bh = zoh_discretize(A, B, 0.5 * dt)
-        self.Dh = self.D @ Ah
-        self.du_h = self.D @ Bh[:, 0] + self.du
+        self.Dh = np.ascontiguousarray(self.D @ Ah)
+        self.du_h = np.ascontiguousarray(self.D @ Bh[:, 0] + self.du)
         self.x = np.zeros(A.shape[0])
         self.dc_gain = float(num_a[-1] / den_a[-1])
 
@@ -279,7 +284,7 @@ class _RefModel:
         return (self.Dh @ self.x + self.du_h * u).tolist()  # type: ignore[no-any-return]
 
     def advance(self, u: float) -> None:
-        self.x = self.Ad @ self.x + self.Bd * u
+        self.x[:] = self.Ad @ self.x + self.Bd * u
 
 
 class NonlinearPlant:
@@ -320,6 +325,7 @@ class NonlinearPlant:
             "roll": _RefModel(p.tfs["roll"][0], p.tfs["roll"][1], 4, wf[1], fw_dt),
             "vertical": _RefModel(p.tfs["vertical"][0], p.tfs["vertical"][1], 2, wf[2], fw_dt),
         }
+        self._kernel = _compiled_kernel(self)
         self.t = 0.0
         self.landed = False
         self.armed = True
@@ -366,7 +372,7 @@ class NonlinearPlant:
         self.lam[:] = [lam, lam, lam, lam]
         self.thrusts[:] = [p.mass * p.gravity / 4.0 if armed else 0.0] * 4
         for rm in self.ref.values():
-            rm.x = np.zeros_like(rm.x)
+            rm.x[:] = 0.0
         self.turb = np.zeros(3)
         self.wind = [0.0, 0.0, 0.0]
         self._sub = 0
@@ -405,6 +411,10 @@ class NonlinearPlant:
             wind["xyz".index(gst.axis)] += gst.value(self.t)
         self.wind = wind
         decay = math.exp(-h / p.motor_tau)
+        if self._kernel is not None:
+            self._step_compiled(n, h, decay, wind)
+            self.t += dt
+            return
         substep = self._substep
         fw_every = self.fw_every
         for _ in range(n):
@@ -420,6 +430,25 @@ class NonlinearPlant:
             if self.s[2] <= 0.0 or self.landed:
                 self._ground()
         self.t += dt
+
+    def _step_compiled(self, n: int, h: float, decay: float, wind: list[float]) -> None:
+        """The substep loop of ``step`` in the compiled kernel (same arithmetic, same order)."""
+        assert self._kernel is not None
+        advance, kc, rot, mix, refs, sa, om, oc, lam, thr, cmd, wd = self._kernel
+        sa[:] = self.s
+        om[:] = self.omega
+        oc[:] = self.omega_cmd
+        lam[:] = self.lam
+        thr[:] = self.thrusts
+        cmd[:] = self.cmd
+        wd[:] = wind
+        self._sub, self.landed = advance(n, h, decay, self.fw_every, self._sub, self.armed, self.landed, cmd, wd,
+                                         sa, om, oc, lam, thr, kc, rot, mix, refs)
+        self.s = sa.tolist()
+        self.omega = om.tolist()
+        self.omega_cmd = oc.tolist()
+        self.lam[:] = lam.tolist()
+        self.thrusts[:] = thr.tolist()
 
     def truth(self) -> PlantState:
         s = self.s
@@ -517,6 +546,45 @@ class NonlinearPlant:
             om = math.sqrt(ti / kf) if ti > 0.0 else 0.0
             cmd.append(min(om_max, max(om_min, om)))
         self.omega_cmd = cmd
+
+
+def _compiled_kernel(plant: NonlinearPlant) -> tuple[Any, ...] | None:
+    """The compiled substep loop with its constant tables and work vectors, or None (plain-float path)."""
+    from sitl.plant import nonlinear_kernel as nk
+
+    advance = nk.compiled_advance()
+    if advance is None:
+        return None
+    work = tuple(np.zeros(k) for k in (13, 4, 4, 4, 4, 4, 3))
+    return (advance, *kernel_tables(plant), *work)
+
+
+def kernel_tables(plant: NonlinearPlant) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+    """``(kc, rot, mix, refs)`` of :mod:`sitl.plant.nonlinear_kernel` for ``plant`` (refs: its ref-model states)."""
+    from sitl.plant import nonlinear_kernel as nk
+
+    p = plant.params
+    kc = np.zeros(nk.N_CONST)
+    kc[nk.M], kc[nk.G], kc[nk.RR] = p.mass, p.gravity, p.radius
+    kc[nk.K1], kc[nk.TH0] = 0.5 * plant.sa, p.theta0 / 3.0
+    kc[nk.K1H] = 0.5 * kc[nk.K1]
+    kc[nk.KHX], kc[nk.KHY] = plant.k_h
+    kc[nk.DISK] = plant.disk
+    kc[nk.ETL] = 1.0 if p.translational_lift else 0.0
+    kc[nk.CQ] = 0.5 * p.rho * p.cd_area / p.mass
+    kc[nk.JXX:nk.JXZ + 1] = plant._Jf
+    kc[nk.JI:nk.JI + 9] = plant.Jinv
+    kc[nk.TAU] = p.motor_tau
+    kc[nk.CX], kc[nk.CY] = p.linear_c
+    kc[nk.IXX], kc[nk.IYY], kc[nk.IZZ] = p.inertia
+    kc[nk.DP], kc[nk.DQ], kc[nk.DZ] = plant.damping
+    kc[nk.KR], kc[nk.KA], kc[nk.YAWKP], kc[nk.VZKP] = p.rate_kp, p.att_kp, p.yaw_kp, p.vz_kp
+    kc[nk.TILT], kc[nk.KF], kc[nk.OMMIN], kc[nk.OMMAX] = p.tilt_max, plant.k_f, p.omega_min, p.omega_max
+    rot = np.array([(hub[0], hub[1], hub[2], p.spin[i] * plant.k_m) for i, hub in enumerate(plant.hubs)])
+    mix = np.array(plant.mix_inv)
+    refs = tuple(a for rm in (plant.ref["pitch"], plant.ref["roll"], plant.ref["vertical"])
+                 for a in (rm.Dh, rm.du_h, rm.Ad, rm.Bd, rm.x))
+    return kc, rot, mix, refs
 
 
 def _make_substep(plant: NonlinearPlant) -> Any:

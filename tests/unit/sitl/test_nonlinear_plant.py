@@ -212,3 +212,142 @@ def test_hold_on_ground_keeps_xy_yaw_time_and_stops_motors():
     for _ in range(200):
         pl.step(0.0, 0.0, 0.5, 0.0, 0.01)
     assert pl.truth().position[2] > 0.3 and not pl.landed
+
+
+# ---- the compiled kernel and the plain-float path against a straightforward reference --------------------
+def _quat_to_R(q):
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def reference_field(pl, s, om, wind, lam, newton):
+    """The vector field written plainly: matrices, cross products, a loop over rotors, J solved, eq. (1) by
+    ``rotor_thrust`` (one warm-started Newton step, or none). Returns (ds/dt, inflow, thrusts)."""
+    p = pl.params
+    s = np.asarray(s, dtype=float)
+    v, q, w = s[3:6], s[6:10], s[10:13]
+    R = _quat_to_R(q)
+    air = v - np.asarray(wind)
+    u_body = R.T @ air
+    khx, khy = pl.k_h
+    F, M = np.zeros(3), np.zeros(3)
+    lam_out, thr = list(lam), [0.0] * 4
+    for i, hub in enumerate(pl.hubs):
+        r = np.asarray(hub, dtype=float)
+        u = u_body + np.cross(w, r)
+        if om[i] * p.radius <= 1.0:
+            continue
+        T, lam_out[i] = pl.rotor_thrust(om[i], u[2], math.hypot(u[0], u[1]), lam[i], iters=1 if newton else 0)
+        f = np.array([-khx * om[i] * u[0], -khy * om[i] * u[1], T])
+        F += f
+        M += np.cross(r, f) + np.array([0.0, 0.0, -p.spin[i] * pl.k_m * om[i] ** 2])
+        thr[i] = T
+    dv = R @ F / p.mass - 0.5 * p.rho * p.cd_area * np.linalg.norm(air) * air / p.mass - np.array([0, 0, p.gravity])
+    qw, qx, qy, qz = q
+    Omega = np.array([[0, -w[0], -w[1], -w[2]], [w[0], 0, w[2], -w[1]], [w[1], -w[2], 0, w[0]],
+                      [w[2], w[1], -w[0], 0]])
+    dq = 0.5 * Omega @ q
+    dw = np.linalg.solve(pl.J, M - np.cross(w, pl.J @ w))
+    return np.concatenate([v, dv, dq, dw]), np.array(lam_out), np.array(thr)
+
+
+def _random_cases(pl, n, seed=7):
+    rng = np.random.default_rng(seed)
+    p = pl.params
+    _, lam_h = pl.rotor_thrust(p.omega_hover, 0.0, 0.0)
+    for _ in range(n):
+        q = rng.standard_normal(4)
+        q /= np.linalg.norm(q)
+        s = np.concatenate([rng.standard_normal(3), 2.0 * rng.standard_normal(3), q, 3.0 * rng.standard_normal(3)])
+        om = p.omega_hover * (1.0 + 0.3 * rng.uniform(-1, 1, 4))
+        om[rng.integers(4)] = 0.0 if rng.random() < 0.2 else om[0]  # a stopped rotor now and then
+        yield s, om, rng.standard_normal(3), lam_h * (1.0 + 0.2 * rng.uniform(-1, 1, 4))
+
+
+@pytest.mark.parametrize("newton", [True, False])
+def test_kernel_vector_field_equals_reference(newton):
+    from sitl.plant import nonlinear_kernel as nk
+    from sitl.plant.nonlinear import kernel_tables
+
+    pl = make()
+    kc, rot, mix, _ = kernel_tables(pl)
+    for s, om, wind, lam in _random_cases(pl, 200):
+        want, lam_want, thr_want = reference_field(pl, s, om, wind, lam, newton)
+        out, lam_k, thr_k = np.zeros(13), lam.copy(), np.zeros(4)
+        nk._deriv(s, om, wind, newton, kc, rot, lam_k, thr_k, out)
+        np.testing.assert_allclose(out, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+        np.testing.assert_allclose(lam_k, lam_want, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(thr_k, thr_want, rtol=1e-12, atol=1e-12)
+
+
+def test_plain_float_substep_equals_reference_heun():
+    pl = make()
+    h = 1.0 / 2000.0
+    for s, om0, wind, lam in _random_cases(pl, 100, seed=11):
+        om1 = om0 * 0.99
+        k1, lam1, _ = reference_field(pl, s, om0, wind, lam, True)
+        k2, _, _ = reference_field(pl, s + h * k1, om1, wind, lam1, False)
+        want = s + 0.5 * h * (k1 + k2)
+        want[6:10] /= np.linalg.norm(want[6:10])
+        pl.lam[:] = lam.tolist()
+        got = np.array(pl._substep(s.tolist(), om0.tolist(), om1.tolist(), h, wind.tolist()))
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+        np.testing.assert_allclose(pl.lam, lam1, rtol=1e-12)
+
+
+def _flight(pl):
+    """Aggressive flight with turbulence and a gust, a landing, a disarm and a re-arm: the full state each step."""
+    pl.reset((0.0, 0.0, 1.0))
+    out = []
+    for k in range(600):
+        if k == 300:
+            pl.arm(False)
+        if k == 420:
+            pl.arm(True)
+        c = (0.4 * math.sin(0.05 * k), 0.4 * math.cos(0.07 * k), 0.8 * math.sin(0.03 * k), math.sin(0.02 * k))
+        pl.step(*c, 0.01)
+        out.append((pl.s, pl.lam[:], pl.thrusts[:], pl.omega, pl.omega_cmd, pl.landed, pl.measure()))
+    return out
+
+
+def test_compiled_kernel_is_bit_identical_to_plain_float_path(monkeypatch):
+    from sitl.plant import nonlinear_kernel as nk
+
+    pytest.importorskip("numba")
+    opts = {"turbulence_std": [0.3, 0.2, 0.1], "position_noise": 0.01,
+            "gusts": [{"axis": "y", "start_s": 1.0, "length_s": 1.0, "amplitude": 2.0}]}
+    monkeypatch.delenv("SITL_NUMBA", raising=False)
+    fast = make(opts, seed=5)
+    assert fast._kernel is not None and nk.compiled_advance() is not None
+    monkeypatch.setenv("SITL_NUMBA", "0")
+    plain = make(opts, seed=5)
+    assert plain._kernel is None and nk.compiled_advance() is None
+    a, b = _flight(fast), _flight(plain)
+    assert any(row[5] for row in b)  # the flight reaches the ground
+    assert a == b
+
+
+@pytest.mark.parametrize("path", ["compiled", "plain"])
+def test_hover_and_free_fall_energy_on_both_paths(path, monkeypatch):
+    if path == "compiled":
+        pytest.importorskip("numba")
+        monkeypatch.delenv("SITL_NUMBA", raising=False)
+    else:
+        monkeypatch.setenv("SITL_NUMBA", "0")
+    pl = make()
+    assert (pl._kernel is not None) == (path == "compiled")
+    pl.reset((0.0, 0.0, 1.0))
+    for _ in range(300):
+        pl.step(0.0, 0.0, 0.0, 0.0, 0.01)
+    tr = pl.truth()
+    assert abs(tr.position[2] - 1.0) < 1e-6 and max(abs(v) for v in tr.velocity) < 1e-6
+    # motors off, no drag: potential energy turns into kinetic energy, to the integrator's accuracy
+    pl = make(NO_DRAG)
+    pl.reset((0.0, 0.0, 20.0), armed=False)
+    m, g = pl.params.mass, pl.params.gravity
+    for _ in range(150):
+        pl.step(0.0, 0.0, 0.0, 0.0, 0.01)
+    e = 0.5 * m * sum(v * v for v in pl.s[3:6]) + m * g * pl.s[2]
+    assert e == pytest.approx(m * g * 20.0, rel=1e-9)

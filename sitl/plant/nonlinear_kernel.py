@@ -1,0 +1,302 @@
+"""Compiled inner loop of the nonlinear plant: 2 kHz Heun substeps, 500 Hz firmware ticks, ground contact.
+
+The same arithmetic as the plain-float path of :mod:`sitl.plant.nonlinear`, operation for operation and in
+the same order, so the two give bit-identical trajectories (tests/unit/sitl/test_nonlinear_plant.py checks
+it); it runs a whole ``NonlinearPlant.step`` (20 substeps at dt = 10 ms) in one call without touching
+Python objects. It is compiled with numba when numba is installed (``pip install 'flightctl-hybrid[fast]'``),
+on the first nonlinear plant built, and the machine code is cached beside the module; ``SITL_NUMBA=0`` (or
+no numba) keeps the plain-float path. Nothing here is imported by commands that do not build the
+nonlinear plant.
+
+Constants go in one float vector ``kc`` (indices below) and a rotor table ``rot`` (hub x, y, z, spin k_M);
+the state lives in small float vectors owned by the plant and updated in place.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+import numpy as np
+
+# indices into ``kc``
+M, G, RR, K1, TH0, K1H, KHX, KHY, DISK, ETL, CQ = range(11)
+JXX, JYY, JZZ, JXZ = range(11, 15)
+JI = 15  # 9 entries of J^-1, row-major
+TAU, CX, CY, IXX, IYY, IZZ, DP, DQ, DZ, KR, KA, YAWKP, VZKP, TILT, KF, OMMIN, OMMAX = range(24, 41)
+N_CONST = 41
+
+
+def _deriv(s: Any, om: Any, wd: Any, newton: bool, kc: Any, rot: Any, lam: Any, thr: Any, out: Any) -> None:
+    """The vector field f(s, Omega) into ``out``; warm-started Newton on the inflow when ``newton``."""
+    vx = s[3]
+    vy = s[4]
+    vz = s[5]
+    w = s[6]
+    x = s[7]
+    y = s[8]
+    z = s[9]
+    pr = s[10]
+    qr = s[11]
+    rr = s[12]
+    Rr = kc[RR]
+    k1 = kc[K1]
+    k1h = kc[K1H]
+    th0 = kc[TH0]
+    khx = kc[KHX]
+    khy = kc[KHY]
+    disk = kc[DISK]
+    etl = kc[ETL]
+    R00 = 1.0 - 2.0 * (y * y + z * z)
+    R01 = 2.0 * (x * y - w * z)
+    R02 = 2.0 * (x * z + w * y)
+    R10 = 2.0 * (x * y + w * z)
+    R11 = 1.0 - 2.0 * (x * x + z * z)
+    R12 = 2.0 * (y * z - w * x)
+    R20 = 2.0 * (x * z - w * y)
+    R21 = 2.0 * (y * z + w * x)
+    R22 = 1.0 - 2.0 * (x * x + y * y)
+    ax = vx - wd[0]
+    ay = vy - wd[1]
+    az = vz - wd[2]
+    ubx = R00 * ax + R10 * ay + R20 * az
+    uby = R01 * ax + R11 * ay + R21 * az
+    ubz = R02 * ax + R12 * ay + R22 * az
+    Fx = 0.0
+    Fy = 0.0
+    Fz = 0.0
+    Mx = 0.0
+    My = 0.0
+    Mz = 0.0
+    for i in range(4):
+        hx = rot[i, 0]
+        hy = rot[i, 1]
+        hz = rot[i, 2]
+        skm = rot[i, 3]
+        ux = ubx + qr * hz - rr * hy
+        uy = uby + rr * hx - pr * hz
+        o = om[i]
+        OR = o * Rr
+        if OR > 1.0:
+            un = ubz + pr * hy - qr * hx
+            iOR = 1.0 / OR
+            mu2 = etl * (ux * ux + uy * uy) * iOR * iOR
+            lc = un * iOR
+            lp = lam[i]
+            th3 = th0 * (1.0 + 1.5 * mu2)
+            if newton:
+                sq = math.sqrt(mu2 + lp * lp + 1e-12)
+                d = lp - lc
+                lp -= (2.0 * d * sq - k1 * th3 + k1h * lp) / (2.0 * sq + 2.0 * d * lp / sq + k1h)
+                lam[i] = lp
+            T = k1 * (th3 - 0.5 * lp) * disk * OR * OR
+            if T < 0.0:
+                T = 0.0
+            Hx = -khx * o * ux
+            Hy = -khy * o * uy
+            Fx += Hx
+            Fy += Hy
+            Fz += T
+            Mx += hy * T - hz * Hy
+            My += hz * Hx - hx * T
+            Mz += hx * Hy - hy * Hx - skm * o * o
+        else:
+            T = 0.0
+        thr[i] = T
+    m = kc[M]
+    dq = -kc[CQ] * math.sqrt(ax * ax + ay * ay + az * az)
+    Jxx = kc[JXX]
+    Jyy = kc[JYY]
+    Jzz = kc[JZZ]
+    Jxz = kc[JXZ]
+    hxa = Jxx * pr + Jxz * rr
+    hya = Jyy * qr
+    hza = Jxz * pr + Jzz * rr
+    ex = Mx - (qr * hza - rr * hya)
+    ey = My - (rr * hxa - pr * hza)
+    ez = Mz - (pr * hya - qr * hxa)
+    out[0] = vx
+    out[1] = vy
+    out[2] = vz
+    out[3] = (R00 * Fx + R01 * Fy + R02 * Fz) / m + dq * ax
+    out[4] = (R10 * Fx + R11 * Fy + R12 * Fz) / m + dq * ay
+    out[5] = (R20 * Fx + R21 * Fy + R22 * Fz) / m + dq * az - kc[G]
+    out[6] = 0.5 * (-x * pr - y * qr - z * rr)
+    out[7] = 0.5 * (w * pr + y * rr - z * qr)
+    out[8] = 0.5 * (w * qr + z * pr - x * rr)
+    out[9] = 0.5 * (w * rr + x * qr - y * pr)
+    out[10] = kc[JI + 0] * ex + kc[JI + 1] * ey + kc[JI + 2] * ez
+    out[11] = kc[JI + 3] * ex + kc[JI + 4] * ey + kc[JI + 5] * ez
+    out[12] = kc[JI + 6] * ex + kc[JI + 7] * ey + kc[JI + 8] * ez
+
+
+def _euler(s: Any) -> tuple[float, float, float]:
+    """ZYX Euler angles of the quaternion s[6:10] (as protocols.units.unit_quaternion_to_euler)."""
+    w = s[6]
+    x = s[7]
+    y = s[8]
+    z = s[9]
+    r20 = 2.0 * (x * z - w * y)
+    r21 = 2.0 * (y * z + w * x)
+    r22 = 1.0 - 2.0 * (x * x + y * y)
+    r10 = 2.0 * (x * y + w * z)
+    r00 = 1.0 - 2.0 * (y * y + z * z)
+    return math.atan2(r21, r22), math.asin(max(-1.0, min(1.0, -r20))), math.atan2(r10, r00)
+
+
+def _firmware(s: Any, cmd: Any, kc: Any, mix: Any, oc: Any, refs: Any) -> None:
+    """One firmware tick (armed): reference models -> desired attitude and thrust -> 4 prop speed commands."""
+    theta_in = cmd[0]
+    phi_in = cmd[1]
+    v_z_in = cmd[2]
+    yaw_rate = cmd[3]
+    pDh, pdu, pAd, pBd, px, rDh, rdu, rAd, rBd, rx, zDh, zdu, zAd, zBd, zx = refs
+    vx = pDh @ px + pdu * theta_in
+    vy = rDh @ rx + rdu * phi_in
+    vz = zDh @ zx + zdu * v_z_in
+    px[:] = pAd @ px + pBd * theta_in
+    rx[:] = rAd @ rx + rBd * phi_in
+    zx[:] = zAd @ zx + zBd * v_z_in
+    phi_b, theta_b, _ = _euler(s)
+    pr = s[10]
+    qr = s[11]
+    rr = s[12]
+    g = kc[G]
+    tau = kc[TAU]
+    cx = kc[CX]
+    cy = kc[CY]
+    Ixx = kc[IXX]
+    Iyy = kc[IYY]
+    Izz = kc[IZZ]
+    Dp = kc[DP]
+    Dq = kc[DQ]
+    Dz = kc[DZ]
+    kr = kc[KR]
+    ka = kc[KA]
+    tilt = kc[TILT]
+    th0 = (vx[1] + cx * vx[0]) / g
+    th1 = (vx[2] + cx * vx[1]) / g
+    th2 = (vx[3] + cx * vx[2]) / g
+    th3 = (vx[4] + cx * vx[3]) / g
+    ph0 = -(vy[1] + cy * vy[0]) / g
+    ph1 = -(vy[2] + cy * vy[1]) / g
+    ph2 = -(vy[3] + cy * vy[2]) / g
+    ph3 = -(vy[4] + cy * vy[3]) / g
+    if abs(th0) > tilt:
+        th0 = math.copysign(tilt, th0)
+        th1 = th2 = th3 = 0.0
+    if abs(ph0) > tilt:
+        ph0 = math.copysign(tilt, ph0)
+        ph1 = ph2 = ph3 = 0.0
+    My = (Iyy * (th2 + tau * th3) + Dq * (th1 + tau * th2)
+          + Iyy * kr * (ka * (th0 - theta_b) + th1 - qr))
+    Mx = (Ixx * (ph2 + tau * ph3) + Dp * (ph1 + tau * ph2)
+          + Ixx * kr * (ka * (ph0 - phi_b) + ph1 - pr))
+    Mz = Izz * kc[YAWKP] * (yaw_rate - rr)
+    m = kc[M]
+    T = m * g + m * (vz[1] + tau * vz[2]) + Dz * (vz[0] + tau * vz[1]) + m * kc[VZKP] * (vz[0] - s[5])
+    kf = kc[KF]
+    om_min = kc[OMMIN]
+    om_max = kc[OMMAX]
+    for i in range(4):
+        ti = mix[i, 0] * T + mix[i, 1] * Mx + mix[i, 2] * My + mix[i, 3] * Mz
+        om = math.sqrt(ti / kf) if ti > 0.0 else 0.0
+        oc[i] = min(om_max, max(om_min, om))
+
+
+def _ground(s: Any, thr: Any, kc: Any) -> bool:
+    """Ground contact after a substep; returns ``landed``."""
+    if s[2] > 0.0:
+        return False
+    s[2] = 0.0
+    if s[5] < 0.0:
+        s[5] = 0.0
+    R22 = 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8])
+    if (thr[0] + thr[1] + thr[2] + thr[3]) * R22 < kc[M] * kc[G]:
+        _, _, psi = _euler(s)
+        s[3] = 0.0
+        s[4] = 0.0
+        s[5] = 0.0
+        s[10] = 0.0
+        s[11] = 0.0
+        s[12] = 0.0
+        s[6] = math.cos(0.5 * psi)
+        s[7] = 0.0
+        s[8] = 0.0
+        s[9] = math.sin(0.5 * psi)
+        return True
+    return False
+
+
+def _advance(n: int, h: float, decay: float, fw_every: int, sub: int, armed: bool, landed: bool,
+             cmd: Any, wd: Any, s: Any, om: Any, oc: Any, lam: Any, thr: Any,
+             kc: Any, rot: Any, mix: Any, refs: Any) -> tuple[int, bool]:
+    """``n`` substeps of ``h`` [s] with the command held: firmware every ``fw_every``, motor lag, Heun, ground.
+
+    Updates s, om (prop speeds), oc (their commands), lam (inflow), thr (thrusts) and the reference-model
+    states in ``refs`` in place; returns the substep counter and ``landed``.
+    """
+    a = np.empty(13)
+    b = np.empty(13)
+    s1 = np.empty(13)
+    om1 = np.empty(4)
+    hh = 0.5 * h
+    for _ in range(n):
+        if sub % fw_every == 0:
+            if armed:
+                _firmware(s, cmd, kc, mix, oc, refs)
+            else:
+                for i in range(4):
+                    oc[i] = 0.0
+        sub += 1
+        for i in range(4):
+            om1[i] = oc[i] + (om[i] - oc[i]) * decay
+        _deriv(s, om, wd, True, kc, rot, lam, thr, a)
+        for j in range(13):
+            s1[j] = s[j] + h * a[j]
+        _deriv(s1, om1, wd, False, kc, rot, lam, thr, b)
+        qw = s[6] + hh * (a[6] + b[6])
+        qx = s[7] + hh * (a[7] + b[7])
+        qy = s[8] + hh * (a[8] + b[8])
+        qz = s[9] + hh * (a[9] + b[9])
+        qn = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        for j in range(6):
+            s[j] = s[j] + hh * (a[j] + b[j])
+        s[6] = qw * qn
+        s[7] = qx * qn
+        s[8] = qy * qn
+        s[9] = qz * qn
+        for j in range(10, 13):
+            s[j] = s[j] + hh * (a[j] + b[j])
+        for i in range(4):
+            om[i] = om1[i]
+        if s[2] <= 0.0 or landed:
+            landed = _ground(s, thr, kc)
+    return sub, landed
+
+
+_KERNEL: Any = None
+
+
+def compiled_advance() -> Any:
+    """``_advance`` compiled with numba (machine code cached on disk), or None: no numba, or ``SITL_NUMBA=0``.
+
+    The environment is read on every call (a plant built after ``SITL_NUMBA=0`` takes the plain-float path);
+    numba is imported and the kernel compiled (or loaded from the cache) once, on the first call that wants it.
+    """
+    global _KERNEL
+    if os.environ.get("SITL_NUMBA", "1") == "0":
+        return None
+    if _KERNEL is None:
+        try:
+            import numba
+        except ImportError:
+            _KERNEL = False
+            return None
+        jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+        glob = globals()
+        for name in ("_deriv", "_euler", "_firmware", "_ground"):
+            glob[name] = jit(glob[name])
+        _KERNEL = jit(_advance)
+    return _KERNEL or None
