@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e ".[dev,bench,gcs-test]"
+	$(PY) -m pip install -q -e ".[dev,bench,gcs-test,fast]"
 	$(PY) -m pip install -q --no-deps "MAVProxy==1.8.75"
 	touch $(STAMP)
 
