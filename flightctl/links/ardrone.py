@@ -19,8 +19,17 @@ Open: sockets, navdata request, bootstrap (``general:navdata_demo``, CONFIG ACK 
 ``AT*CTRL=5``) bounded by ``connect_timeout`` (default 3 s, re-sending the request), then
 ``AT*CONFIG`` of ``control:euler_angle_max``, ``control:control_vz_max``, ``control:control_yaw``,
 ``control:altitude_max`` from the vehicle config (option ``vehicle=`` a dict like the ``[ardrone]``
-table, else ``configs/ardrone2.toml``), then ``AT*FTRIM``. Close only closes the sockets: it commands
-nothing (the runtime lands before closing).
+table, else ``configs/ardrone2.toml``), then ``AT*FTRIM``. Close sends a cycle still owed (a REF
+asked for but not yet out) and closes the sockets: it commands nothing new (the runtime lands before
+closing).
+
+Cycles: each ``send`` is one cycle of :meth:`ClientSession.cycle`: the PCMD, the REF being confirmed,
+COMWDG and CONFIG steps in one datagram with consecutive sequence numbers. Cycles go out at most every
+``at_period_s`` (vehicle config, 0.02 s like the SDK's loop; 0 = every ``send``); a PCMD sent sooner
+waits for its slot (a newer one replaces it), so datagrams never overtake each other under up to
+``at_period_s / 2`` of jitter. Take-off, land and emergency REFs are repeated every cycle until navdata
+shows the state, bounded by ``ref_confirm_timeout_s`` (5 s); the outcome is a link event
+(:meth:`Transport.drain_events`).
 
 Sign conventions and scaling (mirrors ``sitl/firmware.py``, which documents them in full)
 --------------------------------------------------------------------------------------------
@@ -45,7 +54,8 @@ the last moment the drone was on the ground (psi = 0 at take-off, as flightctl.m
 Health: ``packets_rx`` counts states returned; ``malformed`` undecodable navdata; ``foreign``
 datagrams from any address but HOST:navdata (dropped); ``stale`` navdata dropped as out of order
 (by sequence); ``detail`` has ``navdata_datagrams``, ``at_datagrams``, ``navdata_timeouts``,
-``link_lost`` (1 while no navdata for 1 s), ``config_timeouts``, ``bad_commands`` (non-finite
+``link_lost`` (1 while no navdata for 1 s), ``config_timeouts``, ``config_retries`` (CONFIG handshake
+steps sent again), ``ref_sent``, ``ref_confirmed``, ``ref_timeouts``, ``bad_commands`` (non-finite
 commands, rejected by :meth:`Transport.send`).
 """
 
@@ -64,18 +74,25 @@ from typing import Any
 from flightctl.config import configs_dir
 from flightctl.links.base import FlightAction, LinkError, Transport
 from flightctl.messages import Command, VehicleState
-from protocols.ardrone.at import AtCommand, Ftrim, Pcmd, PcmdFlag, Ref
-from protocols.ardrone.client import ClientSession
-from protocols.ardrone.events import BootstrapComplete, ConfigAck, ConfigTimeout, NavdataReceived, NavdataTimeout
+from protocols.ardrone.at import AtCommand, Ftrim, Pcmd, PcmdFlag
+from protocols.ardrone.client import ClientSession, RefGoal
+from protocols.ardrone.events import (
+    BootstrapComplete,
+    ConfigAck,
+    ConfigTimeout,
+    NavdataReceived,
+    NavdataTimeout,
+    RefConfirmed,
+    RefTimeout,
+)
 from protocols.ardrone.navdata import CtrlState, DroneState, Navdata, NavdataDemo
 from protocols.units import wrap_pi
 
 __all__ = ["ArdroneTransport", "Scaling", "command_to_pcmd", "demo_to_si", "load_vehicle", "navdata_to_state"]
 
-REF_REPEATS = 3
-"""AT*REF for take-off / land / emergency is sent this many times (separate datagrams, each with
-its own seq): REF is latched by the drone, so repeats are harmless and survive a lost datagram
-(node-ar-drone re-sends REF every 30 ms; the Python clients send it once)."""
+SESSION_DEFAULTS: dict[str, int] = {"ack_timeout_us": 250_000, "config_retries": 12}
+"""The link's CONFIG handshake: a step (CONFIG, CTRL ACK) not answered within 0.25 s is sent again,
+up to 12 times (a repeated CONFIG or CTRL is harmless); ``session=`` options override them."""
 MAX_DR_GAP_S = 0.5
 """Packet gaps longer than this [s] are not integrated by the dead reckoning."""
 
@@ -235,8 +252,25 @@ class ArdroneTransport(Transport):
         self.altitude_max = int(float(self.vehicle.get("altitude_max", 3000)))
         self.connect_timeout = float(options.get("connect_timeout", 3.0))
         self.config_timeout = float(options.get("config_timeout", 5.0))
+        try:
+            self.ref_confirm_timeout = float(self.vehicle.get("ref_confirm_timeout_s", 5.0))
+            self.at_period = float(self.vehicle.get("at_period_s", 0.02))
+        except (TypeError, ValueError) as exc:
+            raise LinkError(f"{uri!r}: bad vehicle config: {exc}") from exc
+        if not (math.isfinite(self.ref_confirm_timeout) and self.ref_confirm_timeout > 0):
+            raise LinkError(f"{uri!r}: ref_confirm_timeout_s must be > 0, got {self.ref_confirm_timeout}")
+        if not (math.isfinite(self.at_period) and 0 <= self.at_period <= 0.1):
+            raise LinkError(f"{uri!r}: at_period_s must be within [0, 0.1] s, got {self.at_period}")
         demo = bool(self.vehicle.get("navdata_demo", True))
-        self.session = ClientSession(demo=demo, **dict(options.get("session", {})))
+        period_us = round(self.at_period * 1e6)
+        session_kw: dict[str, Any] = {**SESSION_DEFAULTS, "ref_timeout_us": round(self.ref_confirm_timeout * 1e6),
+                                      "hold_us": max(25_000, period_us)}
+        session_kw.update(dict(options.get("session", {})))
+        self.session = ClientSession(demo=demo, **session_kw)
+        self._at_period_us = period_us
+        self._last_cycle_us: int | None = None
+        self._held: Pcmd | None = None
+        self._cycle_owed = False
         self._at: socket.socket | None = None
         self._nav: socket.socket | None = None
         self._drone_nav: tuple[str, int] = ("", 0)
@@ -250,7 +284,8 @@ class ArdroneTransport(Transport):
         self._config_acked: set[str] = set()
         self._config_failed: set[str] = set()
         d = self._health.detail
-        for k in ("navdata_datagrams", "at_datagrams", "navdata_timeouts", "link_lost", "config_timeouts"):
+        for k in ("navdata_datagrams", "at_datagrams", "navdata_timeouts", "link_lost", "config_timeouts",
+                  "config_retries", "ref_sent", "ref_confirmed", "ref_timeouts"):
             d[k] = 0
 
     # ---- properties
@@ -297,6 +332,8 @@ class ArdroneTransport(Transport):
             raise
 
     def _close_link(self) -> None:
+        if self._cycle_owed or self._held is not None:
+            self._cycle(_now_us())  # a REF asked for just before closing still goes out once
         self._close_sockets()
 
     def _read_state(self, timeout: float) -> VehicleState | None:
@@ -308,27 +345,28 @@ class ArdroneTransport(Transport):
                 return self._newest
 
     def _send(self, cmd: Command) -> None:
-        self._send_at([command_to_pcmd(cmd, self.scaling)])
+        self._held = command_to_pcmd(cmd, self.scaling)
+        if self._slot_free(_now_us()):
+            self._cycle(_now_us())
         self._tick()
 
     def _action(self, name: FlightAction) -> None:
         # "arm": nothing to send, the AR.Drone arms on take-off
-        if name == "takeoff":
-            self._send_at([Ref(0, takeoff=True)] * REF_REPEATS, separate=True)
-        elif name == "land":
-            self._send_at([Ref(0, takeoff=False)] * REF_REPEATS, separate=True)
-        elif name == "emergency":
-            nav = self._last_nav
-            if nav is not None and DroneState.EMERGENCY in nav.state:
-                return  # already cut: bit 8 would toggle the emergency *off*
-            # bit 8 rising toggles emergency; the trailing REF without it re-arms the toggle (ardrone-sdk reset())
-            self._send_at([Ref(0, emergency=True)] * REF_REPEATS + [Ref(0)], separate=True)
+        if name != "arm":
+            self._request_ref(name)
 
     def reset_emergency(self) -> None:
-        """Leave the emergency state (REF bit 8 toggle), only if the drone reports emergency."""
-        nav = self._last_nav
-        if nav is not None and DroneState.EMERGENCY in nav.state:
-            self._send_at([Ref(0, emergency=True)] * REF_REPEATS + [Ref(0)], separate=True)
+        """Leave the emergency state (REF bit 8 toggle, confirmed by navdata), only if the drone
+        reports emergency."""
+        self._request_ref("reset")
+
+    def _request_ref(self, goal: RefGoal) -> None:
+        # the emergency bit is a toggle on its rising edge: the session refuses to send it while navdata
+        # already shows emergency (it would switch it off), and holds it down after each toggle
+        if self.session.request_ref(goal, _now_us()):
+            self._cycle_owed = True
+            if self._slot_free(_now_us()):
+                self._cycle(_now_us())
 
     # ---- internals
 
@@ -339,13 +377,20 @@ class ArdroneTransport(Transport):
                     s.close()
         self._at = self._nav = None
 
-    def _send_at(self, cmds: Sequence[AtCommand], *, separate: bool = False) -> None:
-        now = _now_us()
-        if separate:
-            for c in cmds:
-                self._tx(self.session.send(c, now))
-        elif cmds:
-            self._tx(self.session.send_all(cmds, now))
+    def _send_at(self, cmds: Sequence[AtCommand]) -> None:
+        if cmds:
+            now = _now_us()
+            self._tx(self.session.cycle(cmds, now))
+            self._last_cycle_us = now
+
+    def _slot_free(self, now: int) -> bool:
+        return self._last_cycle_us is None or now - self._last_cycle_us >= self._at_period_us
+
+    def _cycle(self, now: int) -> None:
+        """One cycle: the held PCMD (if any) with everything the session owes the drone, one datagram."""
+        held, self._held, self._cycle_owed = self._held, None, False
+        self._tx(self.session.cycle([held] if held is not None else [], now))
+        self._last_cycle_us = now
 
     def _tx(self, datagrams: list[bytes]) -> None:
         at = self._at
@@ -362,7 +407,13 @@ class ArdroneTransport(Transport):
 
     def _tick(self) -> None:
         now = _now_us()
-        self._tx(self.session.tick(now))
+        if (self._held is not None or self._cycle_owed) and self._slot_free(now):
+            self._cycle(now)  # the PCMD or REF that waited for its slot
+        else:
+            out = self.session.poll(now)  # sends by itself only when no cycles come (bootstrap, configuration)
+            if out:
+                self._last_cycle_us = now
+            self._tx(out)
         nav = self._nav
         if nav is not None and self.session.wakeup_due(now):
             with contextlib.suppress(OSError):
@@ -421,9 +472,21 @@ class ArdroneTransport(Transport):
             elif isinstance(ev, ConfigTimeout):
                 self._config_failed.add(ev.key)
                 self._health.detail["config_timeouts"] += 1
+                self._event("link", f"AT*CONFIG {ev.key}={ev.value} not acknowledged after all retries")
+            elif isinstance(ev, RefConfirmed):
+                self._health.detail["ref_confirmed"] += 1
+                self._event("link", f"{ev.goal} REF confirmed by navdata after {ev.cycles} cycles "
+                                    f"({ev.elapsed_us / 1e6:.2f} s)")
+            elif isinstance(ev, RefTimeout):
+                self._health.detail["ref_timeouts"] += 1
+                self._event("link", f"{ev.goal} REF not confirmed by navdata within {ev.elapsed_us / 1e6:.2f} s "
+                                    f"({ev.cycles} cycles)")
             elif isinstance(ev, NavdataTimeout):
                 self._health.detail["navdata_timeouts"] += 1
                 self._health.detail["link_lost"] = 1
+        d = self._health.detail
+        d["config_retries"] = self.session.config_retries
+        d["ref_sent"] = self.session.ref_sent
 
     def _on_navdata(self, nav: Navdata, t_us: int) -> None:
         self._last_nav = nav

@@ -17,7 +17,10 @@ The contract every link keeps (``tests/contract`` checks it against each registe
 * ``health()`` is a copy: changing it changes nothing in the link;
 * ``truth()`` is the simulated vehicle's noise-free state (:class:`~flightctl.messages.Truth`), None on
   a real vehicle; ``autonomous_takeoff`` says whether the vehicle climbs to its take-off height by
-  itself after ``takeoff()`` (MAVLink, CAN) or the controller flies the climb (AR.Drone, simulations).
+  itself after ``takeoff()`` (MAVLink, CAN) or the controller flies the climb (AR.Drone, simulations);
+* ``drain_events()`` returns the link's own events since the last call, oldest first, as
+  ``(kind, detail)`` pairs (e.g. a flight action confirmed or timed out), and empties them; a link
+  with nothing to report returns ``[]``. The loop turns them into flight events every step.
 """
 
 from __future__ import annotations
@@ -65,6 +68,7 @@ class Transport(ABC):
         self._closed = False
         # optional tap on the raw bytes ("rx"/"tx", datagram), e.g. the MCAP logger's /link/raw
         self.raw_hook: Callable[[str, bytes], None] | None = None
+        self._link_events: list[tuple[str, str]] = []
 
     # -- lifecycle ---------------------------------------------------------------------------------
     def open(self) -> None:
@@ -122,6 +126,16 @@ class Transport(ABC):
     def health(self) -> LinkHealth:
         """A copy of the counters (changing it changes nothing in the link)."""
         return replace(self._health, detail=dict(self._health.detail))
+
+    def drain_events(self) -> list[tuple[str, str]]:
+        """The link's events since the last call as ``(kind, detail)``, oldest first; then none are kept."""
+        out, self._link_events = self._link_events, []
+        return out
+
+    def _event(self, kind: str, detail: str) -> None:
+        """Report an event of the link (for :meth:`drain_events`); at most 1000 are kept undrained."""
+        if len(self._link_events) < 1000:
+            self._link_events.append((kind, detail))
 
     def truth(self) -> Truth | None:
         """The simulated vehicle's noise-free state now (for metrics and plots); None on a real vehicle."""

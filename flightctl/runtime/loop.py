@@ -204,6 +204,8 @@ class Loop:
                 self._link_error(f"send: {exc}", exc)
         t4 = perf()
         stage["send"] = (t4 - t3) * 1e6
+        for ev_kind, ev_detail in self.transport.drain_events():  # the link's own events (REF confirmed...)
+            self.event(ev_kind, ev_detail)
         # bookkeeping that the command does not wait for (in lockstep it overlaps the SITL's step)
         if result is not None:
             n_fb = result.fallbacks

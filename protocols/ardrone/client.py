@@ -1,5 +1,19 @@
 """The flightctl side of the AR.Drone link: :class:`ClientSession` (bootstrap, CONFIG handshake,
-watchdog answers), sans-IO. How it works with the drone and where the sources disagree: :mod:`.link`.
+watchdog answers, confirmed AT*REF), sans-IO. How it works with the drone and where the sources
+disagree: :mod:`.link`.
+
+Cycles. A control loop hands each period's commands to :meth:`ClientSession.cycle`, which sends
+them in one datagram together with everything the session owes the drone (a REF being confirmed,
+COMWDG answers, CONFIG handshake steps and retries), numbered consecutively. The drone drops a
+command whose sequence number is older than one it has executed, so commands of one cycle can
+never be reordered against each other: a REF cannot be stranded behind the PCMD of its own cycle.
+Between cycles :meth:`ClientSession.poll` advances the timers and holds what it owes for the next
+cycle, sending it by itself only when no cycle came for ``hold_us``.
+
+REF. :meth:`ClientSession.request_ref` makes the session send the take-off, land or emergency
+REF in every cycle until navdata shows the state (:class:`RefConfirmed`) or ``ref_timeout_us``
+passes (:class:`RefTimeout`), as the SDK's client does. The emergency bit is a toggle on its rising
+edge: it is held up until navdata confirms and then held down for ``REARM_CYCLES`` cycles.
 """
 
 from __future__ import annotations
@@ -8,6 +22,7 @@ import enum
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
+from typing import Literal
 
 from .at import (
     MAX_DATAGRAM,
@@ -18,6 +33,7 @@ from .at import (
     Ctrl,
     CtrlMode,
     Pcmd,
+    Ref,
     SequenceCounter,
     pack_chunks,
 )
@@ -29,12 +45,23 @@ from .events import (
     Malformed,
     NavdataReceived,
     NavdataTimeout,
+    RefConfirmed,
+    RefTimeout,
     WatchdogSet,
 )
 from .link import NAVDATA_REQUEST, NavdataMode
-from .navdata import DroneState, Navdata, NavdataError, decode_navdata
+from .navdata import CtrlState, DroneState, Navdata, NavdataError, decode_navdata
 
-__all__ = ["ClientSession", "ClientState"]
+__all__ = ["REARM_CYCLES", "ClientSession", "ClientState", "RefGoal"]
+
+RefGoal = Literal["takeoff", "land", "emergency", "reset"]
+"""What a confirmed REF asks for: fly, land, cut the motors (emergency), leave the emergency."""
+
+REARM_CYCLES = 3
+"""After an emergency toggle (confirmed or timed out), a REF with bit 8 down goes out in this many
+cycles, so that the next toggle is a rising edge even if some of them are lost."""
+
+_LANDING_OR_LANDED = frozenset({CtrlState.TRANS_LANDING, CtrlState.LANDED, CtrlState.DEFAULT, CtrlState.INIT})
 
 
 class ClientState(enum.Enum):
@@ -53,6 +80,29 @@ class _CfgPhase(enum.Enum):
     PRE_CLEAR = 1  # bit 6 was set before sending: CTRL 5 sent, waiting for it to clear
     WAIT_ACK = 2  # CONFIG sent, waiting for bit 6 = 1
     WAIT_CLEAR = 3  # acked, CTRL 5 sent, waiting for bit 6 = 0
+
+
+@dataclass(slots=True)
+class _RefRequest:
+    goal: RefGoal
+    ref: Ref
+    start_us: int
+    cycles: int = 0
+    last_us: int | None = None
+
+
+def _ref_reached(goal: RefGoal, nav: Navdata) -> bool:
+    """True if ``nav`` shows the state ``goal`` asks for."""
+    state = nav.state
+    emergency = DroneState.EMERGENCY in state
+    if goal == "takeoff":
+        return DroneState.FLY in state and not emergency
+    if goal == "land":
+        demo = nav.demo
+        return DroneState.FLY not in state or (demo is not None and int(demo.major) in _LANDING_OR_LANDED)
+    if goal == "emergency":
+        return emergency
+    return not emergency  # reset
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,6 +149,12 @@ class ClientSession:
         :meth:`wakeup_due` becomes True after this long without navdata since the last wake-up.
     require_checksum:
         Reject navdata packets without a checksum option.
+    ref_timeout_us:
+        How long a REF of :meth:`request_ref` is repeated at most without navdata confirming it.
+    hold_us:
+        :meth:`poll` sends what the session owes the drone by itself only when no datagram went
+        out for this long (otherwise it rides with the next :meth:`cycle`). A REF being confirmed
+        is repeated this often when no cycles come.
     """
 
     def __init__(
@@ -113,6 +169,8 @@ class ClientSession:
         navdata_timeout_us: int = 1_000_000,
         wakeup_interval_us: int = 500_000,
         require_checksum: bool = True,
+        ref_timeout_us: int = 5_000_000,
+        hold_us: int = 25_000,
     ) -> None:
         if config_ids is not None:
             ConfigIds(0, *config_ids)  # validate early
@@ -125,6 +183,8 @@ class ClientSession:
         self._navdata_timeout_us = navdata_timeout_us
         self._wakeup_interval_us = wakeup_interval_us
         self._require_checksum = require_checksum
+        self._ref_timeout_us = ref_timeout_us
+        self._hold_us = hold_us
 
         self._state = ClientState.IDLE
         self._seq = SequenceCounter()
@@ -149,12 +209,19 @@ class ClientSession:
         self._tries = 0
         self._bootstrap_acked = False
 
+        self._ref: _RefRequest | None = None
+        self._rearm = 0
+
         self.navdata_received = 0
         """Count of navdata packets accepted."""
         self.navdata_dropped = 0
         """Count of valid navdata packets dropped as out of order."""
         self.malformed = 0
         """Count of navdata packets that failed to decode."""
+        self.config_retries = 0
+        """Count of CONFIG handshake steps (CONFIG or CTRL ACK) sent again after a timeout."""
+        self.ref_sent = 0
+        """Count of REFs sent for :meth:`request_ref` (one per cycle while unconfirmed)."""
 
     # ---- properties
 
@@ -192,6 +259,11 @@ class ClientSession:
     def configs_pending(self) -> int:
         """CONFIGs queued or in flight."""
         return len(self._configs)
+
+    @property
+    def ref_pending(self) -> RefGoal | None:
+        """The goal of the REF being repeated until navdata confirms it, or None."""
+        return None if self._ref is None else self._ref.goal
 
     # ---- navdata port
 
@@ -232,6 +304,7 @@ class ClientSession:
         self._last_navdata = nav
         self.navdata_received += 1
         self._events.append(NavdataReceived(nav, now_us))
+        self._check_ref(nav, now_us)
 
         watchdog = DroneState.COM_WATCHDOG in state and not nav.bootstrap
         if watchdog and not self._watchdog_seen:
@@ -298,12 +371,68 @@ class ClientSession:
         self._queue_config(key, value, now_us)
         return self._flush(now_us)
 
+    def request_ref(self, goal: RefGoal, now_us: int) -> bool:
+        """Send the REF for ``goal`` in every cycle from now until navdata shows it (or the REF
+        timeout); it replaces a REF still unconfirmed. Returns False, and sends nothing, for
+        ``"emergency"`` while navdata shows emergency or ``"reset"`` while it does not (bit 8
+        would toggle the wrong way).
+        """
+        nav = self._last_navdata
+        in_emergency = nav is not None and DroneState.EMERGENCY in nav.state
+        if (goal == "emergency" and in_emergency) or (goal == "reset" and not in_emergency):
+            return False
+        if goal in ("emergency", "reset"):
+            ref = Ref(0, emergency=True)
+        else:
+            ref = Ref(0, takeoff=goal == "takeoff")
+        self._ref = _RefRequest(goal, ref, now_us)
+        self._rearm = 0
+        return True
+
+    def cycle(self, cmds: Iterable[AtCommand], now_us: int) -> list[bytes]:
+        """One control cycle: ``cmds`` (e.g. the period's PCMD) and everything the session owes
+        the drone (REF until confirmed, COMWDG, CONFIG steps), numbered consecutively, in one
+        datagram (more only past the 1024-byte limit). Raises :class:`ValueError` like
+        :meth:`send` for a PCMD out of range, before anything is queued."""
+        cmds = list(cmds)
+        for cmd in cmds:
+            if isinstance(cmd, Pcmd) and not cmd.in_range():
+                raise ValueError(f"PCMD values must be within [-1, 1]: {cmd}")
+        self._timers(now_us)
+        self._enqueue_ref(now_us)
+        for cmd in cmds:
+            if isinstance(cmd, Config):
+                self._queue_config(cmd.key, cmd.value, now_us)
+            else:
+                self._enqueue(cmd)
+        if (
+            not self._pending
+            and self._last_tx_us is not None
+            and now_us - self._last_tx_us >= self._keepalive_us
+        ):
+            self._enqueue(Comwdg(0))
+        return self._flush(now_us)
+
+    def poll(self, now_us: int) -> list[bytes]:
+        """Advance timers between cycles. What the session owes the drone waits for the next
+        :meth:`cycle`; it is returned here only when nothing went out for ``hold_us`` (no cycles:
+        bootstrap, configuration, a caller that does not send)."""
+        self._timers(now_us)
+        if self._last_tx_us is not None and now_us - self._last_tx_us < self._hold_us:
+            return []
+        return self.cycle((), now_us)
+
     def tick(self, now_us: int) -> list[bytes]:
         """Advance timers: navdata timeout, CONFIG retries, COMWDG answers and keep-alives.
 
-        Returns the datagrams to send to the AT port now. Call it at least every
-        ``keepalive_us`` (every control-loop iteration is fine).
+        Returns the datagrams to send to the AT port now (a :meth:`cycle` without commands).
+        Call it at least every ``keepalive_us`` (every control-loop iteration is fine).
         """
+        return self.cycle((), now_us)
+
+    # ---- internals
+
+    def _timers(self, now_us: int) -> None:
         if (
             self._last_nav_us is not None
             and not self._timeout_reported
@@ -314,6 +443,12 @@ class ClientSession:
             self._watchdog_seen = False
             self._events.append(NavdataTimeout(now_us - self._last_nav_us))
         self._config_timeouts(now_us)
+        r = self._ref
+        if r is not None and now_us - r.start_us >= self._ref_timeout_us:
+            self._ref = None
+            self._events.append(RefTimeout(r.goal, r.cycles, now_us - r.start_us))
+            if r.ref.emergency:
+                self._rearm = REARM_CYCLES
         if self._comwdg_wanted and (
             self._last_comwdg_us is None
             or now_us - self._last_comwdg_us >= self._comwdg_interval_us
@@ -321,15 +456,26 @@ class ClientSession:
             self._comwdg_wanted = False
             self._last_comwdg_us = now_us
             self._enqueue(Comwdg(0))
-        if (
-            not self._pending
-            and self._last_tx_us is not None
-            and now_us - self._last_tx_us >= self._keepalive_us
-        ):
-            self._enqueue(Comwdg(0))
-        return self._flush(now_us)
 
-    # ---- internals
+    def _enqueue_ref(self, now_us: int) -> None:
+        r = self._ref
+        if r is not None:
+            self._enqueue(r.ref)
+            r.cycles += 1
+            r.last_us = now_us
+            self.ref_sent += 1
+        elif self._rearm > 0:
+            self._rearm -= 1
+            self._enqueue(Ref(0))
+
+    def _check_ref(self, nav: Navdata, now_us: int) -> None:
+        r = self._ref
+        if r is None or r.cycles == 0 or not _ref_reached(r.goal, nav):
+            return
+        self._ref = None
+        self._events.append(RefConfirmed(r.goal, r.cycles, now_us - r.start_us))
+        if r.ref.emergency:
+            self._rearm = REARM_CYCLES
 
     def _enqueue(self, cmd: AtCommand) -> None:
         self._pending.append(replace(cmd, seq=self._seq.next()).encode())
@@ -401,6 +547,7 @@ class ClientSession:
             if retry or cfg.bootstrap:
                 self._enqueue_config(cfg)
                 self._phase_t, self._tries = now_us, self._tries + 1
+                self.config_retries += 1
             else:
                 self._configs.popleft()
                 self._phase = _CfgPhase.IDLE
@@ -409,6 +556,7 @@ class ClientSession:
         elif retry:
             self._enqueue(Ctrl(0, CtrlMode.ACK))
             self._phase_t, self._tries = now_us, self._tries + 1
+            self.config_retries += 1
         elif self._phase is _CfgPhase.WAIT_CLEAR:
             # acked already; bit 6 seems stuck: move on to the next CONFIG regardless
             self._configs.popleft()

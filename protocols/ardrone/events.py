@@ -31,6 +31,8 @@ __all__ = [
     "NavdataReceived",
     "NavdataRequested",
     "NavdataTimeout",
+    "RefConfirmed",
+    "RefTimeout",
     "SequenceRejected",
     "Takeoff",
     "WatchdogReset",
@@ -98,6 +100,27 @@ class NavdataTimeout:
     silence_us: int
 
 
+@dataclass(frozen=True, slots=True)
+class RefConfirmed:
+    """Client: navdata shows the state an AT*REF asked for (``goal``: ``"takeoff"``: flying,
+    ``"land"``: landing or landed, ``"emergency"``: emergency, ``"reset"``: out of emergency) after
+    the REF went out in ``cycles`` cycles over ``elapsed_us``."""
+
+    goal: str
+    cycles: int
+    elapsed_us: int
+
+
+@dataclass(frozen=True, slots=True)
+class RefTimeout:
+    """Client: navdata did not show the state asked for by ``goal`` within the timeout; the REF
+    was sent in ``cycles`` cycles and is no longer repeated."""
+
+    goal: str
+    cycles: int
+    elapsed_us: int
+
+
 ClientEvent = (
     NavdataReceived
     | BootstrapComplete
@@ -105,6 +128,8 @@ ClientEvent = (
     | ConfigTimeout
     | WatchdogSet
     | NavdataTimeout
+    | RefConfirmed
+    | RefTimeout
     | Malformed
 )
 """Everything :meth:`ClientSession.next_event` returns."""
