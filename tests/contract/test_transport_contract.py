@@ -211,3 +211,19 @@ def test_truth_and_autonomous_takeoff_are_declared(peer):
         for vec in (tr.position, tr.velocity, tr.attitude, tr.wind):
             assert len(vec) == 3 and all(math.isfinite(v) for v in vec)
         assert math.isfinite(tr.gamma) and math.isfinite(tr.t)
+
+
+def test_link_events_are_pairs_of_strings_and_drained_once(peer):
+    link = peer.link()
+    assert link.drain_events() == []  # nothing to report before open
+    with link:
+        _first_state(link)
+        link.takeoff()
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:  # give the vehicle time to answer the take-off
+            link.read_state(0.02)
+            link.send(HOVER_COMMAND)
+        events = link.drain_events()
+        assert isinstance(events, list)
+        assert all(isinstance(k, str) and k and isinstance(d, str) for k, d in events)
+        assert link.drain_events() == []  # drained: the same event is never reported twice
