@@ -49,7 +49,10 @@ well-formed AT traffic:
 
 The client answers bit 30 with ``AT*COMWDG`` (at most every ``comwdg_interval_us``), and sends
 a COMWDG keep-alive whenever nothing else went out for ``keepalive_us`` (default 40 ms, below
-the 50 ms of bit 30), provided :meth:`ClientSession.tick` is called often enough.
+the 50 ms of bit 30), provided :meth:`ClientSession.tick`, :meth:`~ClientSession.cycle` or
+:meth:`~ClientSession.poll` is called often enough. A control loop uses ``cycle`` (one datagram
+per cycle, consecutive seqs) and ``poll`` between cycles; ``request_ref`` repeats a take-off,
+land or emergency REF in every cycle until navdata confirms it.
 
 Choices where the sources disagree (see also the :mod:`.at` and :mod:`.navdata` docstrings):
 
