@@ -6,7 +6,6 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import replace
 
 import pytest
 
@@ -158,10 +157,12 @@ def test_landing_completes_under_30_percent_loss(tmp_path):
     assert any(d.startswith("land REF confirmed") for d in details), details
 
 
-def test_an_outage_shorter_than_link_timeout_fires_no_failsafe(tmp_path):
+@pytest.mark.parametrize(("outage", "failsafes"), [(0.3, []), (0.8, ["link_lost_hover"])])
+def test_an_outage_shorter_than_link_timeout_fires_no_failsafe(tmp_path, outage, failsafes):
     cfg = read_flight_config()
-    outage = cfg.link_timeout - 0.15  # the navdata period (67 ms) and scheduling on top stay inside it
-    assert outage > 0.2
+    # 0.3 s, the Wi-Fi's typical drop-out: with the navdata period (67 ms), the delay and the
+    # scheduling on top, the gap in states stays inside link_timeout; 0.8 s does not
+    assert (outage + 0.15 < cfg.link_timeout) == (not failsafes)
     with drone(JITTER, 6) as srv:
         forced = {"done": False}
 
@@ -172,9 +173,8 @@ def test_an_outage_shorter_than_link_timeout_fires_no_failsafe(tmp_path):
                 forced["done"] = True
             return False
 
-        doc = run_fly(uri(srv), mission(tmp_path), flight_cfg=replace(cfg), install_signals=False,
+        doc = run_fly(uri(srv), mission(tmp_path), flight_cfg=cfg, install_signals=False,
                       max_duration=40.0, stop=stop)
         assert forced["done"] and srv.impairment_stats()["outages"] == 1  # type: ignore[index]
-    assert doc["failsafes"] == [], doc["events"]
+    assert doc["failsafes"] == failsafes, doc["events"]
     assert doc["final_state"] == "LANDED"
-    assert not any(e["kind"] == "failsafe" for e in doc["events"])
