@@ -19,9 +19,9 @@ Open: sockets, navdata request, bootstrap (``general:navdata_demo``, CONFIG ACK 
 ``AT*CTRL=5``) bounded by ``connect_timeout`` (default 3 s, re-sending the request), then
 ``AT*CONFIG`` of ``control:euler_angle_max``, ``control:control_vz_max``, ``control:control_yaw``,
 ``control:altitude_max`` from the vehicle config (option ``vehicle=`` a dict like the ``[ardrone]``
-table, else ``configs/ardrone2.toml``), then ``AT*FTRIM``. Close sends a cycle still owed (a REF
-asked for but not yet out) and closes the sockets: it commands nothing new (the runtime lands before
-closing).
+table, else ``configs/ardrone2.toml``), then ``AT*FTRIM``. Close commands nothing new (the runtime
+lands before closing): a land or emergency REF not yet confirmed goes out in ``CLOSE_REF_CYCLES``
+more cycles (a land on the way out of a crash), then the sockets close.
 
 Cycles: each ``send`` is one cycle of :meth:`ClientSession.cycle`: the PCMD, the REF being confirmed,
 COMWDG and CONFIG steps in one datagram with consecutive sequence numbers. Cycles go out at most every
@@ -93,6 +93,8 @@ __all__ = ["ArdroneTransport", "Scaling", "command_to_pcmd", "demo_to_si", "load
 SESSION_DEFAULTS: dict[str, int] = {"ack_timeout_us": 250_000, "config_retries": 12}
 """The link's CONFIG handshake: a step (CONFIG, CTRL ACK) not answered within 0.25 s is sent again,
 up to 12 times (a repeated CONFIG or CTRL is harmless); ``session=`` options override them."""
+CLOSE_REF_CYCLES = 3
+"""Cycles a land or emergency REF still unconfirmed goes out in when the link is closed."""
 MAX_DR_GAP_S = 0.5
 """Packet gaps longer than this [s] are not integrated by the dead reckoning."""
 
@@ -332,8 +334,14 @@ class ArdroneTransport(Transport):
             raise
 
     def _close_link(self) -> None:
-        if self._cycle_owed or self._held is not None:
-            self._cycle(_now_us())  # a REF asked for just before closing still goes out once
+        if self.session.ref_pending in ("land", "emergency"):
+            # a land or emergency asked for and not yet confirmed (a land on the way out of a crash):
+            # a few more cycles, so that one lost datagram does not lose it; a take-off is not sent
+            self._held = None
+            for i in range(CLOSE_REF_CYCLES):
+                if i:
+                    time.sleep(max(self.at_period, 0.01))
+                self._cycle(_now_us())
         self._close_sockets()
 
     def _read_state(self, timeout: float) -> VehicleState | None:

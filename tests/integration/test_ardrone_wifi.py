@@ -178,3 +178,22 @@ def test_an_outage_shorter_than_link_timeout_fires_no_failsafe(tmp_path, outage,
         assert forced["done"] and srv.impairment_stats()["outages"] == 1  # type: ignore[index]
     assert doc["failsafes"] == failsafes, doc["events"]
     assert doc["final_state"] == "LANDED"
+
+
+def test_a_land_on_the_way_out_goes_out_in_several_cycles():
+    with drone("loss=0.3", 2) as srv:
+        link = link_to(srv)
+        link.open()
+        try:
+            link.takeoff()
+            assert fly_until(link, lambda s: s.flying, within=5.0) is not None
+            sent: list[bytes] = []
+            link.raw_hook = lambda way, data: sent.append(data) if way == "tx" else None
+            link.land()  # and close at once, as the runtime does when it crashes
+        finally:
+            link.close()
+        lands = [d for d in sent if b"AT*REF=" in d and b",290717696" in d]
+        assert len(lands) >= 3, sent  # one lost datagram does not lose the landing
+        time.sleep(0.2)
+        with srv.lock:
+            assert not srv.firmware.session.takeoff_requested  # the drone is landing
