@@ -203,7 +203,8 @@ def navdata_to_state(
 
 
 VEHICLE_KEYS: dict[str, tuple[str, ...]] = {
-    "ardrone": ("euler_angle_max", "control_vz_max", "control_yaw", "altitude_max", "navdata_demo", "ftrim"),
+    "ardrone": ("euler_angle_max", "control_vz_max", "control_yaw", "altitude_max", "navdata_demo", "ftrim",
+                "ref_confirm_timeout_s", "at_period_s"),
     # [link] and [failsafe] document the drone's defaults; the URI and flight.toml set what is used
     "link": ("host", "at_port", "navdata_port", "local_navdata_port", "connect_timeout_s", "config_timeout_s"),
     "failsafe": ("navdata_timeout_s", "low_battery_pct"),
