@@ -38,6 +38,10 @@ class VehicleState:
     velocity: (v_x, v_y, v_z) [m/s], world frame.
     attitude: (phi, theta, psi) = (roll, pitch, yaw) [rad]; positive pitch moves the vehicle to +x,
         positive roll moves it to +y (the sign convention of the paper's TFs).
+    age: [s] how old the measurement already was at ``t_us`` (the link's estimated downlink delay:
+        the vehicle measured it at about ``t_us - age``); 0 on a link without delay (sims).
+    command_delay: [s] the estimated time a command sent now takes to reach the vehicle (uplink
+        delay); 0 on a link without delay. The estimator predicts over ``age + command_delay``.
     """
 
     t_us: int
@@ -49,6 +53,8 @@ class VehicleState:
     flags: int = 0
     flying: bool = True
     emergency: bool = False
+    age: float = 0.0
+    command_delay: float = 0.0
 
 
 class Truth(Protocol):

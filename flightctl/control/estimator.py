@@ -10,10 +10,20 @@ A steady-state Kalman filter (gain from the filter DARE, computed once) reconstr
 Process noise enters through the input (an input-disturbance model of std ``sigma_u`` [model
 units]) plus a small diagonal term; measurement noise has std ``sigma_p`` [m] and ``sigma_v`` [m/s]
 (the paper's scenarios use white noise of 10-20 % of the operating point).
+
+Delay compensation (``delay_compensation``, on by default; tum_ardrone's scheme): a measurement that
+is ``age`` s old when it arrives, and a command that takes ``command_delay`` s to reach the vehicle,
+make the controller act on a state that is ``D = age + command_delay`` old. With ``k = round(D / T)``
+loop periods, the filter runs on the vehicle's delayed timeline (its prediction uses the input sent
+``k`` periods before the last one, the input the vehicle was flying on when it measured) and the state
+handed to the controller is that filter state propagated ``k`` periods forward with the ``k`` inputs
+sent since, i.e. the state at the moment this period's command takes effect. ``k = 0`` (a link without
+delay, every simulation over inproc://) is the plain filter, unchanged. ``max_delay`` [s] bounds ``k``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,6 +39,8 @@ class EstimatorConfig:
     sigma_v: float = 0.05  # [m/s] velocity measurement noise std
     sigma_u: float = 1.0  # [model units] input-disturbance std (covers the cross-coupling drop, gusts)
     sigma_x: float = 1e-4  # small diagonal process noise on every state
+    delay_compensation: bool = True  # predict over the link's reported delays (none: no effect)
+    max_delay: float = 0.5  # [s] longest delay compensated (longer ones are clipped to it)
 
 
 def read_estimator_config(root: Section) -> EstimatorConfig:
@@ -38,6 +50,8 @@ def read_estimator_config(root: Section) -> EstimatorConfig:
         sigma_v=sec.number("sigma_v", 0.05, lo=0.0, hi=100.0, lo_open=True),
         sigma_u=sec.number("sigma_u", 1.0, lo=0.0, hi=1e4, lo_open=True),
         sigma_x=sec.number("sigma_x", 1e-4, lo=0.0, hi=1.0, lo_open=True),
+        delay_compensation=sec.boolean("delay_compensation", True),
+        max_delay=sec.number("max_delay", 0.5, lo=0.0, hi=5.0),
     )
 
 
@@ -102,6 +116,14 @@ class LoopEstimator:
         if self._initialized:
             self.x = self.A @ self.x + self.b * u_prev_model
         return self.x
+
+    def forward(self, x: np.ndarray, inputs: Sequence[float]) -> np.ndarray:
+        """``x`` propagated one period per input of ``inputs`` (oldest first, model units), no
+        measurement: the open-loop prediction over a known delay. Returns a new array."""
+        A, b = self.A, self.b
+        for u in inputs:
+            x = A @ x + b * u
+        return x if inputs else x.copy()
 
     @property
     def position(self) -> float:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -115,6 +116,14 @@ class Autopilot:
         self._shortcut_us = 0.0
         self._input_scale = tuple(self.models[loop].input_scale for loop in LOOPS)
         self._rebuild_shortcut()
+        # delay compensation (see flightctl.control.estimator): the inputs applied, newest last, and
+        # the filter states on the vehicle's delayed timeline (None while no delay is compensated)
+        ec = cfg.estimator
+        self._max_k = int(round(ec.max_delay / cfg.T)) if ec.delay_compensation else 0
+        self._u_hist: deque[tuple[float, float, float]] = deque(maxlen=self._max_k + 1)
+        self._filt: dict[str, np.ndarray] | None = None
+        self.delay_steps = 0
+        """Periods of delay compensated at the last estimate (0: none)."""
 
     def _rebuild_shortcut(self) -> None:
         mpcs = tuple(self.mpcs[loop] for loop in LOOPS)
@@ -143,6 +152,9 @@ class Autopilot:
             self.mpcs[loop].reset(0.0)
             self.pds[loop].reset()
             self._u_model[loop] = 0.0
+        self._u_hist.clear()
+        self._filt = None
+        self.delay_steps = 0
 
     def applied_hover(self) -> None:
         """The runtime sent the hover command (all zeros) instead of ours: model that input."""
@@ -167,11 +179,14 @@ class Autopilot:
         d = new_yaw - self.yaw
         if d == 0.0:
             return
-        ex, ey = self.estimators["pitch"], self.estimators["roll"]
-        px, py = ex.x[0], ey.x[0]
         c, s = math.cos(d), math.sin(d)
-        ex.x[0] = c * px + s * py
-        ey.x[0] = -s * px + c * py
+        pairs = [(self.estimators["pitch"].x, self.estimators["roll"].x)]
+        if self._filt is not None:
+            pairs.append((self._filt["pitch"], self._filt["roll"]))
+        for xx, xy in pairs:
+            px, py = xx[0], xy[0]
+            xx[0] = c * px + s * py
+            xy[0] = -s * px + c * py
 
     # -- stages ----------------------------------------------------------------------------------
     def estimate(self, meas: VehicleState) -> dict[str, np.ndarray]:
@@ -180,6 +195,11 @@ class Autopilot:
         The pitch and roll loops are closed in the body-yaw frame, where TFs (2)-(3) hold: the
         measurement is rotated into it, and so is the state estimate when the yaw changed.
         """
+        if self._max_k:
+            self._push_input()
+            k = self._delay_periods(meas)
+            if k or self._filt is not None:
+                return self._estimate_delayed(meas, k)
         self._meas = meas
         self._rotate_estimates(meas.attitude[2])
         self.yaw = meas.attitude[2]
@@ -196,8 +216,65 @@ class Autopilot:
 
     def predict(self) -> None:
         """Advance every estimate one period without a measurement."""
+        if self._max_k:
+            self._push_input()
+            if self._filt is not None:
+                k = self.delay_steps
+                for loop in LOOPS:
+                    i = AXIS_INDEX[loop]
+                    e = self.estimators[loop]
+                    e.x = self._filt[loop]
+                    e.predict(self._input_back(k + 1, i))
+                    self._filt[loop] = e.x.copy()
+                    e.x = e.forward(e.x, self._inputs_since(k, i))
+                return
         for loop in LOOPS:
             self.estimators[loop].predict(self._u_model[loop])
+
+    # -- delay compensation ----------------------------------------------------------------------
+    def _push_input(self) -> None:
+        u = self._u_model
+        self._u_hist.append((u["pitch"], u["roll"], u["vertical"]))
+
+    def _delay_periods(self, meas: VehicleState) -> int:
+        """The state's reported delay (age + command delay) in loop periods, clipped to max_delay."""
+        d = meas.age + meas.command_delay
+        if not (d > 0.0 and math.isfinite(d)):
+            return 0
+        return min(self._max_k, int(round(d / self.cfg.T)))
+
+    def _input_back(self, back: int, i: int) -> float:
+        """Loop ``i``'s input applied ``back`` periods ago (1 = the last one); 0 before the first."""
+        h = self._u_hist
+        return h[-back][i] if len(h) >= back else 0.0
+
+    def _inputs_since(self, k: int, i: int) -> list[float]:
+        """Loop ``i``'s last ``k`` inputs, oldest first (zeros before the first)."""
+        h = self._u_hist
+        n = len(h)
+        return [h[j][i] if j >= 0 else 0.0 for j in range(n - k, n)]
+
+    def _estimate_delayed(self, meas: VehicleState, k: int) -> dict[str, np.ndarray]:
+        """The filter on the delayed timeline, then ``k`` periods forward with the inputs sent since."""
+        self._meas = meas
+        self._rotate_estimates(meas.attitude[2])
+        self.yaw = meas.attitude[2]
+        pos, vel = self._body(meas.position), self._body(meas.velocity)
+        est = self.estimators
+        if self._filt is None:  # delay just appeared: the current estimate stands in for the delayed one
+            self._filt = {loop: est[loop].x.copy() for loop in LOOPS}
+        filt = self._filt
+        for loop in LOOPS:
+            i = AXIS_INDEX[loop]
+            e = est[loop]
+            e.x = filt[loop]
+            e.update(self._input_back(k + 1, i), pos[i], vel[i])
+            filt[loop] = e.x.copy()
+            e.x = e.forward(e.x, self._inputs_since(k, i))
+        self.delay_steps = k
+        if k == 0:
+            self._filt = None  # the delay went away: the plain filter from here on
+        return {"pitch": est["pitch"].x, "roll": est["roll"].x, "vertical": est["vertical"].x}
 
     def _batched_steps(self, refs: dict[str, float | np.ndarray]) -> list[ShortcutStep | None] | None:
         """The batched shortcut for every loop (None per loop = that loop needs its solver), or None

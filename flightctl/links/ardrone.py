@@ -3,11 +3,30 @@
 URI format::
 
     ardrone://HOST[?at=5556&navdata=5554&local=0]
+    ardrone://HOST?navdata=full          (or navdata=demo; navdata=5554,full sets both)
 
     HOST     the drone (192.168.1.1 on its own access point; 127.0.0.1 for the SITL)
     at       drone's AT command port (UDP, default 5556)
-    navdata  drone's navdata port (UDP, default 5554)
+    navdata  drone's navdata port (UDP, default 5554) and/or the navdata mode: a number is the port,
+             ``full`` (200 Hz, the default) or ``demo`` (15 Hz) the mode; comma-separated for both.
+             Without a mode in the URI, ``navdata_demo`` of the vehicle config decides.
     local    local UDP port to receive navdata on (default 0 = ephemeral)
+
+Link delay (what :class:`~flightctl.messages.VehicleState` ``age`` and ``command_delay`` carry)
+------------------------------------------------------------------------------------------------
+
+Every navdata packet is timestamped at arrival (monotonic us). The one-way delay is estimated as
+half the round trip from a navdata request (``01 00 00 00``, sent at open and after a lost link) to
+the first packet it brings back, smoothed over those samples; vehicle key ``link_delay_ms`` fixes it
+instead (a number) or turns it off (``"off"``: age 0). Between round trips, each packet's extra
+queueing is seen from its own sequence number: the drone sends at a fixed period (5 ms full, 1/15 s
+demo), so ``arrival - sequence * period`` only moves with the delay; its deviation from the mean
+over the last 64 packets is added to the one-way delay. ``age`` = that sum (clipped at 0),
+``command_delay`` = the one-way delay (the uplink is taken as symmetric). Limits: the round trip
+includes the drone's reaction time (a packet is sent on request at once by the SITL and the
+firmware); an asymmetric link is seen as symmetric; under loss a request may be matched to the
+answer of a later one, which under-estimates; a drone clock running off its nominal period is
+absorbed by the sliding window.
 
 Datagrams: AT commands are ASCII (``AT*PCMD=seq,flag,roll,pitch,gaz,yaw\\r``...) sent from an
 ephemeral local port to HOST:at; the drone streams navdata (little-endian binary: header 0x55667788,
@@ -57,8 +76,9 @@ import select
 import socket
 import time
 import tomllib
+from collections import deque
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from flightctl.config import configs_dir
@@ -67,6 +87,7 @@ from flightctl.messages import Command, VehicleState
 from protocols.ardrone.at import AtCommand, Ftrim, Pcmd, PcmdFlag, Ref
 from protocols.ardrone.client import ClientSession
 from protocols.ardrone.events import BootstrapComplete, ConfigAck, ConfigTimeout, NavdataReceived, NavdataTimeout
+from protocols.ardrone.link import DEMO_PERIOD_US, FULL_PERIOD_US
 from protocols.ardrone.navdata import CtrlState, DroneState, Navdata, NavdataDemo
 from protocols.units import wrap_pi
 
@@ -193,6 +214,17 @@ def load_vehicle(path: str | None = None) -> dict[str, Any]:
     return dict(data.get("ardrone", {}))
 
 
+def _navdata_query(value: str) -> tuple[int, str | None]:
+    """The ``navdata=`` query value -> (port, mode or None): ``5554``, ``full``, ``demo``, ``5554,full``."""
+    port, mode = 5554, None
+    for part in (p.strip().lower() for p in value.split(",") if p.strip()):
+        if part in ("full", "demo"):
+            mode = part
+        else:
+            port = int(part)  # ValueError: reported as a bad port
+    return port, mode
+
+
 def _now_us() -> int:
     return time.monotonic_ns() // 1000
 
@@ -213,7 +245,8 @@ class ArdroneTransport(Transport):
             raise LinkError(f"{uri!r}: no host (ardrone://HOST[?at=5556&navdata=5554&local=0])")
         try:
             self.at_port = int(self.query.get("at", 5556))
-            self.navdata_port = int(self.query.get("navdata", 5554))
+            navdata_port, mode = _navdata_query(self.query.get("navdata", ""))
+            self.navdata_port = navdata_port
             self.local_port = int(self.query.get("local", 0))
         except ValueError as exc:
             raise LinkError(f"{uri!r}: bad port: {exc}") from exc
@@ -235,7 +268,25 @@ class ArdroneTransport(Transport):
         self.altitude_max = int(float(self.vehicle.get("altitude_max", 3000)))
         self.connect_timeout = float(options.get("connect_timeout", 3.0))
         self.config_timeout = float(options.get("config_timeout", 5.0))
-        demo = bool(self.vehicle.get("navdata_demo", True))
+        demo = bool(self.vehicle.get("navdata_demo", False)) if mode is None else mode == "demo"
+        self.navdata_demo = demo
+        """True: demo navdata (15 Hz); False: full navdata (200 Hz)."""
+        self._nav_period_us = DEMO_PERIOD_US if demo else FULL_PERIOD_US
+        delay = self.vehicle.get("link_delay_ms", "auto")
+        if delay in ("auto", "off"):
+            self._fixed_delay_s: float | None = 0.0 if delay == "off" else None
+        else:
+            try:
+                self._fixed_delay_s = float(delay) / 1000.0
+            except (TypeError, ValueError) as exc:
+                raise LinkError(f"{uri!r}: link_delay_ms must be 'auto', 'off' or a number, got {delay!r}") from exc
+            if not (math.isfinite(self._fixed_delay_s) and 0.0 <= self._fixed_delay_s <= 2.0):
+                raise LinkError(f"{uri!r}: link_delay_ms {delay!r} outside [0, 2000]")
+        self._rtt_s: float | None = None
+        self._rtt_wakeup_us: int | None = None  # the request a round-trip sample waits on
+        self._offsets: deque[int] = deque(maxlen=64)  # arrival - sequence * period [us]
+        self._offset_sum = 0
+        self._last_seq: int | None = None
         self.session = ClientSession(demo=demo, **dict(options.get("session", {})))
         self._at: socket.socket | None = None
         self._nav: socket.socket | None = None
@@ -262,6 +313,14 @@ class ArdroneTransport(Transport):
             raise LinkError(f"{self.uri}: not open")
         h, p = self._nav.getsockname()[:2]
         return str(h), int(p)
+
+    @property
+    def link_delay(self) -> float:
+        """The estimated one-way delay [s] (fixed by ``link_delay_ms``, else half the measured round
+        trip; 0 before the first sample)."""
+        if self._fixed_delay_s is not None:
+            return self._fixed_delay_s
+        return 0.0 if self._rtt_s is None else 0.5 * self._rtt_s
 
     @property
     def last_navdata(self) -> Navdata | None:
@@ -405,7 +464,16 @@ class ArdroneTransport(Transport):
                 continue
             h.detail["navdata_datagrams"] += 1
             m0, s0 = self.session.malformed, self.session.navdata_dropped
-            self.session.receive_navdata(data, _now_us())
+            now = _now_us()  # the packet's arrival time: the state's t_us and the delay samples
+            wk = self.session.last_wakeup_us
+            first = self.session.last_navdata_us is None or self._health.detail["link_lost"]
+            if wk is not None and wk != self._rtt_wakeup_us and first:
+                # the first packet after a navdata request (at open, or after a lost link): a round trip
+                self._rtt_wakeup_us = wk
+                rtt = (now - wk) / 1e6
+                if 0.0 <= rtt < 1.0:
+                    self._rtt_s = rtt if self._rtt_s is None else 0.5 * (self._rtt_s + rtt)
+            self.session.receive_navdata(data, now)
             h.malformed += self.session.malformed - m0
             h.stale += self.session.navdata_dropped - s0
             self._events()
@@ -428,6 +496,7 @@ class ArdroneTransport(Transport):
     def _on_navdata(self, nav: Navdata, t_us: int) -> None:
         self._last_nav = nav
         self._health.detail["link_lost"] = 0
+        age = self._packet_age(nav.sequence, t_us)
         demo = nav.demo
         if demo is None:
             return
@@ -444,6 +513,8 @@ class ArdroneTransport(Transport):
         st = navdata_to_state(nav, t_us, self._xy, self._psi0)
         if st is None:
             return
+        if age or self.link_delay:
+            st = replace(st, age=age, command_delay=self.link_delay)
         if self._dr_t_us is not None and not on_ground:
             dt = (t_us - self._dr_t_us) / 1e6
             if 0.0 < dt <= MAX_DR_GAP_S:
@@ -458,9 +529,30 @@ class ArdroneTransport(Transport):
                     flags=st.flags,
                     flying=st.flying,
                     emergency=st.emergency,
+                    age=st.age,
+                    command_delay=st.command_delay,
                 )
         self._dr_t_us = t_us
         self._newest = st
+
+    def _packet_age(self, seq: int, t_us: int) -> float:
+        """The estimated age [s] of the packet ``seq`` that arrived at ``t_us`` (see the module doc)."""
+        base = self.link_delay
+        if self._fixed_delay_s is not None and base == 0.0:
+            return 0.0
+        offs = self._offsets
+        if self._last_seq is not None and seq <= self._last_seq:  # the drone restarted its count
+            offs.clear()
+            self._offset_sum = 0
+        self._last_seq = seq
+        o = t_us - seq * self._nav_period_us
+        if len(offs) == offs.maxlen:
+            self._offset_sum -= offs[0]
+        offs.append(o)
+        self._offset_sum += o
+        if len(offs) < 8:
+            return base
+        return max(0.0, base + (o - self._offset_sum / len(offs)) / 1e6)
 
     def _bootstrap(self) -> None:
         deadline = time.monotonic() + self.connect_timeout

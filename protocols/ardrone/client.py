@@ -195,6 +195,16 @@ class ClientSession:
 
     # ---- navdata port
 
+    @property
+    def last_wakeup_us(self) -> int | None:
+        """When :meth:`wakeup` was last called [us] (None: never)."""
+        return self._last_wakeup_us
+
+    @property
+    def last_navdata_us(self) -> int | None:
+        """When the last valid, in-order navdata packet arrived [us] (None: none yet)."""
+        return self._last_nav_us
+
     def wakeup(self, now_us: int) -> bytes:
         """The payload to send to the drone's navdata port (5554) to start or revive navdata."""
         self._last_wakeup_us = now_us
