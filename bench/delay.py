@@ -7,7 +7,10 @@ against :class:`sitl.server.ArdroneServer` on 127.0.0.1, with the link impaired 
 * ``rmse`` [m]: reference minus true position during MISSION (the ``metrics`` of ``fly``, whose
   trace takes the link's truth when it has one), per axis and the horizontal norm ``xy``;
 * ``est_rmse`` [m]: estimated minus true position at the same step (the compensated estimate is
-  the state when this step's command lands, so under delay it leads the truth by the uplink delay).
+  the state when this step's command lands, so under delay it leads the truth by the uplink delay);
+* ``est_lead_rmse`` [m]: estimated position minus the true one one uplink delay later, when the
+  step's command starts to act: the error of the state the controller acts on;
+* ``overshoot_pct``: the largest overshoot of a leg's step, per axis.
 
     python bench/delay.py --mode [--seeds 1 2 3]        # navdata demo (15 Hz) vs full (200 Hz)
     python bench/delay.py --delay [--delays 0 20 80]    # compensation on vs off per delay
@@ -62,30 +65,41 @@ def fly_once(seed: int, *, demo: bool, delay_ms: float, compensate: bool, jitter
             log = Path(tmp) / "f.mcap"
             doc = run_fly(link, configs_dir() / "missions" / "square.toml", install_signals=False,
                           max_duration=60.0, log=log)
-            est_err = []
-            for m in read_log(log).messages.get("/state", []):
-                d = m if isinstance(m, dict) else getattr(m, "data", m)
+            est, tru = [], []
+            for d in read_log(log).messages.get("/state", []):
                 if d.get("flight_state") != "MISSION" or d.get("truth") is None:
                     continue
-                e, tp = d["estimate"], d["truth"]["position"]
-                ev = [e[k] for k in ("x", "y", "z")] if isinstance(e, dict) else list(e)
-                tv = [tp[k] for k in ("x", "y", "z")] if isinstance(tp, dict) else list(tp)
-                if all(math.isfinite(v) for v in ev):
-                    est_err.append([a - b for a, b in zip(ev, tv, strict=True)])
+                est.append(_xyz(d["estimate"]))
+                tru.append(_xyz(d["truth"]["position"]))
         delay_est = link.link_delay
     finally:
         srv.stop(timeout=3)
     rm = doc["metrics"]["rmse"]
-    ee = np.array(est_err) if est_err else np.zeros((0, 3))
-    est_rmse = {ax: float(np.sqrt(np.mean(ee[:, i] ** 2))) if ee.size else float("nan")
-                for i, ax in enumerate("xyz")}
+    e, tr = np.array(est).reshape(-1, 3), np.array(tru).reshape(-1, 3)
+    ok = np.all(np.isfinite(e), axis=1)
+    e, tr = e[ok], tr[ok]
+    lead = int(round(delay_ms / 10.0))  # the uplink delay in loop periods (100 Hz)
+    ahead = e[: len(e) - lead] - tr[lead:] if len(e) > lead else np.zeros((0, 3))
+    est_rmse = {ax: _rms(e[:, i] - tr[:, i]) for i, ax in enumerate("xyz")}
+    lead_rmse = {ax: _rms(ahead[:, i]) for i, ax in enumerate("xyz")}
+    over = doc["metrics"].get("overshoot_pct", {})
     return {
         "seed": seed, "navdata": "demo" if demo else "full", "delay_ms": delay_ms, "compensation": compensate,
         "final_state": doc["final_state"], "failsafes": doc["failsafes"],
         "rmse": {**{k: round(v, 4) for k, v in rm.items()}, "xy": round(math.hypot(rm["x"], rm["y"]), 4)},
         "est_rmse": {k: round(v, 4) for k, v in est_rmse.items()},
+        "est_lead_rmse": {k: round(v, 4) for k, v in lead_rmse.items()},
+        "overshoot_pct": {k: round(float(v), 1) for k, v in over.items()},
         "link_delay_estimate_ms": round(delay_est * 1000.0, 1),
     }
+
+
+def _xyz(v: Any) -> list[float]:
+    return [float(v[k]) for k in ("x", "y", "z")] if isinstance(v, dict) else [float(a) for a in v]
+
+
+def _rms(a: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(a * a))) if a.size else float("nan")
 
 
 def _mean(rows: list[dict[str, Any]], key: str, ax: str) -> float:
@@ -114,14 +128,17 @@ def main(argv: list[str] | None = None) -> int:
             t0 = time.monotonic()
             r = fly_once(seed, demo=demo, delay_ms=delay, compensate=comp)
             print(f"{r['navdata']} delay={delay:g}ms comp={comp} seed={seed}: {r['final_state']} rmse={r['rmse']} "
-                  f"est={r['est_rmse']} delay_est={r['link_delay_estimate_ms']}ms ({time.monotonic() - t0:.0f} s)",
+                  f"est={r['est_rmse']} lead={r['est_lead_rmse']} over={r['overshoot_pct']} "
+                  f"delay_est={r['link_delay_estimate_ms']}ms ({time.monotonic() - t0:.0f} s)",
                   file=sys.stderr, flush=True)
             group.append(r)
         rows += group
         summary.append({"navdata": group[0]["navdata"], "delay_ms": delay, "compensation": comp,
                         "landed": sum(r["final_state"] == "LANDED" for r in group), "flights": len(group),
                         "rmse": {ax: _mean(group, "rmse", ax) for ax in ("x", "y", "z", "xy")},
-                        "est_rmse": {ax: _mean(group, "est_rmse", ax) for ax in "xyz"}})
+                        "est_rmse": {ax: _mean(group, "est_rmse", ax) for ax in "xyz"},
+                        "est_lead_rmse": {ax: _mean(group, "est_lead_rmse", ax) for ax in "xyz"},
+                        "overshoot_pct": {ax: _mean(group, "overshoot_pct", ax) for ax in "xyz"}})
     out = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
            "command": "python bench/delay.py " + " ".join(argv if argv is not None else sys.argv[1:]),
            "summary": summary, "flights": rows}

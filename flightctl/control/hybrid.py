@@ -122,6 +122,8 @@ class Autopilot:
         self._max_k = int(round(ec.max_delay / cfg.T)) if ec.delay_compensation else 0
         self._u_hist: deque[tuple[float, float, float]] = deque(maxlen=self._max_k + 1)
         self._filt: dict[str, np.ndarray] | None = None
+        self._filt_at = 0  # the filter states' time (a command index, see _push_input)
+        self._n = 0  # inputs applied so far
         self.delay_steps = 0
         """Periods of delay compensated at the last estimate (0: none)."""
 
@@ -154,6 +156,7 @@ class Autopilot:
             self._u_model[loop] = 0.0
         self._u_hist.clear()
         self._filt = None
+        self._n = self._filt_at = 0
         self.delay_steps = 0
 
     def applied_hover(self) -> None:
@@ -218,23 +221,21 @@ class Autopilot:
         """Advance every estimate one period without a measurement."""
         if self._max_k:
             self._push_input()
-            if self._filt is not None:
-                k = self.delay_steps
-                for loop in LOOPS:
-                    i = AXIS_INDEX[loop]
-                    e = self.estimators[loop]
-                    e.x = self._filt[loop]
-                    e.predict(self._input_back(k + 1, i))
-                    self._filt[loop] = e.x.copy()
-                    e.x = e.forward(e.x, self._inputs_since(k, i))
+            if self._filt is not None:  # the filter waits at its time; the estimate moves on
+                self._catch_up(self._n - self._max_k)
+                self._forward()
                 return
         for loop in LOOPS:
             self.estimators[loop].predict(self._u_model[loop])
 
     # -- delay compensation ----------------------------------------------------------------------
+    # Times are command indices: input n is the n-th one applied (counted by _push_input); the state
+    # "at n" is the state once inputs 0..n-1 have acted. Now is self._n (the input of this period is
+    # the n-th); the filter state is at self._filt_at; a measurement delayed k periods is at n - k.
     def _push_input(self) -> None:
         u = self._u_model
         self._u_hist.append((u["pitch"], u["roll"], u["vertical"]))
+        self._n += 1
 
     def _delay_periods(self, meas: VehicleState) -> int:
         """The state's reported delay (age + command delay) in loop periods, clipped to max_delay."""
@@ -243,36 +244,63 @@ class Autopilot:
             return 0
         return min(self._max_k, int(round(d / self.cfg.T)))
 
-    def _input_back(self, back: int, i: int) -> float:
-        """Loop ``i``'s input applied ``back`` periods ago (1 = the last one); 0 before the first."""
+    def _u(self, n: int, i: int) -> float:
+        """Loop ``i``'s input n (0 when it is older than the history or before the first)."""
+        back = self._n - n
         h = self._u_hist
-        return h[-back][i] if len(h) >= back else 0.0
+        return h[-back][i] if 0 < back <= len(h) else 0.0
 
-    def _inputs_since(self, k: int, i: int) -> list[float]:
-        """Loop ``i``'s last ``k`` inputs, oldest first (zeros before the first)."""
-        h = self._u_hist
-        n = len(h)
-        return [h[j][i] if j >= 0 else 0.0 for j in range(n - k, n)]
+    def _catch_up(self, target: int) -> None:
+        """Predict the filter states (no measurement) up to time ``target`` with the inputs applied."""
+        assert self._filt is not None
+        est = self.estimators
+        while self._filt_at < target:
+            f = self._filt_at
+            for loop in LOOPS:
+                e = est[loop]
+                self._filt[loop] = e.A @ self._filt[loop] + e.b * self._u(f, AXIS_INDEX[loop])
+            self._filt_at = f + 1
+
+    def _forward(self) -> None:
+        """Each estimate := its filter state propagated from the filter's time to now."""
+        assert self._filt is not None
+        f = self._filt_at
+        for loop in LOOPS:
+            i = AXIS_INDEX[loop]
+            e = self.estimators[loop]
+            e.x = e.forward(self._filt[loop], [self._u(m, i) for m in range(f, self._n)])
 
     def _estimate_delayed(self, meas: VehicleState, k: int) -> dict[str, np.ndarray]:
-        """The filter on the delayed timeline, then ``k`` periods forward with the inputs sent since."""
+        """The filter on the vehicle's delayed timeline, then forward to now with the inputs since."""
         self._meas = meas
         self._rotate_estimates(meas.attitude[2])
         self.yaw = meas.attitude[2]
         pos, vel = self._body(meas.position), self._body(meas.velocity)
         est = self.estimators
-        if self._filt is None:  # delay just appeared: the current estimate stands in for the delayed one
+        if self._filt is None:  # delay just appeared: the current estimate is the state at now - 1
             self._filt = {loop: est[loop].x.copy() for loop in LOOPS}
+            self._filt_at = self._n - 1
         filt = self._filt
-        for loop in LOOPS:
-            i = AXIS_INDEX[loop]
-            e = est[loop]
-            e.x = filt[loop]
-            e.update(self._input_back(k + 1, i), pos[i], vel[i])
-            filt[loop] = e.x.copy()
-            e.x = e.forward(e.x, self._inputs_since(k, i))
+        target = self._n - k  # the time of the measured state
+        self._catch_up(target - 1)
+        if self._filt_at < target:  # predict one period with the input then applied, correct
+            f = self._filt_at
+            for loop in LOOPS:
+                i = AXIS_INDEX[loop]
+                e = est[loop]
+                e.x = filt[loop]
+                e.update(self._u(f, i), pos[i], vel[i])
+                filt[loop] = e.x.copy()
+            self._filt_at = target
+        else:  # no newer than the filter (the delay grew): correct only
+            for loop in LOOPS:
+                i = AXIS_INDEX[loop]
+                e = est[loop]
+                x = filt[loop]
+                filt[loop] = x + e.L @ (np.array([pos[i], vel[i]]) - e.Cm @ x)
+        self._forward()
         self.delay_steps = k
-        if k == 0:
+        if k == 0 and self._filt_at == self._n:
             self._filt = None  # the delay went away: the plain filter from here on
         return {"pitch": est["pitch"].x, "roll": est["roll"].x, "vertical": est["vertical"].x}
 

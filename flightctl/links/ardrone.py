@@ -541,6 +541,11 @@ class ArdroneTransport(Transport):
         if self._fixed_delay_s is not None and base == 0.0:
             return 0.0
         offs = self._offsets
+        if not self.session.ready:  # bootstrap packets come at another period: start the window after it
+            offs.clear()
+            self._offset_sum = 0
+            self._last_seq = None
+            return base
         if self._last_seq is not None and seq <= self._last_seq:  # the drone restarted its count
             offs.clear()
             self._offset_sum = 0

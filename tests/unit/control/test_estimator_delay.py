@@ -19,7 +19,8 @@ def _autopilot(compensate: bool = True) -> Autopilot:
     return Autopilot(replace(cfg, estimator=replace(cfg.estimator, delay_compensation=compensate)))
 
 
-def _fly(ap: Autopilot, k_down: int, k_up: int, steps: int, *, report_delay: bool = True, gap_every: int = 0):
+def _fly(ap: Autopilot, k_down: int, k_up: int, steps: int, *, report_delay: bool = True, gap_every: int = 0,
+         k_down_at=None):
     """The models themselves as the plant: a command takes ``k_up`` periods to act, a measurement
     ``k_down`` periods to arrive. Yields (step, autopilot, true states by step) after each estimate."""
     models = ap.models
@@ -30,6 +31,9 @@ def _fly(ap: Autopilot, k_down: int, k_up: int, steps: int, *, report_delay: boo
     sp = [Setpoint(0, 0.6, -0.4, 0.3), Setpoint(0, -0.2, 0.5, -0.2)]
     age, cmd_delay = (k_down * T, k_up * T) if report_delay else (0.0, 0.0)
     for j in range(steps):
+        if k_down_at is not None:
+            k_down = k_down_at(j)
+            age = k_down * T if report_delay else 0.0
         n = max(0, j - k_down)
         meas_at = {loop: hist[loop][n] for loop in LOOPS}
         pos = tuple(float(models[loop].C[0] @ meas_at[loop]) for loop in LOOPS)
@@ -75,6 +79,19 @@ def test_compensated_estimate_is_the_true_state_when_the_command_lands(k_down, k
     assert checked > 300
     moved = max(abs(float(ap.models[loop].C[0] @ hist_ref[loop][-1])) for loop in LOOPS)
     assert moved > 0.1  # the plant flew somewhere: the comparison is not of zeros
+
+
+def test_a_varying_delay_is_followed():
+    """The measurement delay jumps between 2 and 9 periods (a queue filling and draining): the filter
+    catches up when it shrinks and corrects without going back in time when it grows."""
+    worst = {}
+    for compensate in (True, False):
+        ap = _autopilot(compensate)
+        est, hist = {}, {}
+        for j, a, h in _fly(ap, 0, 4, 500, k_down_at=lambda j: 2 if (j // 37) % 2 else 9):
+            est[j], hist = a.estimators["pitch"].x.copy(), h
+        worst[compensate] = max(np.abs(est[j] - hist["pitch"][j + 4]).max() for j in range(40, 490))
+    assert worst[True] < 0.3 * worst[False], worst
 
 
 def test_without_the_compensation_the_estimate_lags_the_truth():
