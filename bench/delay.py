@@ -95,7 +95,8 @@ def fly_once(seed: int, *, demo: bool, delay_ms: float, compensate: bool, jitter
 
 
 def _xyz(v: Any) -> list[float]:
-    return [float(v[k]) for k in ("x", "y", "z")] if isinstance(v, dict) else [float(a) for a in v]
+    vals = [v[k] for k in ("x", "y", "z")] if isinstance(v, dict) else list(v)
+    return [math.nan if a is None else float(a) for a in vals]
 
 
 def _rms(a: np.ndarray) -> float:

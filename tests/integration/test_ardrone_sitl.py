@@ -89,7 +89,8 @@ def test_bootstrap_configures_and_trims(server: ArdroneServer, link: ArdroneTran
         assert fw.ftrims == 1 and fw.phase is Phase.LANDED
     st = link.read_state(1.0)
     assert st is not None and st.landed and not st.flying and st.position[2] == 0.0
-    assert st.flags & DroneState.NAVDATA_DEMO and not st.flags & DroneState.NAVDATA_BOOTSTRAP
+    assert bool(st.flags & DroneState.NAVDATA_DEMO) == link.navdata_demo  # full navdata by default
+    assert not st.flags & DroneState.NAVDATA_BOOTSTRAP
 
 
 def test_takeoff_forward_land(server: ArdroneServer, link: ArdroneTransport):
