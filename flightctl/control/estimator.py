@@ -19,6 +19,10 @@ loop periods, the filter runs on the vehicle's delayed timeline (its prediction 
 handed to the controller is that filter state propagated ``k`` periods forward with the ``k`` inputs
 sent since, i.e. the state at the moment this period's command takes effect. ``k = 0`` (a link without
 delay, every simulation over inproc://) is the plain filter, unchanged. ``max_delay`` [s] bounds ``k``.
+The filter keeps its own time: periods without a packet only move the forward prediction; a delay
+that shrinks is caught up by prediction, one that grows (a packet no newer than the filter) corrects
+without predicting. The delay is counted in loop periods, so a stalled loop (periods longer than T)
+is not modelled, by this filter or by the plain one.
 """
 
 from __future__ import annotations
