@@ -101,6 +101,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from flightctl.fly import run_fly
     from flightctl.links import LinkError
 
+    overrides = _parse_set(args.set or [])
+    if "plant" in overrides:
+        raise ConfigError(COMMAND_LINE, "plant", "fly flies a vehicle: plant.* keys are for sim and the SITL's sitl.toml")
     try:
         log = args.log
         if log is None and not args.no_log:
@@ -113,7 +116,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
             log = str(folder / f"fly-{_time.strftime('%Y%m%d-%H%M%S')}.mcap")
         doc = run_fly(args.link, args.mission, rate=args.rate, controller=args.controller,
                       max_duration=args.max_duration, status=sys.stderr, log=log, gcs=args.gcs,
-                      mavlink_key=args.mavlink_key, log_raw=args.log_raw)
+                      mavlink_key=args.mavlink_key, log_raw=args.log_raw, overrides=overrides or None)
     except LinkError as exc:
         print(f"flightctl: link error: {exc}", file=sys.stderr)
         error_doc("link", str(exc), args.json)
@@ -218,6 +221,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--mission", help="mission TOML (configs/missions/NAME.toml or a path)")
     f.add_argument("--rate", type=float, help="loop rate [Hz] (default configs/flight.toml)")
     f.add_argument("--controller", default="hybrid", choices=("hybrid", "mpc", "pd"))
+    f.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a paper.toml key for this flight (e.g. fuzzy.gain=0.7, "
+                        "estimator.delay_compensation=true)")
     f.add_argument("--max-duration", type=float, default=600.0, help="land after this many seconds")
     f.add_argument("--gcs", metavar="CONNSTR", nargs="?", const="udpout:127.0.0.1:14550",
                    help="MAVLink ground-station face (default udpout:127.0.0.1:14550); without --mission, "

@@ -12,7 +12,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from flightctl.config import configs_dir, paper_config, paper_data, paper_path
+from flightctl.config import Section, check_paper_overrides, configs_dir, paper_config, paper_data, paper_path
 from flightctl.control.hybrid import Autopilot, read_autopilot_config
 from flightctl.links import Transport, open_link
 from flightctl.messages import FlightState
@@ -21,6 +21,7 @@ from flightctl.mission import load_mission, mission_path
 from flightctl.runtime.clock import Clock, WallClock
 from flightctl.runtime.flight import FlightConfig, FlightSupervisor, read_flight_config
 from flightctl.runtime.loop import Budgets, Loop, StepRecord
+from flightctl.scenario import deep_merge
 
 
 @dataclass
@@ -48,18 +49,23 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
             link_options: dict[str, Any] | None = None, clock: Clock | None = None,
             install_signals: bool = True, log: str | Path | None = None,
             gcs: str | None = None, stop: Any = None, mavlink_key: str | Path | None = None,
-            log_raw: bool = False, link_factory: LinkFactory | None = None) -> dict[str, Any]:
+            log_raw: bool = False, link_factory: LinkFactory | None = None,
+            overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Fly ``mission`` over ``link``; returns the fly JSON (sim keys + link, final_state, events).
 
     ``link``: a URI, built through the link registry (or by ``link_factory`` with the options
     ``run_fly`` derives from the URI: the in-process plant, the loop period, the signing key); or a
     :class:`Transport` built by the caller (not yet open; no ``link_options``). Either way ``run_fly``
-    opens and closes it.
+    opens and closes it. ``overrides``: ``paper.toml`` keys to change for this flight (``fly --set``),
+    checked like the sim's.
     """
     fc = flight_cfg or read_flight_config()
     hz = rate or fc.rate_hz
     T = 1.0 / hz
     paper = paper_config()
+    if overrides:
+        check_paper_overrides(overrides, "<overrides>")
+        paper = Section(deep_merge(paper.raw(), overrides), paper_path())
     ap_cfg = read_autopilot_config(paper, controller, T=T)
     autopilot = Autopilot(ap_cfg)
     opts = dict(link_options or {})

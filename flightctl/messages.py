@@ -40,6 +40,10 @@ class VehicleState:
         positive roll moves it to +y (the sign convention of the paper's TFs).
     seq: the sequence number of the packet the state came from (the AR.Drone navdata sequence), or
         None when the link has none; logs record it so a flight lines up with the SITL's truth log.
+    age: [s] how old the measurement already was at ``t_us`` (the link's estimated downlink delay:
+        the vehicle measured it at about ``t_us - age``); 0 on a link without delay (sims).
+    command_delay: [s] the estimated time a command sent now takes to reach the vehicle (uplink
+        delay); 0 on a link without delay. The estimator predicts over ``age + command_delay``.
     """
 
     t_us: int
@@ -52,6 +56,8 @@ class VehicleState:
     flying: bool = True
     emergency: bool = False
     seq: int | None = None
+    age: float = 0.0
+    command_delay: float = 0.0
 
 
 class Truth(Protocol):

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -115,6 +116,16 @@ class Autopilot:
         self._shortcut_us = 0.0
         self._input_scale = tuple(self.models[loop].input_scale for loop in LOOPS)
         self._rebuild_shortcut()
+        # delay compensation (see flightctl.control.estimator): the inputs applied, newest last, and
+        # the filter states on the vehicle's delayed timeline (None while no delay is compensated)
+        ec = cfg.estimator
+        self._max_k = int(round(ec.max_delay / cfg.T)) if ec.delay_compensation else 0
+        self._u_hist: deque[tuple[float, float, float]] = deque(maxlen=self._max_k + 1)
+        self._filt: dict[str, np.ndarray] | None = None
+        self._filt_at = 0  # the filter states' time (a command index, see _push_input)
+        self._n = 0  # inputs applied so far
+        self.delay_steps = 0
+        """Periods of delay compensated at the last estimate (0: none)."""
 
     def _rebuild_shortcut(self) -> None:
         mpcs = tuple(self.mpcs[loop] for loop in LOOPS)
@@ -143,6 +154,10 @@ class Autopilot:
             self.mpcs[loop].reset(0.0)
             self.pds[loop].reset()
             self._u_model[loop] = 0.0
+        self._u_hist.clear()
+        self._filt = None
+        self._n = self._filt_at = 0
+        self.delay_steps = 0
 
     def applied_hover(self) -> None:
         """The runtime sent the hover command (all zeros) instead of ours: model that input."""
@@ -167,11 +182,14 @@ class Autopilot:
         d = new_yaw - self.yaw
         if d == 0.0:
             return
-        ex, ey = self.estimators["pitch"], self.estimators["roll"]
-        px, py = ex.x[0], ey.x[0]
         c, s = math.cos(d), math.sin(d)
-        ex.x[0] = c * px + s * py
-        ey.x[0] = -s * px + c * py
+        pairs = [(self.estimators["pitch"].x, self.estimators["roll"].x)]
+        if self._filt is not None:
+            pairs.append((self._filt["pitch"], self._filt["roll"]))
+        for xx, xy in pairs:
+            px, py = xx[0], xy[0]
+            xx[0] = c * px + s * py
+            xy[0] = -s * px + c * py
 
     # -- stages ----------------------------------------------------------------------------------
     def estimate(self, meas: VehicleState) -> dict[str, np.ndarray]:
@@ -180,6 +198,11 @@ class Autopilot:
         The pitch and roll loops are closed in the body-yaw frame, where TFs (2)-(3) hold: the
         measurement is rotated into it, and so is the state estimate when the yaw changed.
         """
+        if self._max_k:
+            self._push_input()
+            k = self._delay_periods(meas)
+            if k or self._filt is not None:
+                return self._estimate_delayed(meas, k)
         self._meas = meas
         self._rotate_estimates(meas.attitude[2])
         self.yaw = meas.attitude[2]
@@ -196,8 +219,90 @@ class Autopilot:
 
     def predict(self) -> None:
         """Advance every estimate one period without a measurement."""
+        if self._max_k:
+            self._push_input()
+            if self._filt is not None:  # the filter waits at its time; the estimate moves on
+                self._catch_up(self._n - self._max_k)
+                self._forward()
+                return
         for loop in LOOPS:
             self.estimators[loop].predict(self._u_model[loop])
+
+    # -- delay compensation ----------------------------------------------------------------------
+    # Times are command indices: input n is the n-th one applied (counted by _push_input); the state
+    # "at n" is the state once inputs 0..n-1 have acted. Now is self._n (the input of this period is
+    # the n-th); the filter state is at self._filt_at; a measurement delayed k periods is at n - k.
+    def _push_input(self) -> None:
+        u = self._u_model
+        self._u_hist.append((u["pitch"], u["roll"], u["vertical"]))
+        self._n += 1
+
+    def _delay_periods(self, meas: VehicleState) -> int:
+        """The state's reported delay (age + command delay) in loop periods, clipped to max_delay."""
+        d = meas.age + meas.command_delay
+        if not (d > 0.0 and math.isfinite(d)):
+            return 0
+        return min(self._max_k, int(round(d / self.cfg.T)))
+
+    def _u(self, n: int, i: int) -> float:
+        """Loop ``i``'s input n (0 when it is older than the history or before the first)."""
+        back = self._n - n
+        h = self._u_hist
+        return h[-back][i] if 0 < back <= len(h) else 0.0
+
+    def _catch_up(self, target: int) -> None:
+        """Predict the filter states (no measurement) up to time ``target`` with the inputs applied."""
+        assert self._filt is not None
+        est = self.estimators
+        while self._filt_at < target:
+            f = self._filt_at
+            for loop in LOOPS:
+                e = est[loop]
+                self._filt[loop] = e.A @ self._filt[loop] + e.b * self._u(f, AXIS_INDEX[loop])
+            self._filt_at = f + 1
+
+    def _forward(self) -> None:
+        """Each estimate := its filter state propagated from the filter's time to now."""
+        assert self._filt is not None
+        f = self._filt_at
+        for loop in LOOPS:
+            i = AXIS_INDEX[loop]
+            e = self.estimators[loop]
+            e.x = e.forward(self._filt[loop], [self._u(m, i) for m in range(f, self._n)])
+
+    def _estimate_delayed(self, meas: VehicleState, k: int) -> dict[str, np.ndarray]:
+        """The filter on the vehicle's delayed timeline, then forward to now with the inputs since."""
+        self._meas = meas
+        self._rotate_estimates(meas.attitude[2])
+        self.yaw = meas.attitude[2]
+        pos, vel = self._body(meas.position), self._body(meas.velocity)
+        est = self.estimators
+        if self._filt is None:  # delay just appeared: the current estimate is the state at now - 1
+            self._filt = {loop: est[loop].x.copy() for loop in LOOPS}
+            self._filt_at = self._n - 1
+        filt = self._filt
+        target = self._n - k  # the time of the measured state
+        self._catch_up(target - 1)
+        if self._filt_at < target:  # predict one period with the input then applied, correct
+            f = self._filt_at
+            for loop in LOOPS:
+                i = AXIS_INDEX[loop]
+                e = est[loop]
+                e.x = filt[loop]
+                e.update(self._u(f, i), pos[i], vel[i])
+                filt[loop] = e.x.copy()
+            self._filt_at = target
+        else:  # no newer than the filter (the delay grew): correct only
+            for loop in LOOPS:
+                i = AXIS_INDEX[loop]
+                e = est[loop]
+                x = filt[loop]
+                filt[loop] = x + e.L @ (np.array([pos[i], vel[i]]) - e.Cm @ x)
+        self._forward()
+        self.delay_steps = k
+        if k == 0 and self._filt_at == self._n:
+            self._filt = None  # the delay went away: the plain filter from here on
+        return {"pitch": est["pitch"].x, "roll": est["roll"].x, "vertical": est["vertical"].x}
 
     def _batched_steps(self, refs: dict[str, float | np.ndarray]) -> list[ShortcutStep | None] | None:
         """The batched shortcut for every loop (None per loop = that loop needs its solver), or None
