@@ -103,7 +103,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
     overrides = _parse_set(args.set or [])
     if "plant" in overrides:
-        raise ConfigError(COMMAND_LINE, "plant", "fly flies a vehicle: plant.* keys are for sim and the SITL's sitl.toml")
+        raise ConfigError(COMMAND_LINE, "plant", "plant.* keys are for sim and sitl.toml")
     try:
         log = args.log
         if log is None and not args.no_log:
