@@ -12,8 +12,8 @@ units]) plus a small diagonal term; measurement noise has std ``sigma_p`` [m] an
 (the paper's scenarios use white noise of 10-20 % of the operating point).
 
 Delay compensation (``delay_compensation``; tum_ardrone's scheme; off by default, since it measured
-no better on the square mission, README "Navdata mode and link delay"): a measurement that is ``age`` s old when it arrives, and a command that takes ``command_delay`` s to reach the vehicle,
-make the controller act on a state that is ``D = age + command_delay`` old. With ``k = round(D / T)``
+no better on the square mission, README "Navdata mode and link delay"): a measurement that is
+``age`` s old when it arrives, and a command that takes ``command_delay`` s to reach the vehicle, make the controller act on a state that is ``D = age + command_delay`` old. With ``k = round(D / T)``
 loop periods, the filter runs on the vehicle's delayed timeline (its prediction uses the input sent
 ``k`` periods before the last one, the input the vehicle was flying on when it measured) and the state
 handed to the controller is that filter state propagated ``k`` periods forward with the ``k`` inputs
