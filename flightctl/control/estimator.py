@@ -11,19 +11,19 @@ Process noise enters through the input (an input-disturbance model of std ``sigm
 units]) plus a small diagonal term; measurement noise has std ``sigma_p`` [m] and ``sigma_v`` [m/s]
 (the paper's scenarios use white noise of 10-20 % of the operating point).
 
-Delay compensation (``delay_compensation``; tum_ardrone's scheme; off by default, since it measured
-no better on the square mission, README "Navdata mode and link delay"): a measurement that is
-``age`` s old when it arrives, and a command that takes ``command_delay`` s to reach the vehicle, make the controller act on a state that is ``D = age + command_delay`` old. With ``k = round(D / T)``
-loop periods, the filter runs on the vehicle's delayed timeline (its prediction uses the input sent
-``k`` periods before the last one, the input the vehicle was flying on when it measured) and the state
-handed to the controller is that filter state propagated ``k`` periods forward with the ``k`` inputs
-sent since, i.e. the state at the moment this period's command takes effect. ``k = 0`` (a link without
-delay, every simulation over inproc://) is the plain filter, unchanged. ``max_delay`` [s] bounds ``k``.
-The filter keeps its own time: periods without a packet only move the forward prediction; a delay
-that shrinks is caught up by prediction, one that grows (a packet no newer than the filter) corrects
-without predicting. The delay is counted in loop periods, so a stalled loop (periods longer than T)
-is not modelled, by this filter or by the plain one.
-"""
+Delay compensation (``delay_compensation``; tum_ardrone's scheme; off by default, since it measured no
+better on the square mission, README "Navdata mode and link delay"): a measurement that is ``age`` s old
+when it arrives, and a command that takes ``command_delay`` s to reach the vehicle, make the controller
+act on a state that is ``D = age + command_delay`` old. With ``k = round(D / T)`` loop periods, the
+filter runs on the vehicle's delayed timeline (its prediction uses the input sent ``k`` periods before
+the last one, the input the vehicle was flying on when it measured) and the state handed to the
+controller is that filter state propagated ``k`` periods forward with the ``k`` inputs sent since, i.e.
+the state at the moment this period's command takes effect. ``k = 0`` (a link without delay, every
+simulation over inproc://) is the plain filter, unchanged. ``max_delay`` [s] bounds ``k``. The filter
+keeps its own time: periods without a packet only move the forward prediction; a delay that shrinks is
+caught up by prediction, one that grows (a packet no newer than the filter) corrects without predicting.
+The delay is counted in loop periods, so a stalled loop (periods longer than T) is not modelled, by this
+filter or by the plain one. """
 
 from __future__ import annotations
 
