@@ -24,7 +24,7 @@ MPC_Z_PMAX      p_z <= value [m] (p_min kept); 0 = unbounded                 [0,
 (a configured value outside a range widens that range, so any valid paper.toml is shown as is), then
 FS_LINK_TO / FS_LAND_TO (link-loss hover / land [s]), COM_OF_LOSS_T (offboard stream loss [s], PX4's
 name), COM_DL_LOSS_T and NAV_DLL_ACT (GCS heartbeat loss [s] and action: 0 continue, 1 hold, 2 land
-— PX4's names and meanings).
+— PX4's names; the NAV_DLL_ACT values are flightctl's own: PX4's 2 is return to launch).
 
 Signing: without a key a ``security`` event says commands are unauthenticated (the face also tells
 the ground station). With a key and its file (``key_path``) the signing state is loaded from

@@ -27,6 +27,7 @@ import socket
 from typing import TYPE_CHECKING, Any
 
 from flightctl.gcs.face import GcsFace, GcsRequest, Telemetry
+from flightctl.signing import wall_timestamp
 from protocols.connstr import ConnStr
 from protocols.connstr import parse_connstr as _parse_connstr
 
@@ -55,7 +56,8 @@ class GcsServer:
 
             spec = ImpairSpec.parse(impair) if isinstance(impair, str) else impair
             self.impairment = None if spec.clean else LinkImpairment(spec, impair_seed)
-        self.face = face if face is not None else GcsFace()
+        # a face of its own signs (once a key is set) with the wall clock, as the bridge's does
+        self.face = face if face is not None else GcsFace(signing_clock=wall_timestamp)
         self.rx_datagrams = 0
         self.tx_datagrams = 0
         self.tx_errors = 0

@@ -22,7 +22,7 @@ from typing import Any
 import pytest
 from helpers import wait_until
 
-mavsdk = pytest.importorskip("mavsdk", reason="MAVSDK-Python not installed (pip install -r requirements-gcs-test.txt)")
+mavsdk = pytest.importorskip("mavsdk", reason="MAVSDK-Python not installed (pip install -e '.[gcs-test]')")
 if not mavsdk.__version__.startswith("4."):
     pytest.skip(f"needs the native mavsdk 4.x binding, found {mavsdk.__version__}", allow_module_level=True)
 
