@@ -29,7 +29,7 @@ from pymavlink import mavutil
 
 from flightctl.fly import run_fly
 
-pytest.importorskip("MAVProxy", reason="MAVProxy not installed (make test installs it: pip install --no-deps MAVProxy==1.8.75)")
+pytest.importorskip("MAVProxy", reason="MAVProxy not installed (pip install --no-deps MAVProxy==1.8.75)")
 
 TEST_BUDGET_S = 55.0
 
