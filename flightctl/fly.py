@@ -6,7 +6,6 @@ from __future__ import annotations
 import signal
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -16,19 +15,11 @@ from flightctl.config import configs_dir, paper_config, paper_data, paper_path
 from flightctl.control.hybrid import Autopilot, read_autopilot_config
 from flightctl.links import Transport, open_link
 from flightctl.messages import FlightState
-from flightctl.metrics import percentile_summary, tracking_metrics
+from flightctl.metrics import TrackingAccumulator
 from flightctl.mission import load_mission, mission_path
 from flightctl.runtime.clock import Clock, WallClock
 from flightctl.runtime.flight import FlightConfig, FlightSupervisor, read_flight_config
 from flightctl.runtime.loop import Budgets, Loop, StepRecord
-
-
-@dataclass
-class FlyTrace:
-    t: list[float] = field(default_factory=list)
-    ref: list[tuple[float, float, float]] = field(default_factory=list)
-    pos: list[tuple[float, float, float]] = field(default_factory=list)
-    states: list[str] = field(default_factory=list)
 
 
 def _inproc_options(T: float) -> dict[str, Any]:
@@ -85,7 +76,9 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
                            gcs_mode=gcs is not None and ms is None)
     clk = clock or WallClock(T)
     budgets = Budgets(fc.budget_read_us, fc.budget_estimate_us, fc.budget_control_us, fc.budget_send_us)
-    trace = FlyTrace()
+    # the tracking metrics of the mission, accumulated step by step: the process holds no per-step
+    # history however long it flies (the MCAP log has every step)
+    tracking = TrackingAccumulator(T)
     logger: Any = None
     if log is not None:
         from flightctl.logs.writer import McapLogger, run_metadata
@@ -105,10 +98,8 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
             logger.on_step(rec)
         if sup.state == FlightState.MISSION and rec.measured is not None:
             tr = rec.truth
-            trace.t.append(rec.t)
-            trace.ref.append((rec.setpoint.x, rec.setpoint.y, rec.setpoint.z))
-            trace.pos.append(tr.position if tr is not None else rec.measured.position)
-        trace.states.append(sup.state.value)
+            sp = rec.setpoint
+            tracking.add(rec.t, (sp.x, sp.y, sp.z), tr.position if tr is not None else rec.measured.position)
 
     old_handlers: dict[int, Any] = {}
     if install_signals:
@@ -171,7 +162,7 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
         if status is not None:
             status.write("\n")
     stats = loop.stats
-    metrics = tracking_metrics(np.array(trace.t), np.array(trace.ref), np.array(trace.pos), T)
+    metrics = tracking.metrics()
     doc = {
         "scenario": ms.name if ms is not None else None,
         "mission": ms.name if ms is not None else None,
@@ -183,10 +174,10 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
         "final_state": sup.state.value,
         "metrics": metrics,
         "loop": {**stats.summary(), "rate_hz": hz, "send_errors": loop.send_errors,
-                 "jitter_us": percentile_summary(np.array(stats.lateness_s) * 1e6, empty=0.0)},
+                 "jitter_us": stats.jitter_us.summary(empty=0.0)},
         "time_in_state_s": {k: round(v, 3) for k, v in sup.time_in_state.items() if v > 0},
         "failsafes": sup.failsafes,
-        "events": [{"t": e.t, "kind": e.kind, "detail": e.detail} for e in stats.events],
+        "events": stats.events.as_dicts(),
         "link_health": {"packets_rx": health.packets_rx, "packets_tx": health.packets_tx,
                         "malformed": health.malformed, "foreign": health.foreign, "stale": health.stale},
     }
@@ -201,7 +192,7 @@ def status_line(sup: FlightSupervisor, rec: StepRecord, loop: Loop) -> str:
     pos = m.position if m is not None else (float("nan"),) * 3
     sp = rec.setpoint
     err = float(np.linalg.norm(np.array([sp.x, sp.y, sp.z]) - np.array(pos)))
-    c = loop.stats.compute_us[-1] if loop.stats.compute_us else 0.0
+    c = loop.stats.compute_us.last if loop.stats.compute_us.count else 0.0
     return (f"[{rec.t:6.1f} s] {sup.state.value:<10} pos ({pos[0]:+.2f}, {pos[1]:+.2f}, {pos[2]:+.2f}) m "
             f"err {err:.2f} m  step {c:.0f} us  overruns {loop.stats.overruns}")
 

@@ -156,11 +156,10 @@ def run(quick: bool = False) -> dict[str, Any]:
         r_link, rt = _link_only(sitl.uri, sim_s)
     prof = _codec_profile(500 if quick else 2000)
     st = run_udp.loop.stats
-    ctrl = np.array(st.stage_us["estimate"]) + np.array(st.stage_us["control"])
     prof.update({"round_trip": float(np.median(rt)), "round_trip_p99": float(np.percentile(rt, 99)),
-                 "controller": float(np.median(ctrl)),
-                 "loop_send_sitl": float(np.median(st.stage_us["send"])),
-                 "loop_send_inproc": float(np.median(run_in.loop.stats.stage_us["send"]))})
+                 "controller": st.compute_us.quantile(50),  # estimate + control
+                 "loop_send_sitl": st.stage_us["send"].quantile(50),
+                 "loop_send_inproc": run_in.loop.stats.stage_us["send"].quantile(50)})
     same = json.dumps(run_udp.result["metrics"], sort_keys=True) == json.dumps(run_in.result["metrics"], sort_keys=True)
     return {
         "cases": {

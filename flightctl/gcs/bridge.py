@@ -213,7 +213,7 @@ class GcsBridge:
         sup = self.sup
         m = sup.last_meas
         sp = sup.at(t) if sup.state in (FlightState.HOVERING, FlightState.MISSION, FlightState.TAKING_OFF) else None
-        c = self.loop.stats.compute_us[-1] if self.loop.stats.compute_us else 0.0
+        c = self.loop.stats.compute_us.last if self.loop.stats.compute_us.count else 0.0
         return Telemetry(
             t_us=round(t * 1e6), flight_state=sup.state, armed=sup.armed,
             position=m.position if m is not None else (0.0, 0.0, 0.0),

@@ -162,7 +162,7 @@ class McapLogger:
         self._last_t = 0.0
         self._prev_t: float | None = None
         self._dropped_reported = 0
-        self._ev_src: list[Any] | None = None
+        self._ev_src: Any = None  # the loop's EventLog
         self._ev_n = 0
         self._sup: Any = None
         self._ap: Any = None
@@ -190,7 +190,7 @@ class McapLogger:
         """Follow ``loop.stats.events`` (forwarded to ``/events`` on each step), the flight state of
         ``loop.supervisor`` (``/state.flight_state``) and the live fuzzy gain of ``loop.autopilot``."""
         self._ev_src = loop.stats.events
-        self._ev_n = len(self._ev_src)
+        self._ev_n = self._ev_src.total
         self._sup = getattr(loop, "supervisor", None)
         self._ap = getattr(loop, "autopilot", None)
         return self
@@ -200,10 +200,10 @@ class McapLogger:
         if not self._accepting:
             return
         q = self._q
-        if self._ev_src is not None and len(self._ev_src) > self._ev_n:
-            for e in self._ev_src[self._ev_n:]:
+        if self._ev_src is not None and self._ev_src.total > self._ev_n:
+            for e in self._ev_src.since(self._ev_n):  # every event, however few the loop keeps
                 q.append(("event", e.t, e.kind, e.detail))
-            self._ev_n = len(self._ev_src)
+            self._ev_n = self._ev_src.total
         if len(q) >= self.queue_size:
             self.stats.dropped += 1
             return

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -18,7 +19,7 @@ import numpy as np
 from flightctl.control.hybrid import Autopilot
 from flightctl.links.base import LinkError, Transport
 from flightctl.messages import HOVER_COMMAND, STAGES, Command, Event, Setpoint, StepResult, Truth, VehicleState
-from flightctl.metrics import percentile_summary
+from flightctl.metrics import LogHistogram
 from flightctl.reference import Reference
 from flightctl.runtime.clock import Clock
 
@@ -56,16 +57,84 @@ class StepRecord:
     truth: Truth | None = None
 
 
+class EventLog:
+    """The loop's events in bounded memory: the first ``head`` and the latest ``tail`` of them.
+
+    A normal flight has a few dozen events (every state transition and failsafe), all kept; a
+    process that runs for hours (a ground-station wait, a link that keeps failing) keeps its first
+    ``head`` and its last ``tail`` and counts the ones between (``omitted``). The MCAP log receives
+    every event as it happens (:meth:`since`), so the log has the full history.
+    """
+
+    def __init__(self, head: int = 1000, tail: int = 1000) -> None:
+        self.head_size = head
+        self._head: list[Event] = []
+        self._tail: deque[Event] = deque(maxlen=tail)
+        self.total = 0  # events appended, kept or not
+
+    def append(self, e: Event) -> None:
+        self.total += 1
+        if len(self._head) < self.head_size:
+            self._head.append(e)
+        else:
+            self._tail.append(e)
+
+    @property
+    def omitted(self) -> int:
+        return self.total - len(self._head) - len(self._tail)
+
+    def __len__(self) -> int:
+        return len(self._head) + len(self._tail)
+
+    def __iter__(self) -> Iterator[Event]:
+        yield from self._head
+        yield from self._tail
+
+    def __getitem__(self, i: int) -> Event:
+        """The ``i``-th kept event (negative from the end)."""
+        return list(self)[i]
+
+    def since(self, n: int) -> list[Event]:
+        """The kept events appended after the first ``n`` (those older than the tail are gone)."""
+        if n >= self.total:
+            return []
+        first_tail = self.total - len(self._tail)  # the index (in appended order) of the tail's first
+        out = self._head[n:] if n < len(self._head) else []
+        out.extend(list(self._tail)[max(0, n - first_tail):])
+        return out
+
+    def as_dicts(self) -> list[dict[str, object]]:
+        """The JSON list: the kept events, with one ``events_omitted`` entry where some were left out."""
+        out: list[dict[str, object]] = [{"t": e.t, "kind": e.kind, "detail": e.detail} for e in self._head]
+        if self.omitted:
+            t = self._tail[0].t if self._tail else (self._head[-1].t if self._head else 0.0)
+            out.append({"t": t, "kind": "events_omitted",
+                        "detail": f"{self.omitted} events not kept in memory (the log has every one)"})
+        out.extend({"t": e.t, "kind": e.kind, "detail": e.detail} for e in self._tail)
+        return out
+
+
+def _us_histogram() -> LogHistogram:
+    return LogHistogram(lo=0.01, hi=1e7)  # 10 ns .. 10 s, 0.58 % relative error
+
+
 @dataclass
 class LoopStats:
+    """Counters and timing distributions of the loop, in fixed memory however long it runs.
+
+    ``compute_us`` (estimate + control), ``stage_us`` (per stage) and ``jitter_us`` (lateness after
+    each deadline) are :class:`~flightctl.metrics.LogHistogram` sketches (p50/p99 within 0.58 %,
+    exact max); the per-step values themselves go to the log (``on_step``), not here.
+    """
+
     steps: int = 0
     overruns: int = 0
     fallbacks: int = 0
     missed_reads: int = 0
-    compute_us: list[float] = field(default_factory=list)
-    stage_us: dict[str, list[float]] = field(default_factory=lambda: {s: [] for s in STAGES})
-    lateness_s: list[float] = field(default_factory=list)
-    events: list[Event] = field(default_factory=list)
+    compute_us: LogHistogram = field(default_factory=_us_histogram)
+    stage_us: dict[str, LogHistogram] = field(default_factory=lambda: {s: _us_histogram() for s in STAGES})
+    jitter_us: LogHistogram = field(default_factory=_us_histogram)
+    events: EventLog = field(default_factory=EventLog)
 
     def summary(self) -> dict[str, object]:
         return {
@@ -73,7 +142,7 @@ class LoopStats:
             "overruns": self.overruns,
             "fallbacks": self.fallbacks,
             "missed_reads": self.missed_reads,
-            "compute_us": percentile_summary(self.compute_us, empty=0.0),
+            "compute_us": self.compute_us.summary(empty=0.0),
         }
 
 
@@ -221,14 +290,14 @@ class Loop:
         if overrun:
             st.overruns += 1
         st.steps += 1
-        st.compute_us.append(compute)
+        st.compute_us.add(compute)
         su = st.stage_us
-        su["read"].append(stage["read"])
-        su["estimate"].append(stage["estimate"])
-        su["control"].append(stage["control"])
-        su["send"].append(stage["send"])
+        su["read"].add(stage["read"])
+        su["estimate"].add(stage["estimate"])
+        su["control"].add(stage["control"])
+        su["send"].add(stage["send"])
         lateness = self.clock.wait_next()
-        self.stats.lateness_s.append(lateness)
+        st.jitter_us.add(lateness * 1e6)
         rec = StepRecord(t, sp, meas, est, result, cmd, stage, lateness, overrun, truth)
         if self.on_step is not None:
             self.on_step(rec)

@@ -1,0 +1,144 @@
+"""The loop and `fly` hold constant memory however long they run: LoopStats keeps sketches and
+counters (no per-step lists), the events are bounded, and fly's JSON keeps its keys."""
+
+from __future__ import annotations
+
+import math
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from flightctl.config import paper_config
+from flightctl.control.hybrid import Autopilot, read_autopilot_config
+from flightctl.fly import _inproc_options, run_fly
+from flightctl.links.inproc import InprocTransport
+from flightctl.messages import Event
+from flightctl.metrics import tracking_metrics
+from flightctl.runtime.clock import LockstepClock
+from flightctl.runtime.flight import FlightSupervisor, read_flight_config
+from flightctl.runtime.loop import Budgets, EventLog, Loop
+
+T = 0.01
+
+
+def _ground_wait_loop() -> tuple[Loop, InprocTransport]:
+    """`fly --gcs` with no ground station: the loop waits on the ground, step after step."""
+    ap = Autopilot(read_autopilot_config(paper_config(), "pd", T=T))
+    link = InprocTransport("inproc://", **_inproc_options(T))
+    sup = FlightSupervisor(read_flight_config(), None, autonomous_takeoff=False, gcs_mode=True)
+    clk = LockstepClock(T)
+    link.open()
+    loop = Loop(link, ap, clk, sup, Budgets(send=math.inf), supervisor=sup)
+    sup.start(clk.now())
+    return loop, link
+
+
+def test_loop_stats_memory_does_not_grow_with_steps():
+    loop, link = _ground_wait_loop()
+    try:
+        for _ in range(2000):  # warm-up: caches, lazily built tables
+            loop.step()
+        tracemalloc.start()
+        try:
+            for _ in range(2000):
+                loop.step()
+            base = tracemalloc.get_traced_memory()[0]
+            for _ in range(20_000):
+                loop.step()
+            grown = tracemalloc.get_traced_memory()[0] - base
+        finally:
+            tracemalloc.stop()
+    finally:
+        link.close()
+    assert loop.stats.steps == 24_000 and loop.stats.compute_us.count == 24_000
+    # per-step lists would hold ~190 bytes a step (six floats and their slots): 3.8 MB over 20k steps
+    assert grown < 64_000, f"{grown} bytes grown over 20000 steps"
+    s = loop.stats.summary()
+    assert set(s) == {"steps", "overruns", "fallbacks", "missed_reads", "compute_us"}
+    assert set(s["compute_us"]) == {"p50", "p99", "max"}  # type: ignore[arg-type]
+
+
+def _ev(i: int) -> Event:
+    return Event(float(i), "k", str(i))
+
+
+def test_event_log_keeps_head_and_tail_and_counts_the_rest():
+    log = EventLog(head=3, tail=2)
+    for i in range(3):
+        log.append(_ev(i))
+    assert [e.detail for e in log] == ["0", "1", "2"] and log.omitted == 0 and len(log) == 3
+    assert [d["detail"] for d in log.as_dicts()] == ["0", "1", "2"]
+    for i in range(3, 10):
+        log.append(_ev(i))
+    assert log.total == 10 and len(log) == 5 and log.omitted == 5
+    assert [e.detail for e in log] == ["0", "1", "2", "8", "9"]
+    d = log.as_dicts()
+    assert [x["kind"] for x in d] == ["k", "k", "k", "events_omitted", "k", "k"]
+    assert d[3]["detail"].startswith("5 events")  # type: ignore[union-attr]
+    assert set(d[0]) == {"t", "kind", "detail"}
+    # what a follower (the log writer) reads after having seen the first n
+    assert [e.detail for e in log.since(1)] == ["1", "2", "8", "9"]
+    assert [e.detail for e in log.since(8)] == ["8", "9"]
+    assert [e.detail for e in log.since(9)] == ["9"] and log.since(10) == []
+    assert log[-1].detail == "9" and log[0].detail == "0"
+
+
+def test_event_log_memory_is_bounded():
+    log = EventLog(head=100, tail=100)
+    for i in range(100_000):
+        log.append(_ev(i))
+    assert len(log) == 200 and log.total == 100_000
+
+
+MISSION = """
+[mission]
+name = "two-legs"
+[[leg]]
+x = 0.5
+y = 0.0
+z = 1.0
+hold_s = 3.0
+[[leg]]
+x = 0.5
+y = 0.4
+z = 1.2
+hold_s = 3.0
+"""
+
+FLY_KEYS = {"scenario", "mission", "controller", "plant", "seed", "duration_s", "link", "final_state", "metrics",
+            "loop", "time_in_state_s", "failsafes", "events", "link_health"}
+LOOP_KEYS = {"steps", "overruns", "fallbacks", "missed_reads", "compute_us", "rate_hz", "send_errors", "jitter_us"}
+
+
+def test_fly_json_keys_events_and_streamed_metrics(tmp_path, monkeypatch):
+    """A whole `fly` over inproc:// (lockstep clock): the JSON keeps its keys, lists every state
+    transition, and its metrics equal the batch metrics over the samples it streamed."""
+    import flightctl.fly as fly_mod
+
+    seen: list[tuple[float, tuple[float, ...], tuple[float, ...]]] = []
+
+    class Recording(fly_mod.TrackingAccumulator):  # a spy on the real accumulator: keeps what it was fed
+        def add(self, t, ref, pos):
+            seen.append((t, tuple(ref), tuple(pos)))
+            super().add(t, ref, pos)
+
+    monkeypatch.setattr(fly_mod, "TrackingAccumulator", Recording)
+    m = tmp_path / "two.toml"
+    m.write_text(MISSION)
+    doc = run_fly("inproc://", m, clock=LockstepClock(T), install_signals=False, max_duration=60.0)
+    assert set(doc) == FLY_KEYS and set(doc["loop"]) == LOOP_KEYS
+    assert set(doc["loop"]["jitter_us"]) == {"p50", "p99", "max"} and doc["loop"]["jitter_us"]["max"] == 0.0
+    assert doc["final_state"] == "LANDED"
+    states = [e["detail"].split(" (")[0] for e in doc["events"] if e["kind"] == "state"]
+    assert states == ["LANDED -> TAKING_OFF", "TAKING_OFF -> HOVERING", "HOVERING -> MISSION",
+                      "MISSION -> LANDING", "LANDING -> LANDED"]
+    assert len(seen) == pytest.approx(600, abs=2)  # the mission's 6 s at 100 Hz
+    t = np.array([s[0] for s in seen])
+    ref = np.array([s[1] for s in seen])
+    pos = np.array([s[2] for s in seen])
+    batch = tracking_metrics(t, ref, pos, T)
+    for k, per_axis in batch.items():
+        for ax, v in per_axis.items():
+            got = doc["metrics"][k][ax]
+            assert (math.isnan(v) and math.isnan(got)) or math.isclose(got, v, rel_tol=1e-9, abs_tol=1e-12), (k, ax)
