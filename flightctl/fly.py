@@ -3,9 +3,12 @@ machine and failsafes of :mod:`flightctl.runtime.flight`."""
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import signal
+import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -28,6 +31,32 @@ def _inproc_options(T: float) -> dict[str, Any]:
     plant = LinearPlant(params_from_data(paper_data()), seed=0)
     plant.reset((0.0, 0.0, 0.0))
     return {"plant": plant, "period": T, "flying": False}
+
+
+SWITCH_INTERVAL_S = 0.0005
+"""The interpreter's thread switch interval during a flight [s] (CPython's default is 5 ms): the
+longest the loop waits for the GIL held by another thread of ours (the log writer)."""
+
+
+@contextlib.contextmanager
+def steady_interpreter() -> Iterator[None]:
+    """Keep the interpreter from stalling the loop for the flight, and restore it afterwards.
+
+    * Everything built before the flight (modules, configs, the controller's matrices, the link)
+      is collected once and frozen (:func:`gc.freeze`), so a collection during the flight scans
+      only what the flight itself allocates: no pause grows with the size of the process.
+    * The thread switch interval drops to :data:`SWITCH_INTERVAL_S`, so the log writer thread
+      hands the GIL back to the loop within half a millisecond instead of five.
+    """
+    old = sys.getswitchinterval()
+    gc.collect()
+    gc.freeze()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(old)
+        gc.unfreeze()
 
 
 LinkFactory = Callable[..., Transport]
@@ -110,8 +139,9 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
             old_handlers[sig] = signal.signal(sig, _stop)
     t_start = time.monotonic()
     last_status = -1.0
+    steady = contextlib.ExitStack()
     try:
-        with link:
+        with link, steady:
             loop = Loop(link, autopilot, clk, sup, budgets, on_step=record, supervisor=sup,
                         read_timeout=0.0 if isinstance(clk, WallClock) else 0.0)
             if logger is not None:
@@ -125,6 +155,7 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
                 bridge = GcsBridge(gcs, sup, autopilot, loop, signing_key=key, key_path=mavlink_key)
             try:
                 if isinstance(clk, WallClock):
+                    steady.enter_context(steady_interpreter())
                     clk.restart()  # the link open (bootstrap, configs) must not count as lateness
                 sup.start(clk.now())
                 while not sup.done and clk.now() < max_duration:
@@ -197,4 +228,4 @@ def status_line(sup: FlightSupervisor, rec: StepRecord, loop: Loop) -> str:
             f"err {err:.2f} m  step {c:.0f} us  overruns {loop.stats.overruns}")
 
 
-__all__ = ["run_fly", "status_line"]
+__all__ = ["SWITCH_INTERVAL_S", "run_fly", "status_line", "steady_interpreter"]

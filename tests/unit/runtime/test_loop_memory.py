@@ -142,3 +142,17 @@ def test_fly_json_keys_events_and_streamed_metrics(tmp_path, monkeypatch):
         for ax, v in per_axis.items():
             got = doc["metrics"][k][ax]
             assert (math.isnan(v) and math.isnan(got)) or math.isclose(got, v, rel_tol=1e-9, abs_tol=1e-12), (k, ax)
+
+
+def test_steady_interpreter_freezes_setup_and_restores():
+    import gc
+    import sys
+
+    from flightctl.fly import SWITCH_INTERVAL_S, steady_interpreter
+
+    before = sys.getswitchinterval()
+    keep = [[i] for i in range(1000)]  # setup objects: frozen, never scanned by a collection in flight
+    with steady_interpreter():
+        assert gc.get_freeze_count() >= len(keep)
+        assert sys.getswitchinterval() == pytest.approx(SWITCH_INTERVAL_S)
+    assert gc.get_freeze_count() == 0 and sys.getswitchinterval() == before
