@@ -13,7 +13,8 @@ on stdout:
   collector ran >= 0.5 ms inside it), ``preempted`` (the loop thread lost the CPU: an involuntary
   context switch - the machine), ``waited`` (it blocked: the GIL held by the log writer, a lock),
   ``none_seen``; ``overrun_steps``: the first 10 of them, with their stage times;
-* ``gc``: collections per generation during the flight and the longest pauses.
+* ``gc``: collections per generation during the flight (from its first step) and the longest
+  pauses; ``frozen_at_start``: objects in the permanent generation when the loop started.
 
 Targets: RSS growth <= 5 MB, 0 overruns, jitter p99 <= 0.5 ms.
 """
@@ -72,13 +73,15 @@ def child(diag_path: str, fly_argv: list[str]) -> int:
     import flightctl.fly as fly_mod
     from flightctl.cli import main as cli_main
 
-    gc_state = {"t0": 0.0, "in_step_ms": 0.0}
+    gc_state = {"t0": 0.0, "in_step_ms": 0.0, "flying": 0.0, "frozen": 0.0}
     pauses: list[tuple[float, int, float]] = []  # (duration ms, generation, when) of the longest
     counts = [0, 0, 0]
 
     def on_gc(phase: str, info: dict[str, Any]) -> None:
         if phase == "start":
             gc_state["t0"] = time.perf_counter()
+            return
+        if not gc_state["flying"]:  # count the collections of the flight, not of the imports and setup
             return
         ms = (time.perf_counter() - gc_state["t0"]) * 1e3
         gen = int(info.get("generation", 0))
@@ -96,6 +99,9 @@ def child(diag_path: str, fly_argv: list[str]) -> int:
     who = resource.RUSAGE_THREAD  # the loop thread's own switches, not the log writer's
 
     def step(self: Any) -> Any:
+        if not gc_state["flying"]:
+            gc_state["flying"] = 1.0
+            gc_state["frozen"] = float(gc.get_freeze_count())
         gc_state["in_step_ms"] = 0.0
         r0 = resource.getrusage(who)
         rec = orig(self)
@@ -128,7 +134,7 @@ def child(diag_path: str, fly_argv: list[str]) -> int:
             "overrun_causes": causes, "overrun_steps": overruns,
             "gc": {"collections": {f"gen{g}": c for g, c in enumerate(counts)},
                    "longest_pauses_ms": [{"ms": round(ms, 3), "generation": g} for ms, g, _ in pauses[:10]],
-                   "frozen": gc.get_freeze_count(), "thresholds": list(gc.get_threshold())},
+                   "frozen_at_start": int(gc_state["frozen"]), "thresholds": list(gc.get_threshold())},
             "involuntary_switches": ru.ru_nivcsw, "voluntary_switches": ru.ru_nvcsw}))
     return rc
 
