@@ -3,10 +3,12 @@ machine and failsafes of :mod:`flightctl.runtime.flight`."""
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import signal
+import sys
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -16,20 +18,12 @@ from flightctl.config import Section, check_paper_overrides, configs_dir, paper_
 from flightctl.control.hybrid import Autopilot, read_autopilot_config
 from flightctl.links import Transport, open_link
 from flightctl.messages import FlightState
-from flightctl.metrics import percentile_summary, tracking_metrics
+from flightctl.metrics import TrackingAccumulator
 from flightctl.mission import load_mission, mission_path
 from flightctl.runtime.clock import Clock, WallClock
 from flightctl.runtime.flight import FlightConfig, FlightSupervisor, read_flight_config
 from flightctl.runtime.loop import Budgets, Loop, StepRecord
 from flightctl.scenario import deep_merge
-
-
-@dataclass
-class FlyTrace:
-    t: list[float] = field(default_factory=list)
-    ref: list[tuple[float, float, float]] = field(default_factory=list)
-    pos: list[tuple[float, float, float]] = field(default_factory=list)
-    states: list[str] = field(default_factory=list)
 
 
 def _inproc_options(T: float) -> dict[str, Any]:
@@ -38,6 +32,32 @@ def _inproc_options(T: float) -> dict[str, Any]:
     plant = LinearPlant(params_from_data(paper_data()), seed=0)
     plant.reset((0.0, 0.0, 0.0))
     return {"plant": plant, "period": T, "flying": False}
+
+
+SWITCH_INTERVAL_S = 0.0005
+"""The interpreter's thread switch interval during a flight [s] (CPython's default is 5 ms): the
+longest the loop waits for the GIL held by another thread of ours (the log writer)."""
+
+
+@contextlib.contextmanager
+def steady_interpreter() -> Iterator[None]:
+    """Keep the interpreter from stalling the loop for the flight, and restore it afterwards.
+
+    * Everything built before the flight (modules, configs, the controller's matrices, the link)
+      is collected once and frozen (:func:`gc.freeze`), so a collection during the flight scans
+      only what the flight itself allocates: no pause grows with the size of the process.
+    * The thread switch interval drops to :data:`SWITCH_INTERVAL_S`, so the log writer thread
+      hands the GIL back to the loop within half a millisecond instead of five.
+    """
+    old = sys.getswitchinterval()
+    gc.collect()
+    gc.freeze()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(old)
+        gc.unfreeze()
 
 
 LinkFactory = Callable[..., Transport]
@@ -91,7 +111,9 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
                            gcs_mode=gcs is not None and ms is None)
     clk = clock or WallClock(T)
     budgets = Budgets(fc.budget_read_us, fc.budget_estimate_us, fc.budget_control_us, fc.budget_send_us)
-    trace = FlyTrace()
+    # the tracking metrics of the mission, accumulated step by step: the process holds no per-step
+    # history however long it flies (the MCAP log has every step)
+    tracking = TrackingAccumulator(T)
     logger: Any = None
     if log is not None:
         from flightctl.logs.writer import McapLogger, run_metadata
@@ -111,10 +133,8 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
             logger.on_step(rec)
         if sup.state == FlightState.MISSION and rec.measured is not None:
             tr = rec.truth
-            trace.t.append(rec.t)
-            trace.ref.append((rec.setpoint.x, rec.setpoint.y, rec.setpoint.z))
-            trace.pos.append(tr.position if tr is not None else rec.measured.position)
-        trace.states.append(sup.state.value)
+            sp = rec.setpoint
+            tracking.add(rec.t, (sp.x, sp.y, sp.z), tr.position if tr is not None else rec.measured.position)
 
     old_handlers: dict[int, Any] = {}
     if install_signals:
@@ -125,8 +145,9 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
             old_handlers[sig] = signal.signal(sig, _stop)
     t_start = time.monotonic()
     last_status = -1.0
+    steady = contextlib.ExitStack()
     try:
-        with link:
+        with link, steady:
             loop = Loop(link, autopilot, clk, sup, budgets, on_step=record, supervisor=sup,
                         read_timeout=0.0 if isinstance(clk, WallClock) else 0.0)
             if logger is not None:
@@ -140,6 +161,7 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
                 bridge = GcsBridge(gcs, sup, autopilot, loop, signing_key=key, key_path=mavlink_key)
             try:
                 if isinstance(clk, WallClock):
+                    steady.enter_context(steady_interpreter())
                     clk.restart()  # the link open (bootstrap, configs) must not count as lateness
                 sup.start(clk.now())
                 while not sup.done and clk.now() < max_duration:
@@ -177,7 +199,7 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
         if status is not None:
             status.write("\n")
     stats = loop.stats
-    metrics = tracking_metrics(np.array(trace.t), np.array(trace.ref), np.array(trace.pos), T)
+    metrics = tracking.metrics()
     doc = {
         "scenario": ms.name if ms is not None else None,
         "mission": ms.name if ms is not None else None,
@@ -189,10 +211,10 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
         "final_state": sup.state.value,
         "metrics": metrics,
         "loop": {**stats.summary(), "rate_hz": hz, "send_errors": loop.send_errors,
-                 "jitter_us": percentile_summary(np.array(stats.lateness_s) * 1e6, empty=0.0)},
+                 "jitter_us": stats.jitter_us.summary(empty=0.0)},
         "time_in_state_s": {k: round(v, 3) for k, v in sup.time_in_state.items() if v > 0},
         "failsafes": sup.failsafes,
-        "events": [{"t": e.t, "kind": e.kind, "detail": e.detail} for e in stats.events],
+        "events": stats.events.as_dicts(),
         "link_health": {"packets_rx": health.packets_rx, "packets_tx": health.packets_tx,
                         "malformed": health.malformed, "foreign": health.foreign, "stale": health.stale},
     }
@@ -207,9 +229,9 @@ def status_line(sup: FlightSupervisor, rec: StepRecord, loop: Loop) -> str:
     pos = m.position if m is not None else (float("nan"),) * 3
     sp = rec.setpoint
     err = float(np.linalg.norm(np.array([sp.x, sp.y, sp.z]) - np.array(pos)))
-    c = loop.stats.compute_us[-1] if loop.stats.compute_us else 0.0
+    c = loop.stats.compute_us.last if loop.stats.compute_us.count else 0.0
     return (f"[{rec.t:6.1f} s] {sup.state.value:<10} pos ({pos[0]:+.2f}, {pos[1]:+.2f}, {pos[2]:+.2f}) m "
             f"err {err:.2f} m  step {c:.0f} us  overruns {loop.stats.overruns}")
 
 
-__all__ = ["run_fly", "status_line"]
+__all__ = ["SWITCH_INTERVAL_S", "run_fly", "status_line", "steady_interpreter"]
