@@ -160,12 +160,13 @@ def test_navdata_sequence_and_the_wall_clock_origin_are_recorded(tmp_path: Path)
     from types import SimpleNamespace
 
     from flightctl.runtime.clock import WallClock
+    from flightctl.runtime.loop import EventLog
 
     recs: list = []
     run_sim("hover", duration=0.05, on_step=recs.append)
     clock = WallClock(0.01)
     lg = McapLogger(tmp_path / "s.mcap", metadata={}, fsync=False)
-    lg.attach(SimpleNamespace(stats=SimpleNamespace(events=[]), clock=clock))
+    lg.attach(SimpleNamespace(stats=SimpleNamespace(events=EventLog()), clock=clock))
     for i, r in enumerate(recs):
         lg.on_step(replace(r, measured=replace(r.measured, seq=100 + i)) if i % 2 else r)
     lg.close()
