@@ -67,7 +67,42 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             print(f"flightctl: analyze {args.study} has no --plant option", file=sys.stderr)
             return 2
         kw["plant"] = args.plant
-    doc, human = fn(**kw)
+    if "sweep" in inspect.signature(fn).parameters:
+        from flightctl.campaign.executor import Executor, progress_bar
+
+        with Executor(workers=args.workers if args.workers is not None else 0) as ex:
+            def sweep(task: Any, items: list[Any]) -> list[Any]:
+                with progress_bar(len(items), f"analyze {args.study}", args.json != "-", unit="case") as bar:
+                    return ex.map(task, items, on_done=lambda: bar.update(1))
+
+            doc, human = fn(**kw, sweep=sweep)
+    elif args.workers is not None:
+        print(f"flightctl: analyze {args.study} has no --workers option", file=sys.stderr)
+        return 2
+    else:
+        doc, human = fn(**kw)
+    emit(doc, human, args.json)
+    return 0
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    quiet = args.json == "-"
+    if args.campaign_command == "run":
+        from flightctl.campaign.runner import run_campaign
+
+        res = run_campaign(args.config, args.out, workers=args.workers, address=args.cluster, resume=args.resume,
+                           progress=not quiet)
+        doc = res.doc()
+        human = (f"campaign: {doc['runs']} runs ({doc['skipped']} already done), {doc['ok']} ok, "
+                 f"{doc['failed']} failed in {doc['wall_s']:.1f} s ({doc['runs_per_s']:.1f} runs/s); "
+                 f"results: {doc['results']}")
+        emit(doc, human, args.json)
+        return 0
+    from flightctl.campaign.report import campaign_report
+
+    doc, human = campaign_report(args.dir, plot_dir=args.plot)
+    if doc.get("plots"):
+        human += "\nplots: " + ", ".join(doc["plots"])
     emit(doc, human, args.json)
     return 0
 
@@ -167,6 +202,9 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("study", choices=STUDY_NAMES)
     a.add_argument("--plant", default="linear", choices=("linear", "nonlinear"),
                    help="plant for the studies that fly one (fuzzy-gain)")
+    a.add_argument("--workers", type=int, metavar="N",
+                   help="run the sweep of fuzzy-gain, noise or robustness on N Dask worker processes "
+                        "(default: in this process); the JSON is the same")
     a.add_argument("--json", metavar="FILE|-")
     a.add_argument("--plot", metavar="DIR")
     a.set_defaults(func=cmd_analyze)
@@ -207,6 +245,24 @@ def build_parser() -> argparse.ArgumentParser:
     from flightctl.logs.cli import add_parser as add_log_parser
 
     add_log_parser(sub)
+
+    c = sub.add_parser("campaign", help="Monte-Carlo campaigns: many seeded sims, local cores or a Dask cluster")
+    csub = c.add_subparsers(dest="campaign_command", required=True)
+    cr = csub.add_parser("run", help="run a campaign file (configs/campaigns/*.toml); one Parquet row per run")
+    cr.add_argument("config", metavar="CONFIG.toml")
+    cr.add_argument("--out", required=True, metavar="DIR", help="results directory (results/*.parquet, campaign.json)")
+    where = cr.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, metavar="N",
+                       help="N local worker processes (default: the cores; 0 = in this process, no Dask)")
+    where.add_argument("--cluster", metavar="tcp://HOST:PORT", help="an existing Dask scheduler")
+    cr.add_argument("--resume", action="store_true", help="run only the runs DIR does not hold yet")
+    cr.add_argument("--json", metavar="FILE|-")
+    cr.set_defaults(func=cmd_campaign)
+    crep = csub.add_parser("report", help="per-condition percentiles, failure probabilities, best setting, plots")
+    crep.add_argument("dir", metavar="DIR")
+    crep.add_argument("--plot", metavar="DIR")
+    crep.add_argument("--json", metavar="FILE|-")
+    crep.set_defaults(func=cmd_campaign)
 
     b = sub.add_parser("bench", help="time the control step against its baselines")
     b.add_argument("--json", metavar="FILE|-")
