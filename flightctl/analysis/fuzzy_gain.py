@@ -15,29 +15,35 @@ from typing import Any
 
 import numpy as np
 
+from flightctl.analysis.sweep import Sweep, serial
 from flightctl.sim import run_sim
 
 
+def gain_case(case: tuple[str, str, float]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """One G_F of the sweep (module level: a sweep may run it on another process): its row and trace."""
+    scenario, plant, gf = case
+    run = run_sim(scenario, controller="hybrid", plant=plant, overrides={"fuzzy": {"gain": gf}})
+    a = run.trace.arrays()
+    T = run.config.T
+    e = a["ref"][:, 2] - a["pos"][:, 2]
+    ise = float(np.sum(e * e) * T)
+    iae_uf = float(np.sum(np.abs(a["u_F"])) * T)
+    int_gamma = float(np.sum(np.abs(a["gamma"])) * T)
+    row = {"gf": gf, "ise": ise, "iae_uf": iae_uf,
+           "alpha": float(np.sum(a["u_F"]) * T / int_gamma) if int_gamma > 0 else 0.0,
+           "int_gamma": int_gamma, "max_drop_m": float(np.max(e))}
+    return row, a
+
+
 def fuzzy_gain_study(plot_dir: Path | None = None, gains: list[float] | None = None,
-                     scenario: str = "crosscoupling", plant: str = "linear") -> tuple[dict[str, Any], str]:
+                     scenario: str = "crosscoupling", plant: str = "linear",
+                     sweep: Sweep | None = None) -> tuple[dict[str, Any], str]:
+    """``sweep(fn, cases)`` maps the G_F cases (default: in order, here); the numbers do not depend on it."""
     gs = gains if gains is not None else [round(0.1 * i, 1) for i in range(11)]
-    rows = []
-    traces = {}
-    base_ise = None
-    for gf in gs:
-        run = run_sim(scenario, controller="hybrid", plant=plant, overrides={"fuzzy": {"gain": gf}})
-        a = run.trace.arrays()
-        T = run.config.T
-        e = a["ref"][:, 2] - a["pos"][:, 2]
-        ise = float(np.sum(e * e) * T)
-        iae_uf = float(np.sum(np.abs(a["u_F"])) * T)
-        int_gamma = float(np.sum(np.abs(a["gamma"])) * T)
-        if base_ise is None:
-            base_ise = ise if gf == 0.0 else None
-        rows.append({"gf": gf, "ise": ise, "iae_uf": iae_uf,
-                     "alpha": float(np.sum(a["u_F"]) * T / int_gamma) if int_gamma > 0 else 0.0,
-                     "int_gamma": int_gamma, "max_drop_m": float(np.max(e))})
-        traces[gf] = a
+    done = (sweep or serial)(gain_case, [(scenario, plant, gf) for gf in gs])
+    rows = [r for r, _ in done]
+    traces = {gf: a for gf, (_, a) in zip(gs, done, strict=True)}
+    base_ise = next((r["ise"] for r in rows if r["gf"] == 0.0), None)
     ref_ise = base_ise if base_ise is not None else run_sim(
         scenario, controller="mpc", plant=plant).result["metrics"]["ise"]["z"]
     for r in rows:

@@ -78,6 +78,7 @@ import numpy as np
 import scipy.linalg
 from scipy import signal
 
+from flightctl.analysis.sweep import Sweep, serial
 from flightctl.config import LOOPS, Section, paper_config
 from flightctl.control.estimator import EstimatorConfig, LoopEstimator, read_estimator_config
 from flightctl.control.fuzzy import FuzzyCompensator, FuzzyConfig
@@ -676,6 +677,59 @@ def _mean(xs: list[float]) -> float:
     return float(np.mean(v)) if v else math.nan
 
 
+def power_case(case: tuple[Any, ...]) -> dict[str, Any]:
+    """One noise power of one loop and entry (a row), or one high-power probe of the constrained MPC
+    (module level: a sweep may run it on another process)."""
+    (kind, entry, _loop, _i), st, ex, pd_sim_gains, pd_low_gains, pw, sd, steps, fis_val = case
+    if kind == "probe":
+        probe_steps, mpc_burn_in = steps
+        mpc = simulate(st.model, make_controller(st, "mpc", entry), entry, math.sqrt(pw),
+                       probe_steps, mpc_burn_in, sd)
+        unc1 = simulate(st.model, make_controller(st, "mpc_unconstrained", entry), entry,
+                        math.sqrt(pw), probe_steps, mpc_burn_in, sd)
+        return {"power": pw, "mpc_constraint_effect_db": mpc.gn_db - unc1.gn_db,
+                "gn_db_mpc": ex["mpc_unconstrained"] + mpc.gn_db - unc1.gn_db,
+                "bound_active_frac": mpc.bound_active_frac,
+                "mpc_fallbacks": mpc.fallbacks, "steps": probe_steps}
+    n_steps, burn_in, replicas, mpc_steps, mpc_burn_in = steps
+    sigma = math.sqrt(pw)
+    unc = simulate_batch(st, "mpc_unconstrained", entry, sigma, n_steps, burn_in,
+                         sd, replicas)
+    pd = simulate_batch(st, "pd", entry, sigma, n_steps, burn_in, sd + 1, replicas)
+    pds = simulate_batch(st, "pd", entry, sigma, n_steps, burn_in, sd + 2, replicas,
+                         pd_sim_gains)
+    pdl = pds if pd_low_gains == pd_sim_gains else simulate_batch(
+        st, "pd", entry, sigma, n_steps, burn_in, sd + 4, replicas, pd_low_gains)
+    mpc = simulate(st.model, make_controller(st, "mpc", entry), entry, sigma,
+                   mpc_steps, mpc_burn_in, sd + 3)
+    unc1 = simulate(st.model, make_controller(st, "mpc_unconstrained", entry), entry,
+                    sigma, mpc_steps, mpc_burn_in, sd + 3)
+    effect = mpc.gn_db - unc1.gn_db
+    return {
+        "power": pw,
+        "gn_db": {"mpc": ex["mpc_unconstrained"] + effect, "pd": pd.gn_db,
+                  "fis": fis_val},
+        "gn_db_more": {
+            "pd_similar_settling": pds.gn_db,
+            "pd_similar_settling_low_noise": pdl.gn_db,
+            "mpc_unconstrained_sim": unc.gn_db,
+            "mpc_constrained_single_run": mpc.gn_db,
+            "mpc_unconstrained_single_run_same_noise": unc1.gn_db,
+            "mpc_constraint_effect_db": effect,
+        },
+        "rms_position_m": {"mpc_single_run": mpc.rms_position,
+                           "mpc_unconstrained": unc.rms_position,
+                           "pd": pd.rms_position,
+                           "pd_similar_settling": pds.rms_position,
+                           "pd_similar_settling_low_noise": pdl.rms_position},
+        "bound_active_frac": {"mpc": mpc.bound_active_frac,
+                              "pd": pd.bound_active_frac,
+                              "pd_similar_settling": pds.bound_active_frac,
+                              "pd_similar_settling_low_noise": pdl.bound_active_frac},
+        "mpc_fallbacks": mpc.fallbacks,
+    }
+
+
 def noise_study(
     plot_dir: Path | None = None,
     *,
@@ -691,6 +745,7 @@ def noise_study(
     loops: tuple[str, ...] = LOOPS,
     fis_samples: int = 20000,
     mpc_solver: str | None = None,
+    sweep: Sweep | None = None,
 ) -> tuple[dict[str, Any], str]:
     """G_n versus noise power, MPC vs PD per loop, input and measurement noise, plus the FIS.
 
@@ -700,7 +755,8 @@ def noise_study(
     control-variate estimate: exact unconstrained G_n + (constrained - unconstrained simulated
     on the *same* noise sequence). The raw single-run value is reported too. ``probe_powers``
     (beyond the paper's range, constrained MPC only) show where the bounds start to matter.
-    ``mpc_solver`` overrides the configured QP solver of the constrained MPC.
+    ``mpc_solver`` overrides the configured QP solver of the constrained MPC. ``sweep`` maps the
+    (entry, loop, power) cases, by default here in order; the numbers do not depend on it.
     """
     t_start = time.perf_counter()
     root = paper_config()
@@ -728,72 +784,32 @@ def noise_study(
             frows.append({"power": pw, **g, "gn_db_si": g["gn_db"] + si_db})
         fis_rows[name] = frows
 
+    cases: list[tuple[Any, ...]] = []
+    for e_idx, entry in enumerate(ENTRIES):
+        for loop in loops:
+            st = setups[loop]
+            for i, pw in enumerate(powers):
+                fis_val: float | None = None
+                if entry == "input" and loop in ("pitch", "roll"):
+                    fis_val = fis_rows[f"{loop}_level"][i]["gn_db"]
+                cases.append((("row", entry, loop, i), st, exact[loop][entry], similar[loop]["gains"],
+                              low_noise[loop]["gains"], pw, seed + 1000 * e_idx + 10 * i,
+                              (n_steps, burn_in, replicas, mpc_steps, mpc_burn_in), fis_val))
+            for i, pw in enumerate(probe_powers):
+                cases.append((("probe", entry, loop, i), st, exact[loop][entry], None, None, pw,
+                              seed + 1000 * e_idx + 500 + 10 * i, (probe_steps, mpc_burn_in), None))
+    done = dict(zip([c[0] for c in cases], (sweep or serial)(power_case, cases), strict=True))
     sections: dict[str, dict[str, Any]] = {}
     check: dict[str, dict[str, Any]] = {}
-    for e_idx, entry in enumerate(ENTRIES):
+    for entry in ENTRIES:
         rows_by_loop: dict[str, list[dict[str, Any]]] = {}
         probes_by_loop: dict[str, list[dict[str, Any]]] = {}
         check[entry] = {}
         for loop in loops:
-            st = setups[loop]
             ex = exact[loop][entry]
-            pd_sim_gains: PDGains = similar[loop]["gains"]
-            pd_low_gains: PDGains = low_noise[loop]["gains"]
-            rows: list[dict[str, Any]] = []
-            for i, pw in enumerate(powers):
-                sigma = math.sqrt(pw)
-                sd = seed + 1000 * e_idx + 10 * i
-                unc = simulate_batch(st, "mpc_unconstrained", entry, sigma, n_steps, burn_in,
-                                     sd, replicas)
-                pd = simulate_batch(st, "pd", entry, sigma, n_steps, burn_in, sd + 1, replicas)
-                pds = simulate_batch(st, "pd", entry, sigma, n_steps, burn_in, sd + 2, replicas,
-                                     pd_sim_gains)
-                pdl = pds if pd_low_gains == pd_sim_gains else simulate_batch(
-                    st, "pd", entry, sigma, n_steps, burn_in, sd + 4, replicas, pd_low_gains)
-                mpc = simulate(st.model, make_controller(st, "mpc", entry), entry, sigma,
-                               mpc_steps, mpc_burn_in, sd + 3)
-                unc1 = simulate(st.model, make_controller(st, "mpc_unconstrained", entry), entry,
-                                sigma, mpc_steps, mpc_burn_in, sd + 3)
-                effect = mpc.gn_db - unc1.gn_db
-                fis_val: float | None = None
-                if entry == "input" and loop in ("pitch", "roll"):
-                    fis_val = fis_rows[f"{loop}_level"][i]["gn_db"]
-                rows.append({
-                    "power": pw,
-                    "gn_db": {"mpc": ex["mpc_unconstrained"] + effect, "pd": pd.gn_db,
-                              "fis": fis_val},
-                    "gn_db_more": {
-                        "pd_similar_settling": pds.gn_db,
-                        "pd_similar_settling_low_noise": pdl.gn_db,
-                        "mpc_unconstrained_sim": unc.gn_db,
-                        "mpc_constrained_single_run": mpc.gn_db,
-                        "mpc_unconstrained_single_run_same_noise": unc1.gn_db,
-                        "mpc_constraint_effect_db": effect,
-                    },
-                    "rms_position_m": {"mpc_single_run": mpc.rms_position,
-                                       "mpc_unconstrained": unc.rms_position,
-                                       "pd": pd.rms_position,
-                                       "pd_similar_settling": pds.rms_position,
-                                       "pd_similar_settling_low_noise": pdl.rms_position},
-                    "bound_active_frac": {"mpc": mpc.bound_active_frac,
-                                          "pd": pd.bound_active_frac,
-                                          "pd_similar_settling": pds.bound_active_frac,
-                                          "pd_similar_settling_low_noise": pdl.bound_active_frac},
-                    "mpc_fallbacks": mpc.fallbacks,
-                })
+            rows = [done[("row", entry, loop, i)] for i in range(len(powers))]
             rows_by_loop[loop] = rows
-            probes = []
-            for i, pw in enumerate(probe_powers):
-                sd = seed + 1000 * e_idx + 500 + 10 * i
-                mpc = simulate(st.model, make_controller(st, "mpc", entry), entry, math.sqrt(pw),
-                               probe_steps, mpc_burn_in, sd)
-                unc1 = simulate(st.model, make_controller(st, "mpc_unconstrained", entry), entry,
-                                math.sqrt(pw), probe_steps, mpc_burn_in, sd)
-                probes.append({"power": pw, "mpc_constraint_effect_db": mpc.gn_db - unc1.gn_db,
-                               "gn_db_mpc": ex["mpc_unconstrained"] + mpc.gn_db - unc1.gn_db,
-                               "bound_active_frac": mpc.bound_active_frac,
-                               "mpc_fallbacks": mpc.fallbacks, "steps": probe_steps})
-            probes_by_loop[loop] = probes
+            probes_by_loop[loop] = [done[("probe", entry, loop, i)] for i in range(len(probe_powers))]
             sim_db = [r["gn_db_more"]["mpc_unconstrained_sim"] for r in rows]
             single = [r["gn_db_more"]["mpc_unconstrained_single_run_same_noise"] for r in rows]
             diffs = np.abs(np.array(sim_db) - ex["mpc_unconstrained"])

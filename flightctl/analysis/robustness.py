@@ -46,6 +46,7 @@ import numpy as np
 from scipy import signal
 
 from flightctl.analysis.noise import LoopSetup, read_setups
+from flightctl.analysis.sweep import Sweep, serial
 from flightctl.config import LOOPS, TFConfig, paper_config
 from flightctl.control.estimator import LoopEstimator
 from flightctl.control.mpc import LoopMPC
@@ -193,6 +194,49 @@ def bode(num: np.ndarray, den: np.ndarray, w: np.ndarray) -> dict[str, list[floa
 # ------------------------------------------------------------------------------------------------
 # the study
 # ------------------------------------------------------------------------------------------------
+def shift_case(case: tuple[Any, ...]) -> tuple[dict[str, Any], dict[tuple[float, str, str], StepRun]]:
+    """One pole shift of the study (module level: a sweep may run it on another process)."""
+    sh, setups, loops, step_duration, sims, sim_duration, plot_dir = case
+    runs: dict[tuple[float, str, str], StepRun] = {}
+    row: dict[str, Any] = {"shift": sh, "metrics": {}, "pd_metrics": {},
+                           "linear_spectral_radius": {}, "linear_stable": {},
+                           "plant_poles": {}}
+    for loop in loops:
+        st = setups[loop]
+        plant = shifted_plant(st.model, sh)
+        rho = spectral_radius(linear_closed_loop(st, plant))
+        row["linear_spectral_radius"][loop] = rho
+        row["linear_stable"][loop] = rho < 1.0
+        poles = np.roots(shift_poles(tuple(st.model.tf.den), sh))
+        row["plant_poles"][loop] = [[float(z.real), float(z.imag)] for z in poles]
+        for ctrl, key in (("mpc", "metrics"), ("pd", "pd_metrics")):
+            run = closed_loop_step(st, plant, ctrl, 1.0, step_duration)
+            runs[(sh, loop, ctrl)] = run
+            row[key][loop] = step_metrics(run, st.model.T)
+    if sims:
+        from flightctl.sim import run_sim
+
+        sim = run_sim("hover-perturbed", plant_overrides={"pole_shift": sh},
+                      duration=sim_duration)
+        met = sim.result["metrics"]
+        row["hover_perturbed_sim"] = {
+            "scenario": "hover-perturbed",
+            "controller": sim.result["controller"],
+            "duration_s": sim.result["duration_s"],
+            "metrics": met,
+            "fallbacks": sim.result["loop"]["fallbacks"],
+            "diverged_axes": [ax for ax in ("x", "y", "z")
+                              if not met["final_abs_error"][ax] <= 0.5],
+        }
+        if plot_dir is not None:
+            from flightctl.plots import sim_panel
+
+            png = sim_panel(sim.trace.arrays(), f"hover-perturbed, pole shift {sh:+.0%}",
+                            Path(plot_dir) / f"robustness-hover-shift{sh:+.2f}.png")
+            row["hover_perturbed_sim"]["plot"] = str(png)
+    return row, runs
+
+
 def robustness_study(
     plot_dir: Path | None = None,
     *,
@@ -202,8 +246,10 @@ def robustness_study(
     sim_duration: float | None = None,
     loops: tuple[str, ...] = LOOPS,
     n_freq: int = 200,
+    sweep: Sweep | None = None,
 ) -> tuple[dict[str, Any], str]:
-    """Pole-shift and multiplicative-uncertainty robustness of the nominal-model MPC."""
+    """Pole-shift and multiplicative-uncertainty robustness of the nominal-model MPC (``sweep`` maps the
+    pole shifts, by default here in order; the numbers do not depend on it)."""
     t_start = time.perf_counter()
     root = paper_config()
     setups = read_setups(root)
@@ -212,46 +258,12 @@ def robustness_study(
     wa_den = rob.numbers("W_a_den")
 
     # --- pole shift ----------------------------------------------------------------------------
+    cases = [(sh, setups, loops, step_duration, sims, sim_duration, plot_dir) for sh in shifts]
     runs: dict[tuple[float, str, str], StepRun] = {}
     pole_rows: list[dict[str, Any]] = []
-    for sh in shifts:
-        row: dict[str, Any] = {"shift": sh, "metrics": {}, "pd_metrics": {},
-                               "linear_spectral_radius": {}, "linear_stable": {},
-                               "plant_poles": {}}
-        for loop in loops:
-            st = setups[loop]
-            plant = shifted_plant(st.model, sh)
-            rho = spectral_radius(linear_closed_loop(st, plant))
-            row["linear_spectral_radius"][loop] = rho
-            row["linear_stable"][loop] = rho < 1.0
-            poles = np.roots(shift_poles(tuple(st.model.tf.den), sh))
-            row["plant_poles"][loop] = [[float(z.real), float(z.imag)] for z in poles]
-            for ctrl, key in (("mpc", "metrics"), ("pd", "pd_metrics")):
-                run = closed_loop_step(st, plant, ctrl, 1.0, step_duration)
-                runs[(sh, loop, ctrl)] = run
-                row[key][loop] = step_metrics(run, st.model.T)
-        if sims:
-            from flightctl.sim import run_sim
-
-            sim = run_sim("hover-perturbed", plant_overrides={"pole_shift": sh},
-                          duration=sim_duration)
-            met = sim.result["metrics"]
-            row["hover_perturbed_sim"] = {
-                "scenario": "hover-perturbed",
-                "controller": sim.result["controller"],
-                "duration_s": sim.result["duration_s"],
-                "metrics": met,
-                "fallbacks": sim.result["loop"]["fallbacks"],
-                "diverged_axes": [ax for ax in ("x", "y", "z")
-                                  if not met["final_abs_error"][ax] <= 0.5],
-            }
-            if plot_dir is not None:
-                from flightctl.plots import sim_panel
-
-                png = sim_panel(sim.trace.arrays(), f"hover-perturbed, pole shift {sh:+.0%}",
-                                Path(plot_dir) / f"robustness-hover-shift{sh:+.2f}.png")
-                row["hover_perturbed_sim"]["plot"] = str(png)
+    for row, shift_runs in (sweep or serial)(shift_case, cases):
         pole_rows.append(row)
+        runs.update(shift_runs)
 
     # --- multiplicative uncertainty on the altitude loop ----------------------------------------
     vs = setups["vertical"]
