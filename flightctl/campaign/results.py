@@ -45,8 +45,7 @@ def _json_line(row: dict[str, Any]) -> str:
 
 
 def _row_from_json(d: dict[str, Any], sch: pa.Schema) -> dict[str, Any]:
-    return {f.name: (math.nan if d.get(f.name) is None and f.name in METRIC_COLUMNS else d.get(f.name))
-            for f in sch}
+    return {f.name: d.get(f.name) for f in sch}
 
 
 class ResultStore:

@@ -62,7 +62,7 @@ def execute_run(run: RunSpec) -> dict[str, Any]:
         for k in METRIC_KEYS:
             for ax in AXES:
                 v = met[k][ax]
-                row[f"{k}_{ax}"] = float(v) if v is not None else math.nan
+                row[f"{k}_{ax}"] = float(v) if v is not None and math.isfinite(v) else None  # null, not NaN
         row["duration_s"] = float(res["duration_s"])
         row["overruns"] = int(res["loop"]["overruns"])
         row["fallbacks"] = int(res["loop"]["fallbacks"])
@@ -70,7 +70,7 @@ def execute_run(run: RunSpec) -> dict[str, Any]:
         row["error"] = None
     except Exception as exc:  # noqa: BLE001 - a failed run is a result, never the end of the campaign
         for col in METRIC_COLUMNS:
-            row[col] = math.nan
+            row[col] = None
         row["duration_s"] = run.duration_s
         row["overruns"] = None
         row["fallbacks"] = None
