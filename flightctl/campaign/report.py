@@ -97,7 +97,9 @@ def campaign_report(out_dir: str | Path, plot_dir: str | Path | None = None) -> 
         "best": {"by": ["p_fail", f"p50 {best_metric}"], **best} if best else None,
     }
     if plot_dir is not None:
-        doc["plots"] = [str(p) for p in _plots(doc, cols, fail, Path(plot_dir), best_metric)]
+        hist = metric_column(rep.get("histogram", best_metric))
+        doc["plots"] = [str(p) for p in _plots(doc, cols, fail, Path(plot_dir), best_metric, hist,
+                                               list(rep.get("heatmap", [])))]
     return doc, _human(doc)
 
 
@@ -125,7 +127,9 @@ def _human(doc: dict[str, Any]) -> str:
 
 
 def _plots(doc: dict[str, Any], cols: dict[str, list[Any]], fail: np.ndarray, out: Path,
-           metric: str) -> list[Path]:
+           metric: str, hist_metric: str, heatmap: list[str]) -> list[Path]:
+    """Box plots of ``metric`` per condition, a heat map of P(fail) over two grid factors (``heatmap``, else
+    the first two that vary), a histogram of ``hist_metric`` over every run."""
     from flightctl.plots import _plt
 
     plt = _plt()
@@ -149,7 +153,7 @@ def _plots(doc: dict[str, Any], cols: dict[str, list[Any]], fail: np.ndarray, ou
     fig.savefig(p, dpi=90)
     plt.close(fig)
     paths.append(p)
-    f2 = [k for k in doc["factors"] if len({json.dumps(x) for x in cols[k]}) > 1][:2]
+    f2 = heatmap or [k for k in doc["factors"] if len({json.dumps(x) for x in cols[k]}) > 1][:2]
     if len(f2) == 2:
         a_lv = sorted(set(cols[f2[0]]), key=str)
         b_lv = sorted(set(cols[f2[1]]), key=str)
@@ -172,12 +176,12 @@ def _plots(doc: dict[str, Any], cols: dict[str, list[Any]], fail: np.ndarray, ou
         fig.savefig(p, dpi=90)
         plt.close(fig)
         paths.append(p)
-    v = np.array(cols[metric], dtype=float)
+    v = np.array(cols[hist_metric], dtype=float)
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.hist(v[np.isfinite(v)], bins=40)
-    ax.set_xlabel(metric)
+    ax.set_xlabel(hist_metric)
     ax.set_ylabel("runs")
-    ax.set_title(f"{doc['campaign']}: {metric}, all runs")
+    ax.set_title(f"{doc['campaign']}: {hist_metric}, all runs")
     fig.tight_layout()
     p = out / f"campaign-{doc['campaign']}-hist.png"
     fig.savefig(p, dpi=90)
