@@ -105,3 +105,19 @@ def test_the_shipped_campaigns_load(tmp_path: Path) -> None:
     sizes = {p.stem: len(expand(load_campaign(p))) for p in root.glob("*.toml")}
     assert sizes["robustness"] >= 1000
     assert sizes["table2"] == 11 * 50
+
+
+def test_cli_reports_a_bad_file_before_anything_runs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from flightctl.cli import main
+
+    p = write(tmp_path, GOOD.replace("\"fuzzy.gain\" = [0.5, 0.9]", "\"fuzzy.gain\" = []"))
+    out = tmp_path / "out"
+    assert main(["campaign", "run", str(p), "--out", str(out), "--json", "-"]) == 2
+    cap = capsys.readouterr()
+    doc = json.loads(cap.out)
+    err = doc["error"]
+    assert err["kind"] == "config" and str(p) in err["message"] and "factors.'fuzzy.gain'" in err["message"]
+    assert "empty list" in cap.err
+    assert not out.exists()
