@@ -4,7 +4,9 @@
 * :mod:`flightctl.bench.plant_rtf`: real-time factors of the nonlinear and linear plants, alone and in
   a closed loop (``nonlinear_rtf``, ``linear_rtf``, ``*_sim_rtf``);
 * :mod:`flightctl.bench.sitl_rtf`: real-time factor of a lockstep flight over ``sitl://`` against
-  ``inproc://`` (``sitl_udp_rtf``, ``inproc_rtf``).
+  ``inproc://`` (``sitl_udp_rtf``, ``inproc_rtf``);
+* :mod:`flightctl.bench.runs`: whole seeded runs per second on each plant (``linear_runs_per_s``,
+  ``nonlinear_runs_per_s`` and their ratio), what a campaign worker does.
 
 Each module has ``run(quick) -> dict``; the scripts in the repository's ``bench/`` print one of them.
 """
@@ -22,12 +24,12 @@ TARGETS_US = {"hybrid_step_p50": 200, "hybrid_step_p99": 1000, "qp_p50": 60, "fi
 
 def run_bench(quick: bool = False) -> dict[str, Any]:
     """The control-step cases, with the real-time factors of the plants and the SITL in ``ratios``."""
-    from flightctl.bench import control, plant_rtf, sitl_rtf
+    from flightctl.bench import control, plant_rtf, runs, sitl_rtf
 
     doc = control.run(quick)
     ratios: dict[str, float] = dict(doc["ratios"])
     try:
-        for mod in (plant_rtf, sitl_rtf):
+        for mod in (plant_rtf, sitl_rtf, runs):
             rtf = mod.run(quick)
             ratios.update({k: v for k, v in rtf.get("ratios", {}).items() if isinstance(v, int | float)})
     except Exception as exc:  # noqa: BLE001 - the control bench stands on its own
