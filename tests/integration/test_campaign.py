@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import sys
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from flightctl.campaign.executor import Executor
 from flightctl.campaign.results import read_results
 from flightctl.campaign.runner import execute, run_campaign
 from flightctl.campaign.spec import expand, load_campaign
+from flightctl.campaign.worker import execute_batch
 
 ROOT = Path(__file__).resolve().parents[2]
 VOLATILE = ["wall_s", "overruns"]  # timing: the only columns that may differ between executors
@@ -55,8 +57,11 @@ seeds = 40
 def cluster() -> Iterator[str]:
     from distributed import LocalCluster
 
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                      silence_logs=logging.ERROR) as lc:
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Port .* is already in use")
+        lc = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                          silence_logs=logging.ERROR)
+    with lc:
         yield lc.scheduler_address
 
 
@@ -125,3 +130,28 @@ def test_sigkill_then_resume_runs_exactly_the_missing_runs(cluster: str, tmp_pat
     assert set(after.index) == {r.run_id for r in expand(load_campaign(cfg))}
     # the runs finished before the kill were not run again: their rows (wall_s included) are the same
     pd.testing.assert_frame_equal(after.loc[before.index].sort_index(), before.sort_index(), check_dtype=False)
+
+
+def test_a_worker_killed_mid_run_has_its_task_retried(cluster: str, tmp_path: Path) -> None:
+    cfg = tmp_path / "long.toml"
+    cfg.write_text(LONG.replace("seeds = 40", "seeds = 12"))
+    c = load_campaign(cfg)
+    runs = expand(c)
+    ex = Executor(address=cluster)
+    rows = []
+    with ex:
+        pids = ex._client.run(os.getpid)  # {worker address: pid} of the fixture's worker processes
+        victim = sorted(pids.values())[0]
+        for i, (_, batch) in enumerate(ex.imap_unordered(execute_batch, [[r] for r in runs])):
+            rows += batch
+            if i == 0:
+                os.kill(victim, signal.SIGKILL)  # the other runs queued on it are in flight or waiting
+    assert sorted(r["run_id"] for r in rows) == sorted(r.run_id for r in runs)
+    assert all(r["status"] == "ok" for r in rows)
+    assert victim not in ex_pids(cluster)
+
+
+def ex_pids(address: str) -> set[int]:
+    with Executor(address=address) as ex:
+        ex._client.wait_for_workers(2, timeout=60)
+        return set(ex._client.run(os.getpid).values())
