@@ -148,10 +148,22 @@ def test_a_worker_killed_mid_run_has_its_task_retried(cluster: str, tmp_path: Pa
                 os.kill(victim, signal.SIGKILL)  # the other runs queued on it are in flight or waiting
     assert sorted(r["run_id"] for r in rows) == sorted(r.run_id for r in runs)
     assert all(r["status"] == "ok" for r in rows)
-    assert victim not in ex_pids(cluster)
+    assert victim not in ex_pids(cluster)  # the nanny started a new worker process
 
 
 def ex_pids(address: str) -> set[int]:
     with Executor(address=address) as ex:
         ex._client.wait_for_workers(2, timeout=60)
         return set(ex._client.run(os.getpid).values())
+
+
+def test_a_study_sweep_on_the_cluster_gives_the_same_json(cluster: str) -> None:
+    from flightctl.analysis.robustness import robustness_study
+
+    kw = {"shifts": (-0.2, 0.2), "step_duration": 4.0, "sim_duration": 1.0, "n_freq": 20}
+    here, _ = robustness_study(**kw)  # type: ignore[arg-type]
+    with Executor(address=cluster) as ex:
+        there, _ = robustness_study(**kw, sweep=ex.map)  # type: ignore[arg-type]
+    here.pop("runtime_s")
+    there.pop("runtime_s")
+    assert json.dumps(here, sort_keys=True) == json.dumps(there, sort_keys=True)
