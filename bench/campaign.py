@@ -11,7 +11,7 @@ written to the results table) and we report:
 
 The machine's load average is reported beside them: other processes on the same cores lower both the
 speed-up and the apparent overhead. ``--quick`` runs fewer, shorter runs; ``--plant nonlinear`` flies the
-6-DOF plant; ``--runs N``, ``--duration S`` set the work.
+6-DOF plant; ``--runs N``, ``--duration S`` set the work, ``--batch N`` the runs per task.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def _warm(ex: Executor) -> None:
     ex._client.run(lambda: __import__("flightctl.campaign.worker") and None)
 
 
-def measure(cfg: Path, workers: int, out: Path) -> dict[str, Any]:
+def measure(cfg: Path, workers: int, out: Path, batch: int | None = None) -> dict[str, Any]:
     c = load_campaign(cfg)
     runs = expand(c)
     with Executor(workers=workers) as ex:
@@ -47,7 +47,7 @@ def measure(cfg: Path, workers: int, out: Path) -> dict[str, Any]:
         warm = expand(c)[:max(1, workers)]
         list(ex.imap_unordered(execute_batch, [[r] for r in warm]))  # one run per worker: first-run caches
         store = ResultStore(out, schema(c))
-        size = auto_batch(len(runs), max(1, workers))
+        size = batch or auto_batch(len(runs), max(1, workers))
         t0 = time.perf_counter()
         run_s = 0.0
         for _, rows in ex.imap_unordered(execute_batch, batches(runs, size)):
@@ -69,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float)
     p.add_argument("--plant", default="linear", choices=("linear", "nonlinear"))
     p.add_argument("--workers", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--batch", type=int, help="runs per task (default: the campaign's automatic choice)")
     args = p.parse_args(argv)
     n = args.runs or (16 if args.quick else 120)
     dur = args.duration or (2.0 if args.quick else 5.0)
@@ -77,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = Path(tmp) / "bench.toml"
         cfg.write_text(f'[campaign]\nname = "bench"\nscenario = "{scenario}"\nplant = "{args.plant}"\n'
                        f"duration_s = {dur}\nseeds = {n}\n")
-        rows = [measure(cfg, w, Path(tmp) / f"out-{w}") for w in args.workers]
+        rows = [measure(cfg, w, Path(tmp) / f"out-{w}", args.batch) for w in args.workers]
     base = next((r for r in rows if r["workers"] == 1), None)
     for r in rows:
         r["speedup_vs_1"] = r["runs_per_s"] / base["runs_per_s"] if base else None

@@ -103,8 +103,19 @@ def campaign_report(out_dir: str | Path, plot_dir: str | Path | None = None) -> 
     return doc, _human(doc)
 
 
+def _short(v: Any) -> str:
+    """A factor level for a label: long JSON levels (gust lists, tables) as their size."""
+    if isinstance(v, str) and len(v) > 24 and v[:1] in "[{":
+        try:
+            val = json.loads(v)
+        except json.JSONDecodeError:
+            return v[:21] + "..."
+        return f"<{len(val)} {'items' if isinstance(val, list) else 'keys'}>"
+    return str(v)
+
+
 def _label(cond: dict[str, Any]) -> str:
-    return " ".join(f"{k.split('.')[-1]}={v}" for k, v in cond.items())
+    return " ".join(f"{k.split('.')[-1]}={_short(v)}" for k, v in cond.items())
 
 
 def _human(doc: dict[str, Any]) -> str:
@@ -165,8 +176,12 @@ def _plots(doc: dict[str, Any], cols: dict[str, list[Any]], fail: np.ndarray, ou
                     H[ib, ia] = float(np.mean(fail[m]))
         fig, ax = plt.subplots(figsize=(6, 5))
         im = ax.imshow(H, origin="lower", aspect="auto", vmin=0.0, vmax=1.0, cmap="viridis")
-        ax.set_xticks(range(len(a_lv)), [str(a) for a in a_lv], rotation=45, fontsize=7)
-        ax.set_yticks(range(len(b_lv)), [str(b) for b in b_lv], fontsize=7)
+        for (ib, ia), h in np.ndenumerate(H):
+            if np.isfinite(h):
+                ax.text(ia, ib, f"{h:.2f}", ha="center", va="center", fontsize=8,
+                        color="white" if h < 0.5 else "black")
+        ax.set_xticks(range(len(a_lv)), [_short(a) for a in a_lv], rotation=45, fontsize=7)
+        ax.set_yticks(range(len(b_lv)), [_short(b) for b in b_lv], fontsize=7)
         ax.set_xlabel(f2[0])
         ax.set_ylabel(f2[1])
         fig.colorbar(im, ax=ax, label="P(fail)")

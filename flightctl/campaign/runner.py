@@ -57,9 +57,10 @@ def batches(runs: list[RunSpec], size: int) -> list[list[RunSpec]]:
 
 
 def auto_batch(n_runs: int, workers: int) -> int:
-    """1 run per task for small campaigns (finest streaming); up to 4 when each worker has hundreds."""
+    """1 run per task for small campaigns (finest streaming), 4 when each worker has dozens (the per-task
+    cost of the scheduler, a few ms, is then about 1 % of a task; bench/campaign.py)."""
     per_worker = n_runs / max(1, workers)
-    return 1 if per_worker < 100 else 2 if per_worker < 400 else 4
+    return 1 if per_worker < 20 else 2 if per_worker < 80 else 4
 
 
 def _meta_path(out: Path) -> Path:
