@@ -9,8 +9,10 @@ written to the results table) and we report:
   transfer and result writing cost beside the runs (<= 5 % is the goal);
 * ``speedup_vs_1``: runs/s over the runs/s of 1 worker (>= 1.6 on 2 cores is the goal).
 
-The machine's load average is reported beside them: other processes on the same cores lower both the
-speed-up and the apparent overhead. ``--quick`` runs fewer, shorter runs; ``--plant nonlinear`` flies the
+The machine's load average is reported beside them, and ``plain_processes``: the same runs in 1 and in
+2 plain processes without any campaign machinery, i.e. the speed-up the cores give at that moment. Other
+processes on the same cores lower both speed-ups alike; the campaign's share of the loss is the gap
+between them. ``--quick`` runs fewer, shorter runs; ``--plant nonlinear`` flies the
 6-DOF plant; ``--runs N``, ``--duration S`` set the work, ``--batch N`` the runs per task.
 """
 
@@ -62,6 +64,31 @@ def measure(cfg: Path, workers: int, out: Path, batch: int | None = None) -> dic
             "overhead_pct": (wall * n_proc - run_s) / run_s * 100.0}
 
 
+def _plain_runs(args: tuple[str, int]) -> float:
+    """``n`` runs in a plain process, no campaign machinery: the machine's own parallel capacity."""
+    cfg, n = args
+    runs = expand(load_campaign(cfg))[:n]
+    t0 = time.perf_counter()
+    execute_batch(runs)
+    return time.perf_counter() - t0
+
+
+def machine_speedup(cfg: Path, n: int) -> dict[str, float]:
+    """Runs/s of 2 plain processes over 1 (what the cores give right now, other load included)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(2) as pool:
+        pool.map(_plain_runs, [(str(cfg), 1)] * 2)  # imports and caches
+        t0 = time.perf_counter()
+        pool.map(_plain_runs, [(str(cfg), n)])
+        one = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        pool.map(_plain_runs, [(str(cfg), n // 2), (str(cfg), n - n // 2)])
+        two = time.perf_counter() - t0
+    return {"one_process_s": one, "two_processes_s": two, "speedup": one / two}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--quick", action="store_true")
@@ -79,11 +106,13 @@ def main(argv: list[str] | None = None) -> int:
         cfg.write_text(f'[campaign]\nname = "bench"\nscenario = "{scenario}"\nplant = "{args.plant}"\n'
                        f"duration_s = {dur}\nseeds = {n}\n")
         rows = [measure(cfg, w, Path(tmp) / f"out-{w}", args.batch) for w in args.workers]
+        plain = machine_speedup(cfg, n)
     base = next((r for r in rows if r["workers"] == 1), None)
     for r in rows:
         r["speedup_vs_1"] = r["runs_per_s"] / base["runs_per_s"] if base else None
     doc = {"bench": "campaign", "plant": args.plant, "scenario": scenario, "duration_s": dur, "runs": n,
            "cpus": os.cpu_count(), "load_average": list(os.getloadavg()), "executors": rows,
+           "plain_processes": plain,
            "goals": {"overhead_pct_max": 5.0, "speedup_2_workers_min": 1.6}}
     json.dump(doc, sys.stdout, indent=1)
     sys.stdout.write("\n")
