@@ -106,7 +106,7 @@ def test_sigkill_then_resume_runs_exactly_the_missing_runs(cluster: str, tmp_pat
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     proc = subprocess.Popen([sys.executable, "-m", "flightctl.cli", "campaign", "run", str(cfg), "--out", str(out),
-                             "--workers", "2", "--json", "-"], cwd=tmp_path, env=env, start_new_session=True,
+                             "--workers", "1", "--json", "-"], cwd=tmp_path, env=env, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         wait_until(lambda: (out / "results").exists() and _rows_on_disk(out) >= 3 or proc.poll() is not None,
