@@ -128,15 +128,23 @@ class ResultStore:
             self.journal_path.unlink()
 
 
+def _empty_like(out_dir: str | Path) -> pa.Table:
+    """No part yet (killed before the first flush): the schema from the campaign's config."""
+    from flightctl.campaign.spec import load_campaign_data
+
+    meta = json.loads((Path(out_dir) / "campaign.json").read_text(encoding="utf-8"))
+    return schema(load_campaign_data(meta["config"], meta.get("file", "campaign.json"))).empty_table()
+
+
 def read_results(out_dir: str | Path) -> pa.Table:
     """Every row of a campaign directory (parts and a left-over journal), one per run id."""
     d = Path(out_dir) / "results"
     parts = sorted(d.glob("part-*.parquet"))
-    if not parts:
+    journal = d / "pending.jsonl"
+    if not parts and not journal.exists():
         raise FileNotFoundError(f"{d}: no results (part-*.parquet)")
     tables = [pq.read_table(p) for p in parts]
-    table = pa.concat_tables(tables, promote_options="default")
-    journal = d / "pending.jsonl"
+    table = pa.concat_tables(tables, promote_options="default") if tables else _empty_like(out_dir)
     if journal.exists():
         rows = []
         for line in journal.read_text(encoding="utf-8").splitlines():

@@ -156,6 +156,11 @@ def load_campaign(path: str | Path) -> Campaign:
         raise _err(file, "<file>", "campaign file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise _err(file, "<syntax>", str(exc)) from None
+    return load_campaign_data(raw, file, p.stem)
+
+
+def load_campaign_data(raw: dict[str, Any], file: str, stem: str = "campaign") -> Campaign:
+    """The same from already-parsed TOML (as ``campaign.json`` records it)."""
     for t in raw:
         if t not in TABLES:
             raise _err(file, t, f"unknown table (one of {', '.join(sorted(TABLES))})")
@@ -271,7 +276,7 @@ def load_campaign(path: str | Path) -> Campaign:
         if len(hm) != 2 or not all(h in {f.key for f in grid} for h in hm):
             raise _err(file, "report.heatmap", "two grid factors of [factors]")
     return Campaign(
-        name=str(c.get("name", p.stem)), file=file, scenarios=scenarios, controllers=controllers, plant=plant,
+        name=str(c.get("name", stem)), file=file, scenarios=scenarios, controllers=controllers, plant=plant,
         duration_s=float(duration) if duration is not None else None, seeds=seeds, seed=design_seed,
         grid=tuple(grid), random=tuple(rnd), samples=samples, criteria=tuple(criteria), report=report, raw=raw,
         batch=batch)

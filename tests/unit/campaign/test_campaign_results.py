@@ -96,6 +96,8 @@ def test_journal_rows_survive_a_kill_and_duplicates_are_kept_once(campaign, tmp_
     # no close(): as after a SIGKILL, the rows are only in the journal (plus a line cut in half)
     store._journal.write('{"run_id": "cut')
     store._journal.flush()
+    (tmp_path / "campaign.json").write_text(json.dumps({"config": campaign.raw, "file": campaign.file}))
+    assert sorted(read_results(tmp_path).column("run_id").to_pylist()) == sorted(r.run_id for r in runs)
     reopened = ResultStore(tmp_path, sch)
     assert reopened.ids == {r.run_id for r in runs}
     reopened.add(rows[0])  # already there: ignored
