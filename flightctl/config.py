@@ -1,6 +1,9 @@
 """Configuration: TOML files validated into frozen dataclasses.
 
-Every number of the paper lives in ``configs/paper.toml``; scenarios live in ``configs/scenarios/``.
+Every number of the paper lives in ``paper.toml``; scenarios live in ``scenarios/``. The defaults ship
+inside the package (``flightctl/configs/``, package data read through :mod:`importlib.resources`); a
+user's own folder of the same layout (``--config-dir DIR`` or :data:`CONFIG_DIR_ENV`) overrides them
+file by file: :func:`config_file` gives the user's file where it exists, else the shipped one.
 A bad value raises :class:`ConfigError` naming the file, the dotted key and the allowed range, so a
 user can fix the file without reading code. So does an unknown key, with the nearest valid one
 (``<command line>: fuzzy.gian: unknown key; did you mean fuzzy.gain?``): each reader declares the
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import os
 import tomllib
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -23,13 +27,50 @@ LOOPS = ("pitch", "roll", "vertical")
 AXIS_OF_LOOP = {"pitch": "x", "roll": "y", "vertical": "z"}
 
 
-def project_root() -> Path:
-    """The folder holding ``configs/`` (the repository root, also for an editable install)."""
-    return Path(__file__).resolve().parent.parent
+CONFIG_DIR_ENV = "FLIGHTCTL_CONFIG_DIR"
+"""The environment variable naming the user's config folder (``--config-dir`` sets it, so the
+processes a command starts, such as the SITL, read the same files)."""
 
 
 def configs_dir() -> Path:
-    return project_root() / "configs"
+    """The shipped defaults: the ``configs`` folder of the installed package (package data)."""
+    from importlib.resources import files
+
+    # a regular (unzipped) install or a checkout: the resource is a real folder on disk
+    return Path(str(files("flightctl").joinpath("configs")))
+
+
+def user_config_dir() -> Path | None:
+    """The user's config folder (:data:`CONFIG_DIR_ENV`), or None."""
+    value = os.environ.get(CONFIG_DIR_ENV, "")
+    return Path(value) if value else None
+
+
+def set_config_dir(path: str | Path) -> Path:
+    """Use the config folder ``path`` from now on, in this process and the ones it starts."""
+    p = Path(path).expanduser().resolve()
+    if not p.is_dir():
+        raise ConfigError(p, "<folder>", "--config-dir: no such folder")
+    os.environ[CONFIG_DIR_ENV] = str(p)
+    return p
+
+
+def config_file(name: str | Path) -> Path:
+    """The file ``name`` (relative, e.g. ``flight.toml`` or ``scenarios/hover.toml``) from the user's
+    config folder when it holds one, else the shipped default."""
+    user = user_config_dir()
+    if user is not None and (user / name).is_file():
+        return user / name
+    return configs_dir() / name
+
+
+def config_names(folder: str) -> list[str]:
+    """The names (file stems) of the ``*.toml`` in ``folder`` of the shipped and the user's configs."""
+    dirs = [configs_dir() / folder]
+    user = user_config_dir()
+    if user is not None:
+        dirs.append(user / folder)
+    return sorted({p.stem for d in dirs for p in d.glob("*.toml")})
 
 
 class ConfigError(ValueError):
@@ -197,8 +238,8 @@ def load_toml(path: str | Path) -> Section:
 
 
 def paper_path() -> Path:
-    """``configs/paper.toml``: every number of the paper (models, MPC, FIS, estimator, studies)."""
-    return configs_dir() / "paper.toml"
+    """``paper.toml``: every number of the paper (models, MPC, FIS, estimator, studies)."""
+    return config_file("paper.toml")
 
 
 PAPER_TABLES = ("model", "mpc", "estimator", "fuzzy", "pd", "robustness", "fis_arx", "paper_poles")
@@ -207,10 +248,10 @@ PAPER_TABLES = ("model", "mpc", "estimator", "fuzzy", "pd", "robustness", "fis_a
 paper_poles: ``flightctl.analysis``)."""
 
 
-def paper_config() -> Section:
-    """``configs/paper.toml`` parsed (freshly, each call) and validated like :func:`load_toml`; a
-    table that is not one of :data:`PAPER_TABLES` is an error."""
-    root = load_toml(paper_path())
+def paper_config(path: str | Path | None = None) -> Section:
+    """``paper.toml`` (:func:`paper_path`, or ``path``) parsed (freshly, each call) and validated like
+    :func:`load_toml`; a table that is not one of :data:`PAPER_TABLES` is an error."""
+    root = load_toml(paper_path() if path is None else path)
     return root.check_keys(*PAPER_TABLES)
 
 
@@ -218,20 +259,20 @@ def check_paper_overrides(overrides: Mapping[str, Any], file: str | Path, path: 
     """Overrides of ``paper.toml`` (a scenario's ``[overrides.*]``, ``--set``): every dotted key must
     name a key of the shipped ``paper.toml`` (the schema: its readers reject any key they do not
     read). ConfigError names ``file``, the dotted key (under ``path``) and the nearest valid key."""
-    check_tree(overrides, paper_config().raw(), file, path)
+    check_tree(overrides, paper_config(configs_dir() / "paper.toml").raw(), file, path)
 
 
 def paper_data() -> dict[str, Any]:
-    """The tables of ``configs/paper.toml`` as a plain dict (a new one each call: callers may merge into it)."""
+    """The tables of ``paper.toml`` as a plain dict (a new one each call: callers may merge into it)."""
     return paper_config().raw()
 
 
 def resolve_config(name_or_path: str | Path, folder: str = "") -> Path:
-    """A config given by path, or by bare name under ``configs/<folder>``."""
+    """A config given by path, or by bare name under ``<folder>`` of the configs (:func:`config_file`)."""
     p = Path(name_or_path)
     if p.suffix == ".toml" and p.exists():
         return p
-    candidate = configs_dir() / folder / (p.name if p.suffix == ".toml" else f"{p.name}.toml")
+    candidate = config_file(Path(folder) / (p.name if p.suffix == ".toml" else f"{p.name}.toml"))
     if candidate.exists():
         return candidate
     raise ConfigError(p, "<file>", f"no such config (looked for {p} and {candidate})")
@@ -253,3 +294,62 @@ def read_tf(sec: Section) -> TFConfig:
     if den[0] == 0.0:
         raise ConfigError(sec.file, f"{sec.path}.den[0]", "leading coefficient must be non-zero")
     return TFConfig(num, den)
+
+
+def _flatten(table: Mapping[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
+    out: list[tuple[str, Any]] = []
+    for key, value in table.items():
+        dotted = f"{prefix}.{key}" if prefix else str(key)
+        if isinstance(value, Mapping):
+            out.extend(_flatten(value, dotted))
+        else:
+            out.append((dotted, value))
+    return out
+
+
+def _tomls(folder: Path) -> list[str]:
+    return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*.toml")) if folder.is_dir() else []
+
+
+def config_sources() -> dict[str, Any]:
+    """Where every setting comes from: each config file (the user's or the shipped one, by
+    :func:`config_file`) and every setting of the top-level files with the file it was read from.
+    ``unused`` lists top-level files of the user's folder that no reader reads (a misspelt name)."""
+    shipped = configs_dir()
+    user = user_config_dir()
+    names = _tomls(shipped)
+    extra = [n for n in _tomls(user) if n not in names] if user is not None else []
+    files = []
+    settings = []
+    for name in names + extra:
+        path = config_file(name)
+        source = "default" if path == shipped / name else "user"
+        files.append({"name": name, "file": str(path), "source": source})
+        if "/" not in name and name in names:
+            for key, value in _flatten(load_toml(path).raw()):
+                settings.append({"file": name, "key": key, "value": value, "from": str(path), "source": source})
+    return {
+        "defaults": str(shipped),
+        "config_dir": str(user) if user is not None else None,
+        "files": files,
+        "settings": settings,
+        "unused": [n for n in extra if "/" not in n],
+    }
+
+
+def init_config_dir(folder: str | Path, force: bool = False) -> list[Path]:
+    """Copy the shipped configs into ``folder`` (same layout) for editing; an existing file is an
+    error unless ``force``. Returns the files written."""
+    src = configs_dir()
+    dst = Path(folder)
+    names = _tomls(src)
+    clash = [n for n in names if (dst / n).exists()]
+    if clash and not force:
+        raise ConfigError(dst / clash[0], "<file>", "exists (config init --force overwrites)")
+    written = []
+    for name in names:
+        target = dst / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes((src / name).read_bytes())
+        written.append(target)
+    return written

@@ -12,7 +12,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from flightctl.config import configs_dir, paper_config, paper_data, paper_path
+from flightctl.config import config_file, paper_config, paper_data, paper_path
 from flightctl.control.hybrid import Autopilot, read_autopilot_config
 from flightctl.links import Transport, open_link
 from flightctl.messages import FlightState
@@ -91,7 +91,7 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
         from flightctl.logs.writer import McapLogger, run_metadata
 
         attach = {"paper.toml": paper_path().read_bytes(),
-                  "flight.toml": (configs_dir() / "flight.toml").read_bytes()}
+                  "flight.toml": config_file("flight.toml").read_bytes()}
         if ms is not None and mission is not None:
             attach[mission_path(mission).name] = mission_path(mission).read_bytes()
         logger = McapLogger(log, metadata=run_metadata("", ap_cfg.controller, ap_cfg.T, link_uri, 0, paper.raw()),

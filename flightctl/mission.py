@@ -1,4 +1,4 @@
-"""Missions: TOML files in ``configs/missions/`` that ``flightctl fly`` flies once airborne.
+"""Missions: TOML files in ``missions/`` of the configs that ``flightctl fly`` flies once airborne.
 
 A mission is a list of ``[[leg]]`` rows played in order, times relative to the mission start:
 waypoints (``kind = "waypoint"``: x, y, z [m], ``yaw_deg``, held for ``hold_s``) and sine legs
@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from flightctl.config import ConfigError, Section, configs_dir, load_toml
+from flightctl.config import ConfigError, Section, config_file, load_toml
 from flightctl.messages import Setpoint
 from flightctl.reference import Reference
 
@@ -75,10 +75,10 @@ class MissionReference(Reference):
 
 
 def mission_path(path: str | Path) -> Path:
-    """A mission by path, or by bare name under ``configs/missions``."""
+    """A mission by path, or by bare name under ``missions/`` of the configs (:func:`flightctl.config.config_file`)."""
     p = Path(path)
     if not p.exists():
-        candidate = configs_dir() / "missions" / (p.name if p.suffix else f"{p.name}.toml")
+        candidate = config_file(Path("missions") / (p.name if p.suffix else f"{p.name}.toml"))
         if not candidate.exists():
             raise ConfigError(p, "<file>", f"no such mission (looked for {p} and {candidate})")
         p = candidate

@@ -1,4 +1,4 @@
-"""Scenarios: TOML files in ``configs/scenarios/`` that fix a flight of the paper.
+"""Scenarios: TOML files in ``scenarios/`` of the configs that fix a flight of the paper.
 
 A scenario names the figure it reproduces, the duration, the controller, the initial position,
 overrides of ``paper.toml`` (``[overrides.*]``), plant options (``[plant]``), and the reference:
@@ -27,7 +27,7 @@ from flightctl.config import (
     Section,
     check_keys,
     check_paper_overrides,
-    configs_dir,
+    config_names,
     load_toml,
     resolve_config,
 )
@@ -190,4 +190,4 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
 
 
 def list_scenarios() -> list[str]:
-    return sorted(p.stem for p in (configs_dir() / "scenarios").glob("*.toml"))
+    return config_names("scenarios")

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from flightctl.config import Section, check_paper_overrides, configs_dir, paper_data, paper_path
+from flightctl.config import Section, check_paper_overrides, config_file, paper_data, paper_path
 from flightctl.control.hybrid import Autopilot, AutopilotConfig, read_autopilot_config
 from flightctl.links.inproc import InprocTransport
 from flightctl.metrics import tracking_metrics
@@ -85,7 +85,7 @@ def build(scenario: Scenario, controller: str | None = None, seed: int | None = 
 
         for ignored in ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma", "pole_shift", "pole_shift_axes"):
             popts.pop(ignored, None)  # linear-plant options: on the 6-DOF plant these come from physics
-        pl = NonlinearPlant(load_nonlinear_params(configs_dir() / "ardrone2_physics.toml", paper_path(), popts),
+        pl = NonlinearPlant(load_nonlinear_params(config_file("ardrone2_physics.toml"), paper_path(), popts),
                             seed=sd)
     else:
         raise ValueError(f"plant {plant!r} not one of {PLANTS}")

@@ -17,7 +17,13 @@ of ``sitl.toml`` are those its readers take (:data:`sitl.plant.linear.PLANT_OPTI
 :class:`sitl.firmware.FirmwareConfig`, :data:`SERVER_KEYS`); a physics file may hold the keys of the
 shipped ``ardrone2_physics.toml`` (plus :data:`PHYSICS_OPTIONAL`, read with a derived default).
 
-Each function takes an explicit path for its file (``None`` = the default in :data:`CONFIGS`), as the
+The default files ship inside the ``flightctl`` package (its ``configs`` folder, :data:`CONFIGS`), the one
+copy both programs read. The SITL finds that folder through the import system
+(:func:`importlib.util.find_spec`), which locates the package without running any of its code. A
+user's own folder of the same layout, named by ``FLIGHTCTL_CONFIG_DIR`` (which ``flightctl
+--config-dir`` sets for the SITL it starts), overrides the defaults file by file.
+
+Each function takes an explicit path for its file (``None`` = the user's file or the default), as the
 ``--paper`` / ``--sitl`` / ``--physics`` options give them; the plants' own loaders
 (:func:`sitl.plant.linear.load_params`, :func:`sitl.plant.nonlinear.load_nonlinear_params`) read the
 model and physics files they are given.
@@ -26,6 +32,8 @@ model and physics files they are given.
 from __future__ import annotations
 
 import difflib
+import importlib.util
+import os
 import tomllib
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -38,6 +46,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "CONFIGS",
+    "CONFIG_DIR_ENV",
     "SitlConfigError",
     "check_physics",
     "check_sitl_toml",
@@ -50,8 +59,15 @@ __all__ = [
     "read_toml",
 ]
 
-CONFIGS = Path(__file__).resolve().parent.parent / "configs"
-"""The directory of the default files."""
+CONFIG_DIR_ENV = "FLIGHTCTL_CONFIG_DIR"
+"""The environment variable naming the user's config folder."""
+
+
+def _shipped_configs() -> Path:
+    spec = importlib.util.find_spec("flightctl")  # a top-level package: found, not imported
+    if spec is None or not spec.submodule_search_locations:
+        raise SitlConfigError("flightctl/configs", "<folder>", "the default configs are not installed")
+    return Path(next(iter(spec.submodule_search_locations))) / "configs"
 
 PathLike = Path | str
 
@@ -70,6 +86,10 @@ class SitlConfigError(ValueError):
         self.key = key
         self.problem = problem
         super().__init__(f"{file}: {key}: {problem}")
+
+
+CONFIGS = _shipped_configs()
+"""The directory of the default files (the ``configs`` package data of ``flightctl``)."""
 
 
 def _unknown(file: PathLike, key: str, known: Iterable[str]) -> SitlConfigError:
@@ -117,8 +137,14 @@ def check_physics(data: Mapping[str, Any], file: PathLike) -> None:
 
 
 def config_path(name: str, path: PathLike | None = None) -> Path:
-    """``path`` when given, else the default file ``name`` in :data:`CONFIGS`."""
-    return Path(path) if path else CONFIGS / name
+    """``path`` when given, else ``name`` in the user's folder (``FLIGHTCTL_CONFIG_DIR``) when it holds
+    that file, else the default file ``name`` in :data:`CONFIGS`."""
+    if path:
+        return Path(path)
+    user = os.environ.get(CONFIG_DIR_ENV, "")
+    if user and (Path(user) / name).is_file():
+        return Path(user) / name
+    return CONFIGS / name
 
 
 def read_toml(path: PathLike) -> dict[str, Any]:
@@ -132,7 +158,7 @@ def read_toml(path: PathLike) -> dict[str, Any]:
 
 
 def load_sitl_toml(sitl: PathLike | None = None) -> dict[str, Any]:
-    """``sitl.toml`` (default :data:`CONFIGS`), ``{}`` when the file does not exist; its keys checked
+    """``sitl.toml`` (default :func:`config_path`), ``{}`` when the file does not exist; its keys checked
     (:func:`check_sitl_toml`)."""
     path = config_path("sitl.toml", sitl)
     if not path.exists():

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from flightctl.config import configs_dir, paper_path
+from flightctl.config import config_file, paper_path
 from sitl.plant.linear import LinearPlant, load_params
 from sitl.plant.nonlinear import NonlinearPlant, load_nonlinear_params
 
@@ -52,8 +52,7 @@ def step_response(plant: Any, loop: str, amplitude: float, duration: float, dt: 
 
 
 def plant_fit_study(plot_dir: Path | None = None) -> tuple[dict[str, Any], str]:
-    cfg = configs_dir()
-    nl = NonlinearPlant(load_nonlinear_params(cfg / "ardrone2_physics.toml", paper_path()))
+    nl = NonlinearPlant(load_nonlinear_params(config_file("ardrone2_physics.toml"), paper_path()))
     lin = LinearPlant(load_params(paper_path(), {"crosscoupling": False}))
     loops: dict[str, Any] = {}
     curves: dict[str, Any] = {}

@@ -26,7 +26,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
-from flightctl.config import configs_dir
+from flightctl.config import config_file
 from flightctl.sim import run_sim
 from sitl.plant.linear import LinearPlant, load_params
 from sitl.plant.nonlinear import NonlinearPlant, load_nonlinear_params
@@ -73,8 +73,7 @@ def _plain_float(on: bool) -> Iterator[None]:
 
 
 def _nonlinear_plant() -> NonlinearPlant:
-    cfg = configs_dir()
-    return NonlinearPlant(load_nonlinear_params(cfg / "ardrone2_physics.toml", cfg / "paper.toml"))
+    return NonlinearPlant(load_nonlinear_params(config_file("ardrone2_physics.toml"), config_file("paper.toml")))
 
 
 def _alternate(measure: Callable[[bool], tuple[float, float]], rounds: int) -> tuple[list[Any], list[Any]]:
@@ -89,10 +88,9 @@ def _alternate(measure: Callable[[bool], tuple[float, float]], rounds: int) -> t
 
 
 def run(quick: bool = False, baseline: bool = False) -> dict[str, Any]:
-    cfg = configs_dir()
     sim_s = 2.0 if quick else 10.0
     nl = _nonlinear_plant()
-    lin = LinearPlant(load_params(cfg / "paper.toml"))
+    lin = LinearPlant(load_params(config_file("paper.toml")))
     kernel = "compiled" if nl._kernel is not None else "plain"
     r_nl, r_nl_cpu = _rtf(nl, sim_s)
     r_lin, r_lin_cpu = _rtf(lin, sim_s)

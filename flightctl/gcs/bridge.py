@@ -41,7 +41,7 @@ import time
 from dataclasses import replace
 from typing import Any
 
-from flightctl.config import LOOPS, configs_dir, load_toml
+from flightctl.config import LOOPS, config_file, load_toml
 from flightctl.control.mpc import LoopMPC
 from flightctl.gcs.face import (
     Arm,
@@ -141,7 +141,7 @@ def mpc_config_with(ax: str, cfg: Any, suffix: str, value: float) -> Any:
 class GcsBridge:
     def __init__(self, connstr: str, sup: FlightSupervisor, autopilot: Any, loop: Any,
                  signing_key: bytes | None = None, key_path: str | os.PathLike[str] | None = None) -> None:
-        root = load_toml(configs_dir() / "flight.toml").sub("gcs", required=False).check_keys(
+        root = load_toml(config_file("flight.toml")).sub("gcs", required=False).check_keys(
             "gcs_sysid", "home_lat", "home_lon", "home_alt")
         self.home = (root.number("home_lat", 47.397742, -90, 90), root.number("home_lon", 8.545594, -180, 180),
                      root.number("home_alt", 488.0, -500, 9000))
@@ -153,7 +153,7 @@ class GcsBridge:
         if not ids or not all(isinstance(i, int) and not isinstance(i, bool) and 1 <= i <= 255 for i in ids):
             from flightctl.config import ConfigError
 
-            raise ConfigError(configs_dir() / "flight.toml", "gcs.gcs_sysid", "an id or a list of ids in [1, 255]")
+            raise ConfigError(config_file("flight.toml"), "gcs.gcs_sysid", "an id or a list of ids in [1, 255]")
         self.face = GcsFace(param_table(sup, autopilot), gcs_sysid=ids, announce_states=True,
                             signing_clock=wall_timestamp)
         self.key_path = os.fspath(key_path) if key_path is not None else None

@@ -19,7 +19,7 @@ Open: sockets, navdata request, bootstrap (``general:navdata_demo``, CONFIG ACK 
 ``AT*CTRL=5``) bounded by ``connect_timeout`` (default 3 s, re-sending the request), then
 ``AT*CONFIG`` of ``control:euler_angle_max``, ``control:control_vz_max``, ``control:control_yaw``,
 ``control:altitude_max`` from the vehicle config (option ``vehicle=`` a dict like the ``[ardrone]``
-table, else ``configs/ardrone2.toml``), then ``AT*FTRIM``. Close only closes the sockets: it commands
+table, else ``ardrone2.toml`` of the configs), then ``AT*FTRIM``. Close only closes the sockets: it commands
 nothing (the runtime lands before closing).
 
 Sign conventions and scaling (mirrors ``sitl/firmware.py``, which documents them in full)
@@ -61,7 +61,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from flightctl.config import check_keys, configs_dir
+from flightctl.config import check_keys, config_file
 from flightctl.links.base import FlightAction, LinkError, Transport
 from flightctl.messages import Command, VehicleState
 from protocols.ardrone.at import AtCommand, Ftrim, Pcmd, PcmdFlag, Ref
@@ -193,8 +193,8 @@ VEHICLE_KEYS: dict[str, tuple[str, ...]] = {
 
 
 def load_vehicle(path: str | None = None) -> dict[str, Any]:
-    """The ``[ardrone]`` table of configs/ardrone2.toml (or ``path``); {} if the file is missing."""
-    p = configs_dir() / "ardrone2.toml" if path is None else path
+    """The ``[ardrone]`` table of ardrone2.toml (or ``path``); {} if the file is missing."""
+    p = config_file("ardrone2.toml") if path is None else path
     try:
         with open(p, "rb") as fh:
             data = tomllib.load(fh)

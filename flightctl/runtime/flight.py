@@ -7,7 +7,7 @@ or send nothing. It calls the link's flight actions (arm, take-off, land) itself
 
 What it decides is the transition table :data:`TRANSITIONS`: rows of (states, conditions) ->
 (action, what the loop does, reason), tried in a fixed priority order (described above the table).
-The failsafes among them (thresholds in ``configs/flight.toml``, in seconds of the loop's clock)
+The failsafes among them (thresholds in ``flight.toml``, in seconds of the loop's clock)
 are listed in :data:`FAILSAFES`, which the README's failsafe table is checked against. Navdata
 that returns after a loss is used again at once (the link reconnects itself).
 """
@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from flightctl.config import ConfigError, configs_dir, load_toml
+from flightctl.config import ConfigError, config_file, load_toml
 from flightctl.messages import FlightState, Setpoint, VehicleState
 from flightctl.mission import MissionReference
 from flightctl.reference import Reference
@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class FlightConfig:
-    """``configs/flight.toml``: loop rate, stage budgets, take-off and failsafe thresholds."""
+    """``flight.toml``: loop rate, stage budgets, take-off and failsafe thresholds."""
 
     rate_hz: float = 100.0
     budget_read_us: float = 2000.0
@@ -61,7 +61,7 @@ FLIGHT_TABLES = ("loop", "budgets_us", "takeoff", "failsafe", "yaw", "log", "gcs
 
 
 def read_flight_config(path: str | Path | None = None) -> FlightConfig:
-    p = Path(path) if path is not None else configs_dir() / "flight.toml"
+    p = Path(path) if path is not None else config_file("flight.toml")
     root = load_toml(p).check_keys(*FLIGHT_TABLES)
     loop = root.sub("loop", required=False).check_keys("rate_hz")
     b = root.sub("budgets_us", required=False).check_keys("read", "estimate", "control", "send")
@@ -749,6 +749,6 @@ _NEXT = Out.NEXT
 
 
 def default_log_folder() -> Path:
-    """``[log] folder`` of configs/flight.toml (relative to the current directory), default ``logs``."""
-    root = load_toml(configs_dir() / "flight.toml")
+    """``[log] folder`` of flight.toml (relative to the current directory), default ``logs``."""
+    root = load_toml(config_file("flight.toml"))
     return Path(root.sub("log", required=False).string("folder", "logs"))

@@ -17,6 +17,7 @@ from flightctl.logs.writer import McapLogger
 from flightctl.sim import run_sim
 
 ROOT = Path(__file__).resolve().parents[3]
+PAPER_TOML = ROOT / "flightctl" / "configs" / "paper.toml"
 
 
 def _eq(a: float | None, b: float) -> bool:
@@ -28,7 +29,7 @@ def sim_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list, objec
     path = tmp_path_factory.mktemp("log") / "hover.mcap"
     recs: list = []
     lg = McapLogger(path, metadata={"seed": "0", "link": "inproc://", "config": {"paper": {"T": 0.01}}},
-                    attachments={"paper.toml": (ROOT / "configs" / "paper.toml").read_bytes()}, period_s=0.01,
+                    attachments={"paper.toml": PAPER_TOML.read_bytes()}, period_s=0.01,
                     raw=True, fuzzy_gain=0.5)
 
     def cb(rec: object) -> None:
@@ -100,7 +101,7 @@ def test_metadata_and_attachments(sim_log: tuple) -> None:
     assert info["compression"] in ("zstd", "lz4", "none")
     assert "git_revision" in info
     assert log.meta_json("config", "paper") == {"T": 0.01}
-    assert log.attachments["paper.toml"] == (ROOT / "configs" / "paper.toml").read_bytes()
+    assert log.attachments["paper.toml"] == PAPER_TOML.read_bytes()
     assert log.meta_json("result", "metrics")["rmse"] == run.result["metrics"]["rmse"]
     assert log.metadata["log_stats"]["dropped"] == "0"
 
