@@ -17,6 +17,10 @@ The position model is the velocity TF followed by an integrator, realized as the
 continuous augmented system, so its velocity part is exactly the ZOH discretization of the TF.
 State order: ``[position, w_1, ..., w_n]`` with ``w`` the controllable-canonical states of the
 velocity TF (``v = C_v w``).
+
+The realization and the ZOH are written out here on :func:`scipy.linalg.expm` (the same arithmetic as
+``scipy.signal.tf2ss`` and ``cont2discrete(method="zoh")``, so the matrices are the same to the last
+bit) rather than imported from ``scipy.signal``, whose import alone costs more than a short sim.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import signal
+from scipy.linalg import expm
 
 from flightctl.config import LOOPS, Section, TFConfig, read_tf
 
@@ -64,14 +68,45 @@ class LoopModel:
         return x
 
 
+def tf2ss(num: tuple[float, ...] | np.ndarray, den: tuple[float, ...] | np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Controllable canonical realization (A, B, C, D) of num(s)/den(s), highest power first: the
+    realization of MATLAB's and scipy's ``tf2ss``. ``den[0]`` must be non-zero, ``len(num) <= len(den)``."""
+    d = np.asarray(den, dtype=float)
+    n = np.asarray(num, dtype=float) / d[0]
+    d = d / d[0]
+    lead = 0  # numerator coefficients that are zero to rounding are no coefficients
+    while lead < n.size - 1 and abs(n[lead]) <= 1e-14:
+        lead += 1
+    n = n[lead:]
+    K = d.size
+    if n.size > K:
+        raise ValueError("improper transfer function: num is longer than den")
+    n = np.concatenate((np.zeros(K - n.size), n))
+    A = np.vstack((-d[1:][np.newaxis, :], np.eye(K - 2, K - 1)))
+    B = np.eye(K - 1, 1)
+    C = n[np.newaxis, 1:] - np.outer(n[:1], d[1:])
+    D = n[:1].reshape(1, 1)
+    return A, B, C, D
+
+
+def zoh(A: np.ndarray, B: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretization at period ``T``: ``expm(T [[A, B], [0, 0]])`` = [[Ad, Bd], [0, I]]."""
+    n, m = A.shape[0], B.shape[1]
+    em = np.vstack((np.hstack((A, B)), np.zeros((m, n + m))))
+    ms = expm(T * em)[:n, :]
+    return ms[:, :n], ms[:, n:]
+
+
 def discretize_tf(tf: TFConfig, T: float) -> tuple[np.ndarray, np.ndarray]:
     """ZOH discretization of a continuous TF; returns (num, den) in z, den monic."""
-    num, den, _ = signal.cont2discrete((np.array(tf.num), np.array(tf.den)), T, method="zoh")
-    num = np.atleast_1d(np.squeeze(num))
-    den = np.atleast_1d(np.squeeze(den))
+    A, B, C, D = tf2ss(tf.num, tf.den)
+    Ad, Bd = zoh(A, B, T)
+    den = np.atleast_1d(np.poly(Ad))
+    num = np.atleast_1d(np.poly(Ad - Bd @ C) + (D[0, 0] - 1.0) * den)
     num = num / den[0]
     den = den / den[0]
-    # cont2discrete pads the numerator to den's length; drop the structural leading zero
+    # the numerator comes padded to den's length; drop the structural leading zero
     while num.size > 1 and abs(num[0]) < 1e-14 * max(1.0, float(np.max(np.abs(num)))):
         num = num[1:]
     return num, den
@@ -79,7 +114,7 @@ def discretize_tf(tf: TFConfig, T: float) -> tuple[np.ndarray, np.ndarray]:
 
 def position_model(loop: str, tf: TFConfig, T: float, input_unit: str) -> LoopModel:
     """Exact ZOH of [velocity TF -> integrator] with position as output."""
-    Av, Bv, Cv, Dv = signal.tf2ss(np.array(tf.num), np.array(tf.den))
+    Av, Bv, Cv, Dv = tf2ss(tf.num, tf.den)
     if np.any(np.abs(Dv) > 0):
         raise ValueError(f"{loop}: transfer function must be strictly proper")
     nv = Av.shape[0]
@@ -91,7 +126,7 @@ def position_model(loop: str, tf: TFConfig, T: float, input_unit: str) -> LoopMo
     Bc[1:, 0] = Bv[:, 0]
     Cc = np.zeros((1, nv + 1))
     Cc[0, 0] = 1.0
-    Ad, Bd, _, _, _ = signal.cont2discrete((Ac, Bc, Cc, np.zeros((1, 1))), T, method="zoh")
+    Ad, Bd = zoh(Ac, Bc, T)
     Cvel = np.zeros((1, nv + 1))
     Cvel[0, 1:] = Cv[0]
     return LoopModel(loop, T, np.asarray(Ad), np.asarray(Bd), Cc, Cvel, input_unit, tf)

@@ -33,9 +33,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import signal
 
-from sitl.integrators import zoh_discretize
+from sitl.integrators import tf2ss, zoh_discretize
 
 AXES = ("x", "y", "z")
 LOOP_OF_AXIS = {"x": "pitch", "y": "roll", "z": "vertical"}
@@ -197,7 +196,7 @@ class _Axis:
 
     def __init__(self, num: tuple[float, ...], den: tuple[float, ...], unit_scale: float,
                  wu: np.ndarray | None = None) -> None:
-        A, B, C, _ = signal.tf2ss(np.array(num), np.array(den))
+        A, B, C, _ = tf2ss(np.array(num), np.array(den))
         n = A.shape[0]
         self.Ac = np.zeros((n + 1, n + 1))
         self.Ac[0, 1:] = C[0]

@@ -60,10 +60,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import signal
 
 from protocols.units import unit_quaternion_to_euler
-from sitl.integrators import zoh_discretize
+from sitl.integrators import tf2ss, zoh_discretize
 from sitl.plant.linear import UNIT_SCALE, Gust, PlantState, add_measurement_noise
 
 PLANT_RATE_HZ = 2000.0
@@ -262,7 +261,7 @@ class _RefModel:
         for _ in range(n_extra):
             num_a = num_a * wf
             den_a = np.polymul(den_a, [1.0, wf])
-        A, B, C, _ = signal.tf2ss(num_a, den_a)
+        A, B, C, _ = tf2ss(num_a, den_a)
         rows = [C[0]]
         for _ in range(n_deriv):
             rows.append(rows[-1] @ A)
