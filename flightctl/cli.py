@@ -1,5 +1,9 @@
 """flightctl command line: fly, simulate, analyze, review logs, benchmark. With --json - stdout carries
-exactly one JSON document and every human line (status, tables, warnings) goes to stderr."""
+exactly one JSON document and every human line (status, tables, warnings) goes to stderr.
+
+Configs: the shipped defaults, overridden file by file by a folder of the same layout given with
+--config-dir DIR (any command) or FLIGHTCTL_CONFIG_DIR; `flightctl config show` says where each
+setting comes from."""
 
 from __future__ import annotations
 
@@ -9,12 +13,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
+# start-up: nothing heavy at module level (numpy, the studies, mcap, matplotlib are imported by the
+# command that needs them), so `flightctl --help` answers at once
 from flightctl import __version__
 from flightctl.config import ConfigError
-from flightctl.report import bench_table, emit, error_doc, fly_summary, sim_summary
-from sitl.blas import single_threaded_blas
 
 COMMAND_LINE = "<command line>"
+NO_BLAS = frozenset({"config"})
+"""Commands that need no numerics (no BLAS thread limit, no numpy import)."""
 
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
@@ -53,6 +59,7 @@ def _parse_set(items: list[str]) -> dict[str, Any]:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
+    from flightctl.report import emit, sim_summary
     from flightctl.sim import run_sim
 
     overrides = _parse_set(args.set or [])
@@ -76,6 +83,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     import inspect
 
     from flightctl.analysis import studies
+    from flightctl.report import emit
 
     fn = studies.STUDIES[args.study]
     kw: dict[str, Any] = {"plot_dir": Path(args.plot) if args.plot else None}
@@ -91,6 +99,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     from flightctl.bench import run_bench
+    from flightctl.report import bench_table, emit
 
     doc = run_bench(quick=args.quick)
     emit(doc, bench_table(doc), args.json)
@@ -100,6 +109,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_fly(args: argparse.Namespace) -> int:
     from flightctl.fly import run_fly
     from flightctl.links import LinkError
+    from flightctl.report import emit, error_doc, fly_summary
 
     try:
         log = args.log
@@ -157,6 +167,32 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     return _run_sitl_child(cmd)
 
 
+def cmd_config(args: argparse.Namespace) -> int:
+    """``config show``: every setting and the file it comes from; ``config init DIR``: copy the defaults."""
+    from flightctl.config import config_sources, init_config_dir
+    from flightctl.report import emit
+
+    if args.config_command == "init":
+        files = init_config_dir(args.dir, force=args.force)
+        human = "\n".join(f"wrote {f}" for f in files) + (
+            f"\nedit them, then: flightctl --config-dir {args.dir} ... (or FLIGHTCTL_CONFIG_DIR={args.dir})")
+        emit({"dir": str(args.dir), "files": [str(f) for f in files]}, human, args.json)
+        return 0
+    doc = config_sources()
+    lines = [f"defaults: {doc['defaults']}", f"config dir: {doc['config_dir'] or '(none)'}"]
+    current = None
+    for item in doc["settings"]:
+        if item["file"] != current:
+            current = item["file"]
+            lines.append(f"\n[{current}] from {item['from']} ({item['source']})")
+        lines.append(f"  {item['key']} = {item['value']!r}")
+    lines.append("")
+    lines += [f"{f['name']}: {f['file']} ({f['source']})" for f in doc["files"] if "/" in f["name"]]
+    lines += [f"WARNING: {n} in the config dir is not a config file flightctl reads" for n in doc["unused"]]
+    emit(doc, "\n".join(lines), args.json)
+    return 0
+
+
 def _run_sitl_child(cmd: list[str]) -> int:
     """Run the SITL program, forwarding SIGINT/SIGTERM to it and waiting for it to stop (it closes its truth
     log and prints what the impairment did on the way out); returns its exit code."""
@@ -183,12 +219,16 @@ def _run_sitl_child(cmd: list[str]) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="flightctl", description=__doc__)
+    p = argparse.ArgumentParser(prog="flightctl", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"flightctl {__version__}")
+    p.add_argument("--config-dir", metavar="DIR", default=None,
+                   help="your config folder (same layout as `flightctl config init DIR` writes): its files "
+                        "override the shipped defaults file by file (default $FLIGHTCTL_CONFIG_DIR)")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("sim", help="fly a scenario in process (lockstep, unpaced)")
-    s.add_argument("--scenario", required=True, help="name in configs/scenarios or a .toml path")
+    s.add_argument("--scenario", required=True, help="name in the configs' scenarios/ or a .toml path")
     s.add_argument("--controller", choices=("hybrid", "mpc", "pd"))
     s.add_argument("--plant", default="linear", choices=("linear", "nonlinear"))
     s.add_argument("--duration", type=float)
@@ -215,15 +255,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     f = sub.add_parser("fly", help="fly a vehicle over a link (wall-clock paced)")
     f.add_argument("--link", required=True, help="ardrone://HOST[?at=5556&navdata=5554] or inproc://")
-    f.add_argument("--mission", help="mission TOML (configs/missions/NAME.toml or a path)")
-    f.add_argument("--rate", type=float, help="loop rate [Hz] (default configs/flight.toml)")
+    f.add_argument("--mission", help="mission: a name in the configs' missions/ or a .toml path")
+    f.add_argument("--rate", type=float, help="loop rate [Hz] (default flight.toml)")
     f.add_argument("--controller", default="hybrid", choices=("hybrid", "mpc", "pd"))
     f.add_argument("--max-duration", type=float, default=600.0, help="land after this many seconds")
     f.add_argument("--gcs", metavar="CONNSTR", nargs="?", const="udpout:127.0.0.1:14550",
                    help="MAVLink ground-station face (default udpout:127.0.0.1:14550); without --mission, "
                         "wait on the ground for the ground station to arm, take off, move and land")
     f.add_argument("--json", metavar="FILE|-")
-    f.add_argument("--log", metavar="F.mcap", help="MCAP log (default: [log] folder of configs/flight.toml)")
+    f.add_argument("--log", metavar="F.mcap", help="MCAP log (default: [log] folder of flight.toml)")
     f.add_argument("--no-log", action="store_true", help="do not write the default log")
     f.add_argument("--log-raw", action="store_true", help="also log every raw datagram of the link (/link/raw)")
     f.add_argument("--mavlink-key", metavar="F",
@@ -263,22 +303,68 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", metavar="FILE|-")
     b.add_argument("--quick", action="store_true", help="fewer samples (smoke run)")
     b.set_defaults(func=cmd_bench)
+
+    c = sub.add_parser("config", help="show where every setting comes from, or copy the defaults out for editing")
+    csub = c.add_subparsers(dest="config_command", required=True)
+    cs = csub.add_parser("show", help="every setting with the file it comes from (the config dir or the defaults)")
+    cs.add_argument("--json", metavar="FILE|-")
+    ci = csub.add_parser("init", help="copy the default configs into DIR (then use --config-dir DIR)")
+    ci.add_argument("dir", metavar="DIR", type=Path)
+    ci.add_argument("--force", action="store_true", help="overwrite files that exist")
+    ci.add_argument("--json", metavar="FILE|-")
+    c.set_defaults(func=cmd_config)
+
+    _config_dir_everywhere(p)
     return p
+
+
+def _config_dir_everywhere(parser: argparse.ArgumentParser) -> None:
+    """``--config-dir`` also after the (sub)command's name, on every subcommand at any depth (it
+    leaves the global value alone unless given there)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for child in dict.fromkeys(action.choices.values()):  # aliases share a parser
+                if "--config-dir" not in child._option_string_actions:
+                    child.add_argument("--config-dir", metavar="DIR", default=argparse.SUPPRESS,
+                                       help="your config folder (see flightctl --help)")
+                _config_dir_everywhere(child)
+
+
+def _error_doc(kind: str, message: str, json_to: str | None) -> None:
+    from flightctl.report import error_doc
+
+    error_doc(kind, message, json_to)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    single_threaded_blas()  # small matrices only: BLAS threads would just spin beside the loop (sitl.blas)
+    json_to = getattr(args, "json", None)
     try:
+        if args.config_dir is not None:
+            from flightctl.config import set_config_dir
+
+            set_config_dir(args.config_dir)  # also for the processes a command starts (the SITL)
+        if args.command not in NO_BLAS:
+            from sitl.blas import single_threaded_blas
+
+            single_threaded_blas()  # small matrices only: BLAS threads would just spin beside the loop
         return int(args.func(args))
     except ConfigError as exc:
         print(f"flightctl: config error: {exc}", file=sys.stderr)
-        error_doc("config", str(exc), getattr(args, "json", None))
+        _error_doc("config", str(exc), json_to)
+        return 2
+    except ModuleNotFoundError as exc:
+        missing = (exc.name or "").split(".")[0]
+        if not missing or missing in ("flightctl", "sitl", "protocols"):
+            raise
+        hint = {"matplotlib": "plots need matplotlib"}.get(missing, f"this command needs {missing}")
+        print(f"flightctl: error: {hint}: pip install {missing}", file=sys.stderr)
+        _error_doc("missing-module", f"{hint}: pip install {missing}", json_to)
         return 2
     except (ValueError, OSError) as exc:
         print(f"flightctl: error: {exc}", file=sys.stderr)
-        error_doc("error", str(exc), getattr(args, "json", None))
+        _error_doc("error", str(exc), json_to)
         return 2
 
 

@@ -6,8 +6,6 @@ import argparse
 import sys
 from typing import Any
 
-from flightctl.report import emit
-
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``log`` on the ``flightctl`` subparsers."""
@@ -37,6 +35,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def cmd_log(args: argparse.Namespace) -> int:
     from flightctl.logs.review import LogError, export_csv, plot, read_log, read_truth, summary, summary_text
+    from flightctl.report import emit
 
     try:
         log = read_log(args.file)
