@@ -62,6 +62,7 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
     paper = paper_config()
     ap_cfg = read_autopilot_config(paper, controller, T=T)
     autopilot = Autopilot(ap_cfg)
+    autopilot.fis.precompute()  # the paced loop never computes a FIS lookup cell
     opts = dict(link_options or {})
     link_uri = link.uri if isinstance(link, Transport) else link
     key: bytes | None = None

@@ -41,6 +41,7 @@ def _closed_loop(solver: str, steps: int,
     cfg, plant, _ = build(sc, "hybrid",
                           overrides={"mpc": {"solver": solver, "check_unconstrained": check_unconstrained}})
     ap = Autopilot(cfg)
+    ap.fis.precompute()  # time the steps, not the first visit of each FIS lookup cell
     link_T = cfg.T
     step_ns: list[int] = []
     qp_ns: list[int] = []
@@ -83,6 +84,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     sc = load_scenario("crosscoupling")
     cfg, _, _ = build(sc, "hybrid")
     ap = Autopilot(cfg)
+    ap.fis.precompute()  # time the steps, not the first visit of each FIS lookup cell
     ks = [(ap.mpcs[lp].k_N, ap.mpcs[lp].k_r, np.zeros(ap.mpcs[lp].model.n)) for lp in ap.mpcs]
     ns = []
     r = np.ones(10)
@@ -128,6 +130,7 @@ def run(quick: bool = False) -> dict[str, Any]:
     except Exception:  # noqa: BLE001 - cvxpy is an optional bench extra
         pass
     fis = FuzzyCompensator(FuzzyConfig())
+    fis.precompute()
     rng = np.random.default_rng(0)
     pts = rng.uniform(-1, 1, (steps, 2))
     ex, lk = [], []

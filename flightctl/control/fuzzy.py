@@ -77,6 +77,7 @@ bilinear error falls off only linearly in the step: the worst error is about 2.4
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -216,7 +217,8 @@ class FuzzyLookup:
     microsecond or two. Inputs outside the range are clipped; NaN raises ``ValueError``.
     """
 
-    __slots__ = ("_np", "_nr", "_fold_p", "_fold_r", "_p0", "_r0", "_sp", "_sr", "_flat")
+    __slots__ = ("_np", "_nr", "_fold_p", "_fold_r", "_p0", "_r0", "_sp", "_sr", "_flat", "_ready", "_nodes",
+                 "_full")
 
     def __init__(self, values: ArrayLike, fold_p: bool = False, fold_r: bool = False) -> None:
         """Build from ``values[i, j] = f(x_i, y_j)``.
@@ -242,6 +244,47 @@ class FuzzyLookup:
         self._sp: float = (self._np - 1) / (1.0 - self._p0)
         self._sr: float = (self._nr - 1) / (1.0 - self._r0)
         self._flat: list[float] = [float(x) for x in v.ravel()]
+        self._ready: bytearray | None = None  # lazy tables only: which cells have their 4 nodes
+        self._nodes: Callable[[list[int], list[int]], list[float]] | None = None
+        self._full: Callable[[], NDArray[np.float64]] | None = None
+
+    @classmethod
+    def lazy(cls, shape: tuple[int, int], nodes: Callable[[list[int], list[int]], list[float]],
+             full: Callable[[], NDArray[np.float64]], fold_p: bool = False, fold_r: bool = False) -> FuzzyLookup:
+        """A table whose nodes are computed when a lookup first needs them: ``nodes(I, J)`` gives the
+        values at the nodes ``(I[k], J[k])``, ``full()`` the whole ``shape`` array (for :meth:`grid`).
+        Both must give the same value for a node, so a lookup never depends on the order of lookups.
+        Sampling a whole surface takes longer than a short flight; a flight visits few cells."""
+        self = cls(np.zeros((2, 2)), fold_p=fold_p, fold_r=fold_r)
+        n_p, n_r = shape
+        self._np, self._nr = n_p, n_r
+        self._sp = (n_p - 1) / (1.0 - self._p0)
+        self._sr = (n_r - 1) / (1.0 - self._r0)
+        self._flat = [math.nan] * (n_p * n_r)
+        self._ready = bytearray(n_p * n_r)
+        self._nodes = nodes
+        self._full = full
+        return self
+
+    def _fill(self, k: int) -> None:
+        """Compute the missing nodes of the cell whose lower corner is the flat index ``k``."""
+        nr = self._nr
+        v = self._flat
+        corners = [c for c in (k, k + 1, k + nr, k + nr + 1) if v[c] != v[c]]
+        if corners:
+            assert self._nodes is not None
+            for c, value in zip(corners, self._nodes([c // nr for c in corners], [c % nr for c in corners]),
+                                strict=True):
+                v[c] = value
+        assert self._ready is not None
+        self._ready[k] = 1
+
+    def _complete(self) -> None:
+        if self._ready is not None:
+            assert self._full is not None
+            self._flat = [float(x) for x in np.asarray(self._full(), dtype=np.float64).ravel()]
+            self._ready = None
+            self._nodes = self._full = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -258,7 +301,8 @@ class FuzzyLookup:
         return np.linspace(self._p0, 1.0, self._np), np.linspace(self._r0, 1.0, self._nr)
 
     def grid(self) -> NDArray[np.float64]:
-        """Copy of the sampled values as an ``(n_p, n_r)`` array."""
+        """Copy of the sampled values as an ``(n_p, n_r)`` array (a lazy table is completed first)."""
+        self._complete()
         return np.asarray(self._flat, dtype=np.float64).reshape(self._np, self._nr)
 
     def __call__(self, p: float, r: float) -> float:
@@ -297,8 +341,10 @@ class FuzzyLookup:
         else:
             j = int(y)
             fy = y - j
-        v = self._flat
         k = i * nr + j
+        if self._ready is not None and not self._ready[k]:
+            self._fill(k)
+        v = self._flat
         gx = 1.0 - fx
         lo = gx * v[k] + fx * v[k + nr]
         hi = gx * v[k + 1] + fx * v[k + nr + 1]
@@ -480,13 +526,7 @@ class FuzzyCompensator:
         return self._out_gain * self.normalized(p, r)
 
     # ------------------------------------------------------------------ fast path
-    def _build_lookup(self, n: int) -> FuzzyLookup:
-        """Sample the exact normalized surface; ``n`` points per unit length of each axis.
-
-        An axis is folded onto ``[0, 1]`` when the rule table is mirror-symmetric in that
-        input (the surface is then exactly even in it), otherwise it spans ``[-1, 1]`` with
-        ``2 n - 1`` points. Either way the step is ``1 / (n - 1)``.
-        """
+    def _lookup_axes(self, n: int) -> tuple[NDArray[np.float64], NDArray[np.float64], bool, bool, bool]:
         table = self._table
         fold_p = bool(np.array_equal(table, table[::-1, :]))
         fold_r = bool(np.array_equal(table, table[:, ::-1]))
@@ -494,7 +534,47 @@ class FuzzyCompensator:
         half = np.abs(full[n - 1 :])  # exactly 0 ... 1
         xp = half if fold_p else full
         xr = half if fold_r else full
-        if fold_p and fold_r and np.array_equal(table, table.T):
+        return xp, xr, fold_p, fold_r, bool(fold_p and fold_r and np.array_equal(table, table.T))
+
+    def _build_lookup(self, n: int) -> FuzzyLookup:
+        """The bilinear lookup of the exact normalized surface, ``n`` points per unit length of each
+        axis, its nodes computed as lookups first need them (:meth:`FuzzyLookup.lazy`; the same
+        values as :meth:`_sample_lookup`, node for node)."""
+        xp, xr, fold_p, fold_r, sym = self._lookup_axes(n)
+        pins = self._lookup_pins(n, xp, xr, fold_p, fold_r)
+
+        def nodes(rows: list[int], cols: list[int]) -> list[float]:
+            if sym:  # f(p, r) == f(r, p) exactly: evaluate the node of the upper triangle
+                rows, cols = [min(i, j) for i, j in zip(rows, cols, strict=True)], \
+                    [max(i, j) for i, j in zip(rows, cols, strict=True)]
+            z = self.normalized_array(xp[rows], xr[cols])
+            return [pins.get((i, j), float(v)) for i, j, v in zip(rows, cols, z, strict=True)]
+
+        return FuzzyLookup.lazy((xp.shape[0], xr.shape[0]), nodes, lambda: self._sample_lookup(n),
+                                fold_p=fold_p, fold_r=fold_r)
+
+    def _lookup_pins(self, n: int, xp: NDArray[np.float64], xr: NDArray[np.float64], fold_p: bool,
+                     fold_r: bool) -> dict[tuple[int, int], float]:
+        """The nodes that define the normalization, pinned to the exact scalar values, so that the
+        lookup is exactly 0 at level and exactly 1 at the corners."""
+        ip = 0 if fold_p else n - 1
+        ir = 0 if fold_r else n - 1
+        pins = {(ip, ir): self.normalized(0.0, 0.0)}
+        for i in {0, xp.shape[0] - 1}:
+            for j in {0, xr.shape[0] - 1}:
+                if abs(xp[i]) == 1.0 and abs(xr[j]) == 1.0:
+                    pins[(i, j)] = self.normalized(float(xp[i]), float(xr[j]))
+        return pins
+
+    def _sample_lookup(self, n: int) -> NDArray[np.float64]:
+        """Sample the exact normalized surface; ``n`` points per unit length of each axis.
+
+        An axis is folded onto ``[0, 1]`` when the rule table is mirror-symmetric in that
+        input (the surface is then exactly even in it), otherwise it spans ``[-1, 1]`` with
+        ``2 n - 1`` points. Either way the step is ``1 / (n - 1)``.
+        """
+        xp, xr, fold_p, fold_r, sym = self._lookup_axes(n)
+        if sym:
             # f(p, r) == f(r, p) exactly (same firing strengths, same consequents), so only
             # the upper triangle of the quadrant is evaluated.
             iu = np.triu_indices(xp.shape[0])
@@ -504,16 +584,14 @@ class FuzzyCompensator:
         else:
             P, R = np.meshgrid(xp, xr, indexing="ij")
             z = self.normalized_array(P, R)
-        # Pin the nodes that define the normalization to the exact scalar values, so that
-        # the lookup is exactly 0 at level and exactly 1 at the corners.
-        ip = 0 if fold_p else n - 1
-        ir = 0 if fold_r else n - 1
-        z[ip, ir] = self.normalized(0.0, 0.0)
-        for i in {0, xp.shape[0] - 1}:
-            for j in {0, xr.shape[0] - 1}:
-                if abs(xp[i]) == 1.0 and abs(xr[j]) == 1.0:
-                    z[i, j] = self.normalized(float(xp[i]), float(xr[j]))
-        return FuzzyLookup(z, fold_p=fold_p, fold_r=fold_r)
+        for (i, j), value in self._lookup_pins(n, xp, xr, fold_p, fold_r).items():
+            z[i, j] = value
+        return z
+
+    def precompute(self) -> None:
+        """Compute every node of the lookup now (about a quarter of a second), so that no lookup in a
+        wall-clock-paced loop pays for its cell: a lockstep sim leaves them to its first lookups."""
+        self._lookup.grid()
 
     def lookup(self, p: float, r: float) -> float:
         """Normalized surface by bilinear lookup (within 1e-3 of :meth:`normalized`)."""
