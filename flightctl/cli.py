@@ -16,7 +16,6 @@ from typing import Any
 # start-up: nothing heavy at module level (numpy, the studies, mcap, matplotlib are imported by the
 # command that needs them), so `flightctl --help` answers at once
 from flightctl import __version__
-from flightctl.config import ConfigError
 
 COMMAND_LINE = "<command line>"
 NO_BLAS = frozenset({"config"})
@@ -28,7 +27,7 @@ def _parse_set(items: list[str]) -> dict[str, Any]:
     key of paper.toml, or ``plant.OPTION``: an unknown one is a ConfigError with the nearest valid key."""
     import tomllib
 
-    from flightctl.config import check_paper_overrides
+    from flightctl.config import ConfigError, check_paper_overrides
     from flightctl.scenario import check_plant_options
 
     out: dict[str, Any] = {}
@@ -338,7 +337,9 @@ def _error_doc(kind: str, message: str, json_to: str | None) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(argv)  # --help, --version and usage errors end here, before any other import
+    from flightctl.config import ConfigError
+
     json_to = getattr(args, "json", None)
     try:
         if args.config_dir is not None:
