@@ -313,3 +313,27 @@ def test_lookup_table_shared_between_gains() -> None:
     assert a.lookup_table is b.lookup_table
     assert c.lookup_table is not a.lookup_table
     assert b.compensate(0.5, 0.5) == pytest.approx(0.9 * 2.0 / 0.2 * a.compensate(0.5, 0.5))
+
+
+def test_lazy_lookup_nodes_are_the_sampled_surface_node_for_node() -> None:
+    import math
+
+    from flightctl.control.fuzzy import _LOOKUP_CACHE
+
+    for cfg in (FuzzyConfig(lookup_points=61),
+                FuzzyConfig(lookup_points=41, rules=tuple(tuple((i + 2 * j) % 6 for j in range(6)) for i in range(6)))):
+        _LOOKUP_CACHE.clear()
+        fis = FuzzyCompensator(cfg)
+        full = fis._sample_lookup(cfg.lookup_points)  # the whole surface, as one batch
+        lut = fis.lookup_table
+        rng = np.random.default_rng(3)
+        pts = [(0.0, 0.0), (1.0, 1.0), (-1.0, 1.0), (0.3, -0.7), *rng.uniform(-1.1, 1.1, (400, 2))]
+        got = [lut(float(p), float(r)) for p, r in pts]
+        nodes = np.array(lut._flat).reshape(full.shape)
+        filled = ~np.isnan(nodes)
+        assert 0 < filled.sum() < filled.size  # only the cells looked up were computed
+        assert np.array_equal(nodes[filled], full[filled])
+        eager = FuzzyLookup(full, *lut.folded)
+        assert got == [eager(float(p), float(r)) for p, r in pts]
+        assert lut(0.0, 0.0) == 0.0 and math.isclose(lut(1.0, 1.0), 1.0, abs_tol=0.0)
+        assert np.array_equal(lut.grid(), full)  # completing it gives the sampled surface
