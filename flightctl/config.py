@@ -14,7 +14,6 @@ scenario's ``[overrides.*]``, ``--set``) must name keys of the shipped file
 
 from __future__ import annotations
 
-import difflib
 import math
 import os
 import tomllib
@@ -86,6 +85,8 @@ class ConfigError(ValueError):
 def unknown_key(file: str | Path, key: str, known: Iterable[str]) -> ConfigError:
     """The error for an unknown dotted ``key``: names the nearest of ``known`` (the valid names at
     that level, difflib) or, when none is close, lists them."""
+    import difflib  # only for the error message
+
     *parent, name = key.split(".")
     names = sorted(set(known))
     close = difflib.get_close_matches(name, names, n=1, cutoff=0.6)

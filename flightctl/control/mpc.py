@@ -40,7 +40,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-import scipy.sparse as sp
 
 from flightctl.config import LOOPS, ConfigError, Section
 from flightctl.model.tf import LoopModel
@@ -309,6 +308,7 @@ class LoopMPC:
 
     def _setup_osqp(self) -> None:
         import osqp
+        import scipy.sparse as sp  # only OSQP takes sparse matrices (DAQP, the default, dense ones)
 
         self._osqp_mod = osqp
         self._solver = osqp.OSQP()
