@@ -8,8 +8,9 @@ hits all three alike) and reported as medians of the wall time:
 * ``sim``: ``flightctl sim --scenario hover --duration 0.1``.
 
 Targets: ``help`` at most 0.25 s; ``sim`` at most the floor + 0.35 s, the floor measured in the same
-run (the wall time is what is judged; ``cpu_median_s`` is the same runs' user + system time, the
-figure a loaded machine disturbs least). ``where`` says where the time goes: one ``python -X
+run. The medians of the wall time are what is judged; ``min_s`` (the fastest run) and
+``cpu_median_s`` (user + system time of the same runs) are the figures a loaded machine disturbs
+least, since a load only ever adds wall time. ``where`` says where the time goes: one ``python -X
 importtime`` run of each command, the imported top-level packages by cumulative import time (for
 ``sim``, beside numpy and scipy).
 
@@ -90,12 +91,15 @@ def run(runs: int = 7) -> dict[str, Any]:
         "runs": runs,
         "load_avg_1min": round(os.getloadavg()[0], 2),
         "median_s": {k: round(v, 4) for k, v in med.items()},
+        "min_s": {k: round(min(v), 4) for k, v in times.items()},
         "cpu_median_s": {k: round(v, 4) for k, v in cpu_med.items()},
         "samples_s": {k: [round(t, 4) for t in ts] for k, ts in times.items()},
         "help": {"median_s": round(med["help"], 4), "max_s": HELP_MAX_S, "ok": med["help"] <= HELP_MAX_S},
         "sim": {"median_s": round(med["sim"], 4), "floor_s": round(med["floor"], 4),
                 "over_floor_s": round(over, 4), "max_over_floor_s": SIM_OVER_FLOOR_MAX_S,
-                "ok": over <= SIM_OVER_FLOOR_MAX_S, "cpu_over_floor_s": round(cpu_med["sim"] - cpu_med["floor"], 4)},
+                "ok": over <= SIM_OVER_FLOOR_MAX_S,
+                "min_over_floor_s": round(min(times["sim"]) - min(times["floor"]), 4),
+                "cpu_over_floor_s": round(cpu_med["sim"] - cpu_med["floor"], 4)},
         "where": {
             "help": import_profile(COMMANDS["help"]),
             "sim_beyond_floor": import_profile(COMMANDS["sim"], skip=frozenset(FLOOR_PACKAGES)),
