@@ -18,7 +18,7 @@ from flightctl.campaign.executor import Executor, progress_bar
 from flightctl.campaign.results import ResultStore, schema
 from flightctl.campaign.spec import Campaign, RunSpec, expand, load_campaign
 from flightctl.campaign.worker import execute_batch
-from flightctl.config import ConfigError, project_root
+from flightctl.config import ConfigError
 
 
 @dataclass(frozen=True)
@@ -40,8 +40,9 @@ class CampaignResult:
 
 def git_revision() -> str | None:
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=project_root(), capture_output=True, text=True,
-                             timeout=5, check=False)
+        # git looks upward from the package: a checkout has a revision, an installed wheel none
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+                             text=True, timeout=5, check=False)
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() or None if out.returncode == 0 else None

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from flightctl.config import ConfigError, paper_data
+from flightctl.config import ConfigError, paper_data, resolve_config
 from flightctl.metrics import AXES, METRIC_KEYS
 from flightctl.scenario import Scenario, deep_merge, load_scenario
 from flightctl.sim import PLANTS
@@ -146,8 +146,14 @@ def check_key(file: str, table: str, key: str, plant: str, data: dict[str, Any])
 
 
 def load_campaign(path: str | Path) -> Campaign:
-    """Parse and validate a campaign file; every error names the file and the key."""
+    """Parse and validate a campaign file (a path, or a name of the configs' ``campaigns/``: ``robustness``);
+    every error names the file and the key."""
     p = Path(path)
+    if not p.is_file():
+        try:
+            p = resolve_config(path, "campaigns")
+        except ConfigError:
+            pass  # the not-found error below names what was given
     file = str(p)
     try:
         with p.open("rb") as fh:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from flightctl.campaign.spec import expand, latin_hypercube, load_campaign, run_id, split_overrides
-from flightctl.config import ConfigError
+from flightctl.config import ConfigError, configs_dir
 
 GOOD = """
 [campaign]
@@ -101,9 +101,10 @@ def test_syntax_error_and_missing_file(tmp_path: Path) -> None:
 
 
 def test_the_shipped_campaigns_load(tmp_path: Path) -> None:
-    root = Path(__file__).resolve().parents[3] / "configs" / "campaigns"
+    root = configs_dir() / "campaigns"
     sizes = {p.stem: len(expand(load_campaign(p))) for p in root.glob("*.toml")}
     assert sizes["robustness"] >= 1000
+    assert len(expand(load_campaign("table2"))) == sizes["table2"]  # a bare name finds the shipped file
     assert sizes["table2"] == 11 * 50
 
 
