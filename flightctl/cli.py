@@ -14,6 +14,8 @@ from flightctl.config import ConfigError
 from flightctl.report import bench_table, emit, error_doc, fly_summary, sim_summary
 from sitl.blas import single_threaded_blas
 
+LIVE_ADDRESS = "127.0.0.1:8765"  # flightctl.logs.live.DEFAULT_ADDRESS (not imported: it loads the log writer)
+
 
 def _parse_set(items: list[str]) -> dict[str, Any]:
     """``--set a.b=1.5`` -> {"a": {"b": 1.5}} (values parsed as TOML scalars)."""
@@ -41,8 +43,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
     overrides = _parse_set(args.set or [])
     plant_over = overrides.pop("plant", None)
+    _say_live(args.foxglove)
     run = run_sim(args.scenario, controller=args.controller, plant=args.plant, duration=args.duration,
-                  seed=args.seed, overrides=overrides, plant_overrides=plant_over, log=args.log, link=args.link)
+                  seed=args.seed, overrides=overrides, plant_overrides=plant_over, log=args.log, link=args.link,
+                  live=args.foxglove, realtime=args.realtime)
     res = run.result
     human = sim_summary(res, run.scenario.figure)
     if args.plot:
@@ -81,6 +85,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _say_live(address: str | None) -> None:
+    if address is not None:
+        print(f"flightctl: live on ws://{address} (Foxglove WebSocket protocol, open it in Foxglove)",
+              file=sys.stderr)
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
     from flightctl.fly import run_fly
     from flightctl.links import LinkError
@@ -95,9 +105,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
             folder = default_log_folder()
             folder.mkdir(parents=True, exist_ok=True)
             log = str(folder / f"fly-{_time.strftime('%Y%m%d-%H%M%S')}.mcap")
+        _say_live(args.foxglove)
         doc = run_fly(args.link, args.mission, rate=args.rate, controller=args.controller,
                       max_duration=args.max_duration, status=sys.stderr, log=log, gcs=args.gcs,
-                      mavlink_key=args.mavlink_key, log_raw=args.log_raw)
+                      mavlink_key=args.mavlink_key, log_raw=args.log_raw, live=args.foxglove)
     except LinkError as exc:
         print(f"flightctl: link error: {exc}", file=sys.stderr)
         error_doc("link", str(exc), args.json)
@@ -183,6 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", metavar="FILE|-")
     s.add_argument("--plot", metavar="DIR")
     s.add_argument("--log", metavar="F.mcap", help="record every loop step to an MCAP file")
+    s.add_argument("--foxglove", metavar="HOST:PORT", nargs="?", const=LIVE_ADDRESS,
+                   help=f"serve the run live over the Foxglove WebSocket protocol (default {LIVE_ADDRESS})")
+    s.add_argument("--realtime", action="store_true", help="pace the steps to the wall clock (same numbers)")
     s.set_defaults(func=cmd_sim)
 
     a = sub.add_parser("analyze", help="reproduce a study of the paper")
@@ -208,6 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--log", metavar="F.mcap", help="MCAP log (default: [log] folder of configs/flight.toml)")
     f.add_argument("--no-log", action="store_true", help="do not write the default log")
     f.add_argument("--log-raw", action="store_true", help="also log every raw datagram of the link (/link/raw)")
+    f.add_argument("--foxglove", metavar="HOST:PORT", nargs="?", const=LIVE_ADDRESS,
+                   help=f"serve the flight live over the Foxglove WebSocket protocol (default {LIVE_ADDRESS})")
     f.add_argument("--mavlink-key", metavar="F",
                    help="MAVLink 2 signing key (64 hex digits or 32 raw bytes) for --gcs and mavlink:// links")
     f.set_defaults(func=cmd_fly)

@@ -48,13 +48,17 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
             link_options: dict[str, Any] | None = None, clock: Clock | None = None,
             install_signals: bool = True, log: str | Path | None = None,
             gcs: str | None = None, stop: Any = None, mavlink_key: str | Path | None = None,
-            log_raw: bool = False, link_factory: LinkFactory | None = None) -> dict[str, Any]:
+            log_raw: bool = False, link_factory: LinkFactory | None = None,
+            live: str | Any = None) -> dict[str, Any]:
     """Fly ``mission`` over ``link``; returns the fly JSON (sim keys + link, final_state, events).
 
     ``link``: a URI, built through the link registry (or by ``link_factory`` with the options
     ``run_fly`` derives from the URI: the in-process plant, the loop period, the signing key); or a
     :class:`Transport` built by the caller (not yet open; no ``link_options``). Either way ``run_fly``
     opens and closes it.
+
+    ``live``: serve the flight over the Foxglove WebSocket protocol: an address ``HOST:PORT``, or a
+    :class:`~flightctl.logs.live.LivePublisher` built by the caller; ``run_fly`` closes it.
     """
     fc = flight_cfg or read_flight_config()
     hz = rate or fc.rate_hz
@@ -100,9 +104,20 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
                             budgets={"read": fc.budget_read_us, "estimate": fc.budget_estimate_us,
                                      "control": fc.budget_control_us, "send": fc.budget_send_us})
 
+    publisher: Any = None
+    if live is not None:
+        from flightctl.logs.live import LivePublisher
+
+        publisher = live if isinstance(live, LivePublisher) else LivePublisher(
+            live, budgets={"read": fc.budget_read_us, "estimate": fc.budget_estimate_us,
+                           "control": fc.budget_control_us, "send": fc.budget_send_us},
+            period_s=T, fuzzy_gain=ap_cfg.fuzzy_scaling.gain)
+
     def record(rec: StepRecord) -> None:
         if logger is not None:
             logger.on_step(rec)
+        if publisher is not None:
+            publisher.on_step(rec)
         if sup.state == FlightState.MISSION and rec.measured is not None:
             tr = rec.truth
             trace.t.append(rec.t)
@@ -123,6 +138,8 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
         with link:
             loop = Loop(link, autopilot, clk, sup, budgets, on_step=record, supervisor=sup,
                         read_timeout=0.0 if isinstance(clk, WallClock) else 0.0)
+            if publisher is not None:
+                publisher.attach(loop)
             if logger is not None:
                 logger.attach(loop)
                 if log_raw:
@@ -164,6 +181,8 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
                 pass
         if logger is not None:
             logger.close()
+        if publisher is not None:
+            publisher.close()
         raise
     finally:
         for signum, h in old_handlers.items():
@@ -190,6 +209,14 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
         "link_health": {"packets_rx": health.packets_rx, "packets_tx": health.packets_tx,
                         "malformed": health.malformed, "foreign": health.foreign, "stale": health.stale},
     }
+    if publisher is not None:
+        from flightctl.logs.live import drop_event
+
+        out: dict[str, Any] = doc
+        out["loop"]["foxglove"] = publisher.close()
+        drop = drop_event(out["loop"]["foxglove"], clk.now())
+        if drop is not None:
+            out["events"].append(drop)
     if logger is not None:
         logger.close(final=doc)
         doc["log"] = str(log)

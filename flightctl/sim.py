@@ -94,10 +94,14 @@ def build(scenario: Scenario, controller: str | None = None, seed: int | None = 
 def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str = "linear",
             duration: float | None = None, seed: int | None = None,
             overrides: dict[str, Any] | None = None, plant_overrides: dict[str, Any] | None = None,
-            on_step: Any = None, log: str | Path | None = None, link: str = "inproc://") -> SimRun:
+            on_step: Any = None, log: str | Path | None = None, link: str = "inproc://",
+            live: str | Any = None, realtime: bool = False) -> SimRun:
     """Fly ``scenario`` in lockstep, in process (``inproc://``) or against the lockstep SITL
     (``sitl://HOST:PORT``, started with ``flightctl sitl --lockstep PORT``); returns the trace and
-    the sim JSON (README, Commands). Both links give the same numbers for the same scenario and seed."""
+    the sim JSON (README, Commands). Both links give the same numbers for the same scenario and seed.
+
+    ``live``: serve the run over the Foxglove WebSocket protocol (``HOST:PORT`` or a
+    :class:`~flightctl.logs.live.LivePublisher`); ``realtime``: pace the steps to the wall clock (same numbers)."""
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     cfg, lin, merged = build(sc, controller, seed, overrides, plant_overrides, plant)
     autopilot = Autopilot(cfg)
@@ -117,13 +121,27 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
     trace = SimTrace()
 
     logger: Any = None
+    publisher: Any = None
+    pace: Any = None
+    if live is not None or realtime:
+        from flightctl.logs.live import LivePublisher, realtime_pacer
+
+        if live is not None:
+            publisher = live if isinstance(live, LivePublisher) else LivePublisher(
+                live, budgets={"send": float("inf")}, period_s=cfg.T, fuzzy_gain=cfg.fuzzy_scaling.gain)
+        if realtime:
+            pace = realtime_pacer(cfg.T)
 
     def record(rec: StepRecord) -> None:
         trace.add(rec)
         if logger is not None:
             logger.on_step(rec)
+        if publisher is not None:
+            publisher.on_step(rec)
         if on_step is not None:
             on_step(rec)
+        if pace is not None:
+            pace(rec)
 
     dur = sc.duration_s if duration is None else duration
     if log is not None:
@@ -140,11 +158,15 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
                     on_step=record, max_link_errors=3)
         if logger is not None:
             logger.attach(loop)
+        if publisher is not None:
+            publisher.attach(loop)
         try:
             stats = loop.run(dur)
         except BaseException:
             if logger is not None:
                 logger.close()
+            if publisher is not None:
+                publisher.close()
             raise
     arr = trace.arrays()
     metrics = tracking_metrics(arr["t"], arr["ref"], arr["pos"], cfg.T)
@@ -161,6 +183,13 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
         "loop": stats.summary(),
         "events": [{"t": e.t, "kind": e.kind, "detail": e.detail} for e in stats.events],
     }
+    if publisher is not None:
+        from flightctl.logs.live import drop_event
+
+        result["loop"]["foxglove"] = publisher.close()
+        drop = drop_event(result["loop"]["foxglove"], dur)
+        if drop is not None:
+            result["events"].append(drop)
     if logger is not None:
         logger.close(final=result)
         result["log"] = str(log)

@@ -1,4 +1,4 @@
-"""``flightctl log {summary|plot|export} F.mcap``: review a flight log from the command line."""
+"""``flightctl log {summary|plot|export|serve} F.mcap``: review a flight log from the command line."""
 
 from __future__ import annotations
 
@@ -32,7 +32,48 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     e.add_argument("--topic", action="append", metavar="T", help="only this channel (repeatable), e.g. /state")
     e.add_argument("--json", metavar="FILE|-")
     e.set_defaults(func=cmd_log)
+    v = sub.add_parser("serve", help="replay a log live over the Foxglove WebSocket protocol")
+    v.add_argument("file", help="F.mcap")
+    v.add_argument("--foxglove", metavar="HOST:PORT", nargs="?", const="127.0.0.1:8765", default="127.0.0.1:8765",
+                   help="address to serve on (default 127.0.0.1:8765)")
+    v.add_argument("--speed", type=float, default=1.0, help="replay speed (default 1: as flown)")
+    v.add_argument("--wait", type=float, metavar="S",
+                   help="start when a client subscribes, waiting at most S seconds (default: until one does; "
+                        "0: at once)")
+    v.add_argument("--json", metavar="FILE|-")
+    v.set_defaults(func=cmd_serve)
     return p
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """``log serve``: the log's channels at its own pace (or ``--speed``); SIGINT/SIGTERM end it early."""
+    import signal
+
+    from flightctl.logs.live import LiveError, replay
+
+    stopped: list[int] = []
+
+    def _stop(signum: int, _frame: Any) -> None:
+        stopped.append(signum)
+
+    def _ready(server: Any) -> None:
+        wait = "" if args.wait == 0 else " (starts when a client subscribes)"
+        print(f"flightctl log serve: {args.file} on {server.url} at {args.speed:g}x{wait}", file=sys.stderr)
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        doc = replay(args.file, args.foxglove, speed=args.speed, wait_s=args.wait, on_ready=_ready,
+                     stop=lambda: bool(stopped))
+    except LiveError as exc:
+        print(f"flightctl log serve: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    doc["stopped"] = bool(stopped)
+    emit(doc, f"served {doc['messages']} messages of {doc['file']} ({doc['log_duration_s']} s of log) "
+              f"to {doc['clients']} client(s)", args.json)
+    return 0
 
 
 def cmd_log(args: argparse.Namespace) -> int:
@@ -58,4 +99,4 @@ def cmd_log(args: argparse.Namespace) -> int:
         return 2
 
 
-__all__ = ["add_parser", "cmd_log"]
+__all__ = ["add_parser", "cmd_log", "cmd_serve"]

@@ -22,7 +22,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
@@ -96,6 +96,11 @@ def _quat(roll: float, pitch: float, yaw: float) -> dict[str, float]:
     return {"x": x, "y": y, "z": z, "w": w}
 
 
+def encode_message(doc: Mapping[str, Any]) -> bytes:
+    """The JSON bytes of one message (as the log stores them and the live view sends them)."""
+    return json.dumps(doc, separators=(",", ":")).encode()
+
+
 def _meta_str(v: Any) -> str:
     return v if isinstance(v, str) else json.dumps(v, default=str, allow_nan=True)
 
@@ -147,7 +152,6 @@ class McapLogger:
         self.queue_size = int(queue_size)
         self.budgets = {s: float((budgets or DEFAULT_BUDGETS_US).get(s, DEFAULT_BUDGETS_US[s])) for s in STAGES}
         self.period_s = period_s
-        self.gain = fuzzy_gain
         self.stats = LogStats()
         self.error: str | None = None
         self.start_unix_ns = time.time_ns()
@@ -158,9 +162,7 @@ class McapLogger:
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._seq: dict[int, int] = {}
-        self._seen_events: set[tuple[float, str, str]] = set()
         self._last_t = 0.0
-        self._prev_t: float | None = None
         self._dropped_reported = 0
         self._ev_src: list[Any] | None = None
         self._ev_n = 0
@@ -173,6 +175,7 @@ class McapLogger:
         self._w = Writer(self._fh, chunk_size=chunk_size, compression=self._compression)
         self._w.start(profile="", library=f"flightctl {__version__} (mcap python)")
         self._ch: dict[str, int] = {}
+        self._msgs = FlightMessages(self._write_msg, self.start_unix_ns, self.budgets, period_s, fuzzy_gain)
         for topic, (sname, schema) in CHANNELS.items():
             if topic == "/link/raw" and not raw:
                 continue
@@ -218,7 +221,7 @@ class McapLogger:
         sup = self._sup
         state = sup.state.value if sup is not None else None
         ap = self._ap
-        gain = ap.gain if ap is not None and hasattr(ap, "gain") else self.gain
+        gain = ap.gain if ap is not None and hasattr(ap, "gain") else None  # None: the last gain param
         q.append(("step", rec, state, gain))
 
     def event(self, t: float, kind: str, detail: str = "") -> None:
@@ -255,7 +258,7 @@ class McapLogger:
             if final is not None:
                 for e in final.get("events", []) or []:  # events the logger never saw (e.g. run_sim's loop)
                     if isinstance(e, Mapping) and "t" in e:
-                        self._write_event(float(e["t"]), str(e.get("kind", "")), str(e.get("detail", "")))
+                        self._msgs.event(float(e["t"]), str(e.get("kind", "")), str(e.get("detail", "")))
                 self._w.add_metadata("result", {str(k): _meta_str(v) for k, v in final.items()})
             self._w.add_metadata("log_stats", {k: str(v) for k, v in self.stats.as_dict().items()}
                                  | {"error": self.error or ""})
@@ -312,8 +315,8 @@ class McapLogger:
         if self.stats.dropped > self._dropped_reported:
             n = self.stats.dropped - self._dropped_reported
             self._dropped_reported = self.stats.dropped
-            self._write_event(self._last_t, "log_drop",
-                              f"{n} step records dropped (log queue full), {self.stats.dropped} so far")
+            self._msgs.event(self._last_t, "log_drop",
+                             f"{n} step records dropped (log queue full), {self.stats.dropped} so far")
         self._w.flush()  # closes the open chunk, writes it and flushes the stream
         if self._fsync:
             os.fsync(self._fh.fileno())
@@ -329,11 +332,13 @@ class McapLogger:
             item = q.popleft()
             kind = item[0]
             if kind == "step":
-                self._write_step(item[1], item[2], item[3])
+                self._last_t = float(item[1].t)
+                self.stats.steps += 1
+                self._msgs.step(item[1], item[2], item[3])
             elif kind == "event":
-                self._write_event(item[1], item[2], item[3])
+                self._msgs.event(item[1], item[2], item[3])
             elif kind == "param":
-                self._write_param(item[1], item[2], item[3])
+                self._msgs.param(item[1], item[2], item[3])
             elif kind == "clock":
                 # t = 0 of the loop on the machine's monotonic clock: lines a flight up with the SITL's truth log
                 self._w.add_metadata("clock", {"monotonic_t0_s": repr(float(item[1])), "source": "monotonic"})
@@ -352,25 +357,51 @@ class McapLogger:
         ns = self.start_unix_ns + int(round(t * 1e9))
         seq = self._seq.get(cid, 0)
         self._seq[cid] = seq + 1
-        self._w.add_message(cid, log_time=ns, data=json.dumps(doc, separators=(",", ":")).encode(),
+        self._w.add_message(cid, log_time=ns, data=encode_message(doc),
                             publish_time=ns, sequence=seq)
         self.stats.written += 1
 
-    def _stamp(self, t: float) -> dict[str, int]:
-        ns = self.start_unix_ns + int(round(t * 1e9))
+
+Emit = Callable[[str, float, dict[str, Any]], None]
+"""``(topic, t, doc)``: one message of a flight-log channel, ``t`` in seconds since the loop started."""
+
+
+class FlightMessages:
+    """The messages of the flight-log channels (:mod:`flightctl.logs.schemas`), built from loop step records,
+    events and parameter changes: the one place each message is made. The MCAP writer and the live
+    Foxglove publisher (:mod:`flightctl.logs.live`) each hold one and pass what it builds to ``emit``.
+
+    gain: the fuzzy gain ``/fuzzy.G_F`` shows when a step gives none (a parameter change updates it).
+    """
+
+    def __init__(self, emit: Emit, start_unix_ns: int, budgets: Mapping[str, float], period_s: float | None,
+                 gain: float | None = None) -> None:
+        self.emit = emit
+        self.start_unix_ns = start_unix_ns
+        self.budgets = dict(budgets)
+        self.period_s = period_s
+        self.gain = gain
+        self._seen_events: set[tuple[float, str, str]] = set()
+        self._prev_t: float | None = None
+
+    def log_time_ns(self, t: float) -> int:
+        return self.start_unix_ns + int(round(t * 1e9))
+
+    def stamp(self, t: float) -> dict[str, int]:
+        ns = self.log_time_ns(t)
         return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
-    def _write_event(self, t: float, kind: str, detail: str) -> None:
+    def event(self, t: float, kind: str, detail: str) -> None:
         key = (round(t, 6), kind, detail)
         if key in self._seen_events:
             return
         self._seen_events.add(key)
-        self._write_msg("/events", t, {"t": t, "kind": kind, "detail": detail})
+        self.emit("/events", t, {"t": t, "kind": kind, "detail": detail})
         level = 4 if kind in ("failsafe", "emergency") else 3 if kind in ("log_drop", "send_error", "timeout") else 2
-        self._write_msg("/log", t, {"timestamp": self._stamp(t), "level": level, "message": f"{kind}: {detail}",
-                                    "name": "flightctl", "file": "", "line": 0})
+        self.emit("/log", t, {"timestamp": self.stamp(t), "level": level, "message": f"{kind}: {detail}",
+                               "name": "flightctl", "file": "", "line": 0})
 
-    def _write_param(self, t: float, name: str, value: Any) -> None:
+    def param(self, t: float, name: str, value: Any) -> None:
         if name in GAIN_PARAM_NAMES:
             try:
                 self.gain = float(value)
@@ -380,13 +411,13 @@ class McapLogger:
             json.dumps(value, allow_nan=False)
         except (TypeError, ValueError):
             value = str(value)
-        self._write_msg("/params", t, {"t": t, "name": name, "value": value})
-        self._write_event(t, "param", f"{name} = {value}")
+        self.emit("/params", t, {"t": t, "name": name, "value": value})
+        self.event(t, "param", f"{name} = {value}")
 
-    def _write_step(self, rec: Any, flight_state: str | None, gain: float | None) -> None:
+    def step(self, rec: Any, flight_state: str | None, gain: float | None) -> None:
         t = float(rec.t)
-        self._last_t = t
-        self.stats.steps += 1
+        if gain is None:
+            gain = self.gain
         sp, m, tr, c, res = rec.setpoint, rec.measured, rec.truth, rec.command, rec.result
         meas = None
         if m is not None:
@@ -399,25 +430,25 @@ class McapLogger:
             truth = {"position": _xyz(tr.position), "velocity": _xyz(tr.velocity), "attitude": _rpy(tr.attitude),
                      "gamma": _f(getattr(tr, "gamma", None)), "wind": _xyz(getattr(tr, "wind", (0.0, 0.0, 0.0)))}
         est = _xyz(rec.estimate)
-        self._write_msg("/state", t, {"t": t, "flight_state": flight_state, "estimate": est, "measured": meas,
-                                      "truth": truth})
-        self._write_msg("/setpoint", t, {"t": t, "t_us": int(sp.t_us), "x": _f(sp.x), "y": _f(sp.y),
-                                         "z": _f(sp.z), "yaw": _f(sp.yaw)})
+        self.emit("/state", t, {"t": t, "flight_state": flight_state, "estimate": est, "measured": meas,
+                                 "truth": truth})
+        self.emit("/setpoint", t, {"t": t, "t_us": int(sp.t_us), "x": _f(sp.x), "y": _f(sp.y),
+                                    "z": _f(sp.z), "yaw": _f(sp.yaw)})
         controller = res.controller if res is not None else None
         loops = res.loops if res is not None else ()
         statuses = {s.status for s in loops}
         status = ("hover" if c.hover else "none") if not loops else (
             statuses.pop() if len(statuses) == 1 else ";".join(f"{s.loop}:{s.status}" for s in loops))
         fallbacks = sum(1 for s in loops if s.fallback)
-        self._write_msg("/command", t, {"t": t, "t_us": int(c.t_us), "theta_in": _f(c.theta_in),
-                                        "phi_in": _f(c.phi_in), "v_z_in": _f(c.v_z_in), "yaw_rate": _f(c.yaw_rate),
-                                        "u_F": _f(c.u_F), "hover": bool(c.hover), "controller": controller,
-                                        "status": status, "fallbacks": fallbacks})
+        self.emit("/command", t, {"t": t, "t_us": int(c.t_us), "theta_in": _f(c.theta_in),
+                                   "phi_in": _f(c.phi_in), "v_z_in": _f(c.v_z_in), "yaw_rate": _f(c.yaw_rate),
+                                   "u_F": _f(c.u_F), "hover": bool(c.hover), "controller": controller,
+                                   "status": status, "fallbacks": fallbacks})
         p, r = res.fuzzy_inputs if res is not None else (0.0, 0.0)
-        self._write_msg("/fuzzy", t, {"t": t, "p": _f(p), "r": _f(r), "u_F": _f(c.u_F), "G_F": _f(gain),
-                                      "active": controller == "hybrid"})
+        self.emit("/fuzzy", t, {"t": t, "p": _f(p), "r": _f(r), "u_F": _f(c.u_F), "G_F": _f(gain),
+                                 "active": controller == "hybrid"})
         if loops:
-            self._write_msg("/mpc", t, {"t": t, "controller": controller, "loops": {
+            self.emit("/mpc", t, {"t": t, "controller": controller, "loops": {
                 s.loop: {"status": s.status, "iterations": int(s.iterations), "solve_us": _f(s.solve_us),
                          "fallback": bool(s.fallback)} for s in loops}})
         stage = rec.stage_us
@@ -426,7 +457,7 @@ class McapLogger:
         if self.period_s and self._prev_t is not None:
             jitter = abs(t - self._prev_t - self.period_s) * 1e6
         self._prev_t = t
-        self._write_msg("/timing", t, {
+        self.emit("/timing", t, {
             "t": t, "stage_us": {s: _f(v) for s, v in stage.items()}, "budget_us": b,
             "over_budget": {s: bool(v > b.get(s, math.inf)) for s, v in stage.items()},
             "total_us": _f(sum(stage.values())), "period_us": _f(self.period_s * 1e6) if self.period_s else None,
@@ -437,15 +468,16 @@ class McapLogger:
         if not all(math.isfinite(v) for v in pos) and m is not None:
             pos = m.position
         if all(math.isfinite(v) for v in pos) and all(math.isfinite(v) for v in att):
-            self._write_msg("/pose", t, {"timestamp": self._stamp(t), "frame_id": "world", "pose": {
+            self.emit("/pose", t, {"timestamp": self.stamp(t), "frame_id": "world", "pose": {
                 "position": {"x": float(pos[0]), "y": float(pos[1]), "z": float(pos[2])},
                 "orientation": _quat(att[0], att[1], att[2])}})
         if tr is not None:
             tp, ta = tr.position, tr.attitude
             if all(math.isfinite(v) for v in (*tp, *ta)):
-                self._write_msg("/pose/truth", t, {"timestamp": self._stamp(t), "frame_id": "world", "pose": {
+                self.emit("/pose/truth", t, {"timestamp": self.stamp(t), "frame_id": "world", "pose": {
                     "position": {"x": float(tp[0]), "y": float(tp[1]), "z": float(tp[2])},
                     "orientation": _quat(ta[0], ta[1], ta[2])}})
 
 
-__all__ = ["McapLogger", "LogStats", "git_revision", "pick_compression", "run_metadata"]
+__all__ = ["FlightMessages", "encode_message", "McapLogger", "LogStats", "git_revision", "pick_compression",
+           "run_metadata"]

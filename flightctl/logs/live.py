@@ -1,0 +1,357 @@
+"""The flight live in Foxglove: the flight-log channels served over the Foxglove WebSocket protocol.
+
+:class:`LivePublisher` serves a flight as it happens (``fly --foxglove``, ``sim --foxglove``): the same
+channels, schemas and JSON as the MCAP log, built by the same :class:`~flightctl.logs.writer.FlightMessages`.
+Like the log writer it stays off the loop's hot path: ``on_step`` only puts the step record on a bounded
+queue (a full queue drops the record and counts it); a publisher thread builds the messages and hands them
+to the server of the ``foxglove-sdk`` package, which sends them to each client from its own threads with a
+bounded backlog per client (a slow client loses its oldest messages, it never holds the loop back).
+
+:func:`replay` serves a recorded log the same way (``log serve F.mcap``), paced by its log times.
+
+The server speaks the ``foxglove.sdk.v1`` subprotocol of the protocol (the one foxglove-sdk 0.30
+negotiates; a client asking only for ``foxglove.websocket.v1`` is refused in the handshake).
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from flightctl.logs.schemas import CHANNELS
+from flightctl.logs.writer import DEFAULT_BUDGETS_US, FlightMessages, encode_message
+from flightctl.messages import STAGES
+
+DEFAULT_ADDRESS = "127.0.0.1:8765"
+SUBPROTOCOL = "foxglove.sdk.v1"
+LIVE_TOPICS = tuple(t for t in CHANNELS if t != "/link/raw")  # raw datagrams stay in the log
+
+
+class LiveError(ValueError):
+    """The live view cannot start (address taken or malformed, foxglove-sdk missing)."""
+
+
+def parse_address(address: str | None) -> tuple[str, int]:
+    """``HOST:PORT`` (or ``:PORT``, or ``HOST``) -> (host, port); defaults from ``127.0.0.1:8765``."""
+    text = (address or DEFAULT_ADDRESS).strip()
+    host, sep, port_s = text.rpartition(":")
+    if not sep:
+        host, port_s = text, DEFAULT_ADDRESS.rsplit(":", 1)[1]
+    host = host.strip("[]") or DEFAULT_ADDRESS.rsplit(":", 1)[0]
+    try:
+        port = int(port_s)
+    except ValueError:
+        raise LiveError(f"--foxglove {address!r}: expected HOST:PORT") from None
+    if not 0 <= port <= 65535:
+        raise LiveError(f"--foxglove {address!r}: port {port} out of range")
+    return host, port
+
+
+def _sdk() -> Any:
+    try:
+        import foxglove
+    except ImportError as exc:  # the one-line error the CLI prints
+        raise LiveError(f"the live view needs the foxglove-sdk package (pip install foxglove-sdk): {exc}") from None
+    return foxglove
+
+
+class _Listener:
+    """Counts the clients' subscriptions (called from the server's threads: no work beyond counting)."""
+
+    def __init__(self) -> None:
+        self.subscribed = threading.Event()
+        self.subscriptions = 0
+        self.clients: set[int] = set()
+
+    def on_subscribe(self, client: Any, channel: Any) -> None:
+        self.subscriptions += 1
+        self.clients.add(int(client.id))
+        self.subscribed.set()
+
+    def on_unsubscribe(self, client: Any, channel: Any) -> None:
+        return None
+
+
+class LiveServer:
+    """A Foxglove WebSocket server with JSON channels: ``channels`` is ``{topic: (schema name, JSON Schema
+    as a dict or its encoded bytes)}``. ``port`` 0 takes a free port (see :attr:`port`)."""
+
+    def __init__(self, address: str | None, channels: Mapping[str, tuple[str, Mapping[str, Any] | bytes]],
+                 name: str = "flightctl", message_backlog: int = 1024) -> None:
+        fg = _sdk()
+        host, port = parse_address(address)
+        self.context = fg.Context()
+        self.listener = _Listener()
+        try:
+            self._server = fg.start_server(name=name, host=host, port=port, context=self.context,
+                                           server_listener=self.listener, message_backlog_size=message_backlog)
+        except Exception as exc:  # the SDK raises its own error type for a taken or bad address
+            raise LiveError(f"cannot serve Foxglove on {host}:{port}: {exc}") from None
+        self.host = host
+        self.port = int(self._server.port)
+        self.channels: dict[str, Any] = {}
+        for topic, (sname, schema) in channels.items():
+            data = schema if isinstance(schema, bytes) else json.dumps(schema).encode()
+            self.channels[topic] = fg.Channel(topic, message_encoding="json", context=self.context,
+                                              schema=fg.Schema(name=sname, encoding="jsonschema", data=data))
+        self._closed = False
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    def publish(self, topic: str, log_time_ns: int, data: bytes) -> bool:
+        """Send one message to the clients subscribed to ``topic``; False if none is."""
+        ch = self.channels.get(topic)
+        if ch is None or not ch.has_sinks():
+            return False
+        ch.log(data, log_time=log_time_ns)
+        return True
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._server.stop()
+
+
+@dataclass
+class LiveStats:
+    """Counters of a live publisher: step records queued and dropped, messages sent to subscribers."""
+
+    steps: int = 0
+    dropped: int = 0
+    published: int = 0
+    max_queue: int = 0
+    error: str | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"steps": self.steps, "dropped": self.dropped, "published": self.published,
+                "max_queue": self.max_queue, "error": self.error}
+
+
+class LivePublisher:
+    """Serves one flight live. Call :meth:`attach` with the loop, :meth:`on_step` from the loop's step
+    record (hot path: a bounded queue put), :meth:`close` at the end (returns the JSON of its health).
+
+    address: ``HOST:PORT`` (default ``127.0.0.1:8765``; port 0 takes a free one: see :attr:`port`).
+    queue_size: step records waiting for the publisher thread before new ones are dropped (counted, and
+        a ``live_drop`` event on ``/events``).
+    """
+
+    def __init__(self, address: str | None = None, *, budgets: Mapping[str, float] | None = None,
+                 period_s: float | None = None, fuzzy_gain: float | None = None, queue_size: int = 500,
+                 name: str = "flightctl") -> None:
+        self.server = LiveServer(address, {t: CHANNELS[t] for t in LIVE_TOPICS}, name=name)
+        self.stats = LiveStats()
+        self.queue_size = int(queue_size)
+        self.start_unix_ns = time.time_ns()
+        b = {s: float((budgets or DEFAULT_BUDGETS_US).get(s, DEFAULT_BUDGETS_US[s])) for s in STAGES}
+        self._msgs = FlightMessages(self._emit, self.start_unix_ns, b, period_s, fuzzy_gain)
+        self._q: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+        self._accepting = True
+        self._ev_src: list[Any] | None = None
+        self._ev_n = 0
+        self._sup: Any = None
+        self._ap: Any = None
+        self._last_t = 0.0
+        self._dropped_reported = 0
+        self._thread = threading.Thread(target=self._run, name="flightctl-foxglove", daemon=True)
+        self._thread.start()
+
+    @property
+    def port(self) -> int:
+        return self.server.port
+
+    @property
+    def url(self) -> str:
+        return self.server.url
+
+    # ---------------------------------------------------------------- loop thread
+    def attach(self, loop: Any) -> LivePublisher:
+        """Follow ``loop.stats.events`` (to ``/events`` and ``/log``), the flight state of ``loop.supervisor``
+        and the fuzzy gain of ``loop.autopilot``."""
+        self._ev_src = loop.stats.events
+        self._ev_n = len(self._ev_src)
+        self._sup = getattr(loop, "supervisor", None)
+        self._ap = getattr(loop, "autopilot", None)
+        return self
+
+    def on_step(self, rec: Any) -> None:
+        """Hot path: queue the record (never blocks; a full queue drops it and counts the drop)."""
+        if not self._accepting:
+            return
+        q = self._q
+        src = self._ev_src
+        if src is not None and len(src) > self._ev_n:
+            for e in src[self._ev_n:]:
+                q.put(("event", e.t, e.kind, e.detail))
+            self._ev_n = len(src)
+        if q.qsize() >= self.queue_size:
+            self.stats.dropped += 1
+            return
+        sup = self._sup
+        ap = self._ap
+        q.put(("step", rec, sup.state.value if sup is not None else None,
+               ap.gain if ap is not None and hasattr(ap, "gain") else None))
+
+    def event(self, t: float, kind: str, detail: str = "") -> None:
+        if self._accepting:
+            self._q.put(("event", float(t), str(kind), str(detail)))
+
+    def close(self) -> dict[str, Any]:
+        """Send what is queued, stop the server; returns the live health JSON (idempotent)."""
+        if self._accepting:
+            self._accepting = False
+            self._q.put(("stop",))
+            self._thread.join(timeout=10.0)
+            self.server.close()
+        return self.health()
+
+    def health(self) -> dict[str, Any]:
+        lst = self.server.listener
+        return {"address": f"{self.server.host}:{self.server.port}", "subprotocol": SUBPROTOCOL,
+                **self.stats.as_dict(), "clients": len(lst.clients), "subscriptions": lst.subscriptions}
+
+    # ---------------------------------------------------------------- publisher thread
+    def _emit(self, topic: str, t: float, doc: dict[str, Any]) -> None:
+        ch = self.server.channels.get(topic)
+        if ch is None or not ch.has_sinks():  # nobody subscribed: skip the encoding
+            return
+        ch.log(encode_message(doc), log_time=self._msgs.log_time_ns(t))
+        self.stats.published += 1
+
+    def _run(self) -> None:
+        q = self._q
+        msgs = self._msgs
+        try:
+            while True:
+                try:
+                    item = q.get(timeout=0.25)
+                except queue.Empty:
+                    continue
+                n = q.qsize()
+                if n > self.stats.max_queue:
+                    self.stats.max_queue = n
+                kind = item[0]
+                if kind == "step":
+                    self._last_t = float(item[1].t)
+                    self.stats.steps += 1
+                    msgs.step(item[1], item[2], item[3])
+                elif kind == "event":
+                    msgs.event(item[1], item[2], item[3])
+                elif kind == "stop":
+                    self._report_drops()
+                    return
+                self._report_drops()
+        except Exception as exc:  # never take the flight down: stop publishing, say why in the health JSON
+            self.stats.error = f"{type(exc).__name__}: {exc}"
+            self._accepting = False
+
+    def _report_drops(self) -> None:
+        dropped = self.stats.dropped
+        if dropped > self._dropped_reported:
+            n = dropped - self._dropped_reported
+            self._dropped_reported = dropped
+            self._msgs.event(self._last_t, "live_drop",
+                             f"{n} step records dropped (live queue full), {dropped} so far")
+
+
+def drop_event(health: Mapping[str, Any], t: float) -> dict[str, Any] | None:
+    """The ``live_drop`` event of a flight's JSON (``None`` when the live view dropped nothing)."""
+    n = int(health.get("dropped", 0) or 0)
+    if n <= 0:
+        return None
+    return {"t": round(float(t), 6), "kind": "live_drop",
+            "detail": f"{n} step records not sent to the live view (queue full)"}
+
+
+def realtime_pacer(period_s: float, speed: float = 1.0,
+                   clock: Callable[[], float] = time.monotonic,
+                   sleep: Callable[[float], None] = time.sleep) -> Callable[[Any], None]:
+    """An ``on_step`` that holds a lockstep sim to the wall clock: step ``k`` ends no earlier than
+    ``k * period / speed`` after the first (the simulated numbers do not change, only when they come)."""
+    origin: list[float] = []
+
+    def pace(rec: Any) -> None:
+        now = clock()
+        if not origin:
+            origin.append(now - float(rec.t) / speed)
+        delay = origin[0] + (float(rec.t) + period_s) / speed - now
+        if delay > 0:
+            sleep(delay)
+
+    return pace
+
+
+# -------------------------------------------------------------------- log serve
+def replay(path: str | Path, address: str | None = None, speed: float = 1.0, wait_s: float | None = None,
+           on_ready: Callable[[LiveServer], None] | None = None, stop: Callable[[], bool] | None = None,
+           linger_s: float = 0.5, settle_s: float = 0.3) -> dict[str, Any]:
+    """Serve the log ``path`` live: its channels with their own schemas, each message at its log time
+    divided by ``speed``. Waits for a client's first subscription first (at most ``wait_s`` seconds,
+    ``None`` = as long as it takes, 0 = start at once). ``on_ready(server)`` is called once the server
+    listens; ``stop()`` ends the replay early. Returns the JSON of ``flightctl log serve``."""
+    import heapq
+
+    from flightctl.logs.review import LogError, read_log
+
+    if not speed > 0:
+        raise LiveError(f"--speed must be > 0, not {speed}")
+    try:
+        log = read_log(path)  # tolerant of a log cut short by a crash
+    except LogError as exc:
+        raise LiveError(str(exc)) from None
+    specs = {topic: (name, schema) for topic, (name, schema) in log.schemas.items() if topic in log.messages}
+    # every channel's messages are in log-time order already: merge them
+    stream = heapq.merge(*([(ns, topic, doc) for ns, doc in zip(log.log_time_ns[topic], docs, strict=False)]
+                           for topic, docs in log.messages.items() if topic in specs), key=lambda m: m[0])
+    p = Path(path)
+    server = LiveServer(address, specs, name=f"flightctl log serve {p.name}")
+    sent = published = 0
+    t_first: int | None = None
+    t_last = 0
+    wall0 = wall1 = time.monotonic()
+    try:
+        if on_ready is not None:
+            on_ready(server)
+        if wait_s is None or wait_s > 0:
+            deadline = None if wait_s is None else time.monotonic() + wait_s
+            while not server.listener.subscribed.wait(0.1):
+                if (stop is not None and stop()) or (deadline is not None and time.monotonic() >= deadline):
+                    break
+            else:
+                time.sleep(settle_s)  # a viewer subscribes to its topics one after another: let it finish
+        wall0 = time.monotonic()
+        for ns, topic, doc in stream:
+            if t_first is None:
+                t_first = ns
+            delay = wall0 + (ns - t_first) / 1e9 / speed - time.monotonic()
+            while delay > 0 and not (stop is not None and stop()):
+                time.sleep(min(delay, 0.1))
+                delay = wall0 + (ns - t_first) / 1e9 / speed - time.monotonic()
+            if stop is not None and stop():
+                break
+            published += server.publish(topic, ns, encode_message(doc))
+            sent += 1
+            t_last = ns
+        wall1 = time.monotonic()
+        time.sleep(linger_s)  # let the server send the last messages
+    finally:
+        server.close()
+    lst = server.listener
+    return {"file": str(p), "address": f"{server.host}:{server.port}", "subprotocol": SUBPROTOCOL,
+            "speed": speed, "topics": sorted(specs), "messages": sent,
+            "published": published,
+            "log_duration_s": round((t_last - t_first) / 1e9, 3) if t_first is not None else 0.0,
+            "wall_s": round(wall1 - wall0, 3), "clients": len(lst.clients),
+            "subscriptions": lst.subscriptions}
+
+
+__all__ = ["DEFAULT_ADDRESS", "LIVE_TOPICS", "SUBPROTOCOL", "LiveError", "LivePublisher", "LiveServer",
+           "LiveStats", "drop_event", "parse_address", "realtime_pacer", "replay"]
