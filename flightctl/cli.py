@@ -86,9 +86,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _say_live(address: str | None) -> None:
+    """``sim --foxglove``: check the address before the run, and say where to point Foxglove."""
     if address is not None:
-        print(f"flightctl: live on ws://{address} (Foxglove WebSocket protocol, open it in Foxglove)",
-              file=sys.stderr)
+        from flightctl.logs.live import parse_address
+
+        host, port = parse_address(address)
+        print(f"flightctl: live on ws://{host}:{port} (Foxglove WebSocket protocol)", file=sys.stderr)
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
@@ -105,7 +108,6 @@ def cmd_fly(args: argparse.Namespace) -> int:
             folder = default_log_folder()
             folder.mkdir(parents=True, exist_ok=True)
             log = str(folder / f"fly-{_time.strftime('%Y%m%d-%H%M%S')}.mcap")
-        _say_live(args.foxglove)
         doc = run_fly(args.link, args.mission, rate=args.rate, controller=args.controller,
                       max_duration=args.max_duration, status=sys.stderr, log=log, gcs=args.gcs,
                       mavlink_key=args.mavlink_key, log_raw=args.log_raw, live=args.foxglove)

@@ -112,6 +112,8 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
             live, budgets={"read": fc.budget_read_us, "estimate": fc.budget_estimate_us,
                            "control": fc.budget_control_us, "send": fc.budget_send_us},
             period_s=T, fuzzy_gain=ap_cfg.fuzzy_scaling.gain)
+        if status is not None:
+            status.write(f"live on {publisher.url} (Foxglove WebSocket protocol)\n")
 
     def record(rec: StepRecord) -> None:
         if logger is not None:

@@ -2,8 +2,9 @@
 
 :class:`LivePublisher` serves a flight as it happens (``fly --foxglove``, ``sim --foxglove``): the same
 channels, schemas and JSON as the MCAP log, built by the same :class:`~flightctl.logs.writer.FlightMessages`.
-Like the log writer it stays off the loop's hot path: ``on_step`` only puts the step record on a bounded
-queue (a full queue drops the record and counts it); a publisher thread builds the messages and hands them
+Like the log writer it stays off the loop's hot path: ``on_step`` only appends the step record to a bounded
+queue (no lock, no wake-up; a full queue drops the record and counts it). A publisher thread builds the
+messages while the loop sleeps between its periods, and hands them
 to the server of the ``foxglove-sdk`` package, which sends them to each client from its own threads with a
 bounded backlog per client (a slow client loses its oldest messages, it never holds the loop back).
 
@@ -15,8 +16,8 @@ negotiates; a client asking only for ``foxglove.websocket.v1`` is refused in the
 
 from __future__ import annotations
 
+import collections
 import json
-import queue
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -28,6 +29,7 @@ from flightctl.logs.schemas import CHANNELS
 from flightctl.logs.writer import DEFAULT_BUDGETS_US, FlightMessages, encode_message
 from flightctl.messages import STAGES
 
+_monotonic = time.monotonic
 DEFAULT_ADDRESS = "127.0.0.1:8765"
 SUBPROTOCOL = "foxglove.sdk.v1"
 LIVE_TOPICS = tuple(t for t in CHANNELS if t != "/link/raw")  # raw datagrams stay in the log
@@ -142,19 +144,26 @@ class LivePublisher:
     address: ``HOST:PORT`` (default ``127.0.0.1:8765``; port 0 takes a free one: see :attr:`port`).
     queue_size: step records waiting for the publisher thread before new ones are dropped (counted, and
         a ``live_drop`` event on ``/events``).
+    period_s: the loop's period on the wall clock. The publisher thread wakes just after the step
+        record is due and works only in the first part of the period, while the loop sleeps: a step that
+        lets go of the GIL (a solver, a socket) never has to wait for a message being built. Without a
+        period it looks at the queue every ``poll_s``.
     """
 
     def __init__(self, address: str | None = None, *, budgets: Mapping[str, float] | None = None,
                  period_s: float | None = None, fuzzy_gain: float | None = None, queue_size: int = 500,
-                 name: str = "flightctl") -> None:
+                 poll_s: float = 0.02, name: str = "flightctl") -> None:
         self.server = LiveServer(address, {t: CHANNELS[t] for t in LIVE_TOPICS}, name=name)
         self.stats = LiveStats()
         self.queue_size = int(queue_size)
+        self.poll_s = float(poll_s)
         self.start_unix_ns = time.time_ns()
         b = {s: float((budgets or DEFAULT_BUDGETS_US).get(s, DEFAULT_BUDGETS_US[s])) for s in STAGES}
         self._msgs = FlightMessages(self._emit, self.start_unix_ns, b, period_s, fuzzy_gain)
-        self._q: queue.SimpleQueue[tuple[Any, ...]] = queue.SimpleQueue()
+        self._q: collections.deque[tuple[Any, ...]] = collections.deque()
         self._accepting = True
+        self._stop = threading.Event()
+        self._last_put = 0.0
         self._ev_src: list[Any] | None = None
         self._ev_n = 0
         self._sup: Any = None
@@ -190,25 +199,26 @@ class LivePublisher:
         src = self._ev_src
         if src is not None and len(src) > self._ev_n:
             for e in src[self._ev_n:]:
-                q.put(("event", e.t, e.kind, e.detail))
+                q.append(("event", e.t, e.kind, e.detail))
             self._ev_n = len(src)
-        if q.qsize() >= self.queue_size:
+        if len(q) >= self.queue_size:
             self.stats.dropped += 1
             return
         sup = self._sup
         ap = self._ap
-        q.put(("step", rec, sup.state.value if sup is not None else None,
+        q.append(("step", rec, sup.state.value if sup is not None else None,
                ap.gain if ap is not None and hasattr(ap, "gain") else None))
+        self._last_put = _monotonic()
 
     def event(self, t: float, kind: str, detail: str = "") -> None:
         if self._accepting:
-            self._q.put(("event", float(t), str(kind), str(detail)))
+            self._q.append(("event", float(t), str(kind), str(detail)))
 
     def close(self) -> dict[str, Any]:
         """Send what is queued, stop the server; returns the live health JSON (idempotent)."""
         if self._accepting:
             self._accepting = False
-            self._q.put(("stop",))
+            self._stop.set()
             self._thread.join(timeout=10.0)
             self.server.close()
         return self.health()
@@ -229,28 +239,38 @@ class LivePublisher:
     def _run(self) -> None:
         q = self._q
         msgs = self._msgs
+        stats = self.stats
+        period = self._msgs.period_s
+        # work in the first part of the loop's period only (it sleeps then); the rest is left to the loop
+        window = period - min(0.5 * period, 0.003) if period else None
+        guard = min(0.25 * period, 0.001) if period else 0.0
         try:
             while True:
-                try:
-                    item = q.get(timeout=0.25)
-                except queue.Empty:
-                    continue
-                n = q.qsize()
-                if n > self.stats.max_queue:
-                    self.stats.max_queue = n
-                kind = item[0]
-                if kind == "step":
-                    self._last_t = float(item[1].t)
-                    self.stats.steps += 1
-                    msgs.step(item[1], item[2], item[3])
-                elif kind == "event":
-                    msgs.event(item[1], item[2], item[3])
-                elif kind == "stop":
-                    self._report_drops()
-                    return
+                stopping = self._stop.is_set()  # read before the drain: what was queued before close() goes out
+                if len(q) > stats.max_queue:
+                    stats.max_queue = len(q)
+                while q:
+                    if window is not None and not stopping and _monotonic() - self._last_put > window:
+                        break  # the next step is about to start: wait for its record
+                    item = q.popleft()
+                    if item[0] == "step":
+                        self._last_t = float(item[1].t)
+                        stats.steps += 1
+                        msgs.step(item[1], item[2], item[3])
+                    else:
+                        msgs.event(item[1], item[2], item[3])
+                    time.sleep(0)  # let the loop thread take the GIL between records
                 self._report_drops()
+                if stopping:
+                    return
+                if period:
+                    # just after the next record is due (or, if the loop is late, a short look again)
+                    delay = self._last_put + period + guard - _monotonic()
+                    self._stop.wait(delay if delay > 0 else guard)
+                else:
+                    self._stop.wait(self.poll_s)
         except Exception as exc:  # never take the flight down: stop publishing, say why in the health JSON
-            self.stats.error = f"{type(exc).__name__}: {exc}"
+            stats.error = f"{type(exc).__name__}: {exc}"
             self._accepting = False
 
     def _report_drops(self) -> None:

@@ -305,6 +305,15 @@ def test_log_serve_replays_the_log(sim_log):
     assert 0.9 <= out["wall_s"] <= 3.0 and out["clients"] == 1
 
 
+def test_log_serve_reads_a_log_cut_short(sim_log, tmp_path):
+    cut = tmp_path / "cut.mcap"
+    data = sim_log.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])  # a crash: no summary, no footer, a chunk cut in two
+    out = replay(cut, "127.0.0.1:0", speed=100.0, wait_s=0, linger_s=0.0)
+    assert 0 < out["messages"] < sum(len(v) for v in read_log(sim_log).messages.values())
+    assert "/state" in out["topics"]
+
+
 def test_log_serve_command_line(sim_log, tmp_path):
     port = free_tcp_port()
     out = tmp_path / "serve.json"
