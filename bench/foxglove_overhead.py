@@ -6,7 +6,8 @@ the Foxglove WebSocket protocol, subscribed to every channel) reads. The loop fe
 other block of 50 steps, so the load of the machine falls on both sides alike.
 
 Step time = read + estimate + control + send [us] of each loop step, plus the ``on_step`` call of the
-publisher (its whole cost on the loop's thread). Target: the p99 rises by at most 50 us.
+publisher (its whole cost on the loop's thread). Target: the p99 rises by at most 50 us. On a machine
+that other work keeps busy the p99 is set by preemption; the JSON gives the load average beside it.
 ``--quick`` for a short run, ``--json F`` to write the document to a file as well.
 """
 
@@ -15,6 +16,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import subprocess
 import sys
 import time
@@ -61,7 +63,7 @@ def viewer(url: str, seconds: float) -> None:
     asyncio.run(main())
 
 
-def measure(duration: float, block: int = 50) -> dict[str, Any]:
+def measure(duration: float, block: int = 50, viewer_nice: int = 0) -> dict[str, Any]:
     """One realtime hover run with the publisher serving a viewer; the loop feeds the publisher in every
     other block of ``block`` steps. The first step of each block is left out (its stages ran while the
     publisher was still busy with the previous block, or idle)."""
@@ -70,7 +72,8 @@ def measure(duration: float, block: int = 50) -> dict[str, Any]:
 
     pub = LivePublisher("127.0.0.1:0", period_s=0.01)
     proc = subprocess.Popen([sys.executable, __file__, "--viewer", pub.url, str(duration + 20.0)],
-                            stdout=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, text=True,
+                            preexec_fn=(lambda: os.nice(viewer_nice)) if viewer_nice else None)
     deadline = time.monotonic() + 15.0
     while pub.server.listener.subscriptions < 2 and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -108,6 +111,7 @@ def measure(duration: float, block: int = 50) -> dict[str, Any]:
 def run(quick: bool = False) -> dict[str, Any]:
     duration = 20.0 if quick else 60.0
     block = 50
+    load0 = os.getloadavg()[0]
     m = measure(duration, block)
     off, on = _pct(m["step_us"]["off"]), _pct(m["step_us"]["on"])
     rise = on["p99"] - off["p99"]
@@ -120,6 +124,8 @@ def run(quick: bool = False) -> dict[str, Any]:
         "p99_rise_us": rise,
         "target_p99_rise_us": TARGET_P99_RISE_US,
         "pass": rise <= TARGET_P99_RISE_US,
+        "load_average_1m": [round(load0, 2), round(os.getloadavg()[0], 2)],  # before, after (2 cores?)
+        "cpus": os.cpu_count(),
         "live": m["health"],
         "viewer": m["viewer"],
     }

@@ -159,7 +159,7 @@ class LivePublisher:
         self.poll_s = float(poll_s)
         self.start_unix_ns = time.time_ns()
         b = {s: float((budgets or DEFAULT_BUDGETS_US).get(s, DEFAULT_BUDGETS_US[s])) for s in STAGES}
-        self._msgs = FlightMessages(self._emit, self.start_unix_ns, b, period_s, fuzzy_gain)
+        self._msgs = FlightMessages(self._emit, self.start_unix_ns, b, period_s, fuzzy_gain, wants=self._wants)
         self._q: collections.deque[tuple[Any, ...]] = collections.deque()
         self._accepting = True
         self._stop = threading.Event()
@@ -229,6 +229,10 @@ class LivePublisher:
                 **self.stats.as_dict(), "clients": len(lst.clients), "subscriptions": lst.subscriptions}
 
     # ---------------------------------------------------------------- publisher thread
+    def _wants(self, topic: str) -> bool:
+        ch = self.server.channels.get(topic)
+        return ch is not None and bool(ch.has_sinks())  # nobody subscribed: do not even build it
+
     def _emit(self, topic: str, t: float, doc: dict[str, Any]) -> None:
         ch = self.server.channels.get(topic)
         if ch is None or not ch.has_sinks():  # nobody subscribed: skip the encoding

@@ -372,11 +372,13 @@ class FlightMessages:
     Foxglove publisher (:mod:`flightctl.logs.live`) each hold one and pass what it builds to ``emit``.
 
     gain: the fuzzy gain ``/fuzzy.G_F`` shows when a step gives none (a parameter change updates it).
+    wants: which step channels to build (default: all); the live view builds only what is subscribed to.
     """
 
     def __init__(self, emit: Emit, start_unix_ns: int, budgets: Mapping[str, float], period_s: float | None,
-                 gain: float | None = None) -> None:
+                 gain: float | None = None, wants: Callable[[str], bool] | None = None) -> None:
         self.emit = emit
+        self.wants = wants
         self.start_unix_ns = start_unix_ns
         self.budgets = dict(budgets)
         self.period_s = period_s
@@ -419,6 +421,53 @@ class FlightMessages:
         if gain is None:
             gain = self.gain
         sp, m, tr, c, res = rec.setpoint, rec.measured, rec.truth, rec.command, rec.result
+        wants = self.wants
+        if wants is None or wants("/state"):
+            self._state(t, m, tr, rec.estimate, flight_state)
+        if wants is None or wants("/setpoint"):
+            self.emit("/setpoint", t, {"t": t, "t_us": int(sp.t_us), "x": _f(sp.x), "y": _f(sp.y),
+                                        "z": _f(sp.z), "yaw": _f(sp.yaw)})
+        controller = res.controller if res is not None else None
+        loops = res.loops if res is not None else ()
+        if wants is None or wants("/command"):
+            statuses = {s.status for s in loops}
+            status = ("hover" if c.hover else "none") if not loops else (
+                statuses.pop() if len(statuses) == 1 else ";".join(f"{s.loop}:{s.status}" for s in loops))
+            fallbacks = sum(1 for s in loops if s.fallback)
+            self.emit("/command", t, {"t": t, "t_us": int(c.t_us), "theta_in": _f(c.theta_in),
+                                       "phi_in": _f(c.phi_in), "v_z_in": _f(c.v_z_in), "yaw_rate": _f(c.yaw_rate),
+                                       "u_F": _f(c.u_F), "hover": bool(c.hover), "controller": controller,
+                                       "status": status, "fallbacks": fallbacks})
+        if wants is None or wants("/fuzzy"):
+            p, r = res.fuzzy_inputs if res is not None else (0.0, 0.0)
+            self.emit("/fuzzy", t, {"t": t, "p": _f(p), "r": _f(r), "u_F": _f(c.u_F), "G_F": _f(gain),
+                                     "active": controller == "hybrid"})
+        if loops and (wants is None or wants("/mpc")):
+            self.emit("/mpc", t, {"t": t, "controller": controller, "loops": {
+                s.loop: {"status": s.status, "iterations": int(s.iterations), "solve_us": _f(s.solve_us),
+                         "fallback": bool(s.fallback)} for s in loops}})
+        jitter = None
+        if self.period_s and self._prev_t is not None:
+            jitter = abs(t - self._prev_t - self.period_s) * 1e6
+        self._prev_t = t
+        if wants is None or wants("/timing"):
+            stage = rec.stage_us
+            b = self.budgets
+            self.emit("/timing", t, {
+                "t": t, "stage_us": {s: _f(v) for s, v in stage.items()}, "budget_us": b,
+                "over_budget": {s: bool(v > b.get(s, math.inf)) for s, v in stage.items()},
+                "total_us": _f(sum(stage.values())), "period_us": _f(self.period_s * 1e6) if self.period_s else None,
+                "overrun": bool(rec.overrun), "lateness_us": _f(rec.lateness_s * 1e6), "jitter_us": _f(jitter)})
+        if wants is None or wants("/pose"):
+            self._pose(t, rec.estimate, m, tr)
+        if tr is not None and (wants is None or wants("/pose/truth")):
+            tp, ta = tr.position, tr.attitude
+            if all(math.isfinite(v) for v in (*tp, *ta)):
+                self.emit("/pose/truth", t, {"timestamp": self.stamp(t), "frame_id": "world", "pose": {
+                    "position": {"x": float(tp[0]), "y": float(tp[1]), "z": float(tp[2])},
+                    "orientation": _quat(ta[0], ta[1], ta[2])}})
+
+    def _state(self, t: float, m: Any, tr: Any, estimate: Any, flight_state: str | None) -> None:
         meas = None
         if m is not None:
             meas = {"t_us": int(m.t_us), "position": _xyz(m.position), "velocity": _xyz(m.velocity),
@@ -429,41 +478,12 @@ class FlightMessages:
         if tr is not None:
             truth = {"position": _xyz(tr.position), "velocity": _xyz(tr.velocity), "attitude": _rpy(tr.attitude),
                      "gamma": _f(getattr(tr, "gamma", None)), "wind": _xyz(getattr(tr, "wind", (0.0, 0.0, 0.0)))}
-        est = _xyz(rec.estimate)
-        self.emit("/state", t, {"t": t, "flight_state": flight_state, "estimate": est, "measured": meas,
+        self.emit("/state", t, {"t": t, "flight_state": flight_state, "estimate": _xyz(estimate), "measured": meas,
                                  "truth": truth})
-        self.emit("/setpoint", t, {"t": t, "t_us": int(sp.t_us), "x": _f(sp.x), "y": _f(sp.y),
-                                    "z": _f(sp.z), "yaw": _f(sp.yaw)})
-        controller = res.controller if res is not None else None
-        loops = res.loops if res is not None else ()
-        statuses = {s.status for s in loops}
-        status = ("hover" if c.hover else "none") if not loops else (
-            statuses.pop() if len(statuses) == 1 else ";".join(f"{s.loop}:{s.status}" for s in loops))
-        fallbacks = sum(1 for s in loops if s.fallback)
-        self.emit("/command", t, {"t": t, "t_us": int(c.t_us), "theta_in": _f(c.theta_in),
-                                   "phi_in": _f(c.phi_in), "v_z_in": _f(c.v_z_in), "yaw_rate": _f(c.yaw_rate),
-                                   "u_F": _f(c.u_F), "hover": bool(c.hover), "controller": controller,
-                                   "status": status, "fallbacks": fallbacks})
-        p, r = res.fuzzy_inputs if res is not None else (0.0, 0.0)
-        self.emit("/fuzzy", t, {"t": t, "p": _f(p), "r": _f(r), "u_F": _f(c.u_F), "G_F": _f(gain),
-                                 "active": controller == "hybrid"})
-        if loops:
-            self.emit("/mpc", t, {"t": t, "controller": controller, "loops": {
-                s.loop: {"status": s.status, "iterations": int(s.iterations), "solve_us": _f(s.solve_us),
-                         "fallback": bool(s.fallback)} for s in loops}})
-        stage = rec.stage_us
-        b = self.budgets
-        jitter = None
-        if self.period_s and self._prev_t is not None:
-            jitter = abs(t - self._prev_t - self.period_s) * 1e6
-        self._prev_t = t
-        self.emit("/timing", t, {
-            "t": t, "stage_us": {s: _f(v) for s, v in stage.items()}, "budget_us": b,
-            "over_budget": {s: bool(v > b.get(s, math.inf)) for s, v in stage.items()},
-            "total_us": _f(sum(stage.values())), "period_us": _f(self.period_s * 1e6) if self.period_s else None,
-            "overrun": bool(rec.overrun), "lateness_us": _f(rec.lateness_s * 1e6), "jitter_us": _f(jitter)})
+
+    def _pose(self, t: float, estimate: Any, m: Any, tr: Any) -> None:
         # Foxglove pose: estimate (or measurement) with the measured attitude; truth when the SITL gives it
-        pos = rec.estimate
+        pos = estimate
         att = m.attitude if m is not None else (tr.attitude if tr is not None else (0.0, 0.0, 0.0))
         if not all(math.isfinite(v) for v in pos) and m is not None:
             pos = m.position
@@ -471,12 +491,6 @@ class FlightMessages:
             self.emit("/pose", t, {"timestamp": self.stamp(t), "frame_id": "world", "pose": {
                 "position": {"x": float(pos[0]), "y": float(pos[1]), "z": float(pos[2])},
                 "orientation": _quat(att[0], att[1], att[2])}})
-        if tr is not None:
-            tp, ta = tr.position, tr.attitude
-            if all(math.isfinite(v) for v in (*tp, *ta)):
-                self.emit("/pose/truth", t, {"timestamp": self.stamp(t), "frame_id": "world", "pose": {
-                    "position": {"x": float(tp[0]), "y": float(tp[1]), "z": float(tp[2])},
-                    "orientation": _quat(ta[0], ta[1], ta[2])}})
 
 
 __all__ = ["FlightMessages", "encode_message", "McapLogger", "LogStats", "git_revision", "pick_compression",
