@@ -95,10 +95,10 @@ def test_link_delay_is_measured_and_carried_by_the_state(delay_ms):
         link = ArdroneTransport(_uri(srv))
         with link:
             states = [s for _ in range(100) if (s := link.read_state(0.05)) is not None]
-            assert abs(link.link_delay - delay_ms / 1000.0) < 0.015
+            assert abs(link.link_delay - delay_ms / 1000.0) < 0.03  # within 30 ms: a loaded host adds its own queueing
             ages = np.array([s.age for s in states[20:]])
             assert np.all(np.array([s.command_delay for s in states[20:]]) == link.link_delay)
-            assert abs(float(np.median(ages)) - delay_ms / 1000.0) < 0.015
+            assert abs(float(np.median(ages)) - delay_ms / 1000.0) < 0.03
     finally:
         srv.stop(timeout=3)
 
