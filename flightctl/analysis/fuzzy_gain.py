@@ -19,13 +19,17 @@ from flightctl.sim import run_sim
 
 
 def fuzzy_gain_study(plot_dir: Path | None = None, gains: list[float] | None = None,
-                     scenario: str = "crosscoupling", plant: str = "linear") -> tuple[dict[str, Any], str]:
+                     scenario: str = "crosscoupling", plant: str = "linear",
+                     overrides: dict[str, Any] | None = None) -> tuple[dict[str, Any], str]:
+    """The G_F sweep; ``overrides`` (paper.toml keys, e.g. ``{"mpc": {"offset_free": True}}``) apply to
+    every run, the MPC-only reference included."""
     gs = gains if gains is not None else [round(0.1 * i, 1) for i in range(11)]
     rows = []
     traces = {}
     base_ise = None
     for gf in gs:
-        run = run_sim(scenario, controller="hybrid", plant=plant, overrides={"fuzzy": {"gain": gf}})
+        run = run_sim(scenario, controller="hybrid", plant=plant,
+                      overrides={**(overrides or {}), "fuzzy": {"gain": gf}})
         a = run.trace.arrays()
         T = run.config.T
         e = a["ref"][:, 2] - a["pos"][:, 2]
@@ -39,7 +43,7 @@ def fuzzy_gain_study(plot_dir: Path | None = None, gains: list[float] | None = N
                      "int_gamma": int_gamma, "max_drop_m": float(np.max(e))})
         traces[gf] = a
     ref_ise = base_ise if base_ise is not None else run_sim(
-        scenario, controller="mpc", plant=plant).result["metrics"]["ise"]["z"]
+        scenario, controller="mpc", plant=plant, overrides=overrides).result["metrics"]["ise"]["z"]
     for r in rows:
         r["delta_pct"] = (1.0 - r["ise"] / ref_ise) * 100.0 if ref_ise > 0 else 0.0
     best = min(rows, key=lambda r: r["ise"])

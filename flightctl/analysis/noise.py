@@ -124,7 +124,7 @@ def read_setups(root: Section | None = None, solver: str | None = None) -> dict[
     out: dict[str, LoopSetup] = {}
     for loop in LOOPS:
         model = mc.loop_model(loop)
-        cfg = read_mpc_config(root, loop)
+        cfg = replace(read_mpc_config(root, loop), offset_free=False)  # the paper's MPC (no disturbance state)
         if solver is not None:
             cfg = replace(cfg, solver=solver)
         s = pds.sub(loop).check_keys("kp", "kd", "kf")

@@ -40,7 +40,7 @@ class BatchedEstimators:
     def __init__(self, estimators: Sequence[LoopEstimator]) -> None:
         self.estimators = tuple(estimators)
         L = len(self.estimators)
-        ns = [e.model.n for e in self.estimators]
+        ns = [e.nx for e in self.estimators]  # with a disturbance state, n + 1
         nx = sum(ns)
         self.nx = nx
         self._slices = []
@@ -100,7 +100,7 @@ class BatchedShortcut:
     def __init__(self, mpcs: Sequence[LoopMPC]) -> None:
         self.mpcs = tuple(mpcs)
         L = len(self.mpcs)
-        ns = [m.model.n for m in self.mpcs]
+        ns = [m.nx for m in self.mpcs]  # offset-free: [x; d], the estimators' augmented state
         Ns = [m.N for m in self.mpcs]
         nx, nr = sum(ns), sum(Ns)
         ncol = nx + nr + L

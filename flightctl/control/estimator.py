@@ -11,6 +11,22 @@ Process noise enters through the input (an input-disturbance model of std ``sigm
 units]) plus a small diagonal term; measurement noise has std ``sigma_p`` [m] and ``sigma_v`` [m/s]
 (the paper's scenarios use white noise of 10-20 % of the operating point).
 
+Disturbance state (``disturbance=True``, what ``mpc.offset_free`` turns on; Pannocchia & Rawlings
+2003, Maeder, Borrelli & Morari 2009): the state is augmented by a constant input disturbance d
+[model units], the input-equivalent of whatever the model lacks (a steady wind, a thrust or trim
+error, the part of the cross-coupling drop the fuzzy feed-forward leaves):
+
+    [x; d]+ = [[A, B], [0, 1]] [x; d] + [B; 0] u,      y = [Cm, 0] [x; d]
+
+d is driven by a random walk of std ``sigma_d`` per period. The augmented pair is detectable iff
+(A, Cm) is and ``rank [[A - I, B], [Cm, 0]] = n + 1`` (Pannocchia & Rawlings, Lemma 1); the
+constructor checks both. Every array of the filter (``x``, ``A``, ``b``, ``L``, ``Cm``, ``update_matrix``)
+is then the augmented one, x[-1] being d, so the batched update and the delay compensation run
+unchanged on it. The MPC (``offset_free``) reads d as the last state and tracks the steady-state
+target it implies (:func:`flightctl.control.mpc.steady_state_target`). Because the measured velocity of
+a vehicle at rest is zero whatever holds it there, the observer's fixed point has zero innovation, so
+one disturbance per loop (fewer than the two measurements) is enough for a zero position offset.
+
 Delay compensation (``delay_compensation``; tum_ardrone's scheme; off by default, since it measured no
 better on the square mission, README "Navdata mode and link delay"): a measurement that is ``age`` s old
 when it arrives, and a command that takes ``command_delay`` s to reach the vehicle, make the controller
@@ -43,52 +59,101 @@ class EstimatorConfig:
     sigma_v: float = 0.05  # [m/s] velocity measurement noise std
     sigma_u: float = 1.0  # [model units] input-disturbance std (covers the cross-coupling drop, gusts)
     sigma_x: float = 1e-4  # small diagonal process noise on every state
+    sigma_d: float = 0.05  # [model units per period^0.5] random walk of the disturbance state
     delay_compensation: bool = False  # predict over the link's reported delays (none: no effect)
     max_delay: float = 0.5  # [s] longest delay compensated (longer ones are clipped to it)
 
 
 def read_estimator_config(root: Section) -> EstimatorConfig:
-    sec = root.sub("estimator", required=False).check_keys("sigma_p", "sigma_v", "sigma_u", "sigma_x")
+    sec = root.sub("estimator", required=False).check_keys(
+        "sigma_p", "sigma_v", "sigma_u", "sigma_x", "delay_compensation", "max_delay", "sigma_d")
     return EstimatorConfig(
         sigma_p=sec.number("sigma_p", 0.05, lo=0.0, hi=100.0, lo_open=True),
         sigma_v=sec.number("sigma_v", 0.05, lo=0.0, hi=100.0, lo_open=True),
         sigma_u=sec.number("sigma_u", 1.0, lo=0.0, hi=1e4, lo_open=True),
         sigma_x=sec.number("sigma_x", 1e-4, lo=0.0, hi=1.0, lo_open=True),
+        sigma_d=sec.number("sigma_d", 0.05, lo=0.0, hi=100.0, lo_open=True),
         delay_compensation=sec.boolean("delay_compensation", False),
         max_delay=sec.number("max_delay", 0.5, lo=0.0, hi=5.0),
     )
 
 
-class LoopEstimator:
-    """Steady-state Kalman observer for one loop."""
+def disturbance_model(model: LoopModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The loop's model augmented by a constant input disturbance: (A_a, b_a, Cm_a) over [x; d]."""
+    n = model.n
+    A = np.zeros((n + 1, n + 1))
+    A[:n, :n] = model.A
+    A[:n, n] = model.B[:, 0]
+    A[n, n] = 1.0
+    b = np.zeros(n + 1)
+    b[:n] = model.B[:, 0]
+    Cm = np.hstack([np.vstack([model.C, model.Cv]), np.zeros((2, 1))])
+    return A, b, Cm
 
-    def __init__(self, model: LoopModel, cfg: EstimatorConfig) -> None:
+
+def check_disturbance_detectable(model: LoopModel) -> None:
+    """Raise ValueError unless the input-disturbance model of ``model`` is detectable: (A, Cm)
+    detectable and rank [[A - I, B], [Cm, 0]] = n + 1 (Pannocchia & Rawlings 2003, Lemma 1)."""
+    n = model.n
+    Cm = np.vstack([model.C, model.Cv])
+    for lam in np.linalg.eigvals(model.A):  # Hautus test on the modes outside the open unit disc
+        if abs(lam) >= 1.0 - 1e-9:
+            M = np.vstack([lam * np.eye(n) - model.A, Cm])
+            if np.linalg.matrix_rank(M) < n:
+                raise ValueError(f"{model.loop}: (A, Cm) not detectable (mode {lam})")
+    M = np.block([[model.A - np.eye(n), model.B], [Cm, np.zeros((2, 1))]])
+    if np.linalg.matrix_rank(M) < n + 1:
+        raise ValueError(f"{model.loop}: the input disturbance is not detectable (rank < n + 1)")
+
+
+class LoopEstimator:
+    """Steady-state Kalman observer for one loop (with ``disturbance``: over [x; d], see the module
+    docstring)."""
+
+    def __init__(self, model: LoopModel, cfg: EstimatorConfig, disturbance: bool = False) -> None:
         self.model = model
         self.cfg = cfg
+        self.disturbance = disturbance
         n = model.n
-        self.Cm = np.vstack([model.C, model.Cv])  # (2, n): position, velocity
-        Qn = cfg.sigma_u**2 * (model.B @ model.B.T) + cfg.sigma_x**2 * np.eye(n)
+        if disturbance:
+            check_disturbance_detectable(model)
+            A, b, self.Cm = disturbance_model(model)
+            Bq = np.zeros((n + 1, 1))
+            Bq[:n] = model.B
+            Qn = cfg.sigma_u**2 * (Bq @ Bq.T) + cfg.sigma_x**2 * np.eye(n + 1)
+            Qn[n, n] = cfg.sigma_d**2
+            self._Cp = np.append(model.C[0], 0.0)
+            self._Cv = np.append(model.Cv[0], 0.0)
+            n += 1
+        else:
+            A, b = model.A, model.B[:, 0].copy()
+            self.Cm = np.vstack([model.C, model.Cv])  # (2, n): position, velocity
+            Qn = cfg.sigma_u**2 * (model.B @ model.B.T) + cfg.sigma_x**2 * np.eye(n)
+            self._Cp, self._Cv = model.C[0], model.Cv[0]
         Rn = np.diag([cfg.sigma_p**2, cfg.sigma_v**2])
         # filter DARE (dual of the control DARE): prior covariance Pp
-        Pp = scipy.linalg.solve_discrete_are(model.A.T, self.Cm.T, Qn, Rn)
+        Pp = scipy.linalg.solve_discrete_are(A.T, self.Cm.T, Qn, Rn)
         S = self.Cm @ Pp @ self.Cm.T + Rn
         self.L = Pp @ self.Cm.T @ np.linalg.inv(S)  # (n, 2)
-        self.A = model.A
-        self.b = model.B[:, 0].copy()
+        self.A = A
+        self.b = b
+        self.nx = n
+        """Length of the state ``x`` (the model's n, plus one with the disturbance state)."""
         # update() in one matvec: x+ = (I - L Cm)(A x + b u) + L [p; v] = F [x; u; p; v]
         ILC = np.eye(n) - self.L @ self.Cm
         self._F = np.hstack([ILC @ self.A, (ILC @ self.b)[:, None], self.L])
         self._z = np.zeros(n + 3)
         self._n = n
-        self._position_is_x0 = bool(np.array_equal(model.C[0], np.eye(n)[0]))  # true for every paper model
+        self._position_is_x0 = bool(np.array_equal(self._Cp, np.eye(n)[0]))  # true for every paper model
         self.x = np.zeros(n)
         self._initialized = False
 
     def reset(self, position: float = 0.0, velocity: float = 0.0) -> None:
         """Start at rest at ``position``; the velocity part is set consistently when possible."""
-        self.x = self.model.steady_state(position)
+        x = self.model.steady_state(position)
+        self.x = np.append(x, 0.0) if self.disturbance else x  # d = 0: nothing known yet
         if velocity != 0.0:
-            cv = self.model.Cv[0]
+            cv = self._Cv
             self.x += cv * (velocity / float(cv @ cv))
         self._initialized = True
 
@@ -98,7 +163,7 @@ class LoopEstimator:
 
     @property
     def update_matrix(self) -> np.ndarray:
-        """F of ``x+ = F [x; u_prev; p_meas; v_meas]`` (one predict-and-correct), shape (n, n + 3)."""
+        """F of ``x+ = F [x; u_prev; p_meas; v_meas]`` (one predict-and-correct), shape (nx, nx + 3)."""
         return self._F
 
     def update(self, u_prev_model: float, position: float, velocity: float) -> np.ndarray:
@@ -133,8 +198,13 @@ class LoopEstimator:
     def position(self) -> float:
         if self._position_is_x0:
             return float(self.x[0])
-        return float(self.model.C[0] @ self.x)
+        return float(self._Cp @ self.x)
 
     @property
     def velocity(self) -> float:
-        return float(self.model.Cv[0] @ self.x)
+        return float(self._Cv @ self.x)
+
+    @property
+    def disturbance_estimate(self) -> float:
+        """d [model units], the estimated input disturbance (0 without the disturbance state)."""
+        return float(self.x[-1]) if self.disturbance else 0.0

@@ -96,7 +96,9 @@ class Autopilot:
         self.cfg = cfg
         self.controller = cfg.controller
         self.models = cfg.model.models(cfg.T)
-        self.estimators = {loop: LoopEstimator(self.models[loop], cfg.estimator) for loop in LOOPS}
+        # offset-free MPC (mpc.offset_free): the observer carries the input disturbance the MPC's target uses
+        self.estimators = {loop: LoopEstimator(self.models[loop], cfg.estimator, cfg.mpc[loop].offset_free)
+                           for loop in LOOPS}
         self.mpcs = {loop: LoopMPC(self.models[loop], cfg.mpc[loop]) for loop in LOOPS}
         self.fis = FuzzyCompensator(cfg.fuzzy)
         self.pds = {
@@ -115,6 +117,12 @@ class Autopilot:
         self._shortcut_of: tuple[LoopMPC, ...] = ()
         self._shortcut_us = 0.0
         self._input_scale = tuple(self.models[loop].input_scale for loop in LOOPS)
+        # offset-free: the pitch and roll input disturbances are body-frame; a world-fixed wind turns in
+        # that frame with the yaw, so they are rotated as the steady velocities (d times the DC gain) they hold
+        self._d_gain: tuple[float, float] | None = None
+        if self.estimators["pitch"].disturbance and self.estimators["roll"].disturbance:
+            tfx, tfy = self.models["pitch"].tf, self.models["roll"].tf
+            self._d_gain = (tfx.num[-1] / tfx.den[-1], tfy.num[-1] / tfy.den[-1])
         self._rebuild_shortcut()
         # delay compensation (see flightctl.control.estimator): the inputs applied, newest last, and
         # the filter states on the vehicle's delayed timeline (None while no delay is compensated)
@@ -190,6 +198,12 @@ class Autopilot:
             px, py = xx[0], xy[0]
             xx[0] = c * px + s * py
             xy[0] = -s * px + c * py
+        if self._d_gain is not None:  # offset-free: the disturbances, as the velocities they hold, turn too
+            kx, ky = self._d_gain
+            for xx, xy in pairs:
+                vx, vy = kx * xx[-1], ky * xy[-1]
+                xx[-1] = (c * vx + s * vy) / kx
+                xy[-1] = (-s * vx + c * vy) / ky
 
     # -- stages ----------------------------------------------------------------------------------
     def estimate(self, meas: VehicleState) -> dict[str, np.ndarray]:

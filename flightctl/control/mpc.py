@@ -26,6 +26,20 @@ If the solver does not report "solved", the step falls back to the unconstrained
 (eq. (16)), clipped to the input and rate bounds, and says so in the result. This module never
 raises inside ``step``.
 
+Offset-free (``[mpc] offset_free``; Pannocchia & Rawlings 2003, Maeder, Borrelli & Morari 2009): the
+state handed to :meth:`LoopMPC.step` is then [x0; d], d the observer's input-disturbance estimate
+(:mod:`flightctl.control.estimator`). The predictions are X = Phi x0 + Gamma (U + d 1), and the cost
+tracks the steady-state target (x_s, u_s) of each previewed r_k, the solution of
+
+    [[A - I, B], [C, 0]] [x_s; u_s] = [-B d; r_k]          (:func:`steady_state_target`)
+
+which for the paper's models (an integrator behind a TF without a pole at 1) is x_s = r_k e_position,
+u_s = -d: the cost's input term becomes R sum (u_k - u_s)^2. In the condensed QP only the columns of
+the state grow by one: Phi gains Gamma 1 and the gradient's F_x gains H 1. The constraints stay on
+the applied input u and on the predicted (disturbed) positions, so they hold as before; a constant
+disturbance leaves no offset, because at rest the observer's innovation is zero (see the estimator).
+``offset_free = false`` is the paper's formulation, the same arithmetic as before it existed.
+
 Solver (``[mpc] solver``): ``configs/paper.toml`` sets ``"daqp"``, the default configuration
 (dual active-set, exact; the README's Performance section has the comparison). ``"osqp"`` stays
 first-class (set up once, warm-started, only the vectors updated each step); it is also what
@@ -66,11 +80,12 @@ class MPCConfig:
     eps_rel: float = 1e-5
     max_iter: int = 400
     check_unconstrained: bool = True  # try the exact unconstrained shortcut before the solver
+    offset_free: bool = False  # state [x; d] with an input-disturbance estimate d; False: the paper's MPC
 
 
 def read_mpc_config(root: Section, loop: str) -> MPCConfig:
     top = root.sub("mpc").check_keys("formulation", "solver", "eps_abs", "eps_rel", "max_iter",
-                                     "check_unconstrained", *LOOPS)
+                                     "check_unconstrained", "offset_free", *LOOPS)
     sec = top.sub(loop).check_keys("Q", "R", "N", "u_max", "du_max", "p_min", "p_max")
     cfg = MPCConfig(
         Q=sec.number("Q", lo=0.0, hi=1e9, lo_open=True),
@@ -86,6 +101,7 @@ def read_mpc_config(root: Section, loop: str) -> MPCConfig:
         eps_rel=top.number("eps_rel", 1e-5, lo=1e-10, hi=1e-1),
         max_iter=top.integer("max_iter", 400, lo=10, hi=100000),
         check_unconstrained=top.boolean("check_unconstrained", True),
+        offset_free=top.boolean("offset_free", False),
     )
     if cfg.p_min >= cfg.p_max:
         raise ConfigError(root.file, f"mpc.{loop}.p_min", f"must be < p_max ({cfg.p_max})")
@@ -122,6 +138,18 @@ def prediction_matrices(A: np.ndarray, B: np.ndarray, N: int) -> tuple[np.ndarra
         for j in range(i + 1):
             Gam[i * n : (i + 1) * n, j] = powers[i - j][:, 0]
     return Phi, Gam
+
+
+def steady_state_target(model: LoopModel, r: float, d: float) -> tuple[np.ndarray, float]:
+    """(x_s, u_s): the equilibrium of ``x+ = A x + B (u + d)`` with position C x_s = ``r`` [m], for an
+    input disturbance ``d`` [model units]. Raises ValueError when the target is not unique (the loop
+    has a transmission zero at 1)."""
+    n = model.n
+    M = np.block([[model.A - np.eye(n), model.B], [model.C, np.zeros((1, 1))]])
+    if np.linalg.matrix_rank(M) < n + 1:
+        raise ValueError(f"{model.loop}: no unique steady-state target (zero at z = 1)")
+    sol = np.linalg.solve(M, np.concatenate([-model.B[:, 0] * d, [r]]))
+    return sol[:n], float(sol[n])
 
 
 def weight_matrices(model: LoopModel, q: float, r: float, N: int, formulation: str) -> np.ndarray:
@@ -163,6 +191,19 @@ class LoopMPC:
         self.H = 2.0 * (G_Q @ Gam + cfg.R * np.eye(N))
         self.Fx = 2.0 * G_Q @ Phi
         self.Fr = 2.0 * G_Q @ S
+        self.nx = n
+        """Length of the state ``step`` takes: n, or n + 1 ([x0; d]) when offset-free."""
+        if cfg.offset_free:
+            # the target of a reference r and a disturbance d must be (r e_position, -d): what S and
+            # the extra columns below encode (true for every loop with an integrator and no zero at 1)
+            xs, us = steady_state_target(model, 1.0, 1.0)
+            if not (np.allclose(xs, S[:n, 0], atol=1e-9) and abs(us + 1.0) < 1e-9):
+                raise ValueError(f"{model.loop}: offset-free target is not (r e_position, -d)")
+            ones = np.ones((N, 1))
+            Phi = np.hstack([Phi, Gam @ ones])  # X = Phi x0 + Gamma (U + d 1)
+            self._Phi = Phi
+            self.Fx = np.hstack([self.Fx, self.H @ ones])  # gradient of R |U + d 1|^2 + the d in X
+            self.nx = n + 1
         Hinv = np.linalg.inv(self.H)
         # unconstrained law u0 = -k_N x0 + k_r . r   (eq. (16)); in model units
         self.k_N = (Hinv @ self.Fx)[0].copy()
@@ -240,6 +281,7 @@ class LoopMPC:
         min([G; -G] w - [lo; -hi]) >= 0, three numpy calls in all.
         """
         n, N = self.model.n, self.N
+        n = self.nx
         self._n = n
         self._w = np.zeros(n + N)
         self._w_ref = self._w[n:]  # the reference part of w (a view)
@@ -314,7 +356,7 @@ class LoopMPC:
         self._solver = osqp.OSQP()
         Hs = sp.csc_matrix(np.triu(self.Hz))
         As = sp.csc_matrix(self.Acon)
-        self._fill_bounds(np.zeros(self.model.n))
+        self._fill_bounds(np.zeros(self.nx))
         self._solver.setup(
             Hs,
             self._qz.copy(),
@@ -392,7 +434,8 @@ class LoopMPC:
         return o
 
     def step(self, x0: np.ndarray, ref: float | np.ndarray, predict: bool = False) -> MPCStep:
-        """One receding-horizon step from state ``x0`` (model state) toward ``ref`` [m]."""
+        """One receding-horizon step from state ``x0`` (model state; [x; d] when offset-free) toward
+        ``ref`` [m]."""
         w = self._w
         w[: self._n] = x0
         rvec = self.reference_vector(ref, self._w_ref)
@@ -437,7 +480,7 @@ class LoopMPC:
     # -- analysis ---------------------------------------------------------------------------------
     def closed_loop_poles(self) -> np.ndarray:
         """Eigenvalues of A - B k_N (eq. (16)) for the unconstrained receding-horizon law."""
-        return np.linalg.eigvals(self.model.A - self.model.B @ self.k_N[None, :])
+        return np.linalg.eigvals(self.model.A - self.model.B @ self.k_N[None, : self.model.n])
 
 
 def unconstrained_gain(model: LoopModel, q: float, r: float, N: int, formulation: str) -> np.ndarray:

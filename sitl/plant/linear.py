@@ -16,7 +16,8 @@ Unknown to the controller:
   the *achieved* attitudes: first-order lags (``attitude_tau``) of the commands.
 * **Wind** d_1..d_3 at the plant input, each expressed as the wind speed [m/s] it adds in steady
   state (divided by the DC gain of its TF): 1-cosine discrete gusts and Dryden-like first-order
-  turbulence (AR(1) of seeded white noise).
+  turbulence (AR(1) of seeded white noise), and a steady wind ``wind`` = (wx, wy, wz) [m/s] in the
+  world (paper) frame, rotated into the body-yaw frame of the velocity TFs.
 * **Perturbed dynamics**: each pole pair's natural frequency and damping scaled by (1 + shift),
   real poles by (1 + shift), numerators kept (Sec. IV-C, +-20 %).
 * **Measurement noise**: white Gaussian noise on the measured position, velocity, attitude.
@@ -72,6 +73,7 @@ class LinearPlantParams:
     gusts: tuple[Gust, ...] = ()
     turbulence_std: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m/s] per axis
     turbulence_tau: float = 1.0  # [s] correlation time of the turbulence
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m/s] steady wind, world (paper) frame
     position_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m] std
     velocity_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m/s] std
     attitude_noise: float = 0.0  # [rad] std
@@ -99,7 +101,8 @@ def params_from_data(data: dict[str, Any], overrides: dict[str, Any] | None = No
 
 
 PLANT_OPTIONS = ("crosscoupling", "c_gamma", "attitude_tau", "yaw_tau", "pole_shift", "pole_shift_axes",
-                 "turbulence_std", "turbulence_tau", "position_noise", "velocity_noise", "attitude_noise", "gusts")
+                 "turbulence_std", "turbulence_tau", "position_noise", "velocity_noise", "attitude_noise", "gusts",
+                 "wind")
 """The keys of a ``[plant]`` table (:func:`apply_options`; the 6-DOF plant takes the same names)."""
 
 
@@ -115,6 +118,8 @@ def apply_options(params: LinearPlantParams, opts: dict[str, Any]) -> LinearPlan
         elif key in ("turbulence_std", "position_noise", "velocity_noise"):
             v = value if isinstance(value, list) else [value] * 3
             kw[key] = tuple(float(c) for c in v)
+        elif key == "wind":
+            kw[key] = steady_wind(value)
         elif key in ("attitude_tau", "yaw_tau", "c_gamma", "pole_shift", "turbulence_tau", "attitude_noise"):
             kw[key] = float(value)
         elif key == "crosscoupling":
@@ -129,6 +134,16 @@ def apply_options(params: LinearPlantParams, opts: dict[str, Any]) -> LinearPlan
     if "pole_shift" in kw and not -0.9 < kw["pole_shift"] < 5.0:
         raise ValueError(f"plant.pole_shift {kw['pole_shift']} outside (-0.9, 5)")
     return replace(params, **kw)
+
+
+def steady_wind(value: Any) -> tuple[float, float, float]:
+    """``plant.wind`` = [wx, wy, wz] [m/s] (paper frame: x forward, y left, z up) as a checked tuple."""
+    if not isinstance(value, list | tuple) or len(value) != 3:
+        raise ValueError(f"plant.wind {value!r} must be [wx, wy, wz] in m/s")
+    w = tuple(float(c) for c in value)
+    if not all(math.isfinite(c) and abs(c) <= 30.0 for c in w):
+        raise ValueError(f"plant.wind {list(w)} must be finite, each |w| <= 30 m/s")
+    return (w[0], w[1], w[2])
 
 
 def shift_poles(den: tuple[float, ...], shift: float) -> tuple[float, ...]:
@@ -266,6 +281,7 @@ class LinearPlant:
         self.turb = np.zeros(3)
         self.wind = np.zeros(3)
         self._turbulent = any(v > 0 for v in params.turbulence_std)
+        self._steady = any(c != 0.0 for c in params.wind)  # a steady wind (world frame) to add
         # dt -> (attitude lag factor, yaw-rate lag factor, stacked transition)
         self._per_dt: dict[float, tuple[float, float, np.ndarray]] = {}
         self._axes_xyz = (self.axes["x"], self.axes["y"], self.axes["z"])
@@ -309,6 +325,13 @@ class LinearPlant:
             w0, w1, w2 = wind.tolist()
         else:
             w0 = w1 = w2 = 0.0  # self.wind stays the zeros it was reset to
+        if self._steady:  # the steady wind: world frame, into the body-yaw frame of the TFs
+            sx, sy, sz = p.wind
+            cw, sw = math.cos(psi), math.sin(psi)
+            self.wind = np.array([w0 + sx, w1 + sy, w2 + sz])
+            w0 += cw * sx + sw * sy
+            w1 += -sw * sx + cw * sy
+            w2 += sz
         ax, ay, az = self._axes_xyz
         wu = self._wu
         ix, iy, iz = self._u_slots

@@ -64,7 +64,7 @@ from scipy import signal
 
 from protocols.units import unit_quaternion_to_euler
 from sitl.integrators import zoh_discretize
-from sitl.plant.linear import UNIT_SCALE, Gust, PlantState, add_measurement_noise
+from sitl.plant.linear import UNIT_SCALE, Gust, PlantState, add_measurement_noise, steady_wind
 
 PLANT_RATE_HZ = 2000.0
 LINEAR_ONLY_OPTIONS = ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma")
@@ -107,6 +107,7 @@ class NonlinearParams:
     gusts: tuple[Gust, ...] = ()
     turbulence_std: tuple[float, float, float] = (0.0, 0.0, 0.0)
     turbulence_tau: float = 1.0
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # [m/s] steady wind, world (paper) frame
     position_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)
     velocity_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)
     attitude_noise: float = 0.0
@@ -240,6 +241,8 @@ def apply_nonlinear_options(params: NonlinearParams, opts: dict[str, Any]) -> No
             kw[key] = tuple(float(c) for c in v)
         elif key in ("turbulence_tau", "attitude_noise"):
             kw[key] = float(value)
+        elif key == "wind":
+            kw[key] = steady_wind(value)
         elif key in LINEAR_ONLY_OPTIONS:
             ignored.append(key)
         elif key == "pole_shift":
@@ -331,6 +334,7 @@ class NonlinearPlant:
         self.armed = True
         self.wind = [0.0, 0.0, 0.0]
         self.turb = np.zeros(3)
+        self._steady = any(c != 0.0 for c in params.wind)
         self.reset()
 
     # ---- rotor aerodynamics ---------------------------------------------------------------------
@@ -409,6 +413,8 @@ class NonlinearPlant:
         wind = [float(w) for w in self.turb]
         for gst in p.gusts:
             wind["xyz".index(gst.axis)] += gst.value(self.t)
+        if self._steady:  # the steady wind [m/s, world frame]: airspeed in the inflow and drag
+            wind = [wind[0] + p.wind[0], wind[1] + p.wind[1], wind[2] + p.wind[2]]
         self.wind = wind
         decay = math.exp(-h / p.motor_tau)
         if self._kernel is not None:

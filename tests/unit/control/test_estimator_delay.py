@@ -14,9 +14,12 @@ from flightctl.messages import Setpoint, VehicleState
 T = 0.01
 
 
-def _autopilot(compensate: bool = True) -> Autopilot:
+def _autopilot(compensate: bool = True, offset_free: bool = False) -> Autopilot:
+    """The MPC autopilot; ``offset_free`` = False (the paper's MPC) unless a test asks for the
+    disturbance state."""
     cfg = read_autopilot_config(paper_config(), "mpc", T=T)
-    return Autopilot(replace(cfg, estimator=replace(cfg.estimator, delay_compensation=compensate)))
+    mpc = {loop: replace(c, offset_free=offset_free) for loop, c in cfg.mpc.items()}
+    return Autopilot(replace(cfg, mpc=mpc, estimator=replace(cfg.estimator, delay_compensation=compensate)))
 
 
 def _fly(ap: Autopilot, k_down: int, k_up: int, steps: int, *, report_delay: bool = True, gap_every: int = 0,
@@ -58,8 +61,9 @@ def _fly(ap: Autopilot, k_down: int, k_up: int, steps: int, *, report_delay: boo
 
 @pytest.mark.parametrize(("k_down", "k_up"), [(3, 5), (8, 8), (0, 4), (6, 0)])
 @pytest.mark.parametrize("gaps", [0, 7])
-def test_compensated_estimate_is_the_true_state_when_the_command_lands(k_down, k_up, gaps):
-    ap = _autopilot()
+@pytest.mark.parametrize("offset_free", [False, True])
+def test_compensated_estimate_is_the_true_state_when_the_command_lands(k_down, k_up, gaps, offset_free):
+    ap = _autopilot(offset_free=offset_free)
     steps = 400
     est_at: dict[int, dict[str, np.ndarray]] = {}
     hist_ref = {}
@@ -74,6 +78,9 @@ def test_compensated_estimate_is_the_true_state_when_the_command_lands(k_down, k
             continue
         for loop in LOOPS:
             truth = hist_ref[loop][j + k_up]
+            if offset_free:  # [x; d]: no disturbance acts, so d stays 0 and x is the truth
+                assert abs(est[loop][-1]) < 1e-9, (j, loop, est[loop])
+                est[loop] = est[loop][:-1]
             assert np.allclose(est[loop], truth, atol=1e-9, rtol=1e-9), (j, loop, est[loop], truth)
         checked += 1
     assert checked > 300
@@ -128,7 +135,7 @@ def test_delay_reported_but_compensation_off_is_ignored():
 
 def test_max_delay_clips_the_prediction():
     cfg = read_autopilot_config(paper_config(), "mpc", T=T)
-    ap = Autopilot(replace(cfg, estimator=replace(cfg.estimator, max_delay=0.05)))
+    ap = Autopilot(replace(cfg, estimator=replace(cfg.estimator, delay_compensation=True, max_delay=0.05)))
     vs = VehicleState(0, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), age=0.3, command_delay=0.3)
     ap.reset(vs)
     ap.estimate(vs)

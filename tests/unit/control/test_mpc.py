@@ -13,11 +13,11 @@ MC = read_model_config(ROOT)
 
 
 def make(loop, **kw):
-    cfg = read_mpc_config(ROOT, loop)
-    if kw:
-        from dataclasses import replace
+    """The loop's MPC from paper.toml; the paper's formulation (no disturbance state) unless ``kw`` says
+    ``offset_free=True``."""
+    from dataclasses import replace
 
-        cfg = replace(cfg, **kw)
+    cfg = replace(read_mpc_config(ROOT, loop), **{"offset_free": False, **kw})
     return MC.loop_model(loop), LoopMPC(MC.loop_model(loop), cfg)
 
 
@@ -189,6 +189,29 @@ def test_unconstrained_shortcut_gives_the_solver_s_answer_step_for_step(loop):
         x = m.A @ x + m.B[:, 0] * a.u_model
     assert slow.unconstrained_steps == 0
     assert 0 < fast.unconstrained_steps < 600  # both paths ran (the test can fail either way)
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+def test_offset_free_shortcut_gives_the_solver_s_answer_and_the_qp_holds_its_bounds(loop):
+    """Offset-free: the state is [x; d] with a disturbance d acting on the plant. The shortcut (with the
+    extra d column) and the solver agree step for step; the QP's own first move respects the input
+    bound on the applied u, not on u + d; the loop ends on the reference with u = -d."""
+    m, fast = make(loop, offset_free=True)
+    _, slow = make(loop, offset_free=True, check_unconstrained=False)
+    d = 0.4 * fast.u_max_m
+    x = m.steady_state(-20.0)
+    for k in range(2500):
+        ref = 2.0 if k < 700 else -0.5
+        xa = np.append(x, d)  # the disturbance as a perfect observer would give it
+        a, b = fast.step(xa, ref, predict=True), slow.step(xa, ref, predict=True)
+        assert a.status == b.status == "solved"
+        assert a.u_model == pytest.approx(b.u_model, abs=1e-7)
+        np.testing.assert_allclose(a.predicted_positions, b.predicted_positions, atol=1e-7)
+        assert abs(b.u_raw_model) <= fast.u_max_m + 1e-6
+        x = m.A @ x + m.B[:, 0] * (a.u_model + d)
+    assert 0 < fast.unconstrained_steps < 2500
+    assert float(m.C[0] @ x) == pytest.approx(-0.5, abs=1e-3)
+    assert fast.u_prev_m == pytest.approx(-d, abs=1e-3)
 
 
 def test_unconstrained_shortcut_is_refused_when_a_bound_would_be_violated():
