@@ -33,7 +33,7 @@ tracks the steady-state target (x_s, u_s) of each previewed r_k, the solution of
 
     [[A - I, B], [C, 0]] [x_s; u_s] = [-B d; r_k]          (:func:`steady_state_target`)
 
-which for the paper's models (an integrator behind a TF without a pole at 1) is x_s = r_k e_position,
+which for the paper's models (an integrator behind a TF of nonzero DC gain) is x_s = r_k e_position,
 u_s = -d: the cost's input term becomes R sum (u_k - u_s)^2. In the condensed QP only the columns of
 the state grow by one: Phi gains Gamma 1 and the gradient's F_x gains H 1. The constraints stay on
 the applied input u and on the predicted (disturbed) positions, so they hold as before; a constant
@@ -280,8 +280,7 @@ class LoopMPC:
         window around u_prev) and the predicted positions, and lo <= g <= hi is checked as
         min([G; -G] w - [lo; -hi]) >= 0, three numpy calls in all.
         """
-        n, N = self.model.n, self.N
-        n = self.nx
+        n, N = self.nx, self.N  # [x0; d] when offset-free
         self._n = n
         self._w = np.zeros(n + N)
         self._w_ref = self._w[n:]  # the reference part of w (a view)
