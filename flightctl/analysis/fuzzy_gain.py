@@ -19,10 +19,11 @@ from flightctl.analysis.sweep import Sweep, serial
 from flightctl.sim import run_sim
 
 
-def gain_case(case: tuple[str, str, float]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-    """One G_F of the sweep (module level: a sweep may run it on another process): its row and trace."""
-    scenario, plant, gf = case
-    run = run_sim(scenario, controller="hybrid", plant=plant, overrides={"fuzzy": {"gain": gf}})
+def gain_case(case: tuple[str, str, float, dict[str, Any]]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """One G_F of the sweep (module level: a sweep may run it on another process): its row and trace.
+    ``case`` is (scenario, plant, G_F, paper.toml overrides)."""
+    scenario, plant, gf, overrides = case
+    run = run_sim(scenario, controller="hybrid", plant=plant, overrides={**overrides, "fuzzy": {"gain": gf}})
     a = run.trace.arrays()
     T = run.config.T
     e = a["ref"][:, 2] - a["pos"][:, 2]
@@ -37,15 +38,18 @@ def gain_case(case: tuple[str, str, float]) -> tuple[dict[str, Any], dict[str, n
 
 def fuzzy_gain_study(plot_dir: Path | None = None, gains: list[float] | None = None,
                      scenario: str = "crosscoupling", plant: str = "linear",
-                     sweep: Sweep | None = None) -> tuple[dict[str, Any], str]:
-    """``sweep(fn, cases)`` maps the G_F cases (default: in order, here); the numbers do not depend on it."""
+                     sweep: Sweep | None = None,
+                     overrides: dict[str, Any] | None = None) -> tuple[dict[str, Any], str]:
+    """``sweep(fn, cases)`` maps the G_F cases (default: in order, here); the numbers do not depend on it.
+    ``overrides`` (paper.toml keys, e.g. ``{"mpc": {"offset_free": True}}``) apply to every run, the
+    MPC-only reference included."""
     gs = gains if gains is not None else [round(0.1 * i, 1) for i in range(11)]
-    done = (sweep or serial)(gain_case, [(scenario, plant, gf) for gf in gs])
+    done = (sweep or serial)(gain_case, [(scenario, plant, gf, overrides or {}) for gf in gs])
     rows = [r for r, _ in done]
     traces = {gf: a for gf, (_, a) in zip(gs, done, strict=True)}
     base_ise = next((r["ise"] for r in rows if r["gf"] == 0.0), None)
     ref_ise = base_ise if base_ise is not None else run_sim(
-        scenario, controller="mpc", plant=plant).result["metrics"]["ise"]["z"]
+        scenario, controller="mpc", plant=plant, overrides=overrides).result["metrics"]["ise"]["z"]
     for r in rows:
         r["delta_pct"] = (1.0 - r["ise"] / ref_ise) * 100.0 if ref_ise > 0 else 0.0
     best = min(rows, key=lambda r: r["ise"])
