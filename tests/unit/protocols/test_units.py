@@ -80,7 +80,10 @@ def test_quaternion_to_euler_normalizes(w: float, x: float, y: float, z: float, 
     if n < 1e-3:
         return
     a = quaternion_to_euler((w, x, y, z))
-    assert quaternion_to_euler((k * w, k * x, k * y, k * z)) == pytest.approx(a, abs=1e-9)
+    b = quaternion_to_euler((k * w, k * x, k * y, k * z))
+    # the same rotation (at pitch +-pi/2 roll and yaw are not unique, so compare rotations, not angles)
+    qa, qb = euler_to_quaternion(*a), euler_to_quaternion(*b)
+    assert abs(sum(i * j for i, j in zip(qa, qb, strict=True))) == pytest.approx(1.0, abs=1e-9)
     assert unit_quaternion_to_euler(w / n, x / n, y / n, z / n) == a
 
 
