@@ -48,7 +48,8 @@ class EstimatorConfig:
 
 
 def read_estimator_config(root: Section) -> EstimatorConfig:
-    sec = root.sub("estimator", required=False).check_keys("sigma_p", "sigma_v", "sigma_u", "sigma_x")
+    sec = root.sub("estimator", required=False).check_keys(
+        "sigma_p", "sigma_v", "sigma_u", "sigma_x", "delay_compensation", "max_delay")
     return EstimatorConfig(
         sigma_p=sec.number("sigma_p", 0.05, lo=0.0, hi=100.0, lo_open=True),
         sigma_v=sec.number("sigma_v", 0.05, lo=0.0, hi=100.0, lo_open=True),

@@ -128,7 +128,7 @@ def test_delay_reported_but_compensation_off_is_ignored():
 
 def test_max_delay_clips_the_prediction():
     cfg = read_autopilot_config(paper_config(), "mpc", T=T)
-    ap = Autopilot(replace(cfg, estimator=replace(cfg.estimator, max_delay=0.05)))
+    ap = Autopilot(replace(cfg, estimator=replace(cfg.estimator, delay_compensation=True, max_delay=0.05)))
     vs = VehicleState(0, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), age=0.3, command_delay=0.3)
     ap.reset(vs)
     ap.estimate(vs)
