@@ -100,6 +100,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_fly(args: argparse.Namespace) -> int:
     from flightctl.fly import run_fly
     from flightctl.links import LinkError
+    from flightctl.position import PositionSourceError
 
     overrides = _parse_set(args.set or [])
     if "plant" in overrides:
@@ -116,10 +117,15 @@ def cmd_fly(args: argparse.Namespace) -> int:
             log = str(folder / f"fly-{_time.strftime('%Y%m%d-%H%M%S')}.mcap")
         doc = run_fly(args.link, args.mission, rate=args.rate, controller=args.controller,
                       max_duration=args.max_duration, status=sys.stderr, log=log, gcs=args.gcs,
-                      mavlink_key=args.mavlink_key, log_raw=args.log_raw, overrides=overrides or None)
+                      mavlink_key=args.mavlink_key, log_raw=args.log_raw, overrides=overrides or None,
+                      position=args.position)
     except LinkError as exc:
         print(f"flightctl: link error: {exc}", file=sys.stderr)
         error_doc("link", str(exc), args.json)
+        return 3
+    except PositionSourceError as exc:
+        print(f"flightctl: position source error: {exc}", file=sys.stderr)
+        error_doc("position", str(exc), args.json)
         return 3
     emit(doc, fly_summary(doc), args.json)
     return 0 if doc["final_state"] in ("LANDED",) else 1
@@ -153,6 +159,9 @@ def cmd_sitl(args: argparse.Namespace) -> int:
             cmd += ["--truth-log", args.truth_log]
         if args.velocity_bias:
             cmd += ["--velocity-bias", args.velocity_bias]
+        if args.mocap:
+            cmd += ["--mocap", args.mocap, "--mocap-rate", str(args.mocap_rate), "--mocap-noise", str(args.mocap_noise),
+                    "--mocap-latency", str(args.mocap_latency), "--mocap-dropout", str(args.mocap_dropout)]
     else:
         print("flightctl sitl: choose a face: --ardrone, --lockstep PORT, --mavlink-vehicle CONNSTR or --can IF/CH",
               file=sys.stderr)
@@ -232,6 +241,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--log", metavar="F.mcap", help="MCAP log (default: [log] folder of configs/flight.toml)")
     f.add_argument("--no-log", action="store_true", help="do not write the default log")
     f.add_argument("--log-raw", action="store_true", help="also log every raw datagram of the link (/link/raw)")
+    f.add_argument("--position", metavar="URI",
+                   help="external position source fused with navdata, e.g. mavlink://udpin:127.0.0.1:14560 "
+                        "(ODOMETRY, VISION_POSITION_ESTIMATE, ATT_POS_MOCAP; README \"External position\")")
     f.add_argument("--mavlink-key", metavar="F",
                    help="MAVLink 2 signing key (64 hex digits or 32 raw bytes) for --gcs and mavlink:// links")
     f.set_defaults(func=cmd_fly)
@@ -259,6 +271,15 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--velocity-bias", metavar="VX,VY",
                    help="--ardrone: optical-flow velocity bias [m/s] on the navdata velocities, body frame "
                         "(x forward, y left), e.g. 0.03,0")
+    t.add_argument("--mocap", metavar="CONNSTR",
+                   help="--ardrone: send the true pose as MAVLink ODOMETRY, as a mocap bridge would, e.g. "
+                        "udpout:127.0.0.1:14560 (for `fly --position mavlink://udpin:127.0.0.1:14560`)")
+    t.add_argument("--mocap-rate", type=float, default=100.0, metavar="HZ", help="--mocap: poses per second (100)")
+    t.add_argument("--mocap-noise", type=float, default=0.0, metavar="M", help="--mocap: position noise std [m] (0)")
+    t.add_argument("--mocap-latency", type=float, default=0.0, metavar="S",
+                   help="--mocap: time from measuring a pose to sending it [s] (0)")
+    t.add_argument("--mocap-dropout", type=float, default=0.0, metavar="P",
+                   help="--mocap: probability that a pose is not sent (0)")
     t.set_defaults(func=cmd_sitl)
 
     from flightctl.logs.cli import add_parser as add_log_parser

@@ -50,14 +50,17 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
             install_signals: bool = True, log: str | Path | None = None,
             gcs: str | None = None, stop: Any = None, mavlink_key: str | Path | None = None,
             log_raw: bool = False, link_factory: LinkFactory | None = None,
-            overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+            overrides: dict[str, Any] | None = None, position: str | Any = None) -> dict[str, Any]:
     """Fly ``mission`` over ``link``; returns the fly JSON (sim keys + link, final_state, events).
 
     ``link``: a URI, built through the link registry (or by ``link_factory`` with the options
     ``run_fly`` derives from the URI: the in-process plant, the loop period, the signing key); or a
     :class:`Transport` built by the caller (not yet open; no ``link_options``). Either way ``run_fly``
     opens and closes it. ``overrides``: ``paper.toml`` keys to change for this flight (``fly --set``),
-    checked like the sim's.
+    checked like the sim's. ``position``: an external position source (``fly --position``), a URI of
+    the position registry (``mavlink://udpin:127.0.0.1:14560``) or a built (not yet open)
+    :class:`~flightctl.position.PositionSource`: its fixes are fused in the estimator each period (their
+    age from the message's own time), and its health is ``position_health`` in the JSON.
     """
     fc = flight_cfg or read_flight_config()
     hz = rate or fc.rate_hz
@@ -86,6 +89,12 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
         if link_uri.startswith("sitl:"):
             opts.setdefault("period", T)  # the SITL steps by the loop period (its default setup: ground, origin)
         link = (link_factory or open_link)(link_uri, **opts)
+    source: Any = None
+    if position is not None:
+        from flightctl.position import open_position
+
+        source = open_position(position) if isinstance(position, str) else position
+        autopilot.attach_position()
     ms = load_mission(mission) if mission is not None else None
     sup = FlightSupervisor(fc, ms, autonomous_takeoff=link.autonomous_takeoff,
                            gcs_mode=gcs is not None and ms is None)
@@ -126,6 +135,8 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
     t_start = time.monotonic()
     last_status = -1.0
     try:
+        if source is not None:
+            source.open()
         with link:
             loop = Loop(link, autopilot, clk, sup, budgets, on_step=record, supervisor=sup,
                         read_timeout=0.0 if isinstance(clk, WallClock) else 0.0)
@@ -143,6 +154,8 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
                     clk.restart()  # the link open (bootstrap, configs) must not count as lateness
                 sup.start(clk.now())
                 while not sup.done and clk.now() < max_duration:
+                    if source is not None:
+                        _feed_position(source, autopilot, loop)
                     rec = loop.step()
                     if bridge is not None:
                         bridge.step(clk.now())
@@ -157,6 +170,8 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
                     sup.request_stop("max duration")
                     t_end = clk.now() + fc.land_wait + 1.0
                     while not sup.done and clk.now() < t_end:
+                        if source is not None:
+                            _feed_position(source, autopilot, loop)
                         loop.step()
             finally:
                 if bridge is not None:
@@ -172,6 +187,8 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
             logger.close()
         raise
     finally:
+        if source is not None:
+            source.close()
         for signum, h in old_handlers.items():
             signal.signal(signum, h)
         if status is not None:
@@ -196,10 +213,25 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
         "link_health": {"packets_rx": health.packets_rx, "packets_tx": health.packets_tx,
                         "malformed": health.malformed, "foreign": health.foreign, "stale": health.stale},
     }
+    if source is not None and autopilot.fusion is not None:
+        doc["position_health"] = {**source.health(), **autopilot.fusion.health()}
     if logger is not None:
         logger.close(final=doc)
         doc["log"] = str(log)
     return doc
+
+
+def _feed_position(source: Any, autopilot: Autopilot, loop: Loop) -> None:
+    """This period's fixes from ``source`` into the autopilot (age: now - the pose's local time), and
+    the fusion's events (dropout, recovery) into the loop's."""
+    fixes = source.poll()
+    now = time.monotonic()
+    autopilot.set_position_fixes([(f.position, f.sigma, now - f.t_local) for f in fixes])
+    fusion = autopilot.fusion
+    if fusion is not None and fusion.events:
+        for kind, detail in fusion.events:
+            loop.event(kind, detail)
+        fusion.events.clear()
 
 
 def status_line(sup: FlightSupervisor, rec: StepRecord, loop: Loop) -> str:

@@ -12,6 +12,13 @@ Each conversion and its inverse sit side by side, once:
   SET_ATTITUDE_TARGET ``thrust`` in ArduPilot's climb-rate convention (GUID_OPTIONS = 0): 0.5 = hold
   the altitude, 1 = climb at ``climb_max`` (WPNAV_SPEED_UP), 0 = descend at ``descent_max``
   (WPNAV_SPEED_DN), linear in between, clamped to [0, 1]; not finite = 0.5 (hold).
+* :func:`ned_to_paper` / :func:`paper_to_ned` and :func:`enu_to_paper` / :func:`paper_to_enu`: a
+  vector (position, velocity) between the paper frame (x forward, y left, z up) and a local NED or ENU
+  frame whose north is the paper's x axis: NED (n, e, d) = (x, -y, -z), ENU (e, n, u) = (-y, x, z).
+  :func:`ned_euler_to_paper` / :func:`paper_euler_to_ned`: attitude (roll, pitch, yaw) between
+  MAVLink's aerospace signs and the paper's (each angle negated, the map MAVLink telemetry uses);
+  :func:`enu_yaw_to_ned`: an ENU heading (counter-clockwise from east) as a NED yaw (clockwise from
+  north).
 
 The arithmetic is the one the simulated plants and vehicles have always used, operation for
 operation: a refactor must not change a single bit of a simulation.
@@ -24,7 +31,14 @@ from collections.abc import Sequence
 
 __all__ = [
     "climb_rate_to_thrust",
+    "enu_to_paper",
+    "enu_yaw_to_ned",
     "euler_to_quaternion",
+    "ned_euler_to_paper",
+    "ned_to_paper",
+    "paper_euler_to_ned",
+    "paper_to_enu",
+    "paper_to_ned",
     "quaternion_to_euler",
     "thrust_to_climb_rate",
     "unit_quaternion_to_euler",
@@ -88,3 +102,41 @@ def thrust_to_climb_rate(thrust: float, climb_max: float = 2.5, descent_max: flo
     if t >= 0.5:
         return (t - 0.5) * 2.0 * climb_max
     return -(0.5 - t) * 2.0 * descent_max
+
+
+Vec3 = tuple[float, float, float]
+
+
+def ned_to_paper(v: Sequence[float]) -> Vec3:
+    """Local NED (north, east, down) -> paper frame (x = north, y = west/left, z = up); its own inverse."""
+    return (float(v[0]), -float(v[1]), -float(v[2]))
+
+
+def paper_to_ned(v: Sequence[float]) -> Vec3:
+    """Paper frame -> local NED; the inverse of :func:`ned_to_paper` (the same map)."""
+    return (float(v[0]), -float(v[1]), -float(v[2]))
+
+
+def enu_to_paper(v: Sequence[float]) -> Vec3:
+    """Local ENU (east, north, up) -> paper frame (x = north, y = west/left, z = up)."""
+    return (float(v[1]), -float(v[0]), float(v[2]))
+
+
+def paper_to_enu(v: Sequence[float]) -> Vec3:
+    """Paper frame -> local ENU; the inverse of :func:`enu_to_paper`."""
+    return (-float(v[1]), float(v[0]), float(v[2]))
+
+
+def ned_euler_to_paper(roll: float, pitch: float, yaw: float) -> Vec3:
+    """Aerospace (NED) Euler angles -> the paper's (phi, theta, psi): each one negated (own inverse)."""
+    return (-roll, -pitch, -yaw)
+
+
+def paper_euler_to_ned(phi: float, theta: float, psi: float) -> Vec3:
+    """The paper's (phi, theta, psi) -> aerospace (roll, pitch, yaw); the inverse of :func:`ned_euler_to_paper`."""
+    return (-phi, -theta, -psi)
+
+
+def enu_yaw_to_ned(yaw_enu: float) -> float:
+    """An ENU heading [rad, counter-clockwise from east] -> NED yaw [rad, clockwise from north], wrapped."""
+    return wrap_pi(math.pi / 2 - yaw_enu)

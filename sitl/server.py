@@ -28,6 +28,7 @@ Command line (runs until SIGINT/SIGTERM)::
         [--seed N] [--paper configs/paper.toml] [--sitl configs/sitl.toml]
         [--plant linear|nonlinear] [--physics configs/ardrone2_physics.toml]
         [--impair SPEC] [--truth-log F.mcap] [--velocity-bias VX,VY]
+        [--mocap CONNSTR [--mocap-rate HZ] [--mocap-noise M] [--mocap-latency S] [--mocap-dropout P]]
 
 Plant transfer functions come from ``configs/paper.toml`` (``[model]``), plant options
 (cross-coupling, noise, gusts) from the ``[plant]`` table of ``configs/sitl.toml`` and firmware options
@@ -43,6 +44,13 @@ Ground truth: ``--truth-log F.mcap`` records the plant's true state at 100 Hz be
 lines up with it, and what ``--impair`` did to the link. ``--velocity-bias VX,VY`` [m/s] adds the
 optical-flow velocity bias of a real drone to the navdata velocities (body frame: x forward, y left;
 see :mod:`sitl.firmware`), so the client's dead reckoning drifts as it would in flight.
+
+Motion capture: ``--mocap udpout:HOST:PORT`` sends the plant's true pose as MAVLink ``ODOMETRY``
+(MAV_FRAME_LOCAL_NED, north = the paper's x), as a mocap bridge would: ``--mocap-rate`` poses per second
+(100), each stamped with the SITL's monotonic clock at the moment it was measured, with Gaussian position
+noise of std ``--mocap-noise`` [m] (its square sent as the covariance; 1 mm when 0), sent
+``--mocap-latency`` s later, and a pose not sent with probability ``--mocap-dropout`` (seeded by
+``--seed``). :class:`MocapSender`.
 """
 
 from __future__ import annotations
@@ -63,6 +71,9 @@ from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 
+from protocols.connstr import parse_connstr
+from protocols.mavlink import new_codec
+from protocols.mocap import encode_odometry
 from sitl.config import firmware_options, linear_plant_params, nonlinear_plant_params
 from sitl.firmware import Firmware, FirmwareConfig
 from sitl.impair import ImpairSpec, LinkImpairment
@@ -77,6 +88,7 @@ __all__ = [
     "PLANTS",
     "TRUTH_PERIOD_US",
     "ArdroneServer",
+    "MocapSender",
     "default_nonlinear_params",
     "default_plant_params",
     "main",
@@ -124,6 +136,75 @@ def _monotonic_us() -> int:
     return time.monotonic_ns() // 1000
 
 
+class MocapSender:
+    """The SITL's mocap bridge: true poses as ODOMETRY to ``connstr`` (``udpout:HOST:PORT``), see the
+    module docstring. :meth:`step` (under the server's lock) samples, delays, drops and sends; ``stats``
+    counts poses sampled, dropped and sent."""
+
+    def __init__(self, connstr: str, rate: float = 100.0, noise: float = 0.0, latency: float = 0.0,
+                 dropout: float = 0.0, seed: int = 0) -> None:
+        import numpy as np
+
+        self.conn = parse_connstr(connstr, kinds=("udpout",))
+        if not (0.0 < rate <= 1000.0 and math.isfinite(rate)):
+            raise ValueError(f"--mocap-rate {rate}: want (0, 1000] Hz")
+        if not (0.0 <= noise < 10.0 and 0.0 <= latency <= 5.0 and 0.0 <= dropout <= 1.0):
+            raise ValueError("--mocap-noise in [0, 10) m, --mocap-latency in [0, 5] s, --mocap-dropout in [0, 1]")
+        self.period_us = max(1, round(1e6 / rate))
+        self.noise = noise
+        self.latency_us = round(latency * 1e6)
+        self.dropout = dropout
+        self._rng = np.random.default_rng(seed + 0x6D6F)
+        self._codec = new_codec(src_system=1, src_component=197)
+        self._queue: list[tuple[int, bytes]] = []
+        self._next_us: int | None = None
+        self._sock: socket.socket | None = None
+        self.stats = {"sampled": 0, "dropped": 0, "sent": 0, "send_errors": 0}
+
+    def open(self) -> None:
+        if self._sock is None:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.setblocking(False)
+            self._sock = s
+
+    def close(self) -> None:
+        s, self._sock = self._sock, None
+        if s is not None:
+            with contextlib.suppress(OSError):
+                s.close()
+
+    def next_due_us(self) -> int | None:
+        due = [t for t in (self._next_us, self._queue[0][0] if self._queue else None) if t is not None]
+        return min(due) if due else None
+
+    def step(self, now: int, truth: PlantState) -> None:
+        if self._next_us is None:
+            self._next_us = now
+        if now >= self._next_us:  # one pose per turn: after a stall the missed ones are skipped, not repeated
+            self.stats["sampled"] += 1
+            pos = truth.position
+            if self.noise > 0.0:
+                d = self._rng.standard_normal(3) * self.noise
+                pos = (pos[0] + float(d[0]), pos[1] + float(d[1]), pos[2] + float(d[2]))
+            if self.dropout > 0.0 and float(self._rng.random()) < self.dropout:
+                self.stats["dropped"] += 1
+            else:
+                data = encode_odometry(self._codec, now, pos, truth.attitude, truth.velocity,
+                                       self.noise if self.noise > 0.0 else 0.001)
+                self._queue.append((now + self.latency_us, data))
+            nxt = self._next_us + self.period_us
+            self._next_us = nxt if nxt > now else now + self.period_us
+        while self._queue and self._queue[0][0] <= now:
+            _, data = self._queue.pop(0)
+            if self._sock is None:
+                continue
+            try:
+                self._sock.sendto(data, (self.conn.host, self.conn.port))
+                self.stats["sent"] += 1
+            except OSError:
+                self.stats["send_errors"] += 1
+
+
 class ArdroneServer(ThreadedServer):
     """An emulated AR.Drone on UDP. Ports 0 pick free ephemeral ports (read them back after start).
 
@@ -147,6 +228,8 @@ class ArdroneServer(ThreadedServer):
         Link impairments (:mod:`sitl.impair`, e.g. ``"loss=0.1,delay=20ms,jitter=10ms"``) applied to
         every datagram in both directions: AT commands and navdata requests on their way in, navdata
         on its way out. Seeded by ``impair_seed`` (default ``seed``).
+    mocap:
+        A :class:`MocapSender` run on the server's loop (the true pose as ODOMETRY), or None.
     """
 
     def __init__(
@@ -163,6 +246,7 @@ class ArdroneServer(ThreadedServer):
         impair_seed: int | None = None,
         truth_log: str | Path | None = None,
         velocity_bias: tuple[float, float] | None = None,
+        mocap: MocapSender | None = None,
     ) -> None:
         if plant not in PLANTS:
             raise ValueError(f"plant {plant!r} not one of {PLANTS}")
@@ -226,6 +310,8 @@ class ArdroneServer(ThreadedServer):
         self._last_phase = self.firmware.phase
         self._last_outages = 0
         self._last_subscribers = 0
+        self.mocap = mocap
+        """The mocap bridge (None without one); its ``stats`` count the poses."""
 
     # ---- lifecycle
 
@@ -251,6 +337,8 @@ class ArdroneServer(ThreadedServer):
                 raise
         at.setblocking(False)
         nav.setblocking(False)
+        if self.mocap is not None:
+            self.mocap.open()
         self._at, self._nav = at, nav
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="ardrone-sitl", daemon=True)
@@ -268,6 +356,8 @@ class ArdroneServer(ThreadedServer):
                 with contextlib.suppress(OSError):
                     s.close()
         self._at = self._nav = None
+        if self.mocap is not None:
+            self.mocap.close()
         tl, self.truth_log = self.truth_log, None
         if tl is not None:
             with self.lock:
@@ -359,6 +449,9 @@ class ArdroneServer(ThreadedServer):
                         nxt = due if nxt is None else nxt if due is None else min(nxt, due)
                     if self._next_truth_us is not None:
                         nxt = self._next_truth_us if nxt is None else min(nxt, self._next_truth_us)
+                    mdue = self.mocap.next_due_us() if self.mocap is not None else None
+                    if mdue is not None:
+                        nxt = mdue if nxt is None else min(nxt, mdue)
                     if nxt is not None and self.realtime:
                         timeout = min(timeout, max(0.0, (nxt - self._clock()) / 1e6))
                 try:
@@ -393,6 +486,8 @@ class ArdroneServer(ThreadedServer):
                             self._sendto(data, addr)
                     if self.truth_log is not None:
                         self._record_truth(now)
+                    if self.mocap is not None:
+                        self.mocap.step(now, self.firmware.truth())
             except Exception:  # noqa: BLE001 - the loop must survive anything a peer causes
                 if self._stop.is_set():
                     return
@@ -515,6 +610,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--velocity-bias", metavar="VX,VY", default=None,
                     help="optical-flow velocity bias [m/s] added to the navdata velocities while airborne, "
                          "body frame (x forward, y left), e.g. 0.03,0")
+    ap.add_argument("--mocap", metavar="CONNSTR", default=None,
+                    help="send the true pose as MAVLink ODOMETRY to CONNSTR (udpout:HOST:PORT), like a mocap bridge")
+    ap.add_argument("--mocap-rate", type=float, default=100.0, help="--mocap: poses per second (100)")
+    ap.add_argument("--mocap-noise", type=float, default=0.0, help="--mocap: position noise std [m] (0)")
+    ap.add_argument("--mocap-latency", type=float, default=0.0, help="--mocap: measuring-to-sending delay [s] (0)")
+    ap.add_argument("--mocap-dropout", type=float, default=0.0, help="--mocap: probability a pose is not sent (0)")
     args = ap.parse_args(list(argv) if argv is not None else None)
     try:
         impair = ImpairSpec.parse(args.impair) if args.impair else None
@@ -527,6 +628,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         except ValueError as exc:
             ap.error(str(exc))
 
+    mocap: MocapSender | None = None
+    if args.mocap:
+        try:
+            mocap = MocapSender(args.mocap, args.mocap_rate, args.mocap_noise, args.mocap_latency,
+                                args.mocap_dropout, seed=args.seed)
+        except ValueError as exc:
+            ap.error(str(exc))
+
     params: LinearPlantParams | NonlinearParams
     if args.plant == "linear":
         params, fw = default_plant_params(args.paper, args.sitl)
@@ -535,7 +644,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.full:
         fw = FirmwareConfig(**{**{f: getattr(fw, f) for f in fw.__dataclass_fields__}, "full_options": True})
     server = ArdroneServer(args.host, args.at_port, args.navdata_port, params, seed=args.seed, firmware=fw,
-                           plant=args.plant, impair=impair, truth_log=args.truth_log, velocity_bias=bias)
+                           plant=args.plant, impair=impair, truth_log=args.truth_log, velocity_bias=bias,
+                           mocap=mocap)
     done = threading.Event()
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:
@@ -548,7 +658,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"sitl: AR.Drone on {at[0]} AT {at[1]} navdata {nav[1]}, {args.plant} plant"
               + (f", link impaired: {impair}" if impair is not None else "")
               + (f", velocity bias {bias[0]:g},{bias[1]:g} m/s" if bias is not None else "")
-              + (f", truth log {args.truth_log}" if args.truth_log else "") + " (Ctrl-C to stop)",
+              + (f", truth log {args.truth_log}" if args.truth_log else "")
+              + (f", mocap ODOMETRY to {args.mocap}" if mocap is not None else "") + " (Ctrl-C to stop)",
               file=sys.stderr, flush=True)
         while not done.wait(0.2):
             pass
@@ -557,6 +668,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     print(f"sitl: stopped {server.stats}", file=sys.stderr, flush=True)
+    if mocap is not None:
+        print(f"sitl: mocap {mocap.stats}", file=sys.stderr, flush=True)
     if server.impairment is not None:
         print(f"sitl: impairment {server.impairment_stats()}", file=sys.stderr, flush=True)
     return 0

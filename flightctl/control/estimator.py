@@ -27,6 +27,7 @@ filter or by the plain one. """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -139,3 +140,198 @@ class LoopEstimator:
     @property
     def velocity(self) -> float:
         return float(self.model.Cv[0] @ self.x)
+
+
+# ------------------------------------------------------------------------------------ position fusion
+@dataclass(frozen=True, slots=True)
+class FusionConfig:
+    """External position fusion (``fly --position``), see :class:`PositionFusion`.
+
+    gate: Mahalanobis gate on the 3-axis innovation (squared; 16.27 = chi-square 3 dof, 99.9 %);
+    gate_streak: after this many gated fixes in a row the filter trusts the source again (its position
+    variance is widened to the innovation, so the next fix passes and is slewed in); dropout [s]: no fix
+    for this long is a dropout (dead reckoning on the navdata velocity, an event); max_rate [m/s]: the
+    largest position correction per second a fix may apply (a return after a dropout is slewed in at
+    this rate, so the commanded attitude has no step); history [s]: how old a fix may be and still
+    correct the state at its own time (older ones correct the oldest state kept).
+    """
+
+    gate: float = 16.27
+    gate_streak: int = 10
+    dropout: float = 0.2
+    max_rate: float = 0.5
+    history: float = 0.25
+
+
+class PositionFusion:
+    """Position measurements on top of the navdata-velocity filter, delay-aware, per loop.
+
+    With a position source the three loops run a Kalman filter with its covariance (the same model and
+    process noise as :class:`LoopEstimator`): each period predicts with the input applied and corrects
+    with the navdata velocity only (the link's dead-reckoned position is not used: the source owns the
+    position); each fix corrects the position at its own time: the filter keeps the last ``history`` s
+    of states, covariances, inputs and velocities, updates the state of the period the fix was measured
+    in and re-propagates to now. A fix is gated (Mahalanobis, all three axes), and its correction of
+    the position is bounded to ``max_rate * T`` per fix (the covariance then stays as predicted, so the
+    next fixes keep correcting). The loops' :attr:`LoopEstimator.x` are set to the result each period.
+    Positions are in the autopilot's frames (the pitch/roll loops in the body-yaw frame): the caller
+    rotates the fix. Events (dropout, recovery, gate reset) are collected in :attr:`events`.
+    """
+
+    def __init__(self, estimators: Sequence[LoopEstimator], T: float, cfg: FusionConfig,
+                 est_cfg: EstimatorConfig) -> None:
+        self.est = list(estimators)
+        self.T = T
+        self.cfg = cfg
+        self.Q = [est_cfg.sigma_u**2 * (e.model.B @ e.model.B.T) + est_cfg.sigma_x**2 * np.eye(e.model.n)
+                  for e in self.est]
+        self.rv = est_cfg.sigma_v**2
+        self.C = [e.model.C[0].copy() for e in self.est]
+        self.Cv = [e.model.Cv[0].copy() for e in self.est]
+        self.P = [np.eye(e.model.n) * 1.0 for e in self.est]
+        self._hist_len = max(1, int(round(cfg.history / T)) + 1)
+        # entry: (period index, states, covariances, inputs that predicted into it, velocities or None)
+        self._hist: list[tuple[int, list[np.ndarray], list[np.ndarray], tuple[float, ...],
+                               tuple[float, ...] | None]] = []
+        self._n = 0
+        self._last_fix_n: int | None = None
+        self._first = True
+        self.in_dropout = False
+        self.accepted = 0
+        self.gated = 0
+        self.slewed = 0
+        self.dropouts = 0
+        self.gate_resets = 0
+        self.late = 0
+        self._gate_run = 0
+        self.events: list[tuple[str, str]] = []
+
+    def reset(self) -> None:
+        """Restart from the estimators' states (the autopilot was reset); the first fix sets the position."""
+        self.P = [np.eye(e.model.n) * 1.0 for e in self.est]
+        self._hist = []
+        self._first = True
+        self._last_fix_n = None
+        self.in_dropout = False
+        self._gate_run = 0
+
+    def rotate_history(self, c: float, s: float, i: int = 0, j: int = 1) -> None:
+        """Turn the position of loops ``i``, ``j`` in every kept state by (c, s) (a yaw change)."""
+        for _, xs, _, _, _ in self._hist:
+            px, py = xs[i][0], xs[j][0]
+            xs[i][0] = c * px + s * py
+            xs[j][0] = -s * px + c * py
+
+    def _predict(self, k: int, x: np.ndarray, P: np.ndarray, u: float) -> tuple[np.ndarray, np.ndarray]:
+        e = self.est[k]
+        return e.A @ x + e.b * u, e.A @ P @ e.A.T + self.Q[k]
+
+    def _vel_update(self, k: int, x: np.ndarray, P: np.ndarray, v: float) -> tuple[np.ndarray, np.ndarray]:
+        cv = self.Cv[k]
+        pc = P @ cv
+        gain = pc / (float(cv @ pc) + self.rv)
+        return x + gain * (v - float(cv @ x)), P - np.outer(gain, pc)
+
+    def step(self, inputs: Sequence[float], velocities: Sequence[float] | None,
+             fixes: Sequence[tuple[Sequence[float], Sequence[float], float]]) -> None:
+        """One period: predict each loop with ``inputs`` (model units), correct with the navdata
+        ``velocities`` (None: no packet this period), then apply ``fixes`` = (position, sigma, age [s])
+        in the loops' frames, oldest first."""
+        self._n += 1
+        xs, Ps = [], []
+        for k, e in enumerate(self.est):
+            x, P = self._predict(k, e.x, self.P[k], float(inputs[k]))
+            if velocities is not None:
+                x, P = self._vel_update(k, x, P, float(velocities[k]))
+            xs.append(x)
+            Ps.append(P)
+        self._hist.append((self._n, xs, Ps, tuple(float(u) for u in inputs),
+                           None if velocities is None else tuple(float(v) for v in velocities)))
+        if len(self._hist) > self._hist_len:
+            del self._hist[0]
+        for pos, sig, age in fixes:
+            self._fix(pos, sig, age)
+        _, xs, Ps, _, _ = self._hist[-1]
+        for k, e in enumerate(self.est):
+            e.x = xs[k].copy()
+            self.P[k] = Ps[k]
+        self._watch_dropout()
+
+    def _watch_dropout(self) -> None:
+        if self._last_fix_n is None:
+            return
+        silent = (self._n - self._last_fix_n) * self.T
+        if not self.in_dropout and silent > self.cfg.dropout:
+            self.in_dropout = True
+            self.dropouts += 1
+            self.events.append(("position_dropout", f"no position fix for {silent:.2f} s: dead reckoning"))
+
+    def _fix(self, pos: Sequence[float], sig: Sequence[float], age: float) -> None:
+        hist = self._hist
+        back = int(round(max(0.0, age) / self.T))
+        if back >= len(hist):
+            back = len(hist) - 1
+            self.late += 1
+        j = len(hist) - 1 - back
+        _, xs, Ps, _, _ = hist[j]
+        ys, Ss = [], []
+        for k in range(3):
+            c = self.C[k]
+            ys.append(float(pos[k]) - float(c @ xs[k]))
+            Ss.append(float(c @ Ps[k] @ c) + float(sig[k]) ** 2)
+        d2 = sum(y * y / s for y, s in zip(ys, Ss, strict=True))
+        if self._first:  # the first fix sets the position (the estimate started from the link's)
+            self._first = False
+            for k in range(3):
+                xs[k] = xs[k] + self.C[k] * (ys[k] / float(self.C[k] @ self.C[k]))
+                Ps[k] = Ps[k].copy()
+        elif d2 > self.cfg.gate:
+            self.gated += 1
+            self._gate_run += 1
+            if self._gate_run < self.cfg.gate_streak:
+                return
+            self.gate_resets += 1
+            self.events.append(("position_gate_reset", f"{self._gate_run} fixes gated in a row: trusting "
+                                                       f"the source again (innovation {math.sqrt(d2):.1f} sigma)"))
+            for k in range(3):  # widen the position variance to the innovation: this fix passes
+                c = self.C[k]
+                Ps[k] = Ps[k] + np.outer(c, c) * (ys[k] ** 2 / float(c @ c) ** 2)
+                Ss[k] = float(c @ Ps[k] @ c) + float(sig[k]) ** 2
+            self._apply(xs, Ps, ys, Ss, sig)
+        else:
+            self._apply(xs, Ps, ys, Ss, sig)
+        self._gate_run = 0
+        self.accepted += 1
+        if self.in_dropout:
+            self.in_dropout = False
+            gap = (self._n - (self._last_fix_n or self._n)) * self.T
+            self.events.append(("position_recovered", f"position fixes back after {gap:.2f} s"))
+        self._last_fix_n = self._n
+        for i in range(j + 1, len(hist)):  # re-propagate to now with the inputs and velocities kept
+            n_i, xs_i, Ps_i, u_i, v_i = hist[i]
+            for k in range(3):
+                x, P = self._predict(k, xs[k], Ps[k], u_i[k])
+                if v_i is not None:
+                    x, P = self._vel_update(k, x, P, v_i[k])
+                xs_i[k], Ps_i[k] = x, P
+            xs, Ps = xs_i, Ps_i
+
+    def _apply(self, xs: list[np.ndarray], Ps: list[np.ndarray], ys: list[float], Ss: list[float],
+               sig: Sequence[float]) -> None:
+        step = self.cfg.max_rate * self.T
+        for k in range(3):
+            c = self.C[k]
+            pc = Ps[k] @ c
+            gain = pc / Ss[k]
+            dx = gain * ys[k]
+            dp = float(c @ dx)
+            if abs(dp) > step:  # bounded correction: slewed in, the covariance kept as predicted
+                xs[k] = xs[k] + dx * (step / abs(dp))
+                self.slewed += 1
+            else:
+                xs[k] = xs[k] + dx
+                Ps[k] = Ps[k] - np.outer(gain, pc)
+
+    def health(self) -> dict[str, int | bool]:
+        return {"fused": self.accepted, "gated": self.gated, "slewed": self.slewed, "dropouts": self.dropouts,
+                "gate_resets": self.gate_resets, "older_than_history": self.late, "dead_reckoning": self.in_dropout}

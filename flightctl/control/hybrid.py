@@ -25,7 +25,13 @@ import numpy as np
 
 from flightctl.config import LOOPS, Section
 from flightctl.control.batched import BatchedEstimators, BatchedShortcut, ShortcutStep
-from flightctl.control.estimator import EstimatorConfig, LoopEstimator, read_estimator_config
+from flightctl.control.estimator import (
+    EstimatorConfig,
+    FusionConfig,
+    LoopEstimator,
+    PositionFusion,
+    read_estimator_config,
+)
 from flightctl.control.fuzzy import FuzzyCompensator, FuzzyConfig
 from flightctl.control.mpc import LoopMPC, MPCConfig, read_mpc_config
 from flightctl.control.pd import PDController, PDGains
@@ -126,6 +132,51 @@ class Autopilot:
         self._n = 0  # inputs applied so far
         self.delay_steps = 0
         """Periods of delay compensated at the last estimate (0: none)."""
+        self.fusion: PositionFusion | None = None
+        """External position fusion (None: no position source, the filters above unchanged)."""
+        self._fixes: list[tuple[tuple[float, float, float], tuple[float, float, float], float]] = []
+
+    def attach_position(self, cfg: FusionConfig | None = None) -> PositionFusion:
+        """Fuse an external position source from now on (see :class:`PositionFusion`); fixes come in
+        through :meth:`push_position`. Not with the navdata delay compensation (ValueError)."""
+        if self._max_k:
+            raise ValueError("a position source and estimator.delay_compensation together are not supported")
+        self.fusion = PositionFusion([self.estimators[loop] for loop in LOOPS], self.cfg.T, cfg or FusionConfig(),
+                                     self.cfg.estimator)
+        return self.fusion
+
+    def set_position_fixes(self, fixes: list[tuple[tuple[float, float, float], tuple[float, float, float], float]]
+                           ) -> None:
+        """This period's position fixes: (position [m, world frame], per-axis std [m], age [s]: measured
+        that long before this period), oldest first; fused at the next :meth:`estimate` or :meth:`predict`.
+        Replaces the fixes of a period that did not estimate (their ages would be wrong by now)."""
+        if self.fusion is not None:
+            self._fixes = list(fixes)
+
+    def fused_position(self) -> tuple[float, float, float]:
+        """The estimated position [m], world frame (the pitch/roll estimates turned back from the body-yaw frame)."""
+        e = self.estimators
+        bx, by = e["pitch"].position, e["roll"].position
+        if self.yaw == 0.0:
+            return (bx, by, e["vertical"].position)
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return (c * bx - s * by, s * bx + c * by, e["vertical"].position)
+
+    def _fuse(self, meas: VehicleState | None) -> dict[str, np.ndarray]:
+        """One period of the position fusion: the navdata velocity (when ``meas``) and the queued fixes."""
+        assert self.fusion is not None
+        u = self._u_model
+        vel = None
+        if meas is not None:
+            self._meas = meas
+            self._rotate_estimates(meas.attitude[2])
+            self.yaw = meas.attitude[2]
+            vel = self._body(meas.velocity)
+        fixes = [(self._body(p), s, a) for p, s, a in self._fixes]
+        self._fixes.clear()
+        self.fusion.step((u["pitch"], u["roll"], u["vertical"]), vel, fixes)
+        est = self.estimators
+        return {"pitch": est["pitch"].x, "roll": est["roll"].x, "vertical": est["vertical"].x}
 
     def _rebuild_shortcut(self) -> None:
         mpcs = tuple(self.mpcs[loop] for loop in LOOPS)
@@ -158,6 +209,8 @@ class Autopilot:
         self._filt = None
         self._n = self._filt_at = 0
         self.delay_steps = 0
+        if self.fusion is not None:
+            self.fusion.reset()
 
     def applied_hover(self) -> None:
         """The runtime sent the hover command (all zeros) instead of ours: model that input."""
@@ -186,6 +239,8 @@ class Autopilot:
         pairs = [(self.estimators["pitch"].x, self.estimators["roll"].x)]
         if self._filt is not None:
             pairs.append((self._filt["pitch"], self._filt["roll"]))
+        if self.fusion is not None:
+            self.fusion.rotate_history(c, s)
         for xx, xy in pairs:
             px, py = xx[0], xy[0]
             xx[0] = c * px + s * py
@@ -198,6 +253,8 @@ class Autopilot:
         The pitch and roll loops are closed in the body-yaw frame, where TFs (2)-(3) hold: the
         measurement is rotated into it, and so is the state estimate when the yaw changed.
         """
+        if self.fusion is not None:
+            return self._fuse(meas)
         if self._max_k:
             self._push_input()
             k = self._delay_periods(meas)
@@ -219,6 +276,9 @@ class Autopilot:
 
     def predict(self) -> None:
         """Advance every estimate one period without a measurement."""
+        if self.fusion is not None:
+            self._fuse(None)
+            return
         if self._max_k:
             self._push_input()
             if self._filt is not None:  # the filter waits at its time; the estimate moves on
