@@ -153,7 +153,9 @@ class FusionConfig:
     for this long is a dropout (dead reckoning on the navdata velocity, an event); max_rate [m/s]: the
     largest position correction per second a fix may apply (a return after a dropout is slewed in at
     this rate, so the commanded attitude has no step); history [s]: how old a fix may be and still
-    correct the state at its own time (older ones correct the oldest state kept).
+    correct the state at its own time (older ones correct the oldest state kept); drift [m/s]: how fast
+    dead reckoning may drift without fixes (the navdata velocity's bias): the gate widens by ``drift``
+    times the time since the last fix, so the first fix after a dropout is not taken for an outlier.
     """
 
     gate: float = 16.27
@@ -161,6 +163,7 @@ class FusionConfig:
     dropout: float = 0.2
     max_rate: float = 0.5
     history: float = 0.25
+    drift: float = 0.1
 
 
 class PositionFusion:
@@ -195,6 +198,7 @@ class PositionFusion:
                                tuple[float, ...] | None]] = []
         self._n = 0
         self._last_fix_n: int | None = None
+        self._last_full_n: int | None = None
         self._first = True
         self.in_dropout = False
         self.accepted = 0
@@ -211,7 +215,7 @@ class PositionFusion:
         self.P = [np.eye(e.model.n) * 1.0 for e in self.est]
         self._hist = []
         self._first = True
-        self._last_fix_n = None
+        self._last_fix_n = self._last_full_n = None
         self.in_dropout = False
         self._gate_run = 0
 
@@ -279,16 +283,20 @@ class PositionFusion:
             c = self.C[k]
             ys.append(float(pos[k]) - float(c @ xs[k]))
             Ss.append(float(c @ Ps[k] @ c) + float(sig[k]) ** 2)
-        d2 = sum(y * y / s for y, s in zip(ys, Ss, strict=True))
+        # time since the last fix applied in full (a slewed return keeps widening until it is in)
+        silent = 0.0 if self._last_full_n is None else (self._n - back - self._last_full_n) * self.T
+        widen = (self.cfg.drift * max(0.0, silent)) ** 2
+        d2 = sum(y * y / (s + widen) for y, s in zip(ys, Ss, strict=True))
         if self._first:  # the first fix sets the position (the estimate started from the link's)
             self._first = False
             for k in range(3):
                 xs[k] = xs[k] + self.C[k] * (ys[k] / float(self.C[k] @ self.C[k]))
                 Ps[k] = Ps[k].copy()
+            full = True
         elif d2 > self.cfg.gate:
-            self.gated += 1
             self._gate_run += 1
             if self._gate_run < self.cfg.gate_streak:
+                self.gated += 1
                 return
             self.gate_resets += 1
             self.events.append(("position_gate_reset", f"{self._gate_run} fixes gated in a row: trusting "
@@ -297,9 +305,11 @@ class PositionFusion:
                 c = self.C[k]
                 Ps[k] = Ps[k] + np.outer(c, c) * (ys[k] ** 2 / float(c @ c) ** 2)
                 Ss[k] = float(c @ Ps[k] @ c) + float(sig[k]) ** 2
-            self._apply(xs, Ps, ys, Ss, sig)
+            full = self._apply(xs, Ps, ys, Ss)
         else:
-            self._apply(xs, Ps, ys, Ss, sig)
+            full = self._apply(xs, Ps, ys, Ss)
+        if full:
+            self._last_full_n = self._n - back
         self._gate_run = 0
         self.accepted += 1
         if self.in_dropout:
@@ -316,9 +326,10 @@ class PositionFusion:
                 xs_i[k], Ps_i[k] = x, P
             xs, Ps = xs_i, Ps_i
 
-    def _apply(self, xs: list[np.ndarray], Ps: list[np.ndarray], ys: list[float], Ss: list[float],
-               sig: Sequence[float]) -> None:
+    def _apply(self, xs: list[np.ndarray], Ps: list[np.ndarray], ys: list[float], Ss: list[float]) -> bool:
+        """The Kalman correction of each loop, its position part bounded; True when none was bounded."""
         step = self.cfg.max_rate * self.T
+        full = True
         for k in range(3):
             c = self.C[k]
             pc = Ps[k] @ c
@@ -327,10 +338,13 @@ class PositionFusion:
             dp = float(c @ dx)
             if abs(dp) > step:  # bounded correction: slewed in, the covariance kept as predicted
                 xs[k] = xs[k] + dx * (step / abs(dp))
-                self.slewed += 1
+                full = False
             else:
                 xs[k] = xs[k] + dx
                 Ps[k] = Ps[k] - np.outer(gain, pc)
+        if not full:
+            self.slewed += 1
+        return full
 
     def health(self) -> dict[str, int | bool]:
         return {"fused": self.accepted, "gated": self.gated, "slewed": self.slewed, "dropouts": self.dropouts,

@@ -182,6 +182,7 @@ class GcsBridge:
         self._offboard_held = False
         self._gcs_lost_acted = False
         self._offboard_stale_since: float | None = None
+        self._pos_dropout = False
 
     def close(self) -> None:
         self._save_signing(force=True)
@@ -223,9 +224,11 @@ class GcsBridge:
         sp = sup.at(t) if sup.state in (FlightState.HOVERING, FlightState.MISSION, FlightState.TAKING_OFF) else None
         c = self.loop.stats.compute_us[-1] if self.loop.stats.compute_us else 0.0
         plan = sup.mission if isinstance(sup.mission, PlanReference) else None
+        fused = getattr(self.autopilot, "fusion", None) is not None and self.autopilot.initialized
         return Telemetry(
             t_us=round(t * 1e6), flight_state=sup.state, armed=sup.armed,
-            position=m.position if m is not None else (0.0, 0.0, 0.0),
+            position=(self.autopilot.fused_position() if fused
+                      else m.position if m is not None else (0.0, 0.0, 0.0)),
             velocity=m.velocity if m is not None else (0.0, 0.0, 0.0),
             attitude=m.attitude if m is not None else (0.0, 0.0, 0.0),
             battery_pct=m.battery_pct if m is not None else 100.0,
@@ -249,6 +252,13 @@ class GcsBridge:
         for req in self.server.poll(now_us, self.telemetry(t)):
             self.apply(t, req)
         face, sup = self.face, self.sup
+        fusion = getattr(self.autopilot, "fusion", None)
+        if fusion is not None and fusion.in_dropout != self._pos_dropout:  # position source health
+            self._pos_dropout = fusion.in_dropout
+            if fusion.in_dropout:
+                face.statustext(Severity.WARNING, "Position source lost: dead reckoning")
+            else:
+                face.statustext(Severity.INFO, "Position source back")
         if isinstance(sup.mission, PlanReference):  # progress: MISSION_ITEM_REACHED as items are reached
             for seq in sup.mission.take_reached():
                 face.mission.set_current(seq)
