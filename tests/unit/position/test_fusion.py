@@ -35,7 +35,8 @@ def _run(ap: Autopilot, steps: int, *, delay: int = 2, reported_delay: int | Non
     hist: list[tuple[float, float, float]] = []
     dr = [0.0, 0.0, 1.0]  # the link's dead reckoning: integrated biased velocity
     out: dict[str, list] = {"truth": [], "est": [], "cmd": []}
-    sps = [Setpoint(0, 0.0, 0.0, 1.0), Setpoint(0, 1.0, 0.0, 1.0), Setpoint(0, 1.0, 0.8, 1.2), Setpoint(0, 0.0, 0.8, 1.0)]
+    sps = [Setpoint(0, 0.0, 0.0, 1.0), Setpoint(0, 1.0, 0.0, 1.0), Setpoint(0, 1.0, 0.8, 1.2),
+           Setpoint(0, 0.0, 0.8, 1.0)]
     for j in range(steps):
         pos = tuple(float(models[loop].C[0] @ x[loop]) for loop in LOOPS)
         vel = tuple(float(models[loop].Cv[0] @ x[loop]) + BIAS[i] for i, loop in enumerate(LOOPS))

@@ -1,0 +1,138 @@
+"""``fly --position mavlink://`` against the SITL drone's mocap on 127.0.0.1: real UDP both ways (AT and
+navdata to the drone, ODOMETRY from its mocap bridge), the navdata velocity biased so dead reckoning
+drifts; the truth log judges the fused estimate. And ``flightctl sitl --ardrone --mocap`` as a program."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from flightctl.fly import run_fly
+from flightctl.logs.review import read_log, summary
+from protocols.mavlink import new_codec, parse_datagram
+from protocols.mocap import decode_position
+from sitl.server import ArdroneServer, MocapSender
+
+MISSION = """
+[mission]
+name = "short"
+[[leg]]
+x = 0.8
+y = 0.0
+z = 1.0
+hold_s = 3.0
+[[leg]]
+x = 0.8
+y = 0.6
+z = 1.0
+hold_s = 3.0
+"""
+BIAS = (0.05, -0.03)
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _fly(d: Path, dropout: float) -> dict[str, Any]:
+    m = d / "short.toml"
+    m.write_text(MISSION)
+    port = _free_udp_port()
+    mocap = MocapSender(f"udpout:127.0.0.1:{port}", rate=100.0, noise=0.002, latency=0.02, dropout=dropout, seed=3)
+    srv = ArdroneServer(at_port=0, navdata_port=0, seed=1, truth_log=d / "truth.mcap", velocity_bias=BIAS, mocap=mocap)
+    srv.start()
+    t0 = time.monotonic()
+    try:
+        uri = f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}"
+        doc = run_fly(uri, m, install_signals=False, max_duration=40.0, log=d / "flight.mcap",
+                      position=f"mavlink://udpin:127.0.0.1:{port}")
+    finally:
+        srv.stop(timeout=3)
+    assert time.monotonic() - t0 < 60.0
+    assert doc["final_state"] == "LANDED"
+    return {"doc": doc, "mocap": dict(mocap.stats), "summary": summary(d / "flight.mcap", truth=d / "truth.mcap"),
+            "log": d / "flight.mcap"}
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    return _fly(tmp_path_factory.mktemp("mocap"), 0.0)
+
+
+def test_fused_estimate_matches_the_truth_despite_the_velocity_bias(clean: dict[str, Any]) -> None:
+    ee = clean["summary"]["estimate_error"]
+    assert ee["steps"] > 400
+    for ax in "xyz":
+        assert ee["rmse"][ax] < 0.03, ee  # dead reckoning drifts decimetres here (test_truth_log)
+    h = clean["doc"]["position_health"]
+    assert h["uri"].startswith("mavlink://udpin:127.0.0.1:") and h["clock"] == "monotonic"
+    assert h["accepted"] > 500 and h["fused"] > 500 and h["rate_hz"] > 50
+    assert 0.015 <= h["age_p50_s"] < 0.1  # the 20 ms latency, measured from the message's own time
+    assert h["accepted"] <= clean["mocap"]["sent"]
+
+
+def test_position_health_and_events_are_in_the_log(clean: dict[str, Any]) -> None:
+    log = read_log(clean["log"])
+    logged = json.loads(log.metadata["result"]["position_health"])
+    assert logged == clean["doc"]["position_health"]
+    assert {"rate_hz", "age_s", "gaps", "rejected", "gated"} <= set(logged)
+
+
+def test_with_ten_percent_mocap_loss(tmp_path: Path) -> None:
+    r = _fly(tmp_path, 0.1)
+    ee = r["summary"]["estimate_error"]
+    assert max(ee["rmse"][ax] for ax in "xyz") < 0.04, ee
+    assert r["mocap"]["dropped"] > 0.05 * r["mocap"]["sampled"]
+    h = r["doc"]["position_health"]
+    assert h["accepted"] < r["mocap"]["sampled"] and h["rate_hz"] > 40
+
+
+def test_sitl_cli_mocap_sends_odometry(tmp_path: Path) -> None:
+    at, nav, port = _free_udp_port(), _free_udp_port(), _free_udp_port()
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(Path(__file__).parents[2]),
+                                                                     os.environ.get("PYTHONPATH")]))}
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", port))
+        rx.settimeout(10.0)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "flightctl.cli", "sitl", "--ardrone", "--at-port", str(at), "--navdata-port",
+             str(nav), "--mocap", f"udpout:127.0.0.1:{port}", "--mocap-rate", "50", "--mocap-noise", "0.001",
+             "--mocap-latency", "0.03", "--mocap-dropout", "0.2", "--seed", "2"],
+            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            fixes = []
+            t_end = time.monotonic() + 10.0
+            while len(fixes) < 30 and time.monotonic() < t_end:
+                data, _ = rx.recvfrom(2048)
+                recv_us = time.monotonic_ns() // 1000
+                for m in parse_datagram(new_codec(), data)[0]:
+                    f = decode_position(m)
+                    assert f is not None and f.kind == "ODOMETRY"
+                    fixes.append((f, recv_us))
+        finally:
+            proc.send_signal(signal.SIGINT)
+            try:
+                _, err = proc.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                _, err = proc.communicate()
+    assert proc.returncode == 0, err
+    assert len(fixes) >= 30
+    for f, recv_us in fixes:  # landed at the origin, stamped with the shared monotonic clock 30 ms back
+        assert abs(f.position[0]) < 0.01 and abs(f.position[1]) < 0.01 and abs(f.position[2]) < 0.01
+        assert f.sigma == pytest.approx((0.001,) * 3, rel=1e-4)
+        assert 0.025 <= (recv_us - f.t_source_us) * 1e-6 < 0.5
+    dt = [(b[0].t_source_us - a[0].t_source_us) * 1e-6 for a, b in zip(fixes, fixes[1:], strict=False)]
+    assert min(dt) >= 0.015 and max(dt) >= 0.035  # 50 Hz, with a pose left out now and then
+    assert "mocap ODOMETRY to udpout" in err and "mocap {'sampled'" in err
