@@ -136,3 +136,46 @@ def test_sitl_cli_mocap_sends_odometry(tmp_path: Path) -> None:
     dt = [(b[0].t_source_us - a[0].t_source_us) * 1e-6 for a, b in zip(fixes, fixes[1:], strict=False)]
     assert min(dt) >= 0.015 and max(dt) >= 0.035  # 50 Hz, with a pose left out now and then
     assert "mocap ODOMETRY to udpout" in err and "mocap {'sampled'" in err
+
+
+def test_gcs_face_reports_the_fused_position(tmp_path: Path) -> None:
+    import threading
+
+    from pymavlink import mavutil
+
+    m = tmp_path / "short.toml"
+    m.write_text(MISSION)
+    port, gport = _free_udp_port(), _free_udp_port()
+    gs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=255, dialect="common")
+    last: dict[str, Any] = {}
+    stop = threading.Event()
+
+    def listen() -> None:
+        while not stop.is_set():
+            msg = gs.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.1)
+            if msg is not None:
+                last["msg"] = msg
+                last["n"] = last.get("n", 0) + 1
+
+    mocap = MocapSender(f"udpout:127.0.0.1:{port}", rate=100.0, noise=0.001, latency=0.02, seed=4)
+    srv = ArdroneServer(at_port=0, navdata_port=0, seed=1, truth_log=tmp_path / "truth.mcap", velocity_bias=BIAS,
+                        mocap=mocap)
+    th = threading.Thread(target=listen, daemon=True)
+    srv.start()
+    th.start()
+    try:
+        uri = f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}"
+        doc = run_fly(uri, m, install_signals=False, max_duration=40.0, log=tmp_path / "flight.mcap",
+                      gcs=f"udpout:127.0.0.1:{gport}", position=f"mavlink://udpin:127.0.0.1:{port}")
+        truth = srv.truth()
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        srv.stop(timeout=3)
+        gs.close()
+    assert doc["final_state"] == "LANDED" and last.get("n", 0) > 20
+    lp = last["msg"]  # NED: x = x, y = -y
+    assert abs(lp.x - truth.position[0]) < 0.05 and abs(-lp.y - truth.position[1]) < 0.05
+    # the link's own dead reckoning drifted away from where the face says the vehicle is
+    s = summary(tmp_path / "flight.mcap", truth=tmp_path / "truth.mcap")
+    assert s["measured_error"]["mean"]["x"] > 0.15
