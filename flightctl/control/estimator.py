@@ -186,12 +186,15 @@ class PositionFusion:
         self.est = list(estimators)
         self.T = T
         self.cfg = cfg
-        self.Q = [est_cfg.sigma_u**2 * (e.model.B @ e.model.B.T) + est_cfg.sigma_x**2 * np.eye(e.model.n)
+        # the observer's own matrices (A, b, Cm and, when it keeps one, its process noise Qn), so an
+        # observer with more states than the model (a disturbance state) is fused the same way
+        self.Q = [np.asarray(getattr(e, "Qn", None)) if getattr(e, "Qn", None) is not None
+                  else est_cfg.sigma_u**2 * np.outer(e.b, e.b) + est_cfg.sigma_x**2 * np.eye(e.A.shape[0])
                   for e in self.est]
         self.rv = est_cfg.sigma_v**2
-        self.C = [e.model.C[0].copy() for e in self.est]
-        self.Cv = [e.model.Cv[0].copy() for e in self.est]
-        self.P = [np.eye(e.model.n) * 1.0 for e in self.est]
+        self.C = [e.Cm[0].copy() for e in self.est]
+        self.Cv = [e.Cm[1].copy() for e in self.est]
+        self.P = [np.eye(e.A.shape[0]) for e in self.est]
         self._hist_len = max(1, int(round(cfg.history / T)) + 1)
         # entry: (period index, states, covariances, inputs that predicted into it, velocities or None)
         self._hist: list[tuple[int, list[np.ndarray], list[np.ndarray], tuple[float, ...],
@@ -212,7 +215,7 @@ class PositionFusion:
 
     def reset(self) -> None:
         """Restart from the estimators' states (the autopilot was reset); the first fix sets the position."""
-        self.P = [np.eye(e.model.n) * 1.0 for e in self.est]
+        self.P = [np.eye(e.A.shape[0]) for e in self.est]
         self._hist = []
         self._first = True
         self._last_fix_n = self._last_full_n = None
