@@ -90,6 +90,7 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
             opts.setdefault("period", T)  # the SITL steps by the loop period (its default setup: ground, origin)
         link = (link_factory or open_link)(link_uri, **opts)
     source: Any = None
+    feed_state: dict[str, float] = {}
     if position is not None:
         from flightctl.position import open_position
 
@@ -155,7 +156,7 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
                 sup.start(clk.now())
                 while not sup.done and clk.now() < max_duration:
                     if source is not None:
-                        _feed_position(source, autopilot, loop)
+                        _feed_position(source, autopilot, loop, feed_state)
                     rec = loop.step()
                     if bridge is not None:
                         bridge.step(clk.now())
@@ -171,7 +172,7 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
                     t_end = clk.now() + fc.land_wait + 1.0
                     while not sup.done and clk.now() < t_end:
                         if source is not None:
-                            _feed_position(source, autopilot, loop)
+                            _feed_position(source, autopilot, loop, feed_state)
                         loop.step()
             finally:
                 if bridge is not None:
@@ -221,17 +222,30 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
     return doc
 
 
-def _feed_position(source: Any, autopilot: Autopilot, loop: Loop) -> None:
-    """This period's fixes from ``source`` into the autopilot (age: now - the pose's local time), and
-    the fusion's events (dropout, recovery) into the loop's."""
+POSITION_HEALTH_EVENT_S = 5.0
+"""How often the position source's health is written as a ``position_health`` event [s]."""
+
+
+def _feed_position(source: Any, autopilot: Autopilot, loop: Loop, state: dict[str, float]) -> None:
+    """This period's fixes from ``source`` into the autopilot (age: now - the pose's local time), the
+    fusion's events (dropout, recovery) into the loop's, and every few seconds the source's health."""
     fixes = source.poll()
     now = time.monotonic()
     autopilot.set_position_fixes([(f.position, f.sigma, now - f.t_local) for f in fixes])
     fusion = autopilot.fusion
-    if fusion is not None and fusion.events:
-        for kind, detail in fusion.events:
-            loop.event(kind, detail)
-        fusion.events.clear()
+    if fusion is None:
+        return
+    for kind, detail in fusion.events:
+        loop.event(kind, detail)
+    fusion.events.clear()
+    if now >= state.get("next_health", now):
+        state["next_health"] = now + POSITION_HEALTH_EVENT_S
+        h = source.health()
+        age = h.get("age_p50_s")
+        loop.event("position_health",
+                   f"{h.get('rate_hz', 0):.0f} Hz, age {age * 1e3 if age is not None else float('nan'):.0f} ms, "
+                   f"gaps {h.get('gaps', 0)}, rejected {sum(h.get('rejected', {}).values())}, "
+                   f"gated {fusion.gated}, slewed {fusion.slewed}")
 
 
 def status_line(sup: FlightSupervisor, rec: StepRecord, loop: Loop) -> str:

@@ -87,6 +87,8 @@ def test_position_health_and_events_are_in_the_log(clean: dict[str, Any]) -> Non
     logged = json.loads(log.metadata["result"]["position_health"])
     assert logged == clean["doc"]["position_health"]
     assert {"rate_hz", "age_s", "gaps", "rejected", "gated"} <= set(logged)
+    health_events = [e for e in log.messages["/events"] if e["kind"] == "position_health"]
+    assert health_events and " Hz, age " in health_events[-1]["detail"]
 
 
 def test_with_ten_percent_mocap_loss(tmp_path: Path) -> None:
