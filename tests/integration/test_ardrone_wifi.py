@@ -125,7 +125,7 @@ def test_config_is_acknowledged_under_loss(seed):
                 cfg = dict(srv.firmware.session.config)
             assert cfg["control:euler_angle_max"] == repr(0.3)
             assert cfg["control:control_vz_max"] == repr(800.0)
-            assert cfg["general:navdata_demo"] == "TRUE"
+            assert cfg["general:navdata_demo"] == ("TRUE" if link.navdata_demo else "FALSE")  # the configured mode
             d = link.health().detail
             assert d["config_timeouts"] == 0
             assert d["config_retries"] > 0  # 30 % loss: some CONFIG or CTRL went again
