@@ -25,7 +25,8 @@ every failsafe taken is one of the failsafe table in the README.
     python bench/wifi.py --table wifi.json            # the markdown table of a result
 
 ``--flights F.jsonl`` appends each flight as it ends and skips the flights already in it, so an
-interrupted grid resumes.
+interrupted grid resumes. ``--keep DIR`` keeps the flight and truth logs of every flight that took a
+failsafe or did not land (read them with ``flightctl log summary F --truth T``).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ import json
 import math
 import multiprocessing
 import re
+import shutil
 import sys
 import tempfile
 import time
@@ -113,8 +115,11 @@ def documented_failsafes(readme: Path | None = None) -> frozenset[str]:
     return frozenset(kinds)
 
 
-def fly_one(cell: Cell, seed: int, max_duration: float = 90.0) -> dict[str, Any]:
-    """One flight of the square mission over ``cell``'s link; the row of the JSON's ``flights``."""
+def fly_one(cell: Cell, seed: int, max_duration: float = 90.0, keep: str | None = None) -> dict[str, Any]:
+    """One flight of the square mission over ``cell``'s link; the row of the JSON's ``flights``.
+
+    ``keep``: a folder where the flight and truth logs of a flight that took a failsafe or did not
+    land are copied (``<cell>-s<seed>.flight.mcap``, ``.truth.mcap``), for ``flightctl log``."""
     from flightctl.config import configs_dir
     from flightctl.fly import run_fly
     from flightctl.logs.review import summary
@@ -135,6 +140,12 @@ def fly_one(cell: Cell, seed: int, max_duration: float = 90.0) -> dict[str, Any]
         stats = srv.stats
         imp = srv.impairment_stats()
         rev = summary(flight, truth=truth)
+        if keep is not None and (doc["failsafes"] or doc["final_state"] != "LANDED"):
+            dest = Path(keep)
+            dest.mkdir(parents=True, exist_ok=True)
+            stem = re.sub(r"[^A-Za-z0-9.=_-]+", "_", cell.name()) + f"-s{seed}"
+            shutil.copyfile(flight, dest / f"{stem}.flight.mcap")
+            shutil.copyfile(truth, dest / f"{stem}.truth.mcap")
     events = [e for e in doc.get("events", []) if e.get("kind") != "setpoint"]
     took_off = any(e.get("kind") == "state" and str(e.get("detail", "")).startswith("TAKING_OFF -> HOVERING")
                    for e in events)
@@ -303,6 +314,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="fly only these cells (their names, e.g. clean or loss=0.1,delay=20ms,...)")
     p.add_argument("--jobs", type=int, default=1, help="flights at a time, each in its own process")
     p.add_argument("--flights", default=None, metavar="F.jsonl", help="append each flight; skip those in it")
+    p.add_argument("--keep", default=None, metavar="DIR", help="keep the logs of flights with a failsafe")
     p.add_argument("--out", default="-")
     p.add_argument("--table", default=None, metavar="RESULT.json", help="print the markdown table of a result")
     a = p.parse_args(argv)
@@ -347,11 +359,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if a.jobs <= 1:
             for c, s in todo:
-                record(fly_one(c, s))
+                record(fly_one(c, s, keep=a.keep))
         else:
             ctx = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(max_workers=a.jobs, mp_context=ctx, max_tasks_per_child=1) as pool:
-                futs = [pool.submit(fly_one, c, s) for c, s in todo]
+                futs = [pool.submit(fly_one, c, s, keep=a.keep) for c, s in todo]
                 for fut in as_completed(futs):
                     record(fut.result())
     finally:
