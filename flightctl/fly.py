@@ -190,7 +190,8 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
             if gcs is not None:
                 from flightctl.gcs.bridge import GcsBridge
 
-                bridge = GcsBridge(gcs, sup, autopilot, loop, signing_key=key, key_path=mavlink_key)
+                bridge = GcsBridge(gcs, sup, autopilot, loop, signing_key=key, key_path=mavlink_key,
+                                   position_source=source)
             try:
                 if isinstance(clk, WallClock):
                     steady.enter_context(steady_interpreter())

@@ -140,7 +140,8 @@ def mpc_config_with(ax: str, cfg: Any, suffix: str, value: float) -> Any:
 
 class GcsBridge:
     def __init__(self, connstr: str, sup: FlightSupervisor, autopilot: Any, loop: Any,
-                 signing_key: bytes | None = None, key_path: str | os.PathLike[str] | None = None) -> None:
+                 signing_key: bytes | None = None, key_path: str | os.PathLike[str] | None = None,
+                 position_source: Any = None) -> None:
         root = load_toml(config_file("flight.toml")).sub("gcs", required=False).check_keys(
             "gcs_sysid", "home_lat", "home_lon", "home_alt")
         self.home = (root.number("home_lat", 47.397742, -90, 90), root.number("home_lon", 8.545594, -180, 180),
@@ -183,6 +184,9 @@ class GcsBridge:
         self._gcs_lost_acted = False
         self._offboard_stale_since: float | None = None
         self._pos_dropout = False
+        self.position_source = position_source
+        """The external position source (``fly --position``), whose health is sent at 1 Hz."""
+        self._pos_health_t = -1.0
 
     def close(self) -> None:
         self._save_signing(force=True)
@@ -240,6 +244,20 @@ class GcsBridge:
             mission_done=plan is not None and plan.done, mission_paused=plan is not None and plan.paused,
         )
 
+    def _send_position_health(self, now_us: int) -> None:
+        """The position source's health as NAMED_VALUE_FLOAT: POS_RATE [Hz], POS_AGE [s] (of the last
+        fix at arrival), POS_GAPS, POS_REJECT (source rejections plus fusion gates) and POS_DR (1 while
+        dead reckoning)."""
+        h = self.position_source.health()
+        fusion = getattr(self.autopilot, "fusion", None)
+        fh = fusion.health() if fusion is not None else {}
+        rejected = sum(int(v) for v in (h.get("rejected") or {}).values()) + int(fh.get("gated", 0))
+        nan = float("nan")
+        for name, value in (("POS_RATE", h.get("rate_hz")), ("POS_AGE", h.get("age_s")),
+                            ("POS_GAPS", h.get("gaps")), ("POS_REJECT", rejected),
+                            ("POS_DR", 1.0 if fh.get("dead_reckoning") else 0.0)):
+            self.face.named_value(name, nan if value is None else float(value), now_us)
+
     def _toml_seq(self, t: float) -> int | None:
         """The item of a ``--mission`` being flown, as offered for download (0 is its NAV_TAKEOFF)."""
         ms, sup = self.sup.mission, self.sup
@@ -259,6 +277,9 @@ class GcsBridge:
                 face.statustext(Severity.WARNING, "Position source lost: dead reckoning")
             else:
                 face.statustext(Severity.INFO, "Position source back")
+        if self.position_source is not None and t - self._pos_health_t >= 1.0:
+            self._pos_health_t = t
+            self._send_position_health(now_us)
         if isinstance(sup.mission, PlanReference):  # progress: MISSION_ITEM_REACHED as items are reached
             for seq in sup.mission.take_reached():
                 face.mission.set_current(seq)

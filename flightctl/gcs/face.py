@@ -523,6 +523,12 @@ class GcsFace:
         """The next thing the ground station asked for, or None."""
         return self._requests.popleft() if self._requests else None
 
+    def named_value(self, name: str, value: float, now_us: int) -> None:
+        """Queue a NAMED_VALUE_FLOAT (``name`` at most 10 characters) for every ground station (sent at
+        the next tick): telemetry without a message of its own, e.g. the position source's health."""
+        self._out.append((self._tx.named_value_float_encode(now_us // 1000 & 0xFFFFFFFF,
+                                                            name.encode("ascii")[:10], float(value)), None))
+
     def statustext(self, severity: int, text: str) -> None:
         """Queue a STATUSTEXT for every ground station (sent at the next tick, chunked past 50 chars)."""
         if len(self._statustext) == self._statustext.maxlen:

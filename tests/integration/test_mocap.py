@@ -152,12 +152,18 @@ def test_gcs_face_reports_the_fused_position(tmp_path: Path) -> None:
     last: dict[str, Any] = {}
     stop = threading.Event()
 
+    named: dict[str, float] = {}
+
     def listen() -> None:
         while not stop.is_set():
-            msg = gs.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.1)
-            if msg is not None:
-                last["msg"] = msg
-                last["n"] = last.get("n", 0) + 1
+            msg = gs.recv_match(type=["LOCAL_POSITION_NED", "NAMED_VALUE_FLOAT"], blocking=True, timeout=0.1)
+            if msg is None:
+                continue
+            if msg.get_type() == "NAMED_VALUE_FLOAT":
+                named[msg.name.rstrip("\x00")] = msg.value
+                continue
+            last["msg"] = msg
+            last["n"] = last.get("n", 0) + 1
 
     mocap = MocapSender(f"udpout:127.0.0.1:{port}", rate=100.0, noise=0.001, latency=0.02, seed=4)
     srv = ArdroneServer(at_port=0, navdata_port=0, seed=1, truth_log=tmp_path / "truth.mcap", velocity_bias=BIAS,
@@ -181,3 +187,6 @@ def test_gcs_face_reports_the_fused_position(tmp_path: Path) -> None:
     # the link's own dead reckoning drifted away from where the face says the vehicle is
     s = summary(tmp_path / "flight.mcap", truth=tmp_path / "truth.mcap")
     assert s["measured_error"]["mean"]["x"] > 0.15
+    # the source's health reaches the ground station as named values (1 Hz)
+    assert set(named) >= {"POS_RATE", "POS_AGE", "POS_GAPS", "POS_REJECT", "POS_DR"}, named
+    assert named["POS_RATE"] > 50 and 0.0 <= named["POS_AGE"] < 0.2 and named["POS_DR"] == 0.0
