@@ -19,7 +19,7 @@ command, with :meth:`AtCommand.encode`; :func:`pack_datagrams` to pack them; and
 :func:`parse_datagram` for the emulated drone, which raises exactly one exception type,
 :class:`AtParseError`, for anything it cannot make sense of.
 
-Choices where the sources disagree (see ``docs/ardrone-protocol.md``, Where the sources disagree):
+Choices where the sources disagree (see ``docs/ardrone-wire.md``, Where the sources disagree):
 
 * **Terminator.** We *send* ``\\r`` (every SDK format string, node-ar-drone, pyardrone, the
   Python ``ardrone`` packages); the developer guide's LF is not used. We *accept* ``\\r``,

@@ -39,7 +39,7 @@ Choices where the sources disagree:
 * ``NavdataDemo.altitude`` is documented as **mm** (node-ar-drone; client code comparing
   ``altitude > 6000`` for 6 m), not cm (SDK comment, pyardrone, ardrone_autonomy). The bytes
   are the same either way; the unit is the driver's interpretation. Flagged as unresolved in
-  ``docs/ardrone-protocol.md``.
+  ``docs/ardrone-wire.md``.
 * ``vbat_flying_percentage`` is **percent** 0-100 (field name, every client, fixture value 50),
   not mV as the SDK comment says.
 * State bits 7-9 carry the SDK names (camera / travelling / USB), not the older firmware names

@@ -34,7 +34,7 @@ from protocols.ardrone.at import (
     split_datagram,
 )
 
-# ---- float-as-int32 (docs/ardrone-protocol.md, Arguments)
+# ---- float-as-int32 (docs/ardrone-wire.md, Arguments)
 
 
 @pytest.mark.parametrize(
@@ -63,7 +63,7 @@ def test_float_to_int_rejects_out_of_float32_range() -> None:
         float_to_int(1e39)
 
 
-# ---- REF (docs/ardrone-protocol.md, AT*REF bits)
+# ---- REF (docs/ardrone-wire.md, AT*REF bits)
 
 
 def test_ref_constants() -> None:
@@ -97,7 +97,7 @@ def test_ref_high_bit_round_trips_as_signed() -> None:
     assert parse_command(b"AT*REF=5,2147483648") == r  # %u spelling
 
 
-# ---- PCMD / PCMD_MAG (docs/ardrone-protocol.md, AT*PCMD flag and scaling)
+# ---- PCMD / PCMD_MAG (docs/ardrone-wire.md, AT*PCMD flag and scaling)
 
 
 def test_pcmd_encoding() -> None:
@@ -141,7 +141,7 @@ def test_pcmd_out_of_range_parses_as_sent() -> None:
     assert cmd.roll == 2.0 and not cmd.in_range()
 
 
-# ---- other commands, literal wire forms from at_msgs.h and docs/ardrone-protocol.md
+# ---- other commands, literal wire forms from at_msgs.h and docs/ardrone-wire.md
 
 
 @pytest.mark.parametrize(
@@ -213,7 +213,7 @@ def test_bool_is_not_an_int_field() -> None:
         Ref(True)  # type: ignore[arg-type]
 
 
-# ---- datagrams and liberal parsing (docs/ardrone-protocol.md, Framing; developer guide section 6)
+# ---- datagrams and liberal parsing (docs/ardrone-wire.md, Framing; developer guide section 6)
 
 
 def test_dev_guide_multi_command_example_with_lf() -> None:
@@ -347,7 +347,7 @@ def test_pack_datagrams_refuses_oversized_command() -> None:
         pack_datagrams([Config(1, "k", "v" * MAX_DATAGRAM)])
 
 
-# ---- sequence helpers (docs/ardrone-protocol.md, Sequence numbers)
+# ---- sequence helpers (docs/ardrone-wire.md, Sequence numbers)
 
 
 def test_sequence_counter() -> None:

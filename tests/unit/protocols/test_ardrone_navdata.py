@@ -199,7 +199,7 @@ def test_arbdrone_bootstrap_packet() -> None:
 
 
 def test_forum_bootstrap_literal() -> None:
-    # Parrot forum thread 4546, firmware 1.7.11 (docs/ardrone-protocol.md, Bootstrap)
+    # Parrot forum thread 4546, firmware 1.7.11 (docs/ardrone-wire.md, Bootstrap)
     data = bytes.fromhex("88776655 100c804f 01000000 00000000 ffff0800 a6020000")
     nav = decode_navdata(data, require_checksum=True)
     assert nav.state == 0x4F800C10 and nav.sequence == 1 and nav.checksum == 678

@@ -407,7 +407,7 @@ def test_client_accepts_real_captures(name: str) -> None:
     assert c.configs_pending == 1
 
 
-# ---- drone: watchdogs (docs/ardrone-protocol.md, Timing and watchdogs)
+# ---- drone: watchdogs (docs/ardrone-wire.md, Timing and watchdogs)
 
 
 def nav_state(d: DroneSession, t: int) -> DroneState:

@@ -10,7 +10,7 @@ from protocols.connstr import DEFAULT_BAUD, KINDS, ConnStr, ConnStrError, parse_
     [
         ("udpin:127.0.0.1:14550", ConnStr("udpin", "127.0.0.1", 14550)),
         ("udp:127.0.0.1:14550", ConnStr("udpin", "127.0.0.1", 14550)),  # pymavlink's alias
-        ("udpout:10.0.0.2:14540", ConnStr("udpout", "10.0.0.2", 14540)),
+        ("udpout:127.0.0.1:14540", ConnStr("udpout", "127.0.0.1", 14540)),
         ("udpout:localhost:14550", ConnStr("udpout", "localhost", 14550)),
         ("tcp:127.0.0.1:5760", ConnStr("tcp", "127.0.0.1", 5760)),
         ("udpin:127.0.0.1:0", ConnStr("udpin", "127.0.0.1", 0)),  # ephemeral port, read back after bind
