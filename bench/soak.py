@@ -11,10 +11,24 @@ on stdout:
 * ``loop``: steps, overruns, jitter p50/p99/max [us] (the fly JSON's own figures);
 * ``overrun_causes``: every overrun step told apart by what stole its time: ``gc`` (the garbage
   collector ran >= 0.5 ms inside it), ``preempted`` (the loop thread lost the CPU: an involuntary
-  context switch - the machine), ``waited`` (it blocked: the GIL held by the log writer, a lock),
-  ``none_seen``; ``overrun_steps``: the first 10 of them, with their stage times;
+  context switch - another task), ``waited`` (it blocked: the GIL held by the log writer, a lock),
+  ``stolen`` (no switch at all, but the thread's CPU time falls >= 0.5 ms short of the wall time:
+  its virtual CPU was not running it - the hypervisor's other guests, or interrupts), ``ran_long``
+  (the work itself took that long); ``overrun_steps``: the first 10 of them, with their stage times,
+  wall and thread CPU time, and what the log writer thread was doing meanwhile;
+* ``step_work``: how long each step's work took (from its start to its wait for the next period):
+  p50, ``slowdowns`` (steps >= 1.5 ms over the p50 with no context switch) per second of work;
+  ``machine`` (``--probe-seconds``, before the flight): the same figures for a fixed piece of numpy
+  and Python work every 10 ms in a process of its own (no flightctl, no sockets, no threads), so a
+  slowdown the flight shares with the probe is the machine's;
+* ``steal_ms``: time the hypervisor ran something else on each virtual CPU during the flight
+  (``/proc/stat``, 10 ms resolution; 0 on bare metal);
 * ``gc``: collections per generation during the flight (from its first step) and the longest
   pauses; ``frozen_at_start``: objects in the permanent generation when the loop started.
+
+``loop.scheduling`` says how the loop thread ran (``[loop] realtime_priority`` of flight.toml, or
+``--realtime-priority``); ``--baseline`` first flies the same soak at normal priority and reports it
+beside the result as ``baseline``.
 
 Targets: RSS growth <= 5 MB, 0 overruns, jitter p99 <= 0.5 ms.
 """
@@ -64,6 +78,95 @@ def _rss_mb(pid: int) -> float | None:
     return None
 
 
+# ---- slowdowns: work that took longer than it does, with no context switch --------------------------
+BIN_MS = 0.05
+SLOWDOWN_MS = 1.5
+"""A slowdown: a piece of work took >= this much [ms] longer than its median, the thread switching
+neither voluntarily nor involuntarily meanwhile (so the time went to nothing this process or the
+guest's scheduler did: the hypervisor's other guests, or interrupts)."""
+
+
+class WorkTimes:
+    """Fixed-memory histograms (0.05 ms bins to 50 ms) of how long each piece of work took: all of
+    them, and those with no context switch."""
+
+    def __init__(self) -> None:
+        self.all = [0] * 1001
+        self.quiet = [0] * 1001
+        self.total_ms = 0.0
+
+    def add(self, ms: float, switched: bool) -> None:
+        i = min(1000, int(ms / BIN_MS))
+        self.all[i] += 1
+        if not switched:
+            self.quiet[i] += 1
+        self.total_ms += ms
+
+    def summary(self) -> dict[str, Any]:
+        n = sum(self.all)
+        if not n:
+            return {"count": 0}
+        acc, p50 = 0, 0
+        for i, c in enumerate(self.all):
+            acc += c
+            if acc * 2 >= n:
+                p50 = i
+                break
+        first = p50 + int(round(SLOWDOWN_MS / BIN_MS))
+        slow = sum(self.quiet[first:])
+        longest = max((i for i, c in enumerate(self.quiet) if c), default=0)
+        exposure = self.total_ms / 1e3
+        return {"count": n, "p50_ms": round(p50 * BIN_MS, 3), "exposure_s": round(exposure, 2),
+                "slowdowns": slow, "per_exposure_s": round(slow / exposure, 3) if exposure else None,
+                "longest_quiet_ms": round(longest * BIN_MS, 2)}
+
+
+def machine_probe(seconds: float, work_ms: float) -> dict[str, Any]:
+    """The machine alone: every 10 ms a fixed piece of numpy and Python work (about ``work_ms``), in a
+    process of its own with one thread and no sockets, under SCHED_FIFO when permitted, like the loop.
+    Its slowdowns are what the machine does to any work of that size."""
+    import resource
+
+    import numpy as np
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(20))
+        policy = "fifo"
+    except (OSError, AttributeError):
+        policy = "normal"
+    a = np.random.default_rng(0).standard_normal((6, 6))
+    x = np.ones(6)
+
+    def unit() -> None:  # a few us: a 6x6 product and some interpreter work, like the estimator
+        nonlocal x
+        x = a @ x
+        x = x / np.linalg.norm(x)
+        acc = 0.0
+        for i in range(20):
+            acc += i * 0.5
+
+    t, n = time.perf_counter(), 0
+    while time.perf_counter() - t < 0.2:
+        unit()
+        n += 1
+    per = max(1, int(n / 0.2 * work_ms / 1e3))
+    who = resource.RUSAGE_THREAD
+    times = WorkTimes()
+    t0 = time.monotonic()
+    k = 0
+    while time.monotonic() < t0 + seconds:
+        r0, w0 = resource.getrusage(who), time.perf_counter()
+        for _ in range(per):
+            unit()
+        w1, r1 = time.perf_counter(), resource.getrusage(who)
+        times.add((w1 - w0) * 1e3, (r1.ru_nvcsw - r0.ru_nvcsw) + (r1.ru_nivcsw - r0.ru_nivcsw) > 0)
+        k += 1
+        rem = t0 + k * 0.01 - time.monotonic()
+        if rem > 0:
+            time.sleep(rem)
+    return {"seconds": seconds, "policy": policy, **times.summary()}
+
+
 # ---- the fly process ------------------------------------------------------------------------------
 def child(diag_path: str, fly_argv: list[str]) -> int:
     """Run ``flightctl fly`` in this process, watching every loop step for overruns and GC pauses."""
@@ -93,25 +196,86 @@ def child(diag_path: str, fly_argv: list[str]) -> int:
             del pauses[20:]
 
     gc.callbacks.append(on_gc)
+    # what the log writer thread was doing (build a step's messages, close a chunk), to tell a step it
+    # overlapped; perf_counter intervals, the latest few hundred
+    import collections
+
+    import flightctl.logs.writer as writer_mod
+
+    writer_work: collections.deque[tuple[float, float, str]] = collections.deque(maxlen=400)
+
+    def timed(fn: Any, what: str) -> Any:
+        def wrapper(*a: Any, **k: Any) -> Any:
+            w0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                writer_work.append((w0, time.perf_counter(), what))
+        return wrapper
+
+    orig_msgs_step, orig_flush = writer_mod.FlightMessages.step, writer_mod.McapLogger._flush
+    writer_mod.FlightMessages.step = timed(orig_msgs_step, "step_messages")  # type: ignore[method-assign]
+    writer_mod.McapLogger._flush = timed(orig_flush, "chunk_flush")  # type: ignore[method-assign]
+    # the read stage of the AR.Drone link, timed by part: which one a long read spent its time in
+    import select as select_mod
+
+    import flightctl.links.ardrone as ardrone_mod
+
+    read_parts: dict[str, float] = {}
+
+    def part(fn: Any, what: str) -> Any:
+        def wrapper(*a: Any, **k: Any) -> Any:
+            w0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                read_parts[what] = read_parts.get(what, 0.0) + (time.perf_counter() - w0) * 1e3
+        return wrapper
+
+    tr_cls = ardrone_mod.ArdroneTransport
+    parts_orig = {n: getattr(tr_cls, n) for n in ("_tick", "_drain", "_on_navdata", "_events")}
+    for n, f in parts_orig.items():
+        setattr(tr_cls, n, part(f, n))
+    orig_select = select_mod.select
+    ardrone_mod.select.select = part(orig_select, "select")  # type: ignore[attr-defined]
     overruns: list[dict[str, Any]] = []
-    causes = {"gc": 0, "preempted": 0, "waited": 0, "none_seen": 0}
+    causes = {"gc": 0, "preempted": 0, "waited": 0, "stolen": 0, "ran_long": 0}
     orig = fly_mod.Loop.step
+    orig_wait = fly_mod.WallClock.wait_next
     who = resource.RUSAGE_THREAD  # the loop thread's own switches, not the log writer's
+    at_wait: dict[str, Any] = {}
+    work = WorkTimes()  # each step's work: from its start to its wait for the next period
+
+    def wait_next(self: Any) -> float:  # the step's work ends where its wait for the next period begins
+        at_wait["ru"], at_wait["p"], at_wait["cpu"] = resource.getrusage(who), time.perf_counter(), time.thread_time()
+        return orig_wait(self)
 
     def step(self: Any) -> Any:
         if not gc_state["flying"]:
             gc_state["flying"] = 1.0
             gc_state["frozen"] = float(gc.get_freeze_count())
         gc_state["in_step_ms"] = 0.0
-        r0 = resource.getrusage(who)
+        h = getattr(self.transport, "_health", None)  # the AR.Drone link's counters (bench only: no copy)
+        nav0 = h.detail.get("navdata_datagrams", 0) if h is not None else 0
+        r0, p0, c0 = resource.getrusage(who), time.perf_counter(), time.thread_time()
+        at_wait.clear()
+        read_parts.clear()
         rec = orig(self)
-        if rec.overrun:
-            r1 = resource.getrusage(who)
+        if at_wait:
+            ru = at_wait["ru"]
+            work.add((at_wait["p"] - p0) * 1e3, ru.ru_nvcsw != r0.ru_nvcsw or ru.ru_nivcsw != r0.ru_nivcsw)
+        if rec.overrun and at_wait:
+            r1, p1, c1 = at_wait["ru"], at_wait["p"], at_wait["cpu"]
             inv, vol = r1.ru_nivcsw - r0.ru_nivcsw, r1.ru_nvcsw - r0.ru_nvcsw
-            # what stole the time: a collection, the scheduler (involuntary switch: another process
-            # or thread had the CPU), or a wait (voluntary switch: the GIL, a lock, the socket)
-            cause = ("gc" if gc_state["in_step_ms"] >= 0.5 else "preempted" if inv
-                     else "waited" if vol else "none_seen")
+            majflt, minflt = r1.ru_majflt - r0.ru_majflt, r1.ru_minflt - r0.ru_minflt
+            wall_ms, cpu_ms = (p1 - p0) * 1e3, (c1 - c0) * 1e3
+            # what took the time, from the start of the step to its wait for the next period: a
+            # collection; the scheduler (an involuntary switch: another task had the CPU); a wait (a
+            # voluntary switch: the GIL, a lock); time the thread neither ran nor gave up its CPU for
+            # (no switch, but its CPU time falls short of the wall time: the hypervisor ran another
+            # guest on this virtual CPU, or interrupts were served); else the work itself ran long
+            cause = ("gc" if gc_state["in_step_ms"] >= 0.5 else "preempted" if inv else "waited" if vol
+                     else "stolen" if wall_ms - cpu_ms >= 0.5 else "ran_long")
             causes[cause] += 1
             if len(overruns) < 10:
                 b = self.budgets
@@ -119,24 +283,54 @@ def child(diag_path: str, fly_argv: list[str]) -> int:
                     "t": round(rec.t, 3), "cause": cause,
                     "stages_over": [s for s, v in rec.stage_us.items() if v > getattr(b, s)],
                     "stage_us": {s: round(v, 1) for s, v in rec.stage_us.items()},
+                    "wall_ms": round(wall_ms, 3), "thread_cpu_ms": round(cpu_ms, 3),
+                    "read_parts_ms": {k: round(v, 3) for k, v in read_parts.items()},
+                    "solves": [{"loop": x.loop, "status": x.status, "iterations": int(x.iterations),
+                                "solve_us": round(float(x.solve_us), 1)}
+                               for x in (rec.result.loops if rec.result is not None else ())],
+                    "navdata_read": (h.detail.get("navdata_datagrams", 0) - nav0) if h is not None else None,
                     "gc_ms": round(gc_state["in_step_ms"], 3), "involuntary_switches": inv,
-                    "voluntary_switches": vol})
+                    "voluntary_switches": vol, "page_faults": {"major": majflt, "minor": minflt},
+                    "writer_overlap": [{"what": what, "ms": round((b1 - b0) * 1e3, 3),
+                                        "from_step_start_ms": round((b0 - p0) * 1e3, 3)}
+                                       for b0, b1, what in list(writer_work) if b1 > p0 and b0 < p1]})
         return rec
 
     fly_mod.Loop.step = step  # type: ignore[method-assign]
+    fly_mod.WallClock.wait_next = wait_next  # type: ignore[method-assign]
     try:
         rc = cli_main(fly_argv)
     finally:
         fly_mod.Loop.step = orig  # type: ignore[method-assign]
+        fly_mod.WallClock.wait_next = orig_wait  # type: ignore[method-assign]
+        for n, f in parts_orig.items():
+            setattr(tr_cls, n, f)
+        ardrone_mod.select.select = orig_select  # type: ignore[attr-defined]
+        writer_mod.FlightMessages.step = orig_msgs_step  # type: ignore[method-assign]
+        writer_mod.McapLogger._flush = orig_flush  # type: ignore[method-assign]
         gc.callbacks.remove(on_gc)
         ru = resource.getrusage(resource.RUSAGE_SELF)
         Path(diag_path).write_text(json.dumps({
-            "overrun_causes": causes, "overrun_steps": overruns,
+            "overrun_causes": causes, "overrun_steps": overruns, "step_work": work.summary(),
             "gc": {"collections": {f"gen{g}": c for g, c in enumerate(counts)},
                    "longest_pauses_ms": [{"ms": round(ms, 3), "generation": g} for ms, g, _ in pauses[:10]],
                    "frozen_at_start": int(gc_state["frozen"]), "thresholds": list(gc.get_threshold())},
             "involuntary_switches": ru.ru_nivcsw, "voluntary_switches": ru.ru_nvcsw}))
     return rc
+
+
+def _steal_ms() -> dict[str, float]:
+    """Per-CPU steal time [ms] so far (the 8th value of the ``cpuN`` lines of /proc/stat, in USER_HZ)."""
+    out: dict[str, float] = {}
+    try:
+        with open("/proc/stat") as fh:
+            for line in fh:
+                f = line.split()
+                if f and f[0].startswith("cpu") and f[0] != "cpu" and len(f) > 8:
+                    out[f[0]] = int(f[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError):
+        pass
+    return out
 
 
 def _per_minute(samples: list[tuple[float, float]]) -> list[float]:
@@ -149,7 +343,8 @@ def _per_minute(samples: list[tuple[float, float]]) -> list[float]:
 
 
 # ---- the driver -----------------------------------------------------------------------------------
-def soak(minutes: float, warmup: float = 20.0, log: bool = True, seed: int = 0) -> dict[str, Any]:
+def soak(minutes: float, warmup: float = 20.0, log: bool = True, seed: int = 0,
+         realtime_priority: int | None = None, cpu: int | None = None) -> dict[str, Any]:
     work = Path(tempfile.mkdtemp(prefix="flightctl-soak-"))
     mission = work / "soak-square.toml"
     mission.write_text(square_legs(minutes))
@@ -162,10 +357,15 @@ def soak(minutes: float, warmup: float = 20.0, log: bool = True, seed: int = 0) 
     argv = ["fly", "--link", f"ardrone://127.0.0.1?at={at}&navdata={nav}", "--mission", str(mission),
             "--max-duration", str(minutes * 60.0 + 120.0), "--json", str(fly_json)]
     argv += ["--log", str(work / "soak.mcap")] if log else ["--no-log"]
+    if realtime_priority is not None:
+        argv += ["--realtime-priority", str(realtime_priority)]
+    if cpu is not None:
+        argv += ["--cpu", str(cpu)]
     samples: list[tuple[float, float]] = []
     try:
         time.sleep(0.5)
         t0 = time.monotonic()
+        steal0 = _steal_ms()
         fly = subprocess.Popen([sys.executable, __file__, "--child", str(diag), "--", *argv],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
         try:
@@ -179,6 +379,7 @@ def soak(minutes: float, warmup: float = 20.0, log: bool = True, seed: int = 0) 
             fly.wait(timeout=30)
             raise
         rc = fly.returncode
+        steal1 = _steal_ms()
     finally:
         sitl.terminate()
         try:
@@ -201,9 +402,11 @@ def soak(minutes: float, warmup: float = 20.0, log: bool = True, seed: int = 0) 
                    "growth": round(end - start, 2)},
         "rss_minutes": _per_minute(samples),
         "loop": {"steps": lp.get("steps"), "overruns": lp.get("overruns"), "missed_reads": lp.get("missed_reads"),
-                 "jitter_us": lp.get("jitter_us"), "compute_us": lp.get("compute_us")},
+                 "jitter_us": lp.get("jitter_us"), "compute_us": lp.get("compute_us"),
+                 "scheduling": lp.get("scheduling")},
         "time_in_state_s": doc.get("time_in_state_s"),
         **dg,
+        "steal_ms": {c: round(steal1.get(c, 0.0) - v, 1) for c, v in steal0.items()},
         "load_average": list(os.getloadavg()),
         "cpus": os.cpu_count(),
     }
@@ -219,15 +422,36 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["--child"]:
         return child(argv[1], argv[3:])
+    if argv[:1] == ["--probe-child"]:
+        sys.stdout.write(json.dumps(machine_probe(float(argv[1]), float(argv[2]))) + "\n")
+        return 0
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=30.0, help="flight time [min] (default 30)")
     ap.add_argument("--quick", action="store_true", help="1 minute (smoke run)")
     ap.add_argument("--warmup", type=float, default=20.0, help="RSS baseline this many seconds in [s]")
     ap.add_argument("--no-log", action="store_true", help="fly without the MCAP log")
+    ap.add_argument("--realtime-priority", type=int, metavar="N",
+                    help="the loop thread's SCHED_FIFO priority (0: normal; default flight.toml's)")
+    ap.add_argument("--cpu", type=int, metavar="N", help="run the loop thread (and the log writer) on CPU N")
+    ap.add_argument("--baseline", action="store_true",
+                    help="first fly the same soak at normal priority, reported beside it as `baseline`")
+    ap.add_argument("--probe-seconds", type=float, default=60.0,
+                    help="first measure the machine alone for this long [s] (`machine`; 0: skip)")
     ap.add_argument("--json", metavar="FILE|-", default="-")
     args = ap.parse_args(argv)
     minutes = 1.0 if args.quick else args.minutes
-    out = soak(minutes, warmup=min(args.warmup, minutes * 60.0 / 3), log=not args.no_log)
+    warmup = min(args.warmup, minutes * 60.0 / 3)
+    machine = None
+    if args.probe_seconds > 0:
+        probe = subprocess.run([sys.executable, __file__, "--probe-child", str(args.probe_seconds), "1.0"],
+                               capture_output=True, text=True, check=True, timeout=args.probe_seconds + 60)
+        machine = json.loads(probe.stdout)
+    base = soak(minutes, warmup=warmup, log=not args.no_log, realtime_priority=0) if args.baseline else None
+    out = soak(minutes, warmup=warmup, log=not args.no_log, realtime_priority=args.realtime_priority, cpu=args.cpu)
+    if base is not None:
+        out["baseline"] = base
+    if machine is not None:
+        out["machine"] = machine
     text = json.dumps(out, indent=1)
     if args.json == "-":
         sys.stdout.write(text + "\n")

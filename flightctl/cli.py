@@ -155,6 +155,26 @@ def _say_live(address: str | None) -> None:
         print(f"flightctl: live on ws://{host}:{port} (Foxglove WebSocket protocol)", file=sys.stderr)
 
 
+def _fly_config(args: argparse.Namespace) -> Any:
+    """flight.toml with the scheduling options of the command line."""
+    from dataclasses import replace
+
+    from flightctl.config import ConfigError
+    from flightctl.runtime.flight import read_flight_config
+
+    fc = read_flight_config()
+    if args.realtime_priority is not None:
+        if not 0 <= args.realtime_priority <= 99:
+            raise ConfigError(COMMAND_LINE, "realtime-priority",
+                              f"{args.realtime_priority} outside allowed range [0, 99]")
+        fc = replace(fc, realtime_priority=args.realtime_priority)
+    if args.cpu is not None:
+        if args.cpu < -1:
+            raise ConfigError(COMMAND_LINE, "cpu", f"{args.cpu} outside allowed range [-1, 4095]")
+        fc = replace(fc, cpu=None if args.cpu < 0 else args.cpu)
+    return fc
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
     from flightctl.fly import run_fly
     from flightctl.links import LinkError
@@ -177,8 +197,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
             folder.mkdir(parents=True, exist_ok=True)
             log = str(folder / f"fly-{_time.strftime('%Y%m%d-%H%M%S')}.mcap")
         doc = run_fly(args.link, args.mission, rate=args.rate, controller=args.controller,
-                      max_duration=args.max_duration, status=sys.stderr, log=log, gcs=args.gcs,
-                      mavlink_key=args.mavlink_key, log_raw=args.log_raw, overrides=overrides or None,
+                      flight_cfg=_fly_config(args), max_duration=args.max_duration, status=sys.stderr, log=log,
+                      gcs=args.gcs, mavlink_key=args.mavlink_key, log_raw=args.log_raw, overrides=overrides or None,
                       live=args.foxglove, position=args.position)
     except LinkError as exc:
         print(f"flightctl: link error: {exc}", file=sys.stderr)
@@ -326,6 +346,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--link", required=True, help="ardrone://HOST[?at=5556&navdata=5554] or inproc://")
     f.add_argument("--mission", help="mission: a name in the configs' missions/ or a .toml path")
     f.add_argument("--rate", type=float, help="loop rate [Hz] (default flight.toml)")
+    f.add_argument("--realtime-priority", type=int, metavar="N",
+                   help="SCHED_FIFO priority of the loop thread, 1..99, 0 for normal scheduling "
+                        "(default [loop] realtime_priority of flight.toml)")
+    f.add_argument("--cpu", type=int, metavar="N", help="run the loop thread on CPU N only (-1: any)")
     f.add_argument("--controller", default="hybrid", choices=("hybrid", "mpc", "pd"))
     f.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a paper.toml key for this flight (e.g. fuzzy.gain=0.7, "

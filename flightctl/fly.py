@@ -23,6 +23,7 @@ from flightctl.mission import load_mission, mission_path
 from flightctl.runtime.clock import Clock, WallClock
 from flightctl.runtime.flight import FlightConfig, FlightSupervisor, read_flight_config
 from flightctl.runtime.loop import Budgets, Loop, StepRecord
+from flightctl.runtime.realtime import Scheduling, realtime_thread
 from flightctl.scenario import deep_merge
 
 
@@ -174,6 +175,7 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
     t_start = time.monotonic()
     last_status = -1.0
     steady = contextlib.ExitStack()
+    scheduling: Scheduling | None = None
     try:
         if source is not None:
             source.open()
@@ -195,6 +197,12 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
             try:
                 if isinstance(clk, WallClock):
                     steady.enter_context(steady_interpreter())
+                    # after the threads of the log, the live view and the links have started: they
+                    # must not inherit the loop's real-time priority
+                    helpers = [h.native_thread_id for h in (logger, publisher) if h is not None]
+                    scheduling = steady.enter_context(realtime_thread(fc.realtime_priority, fc.cpu, helpers))
+                    if scheduling.reason:
+                        loop.event("scheduling", scheduling.reason)
                     clk.restart()  # the link open (bootstrap, configs) must not count as lateness
                 sup.start(clk.now())
                 while not sup.done and clk.now() < max_duration:
@@ -252,7 +260,8 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
         "final_state": sup.state.value,
         "metrics": metrics,
         "loop": {**stats.summary(), "rate_hz": hz, "send_errors": loop.send_errors,
-                 "jitter_us": stats.jitter_us.summary(empty=0.0)},
+                 "jitter_us": stats.jitter_us.summary(empty=0.0),
+                 **({"scheduling": scheduling.as_dict()} if scheduling is not None else {})},
         "time_in_state_s": {k: round(v, 3) for k, v in sup.time_in_state.items() if v > 0},
         "failsafes": sup.failsafes,
         "events": stats.events.as_dicts(),

@@ -178,6 +178,11 @@ class LivePublisher:
         return self.server.port
 
     @property
+    def native_thread_id(self) -> int | None:
+        """The publisher thread's id for the OS (its scheduling can be raised with the loop's)."""
+        return self._thread.native_id
+
+    @property
     def url(self) -> str:
         return self.server.url
 

@@ -2,11 +2,16 @@
 
 ``on_step`` only appends the :class:`~flightctl.runtime.loop.StepRecord` to a bounded deque (no lock, no
 serialization); a background thread turns records into JSON messages on the channels of
-:mod:`flightctl.logs.schemas` and writes them with ``mcap.writer.Writer``. The Writer keeps messages in an
-in-memory chunk until the chunk closes, so the thread closes the chunk (``Writer.flush()``: finalize the
-chunk, write it, flush the stream) and ``fsync``s the file at least every ``flush_interval_s``: a SIGKILL
-or power loss loses at most the open chunk plus the queue (about ``flush_interval_s``). A full queue never
-blocks the loop: the record is dropped, counted, and a ``log_drop`` event is written.
+:mod:`flightctl.logs.schemas` and writes them with ``mcap.writer.Writer``. Behind a paced loop (a wall
+clock with an ``idle`` event) the thread works only while the loop sleeps between steps: Python code
+in a second thread holds the GIL for up to a switch interval each time the loop lets go of it (every
+socket call), so a writer running during the step would stretch the step by a few such waits.
+
+The Writer keeps messages in an in-memory chunk until the chunk closes, so the thread closes the
+chunk (``Writer.flush()``: finalize the chunk, write it, flush the stream) and ``fsync``s the file at
+least every ``flush_interval_s`` (while the loop sleeps, or at twice the interval): a SIGKILL or power loss
+loses at most the open chunk plus the queue (about ``flush_interval_s``). A full queue never blocks
+the loop: the record is dropped, counted, and a ``log_drop`` event is written.
 """
 
 from __future__ import annotations
@@ -170,6 +175,7 @@ class McapLogger:
         self._ap: Any = None
         self._clock: Any = None
         self._clock_sent = False
+        self._gate: threading.Event | None = None  # set while the loop sleeps (WallClock.idle)
         self._compression = pick_compression() if compression is None else compression
         self._fh: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._w = Writer(self._fh, chunk_size=chunk_size, compression=self._compression)
@@ -190,15 +196,23 @@ class McapLogger:
         self._thread = threading.Thread(target=self._run, name="flightctl-mcap-log", daemon=True)
         self._thread.start()
 
+    @property
+    def native_thread_id(self) -> int | None:
+        """The writer thread's id for the OS (its scheduling can be raised with the loop's)."""
+        return self._thread.native_id
+
     # ---------------------------------------------------------------- public, called from the loop thread
     def attach(self, loop: Any) -> McapLogger:
         """Follow ``loop.stats.events`` (forwarded to ``/events`` on each step), the flight state of
-        ``loop.supervisor`` (``/state.flight_state``) and the live fuzzy gain of ``loop.autopilot``."""
+        ``loop.supervisor`` (``/state.flight_state``) and the live fuzzy gain of ``loop.autopilot``; write
+        only while the loop sleeps when its clock has an ``idle`` event."""
         self._ev_src = loop.stats.events
         self._ev_n = self._ev_src.total
         self._sup = getattr(loop, "supervisor", None)
         self._ap = getattr(loop, "autopilot", None)
         self._clock = getattr(loop, "clock", None)
+        idle = getattr(self._clock, "idle", None)
+        self._gate = idle if isinstance(idle, threading.Event) else None
         return self
 
     def on_step(self, rec: Any) -> None:
@@ -302,7 +316,7 @@ class McapLogger:
         try:
             while True:
                 self._drain(yield_gil=True)
-                if time.monotonic() - self._last_flush >= self.flush_interval_s:
+                if self._flush_due():
                     self._flush()
                 if self._stop.is_set():
                     return
@@ -323,12 +337,53 @@ class McapLogger:
         self._last_flush = time.monotonic()
         self.stats.flushes += 1
 
+    GATE_WAIT_S = 0.02
+    """How long the writer waits for the loop to sleep [s] before it writes anyway (a loop that does
+    not sleep is late every step, or not stepping: holding the queue back would help nobody)."""
+    RECORD_ROOM_S = 0.0005
+    """The loop's sleep left [s] for the writer to start a step record (building one takes ~0.2 ms)."""
+    FLUSH_ROOM_S = 0.004
+    """The sleep left [s] to close a chunk (index, compression, write: ~1 ms a second of flight)."""
+
+    def _room(self, need_s: float) -> bool:
+        """The loop sleeps for at least ``need_s`` more (always True behind a loop that is not paced)."""
+        gate = self._gate
+        if gate is None:
+            return True
+        return gate.is_set() and float(getattr(self._clock, "wake_at", 0.0)) - time.monotonic() >= need_s
+
+    def _wait_room(self, need_s: float) -> bool:
+        """Wait for a sleep of the loop with ``need_s`` left; False after :attr:`GATE_WAIT_S` without one."""
+        gate = self._gate
+        end = time.monotonic() + self.GATE_WAIT_S
+        while not self._room(need_s):
+            left = end - time.monotonic()
+            if left <= 0.0:
+                return False
+            if gate is not None and gate.is_set():
+                time.sleep(min(left, self.RECORD_ROOM_S))  # this sleep is ending: wait for the next one
+            elif gate is not None:
+                gate.wait(left)
+        return True
+
+    def _flush_due(self) -> bool:
+        since = time.monotonic() - self._last_flush
+        # the chunk closes while the loop sleeps; at twice the interval it closes anyway
+        return since >= self.flush_interval_s and (self._room(self.FLUSH_ROOM_S) or since >= 2 * self.flush_interval_s)
+
     def _drain(self, yield_gil: bool) -> None:
         q = self._q
         n = len(q)
         if n > self.stats.max_queue:
             self.stats.max_queue = n
+        gate = self._gate if yield_gil else None
+        ungated = 0  # records to write without looking at the gate (after it stayed shut)
         while q:
+            if gate is not None:
+                if ungated:
+                    ungated -= 1
+                elif not self._wait_room(self.RECORD_ROOM_S):
+                    ungated = len(q) - 1
             item = q.popleft()
             kind = item[0]
             if kind == "step":
@@ -346,8 +401,9 @@ class McapLogger:
                 self._write_msg("/link/raw", item[1], {"t": item[1], "direction": item[2], "length": len(item[3]),
                                                        "data_b64": base64.b64encode(item[3]).decode()})
             if yield_gil:
-                time.sleep(0)  # let the loop thread take the GIL between records
-                if time.monotonic() - self._last_flush >= self.flush_interval_s:
+                if gate is None:
+                    time.sleep(0)  # let the loop thread take the GIL between records
+                if self._flush_due():
                     self._flush()
 
     def _write_msg(self, topic: str, t: float, doc: dict[str, Any]) -> None:

@@ -5,6 +5,7 @@ Both hand out deadlines on an absolute grid ``t0 + k * period`` so that the loop
 
 from __future__ import annotations
 
+import threading
 import time
 from abc import ABC, abstractmethod
 
@@ -35,11 +36,22 @@ class LockstepClock(Clock):
 
 
 class WallClock(Clock):
-    """Monotonic-clock deadlines; a late iteration is reported, never caught up by bursting."""
+    """Monotonic-clock deadlines; a late iteration is reported, never caught up by bursting.
+
+    ``idle`` is set while the loop sleeps between steps, until ``wake_at`` (monotonic [s]), and cleared
+    when it wakes: the threads that work for the loop (the log writer) do their Python work then, so a
+    step that lets go of the GIL (a socket call, a solve) never waits for them to hand it back.
+    """
+
+    SPIN_S = 0.001
+    """The last part of each wait is spent polling the clock instead of sleeping [s]: a sleep may
+    wake late by about this much, a poll does not."""
 
     def __init__(self, period: float) -> None:
         super().__init__(period)
         self.t0 = time.monotonic()
+        self.idle = threading.Event()
+        self.wake_at = 0.0
 
     def restart(self) -> None:
         """Start the deadline grid now (after a slow link open, say)."""
@@ -55,8 +67,13 @@ class WallClock(Clock):
         now = time.monotonic()
         if now < deadline:
             remaining = deadline - now
-            if remaining > 0.002:
-                time.sleep(remaining - 0.001)
+            if remaining > 2 * self.SPIN_S:
+                self.wake_at = deadline - self.SPIN_S
+                self.idle.set()
+                try:
+                    time.sleep(remaining - self.SPIN_S)
+                finally:
+                    self.idle.clear()
             while time.monotonic() < deadline:
                 pass
             return time.monotonic() - deadline

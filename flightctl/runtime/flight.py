@@ -40,6 +40,8 @@ class FlightConfig:
     """``flight.toml``: loop rate, stage budgets, take-off and failsafe thresholds."""
 
     rate_hz: float = 100.0
+    realtime_priority: int = 20  # SCHED_FIFO priority of the loop thread (0: normal scheduling)
+    cpu: int | None = None  # the CPU the loop thread runs on (None: any)
     budget_read_us: float = 2000.0
     budget_estimate_us: float = 1000.0
     budget_control_us: float = 3000.0
@@ -60,10 +62,14 @@ FLIGHT_TABLES = ("loop", "budgets_us", "takeoff", "failsafe", "yaw", "log", "gcs
 """The tables of ``flight.toml`` ([gcs]: read by the MAVLink face, :mod:`flightctl.gcs.bridge`)."""
 
 
+def _cpu(n: int) -> int | None:
+    return None if n < 0 else n
+
+
 def read_flight_config(path: str | Path | None = None) -> FlightConfig:
     p = Path(path) if path is not None else config_file("flight.toml")
     root = load_toml(p).check_keys(*FLIGHT_TABLES)
-    loop = root.sub("loop", required=False).check_keys("rate_hz")
+    loop = root.sub("loop", required=False).check_keys("rate_hz", "realtime_priority", "cpu")
     b = root.sub("budgets_us", required=False).check_keys("read", "estimate", "control", "send")
     to = root.sub("takeoff", required=False).check_keys("altitude", "timeout", "hover_settle")
     fs = root.sub("failsafe", required=False).check_keys("link_timeout", "land_timeout", "fallback_streak",
@@ -73,6 +79,8 @@ def read_flight_config(path: str | Path | None = None) -> FlightConfig:
     d = FlightConfig()
     cfg = FlightConfig(
         rate_hz=loop.number("rate_hz", d.rate_hz, lo=1.0, hi=1000.0),
+        realtime_priority=loop.integer("realtime_priority", d.realtime_priority, lo=0, hi=99),
+        cpu=_cpu(loop.integer("cpu", -1, lo=-1, hi=4095)),
         budget_read_us=b.number("read", d.budget_read_us, lo=1.0, hi=1e6),
         budget_estimate_us=b.number("estimate", d.budget_estimate_us, lo=1.0, hi=1e6),
         budget_control_us=b.number("control", d.budget_control_us, lo=1.0, hi=1e6),

@@ -4,6 +4,7 @@ every file the product reads and on the command line; every shipped config still
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 from typing import Any
@@ -185,3 +186,24 @@ def test_a_copied_paper_toml_with_a_stray_table_is_an_error(tmp_path: Path) -> N
     p.write_text(p.read_text() + "\n[fuzy]\ngain = 1.0\n")
     with pytest.raises(ConfigError, match=r"fuzy: unknown key; did you mean fuzzy\?"):
         load_toml(p).check_keys(*PAPER_TABLES)
+
+
+def test_fly_realtime_priority_out_of_range_is_a_config_error(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(["fly", "--link", "inproc://", "--mission", "hover", "--no-log", "--realtime-priority", "150",
+               "--json", "-"])
+    assert rc == 2
+    assert json.loads(capsys.readouterr().out)["error"]["message"] == (
+        "<command line>: realtime-priority: 150 outside allowed range [0, 99]")
+
+
+def test_fly_realtime_priority_and_cpu_from_the_command_line(capsys: pytest.CaptureFixture[str]) -> None:
+    cpu = max(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
+    argv = ["fly", "--link", "inproc://", "--mission", "hover", "--no-log", "--max-duration", "0.3",
+            "--realtime-priority", "0", "--json", "-"]
+    if cpu is not None:
+        argv[-2:-2] = ["--cpu", str(cpu)]
+    main(argv)
+    sched = json.loads(capsys.readouterr().out)["loop"]["scheduling"]
+    assert sched["policy"] == "normal" and sched["priority"] == 0
+    if cpu is not None:
+        assert sched["cpus"] == [cpu]

@@ -175,3 +175,53 @@ def test_navdata_sequence_and_the_wall_clock_origin_are_recorded(tmp_path: Path)
     seqs = [s["measured"]["seq"] for s in log.messages["/state"]]
     assert seqs == [100 + i if i % 2 else None for i in range(len(recs))]
     assert float(log.metadata["clock"]["monotonic_t0_s"]) == clock.t0  # the loop's t = 0 on the monotonic clock
+
+
+def _paced_logger(tmp_path: Path, clock: object) -> McapLogger:
+    from types import SimpleNamespace
+
+    from flightctl.runtime.loop import EventLog
+
+    lg = McapLogger(tmp_path / "g.mcap", metadata={}, fsync=False)
+    lg.attach(SimpleNamespace(stats=SimpleNamespace(events=EventLog()), clock=clock))
+    return lg
+
+
+def test_the_writer_works_only_while_a_paced_loop_sleeps(tmp_path: Path) -> None:
+    from flightctl.runtime.clock import WallClock
+
+    recs: list = []
+    run_sim("hover", duration=0.05, on_step=recs.append)
+    clock = WallClock(0.01)
+    lg = _paced_logger(tmp_path, clock)
+    lg.GATE_WAIT_S = 10.0  # a loop awake for long: the writer keeps waiting for its sleep
+    for r in recs:
+        lg.on_step(r)
+    time.sleep(0.3)  # the writer thread polls every 50 ms: it has seen the records and waits
+    assert lg.stats.steps == 0
+    clock.wake_at = time.monotonic() + 0.0002  # asleep, but waking too soon to build a record in
+    clock.idle.set()
+    time.sleep(0.1)
+    assert lg.stats.steps == 0
+    clock.wake_at = time.monotonic() + 5.0  # a long sleep: everything goes out
+    deadline = time.monotonic() + 3.0
+    while lg.stats.steps < len(recs) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert lg.stats.steps == len(recs)
+    lg.close()
+    assert len(read_log(tmp_path / "g.mcap").messages["/state"]) == len(recs)
+
+
+def test_a_loop_that_never_sleeps_does_not_hold_the_log_back(tmp_path: Path) -> None:
+    from flightctl.runtime.clock import WallClock
+
+    recs: list = []
+    run_sim("hover", duration=0.05, on_step=recs.append)
+    lg = _paced_logger(tmp_path, WallClock(0.01))  # idle never set: late every step, or not stepping
+    for r in recs:
+        lg.on_step(r)
+    deadline = time.monotonic() + 3.0
+    while lg.stats.steps < len(recs) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert lg.stats.steps == len(recs)  # after GATE_WAIT_S it writes the whole queue anyway
+    lg.close()

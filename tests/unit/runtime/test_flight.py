@@ -125,3 +125,29 @@ def test_bad_flight_config_names_key(tmp_path):
 
 def test_flightconfig_defaults_match_the_file():
     assert read_flight_config() == FlightConfig()
+
+
+def test_loop_scheduling_keys_are_read_and_checked(tmp_path):
+    p = tmp_path / "flight.toml"
+    p.write_text("[loop]\nrealtime_priority = 0\ncpu = 1\n")
+    cfg = read_flight_config(p)
+    assert (cfg.realtime_priority, cfg.cpu) == (0, 1)
+    p.write_text("[loop]\ncpu = -1\n")
+    assert read_flight_config(p).cpu is None
+    p.write_text("[loop]\nrealtime_priority = 100\n")
+    with pytest.raises(ConfigError, match=r"loop.realtime_priority.*\[0, 99\]"):
+        read_flight_config(p)
+    p.write_text("[loop]\nrealtime_priority = 1.5\n")
+    with pytest.raises(ConfigError, match="loop.realtime_priority"):
+        read_flight_config(p)
+
+
+def test_a_wall_clock_flight_reports_how_its_loop_was_scheduled():
+    from dataclasses import replace
+
+    cfg = replace(read_flight_config(), realtime_priority=0, cpu=None)
+    doc = run_fly("inproc://", "hover", flight_cfg=cfg, install_signals=False, max_duration=0.5)
+    assert doc["loop"]["scheduling"]["policy"] == "normal"
+    assert doc["loop"]["scheduling"]["priority"] == 0
+    lockstep = fly("hover", max_duration=0.5)
+    assert "scheduling" not in lockstep["loop"]  # simulated time: no thread to schedule
