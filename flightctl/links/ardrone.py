@@ -65,17 +65,31 @@ and (:func:`demo_to_si`): theta = -theta_mdeg, phi = -phi_mdeg, psi = -psi_mdeg 
 velocity (vx, -vy, -vz) / 1000 m/s, altitude mm / 1000 m (taken as mm, see protocols.ardrone.navdata).
 
 Position: z is the drone's altitude; x, y are **dead-reckoned** by integrating the world-frame
-velocity (body velocity rotated by yaw) between navdata packets. They drift without bound: a velocity
-bias of b m/s gives an error of b * t (real optical-flow bias ~ 0.01-0.05 m/s, i.e. 0.6-3 m per
-minute), and packet gaps over 0.5 s are not integrated. Yaw is reported relative to the heading at
-the last moment the drone was on the ground (psi = 0 at take-off, as flightctl.messages says).
+velocity (body velocity rotated by yaw) between navdata packets, timed by the drone's own clock: the
+step between two packets is (sequence - previous sequence) * period, not the gap between their
+arrivals, so delay jitter and a burst of packets queued during a stall of this process integrate
+the time the drone flew, and a gap of lost packets (a Wi-Fi outage) is carried across with the
+trapezoid of the velocities before and after it (exact under a constant acceleration). Gaps up to
+``dr_max_gap_s`` (vehicle config, 5 s: ``failsafe.land_timeout``, after which the flight lands
+anyway) are bridged; a longer one is not integrated (x, y hold) and is reported as a link event. A
+packet older than the newest one used (overtaken or duplicated on the way, let through by the
+session while it resynchronises) is dropped (``stale``), so the state never goes back in time; one
+more than 1 s of sequence older means the drone counts from 1 again (a restart: nothing integrated).
+Nothing is integrated on the ground or before the bootstrap completes (the drone sends at another
+period then). Limits: the step assumes the drone sent every period, as its counter does; a sender
+that skips a period without counting it (the SITL when its process is stalled) makes the step short
+by the time skipped. x, y drift without bound: a velocity bias of b m/s gives an error of b * t (real
+optical-flow bias ~ 0.01-0.05 m/s, i.e. 0.6-3 m per minute). Yaw is reported relative to the heading
+at the last moment the drone was on the ground (psi = 0 at take-off, as flightctl.messages says).
 
 Health: ``packets_rx`` counts states returned; ``malformed`` undecodable navdata; ``foreign``
 datagrams from any address but HOST:navdata (dropped); ``stale`` navdata dropped as out of order
 (by sequence); ``detail`` has ``navdata_datagrams``, ``at_datagrams``, ``navdata_timeouts``,
 ``link_lost`` (1 while no navdata for 1 s), ``config_timeouts``, ``config_retries`` (CONFIG handshake
 steps sent again), ``ref_sent``, ``ref_confirmed``, ``ref_timeouts``, ``bad_commands`` (non-finite
-commands, rejected by :meth:`Transport.send`).
+commands, rejected by :meth:`Transport.send`), ``dr_gaps_bridged`` (dead-reckoning steps over 0.2 s
+integrated), ``dr_gaps_not_bridged`` (gaps over ``dr_max_gap_s``), ``dr_longest_gap_ms`` (the
+longest step integrated), ``dr_restarts`` (sequence restarts seen in flight).
 """
 
 from __future__ import annotations
@@ -116,8 +130,14 @@ SESSION_DEFAULTS: dict[str, int] = {"ack_timeout_us": 250_000, "config_retries":
 up to 12 times (a repeated CONFIG or CTRL is harmless); ``session=`` options override them."""
 CLOSE_REF_CYCLES = 3
 """Cycles a land or emergency REF still unconfirmed goes out in when the link is closed."""
-MAX_DR_GAP_S = 0.5
-"""Packet gaps longer than this [s] are not integrated by the dead reckoning."""
+MAX_DR_GAP_S = 5.0
+"""Default bound [s] of a navdata gap the dead reckoning is carried across (vehicle key ``dr_max_gap_s``):
+``failsafe.land_timeout`` of flight.toml, after which a flight without state lands anyway."""
+DR_GAP_COUNT_S = 0.2
+"""A dead-reckoning step longer than this [s] counts as a gap in ``dr_gaps_bridged`` (a few lost packets do not)."""
+REORDER_WINDOW_S = 1.0
+"""A packet at most this much [s] of sequence older than the newest one used was overtaken or duplicated on
+the way (dropped); an older one means the drone restarted its count (the session's 1 s navdata timeout)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -225,7 +245,7 @@ def navdata_to_state(
 
 VEHICLE_KEYS: dict[str, tuple[str, ...]] = {
     "ardrone": ("euler_angle_max", "control_vz_max", "control_yaw", "altitude_max", "navdata_demo", "ftrim",
-                "ref_confirm_timeout_s", "at_period_s", "link_delay_ms"),
+                "ref_confirm_timeout_s", "at_period_s", "link_delay_ms", "dr_max_gap_s"),
     # [link] and [failsafe] document the drone's defaults; the URI and flight.toml set what is used
     "link": ("host", "at_port", "navdata_port", "local_navdata_port", "connect_timeout_s", "config_timeout_s"),
     "failsafe": ("navdata_timeout_s", "low_battery_pct"),
@@ -304,8 +324,11 @@ class ArdroneTransport(Transport):
         try:
             self.ref_confirm_timeout = float(self.vehicle.get("ref_confirm_timeout_s", 5.0))
             self.at_period = float(self.vehicle.get("at_period_s", 0.02))
+            self.dr_max_gap = float(self.vehicle.get("dr_max_gap_s", MAX_DR_GAP_S))
         except (TypeError, ValueError) as exc:
             raise LinkError(f"{uri!r}: bad vehicle config: {exc}") from exc
+        if not (math.isfinite(self.dr_max_gap) and 0 < self.dr_max_gap <= 60.0):
+            raise LinkError(f"{uri!r}: dr_max_gap_s must be within (0, 60] s, got {self.dr_max_gap}")
         if not (math.isfinite(self.ref_confirm_timeout) and self.ref_confirm_timeout > 0):
             raise LinkError(f"{uri!r}: ref_confirm_timeout_s must be > 0, got {self.ref_confirm_timeout}")
         if not (math.isfinite(self.at_period) and 0 <= self.at_period <= 0.1):
@@ -346,13 +369,16 @@ class ArdroneTransport(Transport):
         self._last_nav: Navdata | None = None
         self._xy = (0.0, 0.0)
         self._psi0: float | None = None
-        self._dr_t_us: int | None = None
+        self._dr_seq: int | None = None  # the sequence of the newest packet used (the dead reckoning's reference)
+        self._dr_v = (0.0, 0.0)  # its world-frame velocity (x, y) [m/s]
+        self._reorder_window = max(2, round(REORDER_WINDOW_S * 1e6 / self._nav_period_us))  # [packets]
         self._ready = False
         self._config_acked: set[str] = set()
         self._config_failed: set[str] = set()
         d = self._health.detail
         for k in ("navdata_datagrams", "at_datagrams", "navdata_timeouts", "link_lost", "config_timeouts",
-                  "config_retries", "ref_sent", "ref_confirmed", "ref_timeouts"):
+                  "config_retries", "ref_sent", "ref_confirmed", "ref_timeouts", "dr_gaps_bridged",
+                  "dr_gaps_not_bridged", "dr_longest_gap_ms", "dr_restarts"):
             d[k] = 0
 
     # ---- properties
@@ -579,9 +605,20 @@ class ArdroneTransport(Transport):
         d["ref_sent"] = self.session.ref_sent
 
     def _on_navdata(self, nav: Navdata, t_us: int) -> None:
-        self._last_nav = nav
         self._health.detail["link_lost"] = 0
-        age = self._packet_age(nav.sequence, t_us)
+        seq = nav.sequence
+        ready = self.session.ready
+        if not ready:  # the bootstrap (at open, or after a reboot): the drone sends at another period
+            self._dr_seq = None
+        ref = self._dr_seq
+        if ref is not None and ref - self._reorder_window < seq <= ref:
+            # overtaken or duplicated on the way (the session lets older packets through while it
+            # resynchronises, e.g. with the watchdog bit set after an outage): the newest state and
+            # the dead reckoning never go back in time
+            self._health.stale += 1
+            return
+        self._last_nav = nav
+        age = self._packet_age(seq, t_us)
         demo = nav.demo
         if demo is None:
             return
@@ -600,26 +637,32 @@ class ArdroneTransport(Transport):
             return
         if age or self.link_delay:
             st = replace(st, age=age, command_delay=self.link_delay)
-        if self._dr_t_us is not None and not on_ground:
-            dt = (t_us - self._dr_t_us) / 1e6
-            if 0.0 < dt <= MAX_DR_GAP_S:
-                self._xy = (self._xy[0] + st.velocity[0] * dt, self._xy[1] + st.velocity[1] * dt)
-                st = VehicleState(
-                    t_us=st.t_us,
-                    position=(self._xy[0], self._xy[1], st.position[2]),
-                    velocity=st.velocity,
-                    attitude=st.attitude,
-                    battery_pct=st.battery_pct,
-                    landed=st.landed,
-                    flags=st.flags,
-                    flying=st.flying,
-                    emergency=st.emergency,
-                    seq=st.seq,
-                    age=st.age,
-                    command_delay=st.command_delay,
-                )
-        self._dr_t_us = t_us
+        v = (st.velocity[0], st.velocity[1])
+        if ref is not None and not on_ground:
+            if seq > ref:
+                self._dead_reckon(v, (seq - ref) * self._nav_period_us / 1e6)
+                st = replace(st, position=(self._xy[0], self._xy[1], st.position[2]))
+            else:  # far older than the reference: the drone counts from 1 again; nothing to integrate
+                self._health.detail["dr_restarts"] += 1
+        self._dr_seq = seq if ready else None
+        self._dr_v = v
         self._newest = st
+
+    def _dead_reckon(self, v: tuple[float, float], dt: float) -> None:
+        """Carry x, y over ``dt`` [s] of the drone's clock (navdata sequence x period) to a packet of
+        world velocity ``v``: the trapezoid of the velocities at both ends (exact under a constant
+        acceleration, so across a gap of lost packets too), up to ``dr_max_gap_s``."""
+        d = self._health.detail
+        if dt > self.dr_max_gap:
+            d["dr_gaps_not_bridged"] += 1
+            self._event("link", f"dead reckoning not carried across a navdata gap of {dt:.2f} s "
+                                f"(over dr_max_gap_s = {self.dr_max_gap:g} s): x, y held")
+            return
+        if dt > DR_GAP_COUNT_S:
+            d["dr_gaps_bridged"] += 1
+        d["dr_longest_gap_ms"] = max(d["dr_longest_gap_ms"], round(dt * 1000.0))
+        (vx0, vy0), (vx1, vy1) = self._dr_v, v
+        self._xy = (self._xy[0] + 0.5 * (vx0 + vx1) * dt, self._xy[1] + 0.5 * (vy0 + vy1) * dt)
 
     def _packet_age(self, seq: int, t_us: int) -> float:
         """The estimated age [s] of the packet ``seq`` that arrived at ``t_us`` (see the module doc)."""
