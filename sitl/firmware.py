@@ -52,6 +52,11 @@ why ardrone_autonomy negates theta, psi, vy and vz for its x-forward/y-left/z-up
 
 PCMD with the progressive flag (bit 0) clear means hover: the firmware commands zero attitude and
 zero vertical speed (the linear plant then settles; it has no position hold of its own).
+
+Navdata goes out every period (5 ms full, 1/15 s demo) with the sequence one more each time. When
+:meth:`Firmware.navdata` is called a period or more late (the emulator's process stalled while
+the plant flew on), the packets of the periods missed count as sent and lost: the sequence keeps
+counting periods, as the drone's does, so a client timing the drone by it sees the time flown.
 """
 
 from __future__ import annotations
@@ -349,7 +354,12 @@ class Firmware:
         period = self.session.navdata_period_us
         assert self._next_nav_us is not None
         nxt = self._next_nav_us + period
-        self._next_nav_us = nxt if nxt > now_us else now_us + period
+        if nxt > now_us:
+            self._next_nav_us = nxt
+        else:  # a period or more late (this process stalled): the plant flew on through it, so the
+            # packets of the periods missed count as sent and lost, and the sequence stays the drone's clock
+            self.session.skip_navdata((now_us - self._next_nav_us) // period)
+            self._next_nav_us = now_us + period
         return self.build_navdata(now_us)
 
     def build_navdata(self, now_us: int) -> bytes:

@@ -259,6 +259,12 @@ class DroneSession:
 
     # ---- output
 
+    def skip_navdata(self, count: int) -> None:
+        """Count ``count`` packets as built and never sent (an emulator that fell behind its period):
+        the sequence stays one number per period, the clock a client may time the drone by."""
+        if count > 0:
+            self._nav_seq += count
+
     def navdata(
         self,
         demo: NavdataDemo,

@@ -1,12 +1,14 @@
 """The AR.Drone driver's dead reckoning through a Wi-Fi outage: the SITL drone on 127.0.0.1, its link
 jittered (20 +- 10 ms, so reordered) and cut for 0.7 s by a forced outage while the drone flies
-sideways; the driver's x, y against the SITL's true position before and after the outage."""
+sideways; the driver's y against the SITL's true position before and after the outage. The same
+through a stall of the SITL's loop (its process stopped while the plant flies on)."""
 
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from flightctl.links.ardrone import ArdroneTransport
@@ -14,6 +16,7 @@ from flightctl.messages import HOVER_COMMAND, Command, VehicleState
 from sitl.server import ArdroneServer
 
 OUTAGE_S = 0.7
+STALL_S = 0.6
 SIDEWAYS = Command(0, theta_in=0.0, phi_in=0.12, v_z_in=0.0)  # roll left: accelerate toward +y
 
 
@@ -51,20 +54,33 @@ def error_y(link: ArdroneTransport, srv: ArdroneServer, cmd: Command, n: int) ->
     return sum(errs) / n
 
 
-def fly_through_an_outage(seed: int) -> dict[str, Any]:
-    """Take off, fly sideways, cut the link for ``OUTAGE_S`` at 0.4 m/s, fly on, land: the estimate's y
+def outage(srv: ArdroneServer) -> None:
+    with srv.lock:
+        srv.impairment.outages.force(srv.now_us(), OUTAGE_S)  # type: ignore[union-attr]
+
+
+def stall(srv: ArdroneServer) -> None:
+    def hold() -> None:
+        with srv.lock:  # the SITL's loop waits for it: no navdata, no AT handled; the plant catches up after
+            time.sleep(STALL_S)
+
+    threading.Thread(target=hold, daemon=True).start()
+
+
+def fly_through(seed: int, cut: Callable[[ArdroneServer], None]) -> dict[str, Any]:
+    """Take off, fly sideways, ``cut`` (an outage or a stall) at 0.4 m/s, fly on, land: the estimate's y
     error before and after, the distance flown meanwhile, the link's counters and events."""
     with drone(seed) as srv:
         link = ArdroneTransport(f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}",
                                 vehicle={"ftrim": False})
         link.open()
         try:
-            return _fly(srv, link)
+            return _fly(srv, link, cut)
         finally:
             link.close()
 
 
-def _fly(srv: ArdroneServer, link: ArdroneTransport) -> dict[str, Any]:
+def _fly(srv: ArdroneServer, link: ArdroneTransport, cut: Callable[[ArdroneServer], None]) -> dict[str, Any]:
     link.takeoff()
     end = time.monotonic() + 8.0
     while time.monotonic() < end and not ((got := step(link, srv, HOVER_COMMAND)) and got[0].position[2] > 0.6):
@@ -77,11 +93,10 @@ def _fly(srv: ArdroneServer, link: ArdroneTransport) -> dict[str, Any]:
         step(link, srv, SIDEWAYS)
     before = error_y(link, srv, SIDEWAYS, 20)
     y0 = srv.truth().position[1]
-    with srv.lock:
-        srv.impairment.outages.force(srv.now_us(), OUTAGE_S)  # type: ignore[union-attr]
     seq0 = link.last_navdata.sequence if link.last_navdata is not None else 0
-    # through the outage (the commands are lost too: the drone flies on with the last one), until
-    # the navdata sequence shows the packets of the outage went by
+    cut(srv)
+    # through it (no commands reach the drone: it flies on with the last one), until the navdata
+    # sequence shows the periods of the cut went by
     end = time.monotonic() + 5.0
     while not (link.last_navdata is not None and link.last_navdata.sequence > seq0 + 100):
         assert time.monotonic() < end, "navdata did not come back"
@@ -97,7 +112,7 @@ def _fly(srv: ArdroneServer, link: ArdroneTransport) -> dict[str, Any]:
 
 
 def test_an_outage_while_flying_sideways_leaves_the_dead_reckoning_on_the_truth() -> None:
-    r = fly_through_an_outage(3)
+    r = fly_through(3, outage)
     assert r["outages"] == 1
     assert r["flown"] > 0.4 * OUTAGE_S  # the drone moved sideways through the outage
     # the distance flown during the outage was carried across it: a centimetre or two (the lag of a
@@ -106,3 +121,11 @@ def test_an_outage_while_flying_sideways_leaves_the_dead_reckoning_on_the_truth(
     d = r["detail"]
     assert d["dr_gaps_bridged"] >= 1 and d["dr_longest_gap_ms"] >= 600, d
     assert d["dr_gaps_not_bridged"] == 0 and not any("dead reckoning" in e for _, e in r["events"]), r["events"]
+
+
+def test_a_stall_of_the_sitl_while_flying_sideways_leaves_the_dead_reckoning_on_the_truth() -> None:
+    # the SITL's sequence counts the periods its loop missed, as a drone's does: the gap is bridged
+    r = fly_through(4, stall)
+    assert r["outages"] == 0 and r["flown"] > 0.4 * STALL_S
+    assert abs(r["after"] - r["before"]) < 0.08, r
+    assert r["detail"]["dr_gaps_bridged"] >= 1 and r["detail"]["dr_longest_gap_ms"] >= 500, r["detail"]

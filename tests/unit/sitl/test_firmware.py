@@ -159,6 +159,22 @@ def test_navdata_rates_demo_and_full():
     assert 195 <= n <= 205
 
 
+def test_a_late_navdata_call_counts_the_periods_missed_in_the_sequence():
+    fw = make()
+    fw.receive_wakeup(b"\x01\x00\x00\x00", 0)
+    fw.receive_at(b'AT*CONFIG=1,"general:navdata_demo","FALSE"\r', 0)
+    seqs = [decode_navdata(p).sequence for t in range(0, 100) if (p := fw.navdata(t * MS)) is not None]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))) and len(seqs) == 20  # every 5 ms, one number each
+    last, due = seqs[-1], fw.next_navdata_us
+    assert due is not None
+    late = fw.navdata(due + 300 * MS)  # the emulator stalled for 0.3 s while the plant flew on
+    assert late is not None
+    assert decode_navdata(late).sequence == last + 61  # the 60 periods missed count as lost packets
+    assert fw.next_navdata_us == due + 305 * MS
+    nxt = fw.navdata(due + 305 * MS)
+    assert nxt is not None and decode_navdata(nxt).sequence == last + 62  # on time again: one more
+
+
 def test_navdata_values_in_protocol_units():
     fw = make()
     d = fly(fw)
