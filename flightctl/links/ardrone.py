@@ -76,11 +76,12 @@ packet older than the newest one used (overtaken or duplicated on the way, let t
 session while it resynchronises) is dropped (``stale``), so the state never goes back in time; one
 more than 1 s of sequence older means the drone counts from 1 again (a restart: nothing integrated).
 Nothing is integrated on the ground or before the bootstrap completes (the drone sends at another
-period then). Limits: the step assumes the drone sent every period, as its counter does; a sender
-that skips a period without counting it (the SITL when its process is stalled) makes the step short
-by the time skipped. x, y drift without bound: a velocity bias of b m/s gives an error of b * t (real
-optical-flow bias ~ 0.01-0.05 m/s, i.e. 0.6-3 m per minute). Yaw is reported relative to the heading
-at the last moment the drone was on the ground (psi = 0 at take-off, as flightctl.messages says).
+period then). Limits: the step assumes one sequence number per period, as the drone counts them; a
+sender that skipped periods without counting them would make the step short by the time skipped
+(the SITL, when its loop runs late, counts them). x, y drift without bound: a velocity bias of b m/s
+gives an error of b * t (real optical-flow bias ~ 0.01-0.05 m/s, i.e. 0.6-3 m per minute). Yaw is
+reported relative to the heading at the last moment the drone was on the ground (psi = 0 at take-off,
+as flightctl.messages says).
 
 Health: ``packets_rx`` counts states returned; ``malformed`` undecodable navdata; ``foreign``
 datagrams from any address but HOST:navdata (dropped); ``stale`` navdata dropped as out of order
