@@ -196,48 +196,44 @@ def child(diag_path: str, fly_argv: list[str]) -> int:
             del pauses[20:]
 
     gc.callbacks.append(on_gc)
-    # what the log writer thread was doing (build a step's messages, close a chunk), to tell a step it
-    # overlapped; perf_counter intervals, the latest few hundred
     import collections
-
-    import flightctl.logs.writer as writer_mod
-
-    writer_work: collections.deque[tuple[float, float, str]] = collections.deque(maxlen=400)
-
-    def timed(fn: Any, what: str) -> Any:
-        def wrapper(*a: Any, **k: Any) -> Any:
-            w0 = time.perf_counter()
-            try:
-                return fn(*a, **k)
-            finally:
-                writer_work.append((w0, time.perf_counter(), what))
-        return wrapper
-
-    orig_msgs_step, orig_flush = writer_mod.FlightMessages.step, writer_mod.McapLogger._flush
-    writer_mod.FlightMessages.step = timed(orig_msgs_step, "step_messages")  # type: ignore[method-assign]
-    writer_mod.McapLogger._flush = timed(orig_flush, "chunk_flush")  # type: ignore[method-assign]
-    # the read stage of the AR.Drone link, timed by part: which one a long read spent its time in
     import select as select_mod
 
     import flightctl.links.ardrone as ardrone_mod
+    import flightctl.logs.writer as writer_mod
 
-    read_parts: dict[str, float] = {}
-
-    def part(fn: Any, what: str) -> Any:
+    def timed(fn: Any, what: str, done: Any) -> Any:
+        """``fn`` calling ``done(what, start, end)`` (perf_counter [s]) after each call."""
         def wrapper(*a: Any, **k: Any) -> Any:
             w0 = time.perf_counter()
             try:
                 return fn(*a, **k)
             finally:
-                read_parts[what] = read_parts.get(what, 0.0) + (time.perf_counter() - w0) * 1e3
+                done(what, w0, time.perf_counter())
         return wrapper
+
+    # what the log writer thread was doing (build a step's messages, close a chunk), to tell a step it
+    # overlapped; perf_counter intervals, the latest few hundred
+    writer_work: collections.deque[tuple[float, float, str]] = collections.deque(maxlen=400)
+
+    def writer_did(what: str, w0: float, w1: float) -> None:
+        writer_work.append((w0, w1, what))
+
+    orig_msgs_step, orig_flush = writer_mod.FlightMessages.step, writer_mod.McapLogger._flush
+    writer_mod.FlightMessages.step = timed(orig_msgs_step, "step_messages", writer_did)  # type: ignore[method-assign]
+    writer_mod.McapLogger._flush = timed(orig_flush, "chunk_flush", writer_did)  # type: ignore[method-assign]
+    # the read stage of the AR.Drone link, timed by part: which one a long read spent its time in
+    read_parts: dict[str, float] = {}
+
+    def read_did(what: str, w0: float, w1: float) -> None:
+        read_parts[what] = read_parts.get(what, 0.0) + (w1 - w0) * 1e3
 
     tr_cls = ardrone_mod.ArdroneTransport
     parts_orig = {n: getattr(tr_cls, n) for n in ("_tick", "_drain", "_on_navdata", "_events")}
     for n, f in parts_orig.items():
-        setattr(tr_cls, n, part(f, n))
+        setattr(tr_cls, n, timed(f, n, read_did))
     orig_select = select_mod.select
-    ardrone_mod.select.select = part(orig_select, "select")  # type: ignore[attr-defined]
+    ardrone_mod.select.select = timed(orig_select, "select", read_did)  # type: ignore[attr-defined]
     overruns: list[dict[str, Any]] = []
     causes = {"gc": 0, "preempted": 0, "waited": 0, "stolen": 0, "ran_long": 0}
     orig = fly_mod.Loop.step

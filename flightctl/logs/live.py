@@ -219,12 +219,18 @@ class LivePublisher:
         if self._accepting:
             self._q.append(("event", float(t), str(kind), str(detail)))
 
+    LINGER_S = 0.2
+    """How long the server stays up after the last message when a client is connected [s]: stopping
+    it drops what it has not sent yet, the last steps of the flight."""
+
     def close(self) -> dict[str, Any]:
         """Send what is queued, stop the server; returns the live health JSON (idempotent)."""
         if self._accepting:
             self._accepting = False
             self._stop.set()
             self._thread.join(timeout=10.0)
+            if self.server.listener.clients:
+                time.sleep(self.LINGER_S)  # let the server send the last messages
             self.server.close()
         return self.health()
 

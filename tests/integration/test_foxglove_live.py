@@ -24,6 +24,8 @@ import pytest
 websockets = pytest.importorskip("websockets")
 pytest.importorskip("foxglove")
 
+from helpers import wait_until  # noqa: E402
+
 from flightctl.fly import run_fly  # noqa: E402
 from flightctl.logs.live import LIVE_TOPICS, SUBPROTOCOL, LivePublisher, LiveServer, replay  # noqa: E402
 from flightctl.logs.review import read_log  # noqa: E402
@@ -349,6 +351,8 @@ def test_log_serve_command_line(sim_log, tmp_path):
 def test_sim_realtime_live_keeps_the_numbers():
     pub = LivePublisher("127.0.0.1:0")
     client = SpecClient(pub.url, ("/state",)).start()
+    # the client has sent its subscribe; every frame counts, so wait until the server has taken it in
+    wait_until(lambda: pub.server.channels["/state"].has_sinks(), 5.0, "the server to add the client's subscription")
     a = time.monotonic()
     run = run_sim("hover", duration=1.0, live=pub, realtime=True)
     wall = time.monotonic() - a
@@ -356,5 +360,7 @@ def test_sim_realtime_live_keeps_the_numbers():
     plain = run_sim("hover", duration=1.0)
     assert json.dumps(run.result["metrics"]) == json.dumps(plain.result["metrics"])
     assert 0.95 <= wall <= 3.0  # paced to the wall clock
-    assert len(client.frames["/state"]) == run.loop.stats.steps
+    got = [round(f.doc["t"], 2) for f in client.frames["/state"]]
+    missing = sorted({round(k * 0.01, 2) for k in range(run.loop.stats.steps)} - set(got))
+    assert len(client.frames["/state"]) == run.loop.stats.steps, (missing, run.result["loop"].get("foxglove"))
     assert [f.doc["t"] for f in client.frames["/state"]] == plain.trace.t
