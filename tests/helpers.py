@@ -1,13 +1,17 @@
-"""What several test files share: waiting on a condition, bounded, instead of sleeping and hoping.
+"""What several test files share: waiting on a condition, bounded, instead of sleeping and hoping; the
+SITL AR.Drone on free loopback ports and its link URI.
 
 Import as ``from helpers import wait_until`` (pytest puts ``tests/`` on the path for its conftest).
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Callable
-from typing import TypeVar
+from collections.abc import Callable, Iterator
+from typing import Any, TypeVar
+
+from sitl.server import ArdroneServer
 
 T = TypeVar("T")
 
@@ -35,3 +39,20 @@ def wait_until(predicate: Callable[[], T], timeout: float, what: str, poll: floa
                 return value
             raise AssertionError(f"timed out after {timeout:g} s waiting for {what} (last: {value!r})")
         time.sleep(poll)
+
+
+@contextlib.contextmanager
+def sitl_drone(seed: int = 1, **options: Any) -> Iterator[ArdroneServer]:
+    """The SITL AR.Drone on free ports of 127.0.0.1 (``options``: :class:`ArdroneServer`'s, e.g.
+    ``impair=``), running for the ``with`` block and stopped after it (bounded: 3 s)."""
+    srv = ArdroneServer(host="127.0.0.1", at_port=0, navdata_port=0, seed=seed, **options)
+    srv.start()
+    try:
+        yield srv
+    finally:
+        srv.stop(timeout=3)
+
+
+def ardrone_uri(srv: ArdroneServer, tail: str = "") -> str:
+    """``ardrone://`` to the SITL drone ``srv`` (``tail``: appended to the navdata option, e.g. ``,demo``)."""
+    return f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}{tail}"

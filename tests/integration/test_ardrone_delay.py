@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import ardrone_uri
 
 from flightctl.fly import run_fly
 from flightctl.links.ardrone import ArdroneTransport, load_vehicle
@@ -46,10 +47,6 @@ def _server(impair=None, seed=1):
     return srv
 
 
-def _uri(srv, mode=""):
-    return f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}{mode}"
-
-
 def test_navdata_query_takes_a_port_a_mode_or_both():
     assert ArdroneTransport("ardrone://127.0.0.1?navdata=demo").navdata_demo is True
     t = ArdroneTransport("ardrone://127.0.0.1?navdata=full")
@@ -68,7 +65,7 @@ def test_navdata_query_takes_a_port_a_mode_or_both():
 def _rate(mode):
     srv = _server()
     try:
-        link = ArdroneTransport(_uri(srv, mode))
+        link = ArdroneTransport(ardrone_uri(srv, mode))
         with link:
             n = 0
             end = time.monotonic() + 1.0
@@ -92,7 +89,7 @@ def test_full_mode_streams_200_hz_and_demo_15_hz():
 def test_link_delay_is_measured_and_carried_by_the_state(delay_ms):
     srv = _server(impair=f"delay={delay_ms}ms" if delay_ms else None)
     try:
-        link = ArdroneTransport(_uri(srv))
+        link = ArdroneTransport(ardrone_uri(srv))
         with link:
             states = [s for _ in range(100) if (s := link.read_state(0.05)) is not None]
             assert abs(link.link_delay - delay_ms / 1000.0) < 0.03  # within 30 ms: a loaded host adds its own queueing
@@ -108,7 +105,7 @@ def _fly(tmp_path, compensate, delay_ms=80, seed=1):
     try:
         vehicle = load_vehicle()
         vehicle["link_delay_ms"] = "auto" if compensate else "off"
-        link = TruthArdrone(_uri(srv), srv, vehicle=vehicle)
+        link = TruthArdrone(ardrone_uri(srv), srv, vehicle=vehicle)
         m = tmp_path / "step.toml"
         m.write_text(MISSION)
         log = tmp_path / f"f{int(compensate)}.mcap"

@@ -8,8 +8,10 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import Any
+
+from helpers import ardrone_uri, sitl_drone
 
 from flightctl.links.ardrone import ArdroneTransport
 from flightctl.messages import HOVER_COMMAND, Command, VehicleState
@@ -20,15 +22,8 @@ STALL_S = 0.6
 SIDEWAYS = Command(0, theta_in=0.0, phi_in=0.12, v_z_in=0.0)  # roll left: accelerate toward +y
 
 
-@contextlib.contextmanager
-def drone(seed: int) -> Iterator[ArdroneServer]:
-    srv = ArdroneServer(host="127.0.0.1", at_port=0, navdata_port=0, seed=1, impair="delay=20ms,jitter=10ms",
-                        impair_seed=seed)
-    srv.start()
-    try:
-        yield srv
-    finally:
-        srv.stop(timeout=3)
+def drone(seed: int) -> contextlib.AbstractContextManager[ArdroneServer]:
+    return sitl_drone(impair="delay=20ms,jitter=10ms", impair_seed=seed)
 
 
 def step(link: ArdroneTransport, srv: ArdroneServer, cmd: Command) -> tuple[VehicleState, tuple[float, float]] | None:
@@ -71,7 +66,7 @@ def fly_through(seed: int, cut: Callable[[ArdroneServer], None]) -> dict[str, An
     """Take off, fly sideways, ``cut`` (an outage or a stall) at 0.4 m/s, fly on, land: the estimate's y
     error before and after, the distance flown meanwhile, the link's counters and events."""
     with drone(seed) as srv:
-        link = ArdroneTransport(f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}",
+        link = ArdroneTransport(ardrone_uri(srv),
                                 vehicle={"ftrim": False})
         link.open()
         try:

@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable, Iterator
 
 import pytest
-from helpers import wait_until
+from helpers import ardrone_uri, wait_until
 
 from flightctl.links.ardrone import ArdroneTransport
 from flightctl.messages import Command, VehicleState
@@ -29,9 +29,6 @@ def start_server(**fw) -> ArdroneServer:
     return ArdroneServer("127.0.0.1", 0, 0, firmware=FirmwareConfig(**fw) if fw else None, seed=3).start()
 
 
-def uri(srv: ArdroneServer) -> str:
-    return f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}"
-
 
 @pytest.fixture
 def server() -> Iterator[ArdroneServer]:
@@ -44,7 +41,7 @@ def server() -> Iterator[ArdroneServer]:
 
 def opened_link(server: ArdroneServer) -> Iterator[ArdroneTransport]:
     """The driver, bootstrapped against ``server``; closed afterwards (the body of ``link``)."""
-    lk = ArdroneTransport(uri(server), connect_timeout=3.0)
+    lk = ArdroneTransport(ardrone_uri(server), connect_timeout=3.0)
     lk.open()
     try:
         yield lk
@@ -147,7 +144,7 @@ def test_at_silence_sets_com_watchdog_then_hovers_then_lands():
     srv = start_server(com_lost_us=600_000, com_watchdog_s=0.6)
     obs = None
     try:
-        with ArdroneTransport(uri(srv)) as lk:
+        with ArdroneTransport(ardrone_uri(srv)) as lk:
             take_off(lk)
             fly_for(lk, 0.5, Command(0, theta_in=0.05, phi_in=0.0, v_z_in=0.0))
             obs = Observer(srv)

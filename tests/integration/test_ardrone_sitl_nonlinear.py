@@ -23,7 +23,7 @@ from sitl.plant.protocol import SitlPlant
 from sitl.server import ArdroneServer, default_nonlinear_params, default_plant_params
 
 # the driver helpers of the linear-plant suite: the same link, flown the same way
-HOVER, fly_for, uri = base.HOVER, base.fly_for, base.uri
+HOVER, fly_for = base.HOVER, base.fly_for
 
 
 @pytest.fixture

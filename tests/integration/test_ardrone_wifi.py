@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import pytest
+from helpers import ardrone_uri, sitl_drone
 
 from flightctl.fly import run_fly
 from flightctl.links.ardrone import ArdroneTransport
@@ -27,22 +28,13 @@ hold_s = 2.0
 """
 
 
-@contextlib.contextmanager
-def drone(impair: str, seed: int = 1) -> Iterator[ArdroneServer]:
-    srv = ArdroneServer(host="127.0.0.1", at_port=0, navdata_port=0, seed=1, impair=impair, impair_seed=seed)
-    srv.start()
-    try:
-        yield srv
-    finally:
-        srv.stop(timeout=3)
+def drone(impair: str, seed: int = 1) -> contextlib.AbstractContextManager[ArdroneServer]:
+    return sitl_drone(impair=impair, impair_seed=seed)
 
-
-def uri(srv: ArdroneServer) -> str:
-    return f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}"
 
 
 def link_to(srv: ArdroneServer, **vehicle: float) -> ArdroneTransport:
-    return ArdroneTransport(uri(srv), vehicle={"ftrim": False, **vehicle})
+    return ArdroneTransport(ardrone_uri(srv), vehicle={"ftrim": False, **vehicle})
 
 
 def fly_until(link: ArdroneTransport, done: Callable[[VehicleState], bool], within: float) -> VehicleState | None:
@@ -149,7 +141,7 @@ def test_bootstrap_survives_the_loss_of_the_wakeup_and_the_first_navdata():
 
 def test_landing_completes_under_30_percent_loss(tmp_path):
     with drone("loss=0.3", 3) as srv:
-        doc = run_fly(uri(srv), mission(tmp_path), install_signals=False, max_duration=40.0)
+        doc = run_fly(ardrone_uri(srv), mission(tmp_path), install_signals=False, max_duration=40.0)
         assert doc["final_state"] == "LANDED", doc["events"]
         assert doc["failsafes"] == []
         assert srv.truth().position[2] < 0.05  # landed in the SITL too
@@ -173,7 +165,7 @@ def test_an_outage_shorter_than_link_timeout_fires_no_failsafe(tmp_path, outage,
                 forced["done"] = True
             return False
 
-        doc = run_fly(uri(srv), mission(tmp_path), flight_cfg=cfg, install_signals=False,
+        doc = run_fly(ardrone_uri(srv), mission(tmp_path), flight_cfg=cfg, install_signals=False,
                       max_duration=40.0, stop=stop)
         assert forced["done"] and srv.impairment_stats()["outages"] == 1  # type: ignore[index]
     assert doc["failsafes"] == failsafes, doc["events"]

@@ -4,11 +4,10 @@ the wall clock (the same code path as a real flight)."""
 from dataclasses import replace
 
 import pytest
-from helpers import wait_until
+from helpers import ardrone_uri, sitl_drone, wait_until
 
 from flightctl.fly import run_fly
 from flightctl.runtime.flight import read_flight_config
-from sitl.server import ArdroneServer
 
 MISSION = """
 [mission]
@@ -28,22 +27,16 @@ hold_s = 4.0
 
 @pytest.fixture()
 def drone():
-    srv = ArdroneServer(host="127.0.0.1", at_port=0, navdata_port=0, seed=1)
-    srv.start()
-    try:
+    with sitl_drone() as srv:
         yield srv
-    finally:
-        srv.stop(timeout=3)
 
-
-def uri(srv):
-    return f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}"
 
 
 def test_takeoff_waypoints_and_landing_over_udp(drone, tmp_path):
     m = tmp_path / "short.toml"
     m.write_text(MISSION)
-    doc = run_fly(uri(drone), m, install_signals=False, max_duration=40.0, log=tmp_path / "f.mcap", log_raw=True)
+    doc = run_fly(ardrone_uri(drone), m, install_signals=False, max_duration=40.0, log=tmp_path / "f.mcap",
+                  log_raw=True)
     states = [e["detail"].split(" (")[0] for e in doc["events"] if e["kind"] == "state"]
     assert states == ["LANDED -> TAKING_OFF", "TAKING_OFF -> HOVERING", "HOVERING -> MISSION",
                       "MISSION -> LANDING", "LANDING -> LANDED"]
@@ -77,7 +70,7 @@ def test_lost_navdata_hovers_then_lands(drone, tmp_path):
             cut["done"] = True
         return False
 
-    doc = run_fly(uri(drone), m, flight_cfg=cfg, install_signals=False, max_duration=40.0, stop=stop)
+    doc = run_fly(ardrone_uri(drone), m, flight_cfg=cfg, install_signals=False, max_duration=40.0, stop=stop)
     assert cut["done"]
     assert doc["failsafes"][:2] == ["link_lost_hover", "link_lost_land"]
     fs = {e["detail"].split(":")[0]: e["t"] for e in doc["events"] if e["kind"] == "failsafe"}

@@ -5,7 +5,7 @@ import signal
 import subprocess
 import sys
 
-from helpers import wait_until
+from helpers import ardrone_uri, wait_until
 
 from sitl.server import ArdroneServer
 
@@ -15,7 +15,7 @@ def test_sigint_lands_then_exits_cleanly(tmp_path):
     srv.start()
     proc = None
     try:
-        uri = f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}"
+        uri = ardrone_uri(srv)
         out = tmp_path / "fly.json"
         proc = subprocess.Popen([sys.executable, "-m", "flightctl.cli", "fly", "--link", uri, "--mission", "square",
                                  "--no-log", "--json", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,

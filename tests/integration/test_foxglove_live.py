@@ -24,14 +24,13 @@ import pytest
 websockets = pytest.importorskip("websockets")
 pytest.importorskip("foxglove")
 
-from helpers import wait_until  # noqa: E402
+from helpers import ardrone_uri, sitl_drone, wait_until  # noqa: E402
 
 from flightctl.fly import run_fly  # noqa: E402
 from flightctl.logs.live import LIVE_TOPICS, SUBPROTOCOL, LivePublisher, LiveServer, replay  # noqa: E402
 from flightctl.logs.review import read_log  # noqa: E402
 from flightctl.logs.schemas import CHANNELS  # noqa: E402
 from flightctl.sim import run_sim  # noqa: E402
-from sitl.server import ArdroneServer  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = """
@@ -172,16 +171,9 @@ class SlowClient:
 
 @pytest.fixture()
 def drone():
-    srv = ArdroneServer(host="127.0.0.1", at_port=0, navdata_port=0, seed=1)
-    srv.start()
-    try:
+    with sitl_drone() as srv:
         yield srv
-    finally:
-        srv.stop(timeout=3)
 
-
-def uri(srv: ArdroneServer) -> str:
-    return f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}"
 
 
 def by_t(docs: list[dict[str, Any]]) -> dict[float, dict[str, Any]]:
@@ -194,7 +186,8 @@ def test_fly_live_over_the_spec(drone, tmp_path):
     pub = LivePublisher("127.0.0.1:0", period_s=0.01)
     client = SpecClient(pub.url, ("/state", "/command")).start()
     try:
-        doc = run_fly(uri(drone), m, install_signals=False, max_duration=30.0, log=tmp_path / "f.mcap", live=pub)
+        doc = run_fly(ardrone_uri(drone), m, install_signals=False, max_duration=30.0, log=tmp_path / "f.mcap",
+                      live=pub)
     finally:
         client.stop()
     assert client.error is None, repr(client.error)
@@ -237,7 +230,7 @@ def test_clients_that_misbehave_do_not_disturb_the_flight(drone, tmp_path):
     junk = SpecClient(pub.url, ("/state", "/timing"), junk=True).start()
     gone = SpecClient(pub.url, ("/state", "/pose"), hang_up_after=50).start()
     try:
-        doc = run_fly(uri(drone), m, install_signals=False, max_duration=30.0, live=pub)
+        doc = run_fly(ardrone_uri(drone), m, install_signals=False, max_duration=30.0, live=pub)
     finally:
         junk.stop()
         gone.stop()
