@@ -175,8 +175,31 @@ def _fly_config(args: argparse.Namespace) -> Any:
     return fc
 
 
+def cmd_preflight(args: argparse.Namespace) -> int:
+    """Connect, run the pre-flight checks without arming, print them; 0 when all pass, 1 when one fails."""
+    from flightctl.fly import run_preflight
+    from flightctl.links import LinkError
+    from flightctl.position import PositionSourceError
+    from flightctl.report import emit, error_doc
+
+    try:
+        doc = run_preflight(args.link, args.position, wait=args.wait)
+    except LinkError as exc:
+        print(f"flightctl: link error: {exc}", file=sys.stderr)
+        error_doc("link", str(exc), args.json)
+        return 3
+    except PositionSourceError as exc:
+        print(f"flightctl: position source error: {exc}", file=sys.stderr)
+        error_doc("position", str(exc), args.json)
+        return 3
+    lines = [f"{'PASS' if c['ok'] else 'FAIL'}  {c['name']:<16}{c['detail']}" for c in doc["checks"]]
+    lines.append(f"preflight {'ok' if doc['ok'] else 'FAILED'}: {args.link}")
+    emit(doc, "\n".join(lines), args.json)
+    return 0 if doc["ok"] else 1
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
-    from flightctl.fly import run_fly
+    from flightctl.fly import FlightAborted, run_fly
     from flightctl.links import LinkError
     from flightctl.position import PositionSourceError
     from flightctl.report import emit, error_doc, fly_summary
@@ -200,6 +223,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
                       flight_cfg=_fly_config(args), max_duration=args.max_duration, status=sys.stderr, log=log,
                       gcs=args.gcs, mavlink_key=args.mavlink_key, log_raw=args.log_raw, overrides=overrides or None,
                       live=args.foxglove, position=args.position)
+    except FlightAborted as exc:  # a signal before the flight began: one line, no traceback
+        print(f"\nflightctl: {exc}", file=sys.stderr)
+        error_doc("aborted", str(exc), args.json)
+        return 128 + exc.signum
     except LinkError as exc:
         print(f"flightctl: link error: {exc}", file=sys.stderr)
         error_doc("link", str(exc), args.json)
@@ -371,6 +398,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="MAVLink 2 signing key (64 hex digits or 32 raw bytes) for --gcs and mavlink:// links")
     f.set_defaults(func=cmd_fly)
 
+    pf = sub.add_parser("preflight", help="connect, run the pre-flight checks without arming, print them "
+                                         "(exit 0: all pass, 1: one fails)")
+    pf.add_argument("--link", required=True, help="a link URI, as for fly (ardrone://, mavlink://, can://, sitl://, "
+                                                  "inproc://)")
+    pf.add_argument("--position", metavar="URI", help="the position source, as for fly --position")
+    pf.add_argument("--wait", type=float, default=2.0, metavar="S", help="listen this long first [s] (default 2)")
+    pf.add_argument("--json", metavar="FILE|-")
+    pf.set_defaults(func=cmd_preflight)
+
     t = sub.add_parser("sitl", help="run the SITL drone (AR.Drone protocol over UDP on 127.0.0.1)")
     t.add_argument("--ardrone", action="store_true", help="speak the AR.Drone AT/navdata protocol")
     t.add_argument("--host", default="127.0.0.1")
@@ -497,6 +533,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"flightctl: error: {exc}", file=sys.stderr)
         _error_doc("error", str(exc), json_to)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C before a command's own handling began (imports, config): one line
+        print("\nflightctl: interrupted", file=sys.stderr)
+        _error_doc("aborted", "interrupted", json_to)
+        return 130
 
 
 if __name__ == "__main__":

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import math
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -17,11 +19,11 @@ import numpy as np
 from flightctl.config import Section, check_paper_overrides, config_file, paper_config, paper_data, paper_path
 from flightctl.control.hybrid import Autopilot, read_autopilot_config
 from flightctl.links import Transport, open_link
-from flightctl.messages import FlightState
+from flightctl.messages import HOVER_COMMAND, FlightState, Severity
 from flightctl.metrics import TrackingAccumulator
 from flightctl.mission import load_mission, mission_path
 from flightctl.runtime.clock import Clock, WallClock
-from flightctl.runtime.flight import FlightConfig, FlightSupervisor, read_flight_config
+from flightctl.runtime.flight import LAND_REPEAT_S, FlightConfig, FlightSupervisor, read_flight_config
 from flightctl.runtime.loop import Budgets, Loop, StepRecord
 from flightctl.runtime.realtime import Scheduling, realtime_thread
 from flightctl.scenario import deep_merge
@@ -61,6 +63,82 @@ def steady_interpreter() -> Iterator[None]:
         gc.unfreeze()
 
 
+class FlightAborted(BaseException):
+    """A signal (Ctrl-C, SIGTERM, SIGHUP) before the flight began: ``fly`` ends at once, nothing was
+    commanded. ``signum``: the signal; the exit status is 128 + signum, as a shell reports it."""
+
+    def __init__(self, signum: int, when: str) -> None:
+        self.signum = signum
+        super().__init__(f"stopped by {signal.Signals(signum).name} {when}: nothing was commanded")
+
+
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
+"""The signals that end a flight: each lands it (before the start: ends ``fly`` at once)."""
+
+
+class _Signals:
+    """The stop signals for one ``fly``: before the supervisor started, a signal raises
+    :class:`FlightAborted` wherever the program is (building the controller, opening the link, waiting
+    for the vehicle); after, the first asks the supervisor to land and a second one is told that the
+    landing goes on (only a kill stops the motors)."""
+
+    def __init__(self, status: TextIO | None) -> None:
+        self.status = status
+        self.sup: FlightSupervisor | None = None
+        self.stage = "during start-up"
+        self._old: dict[int, Any] = {}
+
+    def install(self) -> None:
+        for sig in STOP_SIGNALS:
+            self._old[sig] = signal.signal(sig, self._on_signal)
+
+    def restore(self) -> None:
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+        self._old.clear()
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        sup = self.sup
+        if sup is None:
+            raise FlightAborted(signum, self.stage)
+        name = signal.Signals(signum).name
+        if sup.stop_requested:
+            if self.status is not None:
+                self.status.write(f"\n{name}: still landing; kill from the ground station to stop the motors\n")
+                self.status.flush()
+            return
+        sup.request_stop(f"signal {name}")
+
+
+def _land_before_close(link: Transport, sup: FlightSupervisor, clk: Clock, fc: FlightConfig, loop: Loop) -> None:
+    """After an error in the loop, before the link closes: command land on the link itself (the loop
+    is not trusted any more), again every LAND_REPEAT_S, the hover command in between, until the vehicle
+    reports landed or ``land_wait`` has passed. A link that fails three times in a row is left to the
+    vehicle's own link-loss failsafe."""
+    if sup.state in (FlightState.LANDED, FlightState.EMERGENCY) or not link.is_open:
+        return
+    t_end = clk.now() + fc.land_wait
+    next_land, failures = clk.now(), 0
+    loop.event("failsafe", "error: landing on the link before it closes")
+    while clk.now() < t_end and failures < 3:
+        try:
+            if clk.now() >= next_land:
+                link.land()
+                next_land = clk.now() + LAND_REPEAT_S
+            state = link.read_state(0.0)
+            if state is not None and state.landed:
+                loop.event("state", f"{sup.state.value} -> LANDED (touch-down after an error)")
+                sup.state = FlightState.LANDED
+                return
+            link.send(HOVER_COMMAND)
+            failures = 0
+        except Exception as exc:  # noqa: BLE001 - the link failing too: keep trying, bounded
+            failures += 1
+            loop.event("link_error", f"landing after an error: {type(exc).__name__}: {exc}")
+        clk.wait_next()
+    loop.event("land_wait", "closing after an error without a confirmed touch-down")
+
+
 LinkFactory = Callable[..., Transport]
 """``(uri, **options) -> Transport`` (a :class:`Transport` subclass is one)."""
 
@@ -87,6 +165,22 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
     ``live``: serve the flight over the Foxglove WebSocket protocol: an address ``HOST:PORT``, or a
     :class:`~flightctl.logs.live.LivePublisher` built by the caller; ``run_fly`` closes it.
     """
+    signals = _Signals(status)
+    if install_signals:
+        signals.install()  # first: a Ctrl-C while the controller is built ends fly at once
+    try:
+        return _run_fly(link, mission, rate, controller, flight_cfg, max_duration, status, link_options, clock,
+                        log, gcs, stop, mavlink_key, log_raw, link_factory, overrides, live, position, signals)
+    finally:
+        signals.restore()
+
+
+def _run_fly(link: str | Transport, mission: str | Path | None, rate: float | None, controller: str,
+             flight_cfg: FlightConfig | None, max_duration: float, status: TextIO | None,
+             link_options: dict[str, Any] | None, clock: Clock | None, log: str | Path | None, gcs: str | None,
+             stop: Any, mavlink_key: str | Path | None, log_raw: bool, link_factory: LinkFactory | None,
+             overrides: dict[str, Any] | None, live: str | Any, position: str | Any,
+             signals: _Signals) -> dict[str, Any]:
     fc = flight_cfg or read_flight_config()
     hz = rate or fc.rate_hz
     T = 1.0 / hz
@@ -165,21 +259,28 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
             sp = rec.setpoint
             tracking.add(rec.t, (sp.x, sp.y, sp.z), tr.position if tr is not None else rec.measured.position)
 
-    old_handlers: dict[int, Any] = {}
-    if install_signals:
-        def _stop(signum: int, _frame: Any) -> None:
-            sup.request_stop(f"signal {signal.Signals(signum).name}")
+    if status is not None:
+        def _tell(severity: Severity, text: str) -> None:
+            status.write(f"\n{severity.name}: {text}\n")
 
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            old_handlers[sig] = signal.signal(sig, _stop)
+        sup.listeners.append(_tell)
     t_start = time.monotonic()
     last_status = -1.0
     steady = contextlib.ExitStack()
     scheduling: Scheduling | None = None
+    old_excepthook = threading.excepthook
+
+    def _thread_error(args: Any) -> None:  # an error in a helper thread (log writer, live view): land
+        name = args.thread.name if args.thread is not None else "?"
+        sup.request_stop(f"error in thread {name}: {args.exc_type.__name__}: {args.exc_value}")
+        old_excepthook(args)
+
     try:
         if source is not None:
             source.open()
-        with link, steady:
+        signals.stage = "while the link opened"
+        try:
+            link.open()
             loop = Loop(link, autopilot, clk, sup, budgets, on_step=record, supervisor=sup,
                         read_timeout=0.0 if isinstance(clk, WallClock) else 0.0)
             if publisher is not None:
@@ -194,47 +295,56 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
 
                 bridge = GcsBridge(gcs, sup, autopilot, loop, signing_key=key, key_path=mavlink_key,
                                    position_source=source)
+            if source is not None and autopilot.fusion is not None:
+                sup.position_check = _position_check(source, autopilot)
             try:
-                if isinstance(clk, WallClock):
-                    steady.enter_context(steady_interpreter())
-                    # after the threads of the log, the live view and the links have started: they
-                    # must not inherit the loop's real-time priority
-                    helpers = [h.native_thread_id for h in (logger, publisher) if h is not None]
-                    scheduling = steady.enter_context(realtime_thread(fc.realtime_priority, fc.cpu, helpers))
-                    if scheduling.reason:
-                        loop.event("scheduling", scheduling.reason)
-                    clk.restart()  # the link open (bootstrap, configs) must not count as lateness
-                sup.start(clk.now())
-                while not sup.done and clk.now() < max_duration:
-                    if source is not None:
-                        _feed_position(source, autopilot, loop, feed_state)
-                    rec = loop.step()
-                    if bridge is not None:
-                        bridge.step(clk.now())
-                    if stop is not None and not sup.stop_requested and stop():
-                        sup.request_stop("stop requested")
-                    if status is not None and clk.now() - last_status >= 0.5:
-                        last_status = clk.now()
-                        status.write("\r" + status_line(sup, rec, loop) + " " * 4)
-                        status.flush()
-                if not sup.done:  # land through the loop, so links that act on the next send get it
-                    loop.event("timeout", f"flight exceeded {max_duration:.0f} s; landing")
-                    sup.request_stop("max duration")
-                    t_end = clk.now() + fc.land_wait + 1.0
-                    while not sup.done and clk.now() < t_end:
+                with steady:
+                    if isinstance(clk, WallClock):
+                        steady.enter_context(steady_interpreter())
+                        # after the threads of the log, the live view and the links have started: they
+                        # must not inherit the loop's real-time priority
+                        helpers = [h.native_thread_id for h in (logger, publisher) if h is not None]
+                        scheduling = steady.enter_context(realtime_thread(fc.realtime_priority, fc.cpu, helpers))
+                        if scheduling.reason:
+                            loop.event("scheduling", scheduling.reason)
+                        clk.restart()  # the link open (bootstrap, configs) must not count as lateness
+                    threading.excepthook = _thread_error
+                    sup.start(clk.now())
+                    signals.sup = sup  # from now on a signal lands the flight
+                    while not sup.done and clk.now() < max_duration:
                         if source is not None:
                             _feed_position(source, autopilot, loop, feed_state)
-                        loop.step()
+                        rec = loop.step()
+                        if bridge is not None:
+                            bridge.step(clk.now())
+                        if stop is not None and not sup.stop_requested and stop():
+                            sup.request_stop("stop requested")
+                        if status is not None and clk.now() - last_status >= 0.5:
+                            last_status = clk.now()
+                            status.write("\r" + status_line(sup, rec, loop) + " " * 4)
+                            status.flush()
+                    if not sup.done:  # land through the loop, so links that act on the next send get it
+                        loop.event("timeout", f"flight exceeded {max_duration:.0f} s; landing")
+                        sup.request_stop("max duration")
+                        t_end = clk.now() + fc.land_wait + 1.0
+                        while not sup.done and clk.now() < t_end:
+                            if source is not None:
+                                _feed_position(source, autopilot, loop, feed_state)
+                            loop.step()
+                            if bridge is not None:
+                                bridge.step(clk.now())
+            except Exception as exc:
+                loop.event("error", f"{type(exc).__name__}: {exc}")
+                _land_before_close(link, sup, clk, fc, loop)
+                raise
             finally:
+                threading.excepthook = old_excepthook
                 if bridge is not None:
                     bridge.close()  # also saves the signing state
             health = link.health()
+        finally:
+            link.close()
     except BaseException:
-        if sup.state not in (FlightState.LANDED, FlightState.EMERGENCY):
-            try:  # best effort: never leave a vehicle flying on a crash of ours
-                link.land()
-            except Exception:  # noqa: BLE001
-                pass
         if logger is not None:
             logger.close()
         if publisher is not None:
@@ -243,8 +353,6 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
     finally:
         if source is not None:
             source.close()
-        for signum, h in old_handlers.items():
-            signal.signal(signum, h)
         if status is not None:
             status.write("\n")
     stats = loop.stats
@@ -320,4 +428,91 @@ def status_line(sup: FlightSupervisor, rec: StepRecord, loop: Loop) -> str:
             f"err {err:.2f} m  step {c:.0f} us  overruns {loop.stats.overruns}")
 
 
-__all__ = ["SWITCH_INTERVAL_S", "run_fly", "status_line", "steady_interpreter"]
+PREFLIGHT_WAIT_S = 2.0
+"""[s] how long ``flightctl preflight`` listens for the vehicle (and the position source) before judging."""
+_STEPPED_SCHEMES = ("inproc", "sitl")  # links whose time moves with each command sent (lockstep)
+
+
+def run_preflight(link: str, position: str | None = None, flight_cfg: FlightConfig | None = None,
+                  wait: float = PREFLIGHT_WAIT_S) -> dict[str, Any]:
+    """``flightctl preflight``: open ``link`` (and ``position``), listen for ``wait`` seconds, run the
+    pre-flight checks a start would run (:mod:`flightctl.runtime.preflight`), close; never arms or
+    commands anything (on lockstep links, the hover command steps time). Returns
+    ``{"ok", "link", "checks": [{"name", "ok", "value", "limit", "detail"}, ...]}``."""
+    from flightctl.runtime.preflight import PreflightInputs, run_checks
+
+    fc = flight_cfg or read_flight_config()
+    T = 1.0 / fc.rate_hz
+    opts: dict[str, Any] = {}
+    if link.startswith("inproc:"):
+        opts.update(_inproc_options(T))
+    if link.startswith("sitl:"):
+        opts["period"] = T
+    transport = open_link(link, **opts)
+    stepped = transport.scheme in _STEPPED_SCHEMES
+    source: Any = None
+    if position is not None:
+        from flightctl.position import open_position
+
+        source = open_position(position)
+    state = None
+    t_state = -math.inf
+    try:
+        if source is not None:
+            source.open()
+        transport.open()
+        t_end = time.monotonic() + wait
+        while time.monotonic() < t_end:
+            if stepped:
+                transport.send(HOVER_COMMAND)
+            got = transport.read_state(0.0 if stepped else 0.05)
+            if got is not None:
+                state, t_state = got, time.monotonic()
+            if source is not None:
+                source.poll()
+        position_check = None
+        if source is not None:
+            h = source.health()
+            since = h.get("since_last_s")
+            if not h.get("accepted") or since is None:
+                position_check = (False, "position source: no fix")
+            elif since > POSITION_FIX_MAX_AGE_S:
+                position_check = (False, f"position source: last fix {since:.1f} s ago > {POSITION_FIX_MAX_AGE_S:g} s")
+            else:
+                position_check = (True, f"position source healthy ({h.get('rate_hz', 0):.0f} Hz)")
+        checks = run_checks(PreflightInputs(
+            state=state, state_age=time.monotonic() - t_state if state is not None else math.inf,
+            link_open=transport.is_open, link_lost=transport.link_lost, position=position_check,
+            geofence=fc.geofence, flat_trim=transport.flat_trim, in_emergency=False,
+            min_battery_pct=fc.min_battery_pct, max_state_age=max(fc.link_timeout, 0.05)))
+    finally:
+        transport.close()
+        if source is not None:
+            source.close()
+    return {"ok": all(c.ok for c in checks), "link": link, "checks": [c.as_dict() for c in checks]}
+
+
+POSITION_FIX_MAX_AGE_S = 1.0
+"""[s] the pre-flight check of ``--position``: the source's last accepted fix at most this old."""
+
+
+def _position_check(source: Any, autopilot: Autopilot) -> Callable[[], tuple[bool, str]]:
+    """The pre-flight check of ``--position``: the source delivers fixes (its last accepted one at most
+    POSITION_FIX_MAX_AGE_S old) and the fusion is not dead reckoning."""
+    def check() -> tuple[bool, str]:
+        h = source.health()
+        since = h.get("since_last_s")
+        if not h.get("accepted") or since is None:
+            return False, "position source: no fix yet"
+        if since > POSITION_FIX_MAX_AGE_S:
+            return False, f"position source: last fix {since:.1f} s ago > {POSITION_FIX_MAX_AGE_S:g} s"
+        fusion = autopilot.fusion
+        if fusion is not None and fusion.in_dropout:
+            return False, "position source: fusion dead reckoning"
+        return True, f"position source healthy ({h.get('rate_hz', 0):.0f} Hz)"
+
+    return check
+
+
+__all__ = ["STOP_SIGNALS", "SWITCH_INTERVAL_S", "FlightAborted", "run_fly", "run_preflight", "status_line",
+           "steady_interpreter"]

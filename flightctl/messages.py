@@ -13,7 +13,7 @@ m/s. The identified transfer functions (2)-(3) take theta_in/phi_in in *degrees*
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import StrEnum
+from enum import IntEnum, StrEnum
 from typing import Protocol
 
 STAGES = ("read", "estimate", "control", "send")  # the loop's timed stages, in order (timing records, logs)
@@ -28,6 +28,20 @@ class FlightState(StrEnum):
     MISSION = "MISSION"
     LANDING = "LANDING"
     EMERGENCY = "EMERGENCY"
+
+
+class Severity(IntEnum):
+    """How serious a notice to the pilot is: MAVLink's MAV_SEVERITY values (STATUSTEXT), lowest most
+    serious. The runtime tags its failsafes and refusals with one; the GCS face sends it as is."""
+
+    EMERGENCY = 0
+    ALERT = 1
+    CRITICAL = 2
+    ERROR = 3
+    WARNING = 4
+    NOTICE = 5
+    INFO = 6
+    DEBUG = 7
 
 
 @dataclass(frozen=True, slots=True)

@@ -46,6 +46,8 @@ from flightctl.control.mpc import LoopMPC
 from flightctl.gcs.face import (
     Arm,
     GcsFace,
+    GcsRequest,
+    Kill,
     Land,
     ParamSet,
     ParamSpec,
@@ -55,30 +57,30 @@ from flightctl.gcs.face import (
     Takeoff,
     Telemetry,
 )
-from flightctl.gcs.mission_protocol import MissionCleared, MissionSetCurrent, MissionUploaded, items_from_mission
+from flightctl.gcs.mission_protocol import (
+    FenceCleared,
+    FenceUploaded,
+    MissionCleared,
+    MissionSetCurrent,
+    MissionUploaded,
+    items_from_mission,
+)
 from flightctl.gcs.server import GcsServer
 from flightctl.messages import FlightState, Setpoint
-from flightctl.runtime.flight import FailsafeDoc, FlightSupervisor
+from flightctl.runtime.flight import (
+    COM_DL_LOSS_T,
+    COM_OF_LOSS_T,
+    DLL_ACTIONS,
+    NAV_DLL_ACT,
+    FlightSupervisor,
+)
 from flightctl.runtime.plan import PlanReference
 from flightctl.signing import wall_timestamp
 
 AXIS_LOOP = {"X": "pitch", "Y": "roll", "Z": "vertical"}
 SIGNING_SAVE_S = 5.0
-COM_OF_LOSS_T = 1.0  # [s] default offboard setpoint-stream loss time
-COM_DL_LOSS_T = 10.0  # [s] default ground-station heartbeat loss time
-NAV_DLL_ACT = 1  # default action on heartbeat loss: 0 continue, 1 hold, 2 land
-DLL_ACTIONS = ("continue", "hold", "land")
-
-# the failsafes :meth:`GcsBridge.step` applies, as the README's failsafe table shows them
-FAILSAFES: tuple[FailsafeDoc, ...] = (
-    FailsafeDoc(("offboard_loss_hold", "offboard_loss_land"),
-                f"offboard setpoint stream lost for COM_OF_LOSS_T ({COM_OF_LOSS_T:g} s, `--gcs`)",
-                "hold, then land after `land_timeout`"),
-    FailsafeDoc(tuple(f"gcs_lost_{a}" for a in DLL_ACTIONS),
-                f"GCS heartbeat lost for COM_DL_LOSS_T ({COM_DL_LOSS_T:g} s, `--gcs`)",
-                "NAV_DLL_ACT: " + ", ".join(f"{i} {a}" + (" (default)" if i == NAV_DLL_ACT else "")
-                                            for i, a in enumerate(DLL_ACTIONS))),
-)
+CAN_ARM_EVERY_S = 0.2
+"""[s] how often the pre-flight checks are run for SYS_STATUS's pre-arm bit (an ARM runs them itself)."""
 # constraint-limit ranges per axis: (UMAX, DUMAX, PMAX)
 _LIMITS = {
     "X": ((0.01, math.pi / 2), (0.0, 20.0), (0.0, 100.0)),
@@ -156,7 +158,10 @@ class GcsBridge:
 
             raise ConfigError(config_file("flight.toml"), "gcs.gcs_sysid", "an id or a list of ids in [1, 255]")
         self.face = GcsFace(param_table(sup, autopilot), gcs_sysid=ids, announce_states=True,
-                            signing_clock=wall_timestamp)
+                            signing_clock=wall_timestamp, decide=self.decide, geofence=sup.geofence)
+        self._t = 0.0  # the time of the step being made (requests are decided within it)
+        self._can_arm = (-1.0, False)  # (when, pre-flight checks passed)
+        sup.listeners.append(self._tell)
         self.key_path = os.fspath(key_path) if key_path is not None else None
         self._store: Any = None
         if signing_key is None and self.key_path is not None:
@@ -180,17 +185,20 @@ class GcsBridge:
                 self.face.load_mission(items_from_mission(sup.mission, sup.takeoff_alt), self.home)
             except ValueError as exc:
                 loop.event("mission", f"--mission not offered for download: {exc}")
-        self._offboard_held = False
-        self._gcs_lost_acted = False
-        self._offboard_stale_since: float | None = None
         self._pos_dropout = False
         self.position_source = position_source
         """The external position source (``fly --position``), whose health is sent at 1 Hz."""
         self._pos_health_t = -1.0
 
     def close(self) -> None:
+        if self._tell in self.sup.listeners:
+            self.sup.listeners.remove(self._tell)
         self._save_signing(force=True)
         self.server.close()
+
+    def _tell(self, severity: int, text: str) -> None:
+        """A notice of the supervisor (a failsafe, a refusal) to the ground station as STATUSTEXT."""
+        self.face.statustext(severity, text)
 
     def _save_signing(self, force: bool = False) -> None:
         if self._store is None:
@@ -235,14 +243,22 @@ class GcsBridge:
                       else m.position if m is not None else (0.0, 0.0, 0.0)),
             velocity=m.velocity if m is not None else (0.0, 0.0, 0.0),
             attitude=m.attitude if m is not None else (0.0, 0.0, 0.0),
-            battery_pct=m.battery_pct if m is not None else 100.0,
+            battery_pct=m.battery_pct if m is not None else math.nan,  # SYS_STATUS -1: unknown
             load_pct=100.0 * c * 1e-6 / self.loop.clock.period,
             setpoint=(sp.x, sp.y, sp.z) if sp is not None else None,
-            home=self.home, landed=sup.state == FlightState.LANDED,
+            home=self.home, landed=sup.state == FlightState.LANDED, can_arm=self._armable(t),
             offboard=sup.offboard, mission_loaded=sup.mission is not None,
             mission_seq=plan.current_seq if plan is not None else self._toml_seq(t),
             mission_done=plan is not None and plan.done, mission_paused=plan is not None and plan.paused,
         )
+
+    def _armable(self, t: float) -> bool:
+        """The pre-flight checks pass (SYS_STATUS's pre-arm bit), run every CAN_ARM_EVERY_S."""
+        when, ok = self._can_arm
+        if t - when >= CAN_ARM_EVERY_S or t < when:
+            ok = self.sup.state != FlightState.EMERGENCY and not self.sup.can_start(t)
+            self._can_arm = (t, ok)
+        return ok
 
     def _send_position_health(self, now_us: int) -> None:
         """The position source's health as NAMED_VALUE_FLOAT: POS_RATE [Hz], POS_AGE [s] (of the last
@@ -266,9 +282,12 @@ class GcsBridge:
         return 1 + max((i for i, s in enumerate(ms.starts) if t - ms.t0 >= s), default=0)
 
     def step(self, t: float) -> None:
+        """One period: telemetry out, requests in (each decided as the face makes it, so the ACK tells
+        what happened), the link-loss flags the supervisor's rows act on in the next period."""
         now_us = round(t * 1e6)
+        self._t = t
         for req in self.server.poll(now_us, self.telemetry(t)):
-            self.apply(t, req)
+            self.decide(req)  # none: the face decides through ``decide``; kept for a face without it
         face, sup = self.face, self.sup
         fusion = getattr(self.autopilot, "fusion", None)
         if fusion is not None and fusion.in_dropout != self._pos_dropout:  # position source health
@@ -288,55 +307,32 @@ class GcsBridge:
         if face.signing:
             self._new_key(t)
             self._save_signing()
-        # offboard stream loss -> hold, then land after FS_LAND_TO more seconds
-        if sup.offboard and face.offboard_stale(now_us):
-            if self._offboard_stale_since is None:
-                self._offboard_stale_since = t
-                sup.failsafes.append("offboard_loss_hold")
-                self.loop.event("failsafe", "offboard_loss_hold: setpoint stream lost")
-                sup.gcs_hold(t, "offboard setpoint stream lost")
-                face.statustext(Severity.WARNING, "Offboard lost: holding")
-                sup.offboard = True  # still waiting for the stream (cleared by land or a new setpoint)
-            elif t - self._offboard_stale_since >= sup.cfg.land_timeout:
-                sup.failsafes.append("offboard_loss_land")
-                self.loop.event("failsafe", "offboard_loss_land")
-                face.statustext(Severity.WARNING, "Offboard lost: landing")
-                sup.offboard = False
-                face.reset_offboard()
-                sup.gcs_land(t)
-        elif not face.offboard_stale(now_us):
-            self._offboard_stale_since = None
-        # GCS heartbeat loss -> NAV_DLL_ACT
-        if face.gcs_lost(now_us):
-            if not self._gcs_lost_acted:
-                self._gcs_lost_acted = True
-                act = int(face.param("NAV_DLL_ACT"))
-                sup.failsafes.append(f"gcs_lost_{DLL_ACTIONS[act]}")
-                self.loop.event("failsafe", f"gcs heartbeat lost: action {DLL_ACTIONS[act]}")
-                if act == 1:
-                    sup.gcs_hold(t, "ground station lost")
-                elif act == 2:
-                    sup.gcs_land(t)
-        else:
-            self._gcs_lost_acted = False
+        # the losses the supervisor's rows act on (offboard_loss_*, gcs_lost_*, gcs_back)
+        sup.offboard_stale = face.offboard_stale(now_us)
+        if sup.offboard_stale and not sup.offboard:
+            face.reset_offboard()  # a stream the runtime no longer follows (it landed) is forgotten
+            sup.offboard_stale = False
+        sup.gcs_lost = face.gcs_lost(now_us)
+        sup.dll_action = int(face.param("NAV_DLL_ACT"))
+        sup.com_dl_loss_t = face.com_dl_loss_t
 
-    def apply(self, t: float, req: Any) -> None:
-        sup, face = self.sup, self.face
+    def decide(self, req: GcsRequest | Any) -> str:
+        """Apply one ground-station request through the supervisor: "" when done, else why not (the
+        supervisor has logged it and told the ground station)."""
+        sup, t = self.sup, self._t
+        if isinstance(req, Kill):
+            return sup.kill(t, req.who)
         if isinstance(req, Arm):
-            why = sup.gcs_arm(t, req.arm)
-            if why:
-                face.statustext(Severity.WARNING, f"{'Arm' if req.arm else 'Disarm'} refused: {why}")
-        elif isinstance(req, Takeoff):
-            why = sup.gcs_takeoff(t, req.altitude)
-            if why:
-                face.statustext(Severity.WARNING, f"Takeoff refused: {why}")
-        elif isinstance(req, Land):
+            return sup.gcs_arm(t, req.arm)
+        if isinstance(req, Takeoff):
+            return sup.gcs_takeoff(t, req.altitude)
+        if isinstance(req, Land):
             sup.gcs_land(t)
         elif isinstance(req, SetPosition):
             yaw = req.yaw if req.yaw is not None else (sup.hold.yaw if sup.hold is not None else 0.0)
             why = sup.gcs_setpoint(t, Setpoint(round(t * 1e6), req.x, req.y, req.z, yaw))
             if why:
-                face.statustext(Severity.INFO, why)
+                self.face.statustext(Severity.INFO, why)
         elif isinstance(req, SetMode):
             name = req.name
             if name == "AUTO.LAND":
@@ -344,23 +340,27 @@ class GcsBridge:
             elif name in ("AUTO.LOITER", "POSCTL"):
                 sup.gcs_hold(t, f"mode {name}")
             elif name == "AUTO.TAKEOFF":
-                sup.gcs_takeoff(t, None)
+                return sup.gcs_takeoff(t, None)
             elif name == "AUTO.MISSION":
-                why = sup.gcs_start_mission(t)
-                if why:
-                    face.statustext(Severity.WARNING, f"Mission refused: {why}")
+                return sup.gcs_start_mission(t)
         elif isinstance(req, ParamSet):
             self.set_param(t, req.name, req.value)
         elif isinstance(req, MissionUploaded):
-            why = sup.gcs_set_mission(t, PlanReference("uploaded", req.steps))
-            if why:
-                face.statustext(Severity.WARNING, f"Mission not taken: {why}")
+            return sup.gcs_set_mission(t, PlanReference("uploaded", req.steps))
         elif isinstance(req, MissionCleared):
-            sup.gcs_clear_mission(t)
+            return sup.gcs_clear_mission(t)
         elif isinstance(req, MissionSetCurrent):
-            why = sup.gcs_set_current(t, req.seq)
-            if why:
-                face.statustext(Severity.WARNING, f"Set current item refused: {why}")
+            return sup.gcs_set_current(t, req.seq)
+        elif isinstance(req, FenceUploaded):
+            return sup.gcs_set_fence(t, req.zones)
+        elif isinstance(req, FenceCleared):
+            return sup.gcs_set_fence(t, ())
+        return ""
+
+    def apply(self, t: float, req: Any) -> str:
+        """:meth:`decide` at ``t`` (for callers outside a step)."""
+        self._t = t
+        return self.decide(req)
 
     def set_param(self, t: float, name: str, value: float) -> None:
         ap, sup = self.autopilot, self.sup
@@ -388,4 +388,4 @@ class GcsBridge:
         self.loop.event("param", f"{name} = {value:g}")
 
 
-__all__ = ["FAILSAFES", "GcsBridge", "LOOPS", "SIGNING_SAVE_S", "mpc_config_with", "param_table"]
+__all__ = ["GcsBridge", "LOOPS", "SIGNING_SAVE_S", "mpc_config_with", "param_table"]

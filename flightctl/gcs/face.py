@@ -26,12 +26,20 @@ system_status: EMERGENCY in EMERGENCY, else ACTIVE when armed, STANDBY when disa
 
 Commands (COMMAND_LONG and COMMAND_INT; every one is ACKed to its sender's sysid/compid in the tick
 after it arrived; a retry -- the same command from the same sender within 1.0 s with no other
-command in between -- gets the first answer again and is not executed twice):
+command in between -- gets the first answer again and is not executed twice). With a ``decide``
+callable (the runtime's, :class:`flightctl.gcs.bridge.GcsBridge`) every request is judged as it is
+made, so the ACK says what happened: ACCEPTED when the runtime did it (for a Kill: the link has been
+told), DENIED when it refused (the runtime's pre-flight checks for Arm, Takeoff and the mission; its
+STATUSTEXT says why). Without one, requests are queued (:meth:`GcsFace.next_request`) and ACKed on the
+face's own checks below (``Telemetry.can_arm`` for an arm):
 
 =====================================  =====================================================
-MAV_CMD_COMPONENT_ARM_DISARM (400)     p1=1 -> Arm(True) (DENIED if not Telemetry.can_arm);
-                                       p1=0 -> Arm(False) (DENIED in the air unless p2=21196,
-                                       then Arm(False, force=True)); other p1 DENIED
+MAV_CMD_COMPONENT_ARM_DISARM (400)     p1=1 -> Arm(True); p1=0 -> Arm(False) (on the ground; p2=21196:
+                                       Arm(False, force=True)); p1=0, p2=21196 in the air -> Kill (the
+                                       kill of QGroundControl and MAVSDK); p1=0 in the air otherwise
+                                       DENIED; other p1 DENIED
+MAV_CMD_DO_FLIGHTTERMINATION (185)     p1 > 0.5 -> Kill, in any state; otherwise FAILED (the command's
+                                       definition: not activated)
 MAV_CMD_NAV_TAKEOFF (22)               Takeoff(p7 or None for NaN; COMMAND_INT: z, AMSL when the
                                        frame is global); DENIED if disarmed, the altitude is outside
                                        (takeoff_min, takeoff_max] = (0.2, 3] m, or already flying
@@ -94,10 +102,12 @@ import struct
 from collections import deque
 from collections.abc import Callable, Hashable, Iterable, Mapping
 from dataclasses import dataclass, field
-from enum import Enum, IntEnum
+from enum import Enum
 from typing import Any
 
 from flightctl.gcs.mission_protocol import (
+    FenceCleared,
+    FenceUploaded,
     Limits,
     MissionCleared,
     MissionItem,
@@ -105,7 +115,8 @@ from flightctl.gcs.mission_protocol import (
     MissionSetCurrent,
     MissionUploaded,
 )
-from flightctl.messages import FlightState
+from flightctl.geofence import Geofence
+from flightctl.messages import FlightState, Severity
 from protocols.mavlink import (
     MODE_NAMES,
     Px4AutoSub,
@@ -188,6 +199,14 @@ class Arm:
 
 
 @dataclass(frozen=True, slots=True)
+class Kill:
+    """Stop the motors now, wherever the vehicle is: ARM_DISARM(0, 21196) in the air, or
+    DO_FLIGHTTERMINATION. ``who``: the command, in words, for the log."""
+
+    who: str
+
+
+@dataclass(frozen=True, slots=True)
 class Takeoff:
     """altitude [m above take-off point]; None = the configured default (NAV_TAKEOFF p7 NaN)."""
 
@@ -227,21 +246,8 @@ class ParamSet:
     value: float
 
 
-GcsRequest = (Arm | Takeoff | Land | SetMode | SetPosition | ParamSet | MissionUploaded | MissionCleared
-              | MissionSetCurrent)
-
-
-class Severity(IntEnum):
-    """STATUSTEXT severities (MAV_SEVERITY)."""
-
-    EMERGENCY = 0
-    ALERT = 1
-    CRITICAL = 2
-    ERROR = 3
-    WARNING = 4
-    NOTICE = 5
-    INFO = 6
-    DEBUG = 7
+GcsRequest = (Arm | Kill | Takeoff | Land | SetMode | SetPosition | ParamSet | MissionUploaded | MissionCleared
+              | MissionSetCurrent | FenceUploaded | FenceCleared)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -261,6 +267,7 @@ CAPABILITIES = (
     | m.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | m.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | m.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | m.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
 )
 
 # message id -> default rate [Hz]; 0 = only on request
@@ -304,6 +311,7 @@ LOITER = (int(Px4Main.AUTO), int(Px4AutoSub.LOITER))
 # state-changing commands whose retries are answered without executing them again
 _DEDUPED = {
     m.MAV_CMD_COMPONENT_ARM_DISARM,
+    m.MAV_CMD_DO_FLIGHTTERMINATION,
     m.MAV_CMD_NAV_TAKEOFF,
     m.MAV_CMD_NAV_LAND,
     m.MAV_CMD_DO_SET_MODE,
@@ -389,9 +397,15 @@ class GcsFace:
         signing_clock: Callable[[], int] | None = None,
         mission_retry_s: float = 0.5,
         mission_retries: int = 5,
+        decide: Callable[[GcsRequest], str] | None = None,
+        geofence: Geofence | None = None,
     ) -> None:
         self.sysid = sysid
         self.compid = compid
+        self.decide = decide
+        """The runtime's judge of a request, called as it is made (within :meth:`tick`): "" = done, else
+        why not (a command is then ACKed DENIED; the runtime tells the pilot why). None: requests are
+        queued for :meth:`next_request` and the commands ACKed on the face's own checks."""
         self.accepted_messages = 0
         # heartbeats from any of these system ids feed COM_DL_LOSS_T (QGC/MAVProxy 255, MAVSDK 245)
         self.gcs_sysids = frozenset((gcs_sysid,) if isinstance(gcs_sysid, int) else gcs_sysid)
@@ -445,7 +459,7 @@ class GcsFace:
         self._contact = False  # a foreign system has spoken (the unsigned warning goes out once then)
         self.counters = _Counters()
         self.mission = MissionProtocol(self._tx, self.statustext, retry_s=mission_retry_s, retries=mission_retries,
-                                       limits=Limits(3.0, takeoff_min, max_altitude))
+                                       limits=Limits(3.0, takeoff_min, max_altitude), fence=geofence)
 
     # --------------------------------------------------------------------------------- public API
 
@@ -518,6 +532,13 @@ class GcsFace:
                             self.statustext(Severity.WARNING, UNAUTHENTICATED_TEXT)
                 continue
             self._inbound.append(_Inbound(msg, addr, now_us))
+
+    def _request(self, req: GcsRequest) -> str:
+        """Hand ``req`` to the runtime: decided now (``decide``) or queued; "" or why it was refused."""
+        if self.decide is None:
+            self._requests.append(req)
+            return ""
+        return self.decide(req)
 
     def next_request(self) -> GcsRequest | None:
         """The next thing the ground station asked for, or None."""
@@ -758,7 +779,7 @@ class GcsFace:
 
     def _mission_events(self) -> None:
         for ev in self.mission.take_events():
-            self._requests.append(ev)
+            self._request(ev)
             if isinstance(ev, MissionSetCurrent):
                 self._out.append((m.MAVLINK_MSG_ID_MISSION_CURRENT, None))
 
@@ -872,24 +893,28 @@ class GcsFace:
         ok, denied, unsupported = m.MAV_RESULT_ACCEPTED, m.MAV_RESULT_DENIED, m.MAV_RESULT_UNSUPPORTED
         if command == m.MAV_CMD_COMPONENT_ARM_DISARM:
             if p[0] == 1.0:
-                if not tel.can_arm or tel.flight_state is FlightState.EMERGENCY:
+                if self.decide is None and (not tel.can_arm or tel.flight_state is FlightState.EMERGENCY):
                     self.statustext(Severity.WARNING, "Arming denied: pre-arm checks failed")
                     return denied
-                self._requests.append(Arm(True))
-                return ok
+                return denied if self._request(Arm(True)) else ok
             if p[0] == 0.0:
                 force = p[1] == FORCE_DISARM_MAGIC
-                if self._in_air(tel) and not force:
+                if self._in_air(tel) and force:  # the kill (QGroundControl's and MAVSDK's)
+                    return denied if self._request(Kill("the ground station (force disarm)")) else ok
+                if self._in_air(tel) and self.decide is None:
                     self.statustext(Severity.WARNING, "Disarming denied: in the air (land first)")
                     return denied
-                self._requests.append(Arm(False, force=force))
-                return ok
+                return denied if self._request(Arm(False, force=force)) else ok
             return denied
+        if command == m.MAV_CMD_DO_FLIGHTTERMINATION:
+            if not p[0] > 0.5:  # (NaN too) the command's definition: not activated, MAV_RESULT_FAILED
+                return m.MAV_RESULT_FAILED
+            return denied if self._request(Kill("the ground station (flight termination)")) else ok
         if command == m.MAV_CMD_NAV_TAKEOFF:
             return self._takeoff(p, frame, tel)
         if command == m.MAV_CMD_NAV_LAND:
             self._offboard_selected = False
-            self._requests.append(Land())
+            self._request(Land())
             return ok
         if command == m.MAV_CMD_DO_SET_MODE:
             base = p[0]
@@ -960,8 +985,7 @@ class GcsFace:
             self.statustext(Severity.WARNING, f"Takeoff denied: {tel.flight_state.value}")
             return m.MAV_RESULT_DENIED
         self._offboard_selected = False
-        self._requests.append(Takeoff(alt))
-        return m.MAV_RESULT_ACCEPTED
+        return m.MAV_RESULT_DENIED if self._request(Takeoff(alt)) else m.MAV_RESULT_ACCEPTED
 
     def _set_mode(self, main: int, sub: int, tel: Telemetry, now_us: int) -> int:
         if main == Px4Main.AUTO and sub == 0:
@@ -984,10 +1008,11 @@ class GcsFace:
         if pair == (Px4Main.AUTO, Px4AutoSub.TAKEOFF) and not tel.armed:
             self.statustext(Severity.WARNING, "Takeoff denied: disarmed")
             return m.MAV_RESULT_DENIED
+        if self._request(SetMode(*pair)):
+            return m.MAV_RESULT_DENIED
         self._offboard_selected = pair == OFFBOARD
         if pair in (POSCTL, LOITER):
             self._hold_mode = pair
-        self._requests.append(SetMode(*pair))
         return m.MAV_RESULT_ACCEPTED
 
     def _set_interval(self, msg_id_f: float, interval_f: float, now_us: int) -> int:
@@ -1031,7 +1056,7 @@ class GcsFace:
         if not msg.type_mask & _IGNORE_YAW and math.isfinite(msg.yaw):
             yaw = ned_to_paper_attitude((0.0, 0.0, msg.yaw))[2]
         self._sp_last_us = now_us
-        self._requests.append(SetPosition(x, y, z, yaw))
+        self._request(SetPosition(x, y, z, yaw))
 
     # parameters -------------------------------------------------------------------------------------
 
@@ -1069,7 +1094,7 @@ class GcsFace:
             if spec.integer:
                 value = float(round(value))
             self._params[name] = ParamSpec(value, spec.lo, spec.hi, spec.integer)
-            self._requests.append(ParamSet(name, value))
+            self._request(ParamSet(name, value))
             self.statustext(Severity.INFO, f"{name} = {value:g}")
         self._out.append((self._param_value(name), addr))
 
@@ -1240,6 +1265,7 @@ __all__ = [
     "Arm",
     "GcsFace",
     "GcsRequest",
+    "Kill",
     "Land",
     "MissionCleared",
     "MissionSetCurrent",

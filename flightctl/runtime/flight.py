@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
@@ -24,15 +24,34 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 
 from flightctl.config import ConfigError, config_file, load_toml
-from flightctl.messages import FlightState, Setpoint, VehicleState
+from flightctl.geofence import Geofence, Zone
+from flightctl.messages import FlightState, Setpoint, Severity, VehicleState
 from flightctl.mission import MissionReference
 from flightctl.reference import Reference
 from flightctl.runtime.plan import PlanReference
+from flightctl.runtime.preflight import Check, PreflightInputs, first_failure, run_checks
 from protocols.units import wrap_pi
 
 if TYPE_CHECKING:
     from flightctl.links.base import FlightAction
     from flightctl.runtime.loop import Loop
+
+
+FENCE_MARGIN = 0.3
+"""[m] setpoints are kept this far inside the geofence (the controller's overshoot room)."""
+FENCE_DECEL = 2.5
+"""[m/s^2] the braking assumed for a predicted breach: stopping point = p + v|v| / (2 FENCE_DECEL), per axis."""
+FENCE_CLEAR_S = 2.0
+"""[s] a geofence breach is reported again only after this long without one."""
+LAND_REPEAT_S = 2.0
+"""[s] a land command not confirmed by the vehicle is sent again this often, until it is."""
+COM_OF_LOSS_T = 1.0
+"""[s] default offboard setpoint-stream loss time (the ground-station parameter COM_OF_LOSS_T)."""
+COM_DL_LOSS_T = 10.0
+"""[s] default ground-station heartbeat loss time (COM_DL_LOSS_T)."""
+NAV_DLL_ACT = 1
+"""Default action on ground-station heartbeat loss (NAV_DLL_ACT): an index of :data:`DLL_ACTIONS`."""
+DLL_ACTIONS = ("continue", "hold", "land")
 
 
 @dataclass(frozen=True)
@@ -53,12 +72,16 @@ class FlightConfig:
     land_timeout: float = 5.0  # [s] no state -> land
     fallback_streak: int = 20  # consecutive solver fallbacks -> hover
     low_battery_pct: float = 15.0  # [%] -> land
-    land_wait: float = 10.0  # [s] after a land request, stop waiting for LANDED
+    land_wait: float = 10.0  # [s] after a land request: warn once, and the most a closing flight waits
     yaw_gain: float = 1.5  # [1/s] yaw-rate command per rad of yaw error
     yaw_rate_max: float = 1.0  # [rad/s]
+    min_battery_pct: float = 30.0  # [%] pre-flight: no start below it
+    arm_timeout: float = 10.0  # [s] armed on the ground with no take-off -> disarm (PX4 COM_DISARM_PRFLT)
+    land_disarm: float = 2.0  # [s] after touch-down -> disarm (PX4 COM_DISARM_LAND)
+    geofence: Geofence = field(default_factory=lambda: Geofence(max_distance=3.0, max_altitude=2.5))
 
 
-FLIGHT_TABLES = ("loop", "budgets_us", "takeoff", "failsafe", "yaw", "log", "gcs")
+FLIGHT_TABLES = ("loop", "budgets_us", "takeoff", "failsafe", "preflight", "geofence", "yaw", "log", "gcs")
 """The tables of ``flight.toml`` ([gcs]: read by the MAVLink face, :mod:`flightctl.gcs.bridge`)."""
 
 
@@ -75,6 +98,8 @@ def read_flight_config(path: str | Path | None = None) -> FlightConfig:
     fs = root.sub("failsafe", required=False).check_keys("link_timeout", "land_timeout", "fallback_streak",
                                                          "low_battery_pct", "land_wait")
     yw = root.sub("yaw", required=False).check_keys("gain", "rate_max")
+    pf = root.sub("preflight", required=False).check_keys("min_battery_pct", "arm_timeout", "land_disarm")
+    gf = root.sub("geofence", required=False).check_keys("enabled", "max_distance", "max_altitude", "action")
     root.sub("log", required=False).check_keys("folder")  # read by default_log_folder
     d = FlightConfig()
     cfg = FlightConfig(
@@ -95,9 +120,24 @@ def read_flight_config(path: str | Path | None = None) -> FlightConfig:
         land_wait=fs.number("land_wait", d.land_wait, lo=0.5, hi=120.0),
         yaw_gain=yw.number("gain", d.yaw_gain, lo=0.0, hi=20.0),
         yaw_rate_max=yw.number("rate_max", d.yaw_rate_max, lo=0.0, hi=10.0),
+        min_battery_pct=pf.number("min_battery_pct", d.min_battery_pct, lo=0.0, hi=100.0),
+        arm_timeout=pf.number("arm_timeout", d.arm_timeout, lo=5.0, hi=600.0),
+        land_disarm=pf.number("land_disarm", d.land_disarm, lo=0.0, hi=60.0),
+        geofence=Geofence(
+            max_distance=gf.number("max_distance", d.geofence.max_distance, lo=0.5, hi=10000.0),
+            max_altitude=gf.number("max_altitude", d.geofence.max_altitude, lo=0.3, hi=500.0),
+            action=gf.string("action", d.geofence.action, choices=("hold", "land")),
+            enabled=gf.boolean("enabled", d.geofence.enabled)),
     )
     if cfg.land_timeout <= cfg.link_timeout:
         raise ConfigError(p, "failsafe.land_timeout", f"must exceed failsafe.link_timeout ({cfg.link_timeout})")
+    if cfg.min_battery_pct <= cfg.low_battery_pct:
+        raise ConfigError(p, "preflight.min_battery_pct",
+                          f"must exceed failsafe.low_battery_pct ({cfg.low_battery_pct:g}): a flight must "
+                          "start with more charge than the low-battery landing")
+    if cfg.geofence.max_altitude < cfg.takeoff_altitude + FENCE_MARGIN:
+        raise ConfigError(p, "geofence.max_altitude",
+                          f"must be at least takeoff.altitude + {FENCE_MARGIN:g} m ({cfg.takeoff_altitude:g} m)")
     return cfg
 
 
@@ -120,19 +160,31 @@ class When(StrEnum):
     ALWAYS = "always"
     STATE_BACK = "state_back"  # a vehicle state arrived while the link-loss hover was on
     VEHICLE_EMERGENCY = "vehicle_emergency"  # this period's vehicle state reports an emergency
-    STOP = "stop"  # a stop (Ctrl-C, SIGTERM) was requested
+    STOP = "stop"  # a stop (Ctrl-C, SIGTERM, an error) was requested
     NO_STOP = "no_stop"
     START_PENDING = "start_pending"  # start() ran, the take-off waits for a fresh vehicle state
     NO_STATE = "no_state"  # no vehicle state this period
+    PREFLIGHT_REFUSED = "preflight_refused"  # a pre-flight check fails that will not pass by itself
+    PREFLIGHT_WAITING = "preflight_waiting"  # a pre-flight check fails that may pass by itself (a first fix)
     TAKEOFF_TIMED_OUT = "takeoff_timed_out"  # more than takeoff_timeout in this state
     LOW_BATTERY = "low_battery"  # this period's vehicle state: battery below low_battery_pct
     GCS_MODE = "gcs_mode"  # no mission: the ground station commands the flight
     STANDALONE = "standalone"  # not gcs_mode
-    DISARM_DUE = "disarm_due"  # armed, and LANDED for more than 0.5 s after a flight (PX4's auto-disarm)
+    DISARM_DUE = "disarm_due"  # armed, and the auto-disarm time has come (after touch-down; an arm without take-off)
     SILENT_HOVER = "silent_hover"  # no vehicle state for link_timeout
     SILENT_LAND = "silent_land"  # no vehicle state for land_timeout
     SILENT_GIVE_UP = "silent_give_up"  # no vehicle state for land_timeout + land_wait
     LINK_LOSS_NEW = "link_loss_new"  # this silence is not reported yet
+    LAND_REPEAT_DUE = "land_repeat_due"  # not confirmed landed LAND_REPEAT_S after the last land command
+    FENCE_BREACH = "fence_breach"  # outside the geofence, or going to be at this speed; not reported yet
+    FENCE_LAND = "fence_land"  # the geofence action is land
+    GCS_LOST_NEW = "gcs_lost_new"  # the ground station's heartbeat is lost (COM_DL_LOSS_T); not acted on yet
+    GCS_BACK = "gcs_back"  # the heartbeat is back after a loss that was acted on
+    DLL_HOLD = "dll_hold"  # NAV_DLL_ACT = 1
+    DLL_LAND = "dll_land"  # NAV_DLL_ACT = 2
+    OFFBOARD_LOSS_NEW = "offboard_loss_new"  # following offboard setpoints, the stream is stale (COM_OF_LOSS_T)
+    OFFBOARD_LOSS_LONG = "offboard_loss_long"  # ... and still stale land_timeout after the hold
+    OFFBOARD_BACK = "offboard_back"  # the stream is fresh again after a loss
     STREAK = "streak"  # fallback_streak or more solver fallbacks in a row
     STREAK_BEGINS = "streak_begins"  # exactly fallback_streak in a row, not reported yet
     STREAK_ENDED = "streak_ended"  # fewer than fallback_streak, and a streak was reported
@@ -146,6 +198,7 @@ class When(StrEnum):
     MISSION_HOLDS = "mission_holds"  # the mission ended without a landing (it holds at its last point)
     TOUCHED_DOWN = "touched_down"  # the last vehicle state says landed
     LAND_WAIT_OVER = "land_wait_over"  # more than land_wait in this state
+    LAND_WAIT_NEW = "land_wait_new"  # the land wait is not reported yet
 
 
 class Do(StrEnum):
@@ -160,7 +213,17 @@ class Do(StrEnum):
     DISARM = "disarm"
     WAIT = "wait"  # on the ground for the ground station: over once a stop is requested
     LAND = "land"  # the land action -> LANDING (ends offboard control)
+    REPEAT_LAND = "repeat_land"  # the land action again (the state stays LANDING)
     FLAG_LINK_LOSS = "flag_link_loss"  # remember the silence is reported (until a state is back)
+    FLAG_LAND_WAIT = "flag_land_wait"  # remember the land wait is reported (until the next land)
+    FENCE_HOLD = "fence_hold"  # hold at the nearest point inside the geofence -> HOVERING
+    FENCE_LAND = "fence_land"  # remember the breach is reported, land
+    GCS_LOST_HOLD = "gcs_lost_hold"  # remember the loss is acted on, hold here -> HOVERING
+    GCS_LOST_LAND = "gcs_lost_land"  # remember the loss is acted on, land
+    FLAG_GCS_LOST = "flag_gcs_lost"  # remember the loss is reported (NAV_DLL_ACT 0: go on)
+    CLEAR_GCS_LOST = "clear_gcs_lost"
+    OFFBOARD_HOLD = "offboard_hold"  # hold here, still waiting for the stream (offboard stays on)
+    CLEAR_OFFBOARD_LOSS = "clear_offboard_loss"
     FLAG_STREAK = "flag_streak"  # remember the fallback streak is reported
     CLEAR_STREAK = "clear_streak"
     HOLD_HERE = "hold_here"  # hold (x, y) of the last state at the take-off altitude -> HOVERING
@@ -169,8 +232,7 @@ class Do(StrEnum):
     FINISH_MISSION = "finish_mission"  # hold the mission's last setpoint, land -> LANDING
     ADVANCE_MISSION = "advance_mission"  # an arrival-flown mission: on to the next item on arrival
     HOLD_MISSION_END = "hold_mission_end"  # hold the mission's last point -> HOVERING
-    TOUCH_DOWN = "touch_down"  # -> LANDED; over unless the ground station may fly again
-    STOP_WAITING = "stop_waiting"  # over unless the ground station may fly again
+    TOUCH_DOWN = "touch_down"  # -> LANDED (auto-disarm due land_disarm later); over unless the GCS may fly again
 
 
 class Out(StrEnum):
@@ -190,7 +252,9 @@ class Transition:
 
     ``reason``: why the state changes (the ``state`` event's detail); ``failsafe``: the failsafe kind
     recorded (``failsafes`` of the fly JSON and a ``failsafe`` event), or ``event``: a plain event kind;
-    ``note``: that failsafe's or event's detail. Texts are templates over the fields of
+    ``note``: that failsafe's or event's detail. ``say``: what the pilot is told (a ground station's
+    STATUSTEXT, the terminal), at ``severity``; every failsafe is told (its ``say``, else its kind and
+    note), an event only when it has a ``say``. Texts are templates over the fields of
     ``FlightSupervisor._fields``.
     """
 
@@ -203,6 +267,8 @@ class Transition:
     failsafe: str = ""
     event: str = ""
     note: str = ""
+    say: str = ""
+    severity: Severity = Severity.WARNING
 
 
 _S = FlightState
@@ -211,68 +277,122 @@ FLYING = frozenset((_S.TAKING_OFF, _S.HOVERING, _S.MISSION))  # in the air, not 
 IN_AIR = FLYING | {_S.LANDING}
 _LANDED, _TAKING_OFF, _LANDING = frozenset({_S.LANDED}), frozenset({_S.TAKING_OFF}), frozenset({_S.LANDING})
 _HOVERING, _MISSION, _EMERGENCY = frozenset({_S.HOVERING}), frozenset({_S.MISSION}), frozenset({_S.EMERGENCY})
-_W, _D, _O = When, Do, Out
+_W, _D, _O, _SEV = When, Do, Out, Severity
 TAKEOFF_REASON = "take-off to {takeoff_alt:.2f} m"
+_GCS_LOST = "no ground-station heartbeat for {com_dl_loss_t:g} s"
 
 # Evaluated top to bottom, each period, against the current state: a row that changes the state
 # hands over to the rows below it in the new state; the first row whose ``out`` is not NEXT ends the
-# period. So earlier rows win: emergency, then a stop request, then the ground rules, link loss,
-# low battery, the solver streak, and the rules of each flight state. Every state ends in an ALWAYS
-# row. The per-state blocks are ordered TAKING_OFF, LANDING, MISSION, HOVERING: a HOVERING row that
-# starts the mission or lands goes on to the last two rows (fly this period), not to the rows of
-# the state it entered.
+# period. So earlier rows win: emergency, then a stop request, then the ground rules, the repeated
+# land, link loss, low battery, the geofence, the ground station's and the offboard stream's loss,
+# the solver streak, and the rules of each flight state. Every state ends in an ALWAYS row. The
+# per-state blocks are ordered TAKING_OFF, LANDING, MISSION, HOVERING: a HOVERING row that starts
+# the mission or lands goes on to the last two rows (fly this period), not to the rows of the state
+# it entered.
 TRANSITIONS: tuple[Transition, ...] = (
     # any state
-    Transition("state_back", ANY, (_W.STATE_BACK,), _D.CLEAR_LINK_LOSS, event="link", note="vehicle state is back"),
+    Transition("state_back", ANY, (_W.STATE_BACK,), _D.CLEAR_LINK_LOSS, event="link", note="vehicle state is back",
+               say="Vehicle state back", severity=_SEV.INFO),
+    Transition("gcs_back", ANY, (_W.GCS_BACK,), _D.CLEAR_GCS_LOST, event="gcs", note="ground station back",
+               say="Ground station back", severity=_SEV.INFO),
+    Transition("offboard_back", ANY, (_W.OFFBOARD_BACK,), _D.CLEAR_OFFBOARD_LOSS, event="offboard",
+               note="setpoint stream back", say="Offboard setpoints back", severity=_SEV.INFO),
     Transition("vehicle_emergency", ANY - {_S.EMERGENCY}, (_W.VEHICLE_EMERGENCY,), _D.EMERGENCY,
-               reason="vehicle emergency", failsafe="emergency", note="vehicle reports emergency"),
+               reason="vehicle emergency", failsafe="emergency", note="vehicle reports emergency",
+               say="Emergency: the vehicle reports its motors cut", severity=_SEV.EMERGENCY),
     Transition("emergency", _EMERGENCY, (_W.ALWAYS,), _D.END, _O.IDLE),
     # before the link-loss rows: AT/commands often still get through when navdata is lost
     Transition("stop", FLYING, (_W.STOP,), _D.LAND,
-               reason="{landing_reason}", failsafe="stop", note="{landing_reason}"),
+               reason="{landing_reason}", failsafe="stop", note="{landing_reason}",
+               say="Landing: {landing_reason}", severity=_SEV.NOTICE),
     # on the ground (decide() runs after start(): LANDED without a pending take-off is after a flight)
-    Transition("start_no_state_timeout", _LANDED,
-               (_W.START_PENDING, _W.NO_STATE, _W.TAKEOFF_TIMED_OUT), _D.STAY_DOWN, _O.IDLE,
-               failsafe="no_vehicle_state", note="no vehicle state for {takeoff_timeout:.0f} s"),
-    Transition("start_no_state", _LANDED, (_W.START_PENDING, _W.NO_STATE), _D.NOTHING, _O.IDLE),
     Transition("start_stop", _LANDED, (_W.START_PENDING, _W.STOP), _D.STAY_DOWN, _O.IDLE,
                event="stop", note="{landing_reason} before take-off: staying on the ground"),
-    Transition("start_low_battery", _LANDED, (_W.START_PENDING, _W.LOW_BATTERY), _D.STAY_DOWN,
-               _O.IDLE, failsafe="low_battery", note="{battery:.0f} % < {low_battery_pct:.0f} %: take-off refused"),
+    Transition("start_no_state_timeout", _LANDED,
+               (_W.START_PENDING, _W.NO_STATE, _W.TAKEOFF_TIMED_OUT), _D.STAY_DOWN, _O.IDLE,
+               failsafe="no_vehicle_state", note="no vehicle state for {takeoff_timeout:.0f} s",
+               say="No vehicle state for {takeoff_timeout:.0f} s: not taking off"),
+    Transition("start_no_state", _LANDED, (_W.START_PENDING, _W.NO_STATE), _D.NOTHING, _O.IDLE),
+    Transition("start_refused", _LANDED, (_W.START_PENDING, _W.PREFLIGHT_REFUSED), _D.STAY_DOWN, _O.IDLE,
+               failsafe="preflight", note="{preflight}: take-off refused", say="Preflight fail: {preflight}",
+               severity=_SEV.CRITICAL),
+    Transition("start_wait_timeout", _LANDED, (_W.START_PENDING, _W.PREFLIGHT_WAITING, _W.TAKEOFF_TIMED_OUT),
+               _D.STAY_DOWN, _O.IDLE, failsafe="preflight",
+               note="{preflight} after {takeoff_timeout:.0f} s: take-off refused", say="Preflight fail: {preflight}",
+               severity=_SEV.CRITICAL),
+    Transition("start_wait", _LANDED, (_W.START_PENDING, _W.PREFLIGHT_WAITING), _D.NOTHING, _O.IDLE),
     Transition("take_off", _LANDED, (_W.START_PENDING,), _D.TAKE_OFF, reason=TAKEOFF_REASON),
     Transition("auto_disarm", _LANDED, (_W.GCS_MODE, _W.DISARM_DUE), _D.DISARM,
-               event="armed", note="disarmed after landing"),
+               event="armed", note="disarmed: {disarm_reason}", say="Disarmed: {disarm_reason}",
+               severity=_SEV.INFO),
     Transition("wait_for_gcs", _LANDED, (_W.GCS_MODE,), _D.WAIT, _O.IDLE),
     Transition("after_flight", _LANDED, (_W.ALWAYS,), _D.END, _O.IDLE),
+    # a land is asked again until the vehicle confirms it (a lost REF, an unanswered NAV_LAND)
+    Transition("land_repeat", _LANDING, (_W.LAND_REPEAT_DUE,), _D.REPEAT_LAND),
     # link loss: hover after link_timeout, land after land_timeout
     Transition("link_lost_land", FLYING, (_W.SILENT_LAND,), _D.LAND, _O.HOVER,
-               reason="link lost", failsafe="link_lost_land", note="no vehicle state for {silent:.2f} s"),
+               reason="link lost", failsafe="link_lost_land", note="no vehicle state for {silent:.2f} s",
+               say="No vehicle state for {silent:.1f} s: landing", severity=_SEV.CRITICAL),
     Transition("link_lost_hover", IN_AIR, (_W.SILENT_HOVER, _W.LINK_LOSS_NEW), _D.FLAG_LINK_LOSS,
-               failsafe="link_lost_hover", note="no vehicle state for {silent:.2f} s"),
+               failsafe="link_lost_hover", note="no vehicle state for {silent:.2f} s",
+               say="No vehicle state for {silent:.1f} s: hovering"),
     Transition("link_lost_give_up", _LANDING, (_W.SILENT_HOVER, _W.SILENT_GIVE_UP), _D.END,
-               _O.HOVER),
+               _O.HOVER, failsafe="link_lost_landing",
+               note="no vehicle state for {silent:.2f} s while landing: the vehicle's own link-loss failsafe lands it",
+               say="No vehicle state for {silent:.0f} s while landing: its own failsafe lands it",
+               severity=_SEV.CRITICAL),
     Transition("link_silent", IN_AIR, (_W.SILENT_HOVER,), _D.NOTHING, _O.HOVER),
     Transition("low_battery", FLYING, (_W.LOW_BATTERY,), _D.LAND,
-               reason="low battery", failsafe="low_battery", note="{battery:.0f} % < {low_battery_pct:.0f} %"),
+               reason="low battery", failsafe="low_battery", note="{battery:.0f} % < {low_battery_pct:.0f} %",
+               say="Low battery {battery:.0f} % < {low_battery_pct:.0f} %: landing", severity=_SEV.CRITICAL),
+    # the geofence: a breach, or a predicted one (the stopping point outside), holds or lands
+    Transition("fence_land", FLYING, (_W.FENCE_BREACH, _W.FENCE_LAND), _D.FENCE_LAND,
+               reason="geofence", failsafe="geofence_land", note="{fence}: landing",
+               say="Geofence {fence}: landing", severity=_SEV.CRITICAL),
+    Transition("fence_hold", FLYING, (_W.FENCE_BREACH,), _D.FENCE_HOLD,
+               reason="geofence", failsafe="geofence_hold", note="{fence}: holding inside it",
+               say="Geofence {fence}: holding"),
+    # the ground station's heartbeat (COM_DL_LOSS_T) -> NAV_DLL_ACT
+    Transition("gcs_lost_land", FLYING, (_W.GCS_LOST_NEW, _W.DLL_LAND), _D.GCS_LOST_LAND,
+               reason="ground station lost", failsafe="gcs_lost_land", note=_GCS_LOST + ": landing",
+               say="Ground station lost: landing", severity=_SEV.CRITICAL),
+    Transition("gcs_lost_hold", FLYING, (_W.GCS_LOST_NEW, _W.DLL_HOLD), _D.GCS_LOST_HOLD,
+               reason="ground station lost", failsafe="gcs_lost_hold", note=_GCS_LOST + ": holding",
+               say="Ground station lost: holding"),
+    Transition("gcs_lost_continue", FLYING, (_W.GCS_LOST_NEW,), _D.FLAG_GCS_LOST,
+               failsafe="gcs_lost_continue", note=_GCS_LOST + ": going on", say="Ground station lost: going on"),
+    # the offboard setpoint stream (COM_OF_LOSS_T): hold, then land after land_timeout
+    Transition("offboard_loss_land", _HOVERING, (_W.OFFBOARD_LOSS_LONG,), _D.LAND,
+               reason="offboard setpoints lost", failsafe="offboard_loss_land",
+               note="no offboard setpoint for {offboard_lost:.1f} s: landing", say="Offboard lost: landing"),
+    Transition("offboard_loss_hold", _HOVERING, (_W.OFFBOARD_LOSS_NEW,), _D.OFFBOARD_HOLD,
+               failsafe="offboard_loss_hold", note="setpoint stream lost: holding", say="Offboard lost: holding"),
     # solver fallback streak: reported once when it begins, and when it ends
     Transition("streak_begins", IN_AIR, (_W.STREAK_BEGINS,), _D.FLAG_STREAK,
-               failsafe="solver_fallback_streak", note="{fallbacks} fallbacks in a row: hover"),
+               failsafe="solver_fallback_streak", note="{fallbacks} fallbacks in a row: hover",
+               say="Controller: {fallbacks} solver fallbacks in a row: hovering"),
     Transition("streak_ends", IN_AIR, (_W.STREAK_ENDED,), _D.CLEAR_STREAK,
-               event="solver", note="solver recovered: control resumed"),
+               event="solver", note="solver recovered: control resumed", say="Controller recovered",
+               severity=_SEV.INFO),
     # TAKING_OFF
     Transition("airborne", _TAKING_OFF, (_W.AIRBORNE,), _D.HOLD_HERE, _O.HOVER,
                reason="airborne at {z:.2f} m"),
     Transition("takeoff_timeout", _TAKING_OFF, (_W.TAKEOFF_TIMED_OUT,), _D.LAND, _O.HOVER,
                reason="take-off timeout", failsafe="takeoff_timeout",
-               note="not airborne after {takeoff_timeout:.0f} s"),
+               note="not airborne after {takeoff_timeout:.0f} s",
+               say="Not airborne after {takeoff_timeout:.0f} s: landing"),
     Transition("firmware_climb", _TAKING_OFF, (_W.AUTONOMOUS_TAKEOFF,), _D.NOTHING, _O.HOVER),
     Transition("climb_streak", _TAKING_OFF, (_W.STREAK,), _D.CLIMB, _O.PROBE),
     Transition("climb", _TAKING_OFF, (_W.ALWAYS,), _D.CLIMB, _O.STEER),
-    # LANDING
+    # LANDING (never over while the vehicle may be airborne: the land goes on, repeated above)
     Transition("touch_down", _LANDING, (_W.TOUCHED_DOWN,), _D.TOUCH_DOWN, _O.IDLE,
                reason="touch-down"),
-    Transition("land_wait_over", _LANDING, (_W.LAND_WAIT_OVER,), _D.STOP_WAITING, _O.HOVER,
-               event="land_wait", note="gave up waiting for LANDED"),
+    Transition("land_wait_over", _LANDING, (_W.LAND_WAIT_OVER, _W.LAND_WAIT_NEW), _D.FLAG_LAND_WAIT,
+               event="land_wait", note="no touch-down {land_wait:g} s after the land command: still landing",
+               say="No touch-down {land_wait:g} s after land: still landing"),
+    Transition("land_wait_stop", _LANDING, (_W.LAND_WAIT_OVER, _W.STOP), _D.END, _O.HOVER,
+               event="land_wait", note="closing {land_wait:g} s after the land command, touch-down not confirmed",
+               say="Closing: touch-down not confirmed", severity=_SEV.CRITICAL),
     Transition("landing", _LANDING, (_W.ALWAYS,), _D.NOTHING, _O.HOVER),
     # MISSION (an uploaded mission advances on arrival, and ends holding unless it lands or returns)
     Transition("mission_progress", _MISSION, (_W.PLAN,), _D.ADVANCE_MISSION),
@@ -294,7 +414,7 @@ TRANSITIONS: tuple[Transition, ...] = (
 @dataclass(frozen=True)
 class FailsafeDoc:
     """A failsafe as the README's table shows it: ``trigger`` (a template over ``FlightConfig``'s
-    fields), ``action``, and the failsafe kinds it records."""
+    fields and the module's defaults), ``action``, and the failsafe kinds it records."""
 
     kinds: tuple[str, ...]
     trigger: str
@@ -302,30 +422,62 @@ class FailsafeDoc:
 
     def row(self, cfg: FlightConfig | None = None) -> tuple[str, str, str]:
         """(trigger, action, kinds) as the README table's cells."""
-        trigger = self.trigger.format(**asdict(cfg if cfg is not None else FlightConfig()))
+        c = cfg if cfg is not None else FlightConfig()
+        fields = {**{k: v for k, v in asdict(c).items() if k != "geofence"},
+                  "max_distance": c.geofence.max_distance, "max_altitude": c.geofence.max_altitude,
+                  "com_of_loss_t": COM_OF_LOSS_T, "com_dl_loss_t": COM_DL_LOSS_T}
+        trigger = self.trigger.format(**fields)
         return trigger, self.action, ", ".join(f"`{k}`" for k in self.kinds)
 
 
-# every failsafe kind of TRANSITIONS, in the order the README lists them
+KILL_FAILSAFES = ("kill",)
+"""The failsafe kinds recorded outside the table (:meth:`FlightSupervisor.kill`, a ground station's order)."""
+
+# every failsafe kind of TRANSITIONS and KILL_FAILSAFES, in the order the README lists them
 FAILSAFES: tuple[FailsafeDoc, ...] = (
     FailsafeDoc(("link_lost_hover",), "no vehicle state for `link_timeout` ({link_timeout:g} s)",
                 "hover command (never a stale setpoint)"),
     FailsafeDoc(("link_lost_land",), "no vehicle state for `land_timeout` ({land_timeout:g} s)", "land"),
+    FailsafeDoc(("link_lost_landing",), "no vehicle state while landing for `land_timeout` + `land_wait` "
+                "({land_timeout:g} + {land_wait:g} s)", "stop waiting: the land command stands, the vehicle's "
+                "own link-loss failsafe lands it"),
     FailsafeDoc(("solver_fallback_streak",), "`fallback_streak` ({fallback_streak}) consecutive solver fallbacks",
                 "hover until the solver recovers"),
-    FailsafeDoc(("low_battery",), "battery below `low_battery_pct` ({low_battery_pct:g} %)",
-                "land; on the ground, take-off refused"),
-    FailsafeDoc(("stop",), "Ctrl-C / SIGTERM", "land, then exit cleanly (before take-off: stay on the ground)"),
+    FailsafeDoc(("low_battery",), "battery below `low_battery_pct` ({low_battery_pct:g} %) in the air", "land"),
+    FailsafeDoc(("preflight",), "a pre-flight check fails at a start (battery below `min_battery_pct` "
+                "({min_battery_pct:g} %), no fresh state, link, position source, geofence, emergency, flat trim)",
+                "stay on the ground; to a ground station: DENIED + STATUSTEXT \"Preflight fail: ...\""),
+    FailsafeDoc(("geofence_hold", "geofence_land"), "outside the geofence (`max_distance` {max_distance:g} m, "
+                "`max_altitude` {max_altitude:g} m, uploaded zones), or the stopping point is",
+                "`[geofence] action`: hold at the nearest point inside, or land"),
+    FailsafeDoc(("stop",), "Ctrl-C / SIGTERM / SIGHUP, an error in the loop or a helper thread",
+                "land, then exit cleanly (before take-off: stay on the ground)"),
     FailsafeDoc(("takeoff_timeout",), "not airborne `takeoff_timeout` ({takeoff_timeout:g} s) after take-off",
                 "land"),
     FailsafeDoc(("no_vehicle_state",), "no vehicle state for `takeoff_timeout` ({takeoff_timeout:g} s) before take-off",
                 "stay on the ground, exit"),
     FailsafeDoc(("emergency",), "the vehicle reports an emergency (motors cut)", "EMERGENCY: send nothing, exit"),
+    FailsafeDoc(("kill",), "a ground station's kill: ARM_DISARM with 21196, DO_FLIGHTTERMINATION",
+                "motors stopped through the link (EMERGENCY), exit"),
+    FailsafeDoc(("offboard_loss_hold", "offboard_loss_land"),
+                "offboard setpoint stream lost for COM_OF_LOSS_T ({com_of_loss_t:g} s, `--gcs`)",
+                "hold, then land after `land_timeout`"),
+    FailsafeDoc(tuple(f"gcs_lost_{a}" for a in DLL_ACTIONS),
+                "GCS heartbeat lost for COM_DL_LOSS_T ({com_dl_loss_t:g} s, `--gcs`)",
+                "NAV_DLL_ACT: " + ", ".join(f"{i} {a}" + (" (default)" if i == NAV_DLL_ACT else "")
+                                            for i, a in enumerate(DLL_ACTIONS))),
 )
 
 
 class FlightSupervisor(Reference):
-    """Decides each iteration; also the loop's setpoint source (``Reference``)."""
+    """Decides each iteration; also the loop's setpoint source (``Reference``).
+
+    What the pilot must be told (every failsafe, every refusal, with a :class:`Severity`) goes to each
+    of :attr:`listeners` as ``(severity, text)``: the ground-station bridge sends it as STATUSTEXT, ``fly``
+    prints it on the terminal; the same text is in the flight's events. The ground-station bridge
+    sets :attr:`offboard_stale`, :attr:`gcs_lost` and :attr:`dll_action` before each period: the
+    rows of :data:`TRANSITIONS` act on them.
+    """
 
     def __init__(self, cfg: FlightConfig, mission: MissionReference | None, autonomous_takeoff: bool,
                  gcs_mode: bool = False) -> None:
@@ -347,22 +499,53 @@ class FlightSupervisor(Reference):
         self.stop_requested = False
         self.failsafes: list[str] = []
         self.landing_reason = ""
+        self.geofence: Geofence = cfg.geofence
+        """The geofence in force: ``[geofence]`` of flight.toml plus the zones a ground station uploaded."""
+        self.listeners: list[Callable[[Severity, str], None]] = []
+        self.position_check: Callable[[], tuple[bool, str]] | None = None
+        """With ``--position``: (healthy, why) of the position source, for the pre-flight checks."""
+        # set by the ground-station bridge each period (the rows act on them)
+        self.offboard_stale = False  # the offboard setpoint stream is older than COM_OF_LOSS_T
+        self.gcs_lost = False  # no ground-station heartbeat for COM_DL_LOSS_T
+        self.dll_action = NAV_DLL_ACT  # NAV_DLL_ACT: what a GCS loss does
+        self.com_dl_loss_t = COM_DL_LOSS_T
         self._loop: Loop | None = None
         self._fallbacks_in_row = 0
         self._link_hover = False
         self.done = False
         self._streak_reported = False
-        self._start_pending = False  # take off at the first fresh vehicle state (pre-flight checks)
+        self._start_pending = False  # take off once a fresh vehicle state passes the pre-flight checks
         self.fired: tuple[str, ...] = ()  # the names of the rows that fired in the last period
         self._mission_started = False  # the mission starts once; after an interruption only the GCS resumes it
+        self._meas_t = -math.inf  # when the last vehicle state arrived
+        self._checks: tuple[float, tuple[Check, ...]] | None = None  # this period's pre-flight checks
+        self._disarm_at: float | None = None  # auto-disarm then (after touch-down; after an arm without take-off)
+        self._disarm_reason = ""
+        self._land_sent_t = -math.inf  # the last land command
+        self._land_wait_told = False
+        self._fence_breach: str | None = None  # this period: the fence broken (or about to be), None: inside
+        self._fence_told = False  # a breach is reported (until FENCE_CLEAR_S without one)
+        self._fence_clear_since = 0.0
+        self._setpoint_fenced = False  # an offboard setpoint was held at the fence (reported once)
+        self._gcs_lost_acted = False
+        self._offboard_lost_since: float | None = None
+        self._action_error = ""  # the last flight action's failure
 
     # Reference interface: the loop asks for the setpoint of the current mode
     def at(self, t: float) -> Setpoint:
         if self.state == FlightState.MISSION and self.mission is not None:
-            return self.mission.at(t)
+            return self._fenced(self.mission.at(t))
         if self.hold is not None:
-            return Setpoint(round(t * 1e6), self.hold.x, self.hold.y, self.hold.z, self.hold.yaw)
+            return self._fenced(Setpoint(round(t * 1e6), self.hold.x, self.hold.y, self.hold.z, self.hold.yaw))
         return Setpoint(round(t * 1e6), 0.0, 0.0, self.takeoff_alt)
+
+    def _fenced(self, sp: Setpoint) -> Setpoint:
+        """``sp`` moved inside the geofence (FENCE_MARGIN to spare), when it is not."""
+        fence = self.geofence
+        if not fence.enabled:
+            return sp
+        p, moved = fence.limit((sp.x, sp.y, sp.z), FENCE_MARGIN)
+        return sp if moved is None else Setpoint(sp.t_us, p[0], p[1], p[2], sp.yaw)
 
     def attach(self, loop: Loop) -> None:
         self._loop = loop
@@ -370,6 +553,10 @@ class FlightSupervisor(Reference):
     def _event(self, kind: str, detail: str = "") -> None:
         if self._loop is not None:
             self._loop.event(kind, detail)
+
+    def _notify(self, severity: Severity, text: str) -> None:
+        for listener in self.listeners:
+            listener(severity, text)
 
     def transition(self, t: float, new: FlightState, why: str = "") -> None:
         if new == self.state:
@@ -381,8 +568,10 @@ class FlightSupervisor(Reference):
         self.state_since = t
 
     def request_stop(self, why: str = "stop requested") -> None:
+        """End the flight: land (before take-off: stay down). A second request changes nothing."""
+        if not self.stop_requested:
+            self.landing_reason = why
         self.stop_requested = True
-        self.landing_reason = why
 
     def observe_result(self, fallbacks: int) -> None:
         self._fallbacks_in_row = self._fallbacks_in_row + 1 if fallbacks else 0
@@ -391,17 +580,31 @@ class FlightSupervisor(Reference):
         if self.state in (FlightState.LANDING, FlightState.LANDED, FlightState.EMERGENCY):
             return
         self._action("land")
+        self._land_sent_t = t
+        self._land_wait_told = False
         self.offboard = False  # a landing ends offboard control (no offboard-loss failsafe after it)
+        self._offboard_lost_since = None
         self.transition(t, FlightState.LANDING, why)
 
-    def _failsafe(self, t: float, kind: str, detail: str) -> None:
+    def _failsafe(self, t: float, kind: str, detail: str, severity: Severity = Severity.WARNING,
+                  say: str = "") -> None:
         self.failsafes.append(kind)
         self._event("failsafe", f"{kind}: {detail}")
+        self._notify(severity, say or f"{kind}: {detail}")
+
+    def _refused(self, what: str, why: str) -> str:
+        """A ground station's request refused: logged, told, and ``why`` returned (the ACK is DENIED)."""
+        self._event("refused", f"{what}: {why}")
+        preflight = why.startswith("Preflight fail")
+        self._notify(Severity.CRITICAL if preflight else Severity.WARNING,
+                     why if preflight else f"{what} refused: {why}")
+        return why
 
     def start(self, t: float) -> None:
         """Begin the flight: take off now, or in GCS mode wait on the ground for the ground station."""
         self.last_fresh_t = t
         self.last_state_t = t
+        self.state_since = t
         if self.stop_requested:  # Ctrl-C while the link was opening: never spin the motors up
             self._event("stop", f"{self.landing_reason} before take-off: staying on the ground")
             self.done = True
@@ -422,35 +625,84 @@ class FlightSupervisor(Reference):
             return True
         except Exception as exc:  # noqa: BLE001 - a failed action is a failsafe matter, not a crash
             self._event("action_error", f"{name}: {type(exc).__name__}: {exc}")
+            self._action_error = f"{type(exc).__name__}: {exc}"
             return False
 
     def _takeoff(self, t: float, why: str) -> None:
         self._action("arm")
         self._action("takeoff")
+        self._disarm_at = None
         self.transition(t, FlightState.TAKING_OFF, why)
 
-    # -- ground-station requests (flightctl.fly applies GcsFace requests through these) -----------
+    # -- pre-flight checks ----------------------------------------------------------------------------
+    def preflight(self, t: float) -> tuple[Check, ...]:
+        """The pre-flight checks (:mod:`flightctl.runtime.preflight`) against what is known at ``t``."""
+        cached = self._checks
+        if cached is not None and cached[0] == t:
+            return cached[1]
+        link = self._loop.transport if self._loop is not None else None
+        m = self.last_meas
+        checks = run_checks(PreflightInputs(
+            state=m, state_age=t - self._meas_t if m is not None else math.inf,
+            link_open=link is not None and link.is_open, link_lost=link is not None and link.link_lost,
+            position=self.position_check() if self.position_check is not None else None,
+            geofence=self.geofence, flat_trim=link.flat_trim if link is not None else None,
+            in_emergency=self.state == FlightState.EMERGENCY, min_battery_pct=self.cfg.min_battery_pct,
+            max_state_age=max(self.cfg.link_timeout, 0.05)))
+        self._checks = (t, checks)
+        return checks
+
+    def can_start(self, t: float) -> str:
+        """"" when every pre-flight check passes at ``t``, else the refusal ("Preflight fail: ...")."""
+        bad = first_failure(self.preflight(t))
+        return "" if bad is None else bad.text
+
+    # -- ground-station requests (flightctl.gcs.bridge applies GcsFace requests through these) --------
     def gcs_arm(self, t: float, arm: bool) -> str:
-        """Arm/disarm; returns "" when done or the reason it was refused."""
+        """Arm/disarm; returns "" when done or the reason it was refused (logged and told)."""
         if arm:
             if self.state == FlightState.EMERGENCY:
-                return "emergency"
+                return self._refused("Arm", "emergency")
+            if self.state == FlightState.LANDED:
+                why = self.can_start(t)
+                if why:
+                    return self._refused("Arm", why)
             if not self.armed:
                 self.armed = True
                 self._event("armed", "armed by the ground station")
+            if self.state == FlightState.LANDED:  # disarmed again unless a take-off follows (COM_DISARM_PRFLT)
+                self._disarm_at = t + self.cfg.arm_timeout
+                self._disarm_reason = f"no take-off {self.cfg.arm_timeout:g} s after arming"
             return ""
         if self.state not in (FlightState.LANDED,):
-            return "cannot disarm in the air"
+            return self._refused("Disarm", "in the air (land first, or kill)")
         if self.armed:
             self.armed = False
+            self._disarm_at = None
             self._event("armed", "disarmed by the ground station")
+        return ""
+
+    def kill(self, t: float, who: str) -> str:
+        """Stop the motors now, wherever the vehicle is (the link's ``emergency()``): "" once the link has
+        been told, else why not. The flight state becomes EMERGENCY; the log says who killed it."""
+        if not self._action("emergency"):
+            return self._refused("Kill", f"the link did not take it ({self._action_error})")
+        self._failsafe(t, "kill", f"motors stopped by {who}", Severity.EMERGENCY, f"Kill: motors stopped by {who}")
+        self.armed = False
+        self._disarm_at = None
+        self.transition(t, FlightState.EMERGENCY, f"kill by {who}")
         return ""
 
     def gcs_takeoff(self, t: float, altitude: float | None) -> str:
         if not self.armed:
-            return "not armed"
+            return self._refused("Takeoff", "not armed")
         if self.state != FlightState.LANDED:
-            return "" if self.state in (FlightState.TAKING_OFF, FlightState.HOVERING) else "busy"
+            if self.state in (FlightState.TAKING_OFF, FlightState.HOVERING):
+                return ""
+            return self._refused("Takeoff", f"busy ({self.state.value})")
+        why = self.can_start(t)
+        if why:
+            return self._refused("Takeoff", why)
         self.takeoff_alt = self.cfg.takeoff_altitude if altitude is None else altitude
         self.hold = None
         self._takeoff(t, TAKEOFF_REASON.format(takeoff_alt=self.takeoff_alt))
@@ -468,38 +720,42 @@ class FlightSupervisor(Reference):
             self.mission.start(t, pos, yaw)
         self._mission_started = True
         self.offboard = False
+        self._offboard_lost_since = None
         self.transition(t, FlightState.MISSION, why)
 
     def gcs_start_mission(self, t: float) -> str:
         """AUTO.MISSION / MISSION_START: fly the mission; "" or why not. Hovering: now (an uploaded one
         from its current item). On the ground, armed: take off (to the altitude of a first NAV_TAKEOFF,
-        else the configured one), then start once airborne and settled, like a TOML mission."""
+        else the configured one), then start once airborne and settled, like a TOML mission. The
+        pre-flight checks run first, in the air too."""
         if self.mission is None:
-            return "no mission"
+            return self._refused("Mission", "no mission")
         if self.state == FlightState.MISSION:
             return ""
+        if self.state not in (FlightState.HOVERING, FlightState.TAKING_OFF, FlightState.LANDED):
+            return self._refused("Mission", f"busy ({self.state.value})")
+        if self.state == FlightState.LANDED and not self.armed:
+            return self._refused("Mission", "not armed")
+        why = self.can_start(t)
+        if why:
+            return self._refused("Mission", why)
         if self.state == FlightState.HOVERING:
             self.start_mission(t, "mission started by the ground station")
-            return ""
-        if self.state == FlightState.TAKING_OFF:
+        elif self.state == FlightState.TAKING_OFF:
             self._mission_started = False  # starts once airborne and settled
-            return ""
-        if self.state == FlightState.LANDED:
-            if not self.armed:
-                return "not armed"
+        else:
             alt = self.mission.takes_off_to if isinstance(self.mission, PlanReference) else None
             self.takeoff_alt = alt if alt is not None else self.cfg.takeoff_altitude
             self.hold = None
             self._mission_started = False
             self._takeoff(t, TAKEOFF_REASON.format(takeoff_alt=self.takeoff_alt) + " for the mission")
-            return ""
-        return f"busy ({self.state.value})"
+        return ""
 
     def gcs_set_mission(self, t: float, plan: PlanReference) -> str:
         """An uploaded mission replaces the current one (never while it is flown); it waits for
         AUTO.MISSION."""
         if self.state == FlightState.MISSION:
-            return "flying a mission"
+            return self._refused("Mission", "flying a mission")
         self.mission = plan
         self._mission_started = True  # an uploaded mission never starts by itself
         self._event("mission", f"uploaded by the ground station: {len(plan.steps)} items")
@@ -507,20 +763,28 @@ class FlightSupervisor(Reference):
 
     def gcs_clear_mission(self, t: float) -> str:
         if self.state == FlightState.MISSION:
-            return "flying a mission"
+            return self._refused("Mission clear", "flying a mission")
         if self.mission is not None:
             self.mission = None
             self._event("mission", "cleared by the ground station")
+        return ""
+
+    def gcs_set_fence(self, t: float, zones: tuple[Zone, ...]) -> str:
+        """A ground station's fence zones (MAV_MISSION_TYPE_FENCE) replace the uploaded ones; the
+        ``[geofence]`` limits stay."""
+        self.geofence = self.geofence.with_zones(zones)
+        self._checks = None
+        self._event("geofence", f"{len(zones)} zones from the ground station: {self.geofence.describe()}")
         return ""
 
     def gcs_set_current(self, t: float, seq: int) -> str:
         """MISSION_SET_CURRENT: the uploaded mission goes on from item ``seq`` (at once in MISSION)."""
         plan = self.mission
         if not isinstance(plan, PlanReference):
-            return "only an uploaded mission can jump to an item"
+            return self._refused("Set current item", "only an uploaded mission can jump to an item")
         index = plan.index_of(seq)
         if index is None:
-            return f"no item {seq}"
+            return self._refused("Set current item", f"no item {seq}")
         m = self.last_meas
         plan.set_current(index, t, m.position if m is not None else (0.0, 0.0, self.takeoff_alt))
         self._event("mission", f"current item {seq}")
@@ -530,13 +794,26 @@ class FlightSupervisor(Reference):
         self._land(t, "ground station")
 
     def gcs_setpoint(self, t: float, sp: Setpoint) -> str:
-        """Offboard position setpoint: moves the hold point (interrupts a mission)."""
+        """Offboard position setpoint: moves the hold point (interrupts a mission). A setpoint outside
+        the geofence is held at the fence, and that is told once (until a setpoint inside comes)."""
         if self.state not in (FlightState.HOVERING, FlightState.MISSION):
             return f"setpoint ignored in {self.state.value}"
         if self.state == FlightState.MISSION:
             self.transition(t, FlightState.HOVERING, "mission interrupted by the ground station")
-        self.hold = sp
+        fenced = self._fenced(sp)
+        if fenced is not sp:
+            if not self._setpoint_fenced:
+                self._setpoint_fenced = True
+                where = self.geofence.breach((sp.x, sp.y, sp.z), FENCE_MARGIN) or "geofence"
+                text = (f"setpoint ({sp.x:+.1f}, {sp.y:+.1f}, {sp.z:+.1f}) m outside the geofence ({where}): "
+                        f"held at ({fenced.x:+.1f}, {fenced.y:+.1f}, {fenced.z:+.1f}) m")
+                self._event("geofence", text)
+                self._notify(Severity.WARNING, f"Setpoint held at the geofence ({where})")
+        else:
+            self._setpoint_fenced = False
+        self.hold = fenced
         self.offboard = True
+        self._offboard_lost_since = None
         return ""
 
     def gcs_hold(self, t: float, why: str) -> None:
@@ -548,16 +825,34 @@ class FlightSupervisor(Reference):
             self.hold = Setpoint(round(t * 1e6), m.position[0], m.position[1], max(m.position[2], 0.3),
                                  m.attitude[2])
         self.offboard = False
+        self._offboard_lost_since = None
 
     def decide(self, t: float, meas: VehicleState | None) -> Decision:
         """This period's decision: the first row of :data:`TRANSITIONS` that ends it (see there)."""
         if self.last_state_t is not None:
             self.time_in_state[self.state.value] += t - self.last_state_t
         self.last_state_t = t
+        self._checks = None  # the pre-flight checks are run again with this period's state
         if meas is not None:
             self.last_fresh_t = t
+            self._meas_t = t
             self.last_meas = meas
+            if self.state in IN_AIR:
+                self._watch_fence(t, meas)
         return self._run(_Period(t, meas, t - self.last_fresh_t), _ROWS_AFTER[self.state, -1], [])
+
+    def _watch_fence(self, t: float, m: VehicleState) -> None:
+        """This period's breach (or predicted breach); a reported one is forgotten after FENCE_CLEAR_S
+        without one."""
+        fence = self.geofence
+        if not fence.enabled:
+            self._fence_breach = None
+            return
+        self._fence_breach = fence.breach(m.position) or fence.predicted_breach(m.position, m.velocity, FENCE_DECEL)
+        if self._fence_breach is not None:
+            self._fence_clear_since = t
+        elif self._fence_told and t - self._fence_clear_since >= FENCE_CLEAR_S:
+            self._fence_told = False
 
     def _run(self, now: _Period, rows: tuple[_Compiled, ...], fired: list[str]) -> Decision:
         """Try ``rows`` (of the current state) in order; see :data:`TRANSITIONS`."""
@@ -569,9 +864,12 @@ class FlightSupervisor(Reference):
             else:
                 fired.append(row.name)
                 if row.failsafe:
-                    self._failsafe(now.t, row.failsafe, self._text(row.note, now))
+                    self._failsafe(now.t, row.failsafe, self._text(row.note, now), row.severity,
+                                   self._text(row.say, now))
                 elif row.event:
                     self._event(row.event, self._text(row.note, now))
+                    if row.say:
+                        self._notify(row.severity, self._text(row.say, now))
                 action(self, now.t, self._text(row.reason, now) if row.reason else "")
                 if row.out is not _NEXT:
                     self.fired = tuple(fired)
@@ -601,6 +899,7 @@ class FlightSupervisor(Reference):
     def _fields(self, now: _Period) -> dict[str, object]:
         """What the texts of a row may name."""
         cfg, m = self.cfg, self.last_meas
+        bad = first_failure(self.preflight(now.t)) if self._start_pending else None
         return {
             "silent": now.silent,
             "battery": now.meas.battery_pct if now.meas is not None else math.nan,
@@ -611,6 +910,12 @@ class FlightSupervisor(Reference):
             "z": m.position[2] if m is not None else math.nan,
             "landing_reason": self.landing_reason,
             "mission": self.mission.name if self.mission is not None else "",
+            "preflight": bad.detail if bad is not None else "",
+            "disarm_reason": self._disarm_reason,
+            "land_wait": cfg.land_wait,
+            "fence": self._fence_breach or "",
+            "com_dl_loss_t": self.com_dl_loss_t,
+            "offboard_lost": now.t - self._offboard_lost_since if self._offboard_lost_since is not None else 0.0,
         }
 
     def _text(self, template: str, now: _Period) -> str:
@@ -624,6 +929,7 @@ class FlightSupervisor(Reference):
         self._link_hover = False
 
     def _do_emergency(self, t: float, why: str) -> None:
+        self.armed = False
         self.transition(t, FlightState.EMERGENCY, why)
 
     def _do_end(self, t: float, why: str) -> None:
@@ -638,7 +944,8 @@ class FlightSupervisor(Reference):
         self._takeoff(t, why)
 
     def _do_disarm(self, t: float, why: str) -> None:
-        self.armed = False  # auto-disarm after touch-down, like PX4
+        self.armed = False  # auto-disarm after touch-down, or after an arm with no take-off, like PX4
+        self._disarm_at = None
 
     def _do_wait(self, t: float, why: str) -> None:
         self.done = self.stop_requested
@@ -646,8 +953,51 @@ class FlightSupervisor(Reference):
     def _do_land(self, t: float, why: str) -> None:
         self._land(t, why)
 
+    def _do_repeat_land(self, t: float, why: str) -> None:
+        self._action("land")
+        self._land_sent_t = t
+
     def _do_flag_link_loss(self, t: float, why: str) -> None:
         self._link_hover = True
+
+    def _do_flag_land_wait(self, t: float, why: str) -> None:
+        self._land_wait_told = True
+
+    def _do_fence_hold(self, t: float, why: str) -> None:
+        m = self.last_meas
+        assert m is not None  # a breach is seen in a vehicle state
+        self._fence_told = True
+        p, _ = self.geofence.limit(m.position, FENCE_MARGIN)
+        self.hold = Setpoint(round(t * 1e6), p[0], p[1], max(p[2], 0.3), m.attitude[2])
+        self.offboard = False
+        self._offboard_lost_since = None
+        self.transition(t, FlightState.HOVERING, why)
+
+    def _do_fence_land(self, t: float, why: str) -> None:
+        self._fence_told = True
+        self._land(t, why)
+
+    def _do_gcs_lost_hold(self, t: float, why: str) -> None:
+        self._gcs_lost_acted = True
+        self.gcs_hold(t, why)
+
+    def _do_gcs_lost_land(self, t: float, why: str) -> None:
+        self._gcs_lost_acted = True
+        self._land(t, why)
+
+    def _do_flag_gcs_lost(self, t: float, why: str) -> None:
+        self._gcs_lost_acted = True
+
+    def _do_clear_gcs_lost(self, t: float, why: str) -> None:
+        self._gcs_lost_acted = False
+
+    def _do_offboard_hold(self, t: float, why: str) -> None:
+        self.gcs_hold(t, "offboard setpoint stream lost")
+        self.offboard = True  # still following the stream once it is back (cleared by a land)
+        self._offboard_lost_since = t
+
+    def _do_clear_offboard_loss(self, t: float, why: str) -> None:
+        self._offboard_lost_since = None
 
     def _do_flag_streak(self, t: float, why: str) -> None:
         self._streak_reported = True
@@ -684,9 +1034,8 @@ class FlightSupervisor(Reference):
 
     def _do_touch_down(self, t: float, why: str) -> None:
         self.transition(t, FlightState.LANDED, why)
-        self._do_stop_waiting(t, why)
-
-    def _do_stop_waiting(self, t: float, why: str) -> None:
+        self._disarm_at = t + self.cfg.land_disarm
+        self._disarm_reason = f"{self.cfg.land_disarm:g} s after touch-down"
         self.done = not self.gcs_mode or self.stop_requested
 
 
@@ -709,6 +1058,20 @@ def _mission_finished(s: FlightSupervisor, p: _Period) -> bool:
     return p.t >= s.mission.finished_at
 
 
+def _preflight_refused(s: FlightSupervisor, p: _Period) -> bool:
+    bad = first_failure(s.preflight(p.t))
+    return bad is not None and not bad.transient
+
+
+def _preflight_waiting(s: FlightSupervisor, p: _Period) -> bool:
+    return first_failure(s.preflight(p.t)) is not None
+
+
+def _land_repeat_due(s: FlightSupervisor, p: _Period) -> bool:
+    m = s.last_meas
+    return p.t - s._land_sent_t >= LAND_REPEAT_S and not (m is not None and m.landed)
+
+
 _CONDITIONS: dict[When, Callable[[FlightSupervisor, _Period], bool]] = {
     When.ALWAYS: lambda s, p: True,
     When.STATE_BACK: lambda s, p: p.meas is not None and s._link_hover,
@@ -717,15 +1080,28 @@ _CONDITIONS: dict[When, Callable[[FlightSupervisor, _Period], bool]] = {
     When.NO_STOP: lambda s, p: not s.stop_requested,
     When.START_PENDING: lambda s, p: s._start_pending,
     When.NO_STATE: lambda s, p: p.meas is None,
+    When.PREFLIGHT_REFUSED: _preflight_refused,
+    When.PREFLIGHT_WAITING: _preflight_waiting,
     When.TAKEOFF_TIMED_OUT: lambda s, p: p.t - s.state_since > s.cfg.takeoff_timeout,
     When.LOW_BATTERY: lambda s, p: p.meas is not None and p.meas.battery_pct < s.cfg.low_battery_pct,
     When.GCS_MODE: lambda s, p: s.gcs_mode,
     When.STANDALONE: lambda s, p: not s.gcs_mode,
-    When.DISARM_DUE: lambda s, p: s.armed and s.state_since > 0 and p.t - s.state_since > 0.5,
+    When.DISARM_DUE: lambda s, p: s.armed and s._disarm_at is not None and p.t >= s._disarm_at,
     When.SILENT_HOVER: lambda s, p: p.silent >= s.cfg.link_timeout,
     When.SILENT_LAND: lambda s, p: p.silent >= s.cfg.land_timeout,
     When.SILENT_GIVE_UP: lambda s, p: p.silent >= s.cfg.land_timeout + s.cfg.land_wait,
     When.LINK_LOSS_NEW: lambda s, p: not s._link_hover,
+    When.LAND_REPEAT_DUE: _land_repeat_due,
+    When.FENCE_BREACH: lambda s, p: s._fence_breach is not None and not s._fence_told,
+    When.FENCE_LAND: lambda s, p: s.geofence.action == "land",
+    When.GCS_LOST_NEW: lambda s, p: s.gcs_lost and not s._gcs_lost_acted,
+    When.GCS_BACK: lambda s, p: s._gcs_lost_acted and not s.gcs_lost,
+    When.DLL_HOLD: lambda s, p: s.dll_action == 1,
+    When.DLL_LAND: lambda s, p: s.dll_action == 2,
+    When.OFFBOARD_LOSS_NEW: lambda s, p: s.offboard and s.offboard_stale and s._offboard_lost_since is None,
+    When.OFFBOARD_LOSS_LONG: lambda s, p: (s.offboard and s.offboard_stale and s._offboard_lost_since is not None
+                                           and p.t - s._offboard_lost_since >= s.cfg.land_timeout),
+    When.OFFBOARD_BACK: lambda s, p: s._offboard_lost_since is not None and not s.offboard_stale,
     When.STREAK: lambda s, p: s._fallbacks_in_row >= s.cfg.fallback_streak,
     When.STREAK_BEGINS: lambda s, p: s._fallbacks_in_row == s.cfg.fallback_streak and not s._streak_reported,
     When.STREAK_ENDED: lambda s, p: s._fallbacks_in_row < s.cfg.fallback_streak and s._streak_reported,
@@ -739,6 +1115,7 @@ _CONDITIONS: dict[When, Callable[[FlightSupervisor, _Period], bool]] = {
     When.MISSION_HOLDS: lambda s, p: isinstance(s.mission, PlanReference) and not s.mission.lands_at_end,
     When.TOUCHED_DOWN: lambda s, p: s.last_meas is not None and s.last_meas.landed,
     When.LAND_WAIT_OVER: lambda s, p: p.t - s.state_since > s.cfg.land_wait,
+    When.LAND_WAIT_NEW: lambda s, p: not s._land_wait_told,
 }
 _ACTIONS: dict[Do, Callable[[FlightSupervisor, float, str], None]] = {
     d: getattr(FlightSupervisor, f"_do_{d.value}") for d in Do

@@ -208,10 +208,10 @@ def test_protocol_edge_cases_on_the_wire(station) -> None:
     t_stall = time.monotonic()
     ack = st.wait("MISSION_ACK", timeout=5.0)
     assert ack.type == mav.MAV_MISSION_OPERATION_CANCELLED and 2.5 < time.monotonic() - t_stall < 4.5
-    # a fence upload is refused, never silently
-    st.mav.mission_count_send(1, 1, 4, mav.MAV_MISSION_TYPE_FENCE)
+    # a rally-point upload is refused, never silently
+    st.mav.mission_count_send(1, 1, 4, mav.MAV_MISSION_TYPE_RALLY)
     ack = st.wait("MISSION_ACK")
-    assert (ack.type, ack.mission_type) == (mav.MAV_MISSION_UNSUPPORTED, mav.MAV_MISSION_TYPE_FENCE)
+    assert (ack.type, ack.mission_type) == (mav.MAV_MISSION_UNSUPPORTED, mav.MAV_MISSION_TYPE_RALLY)
     # a good upload then a download round trip, item by item
     assert st.upload(FLIGHT).type == mav.MAV_MISSION_ACCEPTED
     st.mav.mission_request_list_send(1, 1, 0)

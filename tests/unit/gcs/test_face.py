@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import common as m
 from flightctl.gcs import (
     Arm,
     GcsFace,
+    Kill,
     Land,
     ParamSet,
     ParamSpec,
@@ -259,7 +260,12 @@ def test_telemetry_streams_are_ned(face: GcsFace, gcs: Gcs) -> None:
         (m.MAV_CMD_COMPONENT_ARM_DISARM, (1,), {"can_arm": False}, m.MAV_RESULT_DENIED, None),
         (m.MAV_CMD_COMPONENT_ARM_DISARM, (0,), ARMED, m.MAV_RESULT_ACCEPTED, Arm(False)),
         (m.MAV_CMD_COMPONENT_ARM_DISARM, (0,), HOVER, m.MAV_RESULT_DENIED, None),
-        (m.MAV_CMD_COMPONENT_ARM_DISARM, (0, 21196), HOVER, m.MAV_RESULT_ACCEPTED, Arm(False, force=True)),
+        (m.MAV_CMD_COMPONENT_ARM_DISARM, (0, 21196), HOVER, m.MAV_RESULT_ACCEPTED,
+         Kill("the ground station (force disarm)")),
+        (m.MAV_CMD_COMPONENT_ARM_DISARM, (0, 21196), ARMED, m.MAV_RESULT_ACCEPTED, Arm(False, force=True)),
+        (m.MAV_CMD_DO_FLIGHTTERMINATION, (1,), HOVER, m.MAV_RESULT_ACCEPTED,
+         Kill("the ground station (flight termination)")),
+        (m.MAV_CMD_DO_FLIGHTTERMINATION, (0,), HOVER, m.MAV_RESULT_FAILED, None),
         (m.MAV_CMD_COMPONENT_ARM_DISARM, (3,), {}, m.MAV_RESULT_DENIED, None),
         (m.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 1.5), ARMED, m.MAV_RESULT_ACCEPTED, Takeoff(1.5)),
         (m.MAV_CMD_NAV_TAKEOFF, (math.nan,) * 7, ARMED, m.MAV_RESULT_ACCEPTED, Takeoff(None)),
@@ -354,7 +360,7 @@ def test_mission_ftp_timesync_ping(face: GcsFace, gcs: Gcs) -> None:
     for mt in (0, 1, 2):
         gcs.send(gcs.mav.mission_request_list_encode(1, 1, mt), 1)
     gcs.send(gcs.mav.mission_count_encode(1, 1, 3, 0), 1)  # an upload begins: item 0 is requested
-    gcs.send(gcs.mav.mission_count_encode(1, 1, 3, 1), 1)  # no fence: refused, never silently
+    gcs.send(gcs.mav.mission_count_encode(1, 1, 3, 2), 1)  # no rally points: refused, never silently
     gcs.send(gcs.mav.mission_clear_all_encode(1, 1, 0), 1)
     gcs.send(gcs.mav.timesync_encode(0, 123456), 1)
     gcs.send(gcs.mav.ping_encode(777, 5, 0, 0), 1)
@@ -368,7 +374,7 @@ def test_mission_ftp_timesync_ping(face: GcsFace, gcs: Gcs) -> None:
     (req, _), = of_type(out, "MISSION_REQUEST_INT")
     assert (req.seq, req.mission_type, req.target_system) == (0, 0, 255)
     acks = [(a.type, a.mission_type) for a, _ in of_type(out, "MISSION_ACK")]
-    assert acks == [(m.MAV_MISSION_UNSUPPORTED, 1), (m.MAV_MISSION_ACCEPTED, 0)]
+    assert acks == [(m.MAV_MISSION_UNSUPPORTED, 2), (m.MAV_MISSION_ACCEPTED, 0)]
     assert not face.mission.uploading  # MISSION_CLEAR_ALL ended the upload
     (ts, _), = of_type(out, "TIMESYNC")
     assert ts.ts1 == 123456 and ts.tc1 == 1_000  # our clock at arrival, in ns

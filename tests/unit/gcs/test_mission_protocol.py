@@ -185,17 +185,16 @@ def test_upload_and_clear_refused_while_flying_a_mission() -> None:
     assert ack.type == m.MAV_MISSION_ACCEPTED and len(g.proto.items) == 1
 
 
-def test_fence_and_rally_uploads_are_refused_never_silently() -> None:
-    g = Gcs()
-    for mt in (m.MAV_MISSION_TYPE_FENCE, m.MAV_MISSION_TYPE_RALLY):
-        (ack,) = g.send(g.mav.mission_count_encode(1, 1, 4, mt), 0)
-        assert (ack.type, ack.mission_type) == (m.MAV_MISSION_UNSUPPORTED, mt)
-        (ack,) = g.send(g.mav.mission_count_encode(1, 1, 0, mt), 0)
-        assert (ack.type, ack.mission_type) == (m.MAV_MISSION_ACCEPTED, mt)
-        (count,) = g.send(g.mav.mission_request_list_encode(1, 1, mt), 0)
-        assert (count.count, count.mission_type) == (0, mt)
-    assert g.texts == ["Fence upload refused: not supported (no geofence or rally points)",
-                       "Rally upload refused: not supported (no geofence or rally points)"]
+def test_rally_uploads_are_refused_never_silently() -> None:
+    g = Gcs()  # (FENCE uploads: test_mission_protocol_fence.py)
+    mt = m.MAV_MISSION_TYPE_RALLY
+    (ack,) = g.send(g.mav.mission_count_encode(1, 1, 4, mt), 0)
+    assert (ack.type, ack.mission_type) == (m.MAV_MISSION_UNSUPPORTED, mt)
+    (ack,) = g.send(g.mav.mission_count_encode(1, 1, 0, mt), 0)
+    assert (ack.type, ack.mission_type) == (m.MAV_MISSION_ACCEPTED, mt)
+    (count,) = g.send(g.mav.mission_request_list_encode(1, 1, mt), 0)
+    assert (count.count, count.mission_type) == (0, mt)
+    assert g.texts == ["Rally upload refused: not supported (no rally points)"]
 
 
 def test_another_sender_is_denied_and_too_many_items_no_space() -> None:

@@ -1,11 +1,10 @@
-"""The README's failsafe table is the supervisor's (and the ground-station bridge's) failsafe list."""
+"""The README's failsafe table is the supervisor's failsafe list (the ground station's losses included)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from flightctl.gcs import bridge
-from flightctl.runtime.flight import FAILSAFES, TRANSITIONS, FlightConfig, read_flight_config
+from flightctl.runtime.flight import FAILSAFES, KILL_FAILSAFES, TRANSITIONS, FlightConfig, read_flight_config
 
 README = Path(__file__).resolve().parents[3] / "README.md"
 
@@ -28,7 +27,7 @@ def readme_failsafe_rows(text: str) -> list[tuple[str, ...]]:
 
 
 def expected_rows(cfg: FlightConfig) -> list[tuple[str, ...]]:
-    return [d.row(cfg) for d in FAILSAFES + bridge.FAILSAFES]
+    return [d.row(cfg) for d in FAILSAFES]
 
 
 def test_readme_failsafe_table_is_the_failsafe_list():
@@ -41,9 +40,9 @@ def test_readme_failsafe_table_is_the_failsafe_list():
 def test_every_failsafe_the_supervisor_records_is_in_the_readme():
     kinds = {k.strip("`") for row in readme_failsafe_rows(README.read_text(encoding="utf-8"))
              for k in row[2].split(", ")}
-    assert {r.failsafe for r in TRANSITIONS if r.failsafe} <= kinds
+    assert {r.failsafe for r in TRANSITIONS if r.failsafe} | set(KILL_FAILSAFES) <= kinds
 
 
 def test_the_parser_sees_a_drifted_row():
-    text = README.read_text(encoding="utf-8").replace("| land; on the ground", "| hover; on the ground", 1)
+    text = README.read_text(encoding="utf-8").replace("| land |", "| hover |", 1)
     assert readme_failsafe_rows(text) != expected_rows(read_flight_config())

@@ -38,6 +38,8 @@ def test_start_on_the_ground_takes_off_to_the_takeoff_item_then_flies() -> None:
     sup.armed = False
     assert sup.gcs_start_mission(0.0) == "not armed"
     sup.armed = True
+    assert sup.gcs_start_mission(0.0) == "Preflight fail: no vehicle state yet"  # the checks run first
+    sup.decide(0.0, ground())
     assert sup.gcs_start_mission(0.0) == ""
     assert sup.state is S.TAKING_OFF and sup.takeoff_alt == 1.5 and loop.transport.actions == ["arm", "takeoff"]
     sup.decide(1.0, air(z=1.5))  # airborne -> HOVERING
@@ -78,7 +80,8 @@ def test_rtl_flies_home_at_height_then_lands() -> None:
     sup, loop = gcs_sup(S.HOVERING)
     p = plan(PlanStep(0, StepKind.WAYPOINT, 1.0, 1.0, 1.2), PlanStep(1, StepKind.RTL))
     sup.gcs_set_mission(0.0, p)
-    sup.gcs_start_mission(0.0)
+    sup.decide(0.0, VehicleState(0, (1.0, 1.0, 1.2), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 80.0, landed=False))
+    assert sup.gcs_start_mission(0.0) == ""
     sup.decide(0.1, VehicleState(0, (1.0, 1.0, 1.2), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 80.0, landed=False))
     sp = sup.at(0.2)
     assert (sp.x, sp.y, sp.z) == (0.0, 0.0, pytest.approx(1.2))  # home, at the height it had

@@ -8,18 +8,20 @@ of ``flightctl.runtime.flight.TRANSITIONS`` the case is about.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import pytest
 
 from flightctl.fly import _inproc_options
+from flightctl.geofence import Geofence
 from flightctl.links.base import FlightAction
 from flightctl.links.inproc import InprocTransport
 from flightctl.messages import FlightState, Setpoint, VehicleState
 from flightctl.mission import load_mission
 from flightctl.runtime.flight import (
     FAILSAFES,
+    KILL_FAILSAFES,
     TRANSITIONS,
     FlightConfig,
     FlightSupervisor,
@@ -91,10 +93,22 @@ class Case:
     check: dict[str, Any] = field(default_factory=dict)  # supervisor attributes after decide
     variant: str = ""
     fires: bool = True  # False: a variant where the row's condition just fails
+    meas_velocity: tuple[float, float, float] | None = None  # the vehicle state's velocity (default: at rest)
 
     @property
     def id(self) -> str:
         return self.row + (f"/{self.variant}" if self.variant else "")
+
+
+def _meas(case: Case) -> VehicleState | None:
+    m = case.meas
+    if m is None or case.meas_velocity is None:
+        return m
+    return replace(m, velocity=case.meas_velocity)
+
+
+def NO_FIX() -> tuple[bool, str]:  # noqa: N802 - a position source that has not delivered a fix
+    return False, "position source: no fix yet"
 
 
 def fs(kind: str, detail: str) -> tuple[str, str]:
@@ -134,15 +148,23 @@ CASES = [
                                             "landing_reason": "signal SIGINT"}, mission=True,
          kind="idle", done=True, events=(("stop", "signal SIGINT before take-off: staying on the ground"),),
          check={"_start_pending": False}),
-    Case("start_low_battery", LDD, 0.5, ground(battery=10.0), {"_start_pending": True}, mission=True,
-         kind="idle", done=True, failsafes=("low_battery",),
-         events=(fs("low_battery", "10 % < 15 %: take-off refused"),), check={"_start_pending": False}),
+    Case("start_refused", LDD, 0.5, ground(battery=10.0), {"_start_pending": True}, mission=True,
+         kind="idle", done=True, failsafes=("preflight",),
+         events=(fs("preflight", "battery 10 % < 30 %: take-off refused"),), check={"_start_pending": False}),
+    Case("start_wait", LDD, 3.0, ground(), {"_start_pending": True, "position_check": NO_FIX}, mission=True,
+         kind="idle", check={"_start_pending": True}),
+    Case("start_wait_timeout", LDD, 10.5, ground(), {"_start_pending": True, "position_check": NO_FIX},
+         mission=True, kind="idle", done=True, failsafes=("preflight",),
+         events=(fs("preflight", "position source: no fix yet after 10 s: take-off refused"),),
+         check={"_start_pending": False}),
     Case("take_off", LDD, 0.5, ground(), {"_start_pending": True}, mission=True,
          kind="control", setpoint=(0.0, 0.0, 1.0, 0.0), after=TO, actions=("arm", "takeoff"),
          events=(st(LDD, TO, "take-off to 1.00 m"),), check={"_start_pending": False, "state_since": 0.5}),
-    Case("auto_disarm", LDD, 2.6, ground(), {"armed": True, "state_since": 2.0}, gcs_mode=True,
-         kind="idle", events=(("armed", "disarmed after landing"),), check={"armed": False}),
-    Case("auto_disarm", LDD, 2.4, ground(), {"armed": True, "state_since": 2.0}, gcs_mode=True,
+    Case("auto_disarm", LDD, 4.6, ground(), {"armed": True, "_disarm_at": 4.5,
+                                             "_disarm_reason": "2 s after touch-down"}, gcs_mode=True,
+         kind="idle", events=(("armed", "disarmed: 2 s after touch-down"),), check={"armed": False,
+                                                                                   "_disarm_at": None}),
+    Case("auto_disarm", LDD, 4.4, ground(), {"armed": True, "_disarm_at": 4.5}, gcs_mode=True,
          kind="idle", check={"armed": True}, variant="too_soon", fires=False),
     Case("wait_for_gcs", LDD, 5.0, ground(), gcs_mode=True, kind="idle"),
     Case("wait_for_gcs", LDD, 5.0, ground(), {"stop_requested": True}, gcs_mode=True, kind="idle", done=True,
@@ -159,7 +181,13 @@ CASES = [
          failsafes=("link_lost_hover",), events=(fs("link_lost_hover", "no vehicle state for 0.50 s"),),
          variant="landing"),
     Case("link_lost_give_up", LDG, 16.0, None, dict(SILENT, _link_hover=True), mission=True,
-         kind="hover", setpoint=None, done=True),
+         kind="hover", setpoint=None, done=True, failsafes=("link_lost_landing",),
+         events=(fs("link_lost_landing", "no vehicle state for 15.00 s while landing: the vehicle's own "
+                    "link-loss failsafe lands it"),)),
+    Case("land_repeat", LDG, 4.0, air(z=0.5), {"_land_sent_t": 1.9}, mission=True, kind="hover", setpoint=None,
+         actions=("land",), check={"_land_sent_t": 4.0}),
+    Case("land_repeat", LDG, 4.0, ground(), {"_land_sent_t": 1.9}, mission=True, kind="idle", after=LDD,
+         done=True, events=(st(LDG, LDD, "touch-down"),), variant="touched_down", fires=False),
     Case("link_silent", TO, 2.0, None, dict(SILENT, _link_hover=True), mission=True, kind="hover",
          setpoint=None),
     Case("link_silent", LDG, 15.9, None, dict(SILENT, _link_hover=True), mission=True, kind="hover",
@@ -168,6 +196,46 @@ CASES = [
     Case("low_battery", MIS, 3.0, air(battery=10.0), {"_mission_started": True}, mission=True,
          kind="hover", setpoint=None, after=LDG, failsafes=("low_battery",), actions=("land",),
          events=(fs("low_battery", "10 % < 15 %"), st(MIS, LDG, "low battery"))),
+    # geofence ---------------------------------------------------------------------------------------
+    Case("fence_hold", HOV, 2.0, air(x=3.5), gcs_mode=True, setpoint=(2.7, 0.0, 1.0, 0.0),
+         failsafes=("geofence_hold",), events=(fs("geofence_hold", "max_distance 3.0 m: holding inside it"),),
+         check={"_fence_told": True}),
+    Case("fence_hold", MIS, 2.0, air(x=2.5), {"_mission_started": True}, mission=True,
+         meas_velocity=(2.0, 0.0, 0.0), setpoint=(2.5, 0.0, 1.0, 0.0), after=HOV, failsafes=("geofence_hold",),
+         events=(fs("geofence_hold", "max_distance 3.0 m: holding inside it"), st(MIS, HOV, "geofence")),
+         variant="predicted"),
+    Case("fence_hold", HOV, 2.0, air(x=3.5), {"_fence_told": True, "hold": Setpoint(0, 2.7, 0.0, 1.0)},
+         gcs_mode=True, setpoint=(2.7, 0.0, 1.0, 0.0), variant="told", fires=False),
+    Case("fence_land", HOV, 2.0, air(z=2.6), {"geofence": Geofence(3.0, 2.5, action="land")}, gcs_mode=True,
+         kind="hover", setpoint=None, after=LDG, failsafes=("geofence_land",), actions=("land",),
+         events=(fs("geofence_land", "max_altitude 2.5 m: landing"), st(HOV, LDG, "geofence"))),
+    # the ground station ------------------------------------------------------------------------------
+    Case("gcs_lost_land", HOV, 2.0, air(), {"gcs_lost": True, "dll_action": 2}, gcs_mode=True, kind="hover",
+         setpoint=None, after=LDG, failsafes=("gcs_lost_land",), actions=("land",),
+         events=(fs("gcs_lost_land", "no ground-station heartbeat for 10 s: landing"),
+                 st(HOV, LDG, "ground station lost")), check={"_gcs_lost_acted": True}),
+    Case("gcs_lost_hold", MIS, 2.0, air(x=0.4), {"gcs_lost": True, "dll_action": 1, "_mission_started": True},
+         mission=True, setpoint=(0.4, 0.0, 1.0, 0.0), after=HOV, failsafes=("gcs_lost_hold",),
+         events=(fs("gcs_lost_hold", "no ground-station heartbeat for 10 s: holding"),
+                 st(MIS, HOV, "ground station lost")), check={"_gcs_lost_acted": True}),
+    Case("gcs_lost_continue", MIS, 2.0, air(), {"gcs_lost": True, "dll_action": 0, "_mission_started": True},
+         mission=True, failsafes=("gcs_lost_continue",),
+         events=(fs("gcs_lost_continue", "no ground-station heartbeat for 10 s: going on"),),
+         check={"_gcs_lost_acted": True}),
+    Case("gcs_back", HOV, 2.0, air(), {"_gcs_lost_acted": True}, gcs_mode=True,
+         events=(("gcs", "ground station back"),), check={"_gcs_lost_acted": False}),
+    Case("offboard_loss_hold", HOV, 2.0, air(x=0.3), {"offboard": True, "offboard_stale": True}, gcs_mode=True,
+         setpoint=(0.3, 0.0, 1.0, 0.0), failsafes=("offboard_loss_hold",),
+         events=(fs("offboard_loss_hold", "setpoint stream lost: holding"),),
+         check={"_offboard_lost_since": 2.0, "offboard": True}),
+    Case("offboard_loss_land", HOV, 6.5, air(), {"offboard": True, "offboard_stale": True,
+                                                 "_offboard_lost_since": 1.0}, gcs_mode=True,
+         kind="hover", setpoint=None, after=LDG, failsafes=("offboard_loss_land",), actions=("land",),
+         events=(fs("offboard_loss_land", "no offboard setpoint for 5.5 s: landing"),
+                 st(HOV, LDG, "offboard setpoints lost")), check={"offboard": False}),
+    Case("offboard_back", HOV, 2.0, air(), {"offboard": True, "_offboard_lost_since": 1.0}, gcs_mode=True,
+         events=(("offboard", "setpoint stream back"),), check={"_offboard_lost_since": None}),
+    # solver ----------------------------------------------------------------------------------------
     Case("streak_begins", HOV, 2.0, air(), {"_fallbacks_in_row": 20, "hold": Setpoint(0, 0.5, 0.0, 1.0)},
          gcs_mode=True, kind="hover", probe=True, setpoint=(0.5, 0.0, 1.0, 0.0),
          failsafes=("solver_fallback_streak",),
@@ -187,13 +255,17 @@ CASES = [
          check={"hold": Setpoint(2_000_000, 0.0, 0.0, 1.0)}),
     # landing ---------------------------------------------------------------------------------------
     Case("touch_down", LDG, 4.0, ground(), mission=True, kind="idle", after=LDD, done=True,
-         events=(st(LDG, LDD, "touch-down"),)),
+         events=(st(LDG, LDD, "touch-down"),), check={"_disarm_at": 6.0}),
     Case("touch_down", LDG, 4.0, ground(), gcs_mode=True, kind="idle", after=LDD,
          events=(st(LDG, LDD, "touch-down"),), variant="gcs"),
-    Case("land_wait_over", LDG, 10.5, air(z=0.5), mission=True, kind="hover", setpoint=None, done=True,
-         events=(("land_wait", "gave up waiting for LANDED"),)),
-    Case("land_wait_over", LDG, 10.5, air(z=0.5), gcs_mode=True, kind="hover", setpoint=None,
-         events=(("land_wait", "gave up waiting for LANDED"),), variant="gcs"),
+    Case("land_wait_over", LDG, 10.5, air(z=0.5), mission=True, kind="hover", setpoint=None,
+         events=(("land_wait", "no touch-down 10 s after the land command: still landing"),),
+         check={"_land_wait_told": True}),
+    Case("land_wait_over", LDG, 10.5, air(z=0.5), {"_land_wait_told": True}, mission=True, kind="hover",
+         setpoint=None, variant="told", fires=False),
+    Case("land_wait_stop", LDG, 10.5, air(z=0.5), {"_land_wait_told": True, "stop_requested": True},
+         mission=True, kind="hover", setpoint=None, done=True,
+         events=(("land_wait", "closing 10 s after the land command, touch-down not confirmed"),)),
     Case("landing", LDG, 4.0, air(z=0.5), mission=True, kind="hover", setpoint=None),
     # mission and hover -----------------------------------------------------------------------------
     Case("mission_complete", MIS, 21.0, air(), {"_mission_started": True}, mission=True, kind="hover",
@@ -235,6 +307,7 @@ def supervisor(case: Case) -> tuple[FlightSupervisor, LoopSurface]:
     sup.state_since = 0.0
     sup.last_state_t = case.t - 0.01
     sup.last_fresh_t = case.t - 0.01
+    sup._land_sent_t = case.t - 0.01  # a land just sent (land_repeat cases set it earlier)
     for name, value in case.setup.items():
         setattr(sup, name, value)
     return sup, loop
@@ -244,7 +317,7 @@ def supervisor(case: Case) -> tuple[FlightSupervisor, LoopSurface]:
 def test_row(case: Case) -> None:
     sup, loop = supervisor(case)
     failsafes_before = list(sup.failsafes)
-    d = sup.decide(case.t, case.meas)
+    d = sup.decide(case.t, _meas(case))
     assert (d.kind, d.probe) == (case.kind, case.probe)
     if case.setpoint != "any":
         got = None if d.setpoint is None else (d.setpoint.x, d.setpoint.y, d.setpoint.z, d.setpoint.yaw)
@@ -279,7 +352,7 @@ def test_every_row_has_a_case_and_every_case_a_row() -> None:
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
 def test_the_case_fires_its_row(case: Case) -> None:
     sup, _ = supervisor(case)
-    sup.decide(case.t, case.meas)
+    sup.decide(case.t, _meas(case))
     assert (case.row in sup.fired) is case.fires, sup.fired
     assert [r.out for r in TRANSITIONS if r.name in sup.fired][-1] is not Out.NEXT  # the last one decided
 
@@ -292,7 +365,7 @@ def test_every_state_ends_in_an_unconditional_row() -> None:
 
 
 def test_failsafe_rows_and_the_failsafe_list_name_the_same_kinds() -> None:
-    in_table = {r.failsafe for r in TRANSITIONS if r.failsafe}
+    in_table = {r.failsafe for r in TRANSITIONS if r.failsafe} | set(KILL_FAILSAFES)
     documented = [k for d in FAILSAFES for k in d.kinds]
     assert len(documented) == len(set(documented))
     assert in_table == set(documented)

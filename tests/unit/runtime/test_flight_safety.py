@@ -109,7 +109,8 @@ def test_low_battery_on_the_ground_refuses_take_off():
 
     link = Flat(**_inproc_options(0.01))
     doc = _fly(link)
-    assert "low_battery" in doc["failsafes"] and doc["final_state"] == "LANDED"
+    assert doc["failsafes"] == ["preflight"] and doc["final_state"] == "LANDED"
+    assert any("battery 5 % < 30 %" in e["detail"] for e in doc["events"] if e["kind"] == "failsafe")
     assert not any("TAKING_OFF" in e["detail"] for e in doc["events"] if e["kind"] == "state")
     assert link.plant.truth().position[2] == 0.0
 
