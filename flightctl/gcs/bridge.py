@@ -76,9 +76,19 @@ from flightctl.runtime.flight import (
 )
 from flightctl.runtime.plan import PlanReference
 from flightctl.signing import wall_timestamp
+from protocols.mavlink import mavlink2
 
 AXIS_LOOP = {"X": "pitch", "Y": "roll", "Z": "vertical"}
 SIGNING_SAVE_S = 5.0
+CHECK_SENSORS = {
+    "vehicle_state": (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                      | mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG
+                      | mavlink2.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                      | mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY),
+    "battery": mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY,
+    "geofence": mavlink2.MAV_SYS_STATUS_GEOFENCE,
+}
+"""The SYS_STATUS sensor bits a failing pre-flight check clears from the health word."""
 CAN_ARM_EVERY_S = 0.2
 """[s] how often the pre-flight checks are run for SYS_STATUS's pre-arm bit (an ARM runs them itself)."""
 # constraint-limit ranges per axis: (UMAX, DUMAX, PMAX)
@@ -160,7 +170,7 @@ class GcsBridge:
         self.face = GcsFace(param_table(sup, autopilot), gcs_sysid=ids, announce_states=True,
                             signing_clock=wall_timestamp, decide=self.decide, geofence=sup.geofence)
         self._t = 0.0  # the time of the step being made (requests are decided within it)
-        self._can_arm = (-1.0, False)  # (when, pre-flight checks passed)
+        self._can_arm: tuple[float, bool, int] = (-1.0, False, 0)  # (when, checks passed, unhealthy sensor bits)
         sup.listeners.append(self._tell)
         self.key_path = os.fspath(key_path) if key_path is not None else None
         self._store: Any = None
@@ -247,17 +257,24 @@ class GcsBridge:
             load_pct=100.0 * c * 1e-6 / self.loop.clock.period,
             setpoint=(sp.x, sp.y, sp.z) if sp is not None else None,
             home=self.home, landed=sup.state == FlightState.LANDED, can_arm=self._armable(t),
+            unhealthy=self._can_arm[2],
             offboard=sup.offboard, mission_loaded=sup.mission is not None,
             mission_seq=plan.current_seq if plan is not None else self._toml_seq(t),
             mission_done=plan is not None and plan.done, mission_paused=plan is not None and plan.paused,
         )
 
     def _armable(self, t: float) -> bool:
-        """The pre-flight checks pass (SYS_STATUS's pre-arm bit), run every CAN_ARM_EVERY_S."""
-        when, ok = self._can_arm
+        """The pre-flight checks pass (SYS_STATUS's pre-arm bit), run every CAN_ARM_EVERY_S; the
+        sensors they find failing are kept for SYS_STATUS's health bits (:data:`CHECK_SENSORS`)."""
+        when, ok, bad = self._can_arm
         if t - when >= CAN_ARM_EVERY_S or t < when:
-            ok = self.sup.state != FlightState.EMERGENCY and not self.sup.can_start(t)
-            self._can_arm = (t, ok)
+            checks = self.sup.preflight(t)
+            ok = self.sup.state != FlightState.EMERGENCY and all(c.ok for c in checks)
+            bad = 0
+            for c in checks:
+                if not c.ok:
+                    bad |= CHECK_SENSORS.get(c.name, 0)
+            self._can_arm = (t, ok, bad)
         return ok
 
     def _send_position_health(self, now_us: int) -> None:

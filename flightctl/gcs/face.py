@@ -152,10 +152,12 @@ class Telemetry:
         budget use [%];
         setpoint (x, y, z) [m] or None; home (lat deg, lon deg, alt m AMSL) from config; landed: on
         the ground. can_arm: pre-arm checks pass (SYS_STATUS PREARM_CHECK bit; ARM DENIED when
-        False). offboard: the runtime is following GCS setpoints. mission_loaded: AUTO.MISSION
-        can be selected. mission_seq: the mission item being flown (None: the face's current item);
-        mission_done: the mission ended (holding at its last item); mission_paused: it was left before
-        its end and waits to be resumed.
+        False, unless the runtime decides requests itself). unhealthy: the SYS_STATUS sensor bits
+        (MAV_SYS_STATUS_*) the runtime knows to fail now (no vehicle state: the vehicle's sensors; a low
+        battery; outside the geofence), cleared from ``onboard_control_sensors_health``. offboard: the
+        runtime is following GCS setpoints. mission_loaded: AUTO.MISSION can be selected. mission_seq:
+        the mission item being flown (None: the face's current item); mission_done: the mission ended
+        (holding at its last item); mission_paused: it was left before its end and waits to be resumed.
     """
 
     t_us: int
@@ -171,6 +173,7 @@ class Telemetry:
     home: tuple[float, float, float] = (0.0, 0.0, 0.0)
     landed: bool = True
     can_arm: bool = True
+    unhealthy: int = 0
     offboard: bool = False
     mission_loaded: bool = False
     mission_seq: int | None = None
@@ -1135,7 +1138,9 @@ class GcsFace:
 
     def _sys_status(self, tel: Telemetry, now_us: int) -> Any:
         armable = tel.can_arm and tel.flight_state is not FlightState.EMERGENCY
-        health = SENSORS if armable else SENSORS & ~m.MAV_SYS_STATUS_PREARM_CHECK
+        health = SENSORS & ~tel.unhealthy
+        if not armable:
+            health &= ~m.MAV_SYS_STATUS_PREARM_CHECK
         volt = _clip_int(tel.battery_v * 1000.0, 0, 65534) if tel.battery_v is not None else 65535
         pct = _clip_int(tel.battery_pct, 0, 100) if math.isfinite(tel.battery_pct) else -1
         load = _clip_int(tel.load_pct * 10.0, 0, 1000)

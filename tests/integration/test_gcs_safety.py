@@ -184,6 +184,15 @@ def test_arm_with_no_vehicle_state_is_denied_and_the_battery_is_unknown():
     status = g.last["SYS_STATUS"]
     assert status.battery_remaining == -1
     assert not status.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
+    assert not status.onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_3D_GYRO  # nothing heard from it
+
+
+def test_a_healthy_vehicle_on_the_ground_is_armable_on_sys_status():
+    v = Vehicle()
+    doc, g = fly(v, Script(end=3.0))
+    health = g.last["SYS_STATUS"].onboard_control_sensors_health
+    assert health & M.MAV_SYS_STATUS_PREARM_CHECK and health & M.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    assert g.last["SYS_STATUS"].battery_remaining == 90
 
 
 def test_two_flights_in_one_session():
