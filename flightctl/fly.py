@@ -11,6 +11,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -164,232 +165,304 @@ def run_fly(link: str | Transport, mission: str | Path | None, rate: float | Non
 
     ``live``: serve the flight over the Foxglove WebSocket protocol: an address ``HOST:PORT``, or a
     :class:`~flightctl.logs.live.LivePublisher` built by the caller; ``run_fly`` closes it.
+    ``stop``: called after every period; True asks the flight to end (land). ``install_signals``:
+    SIGINT, SIGTERM and SIGHUP end the flight (see :class:`FlightAborted`).
     """
     signals = _Signals(status)
     if install_signals:
         signals.install()  # first: a Ctrl-C while the controller is built ends fly at once
     try:
-        return _run_fly(link, mission, rate, controller, flight_cfg, max_duration, status, link_options, clock,
-                        log, gcs, stop, mavlink_key, log_raw, link_factory, overrides, live, position, signals)
+        req = FlyRequest(link, mission, rate, controller, flight_cfg, max_duration, status, link_options, clock,
+                         log, gcs, stop, mavlink_key, log_raw, link_factory, overrides, live, position)
+        return FlightSession(req, signals).run()
     finally:
         signals.restore()
 
 
-def _run_fly(link: str | Transport, mission: str | Path | None, rate: float | None, controller: str,
-             flight_cfg: FlightConfig | None, max_duration: float, status: TextIO | None,
-             link_options: dict[str, Any] | None, clock: Clock | None, log: str | Path | None, gcs: str | None,
-             stop: Any, mavlink_key: str | Path | None, log_raw: bool, link_factory: LinkFactory | None,
-             overrides: dict[str, Any] | None, live: str | Any, position: str | Any,
-             signals: _Signals) -> dict[str, Any]:
-    fc = flight_cfg or read_flight_config()
-    hz = rate or fc.rate_hz
-    T = 1.0 / hz
+@dataclass(frozen=True)
+class FlyRequest:
+    """What :func:`run_fly` was asked for (its parameters, as one value)."""
+
+    link: str | Transport
+    mission: str | Path | None
+    rate: float | None
+    controller: str
+    flight_cfg: FlightConfig | None
+    max_duration: float
+    status: TextIO | None
+    link_options: dict[str, Any] | None
+    clock: Clock | None
+    log: str | Path | None
+    gcs: str | None
+    stop: Any
+    mavlink_key: str | Path | None
+    log_raw: bool
+    link_factory: LinkFactory | None
+    overrides: dict[str, Any] | None
+    live: str | Any
+    position: str | Any
+
+
+class FlightSession:
+    """One flight: its parts built in order (controller, link, supervisor, log, live view), opened in
+    order (position source, link, loop, ground-station bridge), flown, and released in the reverse
+    order whatever happens: the bridge, then the link (after the vehicle has landed, or was handed to
+    its own failsafe), the position source, the live view and the log. :meth:`run` returns the fly JSON.
+    """
+
+    def __init__(self, req: FlyRequest, signals: _Signals) -> None:
+        self.req, self.signals = req, signals
+        self.fc = fc = req.flight_cfg or read_flight_config()
+        self.hz = req.rate or fc.rate_hz
+        self.T = T = 1.0 / self.hz
+        self.paper, self.ap_cfg, self.autopilot = _controller(req.controller, req.overrides, T)
+        self.link, self.link_uri, self.key = _make_link(req, T)
+        self.source: Any = None
+        if req.position is not None:
+            from flightctl.position import open_position
+
+            self.source = open_position(req.position) if isinstance(req.position, str) else req.position
+            self.autopilot.attach_position()
+        self.mission = load_mission(req.mission) if req.mission is not None else None
+        self.sup = FlightSupervisor(fc, self.mission, autonomous_takeoff=self.link.autonomous_takeoff,
+                                    gcs_mode=req.gcs is not None and self.mission is None)
+        self.clk = req.clock or WallClock(T)
+        self.budgets = {"read": fc.budget_read_us, "estimate": fc.budget_estimate_us,
+                        "control": fc.budget_control_us, "send": fc.budget_send_us}
+        # the tracking metrics of the mission, accumulated step by step: the process holds no per-step
+        # history however long it flies (the MCAP log has every step)
+        self.tracking = TrackingAccumulator(T)
+        self.logger = self._make_logger()
+        self.publisher = self._make_publisher()
+        if req.status is not None:
+            self.sup.listeners.append(self._tell)
+        self.loop: Loop | None = None
+        self.bridge: Any = None
+        self.scheduling: Scheduling | None = None
+        self.feed_state: dict[str, float] = {}
+        self.t_start = time.monotonic()
+
+    # -- the parts ---------------------------------------------------------------------------------
+    def _make_logger(self) -> Any:
+        req = self.req
+        if req.log is None:
+            return None
+        from flightctl.logs.writer import McapLogger, run_metadata
+
+        attach = {"paper.toml": paper_path().read_bytes(), "flight.toml": config_file("flight.toml").read_bytes()}
+        if self.mission is not None and req.mission is not None:
+            attach[mission_path(req.mission).name] = mission_path(req.mission).read_bytes()
+        meta = run_metadata("", self.ap_cfg.controller, self.ap_cfg.T, self.link_uri, 0, self.paper.raw())
+        return McapLogger(req.log, metadata=meta, attachments=attach, period_s=self.T, raw=req.log_raw,
+                          fuzzy_gain=self.ap_cfg.fuzzy_scaling.gain, budgets=self.budgets)
+
+    def _make_publisher(self) -> Any:
+        req = self.req
+        if req.live is None:
+            return None
+        from flightctl.logs.live import LivePublisher
+
+        publisher = req.live if isinstance(req.live, LivePublisher) else LivePublisher(
+            req.live, budgets=self.budgets, period_s=self.T, fuzzy_gain=self.ap_cfg.fuzzy_scaling.gain)
+        if req.status is not None:
+            req.status.write(f"live on {publisher.url} (Foxglove WebSocket protocol)\n")
+        return publisher
+
+    def _tell(self, severity: Severity, text: str) -> None:
+        """A notice of the supervisor (a failsafe, a refusal) on the terminal, on a line of its own."""
+        assert self.req.status is not None
+        self.req.status.write(f"\n{severity.name}: {text}\n")
+
+    def _record(self, rec: StepRecord) -> None:
+        if self.logger is not None:
+            self.logger.on_step(rec)
+        if self.publisher is not None:
+            self.publisher.on_step(rec)
+        if self.sup.state == FlightState.MISSION and rec.measured is not None:
+            tr, sp = rec.truth, rec.setpoint
+            self.tracking.add(rec.t, (sp.x, sp.y, sp.z), tr.position if tr is not None else rec.measured.position)
+
+    # -- the flight --------------------------------------------------------------------------------
+    def run(self) -> dict[str, Any]:
+        try:
+            if self.source is not None:
+                self.source.open()
+            self.signals.stage = "while the link opened"
+            try:
+                self.link.open()
+                loop = self._open_loop()
+                try:
+                    self._fly(loop)
+                except Exception as exc:
+                    loop.event("error", f"{type(exc).__name__}: {exc}")
+                    _land_before_close(self.link, self.sup, self.clk, self.fc, loop)
+                    raise
+                finally:
+                    if self.bridge is not None:
+                        self.bridge.close()  # also saves the signing state
+                health = self.link.health()
+            finally:
+                self.link.close()
+        except BaseException:
+            if self.logger is not None:
+                self.logger.close()
+            if self.publisher is not None:
+                self.publisher.close()
+            raise
+        finally:
+            if self.source is not None:
+                self.source.close()
+            if self.req.status is not None:
+                self.req.status.write("\n")
+        return self._report(loop, health)
+
+    def _open_loop(self) -> Loop:
+        link, clk, sup = self.link, self.clk, self.sup
+        fc = self.fc
+        budgets = Budgets(fc.budget_read_us, fc.budget_estimate_us, fc.budget_control_us, fc.budget_send_us)
+        # read_timeout 0: the clock paces the loop; a read never waits (the newest state, or none)
+        self.loop = loop = Loop(link, self.autopilot, clk, sup, budgets, on_step=self._record, supervisor=sup,
+                                read_timeout=0.0)
+        if self.publisher is not None:
+            self.publisher.attach(loop)
+        if self.logger is not None:
+            logger = self.logger
+            logger.attach(loop)
+            if self.req.log_raw:
+                link.raw_hook = lambda direction, datagram: logger.raw_datagram(clk.now(), direction, datagram)
+        if self.req.gcs is not None:
+            from flightctl.gcs.bridge import GcsBridge
+
+            self.bridge = GcsBridge(self.req.gcs, sup, self.autopilot, loop, signing_key=self.key,
+                                    key_path=self.req.mavlink_key, position_source=self.source)
+        if self.source is not None and self.autopilot.fusion is not None:
+            sup.position_check = _position_check(self.source, self.autopilot)
+        return loop
+
+    def _fly(self, loop: Loop) -> None:
+        """The periods of the flight, paced by the clock, until the supervisor is done; past
+        ``max_duration`` a stop lands it through the loop, bounded by ``land_wait``."""
+        clk, sup, req = self.clk, self.sup, self.req
+        old_excepthook = threading.excepthook
+
+        def thread_error(args: Any) -> None:  # an error in a helper thread (log writer, live view): land
+            name = args.thread.name if args.thread is not None else "?"
+            sup.request_stop(f"error in thread {name}: {args.exc_type.__name__}: {args.exc_value}")
+            old_excepthook(args)
+
+        with contextlib.ExitStack() as steady:
+            if isinstance(clk, WallClock):
+                steady.enter_context(steady_interpreter())
+                # after the threads of the log, the live view and the links have started: they must
+                # not inherit the loop's real-time priority
+                helpers = [h.native_thread_id for h in (self.logger, self.publisher) if h is not None]
+                self.scheduling = steady.enter_context(realtime_thread(self.fc.realtime_priority, self.fc.cpu,
+                                                                       helpers))
+                if self.scheduling.reason:
+                    loop.event("scheduling", self.scheduling.reason)
+                clk.restart()  # the link open (bootstrap, configs) must not count as lateness
+            threading.excepthook = thread_error
+            steady.callback(setattr, threading, "excepthook", old_excepthook)
+            sup.start(clk.now())
+            self.signals.sup = sup  # from now on a signal lands the flight
+            last_status = -1.0
+            while not sup.done and clk.now() < req.max_duration:
+                rec = self._period(loop)
+                if req.stop is not None and not sup.stop_requested and req.stop():
+                    sup.request_stop("stop requested")
+                if req.status is not None and clk.now() - last_status >= 0.5:
+                    last_status = clk.now()
+                    req.status.write("\r" + status_line(sup, rec, loop) + " " * 4)
+                    req.status.flush()
+            if not sup.done:  # land through the loop, so links that act on the next send get it
+                loop.event("timeout", f"flight exceeded {req.max_duration:.0f} s; landing")
+                sup.request_stop("max duration")
+                t_end = clk.now() + self.fc.land_wait + 1.0
+                while not sup.done and clk.now() < t_end:
+                    self._period(loop)
+
+    def _period(self, loop: Loop) -> StepRecord:
+        """One period: the position fixes in, the loop's step, the ground station's turn."""
+        if self.source is not None:
+            _feed_position(self.source, self.autopilot, loop, self.feed_state)
+        rec = loop.step()
+        if self.bridge is not None:
+            self.bridge.step(self.clk.now())
+        return rec
+
+    def _report(self, loop: Loop, health: Any) -> dict[str, Any]:
+        """The fly JSON; closes the live view and the log (which stores the JSON as its final record)."""
+        sup, stats, clk = self.sup, loop.stats, self.clk
+        ms = self.mission
+        doc: dict[str, Any] = {
+            "scenario": ms.name if ms is not None else None,
+            "mission": ms.name if ms is not None else None,
+            "controller": self.req.controller,
+            "plant": "vehicle" if not self.link_uri.startswith("inproc:") else "linear",
+            "seed": 0,
+            "duration_s": round(time.monotonic() - self.t_start, 3) if isinstance(clk, WallClock) else clk.now(),
+            "link": self.link_uri,
+            "final_state": sup.state.value,
+            "metrics": self.tracking.metrics(),
+            "loop": {**stats.summary(), "rate_hz": self.hz, "send_errors": loop.send_errors,
+                     "jitter_us": stats.jitter_us.summary(empty=0.0),
+                     **({"scheduling": self.scheduling.as_dict()} if self.scheduling is not None else {})},
+            "time_in_state_s": {k: round(v, 3) for k, v in sup.time_in_state.items() if v > 0},
+            "failsafes": sup.failsafes,
+            "events": stats.events.as_dicts(),
+            "link_health": {"packets_rx": health.packets_rx, "packets_tx": health.packets_tx,
+                            "malformed": health.malformed, "foreign": health.foreign, "stale": health.stale},
+        }
+        if self.publisher is not None:
+            from flightctl.logs.live import drop_event
+
+            doc["loop"]["foxglove"] = self.publisher.close()
+            drop = drop_event(doc["loop"]["foxglove"], clk.now())
+            if drop is not None:
+                doc["events"].append(drop)
+        fusion = self.autopilot.fusion
+        if self.source is not None and fusion is not None:
+            doc["position_health"] = {**self.source.health(), **fusion.health()}
+        if self.logger is not None:
+            self.logger.close(final=doc)
+            doc["log"] = str(self.req.log)
+        return doc
+
+
+def _controller(controller: str, overrides: dict[str, Any] | None, T: float) -> tuple[Section, Any, Autopilot]:
+    """paper.toml (with ``fly --set`` overrides, checked like the sim's), the autopilot's config and
+    the autopilot, its FIS table precomputed (the paced loop never computes a lookup cell)."""
     paper = paper_config()
     if overrides:
         check_paper_overrides(overrides, "<overrides>")
         paper = Section(deep_merge(paper.raw(), overrides), paper_path())
     ap_cfg = read_autopilot_config(paper, controller, T=T)
     autopilot = Autopilot(ap_cfg)
-    autopilot.fis.precompute()  # the paced loop never computes a FIS lookup cell
-    opts = dict(link_options or {})
-    link_uri = link.uri if isinstance(link, Transport) else link
+    autopilot.fis.precompute()
+    return paper, ap_cfg, autopilot
+
+
+def _make_link(req: FlyRequest, T: float) -> tuple[Transport, str, bytes | None]:
+    """The link (not yet open), its URI and the MAVLink signing key (``--mavlink-key``)."""
+    link = req.link
+    opts = dict(req.link_options or {})
+    uri = link.uri if isinstance(link, Transport) else link
     key: bytes | None = None
-    if mavlink_key is not None:
+    if req.mavlink_key is not None:
         from flightctl.signing import load_key
 
-        key = load_key(mavlink_key)
-        if link_uri.startswith("mavlink:"):
-            opts.setdefault("key_file", str(mavlink_key))
+        key = load_key(req.mavlink_key)
+        if uri.startswith("mavlink:"):
+            opts.setdefault("key_file", str(req.mavlink_key))
     if isinstance(link, Transport):
-        if link_options or link_factory is not None:
+        if req.link_options or req.link_factory is not None:
             raise ValueError("run_fly: link_options and link_factory are for a link given by URI")
-    else:
-        if link_uri.startswith("inproc:") and "plant" not in opts:
-            opts.update(_inproc_options(T))
-        if link_uri.startswith("sitl:"):
-            opts.setdefault("period", T)  # the SITL steps by the loop period (its default setup: ground, origin)
-        link = (link_factory or open_link)(link_uri, **opts)
-    source: Any = None
-    feed_state: dict[str, float] = {}
-    if position is not None:
-        from flightctl.position import open_position
-
-        source = open_position(position) if isinstance(position, str) else position
-        autopilot.attach_position()
-    ms = load_mission(mission) if mission is not None else None
-    sup = FlightSupervisor(fc, ms, autonomous_takeoff=link.autonomous_takeoff,
-                           gcs_mode=gcs is not None and ms is None)
-    clk = clock or WallClock(T)
-    budgets = Budgets(fc.budget_read_us, fc.budget_estimate_us, fc.budget_control_us, fc.budget_send_us)
-    # the tracking metrics of the mission, accumulated step by step: the process holds no per-step
-    # history however long it flies (the MCAP log has every step)
-    tracking = TrackingAccumulator(T)
-    logger: Any = None
-    if log is not None:
-        from flightctl.logs.writer import McapLogger, run_metadata
-
-        attach = {"paper.toml": paper_path().read_bytes(),
-                  "flight.toml": config_file("flight.toml").read_bytes()}
-        if ms is not None and mission is not None:
-            attach[mission_path(mission).name] = mission_path(mission).read_bytes()
-        logger = McapLogger(log, metadata=run_metadata("", ap_cfg.controller, ap_cfg.T, link_uri, 0, paper.raw()),
-                            attachments=attach,
-                            period_s=T, raw=log_raw, fuzzy_gain=ap_cfg.fuzzy_scaling.gain,
-                            budgets={"read": fc.budget_read_us, "estimate": fc.budget_estimate_us,
-                                     "control": fc.budget_control_us, "send": fc.budget_send_us})
-
-    publisher: Any = None
-    if live is not None:
-        from flightctl.logs.live import LivePublisher
-
-        publisher = live if isinstance(live, LivePublisher) else LivePublisher(
-            live, budgets={"read": fc.budget_read_us, "estimate": fc.budget_estimate_us,
-                           "control": fc.budget_control_us, "send": fc.budget_send_us},
-            period_s=T, fuzzy_gain=ap_cfg.fuzzy_scaling.gain)
-        if status is not None:
-            status.write(f"live on {publisher.url} (Foxglove WebSocket protocol)\n")
-
-    def record(rec: StepRecord) -> None:
-        if logger is not None:
-            logger.on_step(rec)
-        if publisher is not None:
-            publisher.on_step(rec)
-        if sup.state == FlightState.MISSION and rec.measured is not None:
-            tr = rec.truth
-            sp = rec.setpoint
-            tracking.add(rec.t, (sp.x, sp.y, sp.z), tr.position if tr is not None else rec.measured.position)
-
-    if status is not None:
-        def _tell(severity: Severity, text: str) -> None:
-            status.write(f"\n{severity.name}: {text}\n")
-
-        sup.listeners.append(_tell)
-    t_start = time.monotonic()
-    last_status = -1.0
-    steady = contextlib.ExitStack()
-    scheduling: Scheduling | None = None
-    old_excepthook = threading.excepthook
-
-    def _thread_error(args: Any) -> None:  # an error in a helper thread (log writer, live view): land
-        name = args.thread.name if args.thread is not None else "?"
-        sup.request_stop(f"error in thread {name}: {args.exc_type.__name__}: {args.exc_value}")
-        old_excepthook(args)
-
-    try:
-        if source is not None:
-            source.open()
-        signals.stage = "while the link opened"
-        try:
-            link.open()
-            loop = Loop(link, autopilot, clk, sup, budgets, on_step=record, supervisor=sup,
-                        read_timeout=0.0 if isinstance(clk, WallClock) else 0.0)
-            if publisher is not None:
-                publisher.attach(loop)
-            if logger is not None:
-                logger.attach(loop)
-                if log_raw:
-                    link.raw_hook = lambda direction, datagram: logger.raw_datagram(clk.now(), direction, datagram)
-            bridge = None
-            if gcs is not None:
-                from flightctl.gcs.bridge import GcsBridge
-
-                bridge = GcsBridge(gcs, sup, autopilot, loop, signing_key=key, key_path=mavlink_key,
-                                   position_source=source)
-            if source is not None and autopilot.fusion is not None:
-                sup.position_check = _position_check(source, autopilot)
-            try:
-                with steady:
-                    if isinstance(clk, WallClock):
-                        steady.enter_context(steady_interpreter())
-                        # after the threads of the log, the live view and the links have started: they
-                        # must not inherit the loop's real-time priority
-                        helpers = [h.native_thread_id for h in (logger, publisher) if h is not None]
-                        scheduling = steady.enter_context(realtime_thread(fc.realtime_priority, fc.cpu, helpers))
-                        if scheduling.reason:
-                            loop.event("scheduling", scheduling.reason)
-                        clk.restart()  # the link open (bootstrap, configs) must not count as lateness
-                    threading.excepthook = _thread_error
-                    sup.start(clk.now())
-                    signals.sup = sup  # from now on a signal lands the flight
-                    while not sup.done and clk.now() < max_duration:
-                        if source is not None:
-                            _feed_position(source, autopilot, loop, feed_state)
-                        rec = loop.step()
-                        if bridge is not None:
-                            bridge.step(clk.now())
-                        if stop is not None and not sup.stop_requested and stop():
-                            sup.request_stop("stop requested")
-                        if status is not None and clk.now() - last_status >= 0.5:
-                            last_status = clk.now()
-                            status.write("\r" + status_line(sup, rec, loop) + " " * 4)
-                            status.flush()
-                    if not sup.done:  # land through the loop, so links that act on the next send get it
-                        loop.event("timeout", f"flight exceeded {max_duration:.0f} s; landing")
-                        sup.request_stop("max duration")
-                        t_end = clk.now() + fc.land_wait + 1.0
-                        while not sup.done and clk.now() < t_end:
-                            if source is not None:
-                                _feed_position(source, autopilot, loop, feed_state)
-                            loop.step()
-                            if bridge is not None:
-                                bridge.step(clk.now())
-            except Exception as exc:
-                loop.event("error", f"{type(exc).__name__}: {exc}")
-                _land_before_close(link, sup, clk, fc, loop)
-                raise
-            finally:
-                threading.excepthook = old_excepthook
-                if bridge is not None:
-                    bridge.close()  # also saves the signing state
-            health = link.health()
-        finally:
-            link.close()
-    except BaseException:
-        if logger is not None:
-            logger.close()
-        if publisher is not None:
-            publisher.close()
-        raise
-    finally:
-        if source is not None:
-            source.close()
-        if status is not None:
-            status.write("\n")
-    stats = loop.stats
-    metrics = tracking.metrics()
-    doc = {
-        "scenario": ms.name if ms is not None else None,
-        "mission": ms.name if ms is not None else None,
-        "controller": controller,
-        "plant": "vehicle" if not link_uri.startswith("inproc:") else "linear",
-        "seed": 0,
-        "duration_s": round(time.monotonic() - t_start, 3) if isinstance(clk, WallClock) else clk.now(),
-        "link": link_uri,
-        "final_state": sup.state.value,
-        "metrics": metrics,
-        "loop": {**stats.summary(), "rate_hz": hz, "send_errors": loop.send_errors,
-                 "jitter_us": stats.jitter_us.summary(empty=0.0),
-                 **({"scheduling": scheduling.as_dict()} if scheduling is not None else {})},
-        "time_in_state_s": {k: round(v, 3) for k, v in sup.time_in_state.items() if v > 0},
-        "failsafes": sup.failsafes,
-        "events": stats.events.as_dicts(),
-        "link_health": {"packets_rx": health.packets_rx, "packets_tx": health.packets_tx,
-                        "malformed": health.malformed, "foreign": health.foreign, "stale": health.stale},
-    }
-    if publisher is not None:
-        from flightctl.logs.live import drop_event
-
-        out: dict[str, Any] = doc
-        out["loop"]["foxglove"] = publisher.close()
-        drop = drop_event(out["loop"]["foxglove"], clk.now())
-        if drop is not None:
-            out["events"].append(drop)
-    if source is not None and autopilot.fusion is not None:
-        doc["position_health"] = {**source.health(), **autopilot.fusion.health()}
-    if logger is not None:
-        logger.close(final=doc)
-        doc["log"] = str(log)
-    return doc
+        return link, uri, key
+    if uri.startswith("inproc:") and "plant" not in opts:
+        opts.update(_inproc_options(T))
+    if uri.startswith("sitl:"):
+        opts.setdefault("period", T)  # the SITL steps by the loop period (its default setup: ground, origin)
+    return (req.link_factory or open_link)(uri, **opts), uri, key
 
 
 POSITION_HEALTH_EVENT_S = 5.0
@@ -514,5 +587,14 @@ def _position_check(source: Any, autopilot: Autopilot) -> Callable[[], tuple[boo
     return check
 
 
-__all__ = ["STOP_SIGNALS", "SWITCH_INTERVAL_S", "FlightAborted", "run_fly", "run_preflight", "status_line",
-           "steady_interpreter"]
+__all__ = [
+    "STOP_SIGNALS",
+    "SWITCH_INTERVAL_S",
+    "FlightAborted",
+    "FlightSession",
+    "FlyRequest",
+    "run_fly",
+    "run_preflight",
+    "status_line",
+    "steady_interpreter",
+]

@@ -41,13 +41,20 @@ def _ends_within(proc: subprocess.Popen[str], seconds: float) -> tuple[float, st
 @pytest.mark.parametrize(("sig", "name"), [(signal.SIGINT, "SIGINT"), (signal.SIGTERM, "SIGTERM"),
                                            (signal.SIGHUP, "SIGHUP")])
 def test_a_signal_while_waiting_for_the_vehicle_ends_fly_at_once_in_one_line(sig: int, name: str) -> None:
-    # nothing answers on these ports: fly is still trying to reach the drone (connect_timeout 3 s)
-    uri = f"ardrone://127.0.0.1?at={_free_udp_port()}&navdata={_free_udp_port()}"
-    proc = _fly(uri)
-    time.sleep(1.8)  # past the imports and the controller's start-up: opening the link
-    assert proc.poll() is None, proc.communicate()[1]
-    proc.send_signal(sig)
-    took, err = _ends_within(proc, 1.0)
+    # a silent "drone": the test holds its navdata port and never answers, so fly keeps asking for
+    # navdata (connect_timeout 3 s); its first request proves it is opening the link
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as navdata:
+        navdata.bind(("127.0.0.1", 0))
+        navdata.settimeout(60.0)
+        uri = f"ardrone://127.0.0.1?at={_free_udp_port()}&navdata={navdata.getsockname()[1]}"
+        proc = _fly(uri)
+        try:
+            navdata.recvfrom(64)
+        except TimeoutError:
+            proc.kill()
+            raise AssertionError("fly never asked for navdata: " + proc.communicate()[1]) from None
+        proc.send_signal(sig)
+        took, err = _ends_within(proc, 1.0)
     assert took <= 1.0, err
     assert proc.returncode == 128 + sig, err
     assert "Traceback" not in err
