@@ -193,16 +193,21 @@ def _polygon_candidates(zone: PolygonZone, px: float, py: float, off: float) -> 
             d = math.hypot(px - vx, py - vy)
             if d > 1e-12:
                 cands.append((vx + (px - vx) * off / d, vy + (py - vy) * off / d))
-        for k in range(len(edges)):
-            a1x, a1y, _, _, n1x, n1y = edges[k - 1]
-            a2x, a2y, _, _, n2x, n2y = edges[k]
-            det = n1x * n2y - n1y * n2x
-            if abs(det) < 1e-9:
-                continue
-            for s in (1.0, -1.0):
-                c1 = n1x * a1x + n1y * a1y + s * off
-                c2 = n2x * a2x + n2y * a2y + s * off
-                cands.append(((c1 * n2y - c2 * n1y) / det, (n1x * c2 - n2x * c1) / det))
+        # every pair of moved edge lines, not only neighbours: an edge shorter than the offset
+        # vanishes from the offset polygon, whose corner is then where its neighbours' lines meet
+        for i in range(len(edges)):
+            a1x, a1y, _, _, n1x, n1y = edges[i]
+            for j in range(i + 1, len(edges)):
+                a2x, a2y, _, _, n2x, n2y = edges[j]
+                det = n1x * n2y - n1y * n2x
+                if abs(det) < 1e-9:
+                    continue
+                for s in (1.0, -1.0):
+                    c1 = n1x * a1x + n1y * a1y + s * off
+                    c2 = n2x * a2x + n2y * a2y + s * off
+                    cands.append(((c1 * n2y - c2 * n1y) / det, (n1x * c2 - n2x * c1) / det))
+    if not edges:  # no area and no length: the polygon is a point
+        cands.extend(zone.vertices[:1])
     return cands
 
 
@@ -252,6 +257,8 @@ def _zone_samples(zone: Zone, margin: float) -> list[Point2]:
                 out.append((zone.x + r * math.cos(a), zone.y + r * math.sin(a)))
         return out
     off = abs(margin)
+    if not _edges(zone.vertices):  # a point
+        out.extend(zone.vertices[:1])
     for ax, ay, bx, by, nx, ny in _edges(zone.vertices):
         for s in ((1.0, -1.0) if off > 0 else (0.0,)):
             for k in range(_EDGE_SAMPLES + 1):

@@ -5,7 +5,8 @@
 :class:`sitl.vehicle_model.VehicleModel` (same life cycle as the MAVLink vehicle):
 
 * CONTROLLER_HEARTBEAT (0x101): executes ``action`` when ``action_seq`` differs from the last one
-  executed (ARM, DISARM, TAKEOFF to ``takeoff_alt`` or 1 m, LAND, EMERGENCY = motors cut) and echoes
+  executed (ARM, DISARM, TAKEOFF to ``takeoff_alt`` or 1 m, LAND, EMERGENCY = flight termination: motors
+  cut wherever the vehicle is, the plant put on the ground, STATUS phase EMERGENCY, latched) and echoes
   it in STATUS ``action_ack_seq`` (a denied action is echoed too; STATUS shows the outcome). Any
   heartbeat keeps the command stream alive.
 * COMMAND (0x100): held as the attitude/climb target; the vehicle flies it (phase CONTROL) once
@@ -14,6 +15,10 @@
 * Every ``period`` (1 / ``--rate``, default 100 Hz) it sends POSITION, VELOCITY, ATTITUDE and STATUS
   (0x200..0x203) with one shared sequence number. Values beyond a frame's range are clipped (STATUS
   flag SATURATED).
+
+Battery (STATUS ``battery_pct``): the emulated AR.Drone's model, from the ``[firmware]`` table of
+``sitl.toml`` (``battery_start_pct``, ``battery_drain_pct_s`` while airborne; ``--sitl FILE`` or the user's
+config folder).
 
 Bad frames (wrong DLC, CRC) are counted in :attr:`CanVehicle.stats` and dropped.
 """
@@ -47,7 +52,8 @@ from protocols.can import (
     decode,
     encode,
 )
-from sitl.config import linear_plant_params
+from sitl.config import firmware_options, linear_plant_params
+from sitl.firmware import FirmwareConfig
 from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState
 from sitl.threaded import ThreadedServer
 from sitl.vehicle_model import VehicleModel, VehiclePhase
@@ -135,7 +141,7 @@ class CanVehicle:
         elif action == Action.LAND:
             md.land(now_us)
         elif action == Action.EMERGENCY:
-            md.disarm(now_us, force=True)
+            md.terminate(now_us)
 
     def frames(self, now_us: int) -> list[can.Message]:
         """Advance the plant to ``now_us``; the state frames of one sample."""
@@ -174,14 +180,17 @@ class CanVehicleServer(ThreadedServer):
     """:class:`CanVehicle` on a python-can bus in a daemon thread, in real time.
 
     ``spec`` 'INTERFACE/CHANNEL'. Use from other threads under :attr:`lock`; ``stop()`` is idempotent.
+    ``firmware``: the battery model (default the ``[firmware]`` table of ``sitl.toml``).
     """
 
     def __init__(self, spec: str, *, seed: int = 0, plant_params: LinearPlantParams | None = None,
-                 rate_hz: float = 100.0) -> None:
+                 rate_hz: float = 100.0, firmware: FirmwareConfig | None = None) -> None:
         self.interface, self.channel = parse_can_spec(spec)
         plant = LinearPlant(plant_params or linear_plant_params(), seed=seed)
         plant.reset((0.0, 0.0, 0.0))
-        self.vehicle = CanVehicle(VehicleModel(plant))
+        fw = firmware or FirmwareConfig.from_table(firmware_options())
+        self.vehicle = CanVehicle(VehicleModel(plant, battery_start_pct=fw.battery_start_pct,
+                                               battery_drain_pct_s=fw.battery_drain_pct_s))
         self.period_us = int(1e6 / rate_hz)
         self.lock = threading.Lock()
         self.bus: can.BusABC | None = None
@@ -245,8 +254,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--paper", default=None)
     ap.add_argument("--sitl", default=None)
     args = ap.parse_args(argv)
-    srv = CanVehicleServer(args.can, seed=args.seed, plant_params=linear_plant_params(args.paper, args.sitl),
-                           rate_hz=args.rate)
+    try:
+        params = linear_plant_params(args.paper, args.sitl)
+        fw = FirmwareConfig.from_table(firmware_options(args.sitl))
+        parse_can_spec(args.can)
+    except (ValueError, OSError) as exc:  # a bad config file or --can: one line, not a traceback
+        print(f"sitl: {exc}", file=sys.stderr)
+        return 2
+    srv = CanVehicleServer(args.can, seed=args.seed, plant_params=params, rate_hz=args.rate, firmware=fw)
     done = threading.Event()
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:

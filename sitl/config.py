@@ -12,7 +12,9 @@ and CAN vehicles) reads them through here:
 * ``ardrone2_physics.toml``: the 6-DOF plant's physics (:mod:`sitl.plant.nonlinear`).
 
 An unknown key in any of them is a :class:`SitlConfigError` naming the file, the dotted key and the
-nearest valid key (``sitl.toml: plant.c_gama: unknown key; did you mean plant.c_gamma?``): the keys
+nearest valid key (``sitl.toml: plant.c_gama: unknown key; did you mean plant.c_gamma?``), and so is a
+``[firmware]`` value outside its range (:data:`sitl.firmware.FIRMWARE_RANGES`: ``sitl.toml:
+firmware.battery_start_pct: 150 outside [0, 100]``; the battery keys drive every face's battery): the keys
 of ``sitl.toml`` are those its readers take (:data:`sitl.plant.linear.PLANT_OPTIONS`, the fields of
 :class:`sitl.firmware.FirmwareConfig`, :data:`SERVER_KEYS`); a physics file may hold the keys of the
 shipped ``ardrone2_physics.toml`` (plus :data:`PHYSICS_OPTIONAL`, read with a derived default).
@@ -48,6 +50,7 @@ __all__ = [
     "CONFIGS",
     "CONFIG_DIR_ENV",
     "SitlConfigError",
+    "check_firmware_ranges",
     "check_physics",
     "check_sitl_toml",
     "config_path",
@@ -117,11 +120,23 @@ def _firmware_keys() -> tuple[str, ...]:
     return tuple(f for f in FirmwareConfig.__dataclass_fields__ if f != "extra")
 
 
+def check_firmware_ranges(table: Mapping[str, Any], file: PathLike) -> None:
+    """The ``[firmware]`` values with a range (:data:`sitl.firmware.FIRMWARE_RANGES`) are within it;
+    SitlConfigError naming the file, the dotted key and the range otherwise."""
+    from sitl.firmware import range_problem
+
+    for key, value in table.items():
+        problem = range_problem(str(key), value)
+        if problem:
+            raise SitlConfigError(file, f"firmware.{key}", problem)
+
+
 def check_sitl_toml(data: Mapping[str, Any], file: PathLike) -> None:
     """The tables and keys of a ``sitl.toml`` (as parsed) are all known; SitlConfigError otherwise."""
     check_keys(data, SITL_TABLES, file)
     check_keys(data.get("plant", {}), PLANT_OPTIONS, file, "plant")
     check_keys(data.get("firmware", {}), _firmware_keys(), file, "firmware")
+    check_firmware_ranges(data.get("firmware", {}), file)
     check_keys(data.get("server", {}), SERVER_KEYS, file, "server")
 
 

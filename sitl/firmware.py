@@ -63,7 +63,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 from protocols.ardrone.drone import DroneSession
 from protocols.ardrone.events import (
@@ -98,12 +98,14 @@ from sitl.plant.protocol import SitlPlant
 
 __all__ = [
     "CONFIG_LIMITS",
+    "FIRMWARE_RANGES",
     "Firmware",
     "FirmwareConfig",
     "Phase",
     "PlantInputs",
     "move_to_inputs",
     "plant_to_demo",
+    "range_problem",
 ]
 
 # SDK ranges (config_keys.h / dev guide): the firmware clamps AT*CONFIG values into them.
@@ -128,6 +130,14 @@ class Phase(enum.Enum):
 
 _AIRBORNE = frozenset({Phase.TAKEOFF, Phase.HOVERING, Phase.FLYING, Phase.LANDING})
 
+FIRMWARE_RANGES: dict[str, tuple[float, float]] = {
+    "battery_start_pct": (0.0, 100.0),  # [%] charge at power-on
+    "battery_drain_pct_s": (0.0, 10.0),  # [%/s] while airborne
+    "battery_low_pct": (0.0, 100.0),  # [%] VBAT_LOW threshold
+}
+"""Closed ranges of the ``[firmware]`` options that have one (``sitl.toml``; :meth:`FirmwareConfig.from_table`
+and :func:`sitl.config.check_sitl_toml` refuse a value outside)."""
+
 
 @dataclass(frozen=True, slots=True)
 class FirmwareConfig:
@@ -136,9 +146,11 @@ class FirmwareConfig:
     euler_angle_max [rad], control_vz_max [mm/s], control_yaw [rad/s], altitude_max [mm]: the
     ``control:`` keys. substep_us: plant integration step [us]. takeoff_altitude_m: where the
     automatic take-off hands over to HOVERING [m]. takeoff_vz_max / landing_vz: vertical-speed
-    commands of the automatic take-off (cap) and landing [m/s]. battery_*: charge [%], drain
-    while airborne [%/s] and the VBAT_LOW threshold [%]. watchdog_bit_us, com_lost_us,
-    com_watchdog_s: the :class:`DroneSession` watchdog timings (shorten them in tests).
+    commands of the automatic take-off (cap) and landing [m/s]. battery_*: charge at power-on [%]
+    (navdata ``vbat_flying_percentage``), drain while airborne [%/s] and the VBAT_LOW threshold [%],
+    each within :data:`FIRMWARE_RANGES`; the MAVLink and CAN vehicles fly the same battery model
+    (:class:`sitl.vehicle_model.VehicleModel`). A drone whose battery is empty does not take off.
+    watchdog_bit_us, com_lost_us, com_watchdog_s: the :class:`DroneSession` watchdog timings (shorten them in tests).
     full_options: in full navdata mode also send euler_angles, watchdog and wifi blocks.
     velocity_bias_x, velocity_bias_y: the optical-flow velocity bias [m/s] added to the navdata
     velocities while airborne, in the body (yaw) frame, x forward and y left (flightctl's axes; the
@@ -155,7 +167,7 @@ class FirmwareConfig:
     takeoff_vz_max: float = 1.0
     landing_vz: float = 0.7
     battery_start_pct: float = 100.0
-    battery_drain_pct_s: float = 0.12
+    battery_drain_pct_s: float = 0.12  # ~13 min from full while airborne
     battery_low_pct: float = 20.0
     watchdog_bit_us: int = COM_WATCHDOG_BIT_US
     com_lost_us: int = COM_LOST_US
@@ -167,21 +179,46 @@ class FirmwareConfig:
 
     @classmethod
     def from_table(cls, table: dict[str, object]) -> FirmwareConfig:
-        """Build from a ``[firmware]`` TOML table; unknown keys raise ValueError."""
+        """Build from a ``[firmware]`` TOML table; unknown keys and values outside
+        :data:`FIRMWARE_RANGES` raise ValueError."""
         known = {f for f in cls.__dataclass_fields__ if f != "extra"}
         bad = sorted(set(table) - known)
         if bad:
             raise ValueError(f"unknown firmware option(s) {bad}; known: {sorted(known)}")
+        # each option's declared type (the annotation's name: annotations are strings in this module)
+        kinds = {f.name: f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "") for f in fields(cls)}
         kw: dict[str, object] = {}
         for key, value in table.items():
-            default = getattr(cls, key, None)
-            if isinstance(default, bool):
+            problem = range_problem(key, value)
+            if problem:
+                raise ValueError(f"firmware.{key}: {problem}")
+            kind = kinds[key]
+            if kind == "bool":
                 kw[key] = bool(value)
-            elif isinstance(default, int):
+            elif kind == "int":
                 kw[key] = int(value)  # type: ignore[call-overload]
             else:
                 kw[key] = float(value)  # type: ignore[arg-type]
         return cls(**kw)  # type: ignore[arg-type]
+
+    def __post_init__(self) -> None:
+        for key in FIRMWARE_RANGES:
+            problem = range_problem(key, getattr(self, key))
+            if problem:
+                raise ValueError(f"firmware.{key}: {problem}")
+
+
+def range_problem(key: str, value: object) -> str:
+    """What is wrong with ``value`` for the ``[firmware]`` option ``key`` ("" = nothing, or no range)."""
+    if key not in FIRMWARE_RANGES:
+        return ""
+    lo, hi = FIRMWARE_RANGES[key]
+    want = f"[{lo:g}, {hi:g}]"
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return f"must be a number in {want}, not {value!r}"
+    if not (math.isfinite(value) and lo <= value <= hi):
+        return f"{value!r} outside {want}"
+    return ""
 
 
 @dataclass(frozen=True, slots=True)

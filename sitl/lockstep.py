@@ -15,10 +15,12 @@ ATTITUDE + EXTENDED_SYS_STATE + float64 TUNNEL companions out). Per datagram fro
   A bad setup is answered with STATUSTEXT (ERROR).
 * **step** (HIL_ACTUATOR_CONTROLS with time_usec == the plant's time) -> applies the flag events,
   advances the plant by exactly one period exactly as ``flightctl.links.inproc`` does (on the ground:
-  time passes only; landing: 0.5 m/s descent until z <= 2 cm, then landed), measures (seeded noise,
-  server-side) and replies. time_usec == the previous step's -> the cached reply again (a client
-  retry; no second step). An older time_usec (a very late retry) -> counted, no answer; a newer one,
-  or a step before any setup -> counted, STATUSTEXT (the client raises ``LinkError``).
+  time passes only; landing: 0.5 m/s descent until z <= 2 cm, then landed; emergency: the motors cut,
+  the plant put on the ground below where it was, at rest, reported landed and in emergency from then
+  on, take-off refused), measures (seeded noise, server-side) and replies. time_usec == the previous
+  step's -> the cached reply again (a client retry; no second step). An older time_usec (a very late
+  retry) -> counted, no answer; a newer one, or a step before any setup -> counted, STATUSTEXT (the
+  client raises ``LinkError``).
 
 Robustness: undecodable datagrams are counted in :attr:`LockstepServer.stats` (``malformed``) and
 dropped; one client session at a time (the last setup wins; steps from another address are
@@ -41,6 +43,9 @@ Command line (runs until SIGINT/SIGTERM)::
 
     python -m sitl.lockstep [--host 127.0.0.1] [--port 4560] [--plant linear|nonlinear] [--seed N]
         [--period 0.01] [--spin 0.002]
+
+A bad ``sitl.toml`` (the user's config folder's, else the shipped one) stops it at start: one line naming
+the file, the key and what is wrong, exit status 2.
 """
 
 from __future__ import annotations
@@ -64,7 +69,7 @@ import numpy as np
 from protocols import hil
 from protocols.mavlink import new_codec
 from sitl.blas import single_threaded_blas
-from sitl.config import linear_plant_params, nonlinear_plant_params, plant_options
+from sitl.config import linear_plant_params, load_sitl_toml, nonlinear_plant_params, plant_options
 from sitl.plant.linear import LinearPlant
 from sitl.threaded import ThreadedServer
 
@@ -124,7 +129,10 @@ class _Session:
         if flags & hil.EVT_LAND:
             self.landing = True
         if flags & hil.EVT_EMERGENCY:
-            self.emergency, self.flying = True, False
+            # the kill: motors cut wherever the plant is; it falls and lies on the ground below, at rest
+            if self.flying:
+                self.plant.hold_on_ground()
+            self.emergency, self.flying, self.landing = True, False, False
 
     def step(self, controls: tuple[float, float, float, float]) -> None:
         pl = self.plant
@@ -367,6 +375,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not 0.0 <= args.spin <= 1.0:
         ap.error(f"--spin {args.spin} outside [0, 1] s")
+    try:  # the setups without options read sitl.toml: a bad key or value is one line now, not per setup
+        load_sitl_toml()
+    except (ValueError, OSError) as exc:
+        print(f"sitl.lockstep: {exc}", file=sys.stderr)
+        return 2
     single_threaded_blas()  # an idle BLAS worker spins ~0.1 s after each plant build (sitl.blas)
     server = LockstepServer(args.host, args.port, period=args.period, default_plant=args.plant, seed=args.seed,
                             spin_s=args.spin)

@@ -12,7 +12,10 @@ It answers exactly what ``flightctl.links.mavlink`` (``mavlink://CONNSTR``) uses
   which cuts the motors), NAV_TAKEOFF (22; param7 = altitude [m], NaN or <= 0 = 1 m), NAV_LAND (21),
   DO_SET_MODE (176; param2 = PX4 main mode, param3 = sub mode: OFFBOARD (6) needs a setpoint stream
   in the last 0.5 s, AUTO.LOITER (4, 3) holds), SET_MESSAGE_INTERVAL (511), REQUEST_MESSAGE (512) for
-  the streamed messages. Everything else: MAV_RESULT_UNSUPPORTED.
+  the streamed messages, DO_FLIGHTTERMINATION (185; param1 > 0.5: motors off wherever the vehicle is,
+  the plant put on the ground, disarmed, HEARTBEAT system_status MAV_STATE_FLIGHT_TERMINATION, latched
+  like PX4's; param1 <= 0.5: MAV_RESULT_FAILED, as the command's definition says). Everything else:
+  MAV_RESULT_UNSUPPORTED.
 * SET_ATTITUDE_TARGET: quaternion (NED, w x y z) -> roll/pitch command; ``body_yaw_rate`` unless
   type_mask bit 2 (4) ignores it; ``thrust`` as a climb rate, ArduPilot's convention (GUID_OPTIONS = 0):
   0.5 = no climb, 1 = climb at ``climb_max`` (WPNAV_SPEED_UP, 2.5 m/s), 0 = descend at
@@ -31,6 +34,11 @@ Life cycle (:class:`sitl.vehicle_model.VehicleModel`, shared with :mod:`sitl.can
     CONTROL --setpoint gap > offboard_loss_s--> HOLD
     airborne --land--> LANDING (0.7 m/s down) --z <= 2 cm--> LANDED, auto-disarm (like PX4)
     airborne --force disarm--> motors cut: the plant is put on the ground, LANDED, disarmed
+    any --DO_FLIGHTTERMINATION--> EMERGENCY: motors cut, on the ground, disarmed, arming refused
+
+Battery (SYS_STATUS / BATTERY_STATUS ``battery_remaining``): the emulated AR.Drone's model, from the
+``[firmware]`` table of ``sitl.toml`` (``battery_start_pct``, ``battery_drain_pct_s`` while airborne;
+``--sitl FILE`` or the user's config folder, as ``sitl --ardrone``).
 
 Signing: ``--mavlink-key FILE`` signs everything sent and rejects unsigned / badly signed frames but
 HEARTBEAT and RADIO_STATUS (:mod:`protocols.mavlink_signing`).
@@ -79,7 +87,8 @@ from protocols.mavlink import (
 )
 from protocols.mavlink_signing import SigningKeyError, enable_signing, parse_key, signing_counters, signing_timestamp
 from protocols.units import quaternion_to_euler, thrust_to_climb_rate
-from sitl.config import linear_plant_params
+from sitl.config import firmware_options, linear_plant_params
+from sitl.firmware import FirmwareConfig
 from sitl.impair import ImpairSpec, LinkImpairment
 from sitl.plant.linear import LinearPlant, LinearPlantParams, PlantState
 from sitl.threaded import ThreadedServer
@@ -196,6 +205,10 @@ class MavlinkVehicle:
         md = self.model
         if c == M.MAV_CMD_COMPONENT_ARM_DISARM:
             why = md.arm(now_us) if m.param1 >= 0.5 else md.disarm(now_us, force=m.param2 == FORCE_DISARM)
+        elif c == M.MAV_CMD_DO_FLIGHTTERMINATION:
+            if not m.param1 > 0.5:  # (NaN too) "otherwise not activated and ACK with MAV_RESULT_FAILED"
+                return int(M.MAV_RESULT_FAILED)
+            why = md.terminate(now_us)
         elif c == M.MAV_CMD_NAV_TAKEOFF:
             why = md.takeoff(now_us, float(m.param7))
         elif c == M.MAV_CMD_NAV_LAND:
@@ -267,7 +280,10 @@ class MavlinkVehicle:
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
             base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if md.armed else 0)
             main, sub = _PHASE_MODE[md.phase]
-            status = M.MAV_STATE_ACTIVE if md.armed else M.MAV_STATE_STANDBY
+            if md.phase == VehiclePhase.EMERGENCY:
+                status = M.MAV_STATE_FLIGHT_TERMINATION
+            else:
+                status = M.MAV_STATE_ACTIVE if md.armed else M.MAV_STATE_STANDBY
             msg = c.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_GENERIC, base,
                                      encode_custom_mode(int(main), int(sub)), status)
         elif mid == M.MAVLINK_MSG_ID_ATTITUDE:
@@ -310,21 +326,25 @@ class MavlinkVehicleServer(ThreadedServer):
     """:class:`MavlinkVehicle` on a UDP socket in a daemon thread, in real time.
 
     ``connstr``: ``udpin:HOST:PORT`` (bind; port 0 = ephemeral, read :attr:`address`) or
-    ``udpout:HOST:PORT``. Access the vehicle from other threads under :attr:`lock`.
-    ``stop()`` is idempotent and bounded. ``impair`` (a spec string or :class:`~sitl.impair.ImpairSpec`)
-    sends both directions through a :class:`~sitl.impair.LinkImpairment` seeded by ``impair_seed``
-    (default ``seed``).
+    ``udpout:HOST:PORT``. Access the vehicle from other threads under :attr:`lock`. ``stop()`` is idempotent
+    and bounded. ``firmware``: the battery model (``battery_start_pct``, ``battery_drain_pct_s`` of
+    :class:`~sitl.firmware.FirmwareConfig`; default the ``[firmware]`` table of ``sitl.toml``, found as
+    :func:`sitl.config.config_path` finds it). ``impair`` (a spec string or
+    :class:`~sitl.impair.ImpairSpec`) sends both directions through a :class:`~sitl.impair.LinkImpairment`
+    seeded by ``impair_seed`` (default ``seed``).
     """
 
     def __init__(self, connstr: str, *, seed: int = 0, plant_params: LinearPlantParams | None = None,
                  key: bytes | None = None, rate_hz: float = 50.0, climb_max: float = 2.5,
                  descent_max: float = 1.5, impair: ImpairSpec | str | None = None,
-                 impair_seed: int | None = None) -> None:
+                 impair_seed: int | None = None, firmware: FirmwareConfig | None = None) -> None:
         conn = parse_connstr(connstr, SERVED_KINDS)
         self.kind, self.host, self.port = conn.kind, conn.host, conn.port
         plant = LinearPlant(plant_params or linear_plant_params(), seed=seed)
         plant.reset((0.0, 0.0, 0.0))
-        self.vehicle = MavlinkVehicle(VehicleModel(plant), key=key, rate_hz=rate_hz, climb_max=climb_max,
+        fw = firmware or FirmwareConfig.from_table(firmware_options())
+        model = VehicleModel(plant, battery_start_pct=fw.battery_start_pct, battery_drain_pct_s=fw.battery_drain_pct_s)
+        self.vehicle = MavlinkVehicle(model, key=key, rate_hz=rate_hz, climb_max=climb_max,
                                       descent_max=descent_max)
         self.lock = threading.Lock()
         self._sock: socket.socket | None = None
@@ -478,11 +498,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         impair = ImpairSpec.parse(args.impair) if args.impair else None
         params = linear_plant_params(args.paper, args.sitl)
+        fw = FirmwareConfig.from_table(firmware_options(args.sitl))
     except (ValueError, OSError) as exc:  # a bad spec or config file: one line, not a traceback
         print(f"sitl: {exc}", file=sys.stderr)
         return 2
     srv = MavlinkVehicleServer(args.connstr, seed=args.seed, plant_params=params, key=key, rate_hz=args.rate,
-                               climb_max=args.climb_max, descent_max=args.descent_max, impair=impair)
+                               climb_max=args.climb_max, descent_max=args.descent_max, impair=impair, firmware=fw)
     done = threading.Event()
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:

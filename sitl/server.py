@@ -32,7 +32,10 @@ Command line (runs until SIGINT/SIGTERM)::
 
 Plant transfer functions come from ``configs/paper.toml`` (``[model]``), plant options
 (cross-coupling, noise, gusts) from the ``[plant]`` table of ``configs/sitl.toml`` and firmware options
-from its ``[firmware]`` table. ``--plant nonlinear`` flies the 6-DOF plant
+from its ``[firmware]`` table (e.g. the navdata battery, ``vbat_flying_percentage``: ``battery_start_pct``
+at start, less ``battery_drain_pct_s`` per second airborne); a user's config folder
+(``FLIGHTCTL_CONFIG_DIR``, ``flightctl --config-dir``) overrides the file, and a bad key or value is
+one line naming file, key and range (exit status 2). ``--plant nonlinear`` flies the 6-DOF plant
 (:mod:`sitl.plant.nonlinear`, physics from ``configs/ardrone2_physics.toml``) instead of the identified
 TFs; the linear-model-only ``[plant]`` options (crosscoupling, c_gamma, attitude_tau, yaw_tau) then
 come from physics and are ignored, the noise/gust/turbulence ones apply to both. ``--full`` adds the
@@ -518,7 +521,7 @@ class ArdroneServer(ThreadedServer):
             nav = self._last_nav
             t_plant = fw.time_us if fw.time_us is not None else now
             tl.truth(t_plant, fw.truth(), fw.inputs, fw.phase.value, None if nav is None else nav[0],
-                     None if nav is None else nav[1])
+                     None if nav is None else nav[1], motors=fw.airborne)
             nxt = self._next_truth_us + TRUTH_PERIOD_US
             self._next_truth_us = nxt if nxt > now else now + TRUTH_PERIOD_US
         if imp is not None and self._next_imp_us is not None and now >= self._next_imp_us:
@@ -637,10 +640,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             ap.error(str(exc))
 
     params: LinearPlantParams | NonlinearParams
-    if args.plant == "linear":
-        params, fw = default_plant_params(args.paper, args.sitl)
-    else:
-        params, fw = default_nonlinear_params(args.paper, args.sitl, args.physics)
+    try:
+        if args.plant == "linear":
+            params, fw = default_plant_params(args.paper, args.sitl)
+        else:
+            params, fw = default_nonlinear_params(args.paper, args.sitl, args.physics)
+    except (ValueError, OSError) as exc:  # a bad or missing config file: one line naming file and key
+        print(f"sitl: {exc}", file=sys.stderr)
+        return 2
     if args.full:
         fw = FirmwareConfig(**{**{f: getattr(fw, f) for f in fw.__dataclass_fields__}, "full_options": True})
     server = ArdroneServer(args.host, args.at_port, args.navdata_port, params, seed=args.seed, firmware=fw,

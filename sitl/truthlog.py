@@ -5,11 +5,17 @@ JSON message encoding with a JSON Schema per channel (Foxglove opens the file as
     /truth             100 Hz   t, t_us; position, velocity [m, m/s] (world frame x forward, y left, z up),
                                 attitude (roll, pitch, yaw) [rad], wind [m/s], gamma [m/s]; the last plant
                                 command the firmware applied (theta_in, phi_in [rad], v_z_in [m/s],
-                                yaw_rate [rad/s], the last AT*PCMD in SI), the firmware phase, and the
-                                sequence number and send time of the last navdata packet sent
+                                yaw_rate [rad/s], the last AT*PCMD in SI), the firmware phase
+                                (:data:`PHASES`) and whether its motors run, and the sequence number
+                                and send time of the last navdata packet sent
     /truth/navdata     per packet   seq, t_us of every navdata packet sent (and the plant time it shows)
     /truth/impairment  1 Hz + final what the link impairment did so far (``sitl.impair`` stats)
     /truth/events      as they come firmware phase changes, link outages, navdata subscribers
+
+Phases (``phase``, the firmware's state machine, :class:`sitl.firmware.Phase`): ``landed`` (on the
+ground, motors off), ``takeoff`` (the automatic climb), ``hovering`` / ``flying`` (airborne: holding / flying
+PCMDs), ``landing`` (the automatic descent), ``emergency`` (motors cut by an emergency REF: the plant is on
+the ground below where it was, at rest). ``motors`` is true in the four airborne phases only.
 
 Times: ``t_us`` is the SITL's clock in microseconds (the monotonic clock of the machine when the
 server runs in real time, so a flight log on the same machine lines up with it); ``t`` is the same in
@@ -36,12 +42,16 @@ from typing import IO, Any
 
 from mcap.writer import CompressionType, Writer
 
-__all__ = ["CHANNELS", "TruthLogger"]
+__all__ = ["CHANNELS", "PHASES", "TruthLogger"]
+
+PHASES = ("landed", "takeoff", "hovering", "flying", "landing", "emergency")
+"""The values of ``/truth`` ``phase``: the emulated firmware's phases (``sitl.firmware.Phase`` values)."""
 
 _NUM: dict[str, Any] = {"type": ["number", "null"]}
 _INT: dict[str, Any] = {"type": "integer"}
 _INT_NULL: dict[str, Any] = {"type": ["integer", "null"]}
 _STR: dict[str, Any] = {"type": "string"}
+_BOOL_NULL: dict[str, Any] = {"type": ["boolean", "null"]}
 
 
 def _obj(props: dict[str, Any], title: str | None = None, required: list[str] | None = None) -> dict[str, Any]:
@@ -63,7 +73,7 @@ TRUTH = _obj({
     "position": _xyz(), "velocity": _xyz(), "attitude": _obj({"roll": _NUM, "pitch": _NUM, "yaw": _NUM}),
     "wind": _xyz(), "gamma": _NUM,
     "command": _obj({"theta_in": _NUM, "phi_in": _NUM, "v_z_in": _NUM, "yaw_rate": _NUM}),
-    "phase": _STR,
+    "phase": {"type": "string", "enum": list(PHASES)}, "motors": _BOOL_NULL,
     "navdata_seq": _INT_NULL, "navdata_t_us": _INT_NULL,
 }, title="sitl.Truth")
 
@@ -104,11 +114,12 @@ def _compression() -> CompressionType:
 class TruthLogger:
     """One truth MCAP file. Calls come from the server thread (under its lock); they only queue.
 
-    ``truth(t_us, state, command, phase, navdata_seq, navdata_t_us)`` one 100 Hz sample (``state`` has
-    position, velocity, attitude and optionally wind, gamma; ``command`` theta_in, phi_in, v_z_in,
-    yaw_rate); ``navdata(t_us, seq, truth_t_us, subscribers)`` one packet sent; ``impairment(t_us,
-    stats, final)`` what the link did; ``event(t_us, kind, detail)``. ``close(metadata)`` drains the
-    queue and writes the footer (idempotent).
+    ``truth(t_us, state, command, phase, navdata_seq, navdata_t_us, motors=)`` one 100 Hz sample (``state``
+    has position, velocity, attitude and optionally wind, gamma; ``command`` theta_in, phi_in, v_z_in,
+    yaw_rate; ``phase`` one of :data:`PHASES`; ``motors`` whether they run, None = not told);
+    ``navdata(t_us, seq, truth_t_us, subscribers)`` one packet sent; ``impairment(t_us, stats, final)`` what
+    the link did; ``event(t_us, kind, detail)``. ``close(metadata)`` drains the queue and writes the footer
+    (idempotent).
     """
 
     def __init__(self, path: str | Path, *, metadata: Mapping[str, str] | None = None,
@@ -155,7 +166,7 @@ class TruthLogger:
         self._q.append((topic, int(t_us), doc))
 
     def truth(self, t_us: int, state: Any, command: Any, phase: str, navdata_seq: int | None,
-              navdata_t_us: int | None) -> None:
+              navdata_t_us: int | None, motors: bool | None = None) -> None:
         p, v, a = state.position, state.velocity, state.attitude
         w = getattr(state, "wind", (0.0, 0.0, 0.0))
         self._put("/truth", t_us, {
@@ -166,7 +177,8 @@ class TruthLogger:
             "gamma": _f(getattr(state, "gamma", 0.0)),
             "command": {"theta_in": _f(command.theta_in), "phi_in": _f(command.phi_in),
                         "v_z_in": _f(command.v_z_in), "yaw_rate": _f(command.yaw_rate)},
-            "phase": str(phase), "navdata_seq": navdata_seq, "navdata_t_us": navdata_t_us})
+            "phase": str(phase), "motors": None if motors is None else bool(motors),
+            "navdata_seq": navdata_seq, "navdata_t_us": navdata_t_us})
 
     def navdata(self, t_us: int, seq: int, truth_t_us: int | None, subscribers: int) -> None:
         self._put("/truth/navdata", t_us, {"seq": int(seq), "truth_t_us": truth_t_us,

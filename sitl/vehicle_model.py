@@ -9,6 +9,12 @@ Life cycle::
     CONTROL --setpoint gap > offboard_loss_s--> HOLD
     airborne --land--> LANDING (0.7 m/s down) --z <= 2 cm--> LANDED, auto-disarm (like PX4)
     airborne --force disarm--> motors cut: the plant is put on the ground, LANDED, disarmed
+    any --terminate (flight termination)--> EMERGENCY: motors cut, the plant is put on the ground,
+        disarmed; latched (arming refused) until the vehicle restarts, like PX4's flight termination
+
+Battery: the model of the emulated AR.Drone firmware (:class:`sitl.firmware.FirmwareConfig`, ``[firmware]``
+of ``sitl.toml``): ``battery_start_pct`` at power-on, less ``battery_drain_pct_s`` per second airborne,
+never below 0; an empty battery refuses take-off.
 """
 
 from __future__ import annotations
@@ -57,7 +63,8 @@ class VehicleModel:
 
     def __init__(self, plant: LinearPlant, *, substep_us: int = 5_000, default_alt: float = 1.0,
                  offboard_loss_s: float = 1.0, proof_of_life_s: float = 0.5, landing_vz: float = 0.7,
-                 takeoff_vz_max: float = 1.0, battery_drain_pct_s: float = 0.12) -> None:
+                 takeoff_vz_max: float = 1.0, battery_start_pct: float = 100.0,
+                 battery_drain_pct_s: float = 0.12) -> None:
         self.plant = plant
         self.substep_us = substep_us
         self.default_alt = default_alt
@@ -69,7 +76,8 @@ class VehicleModel:
         self.phase = VehiclePhase.LANDED
         self.armed = False
         self.takeoff_alt = default_alt
-        self.battery_pct = 100.0
+        self.battery_pct = float(battery_start_pct)
+        """[%] remaining charge (drains while airborne)."""
         self.target: AttitudeTarget | None = None
         self.events: list[str] = []
         self._t_us: int | None = None
@@ -125,12 +133,27 @@ class VehicleModel:
             return f"busy ({self.phase.name})"
         if not self.armed:
             return "not armed"
+        if self.battery_pct <= 0.0:
+            return "battery empty"
         alt = altitude if altitude is not None and math.isfinite(altitude) and altitude > 0 else self.default_alt
         if alt > 10.0:
             return f"altitude {alt:g} m above 10 m"
         self.takeoff_alt = alt
         self.phase = VehiclePhase.TAKEOFF
         self._event(f"takeoff to {alt:.2f} m")
+        return ""
+
+    def terminate(self, now_us: int) -> str:
+        """Flight termination: motors off at once wherever the vehicle is (the plant is put on the ground
+        below it), disarmed, phase EMERGENCY, latched. Idempotent; always accepted."""
+        self.advance(now_us)
+        if self.phase != VehiclePhase.EMERGENCY:
+            was = self.phase
+            if self.airborne or self.armed:
+                self._cut()  # "motors cut"
+            self.target = None
+            self.phase = VehiclePhase.EMERGENCY
+            self._event(f"flight termination ({was.name})")
         return ""
 
     def land(self, now_us: int) -> str:

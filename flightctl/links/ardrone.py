@@ -38,9 +38,13 @@ Open: sockets, navdata request, bootstrap (``general:navdata_demo``, CONFIG ACK 
 ``AT*CTRL=5``) bounded by ``connect_timeout`` (default 3 s, re-sending the request), then
 ``AT*CONFIG`` of ``control:euler_angle_max``, ``control:control_vz_max``, ``control:control_yaw``,
 ``control:altitude_max`` from the vehicle config (option ``vehicle=`` a dict like the ``[ardrone]``
-table, else ``ardrone2.toml`` of the configs), then ``AT*FTRIM``. Close commands nothing new (the runtime
-lands before closing): a land or emergency REF not yet confirmed goes out in ``CLOSE_REF_CYCLES``
-more cycles (a land on the way out of a crash), then the sockets close.
+table, else ``ardrone2.toml`` of the configs), then ``AT*FTRIM`` (vehicle key ``ftrim``, default true) if
+the navdata shows the drone on the ground (not flying, control state landed): the flat trim tells the
+drone it lies level, so it is valid on the ground only; a drone already flying when the link opens (a
+reconnection) gets none, and a link event says so; :attr:`ArdroneTransport.flat_trim` is True once it
+was sent. Close commands nothing new (the runtime lands before closing): a land or emergency REF not
+yet confirmed goes out in ``CLOSE_REF_CYCLES`` more cycles (a land on the way out of a crash), then the
+sockets close.
 
 Cycles: each ``send`` is one cycle of :meth:`ClientSession.cycle`: the PCMD, the REF being confirmed,
 COMWDG and CONFIG steps in one datagram with consecutive sequence numbers. Cycles go out at most every
@@ -86,11 +90,12 @@ as flightctl.messages says).
 Health: ``packets_rx`` counts states returned; ``malformed`` undecodable navdata; ``foreign``
 datagrams from any address but HOST:navdata (dropped); ``stale`` navdata dropped as out of order
 (by sequence); ``detail`` has ``navdata_datagrams``, ``at_datagrams``, ``navdata_timeouts``,
-``link_lost`` (1 while no navdata for 1 s), ``config_timeouts``, ``config_retries`` (CONFIG handshake
-steps sent again), ``ref_sent``, ``ref_confirmed``, ``ref_timeouts``, ``bad_commands`` (non-finite
-commands, rejected by :meth:`Transport.send`), ``dr_gaps_bridged`` (dead-reckoning steps over 0.2 s
-integrated), ``dr_gaps_not_bridged`` (gaps over ``dr_max_gap_s``), ``dr_longest_gap_ms`` (the
-longest step integrated), ``dr_restarts`` (sequence restarts seen in flight).
+``link_lost`` (1 while no navdata for 1 s, the session's navdata timeout; as a verdict,
+:attr:`ArdroneTransport.link_lost`), ``config_timeouts``, ``config_retries`` (CONFIG handshake steps
+sent again), ``ref_sent``, ``ref_confirmed``, ``ref_timeouts``, ``bad_commands`` (non-finite commands,
+rejected by :meth:`Transport.send`), ``dr_gaps_bridged`` (dead-reckoning steps over 0.2 s integrated),
+``dr_gaps_not_bridged`` (gaps over ``dr_max_gap_s``), ``dr_longest_gap_ms`` (the longest step
+integrated), ``dr_restarts`` (sequence restarts seen in flight).
 """
 
 from __future__ import annotations
@@ -268,6 +273,17 @@ def load_vehicle(path: str | None = None) -> dict[str, Any]:
     return dict(data.get("ardrone", {}))
 
 
+_ON_GROUND = frozenset({CtrlState.LANDED, CtrlState.DEFAULT, CtrlState.INIT})
+
+
+def _reports_landed(nav: Navdata) -> bool:
+    """The packet shows the drone on the ground: FLY bit clear and (with a demo option) a landed
+    control state (the ``landed`` of :func:`navdata_to_state`)."""
+    if DroneState.FLY in nav.state:
+        return False
+    return nav.demo is None or int(nav.demo.major) in _ON_GROUND
+
+
 def _navdata_query(value: str) -> tuple[int, str | None]:
     """The ``navdata=`` query value -> (port, mode or None): ``5554``, ``full``, ``demo``, ``5554,full``."""
     port, mode = 5554, None
@@ -374,6 +390,7 @@ class ArdroneTransport(Transport):
         self._dr_v = (0.0, 0.0)  # its world-frame velocity (x, y) [m/s]
         self._reorder_window = max(2, round(REORDER_WINDOW_S * 1e6 / self._nav_period_us))  # [packets]
         self._ready = False
+        self._flat_trim = False
         self._config_acked: set[str] = set()
         self._config_failed: set[str] = set()
         d = self._health.detail
@@ -405,6 +422,18 @@ class ArdroneTransport(Transport):
         """The last accepted navdata packet (raw, drone units)."""
         return self._last_nav
 
+    @property
+    def flat_trim(self) -> bool:
+        """True once ``AT*FTRIM`` was sent while the navdata showed the drone on the ground (at open,
+        unless vehicle key ``ftrim`` is false); False before, and when the drone was flying at open."""
+        return self._flat_trim
+
+    @property
+    def link_lost(self) -> bool:
+        """True while no navdata came for the session's navdata timeout (1 s; ``detail["link_lost"]``),
+        as of the last ``read_state`` / ``send``; False again with the next packet, and on a closed link."""
+        return self._open and bool(self._health.detail["link_lost"])
+
     # ---- hooks
 
     def _open_link(self) -> None:
@@ -428,10 +457,20 @@ class ArdroneTransport(Transport):
         try:
             self._bootstrap()
             self._configure()
-            self._send_at([Ftrim(0)] if self.vehicle.get("ftrim", True) else [])
+            if self.vehicle.get("ftrim", True):
+                self._flat_trim_on_ground()
         except BaseException:
             self._close_sockets()
             raise
+
+    def _flat_trim_on_ground(self) -> None:
+        """AT*FTRIM when the newest navdata shows the drone on the ground; a link event otherwise."""
+        nav = self.session.last_navdata
+        if nav is not None and _reports_landed(nav):
+            self._send_at([Ftrim(0)])
+            self._flat_trim = True
+        else:
+            self._event("link", "AT*FTRIM not sent: the drone does not report itself on the ground")
 
     def _close_link(self) -> None:
         if self.session.ref_pending in ("land", "emergency"):

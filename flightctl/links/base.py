@@ -20,7 +20,16 @@ The contract every link keeps (``tests/contract`` checks it against each registe
   itself after ``takeoff()`` (MAVLink, CAN) or the controller flies the climb (AR.Drone, simulations);
 * ``drain_events()`` returns the link's own events since the last call, oldest first, as
   ``(kind, detail)`` pairs (e.g. a flight action confirmed or timed out), and empties them; a link
-  with nothing to report returns ``[]``. The loop turns them into flight events every step.
+  with nothing to report returns ``[]``. The loop turns them into flight events every step;
+* ``emergency()`` is the kill: the vehicle's motors stop wherever it is (it falls) and its states report
+  ``emergency`` until it is reset (or, on a link that latches it, restarted);
+* ``flat_trim`` (read-only) is None on a link whose vehicle has no flat trim (the default), else whether
+  the link told the vehicle, while it reported itself on the ground, that it lies level (the AR.Drone's
+  ``AT*FTRIM``): False before, True after;
+* ``link_lost`` (read-only) is the link's own verdict that the vehicle is not being heard (no navdata
+  for the AR.Drone session's timeout, no HEARTBEAT for a MAVLink link's ``heartbeat_timeout``, a
+  lockstep step never answered), from what the link already tracks as it reads and sends; False on a
+  link that has no such verdict (the default), before ``open()`` and after ``close()``.
 """
 
 from __future__ import annotations
@@ -140,6 +149,18 @@ class Transport(ABC):
     def truth(self) -> Truth | None:
         """The simulated vehicle's noise-free state now (for metrics and plots); None on a real vehicle."""
         return None
+
+    @property
+    def flat_trim(self) -> bool | None:
+        """Whether the vehicle was told it lies level while it reported itself on the ground (the
+        AR.Drone's ``AT*FTRIM``): None on a link whose vehicle has no flat trim (this default)."""
+        return None
+
+    @property
+    def link_lost(self) -> bool:
+        """The link's own verdict that the vehicle is not being heard now (the default: False, a link
+        with no such verdict). Read it after ``read_state``: the links judge as they read."""
+        return False
 
     # -- flight actions (links without them land/take off by command only) -------------------------
     def arm(self) -> None:

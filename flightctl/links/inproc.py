@@ -7,9 +7,14 @@ current simulated time. Options: ``plant`` (a ``sitl.plant.linear.LinearPlant``)
 
 Flight actions act like a minimal firmware: ``takeoff()`` arms the plant (the autopilot climbs it),
 ``land()`` overrides commands with a 0.5 m/s descent until touch-down (z <= 2 cm), then the plant
-is frozen and reported landed; ``emergency()`` cuts it (landed, emergency flag). Before take-off
-the plant is on the ground only if it starts there (``flying`` defaults to True for the ``sim``
-scenarios, which start in the air).
+is frozen and reported landed; ``emergency()`` is the kill: the motors cut wherever the plant is, it is
+put on the ground below, at rest, and reported landed with the emergency flag from then on (take-off
+refused), as ``sitl://`` does. Before take-off the plant is on the ground only if it starts there
+(``flying`` defaults to True for the ``sim`` scenarios, which start in the air).
+
+Option ``battery`` [%] (or ``inproc://?battery=10``; default 100): the charge every state reports
+(``battery_pct``; also the :attr:`InprocTransport.battery` attribute, which may be changed between
+steps), so an in-process flight can try its low-battery paths; nothing drains it.
 """
 
 from __future__ import annotations
@@ -33,6 +38,15 @@ class InprocTransport(Transport):
         self.period = float(options.get("period", 0.01))
         if not 0.0 < self.period <= 1.0:
             raise LinkError(f"{uri!r}: period {self.period} outside (0, 1] s")
+        try:
+            raw = options.get("battery", self.query.get("battery", 100.0))
+            battery = float(raw)
+        except (TypeError, ValueError):
+            raise LinkError(f"{uri!r}: battery {raw!r} is not a number of percent") from None
+        if not 0.0 <= battery <= 100.0:
+            raise LinkError(f"{uri!r}: battery {battery:g} % outside [0, 100]")
+        self.battery = battery
+        """[%] the charge the states report (``battery`` option; change it to drain the battery)."""
         self._last_cmd = Command(0, 0.0, 0.0, 0.0)
         self.flying = bool(options.get("flying", True))
         self.landing = False
@@ -51,6 +65,7 @@ class InprocTransport(Transport):
             position=m.position,
             velocity=m.velocity,
             attitude=m.attitude,
+            battery_pct=self.battery,
             landed=not self.flying,
             flying=self.flying,
             emergency=self.emergency_cut,
@@ -62,7 +77,9 @@ class InprocTransport(Transport):
         elif name == "land":
             self.landing = True
         elif name == "emergency":
-            self.emergency_cut, self.flying = True, False
+            if self.flying:
+                self.plant.hold_on_ground()  # the motors cut: it falls and lies on the ground below
+            self.emergency_cut, self.flying, self.landing = True, False, False
 
     def _send(self, cmd: Command) -> None:
         self._last_cmd = cmd

@@ -4,7 +4,7 @@ MAVLink face ``flightctl sitl --mavlink-vehicle``).
 URI format::
 
     mavlink://CONNSTR[?sysid=255&compid=191&target=1&rate=50&climb_max=2.5&descent_max=1.5
-                      &takeoff_alt=1.0&prestream=1.0&key_file=F&link_id=1]
+                      &takeoff_alt=1.0&prestream=1.0&heartbeat_timeout=3&key_file=F&link_id=1]
 
     CONNSTR  a pymavlink-style connection string:
              udpin:HOST:PORT    bind HOST:PORT, talk to whoever sends (e.g. a vehicle streaming to us)
@@ -30,7 +30,12 @@ to 3 s):
 * ``arm()``: ArduPilot (autopilot 3): DO_SET_MODE GUIDED (custom mode 4) first; then
   COMPONENT_ARM_DISARM(1). ``takeoff()``: NAV_TAKEOFF, param7 = ``takeoff_alt`` (the vehicle climbs
   by itself: ``autonomous_takeoff``). ``land()``: NAV_LAND (the vehicle descends, PX4 and the SITL
-  disarm on touch-down). ``emergency()``: COMPONENT_ARM_DISARM(0, 21196) = motors off. ``close()``
+  disarm on touch-down). ``emergency()``: the kill, two commands sent back to back, so a vehicle that
+  refuses one still gets the other (PX4 honours both): MAV_CMD_DO_FLIGHTTERMINATION (param1 = 1, the
+  vehicle's own flight termination) and COMPONENT_ARM_DISARM(0, 21196) (force disarm = motors off); it
+  then waits (retrying, at most ``ack_timeout * retries``) for both COMMAND_ACKs and reports what came
+  back as one link event (``drain_events``: ``("link", "emergency: DO_FLIGHTTERMINATION ACCEPTED, force
+  disarm ACCEPTED")``; a missing ACK reads ``no COMMAND_ACK``). ``close()``
   disarms a vehicle still armed on the ground. A DENIED/FAILED/unanswered action is counted
   (``detail["command_failures"]``, ``last_command_error``), never raised: the flight supervisor's
   timeouts handle a vehicle that did not obey.
@@ -67,9 +72,12 @@ State: LOCAL_POSITION_NED (position, velocity) and ATTITUDE are converted from N
 here and only here (:func:`protocols.mavlink.ned_to_paper_vector` / ``ned_to_paper_attitude``), then
 made relative to the pose on the ground before take-off (origin and yaw 0 at take-off, as
 ``flightctl.messages`` says). A state is produced per LOCAL_POSITION_NED with the newest attitude.
-landed = EXTENDED_SYS_STATE ON_GROUND (or, before one arrives, disarmed); flying = armed and not
-landed; battery from BATTERY_STATUS ``battery_remaining`` (else SYS_STATUS); ``flags`` = base_mode |
-landed_state << 8. Time stamps are this host's monotonic clock at reception.
+landed = EXTENDED_SYS_STATE ON_GROUND (or, before one arrives, disarmed); flying = armed and not landed;
+emergency = ``emergency()`` called since the last ``arm()``, or the HEARTBEAT's system_status
+MAV_STATE_FLIGHT_TERMINATION (the vehicle says it is terminated); battery from BATTERY_STATUS
+``battery_remaining`` (else SYS_STATUS); ``flags`` = base_mode | landed_state << 8. Time stamps are this
+host's monotonic clock at reception. ``link_lost``: no HEARTBEAT from the vehicle for ``heartbeat_timeout``
+(3 s).
 
 Signing: option ``key`` (32 bytes) or ``key_file`` (:func:`flightctl.signing.load_key`):
 outgoing frames are signed; unsigned or wrongly signed frames but HEARTBEAT / RADIO_STATUS are
@@ -156,7 +164,8 @@ class _Pending:
 class MavlinkTransport(Transport):
     """The MAVLink vehicle link. Options (also as URI query keys): ``sysid``, ``compid``, ``target``,
     ``rate``, ``climb_max``, ``descent_max``, ``takeoff_alt``, ``prestream`` [s], ``connect_timeout`` [s]
-    (5), ``ack_timeout`` [s] (0.5), ``retries`` (3), ``key`` (bytes) / ``key_file``, ``link_id``."""
+    (5), ``ack_timeout`` [s] (0.5), ``retries`` (3), ``heartbeat_timeout`` [s] (3: no vehicle HEARTBEAT for
+    longer is :attr:`link_lost`), ``key`` (bytes) / ``key_file``, ``link_id``."""
 
     scheme = "mavlink"
     autonomous_takeoff = True
@@ -197,8 +206,10 @@ class MavlinkTransport(Transport):
         self.connect_timeout = opt("connect_timeout", 5.0)
         self.ack_timeout = opt("ack_timeout", 0.5)
         self.retries = int(opt("retries", 3))
+        self.heartbeat_timeout = opt("heartbeat_timeout", 3.0)
         if not (1 <= self.sysid <= 255 and 0 <= self.compid <= 255 and 0 < self.rate <= 500
-                and self.climb_max > 0 and self.descent_max > 0 and self.retries >= 1):
+                and self.climb_max > 0 and self.descent_max > 0 and self.retries >= 1
+                and self.heartbeat_timeout > 0):
             raise LinkError(f"{uri!r}: option out of range")
         self.codec = new_codec(self.sysid, self.compid)
         key = options.get("key")
@@ -220,6 +231,7 @@ class MavlinkTransport(Transport):
         self._armed = False
         self._base_mode = 0
         self._custom_mode = 0
+        self._system_status = M.MAV_STATE_UNINIT
         self.autopilot: int | None = None
         self._battery: float | None = None
         self._sys_battery: float | None = None
@@ -229,6 +241,7 @@ class MavlinkTransport(Transport):
         self._stream_since: float | None = None
         self._last_mode_req = -1e9
         self._last_hb = -1e9
+        self._vehicle_hb: float | None = None  # monotonic time of the vehicle's last HEARTBEAT
         self._emergency = False
         self.last_command_error = ""
         d = self._health.detail
@@ -335,7 +348,33 @@ class MavlinkTransport(Transport):
         elif name == "emergency":
             self._phase = "idle"
             self._emergency = True
-            self._command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, FORCE_DISARM)
+            self._kill()
+
+    def _kill(self) -> None:
+        """Flight termination and force disarm, sent back to back (neither waits for the other's ACK),
+        then both ACKs awaited (each retried as any command); the answers become one link event."""
+        kills = ((M.MAV_CMD_DO_FLIGHTTERMINATION, (1.0,), "DO_FLIGHTTERMINATION"),
+                 (M.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, FORCE_DISARM), "force disarm"))
+        for command, params, _ in kills:
+            self._start_command(command, *params, wait=True)
+        results: dict[int, int | None] = {}
+        while True:
+            for command, _, _ in kills:
+                if command in results:
+                    continue
+                pend = self._pending.get(command)
+                if pend is None:
+                    results[command] = None  # given up (counted in command_failures)
+                elif pend.result is not None and pend.result != M.MAV_RESULT_IN_PROGRESS:
+                    results[command] = self._pending.pop(command).result
+            if len(results) == len(kills):
+                break
+            self._pump(0.02)
+        answers = []
+        for command, _, name in kills:
+            r = results[command]
+            answers.append(f"{name} " + ("no COMMAND_ACK" if r is None else _RESULT_NAMES.get(r, str(r))))
+        self._event("link", "emergency: " + ", ".join(answers))
 
     # ---- commands (COMMAND_LONG with ACK, retry, idempotent on the vehicle side)
     def _start_command(self, command: int, *params: float, wait: bool = False) -> None:
@@ -512,10 +551,12 @@ class MavlinkTransport(Transport):
             if m.autopilot == M.MAV_AUTOPILOT_INVALID or m.get_srcComponent() != 1:
                 return
             self.autopilot = int(m.autopilot)
+            self._vehicle_hb = time.monotonic()
             self._health.detail["heartbeats"] += 1
             self._base_mode = int(m.base_mode)
             self._custom_mode = int(m.custom_mode)
             self._armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+            self._system_status = int(m.system_status)
         elif t == "ATTITUDE":
             self._att = (float(m.roll), float(m.pitch), float(m.yaw))
         elif t == "EXTENDED_SYS_STATE":
@@ -559,12 +600,29 @@ class MavlinkTransport(Transport):
             t_us=_now_us(), position=rel, velocity=vrel, attitude=(phi, theta, psi_rel),
             battery_pct=100.0 if battery is None else battery, landed=landed,
             flags=(self._base_mode & 0xFF) | (ls << 8),
-            flying=self._armed and not landed, emergency=self._emergency,
+            flying=self._armed and not landed, emergency=self.terminated,
         )
 
     def _in_offboard(self) -> bool:
         main, _ = decode_custom_mode(self._custom_mode)
         return bool(self._base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) and main == Px4Main.OFFBOARD
+
+    @property
+    def system_status(self) -> int:
+        """The vehicle's last HEARTBEAT ``system_status`` (MAV_STATE_*; UNINIT before one came)."""
+        return self._system_status
+
+    @property
+    def terminated(self) -> bool:
+        """True after ``emergency()`` (until ``arm()``) or while the vehicle reports flight termination."""
+        return self._emergency or self._system_status == M.MAV_STATE_FLIGHT_TERMINATION
+
+    @property
+    def link_lost(self) -> bool:
+        """True while the vehicle's last HEARTBEAT is older than ``heartbeat_timeout`` (3 s: three missed
+        1 Hz heartbeats), as of the datagrams read so far; False on a link not open."""
+        hb = self._vehicle_hb
+        return self._open and hb is not None and time.monotonic() - hb > self.heartbeat_timeout
 
     @property
     def landed_state(self) -> int:

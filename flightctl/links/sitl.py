@@ -191,6 +191,12 @@ class SitlTransport(Transport):
         self._events &= ~events
         self._accept(state)
 
+    @property
+    def link_lost(self) -> bool:
+        """True after a step's answer did not come within ``timeout`` (the ``LinkError`` of ``read_state``),
+        until the next state arrives; False on a link not open."""
+        return self._open and self._lost
+
     def truth(self) -> SitlTruth | None:
         """The SITL plant's noise-free state at the current simulated time (for metrics and plots)."""
         return self._truth
