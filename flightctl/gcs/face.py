@@ -66,7 +66,8 @@ Other messages: PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET (all params 
 AUTOPILOT_VERSION advertises PARAM_FLOAT; an accepted set is echoed and becomes ParamSet, a refused
 one is answered with the unchanged value and a STATUSTEXT), SET_POSITION_TARGET_LOCAL_NED (MAV_FRAME_LOCAL_NED
 only, x/y/z must all be used; velocity/acceleration fields ignored; yaw used unless masked; z in
-[0, max_altitude] and inside geofence_radius, else dropped with a STATUSTEXT), SET_MODE (like
+[0, max_altitude] (with a runtime ``geofence``: [0, 100] m, the runtime holds it at the fence) and
+inside geofence_radius, else dropped with a STATUSTEXT), SET_MODE (like
 DO_SET_MODE without an ACK), every mission message (upload, download, clear, set current) ->
 :class:`flightctl.gcs.mission_protocol.MissionProtocol` (:attr:`GcsFace.mission`), whose events become
 requests (MissionUploaded, MissionCleared, MissionSetCurrent); MISSION_CURRENT is streamed at 1 Hz and
@@ -101,7 +102,7 @@ import math
 import struct
 from collections import deque
 from collections.abc import Callable, Hashable, Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
 
@@ -331,6 +332,41 @@ def _f32(x: float) -> float:
     return float(struct.unpack("<f", struct.pack("<f", x))[0])
 
 
+FLOAT32_MAX = 3.4028234663852886e38
+SETPOINT_SANITY_M = 100.0
+"""[m] with a runtime geofence (``geofence=``) a setpoint up to this high is passed on, and the runtime
+holds it at the fence; above it (or below the ground) it is dropped as nonsense."""
+
+
+def _vec(v: tuple[float, ...]) -> tuple[tuple[float, ...], int]:
+    """``v`` with every value a float32 cannot carry (beyond its range, inf, NaN) as NaN, and how many."""
+    bad = sum(1 for x in v if not abs(x) <= FLOAT32_MAX)
+    if not bad:
+        return v, 0
+    return tuple(x if abs(x) <= FLOAT32_MAX else math.nan for x in v), bad
+
+
+def representable(tel: Telemetry) -> tuple[Telemetry, int]:
+    """``tel`` with its vectors and scalars made representable in MAVLink's float32 fields (a value
+    beyond them, or not finite, becomes NaN: "unknown"), and how many values were changed."""
+    changes: dict[str, Any] = {}
+    n = 0
+    for name in ("position", "velocity", "attitude", "setpoint"):
+        v = getattr(tel, name)
+        if v is None:
+            continue
+        fixed, bad = _vec(v)
+        if bad:
+            changes[name] = fixed
+            n += bad
+    for name in ("battery_pct", "load_pct", "battery_v"):
+        x = getattr(tel, name)
+        if x is not None and not abs(x) <= FLOAT32_MAX:
+            changes[name] = math.nan
+            n += 1
+    return (replace(tel, **changes) if changes else tel), n
+
+
 def _clip_int(x: float, lo: int, hi: int) -> int:
     if not math.isfinite(x):
         return 0
@@ -375,6 +411,8 @@ class _Counters:
     setpoints_rejected: int = 0
     tx_messages: int = 0
     statustext_dropped: int = 0
+    unrepresentable: int = 0  # telemetry values beyond float32 or not finite, sent as NaN
+    render_errors: int = 0  # messages that still could not be packed (skipped)
     extra: dict[str, int] = field(default_factory=dict)
 
 
@@ -568,6 +606,10 @@ class GcsFace:
         if telemetry is not None:
             self._tel = telemetry
         tel = self._tel if self._tel is not None else Telemetry(t_us=now_us)
+        tel, bad = representable(tel)  # a diverging estimate must not stop the face (nor the loop)
+        if bad:
+            self.counters.unrepresentable += bad
+            self._warn_limited("unrepresentable", "Telemetry out of range: sent as unknown (NaN)", now_us)
         self._announce(tel)
         if self._offboard_selected and self.offboard_stale(now_us):
             self._offboard_selected = False
@@ -584,12 +626,12 @@ class GcsFace:
         for what, addr in self._out:
             msg = self._render(what, tel, now_us) if isinstance(what, int) else what
             if msg is not None:
-                out.append((msg.pack(self._tx), addr))
+                self._pack(msg, addr, out)
         self._out.clear()
         while self._statustext:
             sev, text = self._statustext.popleft()
             for msg in self._statustext_msgs(sev, text):
-                out.append((msg.pack(self._tx), None))
+                self._pack(msg, None, out)
         for msg_id, interval in self._interval_us.items():
             if interval <= 0:
                 continue
@@ -598,7 +640,7 @@ class GcsFace:
                 continue
             msg = self._render(msg_id, tel, now_us)
             if msg is not None:
-                out.append((msg.pack(self._tx), None))
+                self._pack(msg, None, out)
             nxt = due + interval
             self._next_due[msg_id] = nxt if nxt > now_us else now_us + interval
         self.counters.tx_messages += len(out)
@@ -1053,7 +1095,8 @@ class GcsFace:
         if not all(math.isfinite(v) for v in ned):
             return reject("sp_nan", "Setpoint ignored: not finite")
         x, y, z = ned_to_paper_vector(ned)
-        if not 0.0 <= z <= self.max_altitude or math.hypot(x, y) > self.geofence_radius:
+        ceiling = self.max_altitude if self.mission.fence is None else SETPOINT_SANITY_M  # a fence holds it
+        if not 0.0 <= z <= ceiling or math.hypot(x, y) > self.geofence_radius:
             return reject("sp_range", f"Setpoint ignored: outside limits ({x:.1f}, {y:.1f}, {z:.1f})")
         yaw: float | None = None
         if not msg.type_mask & _IGNORE_YAW and math.isfinite(msg.yaw):
@@ -1125,7 +1168,20 @@ class GcsFace:
 
     def _render(self, msg_id: int, tel: Telemetry, now_us: int) -> Any:
         render = self._renderers.get(msg_id)
-        return render(self, tel, now_us) if render is not None else None
+        if render is None:
+            return None
+        try:
+            return render(self, tel, now_us)
+        except (OverflowError, ValueError, struct.error):  # one bad message must not stop the others
+            self.counters.render_errors += 1
+            return None
+
+    def _pack(self, msg: Any, addr: Addr, out: list[tuple[bytes, Addr]]) -> None:
+        """Pack ``msg`` onto ``out``; a value its field cannot hold skips it (counted), never raises."""
+        try:
+            out.append((msg.pack(self._tx), addr))
+        except (OverflowError, ValueError, struct.error):
+            self.counters.render_errors += 1
 
     def _heartbeat(self, tel: Telemetry, now_us: int) -> Any:
         base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m.MAV_MODE_FLAG_SAFETY_ARMED if tel.armed else 0)

@@ -817,13 +817,17 @@ class FlightSupervisor(Reference):
         return ""
 
     def gcs_hold(self, t: float, why: str) -> None:
-        """Hold the current position (offboard loss, loiter request)."""
+        """Hold where the vehicle can stop (offboard loss, a loiter request, a ground-station loss)."""
         m = self.last_meas
         if self.state == FlightState.MISSION:
             self.transition(t, FlightState.HOVERING, why)
         if m is not None and self.state == FlightState.HOVERING:
-            self.hold = Setpoint(round(t * 1e6), m.position[0], m.position[1], max(m.position[2], 0.3),
-                                 m.attitude[2])
+            # where it can stop (braking at FENCE_DECEL), not where the request found it: no overshoot
+            # and return; inside the geofence
+            (px, py, pz), (vx, vy, _) = m.position, m.velocity
+            stop = Setpoint(round(t * 1e6), px + vx * abs(vx) / (2.0 * FENCE_DECEL),
+                            py + vy * abs(vy) / (2.0 * FENCE_DECEL), max(pz, 0.3), m.attitude[2])
+            self.hold = self._fenced(stop)
         self.offboard = False
         self._offboard_lost_since = None
 
