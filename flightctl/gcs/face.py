@@ -500,7 +500,8 @@ class GcsFace:
         self._contact = False  # a foreign system has spoken (the unsigned warning goes out once then)
         self.counters = _Counters()
         self.mission = MissionProtocol(self._tx, self.statustext, retry_s=mission_retry_s, retries=mission_retries,
-                                       limits=Limits(3.0, takeoff_min, max_altitude), fence=geofence)
+                                       limits=Limits(3.0, takeoff_min, max_altitude), fence=geofence,
+                                       decide=decide)
 
     # --------------------------------------------------------------------------------- public API
 

@@ -505,12 +505,18 @@ class MissionProtocol:
     ``fence``: the geofence mission items are checked against (None: only the uploaded zones, if
     any). The runtime sets it to the fence in use; a fence upload replaces its zones
     (``fence.with_zones(zones)``) and a fence clear empties them.
+
+    ``decide``: the runtime's judge of each event before it takes effect ("" = taken, else why not).
+    With one, what the ground station sees is what is flown: an upload, a clear or a set-current the
+    runtime refuses is answered MISSION_ACK DENIED (a set-current: no MISSION_CURRENT) and changes
+    nothing here, with a STATUSTEXT saying why. Without one, events queue for :meth:`take_events`.
     """
 
     def __init__(self, codec: Any, say: Callable[[int, str], None], *, max_items: int = MAX_ITEMS,
                  retry_s: float = RETRY_S, retries: int = RETRIES, limits: Limits = Limits(),
-                 fence: Geofence | None = None) -> None:
+                 fence: Geofence | None = None, decide: Callable[[MissionEvent], str] | None = None) -> None:
         self._tx = codec
+        self.decide = decide
         self._say = say
         self.max_items = max_items
         self.retry_us = round(retry_s * 1e6)
@@ -595,9 +601,20 @@ class MissionProtocol:
         if not 0 <= seq < len(self.items):
             self._say(4, f"Set current item {seq} refused: mission has {len(self.items)} items")
             return False
+        if self._judge(MissionSetCurrent(seq), f"Set current item {seq} refused"):
+            return False
         self.current = seq
-        self._events.append(MissionSetCurrent(seq))
         return True
+
+    def _judge(self, ev: MissionEvent, refused: str) -> bool:
+        """Hand ``ev`` to the runtime (or queue it): True when it was refused (told as ``refused: why``)."""
+        if self.decide is None:
+            self._events.append(ev)
+            return False
+        why = self.decide(ev)
+        if why:
+            self._say(4, f"{refused}: {why}")
+        return bool(why)
 
     # ---- handlers
     def _ack(self, src: tuple[int, int], result: int, mission_type: int = m.MAV_MISSION_TYPE_MISSION) -> Any:
@@ -636,11 +653,8 @@ class MissionProtocol:
             out.append((self._ack(src, m.MAV_MISSION_NO_SPACE, mt), addr))
             return
         if count == 0:
-            if mt == m.MAV_MISSION_TYPE_FENCE:
-                self._clear_fence()
-            else:
-                self._clear()
-            out.append((self._ack(src, m.MAV_MISSION_ACCEPTED, mt), addr))
+            ok = self._clear_fence() if mt == m.MAV_MISSION_TYPE_FENCE else self._clear()
+            out.append((self._ack(src, m.MAV_MISSION_ACCEPTED if ok else m.MAV_MISSION_DENIED, mt), addr))
             return
         fence = _FenceReader() if mt == m.MAV_MISSION_TYPE_FENCE else None
         self._upload = _Upload(src, addr, count, mt, now_us, fence=fence)
@@ -678,14 +692,22 @@ class MissionProtocol:
                 return
             zones = done
         self._upload = None
-        self._last_done = (src, mt, seq, now_us)
+        items = tuple(up.items)
         if up.fence is not None:
-            self._set_fence(tuple(up.items), zones)
+            if self._judge(FenceUploaded(items, zones), "Fence upload refused"):
+                self.counters.uploads_rejected += 1
+                out.append((self._ack(src, m.MAV_MISSION_DENIED, mt), addr))
+                return
+            self._set_fence(items, zones)
         else:
-            self.items, self.steps, self.current = tuple(up.items), tuple(up.steps), 0
+            if self._judge(MissionUploaded(items, tuple(up.steps)), "Mission upload refused"):
+                self.counters.uploads_rejected += 1
+                out.append((self._ack(src, m.MAV_MISSION_DENIED, mt), addr))
+                return
+            self.items, self.steps, self.current = items, tuple(up.steps), 0
             self.counters.uploads += 1
-            self._events.append(MissionUploaded(self.items, self.steps))
             self._say(6, f"Mission uploaded: {len(self.items)} items")
+        self._last_done = (src, mt, seq, now_us)
         out.append((self._ack(src, m.MAV_MISSION_ACCEPTED, mt), addr))
 
     def _take_item(self, up: _Upload, item: MissionItem, home: tuple[float, float, float]) -> Rejected | None:
@@ -709,7 +731,6 @@ class MissionProtocol:
         if self.fence is not None:
             self.fence = self.fence.with_zones(zones)
         self.counters.fence_uploads += 1
-        self._events.append(FenceUploaded(items, zones))
         self._say(6, f"Fence uploaded: {len(zones)} zone{'' if len(zones) == 1 else 's'}")
 
     def _stored(self, mission_type: int) -> tuple[MissionItem, ...]:
@@ -749,27 +770,34 @@ class MissionProtocol:
         up = self._upload
         if up is not None and (everything or up.mission_type == mt):
             self._upload = None
+        ok = True
         if everything or mt == m.MAV_MISSION_TYPE_MISSION:
-            self._clear()
-        if everything or mt == m.MAV_MISSION_TYPE_FENCE:
-            self._clear_fence()
-        out.append((self._ack(src, m.MAV_MISSION_ACCEPTED, mt), addr))
+            ok = self._clear()
+        if ok and (everything or mt == m.MAV_MISSION_TYPE_FENCE):
+            ok = self._clear_fence()
+        out.append((self._ack(src, m.MAV_MISSION_ACCEPTED if ok else m.MAV_MISSION_DENIED, mt), addr))
 
-    def _clear(self) -> None:
+    def _clear(self) -> bool:
+        """The mission gone (False: the runtime refused, nothing changed)."""
+        if self._judge(MissionCleared(), "Mission clear refused"):
+            return False
         had = bool(self.items)
         self.items, self.steps, self.current = (), (), 0
-        self._events.append(MissionCleared())
         if had:
             self._say(6, "Mission cleared")
+        return True
 
-    def _clear_fence(self) -> None:
+    def _clear_fence(self) -> bool:
+        """The uploaded fence gone (False: the runtime refused, nothing changed)."""
+        if self._judge(FenceCleared(), "Fence clear refused"):
+            return False
         had = bool(self.fence_items)
         self.fence_items, self.fence_zones = (), ()
         if self.fence is not None:
             self.fence = self.fence.with_zones(())
-        self._events.append(FenceCleared())
         if had:
             self._say(6, "Fence cleared")
+        return True
 
 
 __all__ = [
