@@ -826,8 +826,9 @@ class GcsFace:
     def _mission_events(self) -> None:
         for ev in self.mission.take_events():
             self._request(ev)
-            if isinstance(ev, MissionSetCurrent):
-                self._out.append((m.MAVLINK_MSG_ID_MISSION_CURRENT, None))
+        if self.mission.current_set:  # a set-current taken (decided or queued): MISSION_CURRENT shows it
+            self.mission.current_set = False
+            self._out.append((m.MAVLINK_MSG_ID_MISSION_CURRENT, None))
 
     def _on_timesync(self, msg: Any, src: tuple[int, int], addr: Addr, tel: Telemetry, now_us: int) -> None:
         if msg.tc1 == 0:

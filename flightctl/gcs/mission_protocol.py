@@ -526,6 +526,7 @@ class MissionProtocol:
         self.items: tuple[MissionItem, ...] = ()
         self.steps: tuple[PlanStep, ...] = ()
         self.current = 0
+        self.current_set = False  # a set-current was taken (the face answers MISSION_CURRENT, then clears it)
         self.fence_items: tuple[MissionItem, ...] = ()  # the uploaded fence, as it came
         self.fence_zones: tuple[Zone, ...] = ()  # ... and as zones (paper frame around the home at upload)
         self.counters = MissionCounters()
@@ -604,6 +605,7 @@ class MissionProtocol:
         if self._judge(MissionSetCurrent(seq), f"Set current item {seq} refused"):
             return False
         self.current = seq
+        self.current_set = True
         return True
 
     def _judge(self, ev: MissionEvent, refused: str) -> bool:

@@ -60,3 +60,28 @@ def test_without_a_judge_events_are_queued_as_before() -> None:
     g = Gcs()
     upload(g, SQUARE)
     assert [type(e) for e in g.proto.take_events()] == [MissionUploaded]
+
+
+def test_through_the_face_a_set_current_is_shown_only_when_the_runtime_took_it() -> None:
+    from test_mission_protocol import MS, face_io, tel
+
+    from flightctl.gcs.face import GcsFace
+    from protocols.mavlink import new_codec
+
+    verdict = {"why": ""}
+    face = GcsFace(mission_retry_s=0.5, decide=lambda req: verdict["why"] if isinstance(req, MissionSetCurrent)
+                   else "")
+    mav = new_codec(255, 190)
+    face_io(face, mav, [mav.mission_count_encode(1, 1, len(SQUARE), 0)], 0, tel())
+    for i, item in enumerate(SQUARE):
+        face_io(face, mav, [item], (i + 1) * 10 * MS, tel())
+    set2 = mav.command_long_encode(1, 1, m.MAV_CMD_DO_SET_MISSION_CURRENT, 0, 2, 0, 0, 0, 0, 0, 0)
+    out = face_io(face, mav, [set2], 100 * MS, tel(mission_loaded=True))
+    assert [a.result for a in out if a.get_type() == "COMMAND_ACK"] == [m.MAV_RESULT_ACCEPTED]
+    assert [x.seq for x in out if x.get_type() == "MISSION_CURRENT"] == [2]
+    verdict["why"] = "flying a mission"
+    set3 = mav.command_long_encode(1, 1, m.MAV_CMD_DO_SET_MISSION_CURRENT, 0, 3, 0, 0, 0, 0, 0, 0)
+    out = face_io(face, mav, [set3], 3_000 * MS, tel(mission_loaded=True))
+    assert [a.result for a in out if a.get_type() == "COMMAND_ACK"] == [m.MAV_RESULT_DENIED]
+    assert not [x for x in out if x.get_type() == "MISSION_CURRENT" and x.seq == 3]
+    assert face.mission.current == 2
