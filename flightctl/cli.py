@@ -19,7 +19,7 @@ from flightctl import __version__
 
 COMMAND_LINE = "<command line>"
 NO_BLAS = frozenset({"config"})
-"""Commands that need no numerics (no BLAS thread limit, no numpy import)."""
+"""Commands that run no numerics (no BLAS thread limit: ``config show`` only loads the config readers)."""
 
 LIVE_ADDRESS = "127.0.0.1:8765"  # flightctl.logs.live.DEFAULT_ADDRESS (not imported: it loads the log writer)
 
@@ -60,15 +60,19 @@ def _parse_set(items: list[str]) -> dict[str, Any]:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
+    from flightctl.config import ConfigError
     from flightctl.report import emit, sim_summary
-    from flightctl.sim import run_sim
+    from flightctl.sim import DurationError, run_sim
 
     overrides = _parse_set(args.set or [])
     plant_over = overrides.pop("plant", None)
     _say_live(args.foxglove)
-    run = run_sim(args.scenario, controller=args.controller, plant=args.plant, duration=args.duration,
-                  seed=args.seed, overrides=overrides, plant_overrides=plant_over, log=args.log, link=args.link,
-                  live=args.foxglove, realtime=args.realtime)
+    try:
+        run = run_sim(args.scenario, controller=args.controller, plant=args.plant, duration=args.duration,
+                      seed=args.seed, overrides=overrides, plant_overrides=plant_over, log=args.log, link=args.link,
+                      live=args.foxglove, realtime=args.realtime)
+    except DurationError as exc:
+        raise ConfigError(COMMAND_LINE, "--duration", exc.problem) from None
     res = run.result
     human = sim_summary(res, run.scenario.figure)
     if args.plot:
@@ -277,8 +281,51 @@ def cmd_sitl(args: argparse.Namespace) -> int:
     return _run_sitl_child(cmd)
 
 
+def check_config_file(name: str, path: Path) -> None:
+    """Read the config file ``name`` (as ``config show`` lists it: ``paper.toml``, ``scenarios/hover.toml``,
+    ...) at ``path`` with the reader the commands use, so that ``config show`` refuses what they refuse
+    (ValueError naming the file and the key); a file no command reads is left alone."""
+    folder, _, _ = name.rpartition("/")
+    if name == "paper.toml":
+        from flightctl.config import paper_config
+        from flightctl.control.hybrid import CONTROLLERS, read_autopilot_config
+
+        root = paper_config(path)
+        for controller in CONTROLLERS:
+            read_autopilot_config(root, controller)
+    elif name == "flight.toml":
+        from flightctl.runtime.flight import read_flight_config
+
+        read_flight_config(path)
+    elif name == "sitl.toml":
+        from sitl.config import load_sitl_toml
+
+        load_sitl_toml(path)
+    elif name == "ardrone2.toml":
+        from flightctl.links.ardrone import load_vehicle
+
+        load_vehicle(str(path))
+    elif name == "ardrone2_physics.toml":
+        from sitl.config import check_physics, read_toml
+
+        check_physics(read_toml(path), path)
+    elif folder == "scenarios":
+        from flightctl.scenario import load_scenario
+
+        load_scenario(path)
+    elif folder == "missions":
+        from flightctl.mission import load_mission
+
+        load_mission(path)
+    elif folder == "campaigns":
+        from flightctl.campaign.spec import load_campaign
+
+        load_campaign(path)
+
+
 def cmd_config(args: argparse.Namespace) -> int:
-    """``config show``: every setting and the file it comes from; ``config init DIR``: copy the defaults."""
+    """``config show``: every setting and the file it comes from, each file read as the commands read it
+    (what they would refuse is listed as an error); ``config init DIR``: copy the defaults."""
     from flightctl.config import config_sources, init_config_dir
     from flightctl.report import emit
 
@@ -288,7 +335,7 @@ def cmd_config(args: argparse.Namespace) -> int:
             f"\nedit them, then: flightctl --config-dir {args.dir} ... (or FLIGHTCTL_CONFIG_DIR={args.dir})")
         emit({"dir": str(args.dir), "files": [str(f) for f in files]}, human, args.json)
         return 0
-    doc = config_sources()
+    doc = config_sources(check=check_config_file)
     lines = [f"defaults: {doc['defaults']}", f"config dir: {doc['config_dir'] or '(none)'}"]
     current = None
     for item in doc["settings"]:
@@ -299,6 +346,11 @@ def cmd_config(args: argparse.Namespace) -> int:
     lines.append("")
     lines += [f"{f['name']}: {f['file']} ({f['source']})" for f in doc["files"] if "/" in f["name"]]
     lines += [f"WARNING: {n} in the config dir is not a config file flightctl reads" for n in doc["unused"]]
+    lines += [f"ERROR: {e['error']}" for e in doc["errors"]]
+    n = len(doc["errors"])
+    if n:
+        lines.append(f"{n} config file has errors: the commands that read it refuse it" if n == 1 else
+                     f"{n} config files have errors: the commands that read them refuse them")
     emit(doc, "\n".join(lines), args.json)
     return 0
 
@@ -341,7 +393,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scenario", required=True, help="name in the configs' scenarios/ or a .toml path")
     s.add_argument("--controller", choices=("hybrid", "mpc", "pd"))
     s.add_argument("--plant", default="linear", choices=("linear", "nonlinear"))
-    s.add_argument("--duration", type=float)
+    s.add_argument("--duration", type=float, metavar="S",
+                   help="seconds to fly: at least one loop period (model.T of paper.toml, 0.01 s) and at most "
+                        "3600 (default: the scenario's duration_s)")
     s.add_argument("--seed", type=int)
     s.add_argument("--link", default="inproc://",
                    help="inproc:// (default) or sitl://HOST:PORT (run `flightctl sitl --lockstep PORT` first)")
@@ -471,7 +525,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("config", help="show where every setting comes from, or copy the defaults out for editing")
     csub = c.add_subparsers(dest="config_command", required=True)
-    cs = csub.add_parser("show", help="every setting with the file it comes from (the config dir or the defaults)")
+    cs = csub.add_parser("show", help="every setting with the file it comes from (the config dir or the defaults); "
+                                      "each file is read as the commands read it, and what they would refuse "
+                                      "is listed as an ERROR")
     cs.add_argument("--json", metavar="FILE|-")
     ci = csub.add_parser("init", help="copy the default configs into DIR (then use --config-dir DIR)")
     ci.add_argument("dir", metavar="DIR", type=Path)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import os
 import tomllib
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -312,30 +312,56 @@ def _tomls(folder: Path) -> list[str]:
     return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*.toml")) if folder.is_dir() else []
 
 
-def config_sources() -> dict[str, Any]:
+ConfigCheck = Callable[[str, Path], object]
+"""``check(name, path)``: read the config file ``name`` (e.g. ``paper.toml``, ``scenarios/hover.toml``) at
+``path`` with the reader the commands use; raises ValueError (ConfigError) for what that reader refuses."""
+
+
+def config_sources(check: ConfigCheck | None = None) -> dict[str, Any]:
     """Where every setting comes from: each config file (the user's or the shipped one, by
     :func:`config_file`) and every setting of the top-level files with the file it was read from.
-    ``unused`` lists top-level files of the user's folder that no reader reads (a misspelt name)."""
+    ``unused`` lists top-level files of the user's folder that no reader reads (a misspelt name).
+
+    With ``check``, every file is also read as the commands read it: each of ``files`` has ``error``
+    (the message of what its reader refuses, or None) and ``errors`` lists the files that have one."""
     shipped = configs_dir()
     user = user_config_dir()
     names = _tomls(shipped)
     extra = [n for n in _tomls(user) if n not in names] if user is not None else []
     files = []
     settings = []
+    errors = []
     for name in names + extra:
         path = config_file(name)
         source = "default" if path == shipped / name else "user"
-        files.append({"name": name, "file": str(path), "source": source})
+        error: str | None = None
+        if check is not None and (name in names or "/" in name):  # a user's own scenario, mission, ... too
+            try:
+                check(name, path)
+            except ValueError as exc:
+                error = str(exc)
         if "/" not in name and name in names:
-            for key, value in _flatten(load_toml(path).raw()):
+            try:
+                table = load_toml(path).raw()
+            except ConfigError as exc:  # a TOML syntax error: no settings to list
+                error = error or str(exc)
+                table = {}
+            for key, value in _flatten(table):
                 settings.append({"file": name, "key": key, "value": value, "from": str(path), "source": source})
-    return {
+        files.append({"name": name, "file": str(path), "source": source}
+                     | ({"error": error} if check is not None else {}))
+        if error is not None:
+            errors.append({"name": name, "file": str(path), "error": error})
+    doc: dict[str, Any] = {
         "defaults": str(shipped),
         "config_dir": str(user) if user is not None else None,
         "files": files,
         "settings": settings,
         "unused": [n for n in extra if "/" not in n],
     }
+    if check is not None:
+        doc["errors"] = errors
+    return doc
 
 
 def init_config_dir(folder: str | Path, force: bool = False) -> list[Path]:

@@ -1,4 +1,5 @@
-"""PNG figures (matplotlib, Agg backend, imported lazily so the core never needs it)."""
+"""PNG figures (matplotlib with the Agg backend; imported when a figure is made, so a command that draws
+nothing never loads it). Modules that draw figures of their own take pyplot from :func:`pyplot`."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ from typing import Any
 import numpy as np
 
 
-def _plt() -> Any:
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the Agg backend (files only, no window)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -18,9 +20,21 @@ def _plt() -> Any:
     return plt
 
 
+
+
 def sim_panel(arr: dict[str, np.ndarray], title: str, out: Path) -> Path:
-    """Fig. 8-style panel: p_xyz, v_xyz, pitch / roll / (u_F vs gamma), cumulative ISE."""
-    plt = _plt()
+    """Fig. 8-style panel: p_xyz, v_xyz, pitch / roll / (u_F vs gamma), cumulative ISE.
+
+    ``arr`` is :meth:`flightctl.sim.SimTrace.arrays`; ValueError when it holds no step, or no true state
+    (a link without ground truth): there is nothing to plot."""
+    steps = int(np.asarray(arr["t"]).size)
+    if steps == 0:
+        raise ValueError("nothing to plot: the run has no steps")
+    for key in ("pos", "vel", "att", "gamma"):
+        if np.asarray(arr[key]).shape[0] != steps:
+            raise ValueError(f"nothing to plot: the run has {steps} steps but {np.asarray(arr[key]).shape[0]} true "
+                             f"states ({key}; the panel draws the truth, which this link does not give)")
+    plt = pyplot()
     fig, axs = plt.subplots(4, 3, figsize=(13, 10), sharex=True)
     t = arr["t"]
     names = ("x", "y", "z")
@@ -60,7 +74,7 @@ def sim_panel(arr: dict[str, np.ndarray], title: str, out: Path) -> Path:
 
 def line_plot(series: list[tuple[str, np.ndarray, np.ndarray]], xlabel: str, ylabel: str, title: str,
               out: Path, logx: bool = False, style: str = "-") -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for label, x, y in series:
         ax.plot(x, y, style, label=label)
@@ -80,7 +94,7 @@ def line_plot(series: list[tuple[str, np.ndarray, np.ndarray]], xlabel: str, yla
 
 def pole_plot(loops: dict[str, list[dict[str, Any]]], paper: dict[str, list[list[float]]], out: Path) -> Path:
     """Fig. 18: closed-loop poles for N = 2..12 per loop, with the paper's N = 10 poles."""
-    plt = _plt()
+    plt = pyplot()
     fig, axs = plt.subplots(1, len(loops), figsize=(5 * len(loops), 4.5))
     for ax, (loop, rows) in zip(np.atleast_1d(axs), loops.items(), strict=False):
         for row in rows:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from flightctl.config import Section, check_paper_overrides, config_file, paper_data, paper_path
+from flightctl.config import ConfigError, Section, check_paper_overrides, config_file, paper_data, paper_path
 from flightctl.control.hybrid import Autopilot, AutopilotConfig, read_autopilot_config
 from flightctl.links.inproc import InprocTransport
 from flightctl.metrics import tracking_metrics
@@ -63,6 +63,24 @@ class SimRun:
 
 PLANTS = ("linear", "nonlinear")
 
+MAX_DURATION_S = 3600.0
+"""The longest run [s] (a scenario's ``duration_s`` has the same bound)."""
+
+
+class DurationError(ConfigError):
+    """The ``duration`` given to :func:`run_sim` is outside its range (the command line names it ``--duration``)."""
+
+
+def check_duration(duration: float, period: float, file: str | Path, key: str,
+                   error: type[ConfigError] = ConfigError) -> float:
+    """``duration`` [s] when it is a number in [``period``, :data:`MAX_DURATION_S`]: a run is at least one
+    loop period (one step); ``error`` naming ``file`` and ``key`` and the allowed range otherwise."""
+    d = float(duration)
+    if not period <= d <= MAX_DURATION_S:  # also refuses nan
+        raise error(file, key, f"{d:g} s outside allowed range [{period:g}, {MAX_DURATION_S:g}] s "
+                               f"(a run is at least one loop period, T = {period:g} s)")
+    return d
+
 
 def build(scenario: Scenario, controller: str | None = None, seed: int | None = None,
           overrides: dict[str, Any] | None = None, plant_overrides: dict[str, Any] | None = None,
@@ -81,12 +99,14 @@ def build(scenario: Scenario, controller: str | None = None, seed: int | None = 
     if plant == "linear":
         pl: Any = LinearPlant(params_from_data(data, popts), seed=sd)
     elif plant == "nonlinear":
+        from sitl.config import check_physics, read_toml
         from sitl.plant.nonlinear import NonlinearPlant, load_nonlinear_params
 
+        physics = config_file("ardrone2_physics.toml")
+        check_physics(read_toml(physics), physics)  # its keys, as the SITL checks them
         for ignored in ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma", "pole_shift", "pole_shift_axes"):
             popts.pop(ignored, None)  # linear-plant options: on the 6-DOF plant these come from physics
-        pl = NonlinearPlant(load_nonlinear_params(config_file("ardrone2_physics.toml"), paper_path(), popts),
-                            seed=sd)
+        pl = NonlinearPlant(load_nonlinear_params(physics, paper_path(), popts), seed=sd)
     else:
         raise ValueError(f"plant {plant!r} not one of {PLANTS}")
     pl.reset(scenario.initial)
@@ -102,10 +122,18 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
     (``sitl://HOST:PORT``, started with ``flightctl sitl --lockstep PORT``); returns the trace and
     the sim JSON (README, Commands). Both links give the same numbers for the same scenario and seed.
 
+    ``duration`` [s] (default the scenario's ``duration_s``) is at least one loop period and at most
+    :data:`MAX_DURATION_S`: :class:`DurationError` (a :class:`~flightctl.config.ConfigError`) otherwise, and a
+    ConfigError naming the scenario file when its own ``duration_s`` is shorter than one period.
+
     ``live``: serve the run over the Foxglove WebSocket protocol (``HOST:PORT`` or a
     :class:`~flightctl.logs.live.LivePublisher`); ``realtime``: pace the steps to the wall clock (same numbers)."""
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
     cfg, lin, merged = build(sc, controller, seed, overrides, plant_overrides, plant)
+    if duration is None:
+        dur = check_duration(sc.duration_s, cfg.T, sc.file, "scenario.duration_s")
+    else:
+        dur = check_duration(duration, cfg.T, "<duration>", "duration", DurationError)
     autopilot = Autopilot(cfg)
     sd = sc.seed if seed is None else seed
     transport: Any
@@ -145,7 +173,6 @@ def run_sim(scenario: Scenario | str, controller: str | None = None, plant: str 
         if pace is not None:
             pace(rec)
 
-    dur = sc.duration_s if duration is None else duration
     if log is not None:
         from flightctl.logs.writer import McapLogger, run_metadata
 

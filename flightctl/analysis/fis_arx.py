@@ -405,9 +405,9 @@ def _summary(doc: dict[str, Any]) -> str:
 
 def _plots(traces: dict[str, dict[str, np.ndarray]], pr_sep: tuple[np.ndarray, np.ndarray],
            y_p: np.ndarray, y_r: np.ndarray, out_dir: Path) -> list[Path]:
-    from flightctl.plots import _plt
+    from flightctl.plots import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     out: list[Path] = []
     fig, axs = plt.subplots(2, 2, figsize=(12, 6), sharex=True)
     t = np.arange(pr_sep[0].size) * T

@@ -398,7 +398,7 @@ def _summary(doc: dict[str, Any], loops: tuple[str, ...]) -> str:
 def _plots(runs: dict[tuple[float, str, str], StepRun], mult_runs: dict[str, StepRun],
            mu: dict[str, Any], shifts: tuple[float, ...], loops: tuple[str, ...],
            out_dir: Path) -> list[Path]:
-    from flightctl.plots import _plt, line_plot
+    from flightctl.plots import line_plot, pyplot
 
     out: list[Path] = []
     for loop in loops:
@@ -410,7 +410,7 @@ def _plots(runs: dict[tuple[float, str, str], StepRun], mult_runs: dict[str, Ste
         out.append(line_plot(series, "t [s]", f"p_{AXIS[loop]} [m]",
                              f"1 m step, {loop} loop, pole-shifted plant",
                              out_dir / f"robustness-step-{loop}.png"))
-    plt = _plt()
+    plt = pyplot()
     fig, axs = plt.subplots(1, 3, figsize=(15, 4.5))
     b = mu["bode"]
     w = np.array(b["w_rad_s"])

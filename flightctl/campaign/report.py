@@ -3,12 +3,17 @@ chosen metrics, the failure probability with its Wilson interval, the best facto
 
 A run fails when its status is ``failed`` or when it breaks a ``[criteria]`` bound (metric > bound, or the
 metric is not finite). Latin-hypercube samples and seeds are the Monte-Carlo draws inside a condition.
+
+``provenance`` counts the rows by the code revision and by the config files that made them (rows written
+before rows recorded them count as ``unrecorded``); when a campaign mixes either (a ``--resume`` by other
+code, or after a config changed) the report says so.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +41,21 @@ def _pct(v: np.ndarray) -> dict[str, float | None]:
         return {"p5": None, "p50": None, "p95": None, "n": 0}
     p5, p50, p95 = np.percentile(f, [5, 50, 95])
     return {"p5": float(p5), "p50": float(p50), "p95": float(p95), "n": int(f.size)}
+
+
+PROVENANCE = {"git_revision": "code revisions", "config_hash": "sets of config files (config_hash)"}
+"""The columns that record what made a row, and what the report calls their values."""
+UNRECORDED = "unrecorded"
+
+
+def provenance(cols: dict[str, list[Any]], n: int) -> dict[str, Any]:
+    """Rows per value of each :data:`PROVENANCE` column, in the order the values first appear;
+    ``mixed`` lists the columns with more than one value."""
+    out: dict[str, Any] = {}
+    for key in PROVENANCE:
+        out[key] = dict(Counter(UNRECORDED if v is None else v for v in cols.get(key, [None] * n)))
+    out["mixed"] = [k for k in PROVENANCE if len(out[k]) > 1]
+    return out
 
 
 def campaign_report(out_dir: str | Path, plot_dir: str | Path | None = None) -> tuple[dict[str, Any], str]:
@@ -95,6 +115,7 @@ def campaign_report(out_dir: str | Path, plot_dir: str | Path | None = None) -> 
         "criteria": {c: b for c, b in criteria}, "metrics": metrics, "factors": grid_keys, "random": random_keys,
         "conditions": conditions,
         "best": {"by": ["p_fail", f"p50 {best_metric}"], **best} if best else None,
+        "provenance": provenance(cols, n),
     }
     if plot_dir is not None:
         hist = metric_column(rep.get("histogram", best_metric))
@@ -123,6 +144,13 @@ def _human(doc: dict[str, Any]) -> str:
     lines = [f"campaign {doc['campaign']}: {doc['rows']}/{doc['expected_runs']} runs, {doc['ok']} ok, "
              f"{doc['errors']} errors, {doc['failures']} failures (errors or criteria {doc['criteria']})",
              "condition | runs | P(fail) [Wilson 95 %] | " + " | ".join(f"{m} p5/p50/p95" for m in ms)]
+    prov = doc.get("provenance", {})
+    warnings = []
+    for key in prov.get("mixed", []):
+        counts = ", ".join(f"{v if v == UNRECORDED else v[:10]} ({k} rows)" for v, k in prov[key].items())
+        warnings.append(f"WARNING: the rows were made by {len(prov[key])} {PROVENANCE[key]}: {counts}; the "
+                        "statistics below mix them")
+    lines[1:1] = warnings
     for c in doc["conditions"]:
         lo, hi = c["p_fail_wilson95"]
         cells = []
@@ -141,9 +169,9 @@ def _plots(doc: dict[str, Any], cols: dict[str, list[Any]], fail: np.ndarray, ou
            metric: str, hist_metric: str, heatmap: list[str]) -> list[Path]:
     """Box plots of ``metric`` per condition, a heat map of P(fail) over two grid factors (``heatmap``, else
     the first two that vary), a histogram of ``hist_metric`` over every run."""
-    from flightctl.plots import _plt
+    from flightctl.plots import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     out.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
     cond_keys = ["scenario", "controller", *doc["factors"]]

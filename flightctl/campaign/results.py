@@ -35,7 +35,8 @@ def schema(c: Campaign) -> pa.Schema:
     fields += [pa.field(m, pa.float64()) for m in METRIC_COLUMNS]
     fields += [pa.field("duration_s", pa.float64()), pa.field("overruns", pa.int64()),
                pa.field("fallbacks", pa.int64()), pa.field("status", pa.string()), pa.field("error", pa.string()),
-               pa.field("wall_s", pa.float64())]
+               pa.field("wall_s", pa.float64()), pa.field("git_revision", pa.string()),
+               pa.field("config_hash", pa.string())]
     return pa.schema(fields)
 
 

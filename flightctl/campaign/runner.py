@@ -1,12 +1,15 @@
 """``flightctl campaign run``: validate, expand, skip what ``DIR`` already holds, fan the rest out to the
-executor in small batches, write every row as it comes back."""
+executor in small batches, write every row as it comes back.
+
+``DIR/campaign.json`` describes the campaign as it was started (its config, the code revision, the machine);
+``sessions`` lists every ``campaign run`` on it, the first and each ``--resume``, with its own revision,
+machine, executor and how many runs it did. A resume adds a session and leaves the rest as it was."""
 
 from __future__ import annotations
 
 import json
 import os
 import platform
-import subprocess
 import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -17,7 +20,7 @@ from flightctl import __version__
 from flightctl.campaign.executor import Executor, progress_bar
 from flightctl.campaign.results import ResultStore, schema
 from flightctl.campaign.spec import Campaign, RunSpec, expand, load_campaign
-from flightctl.campaign.worker import execute_batch
+from flightctl.campaign.worker import code_revision, execute_batch
 from flightctl.config import ConfigError
 
 
@@ -36,16 +39,6 @@ class CampaignResult:
         return {"runs": self.runs, "ok": self.ok, "failed": self.failed, "skipped": self.skipped,
                 "wall_s": self.wall_s, "runs_per_s": done / self.wall_s if self.wall_s > 0 else 0.0,
                 "results": self.results, "executor": self.executor}
-
-
-def git_revision() -> str | None:
-    try:
-        # git looks upward from the package: a checkout has a revision, an installed wheel none
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
-                             text=True, timeout=5, check=False)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None if out.returncode == 0 else None
 
 
 def machine() -> dict[str, Any]:
@@ -68,8 +61,25 @@ def _meta_path(out: Path) -> Path:
     return out / "campaign.json"
 
 
-def prepare(c: Campaign, out: Path, resume: bool, n_runs: int, executor: Executor) -> dict[str, Any]:
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+def _write_meta(out: Path, meta: dict[str, Any]) -> None:
     meta_file = _meta_path(out)
+    tmp = meta_file.with_suffix(".tmp")
+    tmp.write_text(json.dumps(meta, indent=2), encoding="utf-8")
+    os.replace(tmp, meta_file)
+
+
+_SESSION_KEYS = ("started", "finished", "flightctl_version", "git_revision", "machine", "executor")
+
+
+def prepare(c: Campaign, out: Path, resume: bool, n_runs: int, executor: Executor) -> dict[str, Any]:
+    """``campaign.json`` for this session: a new one, or (``resume``) the one in ``out`` with this session
+    added to its ``sessions``; ConfigError when ``out`` holds another campaign, or one without ``--resume``."""
+    meta_file = _meta_path(out)
+    old: dict[str, Any] | None = None
     if meta_file.exists():
         old = json.loads(meta_file.read_text(encoding="utf-8"))
         if not resume:
@@ -79,13 +89,21 @@ def prepare(c: Campaign, out: Path, resume: bool, n_runs: int, executor: Executo
     elif resume and (out / "results").exists():
         raise ConfigError(out, "--resume", "no campaign.json in DIR")
     out.mkdir(parents=True, exist_ok=True)
-    meta = {"name": c.name, "file": c.file, "config": c.raw, "flightctl_version": __version__,
-            "git_revision": git_revision(), "machine": machine(), "runs": n_runs,
-            "executor": executor.describe(), "started": datetime.now(UTC).isoformat(timespec="seconds"),
-            "results": "results/part-*.parquet"}
-    tmp = meta_file.with_suffix(".tmp")
-    tmp.write_text(json.dumps(meta, indent=2), encoding="utf-8")
-    os.replace(tmp, meta_file)
+    session: dict[str, Any] = {"started": _now(), "finished": None, "flightctl_version": __version__,
+                               "git_revision": code_revision(), "machine": machine(),
+                               "executor": executor.describe(), "runs_done": None}
+    meta: dict[str, Any]
+    if old is None:
+        meta = {"name": c.name, "file": c.file, "config": c.raw, "runs": n_runs, "results": "results/part-*.parquet"}
+        meta.update({k: session[k] for k in _SESSION_KEYS if k != "finished"})
+        meta["sessions"] = []
+    else:
+        meta = old
+        if "sessions" not in meta:  # written before campaign.json kept its sessions: the first one, as recorded
+            meta["sessions"] = [{k: meta.get(k) for k in _SESSION_KEYS} | {"runs_done": None}]
+    meta["runs"] = n_runs
+    meta["sessions"].append(session)
+    _write_meta(out, meta)
     return meta
 
 
@@ -107,9 +125,10 @@ def execute(c: Campaign, runs: list[RunSpec], out: Path, executor: Executor, res
     bar.update(skipped)
     before = dict(store.counts)
     bar.set_postfix(failed=before.get("failed", 0), refresh=False)
+    session = meta["sessions"][-1]
     try:
         with executor:
-            meta["executor"] = executor.describe()
+            session["executor"] = executor.describe()
             size = batch or c.batch or auto_batch(len(todo), executor.workers or 1)
             for _, rows in executor.imap_unordered(execute_batch, batches(todo, size)):
                 for row in rows:
@@ -120,9 +139,12 @@ def execute(c: Campaign, runs: list[RunSpec], out: Path, executor: Executor, res
         store.close()
         bar.close()
     wall = time.perf_counter() - t0
-    meta.update({"finished": datetime.now(UTC).isoformat(timespec="seconds"), "ok": store.counts.get("ok", 0),
-                 "failed": store.counts.get("failed", 0), "rows": len(store.ids)})
-    _meta_path(out).write_text(json.dumps(meta, indent=2), encoding="utf-8")
     ok = store.counts.get("ok", 0) - before.get("ok", 0)
     failed = store.counts.get("failed", 0) - before.get("failed", 0)
-    return CampaignResult(len(runs), ok, failed, skipped, wall, str(out / "results"), meta["executor"])
+    session.update({"finished": _now(), "runs_done": ok + failed})
+    meta.update({"finished": session["finished"], "ok": store.counts.get("ok", 0),
+                 "failed": store.counts.get("failed", 0), "rows": len(store.ids)})
+    if len(meta["sessions"]) == 1:
+        meta["executor"] = session["executor"]  # the campaign's own: as its first session ran it
+    _write_meta(out, meta)
+    return CampaignResult(len(runs), ok, failed, skipped, wall, str(out / "results"), session["executor"])

@@ -1,5 +1,8 @@
 """What a worker does with a run: build controller and plant from the configs, fly it, flatten the result
-into one row. A run that raises becomes a row with ``status = "failed"`` and its error.
+into one row. A run that raises becomes a row with ``status = "failed"`` and its error. Every row records
+what made it: the git revision of the code the worker runs (``git_revision``, null for an installed
+flightctl without git) and the hash of the config files the run read (``config_hash``), so the rows of a
+campaign resumed by other code or with other configs can be told apart.
 
 Everything here is module level (picklable by reference), so a Dask worker imports this module once and
 keeps its caches (the parsed scenarios, single-threaded BLAS) for every run it is given.
@@ -8,13 +11,17 @@ keeps its caches (the parsed scenarios, single-threaded BLAS) for every run it i
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 import math
 import time
 import traceback
+from pathlib import Path
 from typing import Any
 
 from flightctl.campaign.spec import METRIC_COLUMNS, RunSpec, split_overrides
+from flightctl.config import config_file, paper_path
+from flightctl.logs.writer import git_revision
 from flightctl.metrics import AXES, METRIC_KEYS
 from flightctl.scenario import Scenario, load_scenario
 
@@ -22,6 +29,30 @@ from flightctl.scenario import Scenario, load_scenario
 @functools.cache
 def _scenario(name: str) -> Scenario:
     return load_scenario(name)
+
+
+@functools.cache
+def _scenario_bytes(name: str) -> bytes:
+    """The scenario file as this process parsed it (:func:`_scenario` keeps the parse)."""
+    return Path(_scenario(name).file).read_bytes()
+
+
+@functools.cache
+def code_revision() -> str | None:
+    """The git revision of the code this process runs (asked once per process), None without git."""
+    return git_revision()
+
+
+def config_hash(run: RunSpec) -> str:
+    """sha256 of the config files ``run`` reads, by content and name: ``paper.toml``, its scenario and, on
+    the nonlinear plant, ``ardrone2_physics.toml`` (the same files in another folder hash the same)."""
+    files = [("paper.toml", paper_path().read_bytes()), (f"scenarios/{run.scenario}", _scenario_bytes(run.scenario))]
+    if run.plant == "nonlinear":
+        files.append(("ardrone2_physics.toml", config_file("ardrone2_physics.toml").read_bytes()))
+    h = hashlib.sha256()
+    for name, data in files:
+        h.update(name.encode() + b"\0" + len(data).to_bytes(8, "big") + data)
+    return h.hexdigest()
 
 
 @functools.cache
@@ -79,6 +110,11 @@ def execute_run(run: RunSpec) -> dict[str, Any]:
         where = f" at {tb[-1].name} ({tb[-1].filename.rsplit('/', 1)[-1]}:{tb[-1].lineno})" if tb else ""
         row["error"] = f"{type(exc).__name__}: {exc}{where}"
     row["wall_s"] = time.perf_counter() - t0
+    row["git_revision"] = code_revision()
+    try:
+        row["config_hash"] = config_hash(run)
+    except (OSError, ValueError):  # a config file gone or unreadable: the row says so by a null
+        row["config_hash"] = None
     return row
 
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from flightctl.messages import STAGES
 from flightctl.metrics import AXES, percentile_summary, setpoint_changes, tracking_metrics
+from flightctl.plots import pyplot
 from flightctl.report import metrics_table
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -152,6 +153,25 @@ def read_log(path: str | Path) -> LogData:
     return data
 
 
+def require_flight(log: LogData) -> LogData:
+    """``log`` when it holds loop steps (``/state`` records); LogError naming the file and what it holds
+    instead otherwise: a SITL truth log given by mistake, a flight log closed (or cut off) before its first
+    step, an MCAP file of another program. A summary or a plot of such a file would be nan and blank."""
+    if log.messages.get("/state"):
+        return log
+    head = f"{log.path}: no /state records (no flight steps): "
+    sitl = log.metadata.get("sitl", {})
+    if TRUTH_TOPIC in log.schemas or sitl.get("kind") == "sitl truth":
+        raise LogError(head + "this looks like a SITL truth log (`flightctl sitl --ardrone --truth-log`); give it "
+                              "with --truth beside the flight's own log: `flightctl log summary FLIGHT.mcap "
+                              f"--truth {log.path.name}`")
+    if "flightctl" in log.metadata:
+        how = "closed" if log.complete else "cut off (it has no footer)"
+        raise LogError(head + f"a flight log {how} before its first loop step was written")
+    channels = ", ".join(sorted(log.schemas)) or "none"
+    raise LogError(head + f"not a flightctl flight log (its channels: {channels})")
+
+
 # ------------------------------------------------------------------------------------------ summary
 def _pct(a: np.ndarray) -> dict[str, float]:
     return percentile_summary(a, mean=True)
@@ -224,8 +244,9 @@ def summary(path: str | Path, log: LogData | None = None, truth: str | Path | Lo
     """The engineer's first questions about a flight, as one JSON-able dict (``metrics`` = sim keys).
 
     ``truth``: a SITL truth log (path or :func:`read_truth` result); adds ``truth_metrics``,
-    ``estimate_error``, ``measured_error`` and ``truth_alignment`` (:func:`truth_report`)."""
-    log = log or read_log(path)
+    ``estimate_error``, ``measured_error`` and ``truth_alignment`` (:func:`truth_report`). LogError when
+    the file holds no flight steps (:func:`require_flight`)."""
+    log = require_flight(log or read_log(path))
     states = log.messages.get("/state", [])
     t_state = log.times("/state")
     T = period_of(log)
@@ -549,13 +570,10 @@ def _event_lines(ax: Any, events: list[dict[str, Any]]) -> None:
 def plot(path: str | Path, out_dir: str | Path, log: LogData | None = None,
          truth: str | Path | LogData | None = None) -> list[Path]:
     """PNG figures an engineer looks at first; returns their paths. With ``truth`` (a SITL truth log), the
-    tracking figure draws the true position beside the estimate."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    log = log or read_log(path)
+    tracking figure draws the true position beside the estimate. LogError when the file holds no flight
+    steps (:func:`require_flight`), before any file is written."""
+    log = require_flight(log or read_log(path))
+    plt = pyplot()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stem = Path(path).stem
@@ -682,8 +700,7 @@ def plot(path: str | Path, out_dir: str | Path, log: LogData | None = None,
 
 
 def _save(fig: Any, p: Path) -> Path:
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig.tight_layout()
     fig.savefig(p, dpi=110)
     plt.close(fig)
@@ -734,4 +751,4 @@ def export_csv(path: str | Path, out_dir: str | Path, topics: list[str] | None =
 
 
 __all__ = ["LogData", "LogError", "TruthAlignment", "align_truth", "export_csv", "plot", "read_log", "read_truth",
-           "summary", "summary_text", "tracking_arrays", "truth_report"]
+           "require_flight", "summary", "summary_text", "tracking_arrays", "truth_report"]

@@ -33,6 +33,7 @@ from enum import StrEnum
 
 from flightctl.messages import Setpoint
 from flightctl.mission import MissionReference
+from protocols.units import wrap_pi
 
 DEFAULT_RADIUS = 0.1  # [m] acceptance radius when an item gives none
 LAND_RADIUS = 0.08  # [m] a landing starts only this close above its point
@@ -193,7 +194,7 @@ class PlanReference(MissionReference):
                 self._speed = step.speed
             elif step.kind is StepKind.YAW:
                 assert step.yaw is not None
-                self._yaw = _wrap(self._yaw + step.yaw if step.relative else step.yaw)
+                self._yaw = wrap_pi(self._yaw + step.yaw if step.relative else step.yaw)
             else:
                 break
             self.reached.append(step.seq)
@@ -237,10 +238,6 @@ class PlanReference(MissionReference):
 
 def _dist(a: tuple[float, float, float], b: tuple[float, float, float]) -> float:
     return math.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 __all__ = ["DEFAULT_RADIUS", "NAV_KINDS", "PlanReference", "PlanStep", "StepKind"]

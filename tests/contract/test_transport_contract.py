@@ -213,17 +213,28 @@ def test_truth_and_autonomous_takeoff_are_declared(peer):
         assert math.isfinite(tr.gamma) and math.isfinite(tr.t)
 
 
-def test_link_events_are_pairs_of_strings_and_drained_once(peer):
+TAKEOFF_CYCLES = 50
+"""Read/send cycles given to the vehicle to answer a take-off (a vehicle that needs arming never does)."""
+
+
+def test_link_events_are_pairs_of_strings_oldest_first_and_drained_once(peer):
     link = peer.link()
     assert link.drain_events() == []  # nothing to report before open
     with link:
         _first_state(link)
+        link.drain_events()  # what the open reported
+        # two events through the hook every link reports by, then whatever the take-off makes the link say
+        told = [("link", "contract: first"), ("link", "contract: second")]
+        for kind, detail in told:
+            link._event(kind, detail)  # noqa: SLF001
         link.takeoff()
-        end = time.monotonic() + 1.0
-        while time.monotonic() < end:  # give the vehicle time to answer the take-off
-            link.read_state(0.02)
+        for _ in range(TAKEOFF_CYCLES):
+            st = link.read_state(0.02)
             link.send(HOVER_COMMAND)
+            if st is not None and st.flying:
+                break
         events = link.drain_events()
-        assert isinstance(events, list)
-        assert all(isinstance(k, str) and k and isinstance(d, str) for k, d in events)
+        assert isinstance(events, list) and events[:2] == told  # oldest first, none lost
+        assert all(isinstance(e, tuple) and len(e) == 2 for e in events)
+        assert all(isinstance(k, str) and k and isinstance(d, str) and d for k, d in events)
         assert link.drain_events() == []  # drained: the same event is never reported twice

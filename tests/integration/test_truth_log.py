@@ -4,6 +4,7 @@ flight against the truth; `--velocity-bias` makes the dead reckoning drift and t
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import signal
@@ -11,6 +12,7 @@ import socket
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +23,7 @@ from flightctl.cli import main as cli_main
 from flightctl.fly import run_fly
 from flightctl.logs.review import LogError, align_truth, read_log, read_truth, summary
 from sitl.server import ArdroneServer
+from sitl.truthlog import TruthLogger
 
 MISSION = """
 [mission]
@@ -183,7 +186,47 @@ def test_sitl_cli_truth_log_impair_and_velocity_bias_end_to_end(tmp_path: Path) 
     assert s["truth_alignment"]["seq_matched"] > 50 and s["estimate_error"]["mean"]["x"] > 0.0
 
 
-def test_a_sigkilled_sitl_loses_at_most_about_a_second_of_truth(tmp_path: Path) -> None:
+HANG_S = 60.0
+"""Bound of every wait on the SITL: reached only when it hangs (a loaded machine takes seconds)."""
+
+
+@dataclass(frozen=True)
+class _Chunk:
+    first_ns: int  # log time of its first and last message (the SITL's clock, shifted to the wall clock)
+    last_ns: int
+    truth_seqs: tuple[int, ...]  # MCAP sequence numbers of its /truth messages
+
+
+def _whole_chunks(path: Path) -> list[_Chunk]:
+    """The chunks with messages that ``path`` holds whole, in file order: a file being written (or cut by
+    a kill) is read up to the last record that is all there."""
+    from mcap.records import Channel, Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    out: list[_Chunk] = []
+    truth_ids: set[int] = set()
+    with path.open("rb") as fh:
+        try:
+            for rec in StreamReader(fh, emit_chunks=True).records:
+                if not isinstance(rec, Chunk):
+                    continue
+                inner = breakup_chunk(rec, validate_crc=True)
+                truth_ids |= {r.id for r in inner if isinstance(r, Channel) and r.topic == "/truth"}
+                msgs = [r for r in inner if isinstance(r, Message)]
+                if msgs:
+                    out.append(_Chunk(rec.message_start_time, rec.message_end_time,
+                                      tuple(m.sequence for m in msgs if m.channel_id in truth_ids)))
+        except Exception:  # noqa: BLE001 - the record being written (or the one the kill cut)
+            pass
+    return out
+
+
+def test_a_sigkilled_sitl_loses_at_most_its_open_chunk(tmp_path: Path) -> None:
+    """What a kill loses is judged by the file's own records, not by the test's clock: everything flushed
+    before the kill is still there and nothing is missing before the end; the closed chunks show the
+    writer flushing every flush interval of the records' time, so the open chunk the kill loses holds at
+    most about one interval of records."""
+    interval = inspect.signature(TruthLogger).parameters["flush_interval_s"].default
     truth = tmp_path / "truth.mcap"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(Path(__file__).parents[2]),
                                                                      os.environ.get("PYTHONPATH")]))}
@@ -192,18 +235,26 @@ def test_a_sigkilled_sitl_loses_at_most_about_a_second_of_truth(tmp_path: Path) 
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
     try:
         assert proc.stderr is not None and "sitl: AR.Drone on" in proc.stderr.readline()
-        t_start = time.monotonic()
-        time.sleep(3.0)
-        t_kill = time.monotonic()  # the SITL's truth clock is this machine's monotonic clock
+        end = time.monotonic() + HANG_S
+        while len(before := _whole_chunks(truth)) < 4:  # a few flushes on disk
+            assert time.monotonic() < end, f"the truth log flushed {len(before)} chunks within {HANG_S:g} s"
+            time.sleep(0.05)
         proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
+        proc.wait(timeout=HANG_S)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(5)
     t = read_truth(truth)
     assert not t.complete and t.warnings
-    rows = t.messages["/truth"]
-    assert rows[0]["t"] <= t_start + 0.1
-    assert t_kill - rows[-1]["t"] < 1.6  # flush interval 1 s (+ scheduling on a loaded machine)
-    assert len(rows) > 100 * (rows[-1]["t"] - rows[0]["t"]) * 0.8
+    after = _whole_chunks(truth)
+    assert after[:len(before)] == before  # what was flushed before the kill is all there
+    seqs = [s for c in after for s in c.truth_seqs]
+    assert seqs == list(range(len(seqs))) and len(t.messages["/truth"]) == len(seqs)  # nothing missing
+    assert [r["t_us"] for r in t.messages["/truth"]] == sorted({r["t_us"] for r in t.messages["/truth"]})
+    spans = [(c.last_ns - c.first_ns) / 1e9 for c in after]
+    # each chunk closes one flush interval after the one before it: the middle ones hold about one interval
+    # (the writer looks every 50 ms; up to twice the interval on a machine that holds its thread up), the
+    # first one less (the SITL started after the file was opened)
+    assert all(s <= 2 * interval for s in spans), spans
+    assert all(s >= 0.9 * interval for s in spans[1:]), spans
