@@ -270,8 +270,9 @@ def item_step(item: MissionItem, home: tuple[float, float, float], lim: Limits =
     NAV_WAYPOINT: p1 hold [s], p2 acceptance radius [m] (0/NaN: 0.1 m), p4 yaw [deg] (NaN: keep).
     NAV_LOITER_TIME: p1 time [s]. NAV_TAKEOFF: z height, p4 yaw; x, y are not used (it climbs where
     it is). NAV_LAND: x, y where (0, 0 in a global frame: here), p4 yaw; z is not used.
-    NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED (p2 speed [m/s]; -1 or 0: no cap) and CONDITION_YAW (p1
-    angle [deg], p3 direction -1/1, p4 1 = relative) in any frame. Parameters that are NaN take their
+    NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED (p2 speed [m/s]; -1 no change; -2, 0 or NaN: back to the
+    default, no cap) and CONDITION_YAW (p1 angle [deg], p3 direction -1/1, p4 1 = relative) in any
+    frame. Parameters that are NaN take their
     default; a non-finite position, an unsupported command or frame, or a point out of ``lim`` is
     rejected with its MAV_MISSION_RESULT. A position outside ``fence`` (None: no fence) is rejected
     with DENIED: a waypoint's or a loiter's (x, y, z), a take-off's height (its x, y are not used),
@@ -282,8 +283,10 @@ def item_step(item: MissionItem, home: tuple[float, float, float], lim: Limits =
     if cmd not in SUPPORTED_COMMANDS:
         return Rejected(m.MAV_MISSION_UNSUPPORTED, f"{where}: command {cmd} not supported")
     if cmd == m.MAV_CMD_DO_CHANGE_SPEED:
-        speed = item.param2
-        if math.isnan(speed) or speed in (-1.0, 0.0) or (math.isinf(speed) and speed > 0):
+        speed = item.param2  # common.xml: -1 no change, -2 back to the default speed (here: no cap)
+        if speed == -1.0:
+            return PlanStep(item.seq, StepKind.SPEED, keep=True)
+        if math.isnan(speed) or speed in (-2.0, 0.0) or (math.isinf(speed) and speed > 0):
             return PlanStep(item.seq, StepKind.SPEED, speed=None)
         if not math.isfinite(speed) or speed < 0:
             return Rejected(m.MAV_MISSION_INVALID_PARAM2, f"{where}: speed {speed:g} m/s invalid")

@@ -17,7 +17,8 @@ LOITER     the same (NAV_LOITER_TIME: hold ``hold_s`` there)
 TAKEOFF    climb to z above where the vehicle is (x, y: here)
 LAND       fly to (x, y) (None: here) at the current height, then land: the mission ends
 RTL        fly to home (0, 0) at the current height, then land: the mission ends
-SPEED      from here on the setpoint moves toward each target at most ``speed`` m/s (None: no cap)
+SPEED      from here on the setpoint moves toward each target at most ``speed`` m/s (None: no cap, the
+           default; ``keep``: no change, DO_CHANGE_SPEED's -1)
 YAW        from here on the yaw setpoint is ``yaw`` (``relative``: added to the current yaw)
 =========  ================================================================================
 
@@ -65,7 +66,8 @@ class PlanStep:
     yaw: float | None = None  # [rad] paper frame; None: keep
     hold_s: float = 0.0
     radius: float = DEFAULT_RADIUS
-    speed: float | None = None  # SPEED: the cap [m/s]; None: no cap
+    speed: float | None = None  # SPEED: the cap [m/s]; None: no cap (the default)
+    keep: bool = False  # SPEED: change nothing (DO_CHANGE_SPEED -1)
     relative: bool = False  # YAW: relative to the current yaw
 
 
@@ -191,7 +193,8 @@ class PlanReference(MissionReference):
         while self.index < len(self.steps):
             step = self.steps[self.index]
             if step.kind is StepKind.SPEED:
-                self._speed = step.speed
+                if not step.keep:
+                    self._speed = step.speed
             elif step.kind is StepKind.YAW:
                 assert step.yaw is not None
                 self._yaw = wrap_pi(self._yaw + step.yaw if step.relative else step.yaw)
