@@ -585,14 +585,16 @@ def test_an_offboard_loss_is_told_and_held_not_flown_on() -> None:
     t_hold = hold[0][0]
     assert last_sp + COM_OF_LOSS_T <= t_hold <= last_sp + COM_OF_LOSS_T + 0.2
     assert "offboard_loss_hold" in doc["failsafes"]
-    # held where the loss found it (after braking), never flown on to the stale setpoint
+    # held where it can stop (braking from its speed at the loss, PX4's way), never flown on to the stale
+    # setpoint, and not overshot and flown back either
     x_hold = next(p[0] for t, p in truth if t >= t_hold)
     held = [p for t, p in truth if t_hold <= t <= t_hold + cfg.land_timeout - 0.1]
     print(f"x at the loss {x_hold:.3f} m, max x while holding {max(p[0] for p in held):.3f} m, "
           f"settled at {held[-1][0]:.3f} m")
     assert 0.5 < x_hold < target[0] - 0.5  # (the stream stopped with the vehicle on its way)
     assert max(p[0] for p in held) < target[0] - 0.2
-    assert abs(held[-1][0] - x_hold) < 0.15 and abs(held[-1][2] - TAKEOFF_ALT) < 0.15
+    assert held[-1][0] >= x_hold  # it stops ahead of where the loss found it, never turns back
+    assert max(p[0] for p in held) - held[-1][0] < 0.3 and abs(held[-1][2] - TAKEOFF_ALT) < 0.15
     # still lost land_timeout later: it lands (told), and the session ends on the ground
     landing = st.said("Offboard lost: landing")
     assert landing and landing[0][0] == pytest.approx(t_hold + cfg.land_timeout, abs=0.1), st.texts
