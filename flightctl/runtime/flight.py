@@ -196,7 +196,7 @@ class When(StrEnum):
     MISSION_FINISHED = "mission_finished"  # the mission's last leg is over
     PLAN = "plan"  # the mission is flown by arrival (uploaded by the ground station: PlanReference)
     MISSION_HOLDS = "mission_holds"  # the mission ended without a landing (it holds at its last point)
-    TOUCHED_DOWN = "touched_down"  # the last vehicle state says landed
+    TOUCHED_DOWN = "touched_down"  # a vehicle state newer than this state's start says landed
     LAND_WAIT_OVER = "land_wait_over"  # more than land_wait in this state
     LAND_WAIT_NEW = "land_wait_new"  # the land wait is not reported yet
 
@@ -527,6 +527,7 @@ class FlightSupervisor(Reference):
         self._fence_told = False  # a breach is reported (until FENCE_CLEAR_S without one)
         self._fence_clear_since = 0.0
         self._setpoint_fenced = False  # an offboard setpoint was held at the fence (reported once)
+        self._setpoint_refused: FlightState | None = None  # setpoints refused in this state were told
         self._gcs_lost_acted = False
         self._offboard_lost_since: float | None = None
         self._action_error = ""  # the last flight action's failure
@@ -658,11 +659,17 @@ class FlightSupervisor(Reference):
         return "" if bad is None else bad.text
 
     # -- ground-station requests (flightctl.gcs.bridge applies GcsFace requests through these) --------
+    def _stopping(self) -> str:
+        """Why nothing may start any more ("" while the flight goes on): a stop was requested."""
+        return f"stopping ({self.landing_reason})" if self.stop_requested else ""
+
     def gcs_arm(self, t: float, arm: bool) -> str:
         """Arm/disarm; returns "" when done or the reason it was refused (logged and told)."""
         if arm:
             if self.state == FlightState.EMERGENCY:
                 return self._refused("Arm", "emergency")
+            if self._stopping():
+                return self._refused("Arm", self._stopping())
             if self.state == FlightState.LANDED:
                 why = self.can_start(t)
                 if why:
@@ -694,10 +701,19 @@ class FlightSupervisor(Reference):
         return ""
 
     def gcs_takeoff(self, t: float, altitude: float | None) -> str:
+        """Take off to ``altitude`` [m] (None: the configured one). Taking off or hovering, a new
+        altitude is flown (inside the geofence); "" or why not."""
+        if self._stopping():
+            return self._refused("Takeoff", self._stopping())
         if not self.armed:
             return self._refused("Takeoff", "not armed")
         if self.state != FlightState.LANDED:
             if self.state in (FlightState.TAKING_OFF, FlightState.HOVERING):
+                if altitude is not None:
+                    self.takeoff_alt = altitude
+                    if self.state == FlightState.HOVERING and self.hold is not None:
+                        self.hold = self._fenced(Setpoint(round(t * 1e6), self.hold.x, self.hold.y, altitude,
+                                                          self.hold.yaw))
                 return ""
             return self._refused("Takeoff", f"busy ({self.state.value})")
         why = self.can_start(t)
@@ -732,6 +748,8 @@ class FlightSupervisor(Reference):
             return self._refused("Mission", "no mission")
         if self.state == FlightState.MISSION:
             return ""
+        if self._stopping():
+            return self._refused("Mission", self._stopping())
         if self.state not in (FlightState.HOVERING, FlightState.TAKING_OFF, FlightState.LANDED):
             return self._refused("Mission", f"busy ({self.state.value})")
         if self.state == FlightState.LANDED and not self.armed:
@@ -797,7 +815,12 @@ class FlightSupervisor(Reference):
         """Offboard position setpoint: moves the hold point (interrupts a mission). A setpoint outside
         the geofence is held at the fence, and that is told once (until a setpoint inside comes)."""
         if self.state not in (FlightState.HOVERING, FlightState.MISSION):
-            return f"setpoint ignored in {self.state.value}"
+            why = f"setpoint ignored in {self.state.value}"
+            if self._setpoint_refused != self.state:  # told once per state, not once per setpoint of a stream
+                self._setpoint_refused = self.state
+                return self._refused("Setpoint", why)
+            return why
+        self._setpoint_refused = None
         if self.state == FlightState.MISSION:
             self.transition(t, FlightState.HOVERING, "mission interrupted by the ground station")
         fenced = self._fenced(sp)
@@ -1117,7 +1140,8 @@ _CONDITIONS: dict[When, Callable[[FlightSupervisor, _Period], bool]] = {
     When.MISSION_FINISHED: _mission_finished,
     When.PLAN: lambda s, p: isinstance(s.mission, PlanReference),
     When.MISSION_HOLDS: lambda s, p: isinstance(s.mission, PlanReference) and not s.mission.lands_at_end,
-    When.TOUCHED_DOWN: lambda s, p: s.last_meas is not None and s.last_meas.landed,
+    # a state from after the land began: one from before the take-off must not end the flight
+    When.TOUCHED_DOWN: lambda s, p: s.last_meas is not None and s.last_meas.landed and s._meas_t > s.state_since,
     When.LAND_WAIT_OVER: lambda s, p: p.t - s.state_since > s.cfg.land_wait,
     When.LAND_WAIT_NEW: lambda s, p: not s._land_wait_told,
 }
