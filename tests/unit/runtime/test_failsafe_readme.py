@@ -1,12 +1,18 @@
-"""The README's failsafe table is the supervisor's failsafe list (the ground station's losses included)."""
+"""The failsafe tables of the README and of the safety page are the supervisor's failsafe list (the ground
+station's losses included)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from flightctl.runtime.flight import FAILSAFES, KILL_FAILSAFES, TRANSITIONS, FlightConfig, read_flight_config
 
-README = Path(__file__).resolve().parents[3] / "README.md"
+ROOT = Path(__file__).resolve().parents[3]
+README = ROOT / "README.md"
+SAFETY = ROOT / "docs" / "safety.md"
+PAGES = pytest.mark.parametrize("page", [README, SAFETY], ids=["README.md", "docs/safety.md"])
 
 
 def readme_failsafe_rows(text: str) -> list[tuple[str, ...]]:
@@ -30,15 +36,17 @@ def expected_rows(cfg: FlightConfig) -> list[tuple[str, ...]]:
     return [d.row(cfg) for d in FAILSAFES]
 
 
-def test_readme_failsafe_table_is_the_failsafe_list():
-    got = readme_failsafe_rows(README.read_text(encoding="utf-8"))
+@PAGES
+def test_failsafe_table_is_the_failsafe_list(page: Path):
+    got = readme_failsafe_rows(page.read_text(encoding="utf-8"))
     want = expected_rows(read_flight_config())  # the thresholds as configs/flight.toml sets them
     table = "\n".join("| " + " | ".join(r) + " |" for r in want)
-    assert got == want, f"README.md's failsafe table should read:\n{table}"
+    assert got == want, f"{page.relative_to(ROOT)}'s failsafe table should read:\n{table}"
 
 
-def test_every_failsafe_the_supervisor_records_is_in_the_readme():
-    kinds = {k.strip("`") for row in readme_failsafe_rows(README.read_text(encoding="utf-8"))
+@PAGES
+def test_every_failsafe_the_supervisor_records_is_in_the_table(page: Path):
+    kinds = {k.strip("`") for row in readme_failsafe_rows(page.read_text(encoding="utf-8"))
              for k in row[2].split(", ")}
     assert {r.failsafe for r in TRANSITIONS if r.failsafe} | set(KILL_FAILSAFES) <= kinds
 

@@ -1,0 +1,209 @@
+"""The generated reference pages (docs/hooks/reference.py, run by `make docs`) cover the code they are
+generated from: every command and option of the parser, every key of every shipped config file with the
+range its reader checks, every registered URI scheme; and the site's navigation lists every page."""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import re
+import tomllib
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+from flightctl.cli import build_parser
+from flightctl.config import ConfigError, configs_dir
+
+ROOT = Path(__file__).resolve().parents[2]
+DOCS = ROOT / "docs"
+
+
+def _load_hook() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("docs_reference_hook", DOCS / "hooks" / "reference.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+hook = _load_hook()
+
+
+def _commands(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()):
+    """(path, parser) of every command, found by walking argparse's own structures."""
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, child in action.choices.items():
+                yield from _commands(child, (*path, name))
+
+
+def _section(md: str, path: tuple[str, ...]) -> str:
+    title = " ".join(("flightctl", *path))
+    m = re.search(rf"^#+ {re.escape(title)}\n(.*?)(?=^#+ flightctl|\Z)", md, re.S | re.M)
+    assert m, f"the CLI reference has no section for `{title}`"
+    return m.group(1)
+
+
+# ---- CLI
+
+
+def test_cli_reference_has_every_command_and_option():
+    md = hook.cli_markdown()
+    for path, parser in _commands(build_parser()):
+        section = _section(md, path)
+        for action in parser._actions:
+            if isinstance(action, argparse._HelpAction | argparse._SubParsersAction):
+                continue
+            if path and action.option_strings == ["--config-dir"]:
+                continue  # every command takes it: documented once, at the top
+            names = action.option_strings or [action.metavar or action.dest]
+            for name in names:
+                assert f"`{name}`" in section, f"`flightctl {' '.join(path)}`: {name} missing from the reference"
+            if action.required and action.option_strings:
+                row = next(line for line in section.splitlines() if line.startswith(f"| `{names[0]}`"))
+                assert "**required**" in row, f"{names[0]} is required but the reference does not say so"
+            if isinstance(action, argparse._AppendAction):
+                row = next(line for line in section.splitlines() if line.startswith(f"| `{names[0]}`"))
+                assert "repeatable" in row
+            for choice in action.choices or ():
+                if not isinstance(action, argparse._SubParsersAction):
+                    assert f"`{choice}`" in section
+
+
+def test_cli_synopsis_is_the_parsers_usage():
+    md = hook.cli_markdown()
+    synopsis = md[md.index("## Synopsis"):md.index("## flightctl\n")]
+    for path, parser in _commands(build_parser()):
+        if not path or any(isinstance(a, argparse._SubParsersAction) for a in parser._actions):
+            continue
+        usage = hook._usage_parts(hook._usage(parser).removeprefix("usage:"))
+        want = [p for p in usage if p not in ("[-h]", "[--config-dir DIR]")]
+        got = hook._usage_parts(hook.synopsis(parser))
+        assert got == want
+        assert hook.synopsis(parser) in synopsis
+
+
+def test_cli_reference_sees_a_new_option():
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    sub.choices["sim"].add_argument("--brand-new-flag", action="store_true", help="new")
+    commands = hook.walk_commands(parser)
+    assert any("--brand-new-flag" in a.option_strings for p, _, c in commands if p == ("sim",) for a in c._actions)
+
+
+# ---- configs
+
+
+def _flat(table: dict, prefix: str = "") -> list[str]:
+    return [k for k, _ in hook._flatten(table, prefix)]
+
+
+@pytest.fixture(scope="module")
+def config_md() -> str:
+    return hook.config_markdown()
+
+
+def test_config_reference_has_every_key_of_every_shipped_file(config_md: str):
+    shipped = configs_dir()
+    for path in sorted(shipped.rglob("*.toml")):
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        for key in _flat(data):
+            assert f"| `{key}` |" in config_md, f"{path.relative_to(shipped)}: {key} missing from the reference"
+    for path in sorted(shipped.glob("*.toml")):
+        assert f"## {path.name}" in config_md
+    for folder in ("scenarios", "missions", "campaigns"):
+        for path in (shipped / folder).glob("*.toml"):
+            assert f"`{path.stem}`" in config_md
+
+
+def test_config_reference_ranges_are_the_readers(config_md: str):
+    records = hook._read_all(configs_dir())
+    assert len(records) > 80, "the readers were not recorded"
+    rows = {line.split("|")[1].strip().strip("`"): line for line in config_md.splitlines() if line.startswith("| `")}
+    checked = 0
+    for (_, key), rec in records.items():
+        if key not in rows:
+            continue
+        allowed = hook._allowed(rec)
+        assert allowed in rows[key], f"{key}: the reference should say {allowed}"
+        checked += 1
+    assert checked > 80
+
+
+def test_a_value_outside_the_documented_range_is_refused(tmp_path: Path):
+    from flightctl.runtime.flight import read_flight_config
+
+    records = hook._read_all(configs_dir())
+    flight = str((configs_dir() / "flight.toml").resolve())
+    bounded = [(k, r) for (f, k), r in records.items()
+               if f == flight and r["kind"] == "number" and math.isfinite(r["hi"])]
+    assert bounded
+    for key, rec in bounded:
+        table, _, name = key.rpartition(".")
+        path = tmp_path / "flight.toml"
+        path.write_text(f"[{table}]\n{name} = {rec['hi'] * 2 + 1}\n", encoding="utf-8")  # the rest: defaults
+        with pytest.raises(ConfigError, match=re.escape(key)):
+            read_flight_config(path)
+
+
+# ---- URIs, channels, impairments
+
+
+def test_links_reference_has_every_scheme():
+    from flightctl.links import REGISTRY as LINKS
+    from flightctl.position import REGISTRY as POSITIONS
+
+    md = hook.links_markdown()
+    for scheme in LINKS.names():
+        assert f"### {scheme}://" in md
+    for scheme in POSITIONS.names():
+        assert f"{{#position-{scheme}}}" in md
+
+
+def test_channels_block_has_every_channel():
+    from flightctl.logs.schemas import CHANNELS
+
+    md = hook.channels_markdown()
+    for topic in CHANNELS:
+        assert f"| `{topic}` |" in md
+        assert hook.CHANNEL_WHAT.get(topic), f"{topic}: say what the channel is in docs/hooks/reference.py"
+
+
+def test_impairment_grammar_comes_from_the_parser_module():
+    from sitl.impair import ImpairSpec
+
+    md = hook.impair_markdown()
+    for key in ImpairSpec.KEYS:
+        assert f"{key}=" in md
+
+
+# ---- the site
+
+
+def _nav_pages(nav) -> list[str]:
+    out = []
+    for item in nav:
+        if isinstance(item, str):
+            out.append(item)
+        elif isinstance(item, dict):
+            for value in item.values():
+                out.extend(_nav_pages(value) if isinstance(value, list) else [value])
+    return out
+
+
+def test_every_page_is_in_the_navigation_and_every_nav_entry_exists():
+    yaml = pytest.importorskip("yaml")
+    text = (ROOT / "mkdocs.yml").read_text(encoding="utf-8")
+    config = yaml.safe_load(text)
+    nav = _nav_pages(config["nav"])
+    pages = {p.relative_to(DOCS).as_posix() for p in DOCS.rglob("*.md") if "hooks" not in p.parts}
+    generated = set(hook.GENERATED)
+    assert pages | generated == set(nav), "docs/ pages and the nav of mkdocs.yml differ"
+    assert not pages & generated, "a generated page is also a file in docs/"
+    assert config.get("strict") is True
+    plugins = [next(iter(p)) if isinstance(p, dict) else p for p in config["plugins"]]
+    assert set(plugins) <= {"search", "mkdocstrings"}, "only offline plugins"
