@@ -4,10 +4,13 @@ Once per loop iteration (outside the control stages) :meth:`GcsBridge.step` buil
 :class:`Telemetry` from the supervisor and the last vehicle state, lets :class:`GcsServer` move
 bytes, and applies what the ground station asked for through the supervisor's ``gcs_*`` methods.
 
-Live parameters (range-checked by the face, applied here at the next step, each change an event):
-FUZZY_GAIN (G_F), MPC_{X,Y,Z}_N (horizon: that loop's MPC is rebuilt between two steps, never
-inside one), MPC_{X,Y,Z}_Q (weight, same), the constraint limits (same rebuild; X = pitch loop,
-Y = roll loop, Z = vertical loop):
+Live parameters (range-checked by the face, applied here, each change an event): FUZZY_GAIN (G_F),
+MPC_{X,Y,Z}_N (horizon), MPC_{X,Y,Z}_Q (weight) and the constraint limits (X = pitch loop, Y = roll
+loop, Z = vertical loop). An MPC parameter rebuilds that loop's MPC, which takes tens of
+milliseconds: the bridge's worker thread builds it (while the loop sleeps) and :meth:`GcsBridge.step`
+swaps it in between two steps, with a ``param`` event "MPC_X_N = 12 applied" (changes of one loop
+made while it is built all go into the MPC built next). Behind a lockstep clock the step that takes
+the request waits for the build, so a simulated flight is the same every time. The limits:
 
 ==============  ==========================================================  ==============
 MPC_X_UMAX      |theta_in| bound [rad] (paper.toml mpc.pitch.u_max)          [0.01, pi/2]
@@ -28,21 +31,28 @@ name), COM_DL_LOSS_T and NAV_DLL_ACT (GCS heartbeat loss [s] and action: 0 conti
 
 Signing: without a key a ``security`` event says commands are unauthenticated (the face also tells
 the ground station). With a key and its file (``key_path``) the signing state is loaded from
-``KEY.timestamp`` at start and saved at most every :data:`SIGNING_SAVE_S` wall seconds and on close
-(``flightctl.signing.SigningStateStore``); a key installed by SETUP_SIGNING (disarmed only) is
-written to the key file (0600) and logged.
+``KEY.timestamp`` at start and saved at most every :data:`SIGNING_SAVE_S` wall seconds, by the
+store's own thread, and on close (``flightctl.signing.SigningStateStore``); a key installed by
+SETUP_SIGNING (disarmed only) is written to the key file (0600) by the bridge's worker and logged.
+
+The loop thread itself does no file I/O here and sends only on the GCS server's non-blocking UDP
+socket (:meth:`~flightctl.gcs.server.GcsServer.poll`: the face's output to the ground station).
 """
 
 from __future__ import annotations
 
+import collections
 import math
 import os
+import threading
 import time
+from collections.abc import Callable, Mapping
 from dataclasses import replace
-from typing import Any
+from typing import Any, Protocol
 
+from flightctl import signing
 from flightctl.config import LOOPS, config_file, load_toml
-from flightctl.control.mpc import LoopMPC
+from flightctl.control.mpc import LoopMPC, MPCConfig
 from flightctl.gcs.face import (
     Arm,
     GcsFace,
@@ -67,6 +77,7 @@ from flightctl.gcs.mission_protocol import (
 )
 from flightctl.gcs.server import GcsServer
 from flightctl.messages import FlightState, Setpoint
+from flightctl.runtime.clock import Clock
 from flightctl.runtime.flight import (
     COM_DL_LOSS_T,
     COM_OF_LOSS_T,
@@ -74,8 +85,9 @@ from flightctl.runtime.flight import (
     NAV_DLL_ACT,
     FlightSupervisor,
 )
+from flightctl.runtime.loop import LoopStats
 from flightctl.runtime.plan import PlanReference
-from flightctl.signing import wall_timestamp
+from flightctl.signing import SigningStateStore, wall_timestamp
 from protocols.mavlink import mavlink2
 
 AXIS_LOOP = {"X": "pitch", "Y": "roll", "Z": "vertical"}
@@ -99,12 +111,139 @@ _LIMITS = {
 }
 
 
+WORKER_ROOM_S = 0.001
+"""The loop's sleep left [s] for the bridge's worker (and the signing store) to start a job in."""
+WORKER_GATE_S = 0.02
+"""How long a job waits for such a sleep [s] before it starts anyway (a loop that never sleeps)."""
+
+
+class Fusion(Protocol):
+    """The autopilot's position fusion as the bridge reads it (``fly --position``)."""
+
+    @property
+    def in_dropout(self) -> bool: ...
+    def health(self) -> Mapping[str, Any]: ...
+
+
+class BridgeAutopilot(Protocol):
+    """What the bridge needs of the autopilot (:class:`~flightctl.control.hybrid.Autopilot`): its live
+    parameters (the fuzzy gain, one MPC per loop), whether it has started, and the position fusion."""
+
+    @property
+    def gain(self) -> float: ...
+    @property
+    def mpcs(self) -> Mapping[str, LoopMPC]: ...
+    @property
+    def initialized(self) -> bool: ...
+    @property
+    def fusion(self) -> Fusion | None: ...
+    def fused_position(self) -> tuple[float, float, float]: ...
+    def set_fuzzy_gain(self, gain: float) -> None: ...
+    def replace_mpc(self, loop: str, mpc: LoopMPC) -> None: ...
+
+
+class BridgeLoop(Protocol):
+    """What the bridge needs of the loop (:class:`~flightctl.runtime.loop.Loop`): its events, its
+    stats (the compute time for SYS_STATUS's load) and its clock (period, sleeps, lockstep or paced)."""
+
+    @property
+    def stats(self) -> LoopStats: ...
+    @property
+    def clock(self) -> Clock: ...
+    def event(self, kind: str, detail: str = "") -> None: ...
+
+
+class PositionHealth(Protocol):
+    """An external position source (``fly --position``) as the bridge reports it."""
+
+    def health(self) -> Mapping[str, Any]: ...
+
+
+class Worker:
+    """The bridge's thread for what must not run on the loop thread (building an MPC, writing a key
+    file). Work is put in named slots: a slot holds one job, a newer one replaces a job not started
+    yet (so the queue is bounded by the slots), and each job's ``(slot, token, value, error)`` comes
+    back through :meth:`done`. ``before_job``: called on the worker's thread before each job (to wait
+    for the loop's sleep). Start it before the loop raises its own priority: the thread must not
+    inherit it."""
+
+    def __init__(self, name: str, before_job: Callable[[], object] | None = None) -> None:
+        self.before_job = before_job
+        self._slots: dict[str, tuple[Any, Callable[[], Any]]] = {}
+        self._results: collections.deque[tuple[str, Any, Any, BaseException | None]] = collections.deque()
+        self._cond = threading.Condition()
+        self._busy = False
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    @property
+    def native_thread_id(self) -> int | None:
+        return self._thread.native_id
+
+    def put(self, slot: str, token: Any, job: Callable[[], Any]) -> None:
+        """Run ``job()`` on the worker (replacing a job of ``slot`` not started yet); never blocks."""
+        with self._cond:
+            self._slots.pop(slot, None)
+            self._slots[slot] = (token, job)
+            self._cond.notify()
+
+    def done(self) -> list[tuple[str, Any, Any, BaseException | None]] | tuple[()]:
+        """The jobs finished since the last call, in the order they finished."""
+        if not self._results:
+            return ()  # the usual answer, every period: nothing allocated
+        out = []
+        while self._results:
+            out.append(self._results.popleft())
+        return out
+
+    @property
+    def idle(self) -> bool:
+        return not self._slots and not self._busy
+
+    def wait_idle(self, timeout_s: float = 60.0) -> bool:
+        """Wait until every job put has finished (for a lockstep loop: no real time passes meanwhile)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: self.idle, timeout_s)
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._slots.clear()
+            self._cond.notify_all()
+        self._thread.join(timeout=10.0)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._slots and not self._closed:
+                    self._cond.wait()
+                if self._closed:
+                    return
+                slot = next(iter(self._slots))
+                token, job = self._slots.pop(slot)
+                self._busy = True
+            try:
+                if self.before_job is not None:
+                    self.before_job()
+                result: tuple[str, Any, Any, BaseException | None]
+                try:
+                    result = (slot, token, job(), None)
+                except Exception as exc:  # noqa: BLE001 - told to the bridge, which tells the ground station
+                    result = (slot, token, None, exc)
+                self._results.append(result)
+            finally:
+                with self._cond:
+                    self._busy = False
+                    self._cond.notify_all()
+
+
 def _spec(value: float, lo: float, hi: float, integer: bool = False) -> ParamSpec:
     """A ParamSpec whose range is widened to hold the configured value."""
     return ParamSpec(float(value), min(lo, value), max(hi, value), integer)
 
 
-def _pmax(ax: str, cfg: Any) -> float:
+def _pmax(ax: str, cfg: MPCConfig) -> float:
     """The PMAX parameter of a loop's MPCConfig (0 = unbounded)."""
     if ax == "Z":
         return float(cfg.p_max) if math.isfinite(cfg.p_max) else 0.0
@@ -112,7 +251,7 @@ def _pmax(ax: str, cfg: Any) -> float:
     return float(b) if math.isfinite(b) else 0.0
 
 
-def param_table(sup: FlightSupervisor, autopilot: Any) -> dict[str, ParamSpec]:
+def param_table(sup: FlightSupervisor, autopilot: BridgeAutopilot) -> dict[str, ParamSpec]:
     t: dict[str, ParamSpec] = {"FUZZY_GAIN": ParamSpec(autopilot.gain, 0.0, 2.0)}
     for ax, loop in AXIS_LOOP.items():
         m = autopilot.mpcs[loop]
@@ -132,7 +271,22 @@ def param_table(sup: FlightSupervisor, autopilot: Any) -> dict[str, ParamSpec]:
     return t
 
 
-def mpc_config_with(ax: str, cfg: Any, suffix: str, value: float) -> Any:
+def mpc_param(ax: str, cfg: MPCConfig, suffix: str) -> float:
+    """The value of the parameter ``MPC_<ax>_<suffix>`` in ``cfg`` (as the parameter table shows it)."""
+    if suffix == "N":
+        return float(cfg.N)
+    if suffix == "Q":
+        return float(cfg.Q)
+    if suffix == "UMAX":
+        return float(cfg.u_max)
+    if suffix == "DUMAX":
+        return float(cfg.du_max) if math.isfinite(cfg.du_max) else 0.0
+    if suffix == "PMAX":
+        return _pmax(ax, cfg)
+    raise KeyError(suffix)
+
+
+def mpc_config_with(ax: str, cfg: MPCConfig, suffix: str, value: float) -> MPCConfig:
     """``cfg`` (an MPCConfig) with the parameter ``MPC_<ax>_<suffix>`` set to ``value``."""
     if suffix == "N":
         return replace(cfg, N=int(value))
@@ -151,9 +305,12 @@ def mpc_config_with(ax: str, cfg: Any, suffix: str, value: float) -> Any:
 
 
 class GcsBridge:
-    def __init__(self, connstr: str, sup: FlightSupervisor, autopilot: Any, loop: Any,
+    """The ground station's side of a flight: :meth:`step` once a period, between two loop steps;
+    :meth:`close` at the end (saves the signing state, stops the bridge's threads)."""
+
+    def __init__(self, connstr: str, sup: FlightSupervisor, autopilot: BridgeAutopilot, loop: BridgeLoop,
                  signing_key: bytes | None = None, key_path: str | os.PathLike[str] | None = None,
-                 position_source: Any = None) -> None:
+                 position_source: PositionHealth | None = None) -> None:
         root = load_toml(config_file("flight.toml")).sub("gcs", required=False).check_keys(
             "gcs_sysid", "home_lat", "home_lon", "home_alt")
         self.home = (root.number("home_lat", 47.397742, -90, 90), root.number("home_lon", 8.545594, -180, 180),
@@ -173,18 +330,25 @@ class GcsBridge:
         self._can_arm: tuple[float, bool, int] = (-1.0, False, 0)  # (when, checks passed, unhealthy sensor bits)
         sup.listeners.append(self._tell)
         self.key_path = os.fspath(key_path) if key_path is not None else None
-        self._store: Any = None
-        if signing_key is None and self.key_path is not None:
-            from flightctl.signing import load_key
+        asleep = loop.clock.asleep
+        self._lockstep = not asleep.paced  # no real time passes while the bridge waits for its worker
 
-            signing_key = load_key(self.key_path)
+        def in_sleep() -> None:  # the worker's and the store's jobs start while the loop sleeps
+            asleep.wait_room(WORKER_ROOM_S, WORKER_GATE_S)
+
+        self._in_sleep = in_sleep
+        # started now, before the loop raises its priority: its thread keeps the normal one
+        self._worker = Worker("flightctl-gcs-worker", before_job=in_sleep)
+        self._mpc_want: dict[str, tuple[int, MPCConfig]] = {}  # loop -> (version, config) being built
+        self._mpc_names: dict[str, dict[str, float]] = {}  # loop -> the parameters that build applies
+        self._mpc_version = 0
+        self._store: SigningStateStore | None = None
+        if signing_key is None and self.key_path is not None:
+            signing_key = signing.load_key(self.key_path)
         if signing_key is not None:
             state = None
             if self.key_path is not None:
-                from flightctl.signing import SigningStateStore, state_path
-
-                self._store = SigningStateStore(state_path(self.key_path), SIGNING_SAVE_S)
-                state = self._store.load()
+                state = self._open_store().load()
             self.face.enable_signing(signing_key, state=state)
             loop.event("security", "MAVLink signing on" + (f" (state {state.timestamp})" if state else ""))
         else:
@@ -200,26 +364,47 @@ class GcsBridge:
         """The external position source (``fly --position``), whose health is sent at 1 Hz."""
         self._pos_health_t = -1.0
 
+    @property
+    def native_thread_ids(self) -> list[int]:
+        """The ids for the OS of the bridge's threads (its worker, the signing store's), to schedule
+        them with the loop's other helpers."""
+        ids = [self._worker.native_thread_id, self._store.native_thread_id if self._store is not None else None]
+        return [i for i in ids if i is not None]
+
     def close(self) -> None:
         if self._tell in self.sup.listeners:
             self.sup.listeners.remove(self._tell)
-        self._save_signing(force=True)
+        self._worker.wait_idle(10.0)  # a key being written is written
+        self._worker.close()
+        self._take_done()
+        if self._store is not None:
+            self._store.close(self.face.signing_state() if self.face.signing else None)
         self.server.close()
+
+    def _open_store(self) -> SigningStateStore:
+        """The signing state store of the key file, its thread started (at start: never on the loop
+        thread, whose priority a thread started there would inherit)."""
+        if self._store is None:
+            assert self.key_path is not None
+            self._store = SigningStateStore(signing.state_path(self.key_path), SIGNING_SAVE_S,
+                                            before_write=self._in_sleep).start()
+        return self._store
 
     def _tell(self, severity: int, text: str) -> None:
         """A notice of the supervisor (a failsafe, a refusal) to the ground station as STATUSTEXT."""
         self.face.statustext(severity, text)
 
     def _save_signing(self, force: bool = False) -> None:
-        if self._store is None:
+        """Hand the signing state to the store's thread: every SIGNING_SAVE_S wall seconds, or now."""
+        store = self._store
+        if store is None:
             return
-        state = self.face.signing_state()
-        if force:
-            self._store.save(state)
-        else:
-            self._store.maybe_save(state, time.monotonic())
+        now = time.monotonic()
+        if force or store.due(now):
+            store.post(self.face.signing_state(), now)
 
-    def _new_key(self, t: float) -> None:
+    def _new_key(self) -> None:
+        """A key installed by SETUP_SIGNING: written to the key file by the worker (told when done)."""
         key = self.face.take_new_key()
         if key is None:
             return
@@ -227,18 +412,24 @@ class GcsBridge:
             self.loop.event("security", "SETUP_SIGNING: new key applied for this run only (no key file)")
             self.face.statustext(Severity.WARNING, "New key not persisted: no key file")
             return
-        from flightctl.signing import SigningStateStore, save_key, state_path
+        path = self.key_path
+        self._worker.put("key", path, lambda: signing.save_key(path, key))
 
-        try:
-            save_key(self.key_path, key)
-        except OSError as exc:
-            self.loop.event("security", f"SETUP_SIGNING: cannot write {self.key_path}: {exc}")
+    def _key_written(self, path: str, error: BaseException | None) -> None:
+        if error is not None:
+            self.loop.event("security", f"SETUP_SIGNING: cannot write {path}: {error}")
             self.face.statustext(Severity.ERROR, "New key not persisted: write failed")
             return
-        if self._store is None:
-            self._store = SigningStateStore(state_path(self.key_path), SIGNING_SAVE_S)
-        self._save_signing(force=True)
-        self.loop.event("security", f"SETUP_SIGNING: new key written to {self.key_path}")
+        self._save_signing(force=True)  # the store of the key file (made at start: signing was on)
+        self.loop.event("security", f"SETUP_SIGNING: new key written to {path}")
+
+    def _take_done(self) -> None:
+        """What the worker finished since the last step: a new MPC swapped in, a key file written."""
+        for slot, token, value, error in self._worker.done():
+            if slot == "key":
+                self._key_written(token, error)
+            elif slot.startswith("mpc:"):
+                self._mpc_built(slot[4:], token, value, error)
 
     def telemetry(self, t: float) -> Telemetry:
         sup = self.sup
@@ -246,7 +437,7 @@ class GcsBridge:
         sp = sup.at(t) if sup.state in (FlightState.HOVERING, FlightState.MISSION, FlightState.TAKING_OFF) else None
         c = self.loop.stats.compute_us.last if self.loop.stats.compute_us.count else 0.0
         plan = sup.mission if isinstance(sup.mission, PlanReference) else None
-        fused = getattr(self.autopilot, "fusion", None) is not None and self.autopilot.initialized
+        fused = self.autopilot.fusion is not None and self.autopilot.initialized
         return Telemetry(
             t_us=round(t * 1e6), flight_state=sup.state, armed=sup.armed,
             position=(self.autopilot.fused_position() if fused
@@ -281,9 +472,10 @@ class GcsBridge:
         """The position source's health as NAMED_VALUE_FLOAT: POS_RATE [Hz], POS_AGE [s] (of the last
         fix at arrival), POS_GAPS, POS_REJECT (source rejections plus fusion gates) and POS_DR (1 while
         dead reckoning)."""
+        assert self.position_source is not None
         h = self.position_source.health()
-        fusion = getattr(self.autopilot, "fusion", None)
-        fh = fusion.health() if fusion is not None else {}
+        fusion = self.autopilot.fusion
+        fh: Mapping[str, Any] = fusion.health() if fusion is not None else {}
         rejected = sum(int(v) for v in (h.get("rejected") or {}).values()) + int(fh.get("gated", 0))
         nan = float("nan")
         for name, value in (("POS_RATE", h.get("rate_hz")), ("POS_AGE", h.get("age_s")),
@@ -303,10 +495,11 @@ class GcsBridge:
         what happened), the link-loss flags the supervisor's rows act on in the next period."""
         now_us = round(t * 1e6)
         self._t = t
+        self._take_done()  # built since the last step: swapped in now, between two steps
         for req in self.server.poll(now_us, self.telemetry(t)):
             self.decide(req)  # none: the face decides through ``decide``; kept for a face without it
         face, sup = self.face, self.sup
-        fusion = getattr(self.autopilot, "fusion", None)
+        fusion = self.autopilot.fusion
         if fusion is not None and fusion.in_dropout != self._pos_dropout:  # position source health
             self._pos_dropout = fusion.in_dropout
             if fusion.in_dropout:
@@ -322,7 +515,7 @@ class GcsBridge:
                 face.mission_reached(seq)
                 self.loop.event("mission", f"item {seq} reached")
         if face.signing:
-            self._new_key(t)
+            self._new_key()
             self._save_signing()
         # the losses the supervisor's rows act on (offboard_loss_*, gcs_lost_*, gcs_back)
         sup.offboard_stale = face.offboard_stale(now_us)
@@ -332,6 +525,10 @@ class GcsBridge:
         sup.gcs_lost = face.gcs_lost(now_us)
         sup.dll_action = int(face.param("NAV_DLL_ACT"))
         sup.com_dl_loss_t = face.com_dl_loss_t
+        if self._lockstep:  # simulated time: the work asked for in this step is done within it
+            if not self._worker.idle:
+                self._worker.wait_idle()
+            self._take_done()
 
     def decide(self, req: GcsRequest | Any) -> str:
         """Apply one ground-station request through the supervisor: "" when done, else why not (the
@@ -347,9 +544,7 @@ class GcsBridge:
             sup.gcs_land(t)
         elif isinstance(req, SetPosition):
             yaw = req.yaw if req.yaw is not None else (sup.hold.yaw if sup.hold is not None else 0.0)
-            why = sup.gcs_setpoint(t, Setpoint(round(t * 1e6), req.x, req.y, req.z, yaw))
-            if why:
-                self.face.statustext(Severity.INFO, why)
+            sup.gcs_setpoint(t, Setpoint(round(t * 1e6), req.x, req.y, req.z, yaw))  # a refusal is told once
         elif isinstance(req, SetMode):
             name = req.name
             if name == "AUTO.LAND":
@@ -384,14 +579,8 @@ class GcsBridge:
         if name == "FUZZY_GAIN":
             ap.set_fuzzy_gain(value)
         elif name.startswith("MPC_") and name[4] in AXIS_LOOP:
-            ax = name[4]
-            loop = AXIS_LOOP[ax]
-            old = ap.mpcs[loop]
-            cfg = mpc_config_with(ax, old.cfg, name[6:], value)
-            new = LoopMPC(old.model, cfg)  # built between two steps: never inside the hot path
-            u_prev = old.u_prev_m / old.scale
-            new.reset(max(-cfg.u_max, min(cfg.u_max, u_prev)))  # a tighter UMAX clips the last command
-            ap.replace_mpc(loop, new)
+            self._build_mpc(name[4], name, value)
+            return  # told when it is applied
         elif name in ("FS_LINK_TO", "FS_LAND_TO"):
             link_to = value if name == "FS_LINK_TO" else sup.cfg.link_timeout
             land_to = value if name == "FS_LAND_TO" else sup.cfg.land_timeout
@@ -404,5 +593,45 @@ class GcsBridge:
             sup.cfg = replace(sup.cfg, link_timeout=link_to, land_timeout=land_to)
         self.loop.event("param", f"{name} = {value:g}")
 
+    def _build_mpc(self, ax: str, name: str, value: float) -> None:
+        """Have the worker build the loop's MPC with ``name`` = ``value`` (on top of the changes of that
+        loop still being built); :meth:`_mpc_built` swaps it in."""
+        loop = AXIS_LOOP[ax]
+        current = self.autopilot.mpcs[loop]
+        base = self._mpc_want[loop][1] if loop in self._mpc_want else current.cfg
+        cfg = mpc_config_with(ax, base, name[6:], value)
+        self._mpc_version += 1
+        version = self._mpc_version
+        self._mpc_want[loop] = (version, cfg)
+        names = self._mpc_names.setdefault(loop, {})
+        names.pop(name, None)
+        names[name] = value
+        model = current.model
+        self._worker.put(f"mpc:{loop}", version, lambda: LoopMPC(model, cfg))
 
-__all__ = ["GcsBridge", "LOOPS", "SIGNING_SAVE_S", "mpc_config_with", "param_table"]
+    def _mpc_built(self, loop: str, version: int, new: LoopMPC | None, error: BaseException | None) -> None:
+        want = self._mpc_want.get(loop)
+        if want is None or want[0] != version:
+            return  # a newer change of this loop is being built: that one is swapped in
+        del self._mpc_want[loop]
+        names = self._mpc_names.pop(loop, {})
+        ap = self.autopilot
+        if error is not None or new is None:
+            old_cfg = ap.mpcs[loop].cfg
+            for name in names:  # the face shows what is flown
+                self.face.update_param(name, mpc_param(name[4], old_cfg, name[6:]))
+            text = ", ".join(f"{n} = {v:g}" for n, v in names.items())
+            self.face.statustext(Severity.WARNING, f"{', '.join(names)} not applied: {error}")
+            self.loop.event("param_denied", f"{text} not applied: {type(error).__name__}: {error}")
+            return
+        old = ap.mpcs[loop]
+        cfg = new.cfg
+        u_prev = old.u_prev_m / old.scale
+        new.reset(max(-cfg.u_max, min(cfg.u_max, u_prev)))  # a tighter UMAX clips the last command
+        ap.replace_mpc(loop, new)
+        for name, value in names.items():
+            self.loop.event("param", f"{name} = {value:g} applied")
+
+
+__all__ = ["BridgeAutopilot", "BridgeLoop", "GcsBridge", "LOOPS", "SIGNING_SAVE_S", "Worker", "mpc_config_with",
+           "mpc_param", "param_table"]

@@ -2,11 +2,13 @@
 
 :class:`LivePublisher` serves a flight as it happens (``fly --foxglove``, ``sim --foxglove``): the same
 channels, schemas and JSON as the MCAP log, built by the same :class:`~flightctl.logs.writer.FlightMessages`.
-Like the log writer it stays off the loop's hot path: ``on_step`` only appends the step record to a bounded
-queue (no lock, no wake-up; a full queue drops the record and counts it). A publisher thread builds the
-messages while the loop sleeps between its periods, and hands them
-to the server of the ``foxglove-sdk`` package, which sends them to each client from its own threads with a
-bounded backlog per client (a slow client loses its oldest messages, it never holds the loop back).
+Like the log writer it stays off the loop's hot path: ``on_step`` only appends the step record (and the
+loop's new events, read through a cursor over its event log) to a bounded queue (no lock, no wake-up; a
+full queue drops the record and counts it). A publisher thread builds the messages while the loop sleeps
+between its periods, as the loop's clock announces it (``clock.asleep``, the signal the log writer
+follows too), and hands them to the server of the ``foxglove-sdk`` package, which sends them to each
+client from its own threads with a bounded backlog per client (a slow client loses its oldest messages,
+it never holds the loop back).
 
 :func:`replay` serves a recorded log the same way (``log serve F.mcap``), paced by its log times.
 
@@ -23,13 +25,21 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from flightctl.logs.schemas import CHANNELS
-from flightctl.logs.writer import DEFAULT_BUDGETS_US, FlightMessages, encode_message
+from flightctl.logs.writer import (
+    DEFAULT_BUDGETS_US,
+    EventReader,
+    FlightMessages,
+    FlightStateSource,
+    FollowedLoop,
+    GainSource,
+    LoopSleepSignal,
+    encode_message,
+)
 from flightctl.messages import STAGES
 
-_monotonic = time.monotonic
 DEFAULT_ADDRESS = "127.0.0.1:8765"
 SUBPROTOCOL = "foxglove.sdk.v1"
 LIVE_TOPICS = tuple(t for t in CHANNELS if t != "/link/raw")  # raw datagrams stay in the log
@@ -124,17 +134,19 @@ class LiveServer:
 
 @dataclass
 class LiveStats:
-    """Counters of a live publisher: step records queued and dropped, messages sent to subscribers."""
+    """Counters of a live publisher: step records queued and dropped, the loop's events forwarded,
+    messages sent to subscribers."""
 
     steps: int = 0
     dropped: int = 0
     published: int = 0
     max_queue: int = 0
     error: str | None = None
+    events: int = 0
 
     def as_dict(self) -> dict[str, Any]:
         return {"steps": self.steps, "dropped": self.dropped, "published": self.published,
-                "max_queue": self.max_queue, "error": self.error}
+                "max_queue": self.max_queue, "events": self.events, "error": self.error}
 
 
 class LivePublisher:
@@ -144,10 +156,12 @@ class LivePublisher:
     address: ``HOST:PORT`` (default ``127.0.0.1:8765``; port 0 takes a free one: see :attr:`port`).
     queue_size: step records waiting for the publisher thread before new ones are dropped (counted, and
         a ``live_drop`` event on ``/events``).
-    period_s: the loop's period on the wall clock. The publisher thread wakes just after the step
-        record is due and works only in the first part of the period, while the loop sleeps: a step that
-        lets go of the GIL (a solver, a socket) never has to wait for a message being built. Without a
-        period it looks at the queue every ``poll_s``.
+    period_s: the loop's period (``/timing``'s period and jitter).
+
+    Behind a paced loop (:meth:`attach`) the publisher thread builds messages only while the loop
+    sleeps, with room left (``clock.asleep``): a step that lets go of the GIL (a solver, a socket) never
+    has to wait for a message being built. It wakes as each sleep begins. Otherwise it looks at the
+    queue every ``poll_s``.
     """
 
     def __init__(self, address: str | None = None, *, budgets: Mapping[str, float] | None = None,
@@ -163,11 +177,10 @@ class LivePublisher:
         self._q: collections.deque[tuple[Any, ...]] = collections.deque()
         self._accepting = True
         self._stop = threading.Event()
-        self._last_put = 0.0
-        self._ev_src: list[Any] | None = None
-        self._ev_n = 0
-        self._sup: Any = None
-        self._ap: Any = None
+        self._cursor: EventReader | None = None
+        self._sup: FlightStateSource | None = None
+        self._ap: GainSource | None = None
+        self._asleep: LoopSleepSignal | None = None
         self._last_t = 0.0
         self._dropped_reported = 0
         self._thread = threading.Thread(target=self._run, name="flightctl-foxglove", daemon=True)
@@ -187,13 +200,13 @@ class LivePublisher:
         return self.server.url
 
     # ---------------------------------------------------------------- loop thread
-    def attach(self, loop: Any) -> LivePublisher:
-        """Follow ``loop.stats.events`` (to ``/events`` and ``/log``), the flight state of ``loop.supervisor``
-        and the fuzzy gain of ``loop.autopilot``."""
-        self._ev_src = loop.stats.events
-        self._ev_n = len(self._ev_src)
-        self._sup = getattr(loop, "supervisor", None)
-        self._ap = getattr(loop, "autopilot", None)
+    def attach(self, loop: FollowedLoop) -> LivePublisher:
+        """Follow ``loop.stats.events`` (to ``/events`` and ``/log``), the flight state of ``loop.supervisor``,
+        the fuzzy gain of ``loop.autopilot``, and the sleeps of ``loop.clock`` (the publisher works in them)."""
+        self._cursor = loop.stats.events.cursor()
+        self._sup = loop.supervisor
+        self._ap = loop.autopilot
+        self._asleep = loop.clock.asleep
         return self
 
     def on_step(self, rec: Any) -> None:
@@ -201,19 +214,16 @@ class LivePublisher:
         if not self._accepting:
             return
         q = self._q
-        src = self._ev_src
-        if src is not None and len(src) > self._ev_n:
-            for e in src[self._ev_n:]:
+        cur = self._cursor
+        if cur is not None:
+            for e in cur.take():  # every event, however few the loop keeps
                 q.append(("event", e.t, e.kind, e.detail))
-            self._ev_n = len(src)
         if len(q) >= self.queue_size:
             self.stats.dropped += 1
             return
         sup = self._sup
         ap = self._ap
-        q.append(("step", rec, sup.state.value if sup is not None else None,
-               ap.gain if ap is not None and hasattr(ap, "gain") else None))
-        self._last_put = _monotonic()
+        q.append(("step", rec, sup.state.value if sup is not None else None, ap.gain if ap is not None else None))
 
     def event(self, t: float, kind: str, detail: str = "") -> None:
         if self._accepting:
@@ -251,37 +261,45 @@ class LivePublisher:
         ch.log(encode_message(doc), log_time=self._msgs.log_time_ns(t))
         self.stats.published += 1
 
+    GATE_WAIT_S = 0.02
+    """How long the publisher waits for the loop to sleep [s] before it builds anyway (as the log
+    writer's :attr:`~flightctl.logs.writer.McapLogger.GATE_WAIT_S`)."""
+    RECORD_ROOM_S = 0.0005
+    """The loop's sleep left [s] for the publisher to start on a record."""
+
     def _run(self) -> None:
         q = self._q
         msgs = self._msgs
         stats = self.stats
-        period = self._msgs.period_s
-        # work in the first part of the loop's period only (it sleeps then); the rest is left to the loop
-        window = period - min(0.5 * period, 0.003) if period else None
-        guard = min(0.25 * period, 0.001) if period else 0.0
         try:
             while True:
                 stopping = self._stop.is_set()  # read before the drain: what was queued before close() goes out
                 if len(q) > stats.max_queue:
                     stats.max_queue = len(q)
+                asleep = self._asleep
+                gate = asleep if asleep is not None and asleep.paced and not stopping else None
+                ungated = 0  # records to build without looking at the gate (after it stayed shut)
                 while q:
-                    if window is not None and not stopping and _monotonic() - self._last_put > window:
-                        break  # the next step is about to start: wait for its record
+                    if gate is not None:
+                        if ungated:
+                            ungated -= 1
+                        elif not gate.wait_room(self.RECORD_ROOM_S, self.GATE_WAIT_S):
+                            ungated = len(q) - 1
                     item = q.popleft()
                     if item[0] == "step":
                         self._last_t = float(item[1].t)
                         stats.steps += 1
                         msgs.step(item[1], item[2], item[3])
                     else:
+                        stats.events += 1
                         msgs.event(item[1], item[2], item[3])
-                    time.sleep(0)  # let the loop thread take the GIL between records
+                    if gate is None:
+                        time.sleep(0)  # let the loop thread take the GIL between records
                 self._report_drops()
                 if stopping:
                     return
-                if period:
-                    # just after the next record is due (or, if the loop is late, a short look again)
-                    delay = self._last_put + period + guard - _monotonic()
-                    self._stop.wait(delay if delay > 0 else guard)
+                if gate is not None:
+                    gate.wait_next(self.poll_s)  # the loop's next sleep: the record of its step is queued
                 else:
                     self._stop.wait(self.poll_s)
         except Exception as exc:  # never take the flight down: stop publishing, say why in the health JSON
@@ -306,12 +324,27 @@ def drop_event(health: Mapping[str, Any], t: float) -> dict[str, Any] | None:
             "detail": f"{n} step records not sent to the live view (queue full)"}
 
 
+class _Announces(Protocol):
+    """Where a pacer tells its sleeps (:class:`~flightctl.runtime.clock.LoopSleep`, the loop clock's)."""
+
+    paced: bool
+
+    def begin(self, until: float) -> None: ...
+    def end(self) -> None: ...
+
+
 def realtime_pacer(period_s: float, speed: float = 1.0,
                    clock: Callable[[], float] = time.monotonic,
-                   sleep: Callable[[float], None] = time.sleep) -> Callable[[Any], None]:
+                   sleep: Callable[[float], None] = time.sleep,
+                   asleep: _Announces | None = None) -> Callable[[Any], None]:
     """An ``on_step`` that holds a lockstep sim to the wall clock: step ``k`` ends no earlier than
-    ``k * period / speed`` after the first (the simulated numbers do not change, only when they come)."""
+    ``k * period / speed`` after the first (the simulated numbers do not change, only when they come).
+
+    ``asleep``: the loop clock's :class:`~flightctl.runtime.clock.LoopSleep`; the pacer announces each
+    of its sleeps there (and makes it paced), so the log writer and the live view work while it sleeps."""
     origin: list[float] = []
+    if asleep is not None:
+        asleep.paced = True
 
     def pace(rec: Any) -> None:
         now = clock()
@@ -319,7 +352,14 @@ def realtime_pacer(period_s: float, speed: float = 1.0,
             origin.append(now - float(rec.t) / speed)
         delay = origin[0] + (float(rec.t) + period_s) / speed - now
         if delay > 0:
-            sleep(delay)
+            if asleep is None:
+                sleep(delay)
+                return
+            asleep.begin(now + delay)
+            try:
+                sleep(delay)
+            finally:
+                asleep.end()
 
     return pace
 

@@ -2,10 +2,15 @@
 
 ``on_step`` only appends the :class:`~flightctl.runtime.loop.StepRecord` to a bounded deque (no lock, no
 serialization); a background thread turns records into JSON messages on the channels of
-:mod:`flightctl.logs.schemas` and writes them with ``mcap.writer.Writer``. Behind a paced loop (a wall
-clock with an ``idle`` event) the thread works only while the loop sleeps between steps: Python code
-in a second thread holds the GIL for up to a switch interval each time the loop lets go of it (every
-socket call), so a writer running during the step would stretch the step by a few such waits.
+:mod:`flightctl.logs.schemas` and writes them with ``mcap.writer.Writer``. Behind a paced loop the
+thread works only while the loop sleeps between steps, as its clock announces it
+(:class:`~flightctl.runtime.clock.LoopSleep`, ``clock.asleep``): Python code in a second thread holds
+the GIL for up to a switch interval each time the loop lets go of it (every socket call), so a writer
+running during the step would stretch the step by a few such waits.
+
+The loop's events reach ``/events`` through a cursor over the loop's event log (each event once, the
+writer keeping nothing per event); the ``final`` JSON given to :meth:`McapLogger.close` adds the
+events of it the writer has not written already.
 
 The Writer keeps messages in an in-memory chunk until the chunk closes, so the thread closes the
 chunk (``Writer.flush()``: finalize the chunk, write it, flush the stream) and ``fsync``s the file at
@@ -31,13 +36,13 @@ from collections.abc import Callable, Mapping
 from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any
+from typing import IO, Any, Protocol
 
 from mcap.writer import CompressionType, Writer
 
 from flightctl import __version__
 from flightctl.logs.schemas import CHANNELS
-from flightctl.messages import STAGES
+from flightctl.messages import STAGES, Event, FlightState
 from protocols.units import euler_to_quaternion
 
 DEFAULT_BUDGETS_US = {"read": 2000.0, "estimate": 200.0, "control": 1000.0, "send": 500.0}
@@ -117,6 +122,77 @@ def _media_type(name: str) -> str:
                                                                                     "application/octet-stream")
 
 
+class LoopSleepSignal(Protocol):
+    """"The loop is asleep until T" as the loop's helpers read it (``clock.asleep``, a
+    :class:`~flightctl.runtime.clock.LoopSleep`)."""
+
+    @property
+    def paced(self) -> bool: ...
+    def room(self, need_s: float) -> bool: ...
+    def wait_room(self, need_s: float, timeout_s: float) -> bool: ...
+    def wait_next(self, timeout_s: float) -> bool: ...
+
+
+class FollowedClock(Protocol):
+    """The loop's clock as its followers need it."""
+
+    @property
+    def asleep(self) -> LoopSleepSignal: ...
+    @property
+    def monotonic_origin(self) -> float | None: ...
+
+
+class EventReader(Protocol):
+    """One follower's place in the loop's events (:class:`~flightctl.runtime.loop.EventCursor`)."""
+
+    @property
+    def start(self) -> int: ...
+    def take(self) -> list[Event]: ...
+
+
+class EventFeed(Protocol):
+    """The loop's events (:class:`~flightctl.runtime.loop.EventLog`): a cursor for each follower; the
+    kept events appended after the first ``n``."""
+
+    def cursor(self) -> EventReader: ...
+    def since(self, n: int) -> list[Event]: ...
+
+
+class FollowedStats(Protocol):
+    @property
+    def events(self) -> EventFeed: ...
+
+
+class FlightStateSource(Protocol):
+    @property
+    def state(self) -> FlightState: ...
+
+
+class GainSource(Protocol):
+    @property
+    def gain(self) -> float: ...
+
+
+class FollowedLoop(Protocol):
+    """What the log writer and the live view follow of the loop (:class:`~flightctl.runtime.loop.Loop`):
+    its events, its clock's sleeps, the flight state of its supervisor and the fuzzy gain of its
+    autopilot (either may be None)."""
+
+    @property
+    def stats(self) -> FollowedStats: ...
+    @property
+    def clock(self) -> FollowedClock: ...
+    @property
+    def supervisor(self) -> FlightStateSource | None: ...
+    @property
+    def autopilot(self) -> GainSource | None: ...
+
+
+def event_key(t: float, kind: str, detail: str) -> tuple[float, str, str]:
+    """How two records of one event compare (the loop's times are rounded to the microsecond)."""
+    return (round(float(t), 6), str(kind), str(detail))
+
+
 class LogStats:
     """Counters of a logger (``written`` messages, ``dropped`` step records, ``chunks`` flushed)."""
 
@@ -169,13 +245,13 @@ class McapLogger:
         self._seq: dict[int, int] = {}
         self._last_t = 0.0
         self._dropped_reported = 0
-        self._ev_src: Any = None  # the loop's EventLog
-        self._ev_n = 0
-        self._sup: Any = None
-        self._ap: Any = None
-        self._clock: Any = None
+        self._events: EventFeed | None = None  # the loop's event log, read through _cursor
+        self._cursor: EventReader | None = None
+        self._sup: FlightStateSource | None = None
+        self._ap: GainSource | None = None
+        self._clock: FollowedClock | None = None
         self._clock_sent = False
-        self._gate: threading.Event | None = None  # set while the loop sleeps (WallClock.idle)
+        self._asleep: LoopSleepSignal | None = None  # when the loop sleeps (its clock's)
         self._compression = pick_compression() if compression is None else compression
         self._fh: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         self._w = Writer(self._fh, chunk_size=chunk_size, compression=self._compression)
@@ -202,18 +278,24 @@ class McapLogger:
         return self._thread.native_id
 
     # ---------------------------------------------------------------- public, called from the loop thread
-    def attach(self, loop: Any) -> McapLogger:
+    def attach(self, loop: FollowedLoop) -> McapLogger:
         """Follow ``loop.stats.events`` (forwarded to ``/events`` on each step), the flight state of
         ``loop.supervisor`` (``/state.flight_state``) and the live fuzzy gain of ``loop.autopilot``; write
-        only while the loop sleeps when its clock has an ``idle`` event."""
-        self._ev_src = loop.stats.events
-        self._ev_n = self._ev_src.total
-        self._sup = getattr(loop, "supervisor", None)
-        self._ap = getattr(loop, "autopilot", None)
-        self._clock = getattr(loop, "clock", None)
-        idle = getattr(self._clock, "idle", None)
-        self._gate = idle if isinstance(idle, threading.Event) else None
+        only while the loop sleeps when its clock paces it (``loop.clock.asleep``)."""
+        self._events = loop.stats.events
+        self._cursor = self._events.cursor()
+        self._sup = loop.supervisor
+        self._ap = loop.autopilot
+        self._clock = loop.clock
+        self._asleep = loop.clock.asleep
         return self
+
+    def _take_events(self) -> None:
+        """The loop's events since the last call into the queue (every one, however few the loop keeps)."""
+        cur = self._cursor
+        if cur is not None:
+            for e in cur.take():
+                self._q.append(("event", e.t, e.kind, e.detail))
 
     def on_step(self, rec: Any) -> None:
         """Hot path: enqueue the record (never blocks, never raises on a full queue)."""
@@ -222,20 +304,17 @@ class McapLogger:
         q = self._q
         if not self._clock_sent:
             self._clock_sent = True
-            t0 = getattr(self._clock, "t0", None)  # a wall clock's monotonic origin, fixed by the first step
-            if isinstance(t0, float):
-                q.append(("clock", t0))
-        if self._ev_src is not None and self._ev_src.total > self._ev_n:
-            for e in self._ev_src.since(self._ev_n):  # every event, however few the loop keeps
-                q.append(("event", e.t, e.kind, e.detail))
-            self._ev_n = self._ev_src.total
+            t0 = self._clock.monotonic_origin if self._clock is not None else None  # fixed by the first step
+            if t0 is not None:
+                q.append(("clock", float(t0)))
+        self._take_events()
         if len(q) >= self.queue_size:
             self.stats.dropped += 1
             return
         sup = self._sup
         state = sup.state.value if sup is not None else None
         ap = self._ap
-        gain = ap.gain if ap is not None and hasattr(ap, "gain") else None  # None: the last gain param
+        gain = ap.gain if ap is not None else None  # None: the last gain param
         q.append(("step", rec, state, gain))
 
     def event(self, t: float, kind: str, detail: str = "") -> None:
@@ -257,6 +336,8 @@ class McapLogger:
         """Drain the queue, write ``final`` as metadata ``result`` and the summary section; idempotent."""
         if self._closed:
             return
+        if self._accepting:
+            self._take_events()  # the loop's events after its last step (its landing, an error)
         self._closed = True
         self._accepting = False
         self._stop.set()
@@ -270,9 +351,14 @@ class McapLogger:
             if self.stats.dropped > self._dropped_reported:
                 self._flush()  # writes the log_drop event
             if final is not None:
-                for e in final.get("events", []) or []:  # events the logger never saw (e.g. run_sim's loop)
+                written = self._forwarded()
+                for e in final.get("events", []) or []:  # the ones not written already (a live_drop...)
                     if isinstance(e, Mapping) and "t" in e:
-                        self._msgs.event(float(e["t"]), str(e.get("kind", "")), str(e.get("detail", "")))
+                        key = event_key(e["t"], e.get("kind", ""), e.get("detail", ""))
+                        if written[key] > 0:
+                            written[key] -= 1
+                            continue
+                        self._msgs.event(float(e["t"]), key[1], key[2])
                 self._w.add_metadata("result", {str(k): _meta_str(v) for k, v in final.items()})
             self._w.add_metadata("log_stats", {k: str(v) for k, v in self.stats.as_dict().items()}
                                  | {"error": self.error or ""})
@@ -289,6 +375,13 @@ class McapLogger:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+    def _forwarded(self) -> collections.Counter[tuple[float, str, str]]:
+        """The events of the loop the writer has written that the loop still keeps (what a final JSON
+        lists of them): bounded by the loop's event log, not by the length of the flight."""
+        if self._events is None or self._cursor is None:
+            return collections.Counter()
+        return collections.Counter(event_key(e.t, e.kind, e.detail) for e in self._events.since(self._cursor.start))
 
     # ---------------------------------------------------------------- background thread
     def _write_metadata(self, metadata: Mapping[str, Any]) -> None:
@@ -347,24 +440,13 @@ class McapLogger:
 
     def _room(self, need_s: float) -> bool:
         """The loop sleeps for at least ``need_s`` more (always True behind a loop that is not paced)."""
-        gate = self._gate
-        if gate is None:
-            return True
-        return gate.is_set() and float(getattr(self._clock, "wake_at", 0.0)) - time.monotonic() >= need_s
+        asleep = self._asleep
+        return asleep is None or asleep.room(need_s)
 
     def _wait_room(self, need_s: float) -> bool:
         """Wait for a sleep of the loop with ``need_s`` left; False after :attr:`GATE_WAIT_S` without one."""
-        gate = self._gate
-        end = time.monotonic() + self.GATE_WAIT_S
-        while not self._room(need_s):
-            left = end - time.monotonic()
-            if left <= 0.0:
-                return False
-            if gate is not None and gate.is_set():
-                time.sleep(min(left, self.RECORD_ROOM_S))  # this sleep is ending: wait for the next one
-            elif gate is not None:
-                gate.wait(left)
-        return True
+        asleep = self._asleep
+        return asleep is None or asleep.wait_room(need_s, self.GATE_WAIT_S)
 
     def _flush_due(self) -> bool:
         since = time.monotonic() - self._last_flush
@@ -376,7 +458,8 @@ class McapLogger:
         n = len(q)
         if n > self.stats.max_queue:
             self.stats.max_queue = n
-        gate = self._gate if yield_gil else None
+        asleep = self._asleep
+        gate = asleep if yield_gil and asleep is not None and asleep.paced else None
         ungated = 0  # records to write without looking at the gate (after it stayed shut)
         while q:
             if gate is not None:
@@ -439,7 +522,6 @@ class FlightMessages:
         self.budgets = dict(budgets)
         self.period_s = period_s
         self.gain = gain
-        self._seen_events: set[tuple[float, str, str]] = set()
         self._prev_t: float | None = None
 
     def log_time_ns(self, t: float) -> int:
@@ -450,10 +532,7 @@ class FlightMessages:
         return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
 
     def event(self, t: float, kind: str, detail: str) -> None:
-        key = (round(t, 6), kind, detail)
-        if key in self._seen_events:
-            return
-        self._seen_events.add(key)
+        """One event on ``/events`` and ``/log`` (each event given once: the builder keeps nothing of it)."""
         self.emit("/events", t, {"t": t, "kind": kind, "detail": detail})
         level = 4 if kind in ("failsafe", "emergency") else 3 if kind in ("log_drop", "send_error", "timeout") else 2
         self.emit("/log", t, {"timestamp": self.stamp(t), "level": level, "message": f"{kind}: {detail}",
@@ -549,5 +628,6 @@ class FlightMessages:
                 "orientation": _quat(att[0], att[1], att[2])}})
 
 
-__all__ = ["FlightMessages", "encode_message", "McapLogger", "LogStats", "git_revision", "pick_compression",
+__all__ = ["EventFeed", "EventReader", "FlightMessages", "FollowedClock", "FollowedLoop", "LogStats",
+           "LoopSleepSignal", "McapLogger", "encode_message", "event_key", "git_revision", "pick_compression",
            "run_metadata"]

@@ -1,6 +1,10 @@
 """Clocks for the one loop: lockstep (simulated time, never sleeps) and wall (monotonic deadlines).
 
 Both hand out deadlines on an absolute grid ``t0 + k * period`` so that the loop never drifts.
+
+Every clock carries the loop's :class:`LoopSleep` (``clock.asleep``): "the loop is asleep until T",
+the one signal the threads that work for the loop (the log writer, the live view, the ground-station
+bridge's worker) follow to do their Python work while the loop sleeps between two steps.
 """
 
 from __future__ import annotations
@@ -9,11 +13,124 @@ import threading
 import time
 from abc import ABC, abstractmethod
 
+__all__ = ["Clock", "LockstepClock", "LoopSleep", "WallClock"]
+
+
+class LoopSleep:
+    """"The loop is asleep until ``until``": announced by whatever puts the loop thread to sleep between
+    two steps, read by the threads that work for the loop.
+
+    The one that sleeps (the wall clock's wait for the next period, a real-time pacer) calls
+    :meth:`begin` with the monotonic time [s] it will wake at, and :meth:`end` when it wakes. A helper
+    asks :meth:`room` (is the loop asleep, with at least that much of its sleep left?) before a piece
+    of work, or waits for such a sleep with :meth:`wait_room`: Python code in a second thread holds
+    the GIL for up to a switch interval each time the loop lets go of it (every socket call, every
+    solver call), so work done while the loop runs stretches its step; work done while it sleeps
+    costs it nothing.
+
+    ``paced``: whether anything announces sleeps at all. Behind a loop that is not paced (lockstep,
+    where the loop never sleeps and its timing is not the wall clock's) there is nothing to wait for:
+    :meth:`room` is always true and :meth:`wait_room` returns at once.
+
+    ``begin`` and ``end`` are the loop's side (two attribute writes and a :class:`threading.Event`
+    set or cleared: only that event's own lock, which no helper holds for longer than a wake-up);
+    ``sleeps`` counts the sleeps announced, ``waiting`` the helper threads waiting for one now.
+    """
+
+    def __init__(self, paced: bool = False) -> None:
+        self.paced = paced
+        self.until = 0.0
+        self.sleeps = 0
+        self.waiting = 0
+        self._waiting_lock = threading.Lock()
+        self._asleep = threading.Event()
+
+    # -- the loop's side -------------------------------------------------------------------------
+    def begin(self, until: float) -> None:
+        """The loop goes to sleep now, until the monotonic time ``until`` [s]."""
+        self.until = until
+        self.sleeps += 1
+        self._asleep.set()
+
+    def end(self) -> None:
+        """The loop is awake again."""
+        self._asleep.clear()
+
+    # -- the helpers' side -----------------------------------------------------------------------
+    @property
+    def asleep(self) -> bool:
+        """The loop sleeps now (a sleep was announced and has not ended)."""
+        return self._asleep.is_set()
+
+    def left(self) -> float:
+        """Seconds of the loop's current sleep still ahead (0 while it is awake)."""
+        if not self._asleep.is_set():
+            return 0.0
+        return max(0.0, self.until - time.monotonic())
+
+    def room(self, need_s: float) -> bool:
+        """The loop sleeps for at least ``need_s`` more seconds (always true when not ``paced``)."""
+        if not self.paced:
+            return True
+        return self._asleep.is_set() and self.until - time.monotonic() >= need_s
+
+    def wait_room(self, need_s: float, timeout_s: float) -> bool:
+        """Wait until the loop sleeps with ``need_s`` of its sleep left; False after ``timeout_s``
+        without such a sleep (a loop that does not sleep is late every step, or not stepping)."""
+        if self.room(need_s):
+            return True
+        end = time.monotonic() + timeout_s
+        self._count_waiting(+1)
+        try:
+            while not self.room(need_s):
+                left = end - time.monotonic()
+                if left <= 0.0:
+                    return False
+                if self._asleep.is_set():  # this sleep is too short, or ending: wait for the next one
+                    time.sleep(min(left, max(self.until - time.monotonic(), 0.0) + 1e-4))
+                else:
+                    self._asleep.wait(left)
+            return True
+        finally:
+            self._count_waiting(-1)
+
+    def wait_next(self, timeout_s: float) -> bool:
+        """Wait for the loop's next sleep to begin (not the one under way); False after ``timeout_s``.
+        Returns at once when not ``paced``."""
+        if not self.paced:
+            return True
+        n = self.sleeps
+        end = time.monotonic() + timeout_s
+        self._count_waiting(+1)
+        try:
+            while self.sleeps == n:
+                left = end - time.monotonic()
+                if left <= 0.0:
+                    return False
+                if self._asleep.is_set():  # the sleep under way ends at ``until``
+                    time.sleep(min(left, max(self.until - time.monotonic(), 0.0) + 1e-4))
+                else:
+                    self._asleep.wait(left)
+            return True
+        finally:
+            self._count_waiting(-1)
+
+    def _count_waiting(self, d: int) -> None:
+        with self._waiting_lock:  # helpers only: the loop's side takes no lock
+            self.waiting += d
+
 
 class Clock(ABC):
     def __init__(self, period: float) -> None:
         self.period = period
         self.k = 0
+        self.asleep = LoopSleep(paced=False)
+        """When the loop sleeps between its steps (see :class:`LoopSleep`)."""
+
+    @property
+    def monotonic_origin(self) -> float | None:
+        """The loop's t = 0 on the machine's monotonic clock [s] (a wall clock's), None in simulated time."""
+        return None
 
     @abstractmethod
     def now(self) -> float:
@@ -25,7 +142,8 @@ class Clock(ABC):
 
 
 class LockstepClock(Clock):
-    """Simulated time advanced one period per iteration; the plant advances in ``send``."""
+    """Simulated time advanced one period per iteration; the plant advances in ``send``. It never
+    sleeps: its :class:`LoopSleep` is not paced (unless a real-time pacer announces its sleeps there)."""
 
     def now(self) -> float:
         return self.k * self.period
@@ -38,9 +156,8 @@ class LockstepClock(Clock):
 class WallClock(Clock):
     """Monotonic-clock deadlines; a late iteration is reported, never caught up by bursting.
 
-    ``idle`` is set while the loop sleeps between steps, until ``wake_at`` (monotonic [s]), and cleared
-    when it wakes: the threads that work for the loop (the log writer) do their Python work then, so a
-    step that lets go of the GIL (a socket call, a solve) never waits for them to hand it back.
+    Each wait for the next period is announced on :attr:`asleep` (until the deadline less the spin
+    that ends it), so the threads that work for the loop do their Python work then.
     """
 
     SPIN_S = 0.001
@@ -50,8 +167,11 @@ class WallClock(Clock):
     def __init__(self, period: float) -> None:
         super().__init__(period)
         self.t0 = time.monotonic()
-        self.idle = threading.Event()
-        self.wake_at = 0.0
+        self.asleep = LoopSleep(paced=True)
+
+    @property
+    def monotonic_origin(self) -> float:
+        return self.t0
 
     def restart(self) -> None:
         """Start the deadline grid now (after a slow link open, say)."""
@@ -68,12 +188,12 @@ class WallClock(Clock):
         if now < deadline:
             remaining = deadline - now
             if remaining > 2 * self.SPIN_S:
-                self.wake_at = deadline - self.SPIN_S
-                self.idle.set()
+                asleep = self.asleep
+                asleep.begin(deadline - self.SPIN_S)
                 try:
                     time.sleep(remaining - self.SPIN_S)
                 finally:
-                    self.idle.clear()
+                    asleep.end()
             while time.monotonic() < deadline:
                 pass
             return time.monotonic() - deadline

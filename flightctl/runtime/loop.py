@@ -12,13 +12,23 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Protocol
 
 import numpy as np
 
 from flightctl.control.hybrid import Autopilot
 from flightctl.links.base import LinkError, Transport
-from flightctl.messages import HOVER_COMMAND, STAGES, Command, Event, Setpoint, StepResult, Truth, VehicleState
+from flightctl.messages import (
+    HOVER_COMMAND,
+    STAGES,
+    Command,
+    Event,
+    FlightState,
+    Setpoint,
+    StepResult,
+    Truth,
+    VehicleState,
+)
 from flightctl.metrics import LogHistogram
 from flightctl.reference import Reference
 from flightctl.runtime.clock import Clock
@@ -62,8 +72,9 @@ class EventLog:
 
     A normal flight has a few dozen events (every state transition and failsafe), all kept; a
     process that runs for hours (a ground-station wait, a link that keeps failing) keeps its first
-    ``head`` and its last ``tail`` and counts the ones between (``omitted``). The MCAP log receives
-    every event as it happens (:meth:`since`), so the log has the full history.
+    ``head`` and its last ``tail`` and counts the ones between (``omitted``). The MCAP log and the
+    live view receive every event as it happens (each through its own :meth:`cursor`), so the log
+    has the full history.
     """
 
     def __init__(self, head: int = 1000, tail: int = 1000) -> None:
@@ -95,13 +106,20 @@ class EventLog:
         return list(self)[i]
 
     def since(self, n: int) -> list[Event]:
-        """The kept events appended after the first ``n`` (those older than the tail are gone)."""
+        """The kept events appended after the first ``n`` (those older than the tail are gone); its cost
+        is that of the events returned, however many the log keeps."""
         if n >= self.total:
             return []
-        first_tail = self.total - len(self._tail)  # the index (in appended order) of the tail's first
+        tail = self._tail
+        first_tail = self.total - len(tail)  # the index (in appended order) of the tail's first
         out = self._head[n:] if n < len(self._head) else []
-        out.extend(list(self._tail)[max(0, n - first_tail):])
+        k = min(len(tail), self.total - max(n, first_tail))  # the newest k of the tail are after n
+        out.extend(tail[i] for i in range(len(tail) - k, len(tail)))  # a deque indexes fast near its ends
         return out
+
+    def cursor(self) -> EventCursor:
+        """A reader of the events appended from now on (:class:`EventCursor`)."""
+        return EventCursor(self)
 
     def as_dicts(self) -> list[dict[str, object]]:
         """The JSON list: the kept events, with one ``events_omitted`` entry where some were left out."""
@@ -112,6 +130,36 @@ class EventLog:
                         "detail": f"{self.omitted} events not kept in memory (the log has every one)"})
         out.extend({"t": e.t, "kind": e.kind, "detail": e.detail} for e in self._tail)
         return out
+
+
+class EventCursor:
+    """Where one follower of an :class:`EventLog` (the log writer, the live view) has read up to.
+
+    :meth:`take` returns the events appended since the last call, oldest first, each once; it keeps
+    nothing but two counters. A follower that reads at least once every ``tail`` events (every loop
+    step: a step appends a handful) gets every one; events that fell out of the log's kept tail before
+    it read them are counted in ``missed``. ``start``: how many events the log had when the cursor was
+    made (those are not its business); ``seen``: how many it has read up to.
+    """
+
+    __slots__ = ("log", "start", "seen", "missed")
+
+    def __init__(self, log: EventLog) -> None:
+        self.log = log
+        self.start = log.total
+        self.seen = log.total
+        self.missed = 0
+
+    def take(self) -> list[Event]:
+        """The events appended since the last call (``[]`` when none: no allocation then)."""
+        log = self.log
+        total = log.total
+        if total == self.seen:
+            return []
+        new = log.since(self.seen)
+        self.missed += total - self.seen - len(new)
+        self.seen = total
+        return new
 
 
 def _us_histogram() -> LogHistogram:
@@ -146,6 +194,32 @@ class LoopStats:
         }
 
 
+class SupervisorDecision(Protocol):
+    """What the loop does this period, as its supervisor decides it (``kind``: "control", "hover" or
+    "idle"; a ``setpoint`` instead of the reference's; a ``yaw_rate``; ``probe``: solve, send hover)."""
+
+    @property
+    def kind(self) -> str: ...
+    @property
+    def setpoint(self) -> Setpoint | None: ...
+    @property
+    def yaw_rate(self) -> float: ...
+    @property
+    def probe(self) -> bool: ...
+
+
+class Supervisor(Protocol):
+    """What the loop needs of a supervisor (``fly``'s :class:`~flightctl.runtime.flight.FlightSupervisor`):
+    asked once a period what to do, told the solver fallbacks of each solved step; its flight ``state``
+    is what the loop's followers (the log, the live view) show."""
+
+    @property
+    def state(self) -> FlightState: ...
+    def attach(self, loop: Loop) -> None: ...
+    def decide(self, t: float, meas: VehicleState | None) -> SupervisorDecision: ...
+    def observe_result(self, fallbacks: int) -> None: ...
+
+
 class Loop:
     """Runs the autopilot against a transport at the clock's period."""
 
@@ -159,7 +233,7 @@ class Loop:
         preview: bool = True,
         on_step: Callable[[StepRecord], None] | None = None,
         read_timeout: float | None = None,
-        supervisor: Any = None,
+        supervisor: Supervisor | None = None,
         max_link_errors: int | None = None,
     ) -> None:
         self.transport = transport

@@ -15,12 +15,17 @@ Both calls act on the calling thread only (Linux applies the policy and the affi
 ``pid 0`` is the caller), and threads it starts afterwards inherit them: enter the context after the
 log writer and the links have started their threads.
 
-The threads that work for the loop in the same interpreter (the log writer, the live view) get
-``SCHED_FIFO`` one step below the loop (``helpers``). They hold the GIL while they build a message;
-a normal-priority thread preempted by another process at that moment would keep the loop waiting
-for the GIL until the kernel gives it the CPU back (a priority inversion the GIL cannot see). Below
-the loop they never delay it by the scheduler, and above every normal task they never hold the GIL
-for longer than their own work.
+The threads that work for the loop in the same interpreter (the log writer, the live view:
+``helpers``) are placed with the loop only when the loop really runs under ``SCHED_FIFO``
+(:func:`helper_scheduling`, the decision): then they get ``SCHED_FIFO`` one step below the loop, and
+the loop's CPU when it has one. They hold the GIL while they build a message; a normal-priority
+thread preempted by another process at that moment would keep the loop waiting for the GIL until the
+kernel gives it the CPU back (a priority inversion the GIL cannot see). Below the loop they never
+delay it by the scheduler, above every normal task they never hold the GIL for longer than their own
+work, and on the loop's CPU they run only while it sleeps. A loop at FIFO priority 1 has no FIFO
+priority below it: its helpers stay at normal scheduling (never the loop's own priority). A loop
+whose FIFO request was refused leaves its helpers as they were: confined to its CPU at normal
+priority they would only be time-sliced against it.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 
-__all__ = ["Scheduling", "realtime_thread"]
+__all__ = ["HelperScheduling", "Scheduling", "helper_scheduling", "realtime_thread"]
 
 
 @dataclass(frozen=True)
@@ -42,7 +47,7 @@ class Scheduling:
     priority: int
     cpus: tuple[int, ...]
     reason: str = ""
-    helpers: int = 0  # helper threads raised to priority - 1
+    helpers: int = 0  # helper threads whose scheduling was changed (see helper_scheduling)
 
     def as_dict(self) -> dict[str, object]:
         d: dict[str, object] = {"policy": self.policy, "priority": self.priority, "cpus": list(self.cpus),
@@ -50,6 +55,36 @@ class Scheduling:
         if self.reason:
             d["reason"] = self.reason
         return d
+
+
+@dataclass(frozen=True)
+class HelperScheduling:
+    """Where the loop's helper threads run: ``policy`` "fifo" (at ``priority``), "other" (normal
+    scheduling) or None (left as they are); ``cpu``: the one CPU they are confined to, None to leave
+    their CPUs as they are."""
+
+    policy: str | None
+    priority: int = 0
+    cpu: int | None = None
+
+    @property
+    def changes(self) -> bool:
+        return self.policy is not None or self.cpu is not None
+
+
+def helper_scheduling(policy: str, priority: int, cpu: int | None) -> HelperScheduling:
+    """The helpers' scheduling for a loop thread granted ``policy`` ("fifo" or "normal") at
+    ``priority`` on ``cpu`` (the one CPU it was given, None when it runs on any).
+
+    Only a loop under FIFO moves its helpers: one priority below its own (a loop at priority 1: normal
+    scheduling, strictly below it), and onto its CPU, where below it they run only while it sleeps.
+    Otherwise they are left as they were (at normal priority on the loop's CPU the kernel would
+    time-slice them against the loop)."""
+    if policy != "fifo" or priority < 1:
+        return HelperScheduling(None)
+    if priority >= 2:
+        return HelperScheduling("fifo", priority - 1, cpu)
+    return HelperScheduling("other", 0, cpu)
 
 
 def _cpus() -> tuple[int, ...]:
@@ -63,8 +98,8 @@ def realtime_thread(priority: int = 0, cpu: int | None = None,
                     helpers: Iterable[int | None] = ()) -> Iterator[Scheduling]:
     """Run the calling thread under ``SCHED_FIFO`` at ``priority`` (1..99; 0: leave it normal) and, if
     ``cpu`` is given, on that CPU only, for the ``with`` block; both are restored on exit. ``helpers``:
-    the native ids (``threading.Thread.native_id``) of threads working for the loop, run under
-    ``SCHED_FIFO`` at ``priority - 1`` (at least 1) while the loop is, and restored after it.
+    the native ids (``threading.Thread.native_id``) of threads working for the loop, scheduled as
+    :func:`helper_scheduling` decides from what the loop was granted, and restored after it.
 
     Yields the :class:`Scheduling` obtained. A refusal (no permission, no such CPU, not Linux) leaves
     that setting as it was and is told in ``reason``, never raised.
@@ -99,26 +134,32 @@ def realtime_thread(priority: int = 0, cpu: int | None = None,
                                "ulimit -r); running at normal priority")
             except OSError as exc:
                 reasons.append(f"SCHED_FIFO refused ({exc}); running at normal priority")
+    plan = helper_scheduling(policy, prio, cpu if old_cpus is not None else None)
     raised: list[tuple[int, int, os.sched_param]] = []
     moved: list[tuple[int, set[int]]] = []
-    for tid in (t for t in helpers if t is not None):
-        if policy == "fifo":
+    changed: set[int] = set()
+    tids = [t for t in helpers if t is not None] if plan.changes else []
+    for tid in tids:
+        if plan.policy is not None:
             try:
                 was = (os.sched_getscheduler(tid), os.sched_getparam(tid))
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(max(1, priority - 1)))
-                raised.append((tid, *was))
+                new_policy = os.SCHED_FIFO if plan.policy == "fifo" else os.SCHED_OTHER
+                if was[0] != new_policy or was[1].sched_priority != plan.priority:
+                    os.sched_setscheduler(tid, new_policy, os.sched_param(plan.priority))
+                    raised.append((tid, *was))
+                    changed.add(tid)
             except OSError:  # the thread has ended, or no permission: it stays as it was
                 pass
-        # on the loop's CPU and below its priority, a helper only runs while the loop sleeps
-        if old_cpus is not None and cpu is not None:
+        if plan.cpu is not None:
             try:
                 was_cpus = os.sched_getaffinity(tid)
-                os.sched_setaffinity(tid, {cpu})
+                os.sched_setaffinity(tid, {plan.cpu})
                 moved.append((tid, was_cpus))
+                changed.add(tid)
             except (OSError, ValueError):
                 pass
     try:
-        yield Scheduling(policy, prio, _cpus(), "; ".join(reasons), len(raised))
+        yield Scheduling(policy, prio, _cpus(), "; ".join(reasons), len(changed))
     finally:
         for tid, pol, param in raised:
             with contextlib.suppress(OSError):

@@ -1,4 +1,7 @@
-"""McapLogger: round trip of a sim, schemas, metadata/attachments, drops, idempotent close."""
+"""McapLogger: round trip of a sim, schemas, metadata/attachments, drops, idempotent close.
+
+The writer thread is watched through what it waits on, never timed: a test waits for the state it means
+(the thread holding a record, the queue written out) with a generous bound that only a hang hits."""
 
 from __future__ import annotations
 
@@ -6,7 +9,9 @@ import base64
 import math
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from types import SimpleNamespace
 
 import jsonschema
 import pytest
@@ -20,8 +25,22 @@ ROOT = Path(__file__).resolve().parents[3]
 PAPER_TOML = ROOT / "flightctl" / "configs" / "paper.toml"
 
 
+HANG_S = 60.0
+"""Bound of every wait on the writer thread: reached only when it hangs (a loaded machine takes seconds)."""
+
+
 def _eq(a: float | None, b: float) -> bool:
     return (a is None and not math.isfinite(b)) or (a is not None and a == b)
+
+
+def _wait_for(cond: Callable[[], bool], what: str) -> None:
+    end = time.monotonic() + HANG_S
+    while not cond():
+        if time.monotonic() > end:
+            pytest.fail(f"not within {HANG_S:g} s: {what}")
+        time.sleep(0.005)
+
+
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +117,7 @@ def test_metadata_and_attachments(sim_log: tuple) -> None:
     log = read_log(path)
     info = log.metadata["flightctl"]
     assert info["version"] and info["host"] and info["seed"] == "0" and info["link"] == "inproc://"
-    assert info["compression"] in ("zstd", "lz4", "none")
+    assert info["compression"] == "zstd"  # zstandard is a dependency
     assert "git_revision" in info
     assert log.meta_json("config", "paper") == {"T": 0.01}
     assert log.attachments["paper.toml"] == PAPER_TOML.read_bytes()
@@ -125,18 +144,22 @@ def test_full_queue_drops_and_never_blocks(tmp_path: Path) -> None:
     run_sim("hover", duration=0.1, on_step=recs.append)
     lg = McapLogger(tmp_path / "d.mcap", metadata={}, queue_size=5, flush_interval_s=0.2)
     gate = threading.Event()
+    stuck = threading.Event()
     orig = lg._drain  # noqa: SLF001
 
     def stalled(yield_gil: bool) -> None:  # a writer thread stuck on a slow disk
-        gate.wait(5.0)
+        stuck.set()
+        gate.wait(HANG_S)
         orig(yield_gil)
 
     lg._drain = stalled  # type: ignore[method-assign]  # noqa: SLF001
-    t0 = time.perf_counter()
-    for r in recs * 5:
-        lg.on_step(r)
-    assert time.perf_counter() - t0 < 0.05  # never blocks
-    gate.set()
+    try:
+        _wait_for(stuck.is_set, "the writer thread stuck in its drain")
+        for r in recs * 5:
+            lg.on_step(r)  # returns with the writer stuck: a full queue drops, it never waits for room
+        assert not gate.is_set()
+    finally:
+        gate.set()
     lg.close()
     assert lg.stats.dropped == 5 * len(recs) - 5 and lg.stats.steps == 5
     log = read_log(tmp_path / "d.mcap")
@@ -156,18 +179,23 @@ def test_close_is_idempotent_and_context_manager(tmp_path: Path) -> None:
     assert "result" not in log.metadata
 
 
+def _followed(clock: object) -> SimpleNamespace:
+    """What the writer follows of a loop: its events and clock (no supervisor, no autopilot)."""
+    from flightctl.runtime.loop import EventLog
+
+    return SimpleNamespace(stats=SimpleNamespace(events=EventLog()), clock=clock, supervisor=None, autopilot=None)
+
+
 def test_navdata_sequence_and_the_wall_clock_origin_are_recorded(tmp_path: Path) -> None:
     from dataclasses import replace
-    from types import SimpleNamespace
 
     from flightctl.runtime.clock import WallClock
-    from flightctl.runtime.loop import EventLog
 
     recs: list = []
     run_sim("hover", duration=0.05, on_step=recs.append)
     clock = WallClock(0.01)
     lg = McapLogger(tmp_path / "s.mcap", metadata={}, fsync=False)
-    lg.attach(SimpleNamespace(stats=SimpleNamespace(events=EventLog()), clock=clock))
+    lg.attach(_followed(clock))
     for i, r in enumerate(recs):
         lg.on_step(replace(r, measured=replace(r.measured, seq=100 + i)) if i % 2 else r)
     lg.close()
@@ -178,12 +206,8 @@ def test_navdata_sequence_and_the_wall_clock_origin_are_recorded(tmp_path: Path)
 
 
 def _paced_logger(tmp_path: Path, clock: object) -> McapLogger:
-    from types import SimpleNamespace
-
-    from flightctl.runtime.loop import EventLog
-
     lg = McapLogger(tmp_path / "g.mcap", metadata={}, fsync=False)
-    lg.attach(SimpleNamespace(stats=SimpleNamespace(events=EventLog()), clock=clock))
+    lg.attach(_followed(clock))
     return lg
 
 
@@ -192,23 +216,35 @@ def test_the_writer_works_only_while_a_paced_loop_sleeps(tmp_path: Path) -> None
 
     recs: list = []
     run_sim("hover", duration=0.05, on_step=recs.append)
-    clock = WallClock(0.01)
+    clock = WallClock(0.01)  # its sleeps are announced on clock.asleep (here by hand: the loop is not running)
+    asleep = clock.asleep
     lg = _paced_logger(tmp_path, clock)
-    lg.GATE_WAIT_S = 10.0  # a loop awake for long: the writer keeps waiting for its sleep
-    for r in recs:
-        lg.on_step(r)
-    time.sleep(0.3)  # the writer thread polls every 50 ms: it has seen the records and waits
-    assert lg.stats.steps == 0
-    clock.wake_at = time.monotonic() + 0.0002  # asleep, but waking too soon to build a record in
-    clock.idle.set()
-    time.sleep(0.1)
-    assert lg.stats.steps == 0
-    clock.wake_at = time.monotonic() + 5.0  # a long sleep: everything goes out
-    deadline = time.monotonic() + 3.0
-    while lg.stats.steps < len(recs) and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert lg.stats.steps == len(recs)
-    lg.close()
+    lg.GATE_WAIT_S = 10 * HANG_S  # a loop awake for long: the writer keeps waiting for its sleep
+    declined = threading.Event()
+    room = asleep.room
+
+    def watched_room(need_s: float) -> bool:  # the writer's look at the loop's sleep left
+        ok = room(need_s)
+        if need_s == lg.RECORD_ROOM_S and asleep.asleep and not ok:
+            declined.set()
+        return ok
+
+    asleep.room = watched_room  # type: ignore[method-assign]
+    try:
+        for r in recs:
+            lg.on_step(r)
+        _wait_for(lambda: asleep.waiting >= 1, "the writer waiting for the loop to sleep")
+        assert lg.stats.steps == 0  # it holds a record and waits: the loop is awake
+        asleep.begin(time.monotonic() + 0.0002)  # asleep, but waking too soon to build a record in
+        _wait_for(declined.is_set, "the writer seeing the loop asleep with too little time left")
+        assert lg.stats.steps == 0
+        asleep.end()
+        asleep.begin(time.monotonic() + 10 * HANG_S)  # a long sleep: everything goes out
+        _wait_for(lambda: lg.stats.steps == len(recs), "every record written while the loop sleeps")
+    finally:
+        asleep.begin(time.monotonic() + 10 * HANG_S)
+        lg.close()
+        asleep.end()
     assert len(read_log(tmp_path / "g.mcap").messages["/state"]) == len(recs)
 
 
@@ -217,11 +253,12 @@ def test_a_loop_that_never_sleeps_does_not_hold_the_log_back(tmp_path: Path) -> 
 
     recs: list = []
     run_sim("hover", duration=0.05, on_step=recs.append)
-    lg = _paced_logger(tmp_path, WallClock(0.01))  # idle never set: late every step, or not stepping
+    clock = WallClock(0.01)
+    lg = _paced_logger(tmp_path, clock)  # no sleep announced: late every step, or not stepping
     for r in recs:
         lg.on_step(r)
-    deadline = time.monotonic() + 3.0
-    while lg.stats.steps < len(recs) and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert lg.stats.steps == len(recs)  # after GATE_WAIT_S it writes the whole queue anyway
+    # after GATE_WAIT_S without a sleep of the loop it writes the whole queue anyway
+    _wait_for(lambda: lg.stats.steps == len(recs), "the queue written behind a loop that never sleeps")
+    assert clock.asleep.sleeps == 0
     lg.close()
+    assert len(read_log(tmp_path / "g.mcap").messages["/state"]) == len(recs)
