@@ -102,13 +102,8 @@ def _f(v: Any) -> float | None:
 
 
 def _compression() -> CompressionType:
-    for mod, kind in (("zstandard", CompressionType.ZSTD), ("lz4.frame", CompressionType.LZ4)):
-        try:
-            __import__(mod)
-            return kind
-        except ImportError:
-            continue
-    return CompressionType.NONE
+    """zstd, as the flight log (``zstandard`` is a declared dependency of the package)."""
+    return CompressionType.ZSTD
 
 
 class TruthLogger:

@@ -46,7 +46,7 @@ LIVE_TOPICS = tuple(t for t in CHANNELS if t != "/link/raw")  # raw datagrams st
 
 
 class LiveError(ValueError):
-    """The live view cannot start (address taken or malformed, foxglove-sdk missing)."""
+    """The live view cannot start (address taken or malformed)."""
 
 
 def parse_address(address: str | None) -> tuple[str, int]:
@@ -66,10 +66,9 @@ def parse_address(address: str | None) -> tuple[str, int]:
 
 
 def _sdk() -> Any:
-    try:
-        import foxglove
-    except ImportError as exc:  # the one-line error the CLI prints
-        raise LiveError(f"the live view needs the foxglove-sdk package (pip install foxglove-sdk): {exc}") from None
+    """The foxglove-sdk package (a declared dependency), imported when a live view starts: start-up time."""
+    import foxglove
+
     return foxglove
 
 

@@ -50,19 +50,8 @@ GAIN_PARAM_NAMES = ("fuzzy_gain", "G_F", "fuzzy.gain", "gain")
 
 
 def pick_compression() -> CompressionType:
-    """zstd when ``zstandard`` is installed, else lz4 when ``lz4`` is, else none."""
-    try:
-        import zstandard  # noqa: F401
-
-        return CompressionType.ZSTD
-    except ImportError:
-        pass
-    try:
-        import lz4.frame  # noqa: F401
-
-        return CompressionType.LZ4
-    except ImportError:
-        return CompressionType.NONE
+    """zstd: ``zstandard`` is a declared dependency, so every install writes the same files."""
+    return CompressionType.ZSTD
 
 
 def git_revision(timeout: float = 2.0) -> str | None:
