@@ -8,7 +8,20 @@ on stdout:
 
 * ``rss_mb``: at the start (``--warmup`` s into the flight), at the end (last sample before landing),
   the maximum, and ``growth`` = end - start; ``rss_minutes``: one sample per minute;
-* ``loop``: steps, overruns, jitter p50/p99/max [us] (the fly JSON's own figures);
+* ``loop``: steps, overruns, jitter p50/p99/max [us] (the fly JSON's own figures). ``overruns``
+  counts steps with a stage over its budget (flight.toml ``[budgets_us]``); a stage over budget inside
+  the period harms nothing, so it is reported but not judged;
+* ``missed_periods``: what is judged: ``late_commands``, steps whose command went to the link
+  (``Transport.send`` returned) after their 10 ms period had ended, and ``skipped_periods``, periods
+  that passed with no step at all (the clock skips them rather than burst); ``count`` is their sum,
+  ``max_late_ms`` the latest command; ``missed_period_causes`` and ``missed_steps`` (the first 10) tell
+  those steps apart as below, plus ``started_late``: the step began later after its period began than
+  its own work up to the send took (its wait woke late: the thread was not run; or the previous
+  step's record took the time);
+* ``sitl_battery``: the SITL's battery for the soak. The soak gives the SITL its own ``sitl.toml``
+  (the one it would read, with ``[firmware] battery_start_pct = 100`` and ``battery_drain_pct_s = 0``),
+  so the flight lasts ``--minutes``: at the shipped 0.12 %/s it would land in the ``low_battery``
+  failsafe after about 12 minutes. It names the file and what the unchanged battery would have allowed;
 * ``overrun_causes``: every overrun step told apart by what stole its time: ``gc`` (the garbage
   collector ran >= 0.5 ms inside it), ``preempted`` (the loop thread lost the CPU: an involuntary
   context switch - another task), ``waited`` (it blocked: the GIL held by the log writer, a lock),
@@ -30,25 +43,106 @@ on stdout:
 ``--realtime-priority``); ``--baseline`` first flies the same soak at normal priority and reports it
 beside the result as ``baseline``.
 
-Targets: RSS growth <= 5 MB, 0 overruns, jitter p99 <= 0.5 ms.
+Targets: RSS growth <= 5 MB, 0 missed periods, jitter p99 <= 0.5 ms (``met``; exit status 1 when one
+is not).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import re
 import socket
 import subprocess
 import sys
 import tempfile
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
-TARGETS = {"rss_growth_mb": 5.0, "overruns": 0, "jitter_p99_us": 500.0}
+TARGETS = {"rss_growth_mb": 5.0, "missed_periods": 0, "jitter_p99_us": 500.0}
 SQUARE = ((1.5, 0.0, 1.0), (1.5, 1.5, 1.0), (0.0, 1.5, 1.2), (0.0, 0.0, 1.0))
 HOLD_S = 5.0
+LANDING_MARGIN_S = 120.0
+"""``fly --max-duration`` is the mission's length plus this much [s] (take-off, landing, slow laps)."""
+SOAK_BATTERY = {"battery_start_pct": 100.0, "battery_drain_pct_s": 0.0}
+"""The SITL's ``[firmware]`` battery for a soak: full, and not draining, whatever its length."""
+
+
+def max_flight_s(minutes: float) -> float:
+    """The longest a soak of ``minutes`` may fly [s] (its ``fly --max-duration``)."""
+    return minutes * 60.0 + LANDING_MARGIN_S
+
+
+# ---- the SITL's own sitl.toml: the battery of the soak ---------------------------------------------
+_BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v) if math.isfinite(v) else ("nan" if v != v else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"no TOML for {type(v).__name__}")
+
+
+def _toml_key(k: str) -> str:
+    return k if _BARE_KEY.match(k) else json.dumps(k, ensure_ascii=False)
+
+
+def toml_text(data: dict[str, Any]) -> str:
+    """``data`` (top-level keys, then tables of values) as TOML text; it reads back equal."""
+    head = [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict)]
+    lines = head + ([""] if head else [])
+    for name, table in data.items():
+        if isinstance(table, dict):
+            lines.append(f"[{_toml_key(name)}]")
+            lines += [f"{_toml_key(k)} = {_toml_value(v)}" for k, v in table.items()]
+            lines.append("")
+    text = "\n".join(lines)
+    if tomllib.loads(text) != data:
+        raise ValueError("sitl.toml does not read back as written")
+    return text
+
+
+def write_sitl_config(folder: Path) -> tuple[Path, dict[str, Any]]:
+    """The SITL's ``sitl.toml`` for the soak, in ``folder``: the file the SITL would read (the user's,
+    ``FLIGHTCTL_CONFIG_DIR``, or the shipped one) with its battery set to :data:`SOAK_BATTERY`.
+    Returns the file and what ``sitl_battery`` reports: the soak's battery, and the file's own with how
+    long it would have let the vehicle fly before the ``low_battery`` failsafe."""
+    from flightctl.runtime.flight import read_flight_config
+    from sitl.config import config_path, load_sitl_toml
+    from sitl.firmware import FirmwareConfig
+
+    source = config_path("sitl.toml")
+    data = load_sitl_toml()
+    fw_data = dict(data.get("firmware", {}))
+    before = FirmwareConfig.from_table(fw_data)
+    fw_data.update(SOAK_BATTERY)
+    data["firmware"] = fw_data
+    path = folder / "sitl.toml"
+    path.write_text(f"# bench/soak.py: {source} with the soak's battery ({SOAK_BATTERY})\n" + toml_text(data))
+    low = read_flight_config().low_battery_pct
+    drain = before.battery_drain_pct_s
+    lasts = (before.battery_start_pct - low) / drain if drain > 0 else None
+    return path, {**SOAK_BATTERY, "sitl_toml": str(path), "from": str(source),
+                  "unchanged": {"battery_start_pct": before.battery_start_pct, "battery_drain_pct_s": drain,
+                                "low_battery_s": None if lasts is None else round(max(0.0, lasts), 1)}}
+
+
+def sitl_argv(at: int, nav: int, seed: int, sitl_toml: Path) -> list[str]:
+    """The SITL server's command line for a soak (AR.Drone face on 127.0.0.1, its own ``sitl.toml``)."""
+    return [sys.executable, "-m", "sitl.server", "--ardrone", "--host", "127.0.0.1", "--at-port", str(at),
+            "--navdata-port", str(nav), "--seed", str(seed), "--sitl", str(sitl_toml)]
 
 
 def _free_port() -> int:
@@ -167,9 +261,44 @@ def machine_probe(seconds: float, work_ms: float) -> dict[str, Any]:
     return {"seconds": seconds, "policy": policy, **times.summary()}
 
 
+# ---- missed periods: a command that went out after its period ended ---------------------------------
+class PeriodMisses:
+    """Counts the periods a flight missed. A step runs in the period its clock woke it in and must hand
+    its command to the link before that period ends; a command handed over later is ``late``. When a
+    step (or what it does after sending) runs past the next deadlines, the clock skips those periods:
+    no step runs in them at all (``skipped``). Times in seconds of one clock (time.monotonic)."""
+
+    def __init__(self) -> None:
+        self.steps = 0
+        self.late = 0
+        self.skipped = 0
+        self.max_late_s = 0.0
+
+    def add(self, sent_at: float | None, period_end: float, skipped: int) -> bool:
+        """One step: when its command was sent (None: it sent none), when its period ended, and how many
+        periods the clock skipped after it. True when the step missed a period."""
+        self.steps += 1
+        late = False
+        if sent_at is not None and sent_at > period_end:
+            late = True
+            self.late += 1
+            self.max_late_s = max(self.max_late_s, sent_at - period_end)
+        self.skipped += max(0, skipped)
+        return late or skipped > 0
+
+    @property
+    def count(self) -> int:
+        return self.late + self.skipped
+
+    def summary(self) -> dict[str, Any]:
+        return {"count": self.count, "late_commands": self.late, "skipped_periods": self.skipped,
+                "steps": self.steps, "max_late_ms": round(self.max_late_s * 1e3, 3)}
+
+
 # ---- the fly process ------------------------------------------------------------------------------
 def child(diag_path: str, fly_argv: list[str]) -> int:
-    """Run ``flightctl fly`` in this process, watching every loop step for overruns and GC pauses."""
+    """Run ``flightctl fly`` in this process, watching every loop step for overruns, missed periods and
+    GC pauses."""
     import gc
     import resource
 
@@ -200,6 +329,7 @@ def child(diag_path: str, fly_argv: list[str]) -> int:
     import select as select_mod
 
     import flightctl.links.ardrone as ardrone_mod
+    import flightctl.links.base as base_mod
     import flightctl.logs.writer as writer_mod
 
     def timed(fn: Any, what: str, done: Any) -> Any:
@@ -235,18 +365,35 @@ def child(diag_path: str, fly_argv: list[str]) -> int:
     orig_select = select_mod.select
     ardrone_mod.select.select = timed(orig_select, "select", read_did)  # type: ignore[attr-defined]
     overruns: list[dict[str, Any]] = []
+    missed_steps: list[dict[str, Any]] = []
     causes = {"gc": 0, "preempted": 0, "waited": 0, "stolen": 0, "ran_long": 0}
+    missed_causes = dict.fromkeys((*causes, "started_late"), 0)
+    misses = PeriodMisses()
     orig = fly_mod.Loop.step
     orig_wait = fly_mod.WallClock.wait_next
+    orig_send = base_mod.Transport.send
     who = resource.RUSAGE_THREAD  # the loop thread's own switches, not the log writer's
     at_wait: dict[str, Any] = {}
+    sent: dict[str, float] = {}  # when this step's command was handed to the link (time.monotonic)
     work = WorkTimes()  # each step's work: from its start to its wait for the next period
+
+    def send(self: Any, cmd: Any) -> None:  # a send that raises sent nothing: no time recorded
+        orig_send(self, cmd)
+        sent["at"] = time.monotonic()
 
     def wait_next(self: Any) -> float:  # the step's work ends where its wait for the next period begins
         at_wait["ru"], at_wait["p"], at_wait["cpu"] = resource.getrusage(who), time.perf_counter(), time.thread_time()
-        return orig_wait(self)
+        at_wait["period_end"] = self.t0 + (self.k + 1) * self.period  # the end of the period the step ran in
+        k0 = self.k
+        late = orig_wait(self)
+        at_wait["skipped"] = self.k - k0 - 1  # periods the clock jumped over: no step ran in them
+        return late
 
     def step(self: Any) -> Any:
+        # how late this step begins after its period began (a wake-up that came late: the thread was not
+        # run; or the previous step's record took the time)
+        m0, clk = time.monotonic(), self.clock
+        started_late = m0 - (clk.t0 + clk.k * clk.period) if isinstance(clk, fly_mod.WallClock) else 0.0
         if not gc_state["flying"]:
             gc_state["flying"] = 1.0
             gc_state["frozen"] = float(gc.get_freeze_count())
@@ -256,11 +403,15 @@ def child(diag_path: str, fly_argv: list[str]) -> int:
         r0, p0, c0 = resource.getrusage(who), time.perf_counter(), time.thread_time()
         at_wait.clear()
         read_parts.clear()
+        sent.clear()
         rec = orig(self)
+        missed = False
         if at_wait:
             ru = at_wait["ru"]
             work.add((at_wait["p"] - p0) * 1e3, ru.ru_nvcsw != r0.ru_nvcsw or ru.ru_nivcsw != r0.ru_nivcsw)
-        if rec.overrun and at_wait:
+            if "skipped" in at_wait:  # a wall-clock wait (WallClock.wait_next): the period is known
+                missed = misses.add(sent.get("at"), at_wait["period_end"], at_wait["skipped"])
+        if (rec.overrun or missed) and at_wait:
             r1, p1, c1 = at_wait["ru"], at_wait["p"], at_wait["cpu"]
             inv, vol = r1.ru_nivcsw - r0.ru_nivcsw, r1.ru_nvcsw - r0.ru_nvcsw
             majflt, minflt = r1.ru_majflt - r0.ru_majflt, r1.ru_minflt - r0.ru_minflt
@@ -272,11 +423,23 @@ def child(diag_path: str, fly_argv: list[str]) -> int:
             # guest on this virtual CPU, or interrupts were served); else the work itself ran long
             cause = ("gc" if gc_state["in_step_ms"] >= 0.5 else "preempted" if inv else "waited" if vol
                      else "stolen" if wall_ms - cpu_ms >= 0.5 else "ran_long")
-            causes[cause] += 1
-            if len(overruns) < 10:
+            if rec.overrun:
+                causes[cause] += 1
+            sent_at = sent.get("at")
+            # a missed period the step did not cause: it began late by more than its own work up to the send
+            own_s = sent_at - m0 if sent_at is not None else wall_ms / 1e3
+            missed_cause = ("started_late" if started_late >= 0.5e-3 and started_late >= own_s else cause)
+            if missed:
+                missed_causes[missed_cause] += 1
+            if (rec.overrun and len(overruns) < 10) or (missed and len(missed_steps) < 10):
                 b = self.budgets
-                overruns.append({
-                    "t": round(rec.t, 3), "cause": cause,
+                detail = {
+                    "t": round(rec.t, 3), "cause": cause, "stage_overrun": rec.overrun,
+                    "missed_period": missed, "missed_cause": missed_cause if missed else None,
+                    "sent_after_period_ms": (None if sent_at is None
+                                             else round((sent_at - at_wait["period_end"]) * 1e3, 3)),
+                    "skipped_periods": at_wait.get("skipped", 0),
+                    "started_late_ms": round(started_late * 1e3, 3),
                     "stages_over": [s for s, v in rec.stage_us.items() if v > getattr(b, s)],
                     "stage_us": {s: round(v, 1) for s, v in rec.stage_us.items()},
                     "wall_ms": round(wall_ms, 3), "thread_cpu_ms": round(cpu_ms, 3),
@@ -289,16 +452,22 @@ def child(diag_path: str, fly_argv: list[str]) -> int:
                     "voluntary_switches": vol, "page_faults": {"major": majflt, "minor": minflt},
                     "writer_overlap": [{"what": what, "ms": round((b1 - b0) * 1e3, 3),
                                         "from_step_start_ms": round((b0 - p0) * 1e3, 3)}
-                                       for b0, b1, what in list(writer_work) if b1 > p0 and b0 < p1]})
+                                       for b0, b1, what in list(writer_work) if b1 > p0 and b0 < p1]}
+                if rec.overrun and len(overruns) < 10:
+                    overruns.append(detail)
+                if missed and len(missed_steps) < 10:
+                    missed_steps.append(detail)
         return rec
 
     fly_mod.Loop.step = step  # type: ignore[method-assign]
     fly_mod.WallClock.wait_next = wait_next  # type: ignore[method-assign]
+    base_mod.Transport.send = send  # type: ignore[method-assign]
     try:
         rc = cli_main(fly_argv)
     finally:
         fly_mod.Loop.step = orig  # type: ignore[method-assign]
         fly_mod.WallClock.wait_next = orig_wait  # type: ignore[method-assign]
+        base_mod.Transport.send = orig_send  # type: ignore[method-assign]
         for n, f in parts_orig.items():
             setattr(tr_cls, n, f)
         ardrone_mod.select.select = orig_select  # type: ignore[attr-defined]
@@ -307,6 +476,8 @@ def child(diag_path: str, fly_argv: list[str]) -> int:
         gc.callbacks.remove(on_gc)
         ru = resource.getrusage(resource.RUSAGE_SELF)
         Path(diag_path).write_text(json.dumps({
+            "missed_periods": misses.summary(), "missed_period_causes": missed_causes,
+            "missed_steps": missed_steps,
             "overrun_causes": causes, "overrun_steps": overruns, "step_work": work.summary(),
             "gc": {"collections": {f"gen{g}": c for g, c in enumerate(counts)},
                    "longest_pauses_ms": [{"ms": round(ms, 3), "generation": g} for ms, g, _ in pauses[:10]],
@@ -339,6 +510,19 @@ def _per_minute(samples: list[tuple[float, float]]) -> list[float]:
 
 
 # ---- the driver -----------------------------------------------------------------------------------
+def fly_argv(at: int, nav: int, mission: Path, minutes: float, fly_json: Path, log: Path | None,
+             realtime_priority: int | None = None, cpu: int | None = None) -> list[str]:
+    """``flightctl fly``'s arguments for a soak of ``minutes`` against the SITL on ports ``at``/``nav``."""
+    argv = ["fly", "--link", f"ardrone://127.0.0.1?at={at}&navdata={nav}", "--mission", str(mission),
+            "--max-duration", str(max_flight_s(minutes)), "--json", str(fly_json)]
+    argv += ["--log", str(log)] if log is not None else ["--no-log"]
+    if realtime_priority is not None:
+        argv += ["--realtime-priority", str(realtime_priority)]
+    if cpu is not None:
+        argv += ["--cpu", str(cpu)]
+    return argv
+
+
 def soak(minutes: float, warmup: float = 20.0, log: bool = True, seed: int = 0,
          realtime_priority: int | None = None, cpu: int | None = None) -> dict[str, Any]:
     work = Path(tempfile.mkdtemp(prefix="flightctl-soak-"))
@@ -346,17 +530,12 @@ def soak(minutes: float, warmup: float = 20.0, log: bool = True, seed: int = 0,
     mission.write_text(square_legs(minutes))
     at, nav = _free_port(), _free_port()
     env = dict(os.environ)
-    sitl = subprocess.Popen([sys.executable, "-m", "sitl.server", "--ardrone", "--host", "127.0.0.1",
-                             "--at-port", str(at), "--navdata-port", str(nav), "--seed", str(seed)],
+    sitl_toml, battery = write_sitl_config(work)
+    sitl = subprocess.Popen(sitl_argv(at, nav, seed, sitl_toml),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
     fly_json, diag = work / "fly.json", work / "diag.json"
-    argv = ["fly", "--link", f"ardrone://127.0.0.1?at={at}&navdata={nav}", "--mission", str(mission),
-            "--max-duration", str(minutes * 60.0 + 120.0), "--json", str(fly_json)]
-    argv += ["--log", str(work / "soak.mcap")] if log else ["--no-log"]
-    if realtime_priority is not None:
-        argv += ["--realtime-priority", str(realtime_priority)]
-    if cpu is not None:
-        argv += ["--cpu", str(cpu)]
+    argv = fly_argv(at, nav, mission, minutes, fly_json, work / "soak.mcap" if log else None,
+                    realtime_priority, cpu)
     samples: list[tuple[float, float]] = []
     try:
         time.sleep(0.5)
@@ -390,9 +569,11 @@ def soak(minutes: float, warmup: float = 20.0, log: bool = True, seed: int = 0,
     start = flight[0][1] if flight else float("nan")
     # the end of the mission: the last sample before the landing began (the log close allocates)
     end = flight[-3][1] if len(flight) > 3 else (flight[-1][1] if flight else float("nan"))
+    missed = dg.get("missed_periods", {})
     out = {
         "minutes": minutes, "log": log, "rc": rc, "final_state": doc.get("final_state"),
-        "failsafes": doc.get("failsafes"),
+        "failsafes": doc.get("failsafes"), "flight_s": doc.get("duration_s"),
+        "sitl_battery": battery,
         "rss_mb": {"start": round(start, 2), "end": round(end, 2),
                    "max": round(max((r for _, r in flight), default=float("nan")), 2),
                    "growth": round(end - start, 2)},
@@ -409,7 +590,7 @@ def soak(minutes: float, warmup: float = 20.0, log: bool = True, seed: int = 0,
     jit = (lp.get("jitter_us") or {}).get("p99", float("inf"))
     out["targets"] = TARGETS
     out["met"] = {"rss_growth_mb": out["rss_mb"]["growth"] <= TARGETS["rss_growth_mb"],
-                  "overruns": lp.get("overruns") == TARGETS["overruns"],
+                  "missed_periods": missed.get("count") == TARGETS["missed_periods"],
                   "jitter_p99_us": jit <= TARGETS["jitter_p99_us"]}
     return out
 

@@ -11,7 +11,9 @@ Spec (``--impair``), comma-separated ``key=value``; durations take ``s``, ``ms``
 numbers are seconds)::
 
     loss=0.1          probability that a datagram is lost (with burst=: the long-run loss rate)
-    burst=4           Gilbert-Elliott burst loss: mean burst length [datagrams]; 0 = iid loss
+    burst=4           Gilbert-Elliott burst loss: mean burst length [datagrams]; 0 = iid loss.
+                      A burst ends with a delivered datagram, so loss <= burst / (1 + burst):
+                      burst=1 allows loss up to 0.5, burst=4 up to 0.8 (a larger loss is refused)
     delay=20ms        one-way delay
     jitter=10ms       uniform +- jitter around the delay; datagrams overtake each other (reordering)
     dup=0.01          probability that a datagram arrives twice (the copy with its own delay)
@@ -101,10 +103,25 @@ class ImpairSpec:
                 kw.update(cls._parse_outage(value))
             else:
                 raise ValueError(f"impair: unknown key {key!r} (keys: {', '.join(cls.KEYS)})")
-        out = cls(**kw)  # type: ignore[arg-type]
-        if out.loss >= 1.0 and out.burst:
+        return cls(**kw)  # type: ignore[arg-type]
+
+    def __post_init__(self) -> None:
+        if not self.burst:
+            return
+        if self.loss >= 1.0:
             raise ValueError("impair: loss=1 with burst= leaves no good state; use loss=1 alone")
-        return out
+        most = self.max_burst_loss(self.burst)
+        if self.loss > most * (1.0 + 1e-12):
+            raise ValueError(
+                f"impair: loss={self.loss:g} with burst={self.burst:g} outside allowed range [0, {most:.6g}]: "
+                f"bursts of mean length {self.burst:g} end with a delivered datagram, so at most "
+                f"burst/(1+burst) is lost; for loss={self.loss:g} give burst >= {self.loss / (1.0 - self.loss):.6g}")
+
+    @staticmethod
+    def max_burst_loss(burst: float) -> float:
+        """The largest long-run loss rate with bursts of mean length ``burst``: ``burst / (1 + burst)``
+        (every burst followed by exactly one delivered datagram)."""
+        return burst / (1.0 + burst)
 
     @staticmethod
     def _parse_outage(value: str) -> dict[str, object]:
@@ -213,8 +230,10 @@ class Channel(Generic[T]):
         self._n = 0
         self._bad = False  # Gilbert-Elliott state
         self._last_delivered = -1
+        # Gilbert-Elliott with a lossless good and an always-losing bad state: bursts last 1 / r on average
+        # and the long-run loss is p / (p + r), so p = loss r / (1 - loss) (<= 1 for every spec accepted)
         r = 1.0 / spec.burst if spec.burst else 1.0
-        self._p_good_to_bad = spec.loss * r / (1.0 - spec.loss) if spec.burst and spec.loss < 1 else 0.0
+        self._p_good_to_bad = min(1.0, spec.loss * r / (1.0 - spec.loss)) if spec.burst and spec.loss < 1 else 0.0
         self._p_bad_to_good = r
         self.stats = {"submitted": 0, "delivered": 0, "lost": 0, "lost_outage": 0, "duplicated": 0,
                       "delayed": 0, "reordered": 0}

@@ -119,6 +119,13 @@ class NonlinearParams:
         return self.mass * self.gravity / 4.0 / self.omega_hover**2
 
 
+def thrust_total(thrusts: list[float]) -> float:
+    """The four rotor thrusts added left to right, ``((T1 + T2) + T3) + T4`` [N], as the compiled kernel
+    adds them. Not ``sum()``: from Python 3.12 on it rounds differently (compensated summation), and the
+    ground check must take the same branch on both paths and on every Python."""
+    return thrusts[0] + thrusts[1] + thrusts[2] + thrusts[3]
+
+
 def _three(v: Any) -> tuple[float, float, float]:
     t = [float(c) for c in v] if isinstance(v, list | tuple) else [float(v)] * 3
     return t[0], t[1], t[2]
@@ -460,7 +467,7 @@ class NonlinearPlant:
         phi_b, theta_b, psi = self.euler()
         R22 = 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8])
         p = self.params
-        ttot = sum(self.thrusts)
+        ttot = thrust_total(self.thrusts)
         kz = self.ref["vertical"].dc_gain
         gamma = -ttot * (1.0 - R22) / ((p.mass * p.vz_kp + self.damping[2]) * kz)
         return PlantState(self.t, (s[0], s[1], s[2]), (s[3], s[4], s[5]), (-phi_b, theta_b, psi), gamma,
@@ -498,7 +505,7 @@ class NonlinearPlant:
         if s[5] < 0.0:
             s[5] = 0.0
         R22 = 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8])
-        if sum(self.thrusts) * R22 < self.params.mass * self.params.gravity:
+        if thrust_total(self.thrusts) * R22 < self.params.mass * self.params.gravity:
             self.landed = True
             _, _, psi = self.euler()
             s[3] = s[4] = s[5] = 0.0

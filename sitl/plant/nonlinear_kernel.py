@@ -206,7 +206,8 @@ def _firmware(s: Any, cmd: Any, kc: Any, mix: Any, oc: Any, refs: Any) -> None:
 
 
 def _ground(s: Any, thr: Any, kc: Any) -> bool:
-    """Ground contact after a substep; returns ``landed``."""
+    """Ground contact after a substep; returns ``landed``. The thrusts are added left to right, as
+    :func:`sitl.plant.nonlinear.thrust_total` adds them on the plain-float path."""
     if s[2] > 0.0:
         return False
     s[2] = 0.0
