@@ -12,7 +12,9 @@ Each case runs the three programs a user would run, on 127.0.0.1::
 
 and reports ``estimate_error`` (estimate minus truth, every MISSION step): RMSE per axis and its 3-D norm
 ``rmse_3d`` = sqrt(rmse_x^2 + rmse_y^2 + rmse_z^2), against the targets (mocap <= 0.05 m, mocap with
-10 % loss <= 0.08 m). Cases: ``dead_reckoning`` (no --position), ``mocap``, ``mocap_loss10``.
+10 % loss <= 0.08 m), the tracking RMSE against the truth, the fly's overruns, and the fusion's health
+(fixes fused, gated and slewed, those older than its history, the mocap yaw's heading fixes and the
+heading offset it found). Cases: ``dead_reckoning`` (no --position), ``mocap``, ``mocap_loss10``.
 
     python bench/mocap.py [--cases dead_reckoning,mocap,mocap_loss10] [--keep DIR]
 """
@@ -96,11 +98,14 @@ def run_case(name: str, d: Path) -> dict[str, Any]:
         "rmse_3d_m": r3, "steps": ee["steps"],
         "target_m": case["target"], "pass": None if case["target"] is None else r3 <= case["target"],
         "tracking_rmse_truth_m": {ax: round(float(v), 4) for ax, v in s["truth_metrics"]["rmse"].items()},
+        "overruns": fd["loop"]["overruns"],
     }
     if "position_health" in fd:
         h = fd["position_health"]
         out["position_health"] = {k: h[k] for k in ("accepted", "rate_hz", "age_p50_s", "gaps", "max_gap_s", "rejected",
-                                                    "fused", "gated", "slewed", "dropouts", "gate_resets")}
+                                                    "fused", "gated", "slewed", "dropouts", "gate_resets",
+                                                    "older_than_history", "heading_fixes", "heading_offset_rad")
+                                  if k in h}
     return out
 
 

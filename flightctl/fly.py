@@ -323,6 +323,11 @@ class FlightSession:
         # read_timeout 0: the clock paces the loop; a read never waits (the newest state, or none)
         self.loop = loop = Loop(link, self.autopilot, clk, sup, budgets, on_step=self._record, supervisor=sup,
                                 read_timeout=0.0)
+        # the vehicle's own limits bound the MPCs (before the ground station's parameters are read from them)
+        limits = link.vehicle_limits
+        changed = self.autopilot.fly_vehicle(limits)
+        loop.event("vehicle_limits", "; ".join(changed) if changed
+                   else f"none narrower than paper.toml (the link's: {limits.describe()})")
         if self.publisher is not None:
             self.publisher.attach(loop)
         if self.logger is not None:
@@ -337,6 +342,8 @@ class FlightSession:
                                     key_path=self.req.mavlink_key, position_source=self.source)
         if self.source is not None and self.autopilot.fusion is not None:
             sup.position_check = _position_check(self.source, self.autopilot)
+            self.autopilot.fusion.clock = clk.now  # the fusion's history in the loop's time (a stall too)
+            self.source.add_heading_listener(self.autopilot.set_heading_fixes)  # the source's yaw: the heading
         return loop
 
     def _fly(self, loop: Loop) -> None:
@@ -356,6 +363,8 @@ class FlightSession:
                 # after the threads of the log, the live view and the links have started: they must
                 # not inherit the loop's real-time priority
                 helpers = [h.native_thread_id for h in (self.logger, self.publisher) if h is not None]
+                if self.bridge is not None:
+                    helpers += self.bridge.native_thread_ids  # its worker (MPC builds, key file) and signing store
                 self.scheduling = steady.enter_context(realtime_thread(self.fc.realtime_priority, self.fc.cpu,
                                                                        helpers))
                 if self.scheduling.reason:

@@ -12,7 +12,8 @@ m/s. The identified transfer functions (2)-(3) take theta_in/phi_in in *degrees*
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, fields
 from enum import IntEnum, StrEnum
 from typing import Protocol
 
@@ -134,6 +135,51 @@ class Command:
 
 
 HOVER_COMMAND = Command(t_us=0, theta_in=0.0, phi_in=0.0, v_z_in=0.0, hover=True)
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleLimits:
+    """The largest commands a vehicle follows, as its link knows them (``Transport.vehicle_limits``); None:
+    not known to the link (no limit is assumed from it). Every value is a positive maximum of the
+    magnitude, in the units of :class:`Command`.
+
+    theta, phi: |theta_in|, |phi_in| [rad] (the AR.Drone's ``control:euler_angle_max``);
+    climb, descent: the largest climb and descent rate v_z_in asks for [m/s] (the AR.Drone's
+    ``control:control_vz_max`` both ways; a MAVLink vehicle's climb and descent maxima);
+    yaw_rate: |yaw_rate| [rad/s] (the AR.Drone's ``control:control_yaw``);
+    theta_rate, phi_rate [rad/s], v_z_rate [m/s^2]: how fast the vehicle lets those commands change.
+    """
+
+    theta: float | None = None
+    phi: float | None = None
+    climb: float | None = None
+    descent: float | None = None
+    yaw_rate: float | None = None
+    theta_rate: float | None = None
+    phi_rate: float | None = None
+    v_z_rate: float | None = None
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is not None and not (isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                                      and v > 0.0):
+                raise ValueError(f"vehicle limit {f.name} must be a finite number > 0 or None, got {v!r}")
+
+    def describe(self) -> str:
+        """The known limits in one line ("theta 0.52 rad, climb 1 m/s"), or "none known"."""
+        units = {"theta": "rad", "phi": "rad", "climb": "m/s", "descent": "m/s", "yaw_rate": "rad/s",
+                 "theta_rate": "rad/s", "phi_rate": "rad/s", "v_z_rate": "m/s^2"}
+        known = [f"{f.name} {getattr(self, f.name):.4g} {units[f.name]}" for f in fields(self)
+                 if getattr(self, f.name) is not None]
+        return ", ".join(known) if known else "none known"
+
+    @property
+    def v_z(self) -> float | None:
+        """The largest |v_z_in| [m/s] both ways: the smaller of climb and descent (one of them when only one
+        is known; None when neither is)."""
+        known = [v for v in (self.climb, self.descent) if v is not None]
+        return min(known) if known else None
 
 
 @dataclass(frozen=True, slots=True)

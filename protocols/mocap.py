@@ -210,7 +210,9 @@ class MocapConfig:
     """How a stream is judged: ``sigma`` [m] the std used when a message sends none; ``max_age`` [s] older
     fixes are stale; ``max_future`` [s] a fix from further ahead than this is rejected; ``clock`` one of
     :data:`CLOCKS`; ``latency`` [s] the one-way delay assumed for the least delayed message (``offset``);
-    ``gap`` [s] a pause between accepted fixes longer than this counts as a gap."""
+    ``gap`` [s] a pause between accepted fixes longer than this counts as a gap; ``yaw``: the accepted fixes
+    carry the message's yaw (the heading it corrects); False: they carry none (a source whose heading is
+    not to be trusted)."""
 
     sigma: float = 0.01
     max_age: float = 0.25
@@ -219,6 +221,7 @@ class MocapConfig:
     latency: float = 0.0
     offset_window: int = 200
     gap: float = 0.1
+    yaw: bool = True
 
     def __post_init__(self) -> None:
         if self.clock not in CLOCKS:
@@ -232,7 +235,8 @@ class MocapConfig:
 @dataclass(frozen=True, slots=True)
 class AcceptedFix:
     """A fix the stream accepted: paper-frame ``position`` [m], per-axis ``sigma`` [m] (resolved),
-    ``t_local`` the local monotonic time [s] the pose was measured at, ``age`` [s] at its arrival."""
+    ``t_local`` the local monotonic time [s] the pose was measured at, ``age`` [s] at its arrival, ``yaw``
+    [rad, paper sign] the heading, or None (not sent, or the stream's ``yaw`` option is off)."""
 
     kind: str
     position: tuple[float, float, float]
@@ -319,7 +323,7 @@ class MocapStream:
         r.append(recv)
         while r and r[0] < recv - 1.0:
             r.popleft()
-        return AcceptedFix(fix.kind, p, s, t_local, self.last_age, fix.yaw)
+        return AcceptedFix(fix.kind, p, s, t_local, self.last_age, fix.yaw if self.cfg.yaw else None)
 
     def health(self, now: float) -> dict[str, Any]:
         """Rate [Hz, last second], age [s] of the last fix at arrival (and the median over the last

@@ -39,12 +39,20 @@ simulation over inproc://) is the plain filter, unchanged. ``max_delay`` [s] bou
 keeps its own time: periods without a packet only move the forward prediction; a delay that shrinks is
 caught up by prediction, one that grows (a packet no newer than the filter) corrects without predicting.
 The delay is counted in loop periods, so a stalled loop (periods longer than T) is not modelled, by this
-filter or by the plain one. """
+filter or by the plain one.
+
+Position fusion (:class:`PositionFusion`, ``fly --position``): a Kalman filter with its covariance on the
+same models and the same process noise (:attr:`LoopEstimator.Qn`, the disturbance's random walk included),
+corrected by the navdata velocity every period and by each external position fix at the time it was
+measured. Its history is kept in the loop's time (the fly loop's clock), so it predicts over a stalled
+loop's long period and puts the fixes behind the stall where they belong; fixes that arrive out of order
+are applied in time order. The source's yaw corrects the heading the pitch and roll loops are closed in.
+"""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +60,7 @@ import scipy.linalg
 
 from flightctl.config import Section
 from flightctl.model.tf import LoopModel
+from protocols.units import wrap_pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,6 +141,12 @@ class LoopEstimator:
             Qn = cfg.sigma_u**2 * (model.B @ model.B.T) + cfg.sigma_x**2 * np.eye(n)
             self._Cp, self._Cv = model.C[0], model.Cv[0]
         Rn = np.diag([cfg.sigma_p**2, cfg.sigma_v**2])
+        self.Qn: np.ndarray = Qn
+        """The process noise covariance per period the filter is designed with, over ``x`` (with the
+        disturbance state: ``sigma_d**2`` on its diagonal entry): the model noise of every filter on
+        this loop (the observer's gain, the position fusion's covariance)."""
+        self.Rn: np.ndarray = Rn
+        """The measurement noise covariance of (position, velocity)."""
         # filter DARE (dual of the control DARE): prior covariance Pp
         Pp = scipy.linalg.solve_discrete_are(A.T, self.Cm.T, Qn, Rn)
         S = self.Cm @ Pp @ self.Cm.T + Rn
@@ -157,6 +172,21 @@ class LoopEstimator:
             cv = self._Cv
             self.x += cv * (velocity / float(cv @ cv))
         self._initialized = True
+
+    def reset_moving(self, position: float, velocity: float) -> float:
+        """Start in a steady motion at ``position`` [m] and ``velocity`` [m/s]: the TF's states where the
+        constant input that holds that velocity keeps them (a vehicle handed over in a steady climb, say),
+        the disturbance 0. Returns that input [model units] (the input to predict with next)."""
+        m = self.model
+        Aw, Bw, Cw = m.A[1:, 1:], m.B[1:, 0], m.Cv[0, 1:]
+        w1 = np.linalg.solve(np.eye(m.n - 1) - Aw, Bw)  # the TF's steady state per unit input
+        gain = float(Cw @ w1)  # the DC gain [m/s per model unit]
+        u0 = velocity / gain if gain != 0.0 else 0.0
+        x = self.model.steady_state(position)
+        x[1:] = w1 * u0
+        self.x = np.append(x, 0.0) if self.disturbance else x
+        self._initialized = True
+        return u0
 
     @property
     def initialized(self) -> bool:
@@ -225,6 +255,8 @@ class FusionConfig:
     correct the state at its own time (older ones correct the oldest state kept); drift [m/s]: how fast
     dead reckoning may drift without fixes (the navdata velocity's bias): the gate widens by ``drift``
     times the time since the last fix, so the first fix after a dropout is not taken for an outlier.
+    heading_tau [s]: the time constant over which the source's yaw corrects the navdata heading;
+    heading_max_rate [rad/s]: the fastest that correction may turn the heading the loops are closed in.
     """
 
     gate: float = 16.27
@@ -233,45 +265,92 @@ class FusionConfig:
     max_rate: float = 0.5
     history: float = 0.25
     drift: float = 0.1
+    heading_tau: float = 0.5
+    heading_max_rate: float = 0.5
+
+
+@dataclass(slots=True)
+class _Fix:
+    """One position fix in the history: measured at ``t`` [s, the fusion's time], ``pos`` [m] in the loops'
+    frames (turned with the history when the heading changes), ``sig`` its per-axis std [m]; ``forced``:
+    the fix that ended a streak of gated ones (applied with the position variance widened to its
+    innovation, whenever it is applied); ``new``: not yet applied once (counted then)."""
+
+    t: float
+    pos: list[float]
+    sig: tuple[float, float, float]
+    forced: bool = False
+    new: bool = True
+
+
+@dataclass(slots=True)
+class _Entry:
+    """One period of the history: at time ``t`` [s], ``periods`` model periods predicted into it from the
+    entry before with the inputs ``u`` (model units; a stalled loop's entry holds many), corrected with the
+    navdata velocities ``v`` (None: no packet), then with ``fixes`` in time order. ``xs``, ``Ps``: the
+    loops' states and covariances after all that; ``last_full``: the measuring time of the last fix applied
+    in full up to here; ``seen``: a fix was applied up to here since the reset (the first one sets the
+    position); ``nav_yaw``: the navdata heading of the period [rad]."""
+
+    t: float
+    periods: int
+    u: tuple[float, ...]
+    v: tuple[float, ...] | None
+    nav_yaw: float
+    fixes: list[_Fix]
+    xs: list[np.ndarray]
+    Ps: list[np.ndarray]
+    last_full: float | None = None
+    seen: bool = False
 
 
 class PositionFusion:
     """Position measurements on top of the navdata-velocity filter, delay-aware, per loop.
 
-    With a position source the three loops run a Kalman filter with its covariance (the same model and
-    process noise as :class:`LoopEstimator`): each period predicts with the input applied and corrects
-    with the navdata velocity only (the link's dead-reckoned position is not used: the source owns the
-    position); each fix corrects the position at its own time: the filter keeps the last ``history`` s
-    of states, covariances, inputs and velocities, updates the state of the period the fix was measured
-    in and re-propagates to now. A fix is gated (Mahalanobis, all three axes), and its correction of
-    the position is bounded to ``max_rate * T`` per fix (the covariance then stays as predicted, so the
-    next fixes keep correcting). The loops' :attr:`LoopEstimator.x` are set to the result each period.
-    Positions are in the autopilot's frames (the pitch/roll loops in the body-yaw frame): the caller
-    rotates the fix. Events (dropout, recovery, gate reset) are collected in :attr:`events`.
+    With a position source the three loops run a Kalman filter with its covariance (the observers' own
+    model and process noise, :attr:`LoopEstimator.Qn`, the disturbance state included): each period
+    predicts with the input applied and corrects with the navdata velocity only (the link's dead-reckoned
+    position is not used: the source owns the position). Each fix corrects the position at its own time,
+    out-of-sequence measurements handled as robot_localization does with its history of states and
+    measurements (PX4's EKF2 gets the same order by fusing on a delayed time horizon): the filter keeps the
+    last ``history`` seconds of periods, each time-stamped with the loop's time (:attr:`clock`), with its
+    inputs, velocities and fixes; a fix is put into the period it was measured in (a stalled loop's long
+    period is split at the fix's time), and the history from there on is computed again, every fix in it
+    applied anew in time order. So a fix that arrives after a newer one is applied before it, and a loop
+    that stalls keeps every fix at its own time (the prediction across a stall covers the time the
+    vehicle flew). A fix older than the history corrects the oldest period kept (``older_than_history``);
+    one measured before the estimate started (before the reset's state) is left out. A fix is gated
+    (Mahalanobis, all three axes; again each time it is applied anew), and its correction of the position
+    is bounded to ``max_rate * T`` (the covariance then stays as predicted, so the next fixes keep
+    correcting). The loops' :attr:`LoopEstimator.x` are set to the result each period. Positions are in
+    the autopilot's frames (the pitch/roll loops in the body-yaw frame): the caller rotates the fix.
+    Events (dropout, recovery, gate reset) are collected in :attr:`events`; the counters count each fix
+    once, by what became of it the first time it was applied.
+
+    Heading: the source's yaw (:meth:`update_heading`) is compared with the navdata heading of the period
+    it was measured in; their difference, filtered over ``heading_tau`` and turned at most at
+    ``heading_max_rate``, is :attr:`heading_offset`, which the autopilot adds to the navdata heading.
     """
 
-    def __init__(self, estimators: Sequence[LoopEstimator], T: float, cfg: FusionConfig,
-                 est_cfg: EstimatorConfig) -> None:
+    def __init__(self, estimators: Sequence[LoopEstimator], T: float, cfg: FusionConfig) -> None:
         self.est = list(estimators)
         self.T = T
         self.cfg = cfg
-        # the observer's own matrices (A, b, Cm and, when it keeps one, its process noise Qn), so an
-        # observer with more states than the model (a disturbance state) is fused the same way
-        self.Q = [np.asarray(getattr(e, "Qn", None)) if getattr(e, "Qn", None) is not None
-                  else est_cfg.sigma_u**2 * np.outer(e.b, e.b) + est_cfg.sigma_x**2 * np.eye(e.A.shape[0])
-                  for e in self.est]
-        self.rv = est_cfg.sigma_v**2
+        self.Q = [e.Qn for e in self.est]
+        """The process noise per period of each loop: its observer's own (:attr:`LoopEstimator.Qn`)."""
+        self.rv = [float(e.Rn[1, 1]) for e in self.est]
         self.C = [e.Cm[0].copy() for e in self.est]
         self.Cv = [e.Cm[1].copy() for e in self.est]
         self.P = [np.eye(e.A.shape[0]) for e in self.est]
-        self._hist_len = max(1, int(round(cfg.history / T)) + 1)
-        # entry: (period index, states, covariances, inputs that predicted into it, velocities or None)
-        self._hist: list[tuple[int, list[np.ndarray], list[np.ndarray], tuple[float, ...],
-                               tuple[float, ...] | None]] = []
+        self.clock: Callable[[], float] | None = None
+        """The loop's time [s] the history is stamped with (``fly``: its clock); None: periods are counted
+        (the n-th period is at n T), as in a lockstep simulation."""
+        self._hist: list[_Entry] = []
+        self._base: _Entry | None = None  # the state before the oldest entry (the last one dropped)
         self._n = 0
-        self._last_fix_n: int | None = None
-        self._last_full_n: int | None = None
-        self._first = True
+        self._t_model: float | None = None
+        self._t_start = -math.inf  # the time of the state the estimate started from (the reset's)
+        self._last_fix_at: float | None = None  # the loop's time the last fix was first applied
         self.in_dropout = False
         self.accepted = 0
         self.gated = 0
@@ -280,23 +359,142 @@ class PositionFusion:
         self.gate_resets = 0
         self.late = 0
         self._gate_run = 0
+        self.heading_offset = 0.0
+        """[rad] the source's heading minus the navdata heading (0 until the source sends a yaw)."""
+        self.heading_fixes = 0
+        self._heading_at: float | None = None
         self.events: list[tuple[str, str]] = []
 
     def reset(self) -> None:
         """Restart from the estimators' states (the autopilot was reset); the first fix sets the position."""
         self.P = [np.eye(e.A.shape[0]) for e in self.est]
         self._hist = []
-        self._first = True
-        self._last_fix_n = self._last_full_n = None
+        self._base = None
+        self._t_model = None
+        self._t_start = -math.inf
+        self._last_fix_at = None
         self.in_dropout = False
         self._gate_run = 0
+        self.heading_offset = 0.0
+        self._heading_at = None
 
-    def rotate_history(self, c: float, s: float, i: int = 0, j: int = 1) -> None:
-        """Turn the position of loops ``i``, ``j`` in every kept state by (c, s) (a yaw change)."""
-        for _, xs, _, _, _ in self._hist:
+    # -- time ---------------------------------------------------------------------------------------
+    def now(self) -> float:
+        """The fusion's time [s] of the coming period: the loop's clock, or (n + 1) T counting periods."""
+        return float(self.clock()) if self.clock is not None else (self._n + 1) * self.T
+
+    def rotate_history(self, c: float, s: float, d_gain: tuple[float, float] | None = None, i: int = 0,
+                       j: int = 1) -> None:
+        """Turn the position of loops ``i``, ``j`` by (c, s) (a yaw change) in every kept state and fix;
+        with ``d_gain`` (the loops' DC gains) their disturbance states too, as the velocities they hold."""
+        entries = self._hist if self._base is None else [self._base, *self._hist]
+        for e in entries:
+            xs = e.xs
             px, py = xs[i][0], xs[j][0]
             xs[i][0] = c * px + s * py
             xs[j][0] = -s * px + c * py
+            if d_gain is not None:
+                kx, ky = d_gain
+                vx, vy = kx * xs[i][-1], ky * xs[j][-1]
+                xs[i][-1] = (c * vx + s * vy) / kx
+                xs[j][-1] = (-s * vx + c * vy) / ky
+            for f in e.fixes:
+                fx, fy = f.pos[i], f.pos[j]
+                f.pos[i] = c * fx + s * fy
+                f.pos[j] = -s * fx + c * fy
+
+    # -- one period ---------------------------------------------------------------------------------
+    def step(self, inputs: Sequence[float], velocities: Sequence[float] | None,
+             fixes: Sequence[tuple[Sequence[float], Sequence[float], float]], nav_yaw: float = 0.0) -> None:
+        """One period: predict each loop with ``inputs`` (model units) over the time since the last period,
+        correct with the navdata ``velocities`` (None: no packet this period), then put ``fixes`` =
+        (position, sigma, measured at [s, this fusion's time: :meth:`now` minus the fix's age]) in the
+        loops' frames into the history at their own times and compute it again from the oldest of them.
+        ``nav_yaw``: the navdata heading this period [rad] (for the source's yaw)."""
+        t = self.now()
+        self._n += 1
+        if self._base is None:
+            self._base = _Entry(t - self.T, 0, (), None, nav_yaw, [], [e.x.copy() for e in self.est],
+                                [P.copy() for P in self.P])
+            self._t_start = t - self.T
+        if self._t_model is None:
+            periods, self._t_model = 1, t
+        else:
+            periods = max(0, round((t - self._t_model) / self.T))
+            self._t_model += periods * self.T
+        entry = _Entry(t, periods, tuple(float(u) for u in inputs),
+                       None if velocities is None else tuple(float(v) for v in velocities), nav_yaw, [], [], [])
+        self._hist.append(entry)
+        self._drop_older_than(t - self.cfg.history)
+        dirty = len(self._hist) - 1
+        for pos, sig, t_fix in sorted(fixes, key=lambda f: f[2]):
+            if t_fix < self._t_start - 0.5 * self.T:
+                continue  # measured before the estimate started (before the reset's state): nothing to correct
+            k = self._place(float(t_fix))
+            self._hist[k].fixes.append(_Fix(float(t_fix), [float(p) for p in pos], (float(sig[0]), float(sig[1]),
+                                                                                       float(sig[2]))))
+            self._hist[k].fixes.sort(key=lambda f: f.t)
+            dirty = min(dirty, k)
+        for k in range(dirty, len(self._hist)):
+            self._compute(k, t)
+        last = self._hist[-1]
+        for k, e in enumerate(self.est):
+            e.x = last.xs[k].copy()
+            self.P[k] = last.Ps[k]
+        self._watch_dropout(t)
+
+    def _drop_older_than(self, t_min: float) -> None:
+        """Fold the entries older than ``t_min`` into the base (the newest entry always stays)."""
+        hist = self._hist
+        while len(hist) > 1 and hist[0].t < t_min:
+            self._base = hist.pop(0)
+            self._base.fixes = []
+
+    def _place(self, t_fix: float) -> int:
+        """The index of the entry a fix measured at ``t_fix`` belongs to: the period nearest its time; inside
+        a period that holds several model periods (a stalled loop) a new entry is split off at the model
+        period nearest the fix. A fix older than the history goes to the oldest entry (counted ``late``)."""
+        hist, T = self._hist, self.T
+        assert self._base is not None
+        prev_t = self._base.t
+        for k, e in enumerate(hist):
+            if t_fix <= e.t + 0.5 * T or k == len(hist) - 1:
+                if k == 0 and t_fix < prev_t - 0.5 * T:
+                    self.late += 1
+                    return 0
+                m = min(e.periods, max(0, round((t_fix - prev_t) / T)))
+                if m == 0 and k > 0:
+                    return k - 1
+                if m == 0 or m >= e.periods:
+                    return k
+                # a long period: split it at the fix (no navdata in between; the same input held)
+                split = _Entry(prev_t + m * T, m, e.u, None, e.nav_yaw, [], [], [])
+                e.periods -= m
+                hist.insert(k, split)
+                return k
+            prev_t = e.t
+        return len(hist) - 1  # not reached
+
+    def _compute(self, k: int, now: float) -> None:
+        """Entry ``k`` from the one before it: the prediction, the velocity, its fixes in time order."""
+        prev = self._hist[k - 1] if k > 0 else self._base
+        assert prev is not None
+        e = self._hist[k]
+        xs, Ps = [], []
+        for i in range(len(self.est)):
+            x, P = prev.xs[i], prev.Ps[i]
+            for _ in range(e.periods):
+                x, P = self._predict(i, x, P, e.u[i])
+            if e.v is not None:
+                x, P = self._vel_update(i, x, P, e.v[i])
+            xs.append(x)
+            Ps.append(P)
+        last_full, seen = prev.last_full, prev.seen
+        for f in e.fixes:
+            full, applied, seen = self._apply_fix(xs, Ps, f, last_full, seen, now)
+            if applied and full:
+                last_full = f.t
+        e.xs, e.Ps, e.last_full, e.seen = xs, Ps, last_full, seen
 
     def _predict(self, k: int, x: np.ndarray, P: np.ndarray, u: float) -> tuple[np.ndarray, np.ndarray]:
         e = self.est[k]
@@ -305,100 +503,68 @@ class PositionFusion:
     def _vel_update(self, k: int, x: np.ndarray, P: np.ndarray, v: float) -> tuple[np.ndarray, np.ndarray]:
         cv = self.Cv[k]
         pc = P @ cv
-        gain = pc / (float(cv @ pc) + self.rv)
+        gain = pc / (float(cv @ pc) + self.rv[k])
         return x + gain * (v - float(cv @ x)), P - np.outer(gain, pc)
 
-    def step(self, inputs: Sequence[float], velocities: Sequence[float] | None,
-             fixes: Sequence[tuple[Sequence[float], Sequence[float], float]]) -> None:
-        """One period: predict each loop with ``inputs`` (model units), correct with the navdata
-        ``velocities`` (None: no packet this period), then apply ``fixes`` = (position, sigma, age [s])
-        in the loops' frames, oldest first."""
-        self._n += 1
-        xs, Ps = [], []
-        for k, e in enumerate(self.est):
-            x, P = self._predict(k, e.x, self.P[k], float(inputs[k]))
-            if velocities is not None:
-                x, P = self._vel_update(k, x, P, float(velocities[k]))
-            xs.append(x)
-            Ps.append(P)
-        self._hist.append((self._n, xs, Ps, tuple(float(u) for u in inputs),
-                           None if velocities is None else tuple(float(v) for v in velocities)))
-        if len(self._hist) > self._hist_len:
-            del self._hist[0]
-        for pos, sig, age in fixes:
-            self._fix(pos, sig, age)
-        _, xs, Ps, _, _ = self._hist[-1]
-        for k, e in enumerate(self.est):
-            e.x = xs[k].copy()
-            self.P[k] = Ps[k]
-        self._watch_dropout()
-
-    def _watch_dropout(self) -> None:
-        if self._last_fix_n is None:
+    def _watch_dropout(self, now: float) -> None:
+        if self._last_fix_at is None:
             return
-        silent = (self._n - self._last_fix_n) * self.T
+        silent = now - self._last_fix_at
         if not self.in_dropout and silent > self.cfg.dropout:
             self.in_dropout = True
             self.dropouts += 1
             self.events.append(("position_dropout", f"no position fix for {silent:.2f} s: dead reckoning"))
 
-    def _fix(self, pos: Sequence[float], sig: Sequence[float], age: float) -> None:
-        hist = self._hist
-        back = int(round(max(0.0, age) / self.T))
-        if back >= len(hist):
-            back = len(hist) - 1
-            self.late += 1
-        j = len(hist) - 1 - back
-        _, xs, Ps, _, _ = hist[j]
+    def _apply_fix(self, xs: list[np.ndarray], Ps: list[np.ndarray], f: _Fix, last_full: float | None,
+                   seen: bool, now: float) -> tuple[bool, bool, bool]:
+        """Apply fix ``f`` to the states of its period (in place): (applied in full, applied, seen).
+        The first time it is applied its outcome is counted (and a streak of gated fixes may end at it)."""
         ys, Ss = [], []
         for k in range(3):
             c = self.C[k]
-            ys.append(float(pos[k]) - float(c @ xs[k]))
-            Ss.append(float(c @ Ps[k] @ c) + float(sig[k]) ** 2)
+            ys.append(f.pos[k] - float(c @ xs[k]))
+            Ss.append(float(c @ Ps[k] @ c) + f.sig[k] ** 2)
         # time since the last fix applied in full (a slewed return keeps widening until it is in)
-        silent = 0.0 if self._last_full_n is None else (self._n - back - self._last_full_n) * self.T
-        widen = (self.cfg.drift * max(0.0, silent)) ** 2
+        silent = 0.0 if last_full is None else max(0.0, f.t - last_full)
+        widen = (self.cfg.drift * silent) ** 2
         d2 = sum(y * y / (s + widen) for y, s in zip(ys, Ss, strict=True))
-        if self._first:  # the first fix sets the position (the estimate started from the link's)
-            self._first = False
+        new, f.new = f.new, False
+        if not seen:  # the first fix sets the position (the estimate started from the link's)
             for k in range(3):
                 xs[k] = xs[k] + self.C[k] * (ys[k] / float(self.C[k] @ self.C[k]))
-                Ps[k] = Ps[k].copy()
             full = True
-        elif d2 > self.cfg.gate:
-            self._gate_run += 1
-            if self._gate_run < self.cfg.gate_streak:
-                self.gated += 1
-                return
-            self.gate_resets += 1
-            self.events.append(("position_gate_reset", f"{self._gate_run} fixes gated in a row: trusting "
-                                                       f"the source again (innovation {math.sqrt(d2):.1f} sigma)"))
-            for k in range(3):  # widen the position variance to the innovation: this fix passes
-                c = self.C[k]
-                Ps[k] = Ps[k] + np.outer(c, c) * (ys[k] ** 2 / float(c @ c) ** 2)
-                Ss[k] = float(c @ Ps[k] @ c) + float(sig[k]) ** 2
-            full = self._apply(xs, Ps, ys, Ss)
         else:
-            full = self._apply(xs, Ps, ys, Ss)
-        if full:
-            self._last_full_n = self._n - back
-        self._gate_run = 0
-        self.accepted += 1
-        if self.in_dropout:
-            self.in_dropout = False
-            gap = (self._n - (self._last_fix_n or self._n)) * self.T
-            self.events.append(("position_recovered", f"position fixes back after {gap:.2f} s"))
-        self._last_fix_n = self._n
-        for i in range(j + 1, len(hist)):  # re-propagate to now with the inputs and velocities kept
-            n_i, xs_i, Ps_i, u_i, v_i = hist[i]
-            for k in range(3):
-                x, P = self._predict(k, xs[k], Ps[k], u_i[k])
-                if v_i is not None:
-                    x, P = self._vel_update(k, x, P, v_i[k])
-                xs_i[k], Ps_i[k] = x, P
-            xs, Ps = xs_i, Ps_i
+            if not f.forced and d2 > self.cfg.gate:
+                if not new:
+                    return False, False, seen
+                self._gate_run += 1
+                if self._gate_run < self.cfg.gate_streak:
+                    self.gated += 1
+                    return False, False, seen
+                f.forced = True
+                self.gate_resets += 1
+                self.events.append(("position_gate_reset",
+                                    f"{self._gate_run} fixes gated in a row: trusting the source again "
+                                    f"(innovation {math.sqrt(d2):.1f} sigma)"))
+            if f.forced:  # widen the position variance to the innovation: this fix passes
+                for k in range(3):
+                    c = self.C[k]
+                    Ps[k] = Ps[k] + np.outer(c, c) * (ys[k] ** 2 / float(c @ c) ** 2)
+                    Ss[k] = float(c @ Ps[k] @ c) + f.sig[k] ** 2
+            full = self._correct(xs, Ps, ys, Ss)
+            if new and not full:
+                self.slewed += 1
+        if new:
+            self._gate_run = 0
+            self.accepted += 1
+            if self.in_dropout:
+                self.in_dropout = False
+                gap = now - (self._last_fix_at if self._last_fix_at is not None else now)
+                self.events.append(("position_recovered", f"position fixes back after {gap:.2f} s"))
+            self._last_fix_at = now
+        return full, True, True
 
-    def _apply(self, xs: list[np.ndarray], Ps: list[np.ndarray], ys: list[float], Ss: list[float]) -> bool:
+    def _correct(self, xs: list[np.ndarray], Ps: list[np.ndarray], ys: list[float], Ss: list[float]) -> bool:
         """The Kalman correction of each loop, its position part bounded; True when none was bounded."""
         step = self.cfg.max_rate * self.T
         full = True
@@ -414,10 +580,38 @@ class PositionFusion:
             else:
                 xs[k] = xs[k] + dx
                 Ps[k] = Ps[k] - np.outer(gain, pc)
-        if not full:
-            self.slewed += 1
         return full
 
-    def health(self) -> dict[str, int | bool]:
+    # -- heading ------------------------------------------------------------------------------------
+    def update_heading(self, headings: Sequence[tuple[float, float]], nav_yaw: float) -> float:
+        """Correct :attr:`heading_offset` with the source's ``headings`` = (yaw [rad, the source's frame],
+        measured at [s, this fusion's time]), oldest first, against the navdata heading of the period each
+        was measured in (``nav_yaw``: this period's). The first yaw after a reset sets the offset; later ones
+        move it by ``T / heading_tau`` of their difference, at most ``heading_max_rate`` per second.
+        Returns the offset [rad]."""
+        cfg = self.cfg
+        for yaw, t_fix in headings:
+            nav = nav_yaw
+            best = math.inf
+            for e in self._hist:  # the navdata heading of the period nearest the yaw's time
+                dt = abs(e.t - t_fix)
+                if dt < best:
+                    best, nav = dt, e.nav_yaw
+            if best > abs(self.now() - t_fix):
+                nav = nav_yaw
+            diff = wrap_pi(float(yaw) - nav)
+            self.heading_fixes += 1
+            if self._heading_at is None:
+                self.heading_offset = diff
+            else:
+                gap = max(self.T, t_fix - self._heading_at)
+                move = min(1.0, gap / cfg.heading_tau) * wrap_pi(diff - self.heading_offset)
+                bound = cfg.heading_max_rate * gap
+                self.heading_offset = wrap_pi(self.heading_offset + max(-bound, min(bound, move)))
+            self._heading_at = t_fix if self._heading_at is None else max(self._heading_at, t_fix)
+        return self.heading_offset
+
+    def health(self) -> dict[str, int | bool | float]:
         return {"fused": self.accepted, "gated": self.gated, "slewed": self.slewed, "dropouts": self.dropouts,
-                "gate_resets": self.gate_resets, "older_than_history": self.late, "dead_reckoning": self.in_dropout}
+                "gate_resets": self.gate_resets, "older_than_history": self.late, "dead_reckoning": self.in_dropout,
+                "heading_fixes": self.heading_fixes, "heading_offset_rad": round(self.heading_offset, 5)}

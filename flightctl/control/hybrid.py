@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -35,8 +35,9 @@ from flightctl.control.estimator import (
 from flightctl.control.fuzzy import FuzzyCompensator, FuzzyConfig
 from flightctl.control.mpc import LoopMPC, MPCConfig, read_mpc_config
 from flightctl.control.pd import PDController, PDGains
-from flightctl.messages import Command, LoopStatus, Setpoint, StepResult, VehicleState
+from flightctl.messages import Command, LoopStatus, Setpoint, StepResult, VehicleLimits, VehicleState
 from flightctl.model.tf import ModelConfig, read_model_config
+from protocols.units import wrap_pi
 
 CONTROLLERS = ("hybrid", "mpc", "pd")
 AXIS_INDEX = {"pitch": 0, "roll": 1, "vertical": 2}
@@ -142,24 +143,45 @@ class Autopilot:
         """Periods of delay compensated at the last estimate (0: none)."""
         self.fusion: PositionFusion | None = None
         """External position fusion (None: no position source, the filters above unchanged)."""
+        self.vehicle_limits: VehicleLimits | None = None
+        """The limits of the vehicle flown (:meth:`fly_vehicle`); None: a simulation, the configured bounds."""
         self._fixes: list[tuple[tuple[float, float, float], tuple[float, float, float], float]] = []
+        self._headings: list[tuple[float, float]] = []
+        self._nav_yaw = 0.0  # the navdata heading of the last measurement [rad]
 
     def attach_position(self, cfg: FusionConfig | None = None) -> PositionFusion:
         """Fuse an external position source from now on (see :class:`PositionFusion`); fixes come in
-        through :meth:`push_position`. Not with the navdata delay compensation (ValueError)."""
+        through :meth:`set_position_fixes` (and the source's yaw through :meth:`set_heading_fixes`). Not with
+        the navdata delay compensation (ValueError)."""
         if self._max_k:
             raise ValueError("a position source and estimator.delay_compensation together are not supported")
-        self.fusion = PositionFusion([self.estimators[loop] for loop in LOOPS], self.cfg.T, cfg or FusionConfig(),
-                                     self.cfg.estimator)
+        self.fusion = PositionFusion([self.estimators[loop] for loop in LOOPS], self.cfg.T, cfg or FusionConfig())
         return self.fusion
 
     def set_position_fixes(self, fixes: list[tuple[tuple[float, float, float], tuple[float, float, float], float]]
                            ) -> None:
-        """This period's position fixes: (position [m, world frame], per-axis std [m], age [s]: measured
-        that long before this period), oldest first; fused at the next :meth:`estimate` or :meth:`predict`.
-        Replaces the fixes of a period that did not estimate (their ages would be wrong by now)."""
-        if self.fusion is not None:
-            self._fixes = list(fixes)
+        """Position fixes: (position [m, world frame], per-axis std [m], age [s]: measured that long before
+        now), oldest first; fused at the next :meth:`estimate` or :meth:`predict`, each at its own time (the
+        fusion's :attr:`~PositionFusion.clock`, or the coming period's time when it counts periods). Fixes
+        of periods that did not estimate wait for the next one (those older than the fusion's history are
+        left out)."""
+        fusion = self.fusion
+        if fusion is None:
+            return
+        now = fusion.now()
+        self._fixes = [f for f in self._fixes if f[2] >= now - fusion.cfg.history]
+        self._fixes.extend((p, s, now - a) for p, s, a in fixes)
+
+    def set_heading_fixes(self, headings: list[tuple[float, float]]) -> None:
+        """The position source's yaw: (yaw [rad, world frame: the source's, counter-clockwise], age [s]),
+        oldest first; each corrects the heading the pitch and roll loops are closed in (the navdata heading
+        plus :attr:`PositionFusion.heading_offset`) at the next :meth:`estimate` or :meth:`predict`."""
+        fusion = self.fusion
+        if fusion is None:
+            return
+        now = fusion.now()
+        self._headings = [h for h in self._headings if h[1] >= now - fusion.cfg.history]
+        self._headings.extend((float(y), now - a) for y, a in headings)
 
     def fused_position(self) -> tuple[float, float, float]:
         """The estimated position [m], world frame (the pitch/roll estimates turned back from the body-yaw frame)."""
@@ -171,18 +193,28 @@ class Autopilot:
         return (c * bx - s * by, s * bx + c * by, e["vertical"].position)
 
     def _fuse(self, meas: VehicleState | None) -> dict[str, np.ndarray]:
-        """One period of the position fusion: the navdata velocity (when ``meas``) and the queued fixes."""
-        assert self.fusion is not None
+        """One period of the position fusion: the navdata velocity (when ``meas``), the source's yaw and the
+        queued fixes. The loops are closed in the navdata heading corrected by the source's yaw; the navdata
+        velocity, which the link turned into the world by the navdata heading, is turned back by it."""
+        fusion = self.fusion
+        assert fusion is not None
         u = self._u_model
-        vel = None
         if meas is not None:
             self._meas = meas
-            self._rotate_estimates(meas.attitude[2])
-            self.yaw = meas.attitude[2]
-            vel = self._body(meas.velocity)
-        fixes = [(self._body(p), s, a) for p, s, a in self._fixes]
-        self._fixes.clear()
-        self.fusion.step((u["pitch"], u["roll"], u["vertical"]), vel, fixes)
+            self._nav_yaw = meas.attitude[2]
+        nav = self._nav_yaw
+        if self._headings:
+            fusion.update_heading(self._headings, nav)
+            self._headings = []
+        yaw = nav if fusion.heading_offset == 0.0 else wrap_pi(nav + fusion.heading_offset)
+        self._rotate_estimates(yaw)
+        self.yaw = yaw
+        vel = None
+        if meas is not None:
+            vel = self._body(meas.velocity) if nav == yaw else _turn(meas.velocity, nav)
+        fixes = [(self._body(p), s, t) for p, s, t in self._fixes]
+        self._fixes = []
+        fusion.step((u["pitch"], u["roll"], u["vertical"]), vel, fixes, nav)
         est = self.estimators
         return {"pitch": est["pitch"].x, "roll": est["roll"].x, "vertical": est["vertical"].x}
 
@@ -204,21 +236,70 @@ class Autopilot:
         self.gain = gain
 
     def reset(self, state: VehicleState | None = None) -> None:
+        """Start the estimate at ``state`` (None: at rest at the origin), the last inputs at zero; after
+        :meth:`fly_vehicle`, at the measured motion with the inputs that hold it (see there)."""
         self.yaw = state.attitude[2] if state is not None else 0.0
+        self._nav_yaw = self.yaw
         for loop in LOOPS:
+            u0 = 0.0
             if state is not None:
                 pos, vel = self._body(state.position), self._body(state.velocity)
                 i = AXIS_INDEX[loop]
-                self.estimators[loop].reset(pos[i], vel[i])
-            self.mpcs[loop].reset(0.0)
+                if self.vehicle_limits is not None:
+                    mpc = self.mpcs[loop]
+                    u0 = max(-mpc.u_max_m, min(mpc.u_max_m, self.estimators[loop].reset_moving(pos[i], vel[i])))
+                else:
+                    self.estimators[loop].reset(pos[i], vel[i])
+            self.mpcs[loop].reset(u0 / self.models[loop].input_scale)
             self.pds[loop].reset()
-            self._u_model[loop] = 0.0
+            self._u_model[loop] = u0
         self._u_hist.clear()
         self._filt = None
         self._n = self._filt_at = 0
         self.delay_steps = 0
         if self.fusion is not None:
             self.fusion.reset()
+
+    def fly_vehicle(self, limits: VehicleLimits) -> list[str]:
+        """Fly a vehicle with these limits (``fly``, after its link opened; the paper's scenarios and studies
+        never call it and keep the printed constraints).
+
+        * Each MPC's input bound becomes the vehicle's own (pitch: ``theta``, roll: ``phi``, vertical:
+          ``v_z``), and its rate bound the vehicle's rate limit where it has one, never wider than the
+          configured (paper.toml) bound; an unknown limit (None) leaves the bound as configured. The PD
+          baselines clip at the same bounds. An MPC that plans beyond what the vehicle follows asks for
+          commands the vehicle clips (the AR.Drone firmware at ``control_vz_max``), and its estimate takes
+          the difference for a disturbance: the altitude overshoots.
+        * The next :meth:`reset` (the first control step: the hand-over from the vehicle's own take-off)
+          starts each loop's estimate in a steady motion at the measured velocity, with the input that holds
+          it as the last input (for the prediction and the rate bound), instead of at rest with zero input:
+          the controller takes over the climb where it is, without a step in its commands.
+
+        Returns one line per bound changed ("vertical u_max 25 -> 1 m/s"), for the flight's events.
+        """
+        self.vehicle_limits = limits
+        changed = []
+        per_loop = {"pitch": (limits.theta, limits.theta_rate, "rad"), "roll": (limits.phi, limits.phi_rate, "rad"),
+                    "vertical": (limits.v_z, limits.v_z_rate, "m/s")}
+        for loop in LOOPS:
+            mpc = self.mpcs[loop]
+            cfg = mpc.cfg
+            u_lim, du_lim, unit = per_loop[loop]
+            u_max = cfg.u_max if u_lim is None else min(cfg.u_max, u_lim)
+            du_max = cfg.du_max if du_lim is None else min(cfg.du_max, du_lim)
+            if u_max == cfg.u_max and du_max == cfg.du_max:
+                continue
+            if u_max != cfg.u_max:
+                changed.append(f"{loop} u_max {cfg.u_max:.4g} -> {u_max:.4g} {unit}")
+            if du_max != cfg.du_max:
+                changed.append(f"{loop} du_max {cfg.du_max:.4g} -> {du_max:.4g} {unit}/s")
+            new = LoopMPC(mpc.model, replace(cfg, u_max=u_max, du_max=du_max))
+            u_prev = mpc.u_prev_m / mpc.scale
+            new.reset(max(-u_max, min(u_max, u_prev)))
+            self.replace_mpc(loop, new)
+            scale = self.models[loop].input_scale
+            self.pds[loop] = PDController(self.cfg.pd[loop], self.cfg.T, -u_max * scale, u_max * scale)
+        return changed
 
     def applied_hover(self) -> None:
         """The runtime sent the hover command (all zeros) instead of ours: model that input."""
@@ -248,7 +329,7 @@ class Autopilot:
         if self._filt is not None:
             pairs.append((self._filt["pitch"], self._filt["roll"]))
         if self.fusion is not None:
-            self.fusion.rotate_history(c, s)
+            self.fusion.rotate_history(c, s, self._d_gain)
         for xx, xy in pairs:
             px, py = xx[0], xy[0]
             xx[0] = c * px + s * py
@@ -465,3 +546,9 @@ class Autopilot:
             u_F=u_F,
         )
         return StepResult(cmd, self.controller, tuple(statuses), (p, r))
+
+
+def _turn(v: tuple[float, float, float], yaw: float) -> tuple[float, float, float]:
+    """World -> the body-yaw frame at ``yaw`` [rad]; z unchanged."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return (c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2])

@@ -46,6 +46,12 @@ was sent. Close commands nothing new (the runtime lands before closing): a land 
 yet confirmed goes out in ``CLOSE_REF_CYCLES`` more cycles (a land on the way out of a crash), then the
 sockets close.
 
+Take-off and limits: after the take-off REF the firmware climbs to about 1 m by itself (TRANS_TAKEOFF,
+PCMD ignored), so the link declares ``autonomous_takeoff`` and the controller takes over once the drone is
+airborne. :attr:`ArdroneTransport.vehicle_limits` are the configured ``euler_angle_max`` (pitch and roll),
+``control_vz_max`` (climb and descent) and ``control_yaw``: every PCMD is a fraction of them, clipped to
+[-1, 1], so they are the largest commands the drone follows, and ``fly`` bounds its MPCs by them.
+
 Cycles: each ``send`` is one cycle of :meth:`ClientSession.cycle`: the PCMD, the REF being confirmed,
 COMWDG and CONFIG steps in one datagram with consecutive sequence numbers. Cycles go out at most every
 ``at_period_s`` (vehicle config, 0.02 s like the SDK's loop; 0 = every ``send``); a PCMD sent sooner
@@ -113,7 +119,7 @@ from typing import Any
 
 from flightctl.config import check_keys, config_file
 from flightctl.links.base import FlightAction, LinkError, Transport
-from flightctl.messages import Command, VehicleState
+from flightctl.messages import Command, VehicleLimits, VehicleState
 from protocols.ardrone.at import AtCommand, Ftrim, Pcmd, PcmdFlag
 from protocols.ardrone.client import ClientSession, RefGoal
 from protocols.ardrone.events import (
@@ -308,6 +314,9 @@ class ArdroneTransport(Transport):
     ``connect_timeout`` [s] (3), ``config_timeout`` [s] (5), ``session`` (ClientSession kwargs)."""
 
     scheme = "ardrone"
+    autonomous_takeoff = True
+    """The take-off REF makes the firmware climb to about 1 m by itself (TRANS_TAKEOFF), ignoring PCMD
+    until it hovers: the controller takes over from there."""
 
     def __init__(self, uri: str = "ardrone://192.168.1.1", **options: Any) -> None:
         super().__init__(uri, **options)
@@ -427,6 +436,16 @@ class ArdroneTransport(Transport):
         """True once ``AT*FTRIM`` was sent while the navdata showed the drone on the ground (at open,
         unless vehicle key ``ftrim`` is false); False before, and when the drone was flying at open."""
         return self._flat_trim
+
+    @property
+    def vehicle_limits(self) -> VehicleLimits:
+        """The drone's configured maxima (the vehicle config's ``euler_angle_max``, ``control_vz_max``,
+        ``control_yaw``, sent as AT*CONFIG at open): the PCMD is a fraction of them, clipped to [-1, 1], so
+        no larger command reaches the drone. Its firmware knows no rate limits."""
+        sc = self.scaling
+        vz = sc.control_vz_max / 1000.0
+        return VehicleLimits(theta=sc.euler_angle_max, phi=sc.euler_angle_max, climb=vz, descent=vz,
+                             yaw_rate=sc.control_yaw)
 
     @property
     def link_lost(self) -> bool:

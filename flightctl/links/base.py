@@ -17,7 +17,8 @@ The contract every link keeps (``tests/contract`` checks it against each registe
 * ``health()`` is a copy: changing it changes nothing in the link;
 * ``truth()`` is the simulated vehicle's noise-free state (:class:`~flightctl.messages.Truth`), None on
   a real vehicle; ``autonomous_takeoff`` says whether the vehicle climbs to its take-off height by
-  itself after ``takeoff()`` (MAVLink, CAN) or the controller flies the climb (AR.Drone, simulations);
+  itself after ``takeoff()`` (the AR.Drone's firmware, MAVLink, CAN) or the controller flies the climb
+  (simulations);
 * ``drain_events()`` returns the link's own events since the last call, oldest first, as
   ``(kind, detail)`` pairs (e.g. a flight action confirmed or timed out), and empties them; a link
   with nothing to report returns ``[]``. The loop turns them into flight events every step;
@@ -26,6 +27,10 @@ The contract every link keeps (``tests/contract`` checks it against each registe
 * ``flat_trim`` (read-only) is None on a link whose vehicle has no flat trim (the default), else whether
   the link told the vehicle, while it reported itself on the ground, that it lies level (the AR.Drone's
   ``AT*FTRIM``): False before, True after;
+* ``vehicle_limits`` (read-only) is a :class:`~flightctl.messages.VehicleLimits`: the largest commands
+  the vehicle follows, as far as the link knows them (the AR.Drone's configured ``euler_angle_max``,
+  ``control_vz_max`` and ``control_yaw``; a MAVLink vehicle's climb and descent maxima), None for each
+  one it does not know (the default: all None). ``fly`` narrows the controller's input bounds to them;
 * ``link_lost`` (read-only) is the link's own verdict that the vehicle is not being heard (no navdata
   for the AR.Drone session's timeout, no HEARTBEAT for a MAVLink link's ``heartbeat_timeout``, a
   lockstep step never answered), from what the link already tracks as it reads and sends; False on a
@@ -41,7 +46,7 @@ from dataclasses import replace
 from typing import Any, ClassVar, Literal
 from urllib.parse import parse_qs, urlsplit
 
-from flightctl.messages import Command, LinkHealth, Truth, VehicleState
+from flightctl.messages import Command, LinkHealth, Truth, VehicleLimits, VehicleState
 
 FlightAction = Literal["arm", "takeoff", "land", "emergency"]
 """The flight actions a link takes (``Transport.arm()`` ... ``emergency()``; the ``_action`` hook's names)."""
@@ -155,6 +160,12 @@ class Transport(ABC):
         """Whether the vehicle was told it lies level while it reported itself on the ground (the
         AR.Drone's ``AT*FTRIM``): None on a link whose vehicle has no flat trim (this default)."""
         return None
+
+    @property
+    def vehicle_limits(self) -> VehicleLimits:
+        """The largest commands the vehicle follows, as the link knows them; None where it does not (this
+        default: none known, as for an in-process plant or a simulation)."""
+        return VehicleLimits()
 
     @property
     def link_lost(self) -> bool:

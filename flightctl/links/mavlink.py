@@ -64,7 +64,8 @@ SET_ATTITUDE_TARGET mapping (the paper's command -> MAVLink)
       thrust = 0.5 + 0.5 * v_z_in / descent_max   (v_z_in <  0),  clipped to [0, 1]
 
   with ``climb_max`` = WPNAV_SPEED_UP (2.5 m/s default) and ``descent_max`` = WPNAV_SPEED_DN (1.5 m/s);
-  set both to the vehicle's values. PX4 has no climb-rate thrust: its offboard attitude mode takes
+  set both to the vehicle's values (they are the link's ``vehicle_limits``, so ``fly`` bounds its
+  vertical MPC by the smaller of them). PX4 has no climb-rate thrust: its offboard attitude mode takes
   real normalized thrust, so flying PX4 with this link needs a vehicle-side thrust controller (not
   provided). ``cmd.hover`` sends level attitude, thrust 0.5, zero yaw rate.
 
@@ -99,7 +100,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from flightctl.links.base import FlightAction, LinkError, Transport
-from flightctl.messages import Command, VehicleState
+from flightctl.messages import Command, VehicleLimits, VehicleState
 from flightctl.signing import load_key
 from protocols.connstr import ConnStrError, parse_connstr
 from protocols.mavlink import (
@@ -616,6 +617,13 @@ class MavlinkTransport(Transport):
     def terminated(self) -> bool:
         """True after ``emergency()`` (until ``arm()``) or while the vehicle reports flight termination."""
         return self._emergency or self._system_status == M.MAV_STATE_FLIGHT_TERMINATION
+
+    @property
+    def vehicle_limits(self) -> VehicleLimits:
+        """The climb and descent maxima of the thrust mapping (``climb_max``, ``descent_max``: the vehicle's
+        WPNAV_SPEED_UP / WPNAV_SPEED_DN): a larger v_z_in is clipped to them. The vehicle's angle and rate
+        limits are not known to the link (None)."""
+        return VehicleLimits(climb=self.climb_max, descent=self.descent_max)
 
     @property
     def link_lost(self) -> bool:

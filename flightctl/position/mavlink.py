@@ -4,7 +4,9 @@ CONNSTR is ``udpin:HOST:PORT`` (bind and take whoever sends: a mocap bridge send
 ``udpout:HOST:PORT`` (send a HEARTBEAT each second to HOST:PORT, so that a bridge serving that port
 learns where to send, and take what comes back). Options (query string): ``sigma`` [m] the std used when
 a message sends no covariance (default 0.01), ``max_age`` [s] (0.25), ``clock``
-(auto|monotonic|wall|offset, see :mod:`protocols.mocap`), ``latency`` [s] (0 ; for ``clock=offset``).
+(auto|monotonic|wall|offset, see :mod:`protocols.mocap`), ``latency`` [s] (0 ; for ``clock=offset``), ``yaw``
+(1, the default: the messages' yaw corrects the heading the horizontal loops are closed in; 0: it is not
+used, the heading is the vehicle's own).
 Decoding, frames, time sync and the health counts are :mod:`protocols.mocap`'s; this module is the socket.
 """
 
@@ -22,12 +24,14 @@ from protocols.mavlink import new_codec, parse_datagram
 from protocols.mocap import AcceptedFix, MocapConfig, MocapRejectError, MocapStream, decode_position
 
 _HEARTBEAT_S = 1.0
+YAW_VALUES = {"1": True, "on": True, "true": True, "0": False, "off": False, "false": False}
+"""The values the ``yaw`` option takes."""
 
 
 def parse_position_uri(uri: str) -> tuple[str, MocapConfig]:
     """``mavlink://udpin:127.0.0.1:14560?sigma=0.005`` -> (connstr, config); PositionSourceError if malformed."""
     if not uri.startswith("mavlink://"):
-        raise PositionSourceError(f"{uri!r}: want mavlink://CONNSTR[?sigma=M&max_age=S&clock=C&latency=S]")
+        raise PositionSourceError(f"{uri!r}: want mavlink://CONNSTR[?sigma=M&max_age=S&clock=C&latency=S&yaw=1|0]")
     body, _, query = uri[len("mavlink://"):].partition("?")
     opts: dict[str, Any] = {}
     for k, v in parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query)) if query else []:
@@ -38,8 +42,12 @@ def parse_position_uri(uri: str) -> tuple[str, MocapConfig]:
                 raise PositionSourceError(f"{uri!r}: {k}={v!r} is not a number") from None
         elif k == "clock":
             opts[k] = v
+        elif k == "yaw":
+            if v not in YAW_VALUES:
+                raise PositionSourceError(f"{uri!r}: yaw={v!r}: want 1 or 0 (on or off)")
+            opts[k] = YAW_VALUES[v]
         else:
-            raise PositionSourceError(f"{uri!r}: unknown option {k!r} (sigma, max_age, clock, latency)")
+            raise PositionSourceError(f"{uri!r}: unknown option {k!r} (sigma, max_age, clock, latency, yaw)")
     try:
         cfg = MocapConfig(**opts)
         parse_connstr(body, kinds=("udpin", "udpout"))
@@ -99,7 +107,7 @@ class MavlinkPositionSource(PositionSource):
         with contextlib.suppress(OSError):
             self._sock.sendto(bytes(msg.pack(c)), (self.conn.host, self.conn.port))
 
-    def poll(self) -> list[AcceptedFix]:
+    def _poll(self) -> list[AcceptedFix]:
         s = self._sock
         if s is None:
             return []
