@@ -93,8 +93,8 @@ def test_ten_minutes_of_ten_events_a_second_reach_the_live_view_in_bounded_memor
     def settled() -> None:
         """The live view has caught up with the loop (lockstep: the loop may wait for it); a record its
         full queue dropped counts as handled (events are never dropped)."""
-        wait_until(lambda: pub.stats.steps + pub.stats.dropped >= periods[0], 120.0,
-                   "the live view to catch up with the loop")
+        wait_until(lambda: pub.stats.steps + pub.stats.dropped >= periods[0] and not pub._q, 120.0,  # noqa: SLF001
+                   "the live view to catch up with the loop (its queue empty: what waits there is not growth)")
 
     def stop() -> bool:  # on the loop thread after every period
         periods[0] += 1
