@@ -117,7 +117,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-from flightctl.config import check_keys, config_file
+from flightctl.config import check_keys, config_file, load_toml
 from flightctl.links.base import FlightAction, LinkError, Transport
 from flightctl.messages import Command, VehicleLimits, VehicleState
 from protocols.ardrone.at import AtCommand, Ftrim, Pcmd, PcmdFlag
@@ -142,9 +142,12 @@ SESSION_DEFAULTS: dict[str, int] = {"ack_timeout_us": 250_000, "config_retries":
 up to 12 times (a repeated CONFIG or CTRL is harmless); ``session=`` options override them."""
 CLOSE_REF_CYCLES = 3
 """Cycles a land or emergency REF still unconfirmed goes out in when the link is closed."""
-MAX_DR_GAP_S = 5.0
-"""Default bound [s] of a navdata gap the dead reckoning is carried across (vehicle key ``dr_max_gap_s``):
-``failsafe.land_timeout`` of flight.toml, after which a flight without state lands anyway."""
+def land_timeout() -> float:
+    """``[failsafe] land_timeout`` of flight.toml [s]: a flight without vehicle state lands after it, so
+    that is also the longest navdata gap the dead reckoning is carried across (the default of the vehicle
+    key ``dr_max_gap_s``): one fact, in one file."""
+    root = load_toml(config_file("flight.toml"))
+    return root.sub("failsafe", required=False).number("land_timeout", 5.0, lo=0.1, hi=120.0)
 DR_GAP_COUNT_S = 0.2
 """A dead-reckoning step longer than this [s] counts as a gap in ``dr_gaps_bridged`` (a few lost packets do not)."""
 REORDER_WINDOW_S = 1.0
@@ -258,9 +261,9 @@ def navdata_to_state(
 VEHICLE_KEYS: dict[str, tuple[str, ...]] = {
     "ardrone": ("euler_angle_max", "control_vz_max", "control_yaw", "altitude_max", "navdata_demo", "ftrim",
                 "ref_confirm_timeout_s", "at_period_s", "link_delay_ms", "dr_max_gap_s"),
-    # [link] and [failsafe] document the drone's defaults; the URI and flight.toml set what is used
+    # [link] documents the drone's defaults; the URI sets what is used. Failsafe thresholds are the
+    # runtime's, in flight.toml only (a [failsafe] table here is refused: two thresholds would disagree)
     "link": ("host", "at_port", "navdata_port", "local_navdata_port", "connect_timeout_s", "config_timeout_s"),
-    "failsafe": ("navdata_timeout_s", "low_battery_pct"),
 }
 """The tables of ``ardrone2.toml`` and their keys; any other key is a ConfigError."""
 
@@ -350,7 +353,7 @@ class ArdroneTransport(Transport):
         try:
             self.ref_confirm_timeout = float(self.vehicle.get("ref_confirm_timeout_s", 5.0))
             self.at_period = float(self.vehicle.get("at_period_s", 0.02))
-            self.dr_max_gap = float(self.vehicle.get("dr_max_gap_s", MAX_DR_GAP_S))
+            self.dr_max_gap = float(self.vehicle.get("dr_max_gap_s", land_timeout()))
         except (TypeError, ValueError) as exc:
             raise LinkError(f"{uri!r}: bad vehicle config: {exc}") from exc
         if not (math.isfinite(self.dr_max_gap) and 0 < self.dr_max_gap <= 60.0):
