@@ -76,7 +76,7 @@ from flightctl.gcs.mission_protocol import (
     items_from_mission,
 )
 from flightctl.gcs.server import GcsServer
-from flightctl.messages import FlightState, Setpoint
+from flightctl.messages import FlightState, Setpoint, VehicleLimits
 from flightctl.runtime.clock import Clock
 from flightctl.runtime.flight import (
     COM_DL_LOSS_T,
@@ -137,6 +137,8 @@ class BridgeAutopilot(Protocol):
     def initialized(self) -> bool: ...
     @property
     def fusion(self) -> Fusion | None: ...
+    @property
+    def vehicle_limits(self) -> VehicleLimits | None: ...
     def fused_position(self) -> tuple[float, float, float]: ...
     def set_fuzzy_gain(self, gain: float) -> None: ...
     def replace_mpc(self, loop: str, mpc: LoopMPC) -> None: ...
@@ -257,9 +259,14 @@ def param_table(sup: FlightSupervisor, autopilot: BridgeAutopilot) -> dict[str, 
         m = autopilot.mpcs[loop]
         t[f"MPC_{ax}_N"] = ParamSpec(float(m.cfg.N), 2.0, 50.0, integer=True)
         t[f"MPC_{ax}_Q"] = ParamSpec(m.cfg.Q, 0.01, 10000.0)
+    vl = autopilot.vehicle_limits
+    vehicle = {"X": vl.theta, "Y": vl.phi, "Z": vl.v_z} if vl is not None else {}
     for ax, loop in AXIS_LOOP.items():
         cfg = autopilot.mpcs[loop].cfg
         (ulo, uhi), (dlo, dhi), (plo, phi) = _LIMITS[ax]
+        own = vehicle.get(ax)
+        if own is not None:  # never wider than what the vehicle follows (fly narrowed the bound to it)
+            uhi = min(uhi, own)
         t[f"MPC_{ax}_UMAX"] = _spec(cfg.u_max, ulo, uhi)
         t[f"MPC_{ax}_DUMAX"] = _spec(cfg.du_max if math.isfinite(cfg.du_max) else 0.0, dlo, dhi)
         t[f"MPC_{ax}_PMAX"] = _spec(_pmax(ax, cfg), plo, phi)

@@ -190,3 +190,18 @@ def test_failsafe_timeouts_that_would_skip_the_hover_stage_are_denied():
     finally:
         bridge.close()
         link.close()
+
+
+def test_a_ground_station_cannot_widen_a_bound_past_the_vehicles_own() -> None:
+    import tomllib
+
+    from flightctl.messages import VehicleLimits
+
+    with (configs_dir() / "paper.toml").open("rb") as fh:
+        data = tomllib.load(fh)
+    ap = Autopilot(read_autopilot_config(Section(data, configs_dir() / "paper.toml"), "hybrid", T=T))
+    ap.fly_vehicle(VehicleLimits(theta=0.3, phi=0.3, climb=1.0, descent=1.0))
+    sup = FlightSupervisor(read_flight_config(), None, autonomous_takeoff=False, gcs_mode=True)
+    table = param_table(sup, ap)
+    assert (table["MPC_X_UMAX"].value, table["MPC_X_UMAX"].hi) == (pytest.approx(0.3), pytest.approx(0.3))
+    assert table["MPC_Y_UMAX"].hi == pytest.approx(0.3) and table["MPC_Z_UMAX"].hi == pytest.approx(1.0)
