@@ -21,6 +21,9 @@ COMMAND_LINE = "<command line>"
 NO_BLAS = frozenset({"config"})
 """Commands that run no numerics (no BLAS thread limit: ``config show`` only loads the config readers)."""
 
+LINK_HELP = ("the vehicle link: ardrone://HOST[?at=5556&navdata=5554], mavlink://CONNSTR "
+             "(e.g. mavlink://udpin:0.0.0.0:14540), can://INTERFACE/CHANNEL, sitl://HOST:PORT (lockstep), inproc://")
+"""Every registered link scheme (``flightctl.links.REGISTRY``; a test keeps the two in step)."""
 LIVE_ADDRESS = "127.0.0.1:8765"  # flightctl.logs.live.DEFAULT_ADDRESS (not imported: it loads the log writer)
 
 
@@ -424,7 +427,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.set_defaults(func=cmd_analyze)
 
     f = sub.add_parser("fly", help="fly a vehicle over a link (wall-clock paced)")
-    f.add_argument("--link", required=True, help="ardrone://HOST[?at=5556&navdata=5554] or inproc://")
+    f.add_argument("--link", required=True, help=LINK_HELP)
     f.add_argument("--mission", help="mission: a name in the configs' missions/ or a .toml path")
     f.add_argument("--rate", type=float, help="loop rate [Hz] (default flight.toml)")
     f.add_argument("--realtime-priority", type=int, metavar="N",
@@ -454,8 +457,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     pf = sub.add_parser("preflight", help="connect, run the pre-flight checks without arming, print them "
                                          "(exit 0: all pass, 1: one fails)")
-    pf.add_argument("--link", required=True, help="a link URI, as for fly (ardrone://, mavlink://, can://, sitl://, "
-                                                  "inproc://)")
+    pf.add_argument("--link", required=True, help=LINK_HELP)
     pf.add_argument("--position", metavar="URI", help="the position source, as for fly --position")
     pf.add_argument("--wait", type=float, default=2.0, metavar="S", help="listen this long first [s] (default 2)")
     pf.add_argument("--json", metavar="FILE|-")
