@@ -246,8 +246,48 @@ def cmd_fly(args: argparse.Namespace) -> int:
     return 0 if doc["final_state"] in ("LANDED",) else 1
 
 
+# the options of `flightctl sitl` with their defaults, and the faces each one applies to
+_SITL_OPTIONS: dict[str, tuple[Any, tuple[str, ...]]] = {
+    "host": ("127.0.0.1", ("--ardrone", "--lockstep")),
+    "at_port": (5556, ("--ardrone",)),
+    "navdata_port": (5554, ("--ardrone",)),
+    "full": (False, ("--ardrone",)),
+    "plant": ("linear", ("--ardrone", "--lockstep")),
+    "spin": (None, ("--lockstep",)),
+    "mavlink_key": (None, ("--mavlink-vehicle",)),
+    "impair": (None, ("--ardrone", "--mavlink-vehicle")),
+    "truth_log": (None, ("--ardrone",)),
+    "velocity_bias": (None, ("--ardrone",)),
+    "mocap": (None, ("--ardrone",)),
+    "mocap_rate": (100.0, ("--ardrone",)),
+    "mocap_noise": (0.0, ("--ardrone",)),
+    "mocap_latency": (0.0, ("--ardrone",)),
+    "mocap_dropout": (0.0, ("--ardrone",)),
+}
+
+
+def sitl_face_problem(args: argparse.Namespace) -> str:
+    """Why the ``sitl`` options cannot be run ("" when they can): exactly one face, and no option of
+    another face (never silently ignored)."""
+    faces = [name for name, given in (("--ardrone", args.ardrone), ("--lockstep", args.lockstep is not None),
+                                      ("--mavlink-vehicle", args.mavlink_vehicle is not None),
+                                      ("--can", args.can is not None)) if given]
+    if not faces:
+        return "choose a face: --ardrone, --lockstep PORT, --mavlink-vehicle CONNSTR or --can IF/CH"
+    if len(faces) > 1:
+        return f"one face at a time: {' and '.join(faces)} given"
+    for key, (default, applies) in _SITL_OPTIONS.items():
+        if getattr(args, key) != default and faces[0] not in applies:
+            return f"--{key.replace('_', '-')} does not apply to {faces[0]} (it is for {', '.join(applies)})"
+    return ""
+
+
 def cmd_sitl(args: argparse.Namespace) -> int:
     """Run the SITL drone as its own program (sitl imports nothing from flightctl)."""
+    problem = sitl_face_problem(args)
+    if problem:
+        print(f"flightctl sitl: {problem}", file=sys.stderr)
+        return 2
     if args.lockstep is not None:
         cmd = [sys.executable, "-m", "sitl.lockstep", "--host", args.host, "--port", str(args.lockstep),
                "--plant", args.plant] + (["--seed", str(args.seed)] if args.seed is not None else [])
@@ -259,7 +299,7 @@ def cmd_sitl(args: argparse.Namespace) -> int:
         cmd = [sys.executable, "-m", "sitl.mavlink_vehicle", args.mavlink_vehicle, *seed]
         if args.mavlink_key:
             cmd += ["--mavlink-key", args.mavlink_key]
-        if getattr(args, "impair", None):  # the `sitl` subcommand's --impair (shared with --ardrone)
+        if args.impair:  # shared with --ardrone
             cmd += ["--impair", args.impair]
     elif args.can is not None:
         cmd = [sys.executable, "-m", "sitl.can_vehicle", "--can", args.can, *seed]
@@ -277,9 +317,7 @@ def cmd_sitl(args: argparse.Namespace) -> int:
         if args.mocap:
             cmd += ["--mocap", args.mocap, "--mocap-rate", str(args.mocap_rate), "--mocap-noise", str(args.mocap_noise),
                     "--mocap-latency", str(args.mocap_latency), "--mocap-dropout", str(args.mocap_dropout)]
-    else:
-        print("flightctl sitl: choose a face: --ardrone, --lockstep PORT, --mavlink-vehicle CONNSTR or --can IF/CH",
-              file=sys.stderr)
+    else:  # (sitl_face_problem said so already)
         return 2
     return _run_sitl_child(cmd)
 
