@@ -82,6 +82,24 @@ class ConfigError(ValueError):
         super().__init__(f"{file}: {key}: {problem}")
 
 
+def _dotted(tree: Mapping[str, Any], prefix: str = "") -> set[str]:
+    out: set[str] = set()
+    for k, v in tree.items():
+        key = f"{prefix}{k}"
+        out |= _dotted(v, key + ".") if isinstance(v, Mapping) else {key}
+    return out
+
+
+def blame_overrides(exc: ConfigError, *sources: tuple[Mapping[str, Any] | None, str | Path]) -> ConfigError:
+    """``exc`` (raised reading a merged paper.toml) blamed on where the bad value came from: the first
+    of ``sources`` (``(overrides, where)``: ``--set`` and the command line, a scenario's
+    ``[overrides]`` and its file) that set ``exc.key``; ``exc`` itself when none did (the file's own)."""
+    for overrides, where in sources:
+        if overrides and exc.key in _dotted(overrides):
+            return ConfigError(where, exc.key, exc.problem)
+    return exc
+
+
 def unknown_key(file: str | Path, key: str, known: Iterable[str]) -> ConfigError:
     """The error for an unknown dotted ``key``: names the nearest of ``known`` (the valid names at
     that level, difflib) or, when none is close, lists them."""

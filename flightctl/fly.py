@@ -17,7 +17,16 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from flightctl.config import Section, check_paper_overrides, config_file, paper_config, paper_data, paper_path
+from flightctl.config import (
+    ConfigError,
+    Section,
+    blame_overrides,
+    check_paper_overrides,
+    config_file,
+    paper_config,
+    paper_data,
+    paper_path,
+)
 from flightctl.control.hybrid import Autopilot, read_autopilot_config
 from flightctl.links import Transport, open_link
 from flightctl.messages import HOVER_COMMAND, FlightState, Severity
@@ -445,7 +454,10 @@ def _controller(controller: str, overrides: dict[str, Any] | None, T: float) -> 
     if overrides:
         check_paper_overrides(overrides, "<overrides>")
         paper = Section(deep_merge(paper.raw(), overrides), paper_path())
-    ap_cfg = read_autopilot_config(paper, controller, T=T)
+    try:
+        ap_cfg = read_autopilot_config(paper, controller, T=T)
+    except ConfigError as exc:  # a value from fly --set is blamed on the command line, not on paper.toml
+        raise blame_overrides(exc, (overrides, "<command line> --set")) from None
     autopilot = Autopilot(ap_cfg)
     autopilot.fis.precompute()
     return paper, ap_cfg, autopilot

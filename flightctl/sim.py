@@ -8,7 +8,15 @@ from typing import Any
 
 import numpy as np
 
-from flightctl.config import ConfigError, Section, check_paper_overrides, config_file, paper_data, paper_path
+from flightctl.config import (
+    ConfigError,
+    Section,
+    blame_overrides,
+    check_paper_overrides,
+    config_file,
+    paper_data,
+    paper_path,
+)
 from flightctl.control.hybrid import Autopilot, AutopilotConfig, read_autopilot_config
 from flightctl.links.inproc import InprocTransport
 from flightctl.metrics import tracking_metrics
@@ -90,7 +98,11 @@ def build(scenario: Scenario, controller: str | None = None, seed: int | None = 
         check_paper_overrides(overrides, "<overrides>")
         data = deep_merge(data, overrides)
     root = Section(data, paper_path())
-    cfg = read_autopilot_config(root, controller or scenario.controller)
+    try:
+        cfg = read_autopilot_config(root, controller or scenario.controller)
+    except ConfigError as exc:  # a value from --set or the scenario is blamed on them, not on paper.toml
+        raise blame_overrides(exc, (overrides, "<command line> --set"),
+                              (scenario.overrides, f"{scenario.file} [overrides]")) from None
     popts = dict(scenario.plant)
     if plant_overrides:
         check_plant_options(plant_overrides, "<plant overrides>")

@@ -60,6 +60,9 @@ def provenance(cols: dict[str, list[Any]], n: int) -> dict[str, Any]:
 
 def campaign_report(out_dir: str | Path, plot_dir: str | Path | None = None) -> tuple[dict[str, Any], str]:
     out = Path(out_dir)
+    if not (out / "campaign.json").is_file():
+        what = "does not exist" if not out.exists() else "holds no campaign (no campaign.json)"
+        raise ValueError(f"{out}: {what}; make one with `flightctl campaign run NAME --out {out}`")
     meta = json.loads((out / "campaign.json").read_text(encoding="utf-8"))
     from flightctl.campaign.spec import DEFAULT_REPORT_METRICS, metric_column
 

@@ -95,7 +95,8 @@ def test_cli_sim_json_on_stdout_and_human_lines_on_stderr(tmp_path):
 def test_cli_bad_config_value_names_file_key_and_range():
     p = _cli("sim", "--scenario", "hover", "--duration", "1", "--set", "mpc.pitch.N=0")
     assert p.returncode == 2
-    assert "paper.toml" in p.stderr and "mpc.pitch.N" in p.stderr and "[1, 200]" in p.stderr
+    # the value came from the command line: that is where it is blamed, with the key and its range
+    assert "<command line> --set" in p.stderr and "mpc.pitch.N" in p.stderr and "[1, 200]" in p.stderr
 
 
 def test_cli_unknown_scenario_is_a_clear_error():

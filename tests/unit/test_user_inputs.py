@@ -218,3 +218,21 @@ def test_config_show_checks_a_users_own_scenario_and_survives_a_syntax_error(
     assert "scenario.duration: unknown key; did you mean scenario.duration_s?" in errors["scenarios/mine.toml"]
     assert not [s for s in doc["settings"] if s["file"] == "flight.toml"]
     assert "2 config files have errors" in err
+
+
+def test_a_bad_set_value_is_blamed_on_the_command_line_not_the_shipped_file(capsys):
+    from flightctl.cli import main
+
+    assert main(["sim", "--scenario", "hover", "--duration", "1", "--set", "mpc.pitch.Q=-5"]) == 2
+    err = capsys.readouterr().err
+    assert "<command line> --set: mpc.pitch.Q: -5" in err and "paper.toml" not in err
+
+
+def test_a_campaign_report_of_an_empty_folder_says_what_is_missing(tmp_path, capsys):
+    from flightctl.cli import main
+
+    assert main(["campaign", "report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "holds no campaign (no campaign.json)" in err and "Errno" not in err
+    assert main(["campaign", "report", str(tmp_path / "nothing")]) == 2
+    assert "does not exist" in capsys.readouterr().err
