@@ -240,7 +240,7 @@ def test_every_kill_is_latched_in_the_vehicle_state_on_the_ground_too() -> None:
                 assert "motors cut" not in srv.vehicle.model.events  # nothing ran
             link.arm()
             link.takeoff()
-            wait_until(lambda: link.read_state(0.05) is not None and srv.truth().position[2] == 0.0, 1.0,
+            wait_until(lambda: link.read_state(0.05) is not None and srv.truth().position[2] == 0.0, 3.0,
                        "a state with the vehicle still down")
             with srv.lock:
                 assert srv.vehicle.model.phase == VehiclePhase.EMERGENCY

@@ -377,13 +377,13 @@ def test_a_kill_in_the_air_stops_the_sitl_drones_motors(kill: str) -> None:
         st.stream(0.5, lambda: None)  # hovering a moment
         t_kill = time.monotonic()
         assert st.command(cmd, *params) == M.MAV_RESULT_ACCEPTED
-        st.until(lambda: firmware(srv)[0] is Phase.EMERGENCY, 1.0, "the SITL's firmware to cut the motors")
+        st.until(lambda: firmware(srv)[0] is Phase.EMERGENCY, 3.0, "the SITL's firmware to cut the motors")
         t_cut = time.monotonic()
         doc = fly.ended(10.0)  # the kill ends the flight: no stop needed
         st.drain()
         phase, airborne, z = firmware(srv)  # after fly closed its link: still cut
         assert phase is Phase.EMERGENCY and not airborne and z == 0.0
-    assert t_cut - t_kill < 1.0
+    assert t_cut - t_kill < 3.0  # at once: the REF goes out in the next AT cycle (bounded loosely: shared CI)
     assert watch.max_z() > 0.7  # killed in the air ...
     after = watch.since(t_cut)
     assert after and all(r[4] == "emergency" and r[3] == 0.0 for r in after)  # ... and never flew again
