@@ -182,23 +182,29 @@ def _fly_config(args: argparse.Namespace) -> Any:
     return fc
 
 
+def _connection_failed(exc: Exception, json_to: str | None) -> int:
+    """A link or a position source that could not be opened or used: one line, the JSON error, exit 3."""
+    from flightctl.position import PositionSourceError
+    from flightctl.report import error_doc
+
+    position = isinstance(exc, PositionSourceError)
+    kind, what = ("position", "position source error") if position else ("link", "link error")
+    print(f"flightctl: {what}: {exc}", file=sys.stderr)
+    error_doc(kind, str(exc), json_to)
+    return 3
+
+
 def cmd_preflight(args: argparse.Namespace) -> int:
     """Connect, run the pre-flight checks without arming, print them; 0 when all pass, 1 when one fails."""
     from flightctl.fly import run_preflight
     from flightctl.links import LinkError
     from flightctl.position import PositionSourceError
-    from flightctl.report import emit, error_doc
+    from flightctl.report import emit
 
     try:
         doc = run_preflight(args.link, args.position, wait=args.wait)
-    except LinkError as exc:
-        print(f"flightctl: link error: {exc}", file=sys.stderr)
-        error_doc("link", str(exc), args.json)
-        return 3
-    except PositionSourceError as exc:
-        print(f"flightctl: position source error: {exc}", file=sys.stderr)
-        error_doc("position", str(exc), args.json)
-        return 3
+    except (LinkError, PositionSourceError) as exc:
+        return _connection_failed(exc, args.json)
     lines = [f"{'PASS' if c['ok'] else 'FAIL'}  {c['name']:<16}{c['detail']}" for c in doc["checks"]]
     lines.append(f"preflight {'ok' if doc['ok'] else 'FAILED'}: {args.link}")
     emit(doc, "\n".join(lines), args.json)
@@ -234,14 +240,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         print(f"\nflightctl: {exc}", file=sys.stderr)
         error_doc("aborted", str(exc), args.json)
         return 128 + exc.signum
-    except LinkError as exc:
-        print(f"flightctl: link error: {exc}", file=sys.stderr)
-        error_doc("link", str(exc), args.json)
-        return 3
-    except PositionSourceError as exc:
-        print(f"flightctl: position source error: {exc}", file=sys.stderr)
-        error_doc("position", str(exc), args.json)
-        return 3
+    except (LinkError, PositionSourceError) as exc:
+        return _connection_failed(exc, args.json)
     emit(doc, fly_summary(doc), args.json)
     return 0 if doc["final_state"] in ("LANDED",) else 1
 

@@ -11,6 +11,8 @@ import time
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
 
+from flightctl.links.base import Transport
+from flightctl.messages import HOVER_COMMAND, Command, VehicleState
 from sitl.server import ArdroneServer
 
 T = TypeVar("T")
@@ -56,3 +58,20 @@ def sitl_drone(seed: int = 1, **options: Any) -> Iterator[ArdroneServer]:
 def ardrone_uri(srv: ArdroneServer, tail: str = "") -> str:
     """``ardrone://`` to the SITL drone ``srv`` (``tail``: appended to the navdata option, e.g. ``,demo``)."""
     return f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}{tail}"
+
+
+def run_until(link: Transport, seconds: float, until: Callable[[VehicleState], bool], what: str,
+              cmd: Command | None = HOVER_COMMAND) -> VehicleState:
+    """Read ``link`` (and send ``cmd``, unless None) every ~20 ms until ``until(state)``, and return that
+    state; AssertionError naming ``what`` and the last state after ``seconds``."""
+    last = None
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        st = link.read_state(0.02)
+        if st is not None:
+            last = st
+            if until(st):
+                return st
+        if cmd is not None:
+            link.send(cmd)
+    raise AssertionError(f"timed out after {seconds:g} s waiting for {what} (last state: {last})")

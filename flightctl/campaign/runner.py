@@ -76,8 +76,9 @@ _SESSION_KEYS = ("started", "finished", "flightctl_version", "git_revision", "ma
 
 
 def prepare(c: Campaign, out: Path, resume: bool, n_runs: int, executor: Executor) -> dict[str, Any]:
-    """``campaign.json`` for this session: a new one, or (``resume``) the one in ``out`` with this session
-    added to its ``sessions``; ConfigError when ``out`` holds another campaign, or one without ``--resume``."""
+    """``campaign.json`` for this run: a new one, or (``resume``) the one in ``out`` with this run added
+    to its ``sessions`` (each run of ``campaign run`` on the folder: revision, machine, executor, runs);
+    ConfigError when ``out`` holds another campaign, or one without ``--resume``."""
     meta_file = _meta_path(out)
     old: dict[str, Any] | None = None
     if meta_file.exists():

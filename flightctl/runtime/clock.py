@@ -12,6 +12,7 @@ from __future__ import annotations
 import threading
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 
 __all__ = ["Clock", "LockstepClock", "LoopSleep", "WallClock"]
 
@@ -79,20 +80,7 @@ class LoopSleep:
         without such a sleep (a loop that does not sleep is late every step, or not stepping)."""
         if self.room(need_s):
             return True
-        end = time.monotonic() + timeout_s
-        self._count_waiting(+1)
-        try:
-            while not self.room(need_s):
-                left = end - time.monotonic()
-                if left <= 0.0:
-                    return False
-                if self._asleep.is_set():  # this sleep is too short, or ending: wait for the next one
-                    time.sleep(min(left, max(self.until - time.monotonic(), 0.0) + 1e-4))
-                else:
-                    self._asleep.wait(left)
-            return True
-        finally:
-            self._count_waiting(-1)
+        return self._wait(lambda: self.room(need_s), timeout_s)  # a sleep too short or ending: the next
 
     def wait_next(self, timeout_s: float) -> bool:
         """Wait for the loop's next sleep to begin (not the one under way); False after ``timeout_s``.
@@ -100,14 +88,19 @@ class LoopSleep:
         if not self.paced:
             return True
         n = self.sleeps
+        return self._wait(lambda: self.sleeps != n, timeout_s)
+
+    def _wait(self, done: Callable[[], bool], timeout_s: float) -> bool:
+        """Until ``done()``: through a sleep under way to its end (``until``), or for the next one to begin;
+        False after ``timeout_s``."""
         end = time.monotonic() + timeout_s
         self._count_waiting(+1)
         try:
-            while self.sleeps == n:
+            while not done():
                 left = end - time.monotonic()
                 if left <= 0.0:
                     return False
-                if self._asleep.is_set():  # the sleep under way ends at ``until``
+                if self._asleep.is_set():
                     time.sleep(min(left, max(self.until - time.monotonic(), 0.0) + 1e-4))
                 else:
                     self._asleep.wait(left)

@@ -10,19 +10,17 @@ from __future__ import annotations
 
 import time
 import uuid
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from helpers import ardrone_uri, sitl_drone, wait_until
+from helpers import ardrone_uri, run_until, sitl_drone, wait_until
 
 from flightctl.links.ardrone import ArdroneTransport
-from flightctl.links.base import Transport
 from flightctl.links.can import CanTransport
 from flightctl.links.mavlink import MavlinkTransport
 from flightctl.links.sitl import SitlTransport
 from flightctl.logs.review import read_truth
-from flightctl.messages import Command, VehicleState
+from flightctl.messages import HOVER_COMMAND, Command, VehicleState
 from protocols import hil
 from protocols.ardrone.navdata import DroneState
 from protocols.can import Phase as CanPhase
@@ -34,30 +32,13 @@ from sitl.mavlink_vehicle import MavlinkVehicleServer
 from sitl.vehicle_model import VehiclePhase
 
 M = mavlink2
-HOVER = Command(0, 0.0, 0.0, 0.0, hover=True)
+HOVER = HOVER_COMMAND
 AIRBORNE_M = 0.6
 """[m] the height a vehicle is killed at (every face's take-off goes to about 1 m)."""
 
 
 def airborne(s: VehicleState) -> bool:
     return s.flying and not s.landed and s.position[2] > AIRBORNE_M
-
-
-def run_until(link: Transport, seconds: float, until: Callable[[VehicleState], bool], what: str,
-              cmd: Command | None = HOVER) -> VehicleState:
-    """Read (and send ``cmd``, unless None) every ~20 ms until ``until(state)``; AssertionError naming
-    ``what`` and the last state after ``seconds``."""
-    last = None
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        st = link.read_state(0.02)
-        if st is not None:
-            last = st
-            if until(st):
-                return st
-        if cmd is not None:
-            link.send(cmd)
-    raise AssertionError(f"timed out after {seconds:g} s waiting for {what} (last state: {last})")
 
 
 def killed(s: VehicleState) -> bool:

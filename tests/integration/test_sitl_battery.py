@@ -16,17 +16,17 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
-from helpers import ardrone_uri, sitl_drone, wait_until
+from helpers import ardrone_uri, run_until, sitl_drone, wait_until
 
 from flightctl.links.ardrone import ArdroneTransport
 from flightctl.links.base import Transport
 from flightctl.links.can import CanTransport
 from flightctl.links.mavlink import MavlinkTransport
-from flightctl.messages import Command, VehicleState
+from flightctl.messages import HOVER_COMMAND, Command, VehicleState
 from sitl.can_vehicle import CanVehicleServer
 from sitl.config import CONFIG_DIR_ENV
 from sitl.mavlink_vehicle import MavlinkVehicleServer
@@ -35,7 +35,7 @@ START_PCT = 10.0
 DRAIN_PCT_S = 1.5
 """[%/s] fast, so that a few seconds in the air show it through the faces' whole-percent fields."""
 AIRBORNE_S = 3.0
-HOVER = Command(0, 0.0, 0.0, 0.0, hover=True)
+HOVER = HOVER_COMMAND
 RUN_TIMEOUT_S = 60.0
 
 
@@ -50,20 +50,20 @@ def config_dir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     return d
 
 
-def run_until(link: Transport, seconds: float, until: Callable[[VehicleState], bool], what: str,
-              cmd: Command | None = HOVER) -> VehicleState:
-    """Read (and send ``cmd``, unless None) every ~20 ms until ``until(state)``."""
-    last = None
-    end = time.monotonic() + seconds
+def airborne_battery(link: Transport, srv: Any) -> tuple[list[tuple[float, float]], list[float]]:
+    """For AIRBORNE_S: the vehicle model's (time [s], battery [%]) in the air, and what the link reported."""
+    samples: list[tuple[float, float]] = []
+    reported: list[float] = []
+    end = time.monotonic() + AIRBORNE_S
     while time.monotonic() < end:
         st = link.read_state(0.02)
         if st is not None:
-            last = st
-            if until(st):
-                return st
-        if cmd is not None:
-            link.send(cmd)
-    raise AssertionError(f"timed out after {seconds:g} s waiting for {what} (last state: {last})")
+            reported.append(st.battery_pct)
+            with srv.lock:
+                md = srv.vehicle.model
+                assert md.airborne and md._t_us is not None
+                samples.append((md._t_us / 1e6, md.battery_pct))
+    return samples, reported
 
 
 def airborne(s: VehicleState) -> bool:
@@ -141,16 +141,7 @@ def test_mavlink_sys_status_and_battery_status_from_the_config_folder_and_their_
             link.arm()
             link.takeoff()
             run_until(link, 8.0, airborne, "the vehicle's own take-off", cmd=None)
-            samples, reported = [], []
-            end = time.monotonic() + AIRBORNE_S
-            while time.monotonic() < end:
-                st = link.read_state(0.02)
-                if st is not None:
-                    reported.append(st.battery_pct)
-                    with srv.lock:
-                        md = srv.vehicle.model
-                        assert md.airborne and md._t_us is not None
-                        samples.append((md._t_us / 1e6, md.battery_pct))
+            samples, reported = airborne_battery(link, srv)
             assert_drains(samples, reported)
             assert link._sys_battery is not None and abs(link._sys_battery - reported[-1]) <= 1
     finally:
@@ -170,16 +161,7 @@ def test_can_status_battery_from_the_config_folder_and_its_drain(config_dir: Pat
             assert link.last_status is not None and link.last_status.battery_pct == 10
             link.takeoff()
             run_until(link, 8.0, airborne, "the vehicle's own take-off", cmd=None)
-            samples, reported = [], []
-            end = time.monotonic() + AIRBORNE_S
-            while time.monotonic() < end:
-                st = link.read_state(0.02)
-                if st is not None:
-                    reported.append(st.battery_pct)
-                    with srv.lock:
-                        md = srv.vehicle.model
-                        assert md.airborne and md._t_us is not None
-                        samples.append((md._t_us / 1e6, md.battery_pct))
+            samples, reported = airborne_battery(link, srv)
             assert_drains(samples, reported)
     finally:
         srv.stop()
