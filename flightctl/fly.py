@@ -616,7 +616,7 @@ def status_line(sup: FlightSupervisor, rec: StepRecord, loop: Loop) -> str:
         pos = m.position if m is not None else (float("nan"),) * 3
     sp = rec.setpoint
     err = float(np.linalg.norm(np.array([sp.x, sp.y, sp.z]) - np.array(pos)))
-    c = loop.stats.compute_us.last if loop.stats.compute_us.count else 0.0
+    c = loop.stats.last_compute_us
     return (f"[{rec.t:6.1f} s] {sup.state.value:<10} pos ({pos[0]:+.2f}, {pos[1]:+.2f}, {pos[2]:+.2f}) m "
             f"err {err:.2f} m  step {c:.0f} us  overruns {loop.stats.overruns}")
 

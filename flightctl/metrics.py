@@ -151,15 +151,16 @@ class LogHistogram:
     values are skipped, as :func:`percentile_summary` skips them.
     """
 
-    __slots__ = ("lo", "hi", "per_decade", "n_bins", "bins", "under", "over", "count", "min", "max", "sum", "last",
-                 "_scale", "_log_lo")
+    __slots__ = ("lo", "hi", "per_decade", "n_bins", "_bins", "_batch_bins", "under", "over", "count", "min", "max",
+                 "sum", "last", "_scale", "_log_lo")
 
     def __init__(self, lo: float = 1.0, hi: float = 1e7, per_decade: int = 200) -> None:
         if not (0.0 < lo < hi) or per_decade < 1:
             raise ValueError("LogHistogram needs 0 < lo < hi and per_decade >= 1")
         self.lo, self.hi, self.per_decade = float(lo), float(hi), int(per_decade)
         self.n_bins = int(math.ceil(math.log10(hi / lo) * per_decade))
-        self.bins = [0] * self.n_bins
+        self._bins = [0] * self.n_bins  # the counts of add()
+        self._batch_bins: np.ndarray | None = None  # the counts of add_many()
         self.under = 0
         self.over = 0
         self.count = 0
@@ -192,7 +193,48 @@ class LogHistogram:
         else:
             k = int((_log10(x) - self._log_lo) * self._scale)
             n = self.n_bins
-            self.bins[k if k < n else n - 1] += 1
+            self._bins[k if k < n else n - 1] += 1
+
+    def add_many(self, values: Sequence[float] | np.ndarray) -> None:
+        """Add each of ``values`` (as many :meth:`add` calls would, in one pass over an array): the same counts,
+        bins, min, max and ``last``; the sum is numpy's (pairwise), so ``mean`` may differ from the one of
+        single adds in its last bits. A loop that times every period buffers its values and adds them here."""
+        x = np.asarray(values, dtype=float)
+        if x.ndim != 1:
+            x = x.ravel()
+        if not np.isfinite(x).all():
+            x = x[np.isfinite(x)]
+        if x.size == 0:
+            return
+        self.last = float(x[-1])
+        self.count += int(x.size)
+        self.sum += float(x.sum())
+        lo_x, hi_x = float(x.min()), float(x.max())
+        if lo_x < self.min:
+            self.min = lo_x
+        if hi_x > self.max:
+            self.max = hi_x
+        under = x < self.lo
+        over = x >= self.hi
+        self.under += int(np.count_nonzero(under))
+        self.over += int(np.count_nonzero(over))
+        mid = x[~(under | over)]
+        if mid.size:
+            # as add(): int() of a non-negative float is its floor
+            k = ((np.log10(mid) - self._log_lo) * self._scale).astype(np.int64)
+            np.minimum(k, self.n_bins - 1, out=k)
+            counts = np.bincount(k, minlength=self.n_bins)
+            if self._batch_bins is None:
+                self._batch_bins = counts
+            else:
+                self._batch_bins += counts
+
+    @property
+    def bins(self) -> list[int]:
+        """The count of each bin (a new list), ``n_bins`` of them, lowest first."""
+        if self._batch_bins is None:
+            return list(self._bins)
+        return [a + int(b) for a, b in zip(self._bins, self._batch_bins, strict=True)]
 
     def _centre(self, k: int) -> float:
         return float(10.0 ** (self._log_lo + (k + 0.5) / self._scale))
@@ -206,7 +248,7 @@ class LogHistogram:
         else:
             acc = self.under
             v = self.max
-            for k, c in enumerate(self.bins):
+            for k, c in enumerate(self._bins if self._batch_bins is None else self.bins):
                 acc += c
                 if acc > r:
                     v = self._centre(k)

@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
-from itertools import chain
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,46 +29,112 @@ from flightctl.runtime.loop import Budgets, Loop, StepRecord
 from flightctl.scenario import Scenario, check_plant_options, deep_merge, load_scenario
 from sitl.plant.linear import LinearPlant, params_from_data
 
+_NAN3 = (float("nan"),) * 3
 
-@dataclass
+# the columns of one trace row (SimTrace.add): name, first column, width
+_TRACE_COLUMNS = (("t", 0, 1), ("ref", 1, 3), ("pos", 4, 3), ("vel", 7, 3), ("meas", 10, 3), ("att", 13, 3),
+                  ("cmd", 16, 3), ("u_F", 19, 1), ("gamma", 20, 1))
+_TRACE_WIDTH = 21
+_TRUTH_KEYS = frozenset(("pos", "vel", "att", "gamma"))
+
+
 class SimTrace:
-    """Arrays of a run, one row per loop step (what plots and analyses read)."""
+    """The arrays of a run, one row per loop step (what plots and analyses read): :meth:`arrays`.
 
-    t: list[float] = field(default_factory=list)
-    ref: list[tuple[float, float, float]] = field(default_factory=list)
-    pos: list[tuple[float, float, float]] = field(default_factory=list)
-    vel: list[tuple[float, float, float]] = field(default_factory=list)
-    meas: list[tuple[float, float, float]] = field(default_factory=list)
-    att: list[tuple[float, float, float]] = field(default_factory=list)
-    cmd: list[tuple[float, float, float]] = field(default_factory=list)
-    u_F: list[float] = field(default_factory=list)
-    gamma: list[float] = field(default_factory=list)
+    Each step is appended as one flat row of floats (one list extend, no per-column lists); a step whose
+    record has no true state (a link without one) has no row in ``pos``, ``vel``, ``att`` and ``gamma``.
+    The columns as lists (``trace.t``, ``trace.pos``, ...) are there for tests and small scripts.
+    """
+
+    def __init__(self) -> None:
+        self._rows: list[float] = []
+        self._no_truth: list[int] = []  # the steps without a true state
 
     def add(self, rec: StepRecord) -> None:
         tr = rec.truth
-        self.t.append(rec.t)
-        self.ref.append((rec.setpoint.x, rec.setpoint.y, rec.setpoint.z))
-        if tr is not None:
-            self.pos.append(tr.position)
-            self.vel.append(tr.velocity)
-            self.att.append(tr.attitude)
-            self.gamma.append(tr.gamma)
+        sp = rec.setpoint
         m = rec.measured
-        self.meas.append(m.position if m is not None else (np.nan, np.nan, np.nan))
         c = rec.command
-        self.cmd.append((c.theta_in, c.phi_in, c.v_z_in))
-        self.u_F.append(c.u_F)
+        if tr is None:
+            self._no_truth.append(len(self._rows) // _TRACE_WIDTH)
+            p = v = a = _NAN3
+            g = float("nan")
+        else:
+            p, v, a, g = tr.position, tr.velocity, tr.attitude, tr.gamma
+        mp = m.position if m is not None else _NAN3
+        self._rows += (rec.t, sp.x, sp.y, sp.z, *p, *v, *mp, *a, c.theta_in, c.phi_in, c.v_z_in, c.u_F, g)
+
+    def __len__(self) -> int:
+        return len(self._rows) // _TRACE_WIDTH
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """Each list as a float array: (n,) for ``t``, ``u_F``, ``gamma``, (n, 3) for the triples."""
-        out = {k: np.asarray(getattr(self, k), dtype=float) for k in ("t", "u_F", "gamma")}
-        for k in ("ref", "pos", "vel", "meas", "att", "cmd"):
-            rows: list[tuple[float, float, float]] = getattr(self, k)
-            n = len(rows)
-            # the floats of the rows in one pass (np.asarray walks a list of tuples item by item); the same values
-            out[k] = (np.fromiter(chain.from_iterable(rows), dtype=float, count=3 * n).reshape(n, 3) if n
-                      else np.asarray(rows, dtype=float))
-        return {k: out[k] for k in ("t", "ref", "pos", "vel", "meas", "att", "cmd", "u_F", "gamma")}
+        """Each column as a float array: (n,) for ``t``, ``u_F``, ``gamma``, (n, 3) for the triples (``ref``,
+        ``pos``, ``vel``, ``meas``, ``att``, ``cmd``); shape (0,) each when the trace is empty."""
+        n = len(self)
+        if n == 0:
+            return {k: np.zeros(0) for k, _, _ in _TRACE_COLUMNS}
+        rows = np.array(self._rows, dtype=float).reshape(n, _TRACE_WIDTH)
+        out: dict[str, np.ndarray] = {}
+        for k, j, w in _TRACE_COLUMNS:
+            col = rows[:, j] if w == 1 else rows[:, j:j + w]
+            if self._no_truth and k in _TRUTH_KEYS:
+                col = np.delete(col, self._no_truth, axis=0)
+            out[k] = np.ascontiguousarray(col)
+        return out
+
+    def _column(self, key: str) -> list[Any]:
+        j, w = next((j, w) for k, j, w in _TRACE_COLUMNS if k == key)
+        r = self._rows
+        skip = set(self._no_truth) if key in _TRUTH_KEYS else set()
+        rows = range(len(self))
+        if w == 1:
+            return [r[i * _TRACE_WIDTH + j] for i in rows if i not in skip]
+        return [tuple(r[i * _TRACE_WIDTH + j:i * _TRACE_WIDTH + j + w]) for i in rows if i not in skip]
+
+    @property
+    def t(self) -> list[float]:
+        """[s] the time of each step."""
+        return self._column("t")
+
+    @property
+    def ref(self) -> list[tuple[float, float, float]]:
+        """[m] the set point (x, y, z) of each step."""
+        return self._column("ref")
+
+    @property
+    def pos(self) -> list[tuple[float, float, float]]:
+        """[m] the true position of each step with a true state."""
+        return self._column("pos")
+
+    @property
+    def vel(self) -> list[tuple[float, float, float]]:
+        """[m/s] the true velocity of each step with a true state."""
+        return self._column("vel")
+
+    @property
+    def meas(self) -> list[tuple[float, float, float]]:
+        """[m] the measured position of each step (nan where none was read)."""
+        return self._column("meas")
+
+    @property
+    def att(self) -> list[tuple[float, float, float]]:
+        """[rad] the true attitude (roll, pitch, yaw) of each step with a true state."""
+        return self._column("att")
+
+    @property
+    def cmd(self) -> list[tuple[float, float, float]]:
+        """The command (theta_in, phi_in, v_z_in) of each step."""
+        return self._column("cmd")
+
+    @property
+    def u_F(self) -> list[float]:
+        """[m/s] the fuzzy feedforward of each step."""
+        return self._column("u_F")
+
+    @property
+    def gamma(self) -> list[float]:
+        """[m/s] the true cross-coupling altitude drop gamma of each step with a true state."""
+        return self._column("gamma")
 
 
 @dataclass

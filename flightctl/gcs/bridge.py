@@ -442,7 +442,7 @@ class GcsBridge:
         sup = self.sup
         m = sup.last_meas
         sp = sup.at(t) if sup.state in (FlightState.HOVERING, FlightState.MISSION, FlightState.TAKING_OFF) else None
-        c = self.loop.stats.compute_us.last if self.loop.stats.compute_us.count else 0.0
+        c = self.loop.stats.last_compute_us
         plan = sup.mission if isinstance(sup.mission, PlanReference) else None
         fused = self.autopilot.fusion is not None and self.autopilot.initialized
         return Telemetry(

@@ -11,7 +11,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
@@ -55,7 +55,7 @@ def _finite_state(s: VehicleState) -> bool:
     return math.isfinite(p[0] + p[1] + p[2] + v[0] + v[1] + v[2] + a[0] + a[1] + a[2])
 
 
-@dataclass
+@dataclass(slots=True)
 class StepRecord:
     """Everything one iteration saw and did (what logs and metrics are built from)."""
 
@@ -170,23 +170,79 @@ def _us_histogram() -> LogHistogram:
     return LogHistogram(lo=0.01, hi=1e7)  # 10 ns .. 10 s, 0.58 % relative error
 
 
-@dataclass
 class LoopStats:
     """Counters and timing distributions of the loop, in fixed memory however long it runs.
 
     ``compute_us`` (estimate + control), ``stage_us`` (per stage) and ``jitter_us`` (lateness after
     each deadline) are :class:`~flightctl.metrics.LogHistogram` sketches (p50/p99 within 0.58 %,
-    exact max); the per-step values themselves go to the log (``on_step``), not here.
+    exact max); the per-step values themselves go to the log (``on_step``), not here. The loop hands
+    each step's timings to :meth:`add_timing`, which buffers up to :data:`TIMING_BATCH` steps and adds
+    them to the sketches in one pass; reading a sketch adds what is buffered first, so a reader always
+    sees every step so far.
     """
 
-    steps: int = 0
-    overruns: int = 0
-    fallbacks: int = 0
-    missed_reads: int = 0
-    compute_us: LogHistogram = field(default_factory=_us_histogram)
-    stage_us: dict[str, LogHistogram] = field(default_factory=lambda: {s: _us_histogram() for s in STAGES})
-    jitter_us: LogHistogram = field(default_factory=_us_histogram)
-    events: EventLog = field(default_factory=EventLog)
+    TIMING_BATCH = 256
+    """Steps buffered before their timings go into the sketches."""
+
+    def __init__(self) -> None:
+        self.steps = 0
+        self.overruns = 0
+        self.fallbacks = 0
+        self.missed_reads = 0
+        self._compute_us = _us_histogram()
+        self._stage_us: dict[str, LogHistogram] = {s: _us_histogram() for s in STAGES}
+        self._jitter_us = _us_histogram()
+        self.events = EventLog()
+        self._pending: list[float] = []  # per step: read, estimate, control, send [us], lateness [s]
+
+    def add_timing(self, read_us: float, estimate_us: float, control_us: float, send_us: float,
+                   lateness_s: float) -> None:
+        """One step's stage times [us] and its lateness after the deadline [s]."""
+        pending = self._pending
+        pending += (read_us, estimate_us, control_us, send_us, lateness_s)
+        if len(pending) >= 5 * self.TIMING_BATCH:
+            self._flush()
+
+    def _flush(self) -> None:
+        pending = self._pending
+        if not pending:
+            return
+        a = np.array(pending, dtype=float).reshape(-1, 5)
+        pending.clear()
+        su = self._stage_us
+        su["read"].add_many(a[:, 0])
+        su["estimate"].add_many(a[:, 1])
+        su["control"].add_many(a[:, 2])
+        su["send"].add_many(a[:, 3])
+        self._compute_us.add_many(a[:, 1] + a[:, 2])
+        self._jitter_us.add_many(a[:, 4] * 1e6)
+
+    @property
+    def last_compute_us(self) -> float:
+        """[us] estimate + control of the latest step (0.0 before the first); adds nothing to the sketches."""
+        pending = self._pending
+        if pending:
+            return pending[-4] + pending[-3]
+        h = self._compute_us
+        return h.last if h.count else 0.0
+
+    @property
+    def compute_us(self) -> LogHistogram:
+        """[us] estimate + control per controlled step."""
+        self._flush()
+        return self._compute_us
+
+    @property
+    def stage_us(self) -> dict[str, LogHistogram]:
+        """[us] each stage's time (``STAGES``)."""
+        self._flush()
+        return self._stage_us
+
+    @property
+    def jitter_us(self) -> LogHistogram:
+        """[us] the lateness after each deadline."""
+        self._flush()
+        return self._jitter_us
 
     def summary(self) -> dict[str, object]:
         return {
@@ -375,14 +431,8 @@ class Loop:
         if overrun:
             st.overruns += 1
         st.steps += 1
-        st.compute_us.add(estimate_us + control_us)
-        su = st.stage_us
-        su["read"].add(read_us)
-        su["estimate"].add(estimate_us)
-        su["control"].add(control_us)
-        su["send"].add(send_us)
         lateness = clock.wait_next()
-        st.jitter_us.add(lateness * 1e6)
+        st.add_timing(read_us, estimate_us, control_us, send_us, lateness)
         rec = StepRecord(t, sp, meas, est, result, cmd,
                          {"read": read_us, "estimate": estimate_us, "control": control_us, "send": send_us},
                          lateness, overrun, truth)

@@ -144,3 +144,31 @@ def test_log_histogram_skips_non_finite_values_and_bins_a_value_just_below_hi_in
     assert h.count == 4 and h.last == 2000.0 and h.sum == 5.0 + 999.999999 + 0.0 + 2000.0
     assert h.under == 1 and h.over == 1 and sum(h.bins) == 2 and h.bins[-1] == 1
     assert h.min == 0.0 and h.max == 2000.0
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.one_of(st.floats(min_value=0.0, max_value=1e9), st.sampled_from([math.nan, math.inf, 0.0])),
+                max_size=300),
+       st.integers(min_value=1, max_value=7))
+def test_add_many_counts_as_single_adds(values, chunks):
+    """A batch of values lands in the same bins as one add() each: the same count, min, max, last and quantiles,
+    however the batch is cut and interleaved with single adds."""
+    one, many = LogHistogram(lo=0.01, hi=1e7), LogHistogram(lo=0.01, hi=1e7)
+    for v in values:
+        one.add(v)
+    size = max(1, len(values) // chunks)
+    for i in range(0, len(values), size):
+        part = values[i:i + size]
+        if i // size % 2:
+            for v in part:
+                many.add(v)
+        else:
+            many.add_many(np.array(part, dtype=float))
+    assert (many.count, many.under, many.over, many.bins) == (one.count, one.under, one.over, one.bins)
+    assert many.min == one.min and many.max == one.max
+    assert many.last == one.last or (math.isnan(many.last) and math.isnan(one.last))
+    for p in (0, 1, 50, 99, 100):
+        a, b = many.quantile(p), one.quantile(p)
+        assert a == b or (math.isnan(a) and math.isnan(b)), p
+    if one.count:
+        assert many.sum == pytest.approx(one.sum, rel=1e-12, abs=1e-300)

@@ -167,3 +167,52 @@ def test_sim_trace_arrays_are_the_lists_as_float_arrays():
         ref = np.asarray(getattr(r.trace, k), dtype=float)
         assert v.shape == ref.shape and v.dtype == ref.dtype and v.tobytes() == ref.tobytes(), k
     assert all(v.shape == (0,) for v in SimTrace().arrays().values())
+
+
+def test_loop_stats_show_every_step_while_the_timings_are_buffered():
+    """The loop hands its timings over in batches, but whoever reads the sketches mid-flight (a status line,
+    the ground station) sees every step up to the last one, and the last compute time without a flush."""
+    from flightctl.control.hybrid import Autopilot
+    from flightctl.links.inproc import InprocTransport
+    from flightctl.runtime.clock import LockstepClock
+    from flightctl.runtime.loop import Loop, LoopStats
+    from flightctl.sim import _load_scenario, build
+
+    sc = _load_scenario("hover")
+    cfg, lin, _ = build(sc, "hybrid", None, None, None, "linear")
+    with InprocTransport("inproc://", plant=lin, period=cfg.T) as link:
+        loop = Loop(link, Autopilot(cfg), LockstepClock(cfg.T), sc.reference)
+        n = LoopStats.TIMING_BATCH + 7  # one batch folded in, seven steps pending
+        for k in range(1, n + 1):
+            rec = loop.step()
+            if k in (1, 5, n):
+                st = loop.stats
+                assert st.last_compute_us == rec.stage_us["estimate"] + rec.stage_us["control"]
+                assert st.compute_us.count == k and st.jitter_us.count == k
+                assert all(h.count == k for h in st.stage_us.values())
+                assert st.stage_us["read"].last == rec.stage_us["read"]
+                assert st.compute_us.max >= st.last_compute_us > 0.0
+
+
+def test_sim_trace_leaves_out_the_truth_of_steps_without_one():
+    """A step recorded without a true state (a link with none) has its row in t, ref, meas and cmd, none in the
+    true columns: the columns stay what the steps that had them saw."""
+    from flightctl.messages import Command, Setpoint
+    from flightctl.runtime.loop import StepRecord
+    from flightctl.sim import SimTrace
+    from sitl.plant.linear import PlantState
+
+    n = 6
+    trace = SimTrace()
+    for k in range(n):
+        truth = None if k == 2 else PlantState(0.01 * k, (float(k), 2.0, 3.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                               -0.1 * k, (0.0, 0.0, 0.0))
+        trace.add(StepRecord(0.01 * k, Setpoint(0, 0.0, 0.0, 1.0), None, (0.0, 0.0, 0.0), None,
+                             Command(0, 0.1, 0.2, 0.3, u_F=0.01 * k), {}, 0.0, False, truth))
+    a = trace.arrays()
+    assert len(trace) == n and a["t"].shape == (n,) and a["cmd"].shape == (n, 3) and np.isnan(a["meas"]).all()
+    assert a["pos"].shape == (n - 1, 3) and a["gamma"].shape == (n - 1,) and a["att"].shape == (n - 1, 3)
+    assert a["pos"][:, 0].tolist() == [float(k) for k in range(n) if k != 2]
+    assert trace.pos == [(float(k), 2.0, 3.0) for k in range(n) if k != 2]
+    assert a["u_F"].tolist() == [0.01 * k for k in range(n)]
+    assert a["gamma"].tolist() == [-0.1 * k for k in range(n) if k != 2]
