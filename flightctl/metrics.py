@@ -234,7 +234,7 @@ class LogHistogram:
         """The count of each bin (a new list), ``n_bins`` of them, lowest first."""
         if self._batch_bins is None:
             return list(self._bins)
-        return [a + int(b) for a, b in zip(self._bins, self._batch_bins, strict=True)]
+        return (np.asarray(self._bins, dtype=np.int64) + self._batch_bins).tolist()
 
     def _centre(self, k: int) -> float:
         return float(10.0 ** (self._log_lo + (k + 0.5) / self._scale))
@@ -245,14 +245,18 @@ class LogHistogram:
             v = 0.0
         elif r >= self.count - self.over:
             return self.max
-        else:
+        elif self._batch_bins is None:
             acc = self.under
             v = self.max
-            for k, c in enumerate(self._bins if self._batch_bins is None else self.bins):
+            for k, c in enumerate(self._bins):
                 acc += c
                 if acc > r:
                     v = self._centre(k)
                     break
+        else:  # the first bin whose running count passes r, over both counts
+            acc_bins = np.cumsum(np.asarray(self._bins, dtype=np.int64) + self._batch_bins) + self.under
+            k = int(np.searchsorted(acc_bins, r, side="right"))
+            v = self._centre(k) if k < self.n_bins else self.max
         return min(max(v, self.min), self.max)
 
     def quantile(self, p: float) -> float:

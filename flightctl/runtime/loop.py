@@ -170,6 +170,11 @@ def _us_histogram() -> LogHistogram:
     return LogHistogram(lo=0.01, hi=1e7)  # 10 ns .. 10 s, 0.58 % relative error
 
 
+_TIMING_BATCH = 256
+"""Steps whose timings :class:`LoopStats` buffers before it adds them to its sketches."""
+_PENDING_MAX = 5 * _TIMING_BATCH  # five values a step
+
+
 class LoopStats:
     """Counters and timing distributions of the loop, in fixed memory however long it runs.
 
@@ -181,7 +186,7 @@ class LoopStats:
     sees every step so far.
     """
 
-    TIMING_BATCH = 256
+    TIMING_BATCH = _TIMING_BATCH
     """Steps buffered before their timings go into the sketches."""
 
     def __init__(self) -> None:
@@ -200,7 +205,7 @@ class LoopStats:
         """One step's stage times [us] and its lateness after the deadline [s]."""
         pending = self._pending
         pending += (read_us, estimate_us, control_us, send_us, lateness_s)
-        if len(pending) >= 5 * self.TIMING_BATCH:
+        if len(pending) >= _PENDING_MAX:
             self._flush()
 
     def _flush(self) -> None:
@@ -432,7 +437,10 @@ class Loop:
             st.overruns += 1
         st.steps += 1
         lateness = clock.wait_next()
-        st.add_timing(read_us, estimate_us, control_us, send_us, lateness)
+        pending = st._pending  # LoopStats.add_timing, inline: it runs every period
+        pending += (read_us, estimate_us, control_us, send_us, lateness)
+        if len(pending) >= _PENDING_MAX:
+            st._flush()
         rec = StepRecord(t, sp, meas, est, result, cmd,
                          {"read": read_us, "estimate": estimate_us, "control": control_us, "send": send_us},
                          lateness, overrun, truth)
