@@ -64,6 +64,7 @@ import numpy as np
 
 from protocols.units import unit_quaternion_to_euler
 from sitl.integrators import tf2ss, zoh_discretize
+from sitl.plant import nonlinear_kernel as nk
 from sitl.plant.linear import (
     UNIT_SCALE,
     Gust,
@@ -77,6 +78,9 @@ from sitl.plant.linear import (
 
 PLANT_RATE_HZ = 2000.0
 LINEAR_ONLY_OPTIONS = ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma")
+_MIRRORED = (("s", nk.S, 13), ("omega", nk.OM, 4), ("omega_cmd", nk.OC, 4), ("lam", nk.LAM, 4),
+             ("thrusts", nk.THR, 4))
+"""The state lists of :class:`NonlinearPlant` and where the compiled kernel keeps them in the plant's buffer."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -348,7 +352,19 @@ class _RefModel:
 
 
 class NonlinearPlant:
-    """The nonlinear SITL plant. Inputs in SI: theta_in, phi_in [rad], v_z_in [m/s], yaw_rate [rad/s]."""
+    """The nonlinear SITL plant. Inputs in SI: theta_in, phi_in [rad], v_z_in [m/s], yaw_rate [rad/s].
+
+    The state is the lists ``s`` (position [m], velocity [m/s], quaternion w, x, y, z, body rates [rad/s]),
+    ``omega`` and ``omega_cmd`` (prop speeds and their commands [rad/s]), ``lam`` (inflow ratios) and
+    ``thrusts`` [N]. On the compiled path the kernel keeps them in the plant's float buffer between steps:
+    the lists are made from it when read (and written back before the next step), not every step.
+    """
+
+    s: list[float]
+    omega: list[float]
+    omega_cmd: list[float]
+    lam: list[float]
+    thrusts: list[float]
 
     def __init__(self, params: NonlinearParams, seed: int = 0, compile_later: bool = False) -> None:
         """``compile_later``: a plant of a lockstep run (no wall-clock deadline) built before this process has
@@ -390,7 +406,10 @@ class NonlinearPlant:
             "roll": _RefModel(p.tfs["roll"][0], p.tfs["roll"][1], 4, wf[1], fw_dt),
             "vertical": _RefModel(p.tfs["vertical"][0], p.tfs["vertical"][1], 2, wf[2], fw_dt),
         }
-        self._kernel = _compiled_kernel(self, due=not compile_later)
+        # the compiled kernel's buffer; the reference models' states live in it on both paths
+        self._buf, self._lay = _kernel_buffer(self)
+        self._truth_view = self._buf[nk.TRUTH:nk.TRUTH + 10]
+        self._kernel = _compiled_kernel(due=not compile_later)
         self._want_kernel = self._kernel is None and _kernel_wanted()  # plain-float steps first (see there)
         self.t = 0.0
         self.landed = False
@@ -399,7 +418,7 @@ class NonlinearPlant:
         self.turb = np.zeros(3)
         self._steady = any(c != 0.0 for c in params.wind)
         self._turbulent = any(sd > 0 for sd in params.turbulence_std)
-        self._decay: dict[float, float] = {}  # substep h -> motor-lag decay exp(-h / motor_tau)
+        self._per_dt: dict[float, tuple[int, float, float]] = {}  # dt -> substeps n, h = dt / n, motor-lag decay
         self.reset()
 
     # ---- rotor aerodynamics ---------------------------------------------------------------------
@@ -467,28 +486,37 @@ class NonlinearPlant:
     def step(self, theta_in: float, phi_in: float, v_z_in: float, yaw_rate: float, dt: float) -> None:
         """Advance the plant by ``dt`` [s] with the command held (zero-order hold), 2 kHz substeps."""
         p = self.params
-        n = max(1, round(dt * PLANT_RATE_HZ))
-        h = dt / n
+        per_dt = self._per_dt.get(dt)
+        if per_dt is None:
+            n = max(1, round(dt * PLANT_RATE_HZ))
+            h = dt / n
+            per_dt = self._per_dt[dt] = (n, h, math.exp(-h / p.motor_tau))
+        n, h, decay = per_dt
         self.cmd = (theta_in, phi_in, v_z_in, yaw_rate)
         # wind: gusts + AR(1) turbulence [m/s], held over dt like the linear plant
         if self._turbulent:
             a = math.exp(-dt / p.turbulence_tau)
             std = np.array(p.turbulence_std)
             self.turb = a * self.turb + std * math.sqrt(1.0 - a * a) * np.array(plant_normals(self).take(3))
-        wind: list[float] = self.turb.tolist()  # the same Python floats as float() of each
+            wind: list[float] = self.turb.tolist()  # the same Python floats as float() of each
+        else:
+            wind = [0.0, 0.0, 0.0]  # what tolist() of the zeros turb stays without turbulence gives
         for gst in p.gusts:
             wind["xyz".index(gst.axis)] += gst.value(self.t)
         if self._steady:  # the steady wind [m/s, world frame]: airspeed in the inflow and drag
             wind = [wind[0] + p.wind[0], wind[1] + p.wind[1], wind[2] + p.wind[2]]
         self.wind = wind
-        decay = self._decay.get(h)
-        if decay is None:
-            decay = self._decay[h] = math.exp(-h / p.motor_tau)
         if self._want_kernel:
-            self._kernel = _compiled_kernel(self, 1)
+            self._kernel = _compiled_kernel(1)
             self._want_kernel = self._kernel is None and _kernel_wanted()
-        if self._kernel is not None:
-            self._step_compiled(n, h, decay, wind)
+        kernel = self._kernel
+        if kernel is not None:
+            d = self.__dict__
+            if "s" in d or "omega" in d or "omega_cmd" in d or "lam" in d or "thrusts" in d:
+                self._to_buffer()  # lists read or set since the last step: they are the state
+            self._sub, self.landed = kernel(self._buf, self._lay, n, h, decay, self.fw_every, self._sub, self.armed,
+                                            self.landed, theta_in, phi_in, v_z_in, yaw_rate,
+                                            wind[0], wind[1], wind[2])
             self.t += dt
             return
         substep = self._substep
@@ -507,20 +535,26 @@ class NonlinearPlant:
                 self._ground()
         self.t += dt
 
-    def _step_compiled(self, n: int, h: float, decay: float, wind: list[float]) -> None:
-        """The substep loop of ``step`` in the compiled kernel (same arithmetic, same order)."""
-        assert self._kernel is not None
-        advance, kc, rot, mix, refs, work, sa, om, oc, lam, thr, cmd, wd = self._kernel
-        # the work vectors are views of one array: filled from one list, read back in one tolist()
-        work[:] = [*self.s, *self.omega, *self.omega_cmd, *self.lam, *self.thrusts, *self.cmd, *wind]
-        self._sub, self.landed = advance(n, h, decay, self.fw_every, self._sub, self.armed, self.landed, cmd, wd,
-                                         sa, om, oc, lam, thr, kc, rot, mix, refs)
-        w = work.tolist()
-        self.s = w[:13]
-        self.omega = w[13:17]
-        self.omega_cmd = w[17:21]
-        self.lam[:] = w[21:25]
-        self.thrusts[:] = w[25:29]
+    def _to_buffer(self) -> None:
+        """Move the state lists into the kernel's buffer (the compiled path keeps the state there)."""
+        d = self.__dict__
+        buf = self._buf
+        for name, o, k in _MIRRORED:
+            v = d.pop(name, None)
+            if v is not None:
+                buf[o:o + k] = v
+
+    def __getattr__(self, name: str) -> Any:
+        """Only called for a missing attribute: on the compiled path, a state list made from the buffer when
+        read (all of them, kept until the next step writes them back, so changes to them count)."""
+        d = self.__dict__
+        if name not in ("s", "omega", "omega_cmd", "lam", "thrusts") or "_buf" not in d:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        w = d["_buf"][:nk.THR + 4].tolist()
+        for nm, o, k in _MIRRORED:
+            if nm not in d:
+                d[nm] = w[o:o + k]
+        return d[name]
 
     def truth(self) -> PlantState:
         v = self.truth_values()
@@ -530,6 +564,11 @@ class NonlinearPlant:
     def truth_values(self) -> list[float]:
         """:meth:`truth` as one flat list (the layout of ``sitl.plant.linear.LinearPlant.truth_values``): the
         same floats, without the tuples and the dataclass."""
+        d = self.__dict__
+        if self._kernel is not None and "s" not in d and "thrusts" not in d:  # the kernel's truth of its step
+            v = self._truth_view.tolist()
+            w = self.wind
+            return [self.t, *v, w[0], w[1], w[2]]
         s = self.s
         phi_b, theta_b, psi = self.euler()
         R22 = 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8])
@@ -634,35 +673,33 @@ class NonlinearPlant:
 
 
 def _kernel_wanted() -> bool:
-    from sitl.plant import nonlinear_kernel as nk
-
     return nk.wanted()
 
 
-def _compiled_kernel(plant: NonlinearPlant, steps: int = 0, due: bool = False) -> tuple[Any, ...] | None:
-    """The compiled substep loop with its constant tables and work vectors, or None (plain-float path: numba
-    off or missing, or not yet ``due``: ``steps`` plain-float steps more counted toward the process's first)."""
-    from sitl.plant import nonlinear_kernel as nk
-
-    advance = nk.compiled_advance() if due else nk.advance_when_due(steps)
-    if advance is None:
-        return None
-    # the kernel's work vectors (state, omega, omega_cmd, lam, thrusts, cmd, wind) as views of one array
-    sizes = (13, 4, 4, 4, 4, 4, 3)
-    offs = [0]
-    for k in sizes:
-        offs.append(offs[-1] + k)
-    work = np.zeros(offs[-1])
-    views = tuple(work[offs[i]:offs[i + 1]] for i in range(len(sizes)))
-    return (advance, *kernel_tables(plant), work, *views)
+def _compiled_kernel(steps: int = 0, due: bool = False) -> Any:
+    """The compiled substep loop, or None (plain-float path: numba off or missing, or not yet ``due``:
+    ``steps`` plain-float steps more counted toward the process's first)."""
+    return nk.compiled_advance() if due else nk.advance_when_due(steps)
 
 
-def kernel_tables(plant: NonlinearPlant) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
-    """``(kc, rot, mix, refs)`` of :mod:`sitl.plant.nonlinear_kernel` for ``plant`` (refs: its ref-model states)."""
-    from sitl.plant import nonlinear_kernel as nk
-
+def _kernel_buffer(plant: NonlinearPlant) -> tuple[np.ndarray, np.ndarray]:
+    """The float buffer and int layout of :mod:`sitl.plant.nonlinear_kernel` for ``plant``: constants, tables
+    and the reference models' matrices filled in; each reference model's state ``x`` becomes a view of it."""
     p = plant.params
-    kc = np.zeros(nk.N_CONST)
+    models = (plant.ref["pitch"], plant.ref["roll"], plant.ref["vertical"])
+    size = nk.FIXED
+    lay: list[int] = []
+    for rm in models:
+        k, n = rm.Dh.shape
+        xo = size
+        mo = xo + n
+        do = mo + (k + n) * n
+        bo = do + k
+        yo = bo + n
+        size = yo + k + n
+        lay += [xo, n, mo, k, do, bo, yo]
+    buf = np.zeros(size)
+    kc = buf[nk.KC:nk.KC + nk.N_CONST]
     kc[nk.M], kc[nk.G], kc[nk.RR] = p.mass, p.gravity, p.radius
     kc[nk.K1], kc[nk.TH0] = 0.5 * plant.sa, p.theta0 / 3.0
     kc[nk.K1H] = 0.5 * kc[nk.K1]
@@ -678,11 +715,25 @@ def kernel_tables(plant: NonlinearPlant) -> tuple[np.ndarray, np.ndarray, np.nda
     kc[nk.DP], kc[nk.DQ], kc[nk.DZ] = plant.damping
     kc[nk.KR], kc[nk.KA], kc[nk.YAWKP], kc[nk.VZKP] = p.rate_kp, p.att_kp, p.yaw_kp, p.vz_kp
     kc[nk.TILT], kc[nk.KF], kc[nk.OMMIN], kc[nk.OMMAX] = p.tilt_max, plant.k_f, p.omega_min, p.omega_max
-    rot = np.array([(hub[0], hub[1], hub[2], p.spin[i] * plant.k_m) for i, hub in enumerate(plant.hubs)])
-    mix = np.array(plant.mix_inv)
-    refs = tuple(a for rm in (plant.ref["pitch"], plant.ref["roll"], plant.ref["vertical"])
-                 for a in (rm.Dh, rm.du_h, rm.Ad, rm.Bd, rm.x))
-    return kc, rot, mix, refs
+    kc[nk.GDEN] = (p.mass * p.vz_kp + plant.damping[2]) * plant.ref["vertical"].dc_gain  # as truth_values
+    buf[nk.ROT:nk.ROT + 16] = [c for i, hub in enumerate(plant.hubs) for c in (*hub, p.spin[i] * plant.k_m)]
+    buf[nk.MIX:nk.MIX + 16] = [c for row in plant.mix_inv for c in row]
+    for i, rm in enumerate(models):
+        xo, n, mo, k, do, bo, _ = lay[7 * i:7 * i + 7]
+        buf[xo:xo + n] = rm.x
+        rm.x = buf[xo:xo + n]
+        buf[mo:mo + k * n] = rm.Dh.ravel()
+        buf[mo + k * n:do] = rm.Ad.ravel()
+        buf[do:do + k] = rm.du_h
+        buf[bo:bo + n] = rm.Bd
+    return buf, np.array(lay, dtype=np.int64)
+
+
+def kernel_tables(plant: NonlinearPlant) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(kc, rot, mix)`` of :mod:`sitl.plant.nonlinear_kernel` for ``plant``: views of its kernel buffer."""
+    buf = plant._buf
+    return (buf[nk.KC:nk.KC + nk.N_CONST], buf[nk.ROT:nk.ROT + 16].reshape(4, 4),
+            buf[nk.MIX:nk.MIX + 16].reshape(4, 4))
 
 
 def _make_substep(plant: NonlinearPlant) -> Any:

@@ -13,8 +13,12 @@ from then on, in every plant (the two paths give the same numbers; a plant built
 the default, loads the kernel at once, as the paced SITL needs). ``SITL_NUMBA=0`` (or no numba) keeps the
 plain-float path. Nothing here is imported by commands that do not build the nonlinear plant.
 
-Constants go in one float vector ``kc`` (indices below) and a rotor table ``rot`` (hub x, y, z, spin k_M);
-the state lives in small float vectors owned by the plant and updated in place.
+Everything a step reads or writes lives in one float vector owned by the plant (layout below): the state,
+the constants ``kc`` (indices below), the rotor table ``rot`` (hub x, y, z, spin k_M), the mixer, the
+reference models' matrices and states, and scratch; a step passes it, its int layout ``lay`` and the command
+and wind as numbers, since the cost of a call grows with each array it passes. The kernel writes the truth
+after the step into the vector too (what the loop reads next), so the plant does not convert its state back
+into Python floats each step.
 """
 
 from __future__ import annotations
@@ -30,7 +34,29 @@ M, G, RR, K1, TH0, K1H, KHX, KHY, DISK, ETL, CQ = range(11)
 JXX, JYY, JZZ, JXZ = range(11, 15)
 JI = 15  # 9 entries of J^-1, row-major
 TAU, CX, CY, IXX, IYY, IZZ, DP, DQ, DZ, KR, KA, YAWKP, VZKP, TILT, KF, OMMIN, OMMAX = range(24, 41)
-N_CONST = 41
+GDEN = 41  # (m vz_kp + d) K_z: the denominator of the truth's gamma [kg/s]
+N_CONST = 42
+
+# The plant's one float buffer ``buf`` (what a step passes: one array, not a dozen), fixed part first.
+S = 0  # 13: position [m], velocity [m/s], quaternion w, x, y, z, body rates [rad/s]
+OM = 13  # 4 prop speeds [rad/s]
+OC = 17  # 4 prop speed commands [rad/s]
+LAM = 21  # 4 inflow ratios
+THR = 25  # 4 rotor thrusts [N]
+CMD = 29  # 4 the held command: theta_in, phi_in [rad], v_z_in [m/s], yaw_rate [rad/s]
+WD = 33  # 3 wind [m/s], world frame
+TRUTH = 36  # 10 the truth after the step, without t and wind: x, y, z, vx, vy, vz, phi, theta, psi, gamma
+K1S = 46  # 13 scratch: the Heun stages k1, k2, the predictor s + h k1, the end-of-substep prop speeds (4)
+K2S = 59
+S1 = 72
+OM1 = 85
+KC = 89  # N_CONST constants
+ROT = KC + N_CONST  # 4 x 4 rotor table: hub x, y, z [m], spin k_M
+MIX = ROT + 16  # 4 x 4 inverse mixer
+FIXED = MIX + 16
+"""Where the reference models' parts start. Per model (pitch, roll, vertical) ``lay`` holds 7 ints from
+``7 * i``: the offset of its state x (``n`` floats), n, the offset of [Dh; Ad] ((k + n) x n, row-major), k
+(the derivatives it returns), the offsets of du_h (k), of Bd (n) and of its scratch product (k + n)."""
 
 
 def _deriv(s: Any, om: Any, wd: Any, newton: bool, kc: Any, rot: Any, lam: Any, thr: Any, out: Any) -> None:
@@ -150,19 +176,37 @@ def _euler(s: Any) -> tuple[float, float, float]:
     return math.atan2(r21, r22), math.asin(max(-1.0, min(1.0, -r20))), math.atan2(r10, r00)
 
 
-def _firmware(s: Any, cmd: Any, kc: Any, mix: Any, oc: Any, refs: Any) -> None:
+def _ref_derivs(buf: Any, lay: Any, i: int, u: float) -> Any:
+    """Reference model ``i`` at input ``u``: its derivatives y, y', ... (as ``_RefModel.derivs``: Dh x + du_h u)
+    in its scratch, then its state advanced (``_RefModel.advance``: x <- Ad x + Bd u). One BLAS product of the
+    stacked [Dh; Ad] gives both (each row is the same dot product as in the separate products)."""
+    j = 7 * i
+    xo = lay[j]
+    n = lay[j + 1]
+    mo = lay[j + 2]
+    k = lay[j + 3]
+    do = lay[j + 4]
+    bo = lay[j + 5]
+    yo = lay[j + 6]
+    x = buf[xo:xo + n]
+    y = buf[yo:yo + k + n]
+    np.dot(buf[mo:mo + (k + n) * n].reshape((k + n, n)), x, y)
+    for r in range(k):
+        y[r] = y[r] + buf[do + r] * u
+    for r in range(n):
+        x[r] = y[k + r] + buf[bo + r] * u
+    return y
+
+
+def _firmware(buf: Any, lay: Any, s: Any, cmd: Any, kc: Any, mix: Any, oc: Any) -> None:
     """One firmware tick (armed): reference models -> desired attitude and thrust -> 4 prop speed commands."""
     theta_in = cmd[0]
     phi_in = cmd[1]
     v_z_in = cmd[2]
     yaw_rate = cmd[3]
-    pDh, pdu, pAd, pBd, px, rDh, rdu, rAd, rBd, rx, zDh, zdu, zAd, zBd, zx = refs
-    vx = pDh @ px + pdu * theta_in
-    vy = rDh @ rx + rdu * phi_in
-    vz = zDh @ zx + zdu * v_z_in
-    px[:] = pAd @ px + pBd * theta_in
-    rx[:] = rAd @ rx + rBd * phi_in
-    zx[:] = zAd @ zx + zBd * v_z_in
+    vx = _ref_derivs(buf, lay, 0, theta_in)
+    vy = _ref_derivs(buf, lay, 1, phi_in)
+    vz = _ref_derivs(buf, lay, 2, v_z_in)
     phi_b, theta_b, _ = _euler(s)
     pr = s[10]
     qr = s[11]
@@ -235,23 +279,54 @@ def _ground(s: Any, thr: Any, kc: Any) -> bool:
     return False
 
 
-def _advance(n: int, h: float, decay: float, fw_every: int, sub: int, armed: bool, landed: bool,
-             cmd: Any, wd: Any, s: Any, om: Any, oc: Any, lam: Any, thr: Any,
-             kc: Any, rot: Any, mix: Any, refs: Any) -> tuple[int, bool]:
+def _truth(s: Any, thr: Any, kc: Any, tr: Any) -> None:
+    """The truth of ``NonlinearPlant.truth_values`` without t and wind, from the state (same operations)."""
+    phi_b, theta_b, psi = _euler(s)
+    for j in range(6):
+        tr[j] = s[j]
+    tr[6] = -phi_b
+    tr[7] = theta_b
+    tr[8] = psi
+    R22 = 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8])
+    ttot = thr[0] + thr[1] + thr[2] + thr[3]
+    tr[9] = -ttot * (1.0 - R22) / kc[GDEN]
+
+
+def _advance(buf: Any, lay: Any, n: int, h: float, decay: float, fw_every: int, sub: int, armed: bool,
+             landed: bool, theta_in: float, phi_in: float, v_z_in: float, yaw_rate: float,
+             w0: float, w1: float, w2: float) -> tuple[int, bool]:
     """``n`` substeps of ``h`` [s] with the command held: firmware every ``fw_every``, motor lag, Heun, ground.
 
-    Updates s, om (prop speeds), oc (their commands), lam (inflow), thr (thrusts) and the reference-model
-    states in ``refs`` in place; returns the substep counter and ``landed``.
+    Updates the state parts of ``buf`` (state, prop speeds and their commands, inflow, thrusts, the
+    reference-model states) in place and writes the truth after the step; returns the substep counter and
+    ``landed``.
     """
-    a = np.empty(13)
-    b = np.empty(13)
-    s1 = np.empty(13)
-    om1 = np.empty(4)
+    s = buf[S:S + 13]
+    om = buf[OM:OM + 4]
+    oc = buf[OC:OC + 4]
+    lam = buf[LAM:LAM + 4]
+    thr = buf[THR:THR + 4]
+    cmd = buf[CMD:CMD + 4]
+    wd = buf[WD:WD + 3]
+    a = buf[K1S:K1S + 13]
+    b = buf[K2S:K2S + 13]
+    s1 = buf[S1:S1 + 13]
+    om1 = buf[OM1:OM1 + 4]
+    kc = buf[KC:KC + N_CONST]
+    rot = buf[ROT:ROT + 16].reshape((4, 4))
+    mix = buf[MIX:MIX + 16].reshape((4, 4))
+    cmd[0] = theta_in
+    cmd[1] = phi_in
+    cmd[2] = v_z_in
+    cmd[3] = yaw_rate
+    wd[0] = w0
+    wd[1] = w1
+    wd[2] = w2
     hh = 0.5 * h
     for _ in range(n):
         if sub % fw_every == 0:
             if armed:
-                _firmware(s, cmd, kc, mix, oc, refs)
+                _firmware(buf, lay, s, cmd, kc, mix, oc)
             else:
                 for i in range(4):
                     oc[i] = 0.0
@@ -279,6 +354,7 @@ def _advance(n: int, h: float, decay: float, fw_every: int, sub: int, armed: boo
             om[i] = om1[i]
         if s[2] <= 0.0 or landed:
             landed = _ground(s, thr, kc)
+    _truth(s, thr, kc, buf[TRUTH:TRUTH + 10])
     return sub, landed
 
 
@@ -334,7 +410,7 @@ def compiled_advance() -> Any:
             return None
         jit = numba.njit(cache=True, nogil=True, error_model="numpy")
         glob = globals()
-        for name in ("_deriv", "_euler", "_firmware", "_ground"):
+        for name in ("_deriv", "_euler", "_ref_derivs", "_firmware", "_ground", "_truth"):
             if not hasattr(glob[name], "py_func"):  # not jitted yet (a test may clear _KERNEL)
                 glob[name] = jit(glob[name])
         _KERNEL = jit(_advance)

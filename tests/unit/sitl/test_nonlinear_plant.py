@@ -272,7 +272,7 @@ def test_kernel_vector_field_equals_reference(newton):
     from sitl.plant.nonlinear import kernel_tables
 
     pl = make()
-    kc, rot, mix, _ = kernel_tables(pl)
+    kc, rot, _ = kernel_tables(pl)
     for s, om, wind, lam in _random_cases(pl, 200):
         want, lam_want, thr_want = reference_field(pl, s, om, wind, lam, newton)
         out, lam_k, thr_k = np.zeros(13), lam.copy(), np.zeros(4)
