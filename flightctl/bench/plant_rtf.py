@@ -9,7 +9,8 @@ a machine shared with other jobs inflates much less than the wall time.
   (0.01 s) with a slowly varying command, so the nonlinear one does 20 substeps per call;
 * closed loop (``*_sim_rtf``): ``flightctl.sim.run_sim`` of the ``crosscoupling`` scenario (hybrid
   MPC + FIS autopilot, 3 Kalman filters + 3 QPs + FIS per 10 ms step) on each plant, wall time of the
-  whole call (build + run + metrics), its duration cut to ``sim_s`` seconds.
+  whole call (build + run + metrics), its duration cut to ``sim_s`` seconds, each plant's after the same
+  flight untimed.
 
 ``kernel`` says which path the nonlinear plant took: ``"compiled"`` (numba, see
 :mod:`sitl.plant.nonlinear_kernel`) or ``"plain"`` (plain-float Python). ``run(quick, baseline=True)``
@@ -47,7 +48,10 @@ def _rtf(plant: Any, sim_s: float, dt: float = 0.01, repeats: int = 3) -> tuple[
 
 
 def _sim_rtf(plant: str, sim_s: float, scenario: str = "crosscoupling", repeats: int = 3) -> tuple[float, float]:
-    """(wall, CPU) real-time factor of a closed-loop ``run_sim`` on ``plant``, best of ``repeats``."""
+    """(wall, CPU) real-time factor of a closed-loop ``run_sim`` on ``plant``, best of ``repeats``, after the
+    same flight untimed: the first flights of a process fill the controller's caches (set-up, the fuzzy
+    lookup's cells as the flight reaches them), which would count against whichever plant flies first."""
+    run_sim(scenario, controller="hybrid", plant=plant, duration=sim_s)
     best, best_cpu = math.inf, math.inf
     for _ in range(repeats):
         t0, c0 = time.perf_counter(), time.process_time()
