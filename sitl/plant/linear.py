@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -182,6 +182,34 @@ class PlantState:
     wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
+def _plant_state_builder() -> Any:
+    """``PlantState(t, position, velocity, attitude, gamma, wind)``, the same value built by setting its slots
+    (what the dataclass ``__init__`` does, without its per-field ``object.__setattr__`` look-ups): the truth of
+    every step is one."""
+    names = ("t", "position", "velocity", "attitude", "gamma", "wind")
+    if tuple(f.name for f in fields(PlantState)) != names or PlantState.__slots__ != names:
+        return PlantState  # the class changed shape: its own constructor
+    new = object.__new__
+    s_t, s_pos, s_vel, s_att, s_gamma, s_wind = (PlantState.__dict__[n].__set__ for n in names)
+
+    def build(t: float, position: tuple[float, float, float], velocity: tuple[float, float, float],
+              attitude: tuple[float, float, float], gamma: float, wind: tuple[float, float, float]) -> PlantState:
+        o: PlantState = new(PlantState)
+        s_t(o, t)
+        s_pos(o, position)
+        s_vel(o, velocity)
+        s_att(o, attitude)
+        s_gamma(o, gamma)
+        s_wind(o, wind)
+        return o
+
+    return build
+
+
+plant_state = _plant_state_builder()
+"""Build a :class:`PlantState` from all six fields, positionally (the plants' and links' per-step truths)."""
+
+
 class NormalStream:
     """The standard normal draws of one ``numpy.random.Generator``, in order, taken from a buffer refilled
     :attr:`BLOCK` at a time: ``take(k)`` returns the very numbers ``rng.standard_normal(k)`` would (the
@@ -224,7 +252,7 @@ def add_measurement_noise(tr: PlantState, p: Any, rng: np.random.Generator | Nor
     same seed gives the same numbers on every plant/link. (:func:`add_measurement_noise_values` on the
     state's values.)"""
     m = add_measurement_noise_values([tr.t, *tr.position, *tr.velocity, *tr.attitude], p, rng)
-    return PlantState(tr.t, (m[1], m[2], m[3]), (m[4], m[5], m[6]), (m[7], m[8], m[9]), tr.gamma, tr.wind)
+    return plant_state(tr.t, (m[1], m[2], m[3]), (m[4], m[5], m[6]), (m[7], m[8], m[9]), tr.gamma, tr.wind)
 
 
 def add_measurement_noise_values(tr: list[float], p: Any, rng: np.random.Generator | NormalStream) -> list[float]:
@@ -374,7 +402,7 @@ class LinearPlant:
         wu[ix] = theta_in * ax.scale + w0 / ax.dc_gain
         wu[iy] = phi_in * ay.scale + w1 / ay.dc_gain
         wu[iz] = (v_z_in + gamma) * az.scale + w2 / az.dc_gain
-        z = M @ wu  # every axis's [w+; dp] in its [w; u] slots
+        z = M.dot(wu)  # every axis's [w+; dp] in its [w; u] slots (.dot: as ``@``, a cheaper call)
         wu[:] = z
         zl = z.tolist()
         dx_b, dy_b, dz = zl[ix], zl[iy], zl[iz]
@@ -402,14 +430,14 @@ class LinearPlant:
 
     def truth(self) -> PlantState:
         v = self.truth_values()
-        return PlantState(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), v[10],
-                          (v[11], v[12], v[13]))
+        return plant_state(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), v[10],
+                           (v[11], v[12], v[13]))
 
     def truth_values(self) -> list[float]:
         """:meth:`truth` as one flat list: t [s], position x, y, z [m], velocity x, y, z [m/s], attitude
         phi, theta, psi [rad], gamma [m/s], wind x, y, z [m/s] (world frame; the PT_TRUTH64 layout of
         ``protocols.hil``): the same floats, without the tuples and the dataclass."""
-        vxb, vyb, vz = (self._Cv @ self._wu).tolist()
+        vxb, vyb, vz = self._Cv.dot(self._wu).tolist()
         c, s = math.cos(self.psi), math.sin(self.psi)
         x, y, z = self.position.tolist()
         w0, w1, w2 = self.wind.tolist()

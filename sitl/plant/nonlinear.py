@@ -73,6 +73,7 @@ from sitl.plant.linear import (
     add_measurement_noise,
     add_measurement_noise_values,
     plant_normals,
+    plant_state,
     steady_wind,
 )
 
@@ -344,11 +345,12 @@ class _RefModel:
         self.du_h = np.ascontiguousarray(self.D @ Bh[:, 0] + self.du)
         self.dc_gain = float(num_a[-1] / den_a[-1])
 
+    # ndarray.dot: the same BLAS product as ``@``, for half the call's cost on these small matrices
     def derivs(self, u: float) -> list[float]:
-        return (self.Dh @ self.x + self.du_h * u).tolist()  # type: ignore[no-any-return]
+        return (self.Dh.dot(self.x) + self.du_h * u).tolist()  # type: ignore[no-any-return]
 
     def advance(self, u: float) -> None:
-        self.x[:] = self.Ad @ self.x + self.Bd * u
+        self.x[:] = self.Ad.dot(self.x) + self.Bd * u
 
 
 class NonlinearPlant:
@@ -558,8 +560,8 @@ class NonlinearPlant:
 
     def truth(self) -> PlantState:
         v = self.truth_values()
-        return PlantState(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), v[10],
-                          (v[11], v[12], v[13]))
+        return plant_state(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), v[10],
+                           (v[11], v[12], v[13]))
 
     def truth_values(self) -> list[float]:
         """:meth:`truth` as one flat list (the layout of ``sitl.plant.linear.LinearPlant.truth_values``): the
