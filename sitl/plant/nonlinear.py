@@ -413,6 +413,8 @@ class NonlinearPlant:
         self._truth_view = self._buf[nk.TRUTH:nk.TRUTH + 10]
         self._kernel = _compiled_kernel(due=not compile_later)
         self._want_kernel = self._kernel is None and _kernel_wanted()  # plain-float steps first (see there)
+        if self._kernel is not None:
+            self._choose_products()
         self.t = 0.0
         self.landed = False
         self.armed = True
@@ -511,6 +513,8 @@ class NonlinearPlant:
         if self._want_kernel:
             self._kernel = _compiled_kernel(1)
             self._want_kernel = self._kernel is None and _kernel_wanted()
+            if self._kernel is not None:
+                self._choose_products()
         kernel = self._kernel
         if kernel is not None:
             d = self.__dict__
@@ -536,6 +540,14 @@ class NonlinearPlant:
             if self.s[2] <= 0.0 or self.landed:
                 self._ground()
         self.t += dt
+
+    def _choose_products(self) -> None:
+        """Per reference model, whether the kernel computes its product itself (rounded as this machine's BLAS,
+        :func:`sitl.plant.nonlinear_kernel.blas_order_holds`) or calls the BLAS."""
+        lay = self._lay
+        for i in range(3):
+            n, k = int(lay[8 * i + 1]), int(lay[8 * i + 3])
+            lay[8 * i + 7] = 1 if nk.blas_order_holds((k + n, n)) else 0
 
     def _to_buffer(self) -> None:
         """Move the state lists into the kernel's buffer (the compiled path keeps the state there)."""
@@ -699,7 +711,7 @@ def _kernel_buffer(plant: NonlinearPlant) -> tuple[np.ndarray, np.ndarray]:
         bo = do + k
         yo = bo + n
         size = yo + k + n
-        lay += [xo, n, mo, k, do, bo, yo]
+        lay += [xo, n, mo, k, do, bo, yo, 0]
     buf = np.zeros(size)
     kc = buf[nk.KC:nk.KC + nk.N_CONST]
     kc[nk.M], kc[nk.G], kc[nk.RR] = p.mass, p.gravity, p.radius
@@ -721,7 +733,7 @@ def _kernel_buffer(plant: NonlinearPlant) -> tuple[np.ndarray, np.ndarray]:
     buf[nk.ROT:nk.ROT + 16] = [c for i, hub in enumerate(plant.hubs) for c in (*hub, p.spin[i] * plant.k_m)]
     buf[nk.MIX:nk.MIX + 16] = [c for row in plant.mix_inv for c in row]
     for i, rm in enumerate(models):
-        xo, n, mo, k, do, bo, _ = lay[7 * i:7 * i + 7]
+        xo, n, mo, k, do, bo, _, _ = lay[8 * i:8 * i + 8]
         buf[xo:xo + n] = rm.x
         rm.x = buf[xo:xo + n]
         buf[mo:mo + k * n] = rm.Dh.ravel()

@@ -54,9 +54,10 @@ KC = 89  # N_CONST constants
 ROT = KC + N_CONST  # 4 x 4 rotor table: hub x, y, z [m], spin k_M
 MIX = ROT + 16  # 4 x 4 inverse mixer
 FIXED = MIX + 16
-"""Where the reference models' parts start. Per model (pitch, roll, vertical) ``lay`` holds 7 ints from
-``7 * i``: the offset of its state x (``n`` floats), n, the offset of [Dh; Ad] ((k + n) x n, row-major), k
-(the derivatives it returns), the offsets of du_h (k), of Bd (n) and of its scratch product (k + n)."""
+"""Where the reference models' parts start. Per model (pitch, roll, vertical) ``lay`` holds 8 ints from
+``8 * i``: the offset of its state x (``n`` floats), n, the offset of [Dh; Ad] ((k + n) x n, row-major), k
+(the derivatives it returns), the offsets of du_h (k), of Bd (n) and of its scratch product (k + n), and 1
+when the product is computed here as the BLAS rounds it (:func:`blas_order_holds`), 0 for the BLAS call."""
 
 
 def _deriv(s: Any, om: Any, wd: Any, newton: bool, kc: Any, rot: Any, lam: Any, thr: Any, out: Any) -> None:
@@ -176,11 +177,96 @@ def _euler(s: Any) -> tuple[float, float, float]:
     return math.atan2(r21, r22), math.asin(max(-1.0, min(1.0, -r20))), math.atan2(r10, r00)
 
 
+def fma_exact(a: float, b: float, c: float) -> float:
+    """a b + c rounded once, in exact rational arithmetic (slow: the reference the tests hold the compiled
+    kernel's fma to; the kernel has LLVM's fma instead)."""
+    from fractions import Fraction
+
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return a * b + c  # an infinite or NaN product: as the float product is
+    if not math.isfinite(c):
+        return c
+    p = Fraction(a) * Fraction(b) + Fraction(c)
+    if p == 0:  # the sign of an exact zero: -0 only for -0 + -0
+        neg = math.copysign(1.0, a) * math.copysign(1.0, b) < 0.0 and (a == 0.0 or b == 0.0)
+        return -0.0 if neg and c == 0.0 and math.copysign(1.0, c) < 0.0 else 0.0
+    try:
+        return float(p)
+    except OverflowError:
+        return math.inf if p > 0 else -math.inf
+
+
+_fma = fma_exact  # the compiled kernel's: LLVM's (see compiled_advance)
+
+
+def _gemv_t(A: Any, x: Any, y: Any, m: int, n: int) -> None:
+    """y = A x for an m x n ``A`` with 4 or 5 columns, rounded as OpenBLAS's x86-64 (Haswell, Zen) dgemv
+    kernel rounds a product with more than one row, which is what numpy's ``A.dot(x)`` and numba's ``np.dot``
+    call: four lanes fused-multiply-added from zero, summed (l0 + l2) + (l1 + l3), added to the zeroed y, a
+    fifth column fused on. A BLAS call costs about 100 ns; this about 20. The kernel uses it only where
+    :func:`blas_order_holds` found it equal to this machine's BLAS (others add in other orders)."""
+    for r in range(m):
+        a = A[r]
+        l0 = _fma(a[0], x[0], 0.0)
+        l1 = _fma(a[1], x[1], 0.0)
+        l2 = _fma(a[2], x[2], 0.0)
+        l3 = _fma(a[3], x[3], 0.0)
+        v = 0.0 + ((l0 + l2) + (l1 + l3))
+        if n == 5:
+            v = _fma(a[4], x[4], v)
+        y[r] = v
+
+
+def _same(a: float, b: float) -> bool:
+    """Equal to the bit, but any NaN equals any NaN (signed zeros differ)."""
+    if a != a or b != b:
+        return a != a and b != b
+    return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+
+
+def _gemv_matches(A: Any, xs: Any) -> bool:
+    """Whether :func:`_gemv_t` gives what the BLAS call ``np.dot`` gives for each ``xs[i]``, bit for bit."""
+    m, n = A.shape
+    y = np.empty(m)
+    z = np.empty(m)
+    for i in range(xs.shape[0]):
+        x = xs[i]
+        _gemv_t(A, x, y, m, n)
+        np.dot(A, x, z)
+        for r in range(m):
+            if not _same(y[r], z[r]):
+                return False
+    return True
+
+
+_ORDER_CHECKED: dict[tuple[int, int], bool] = {}
+
+
+def blas_order_holds(shape: tuple[int, int]) -> bool:
+    """Whether the compiled :func:`_gemv_t` rounds ``A x`` as the BLAS does on this machine for an ``A`` of
+    ``shape``: checked once per shape and process on 200 products of mixed magnitudes, with signed zeros,
+    infinities and NaN (a BLAS that adds in another order differs on most of them). False for a shape it was
+    not written for (not 4 or 5 columns, or one row) and without the compiled kernel."""
+    m, n = shape
+    if n not in (4, 5) or m < 2 or compiled_advance() is None:
+        return False
+    hit = _ORDER_CHECKED.get(shape)
+    if hit is None:
+        rng = np.random.default_rng(0)
+        A = rng.standard_normal(shape) * np.exp(rng.uniform(-40.0, 40.0, shape))
+        xs = rng.standard_normal((200, n)) * np.exp(rng.uniform(-40.0, 40.0, (200, n)))
+        special = np.array([0.0, -0.0, 5e-324, -5e-324, 1e300, -1e300, np.inf, -np.inf, np.nan])
+        pick = rng.random((50, n)) < 0.3
+        xs[:50][pick] = rng.choice(special, int(pick.sum()))
+        hit = _ORDER_CHECKED[shape] = bool(_gemv_matches(A, xs)) and bool(_gemv_matches(np.abs(A), xs))
+    return hit
+
+
 def _ref_derivs(buf: Any, lay: Any, i: int, u: float) -> Any:
     """Reference model ``i`` at input ``u``: its derivatives y, y', ... (as ``_RefModel.derivs``: Dh x + du_h u)
     in its scratch, then its state advanced (``_RefModel.advance``: x <- Ad x + Bd u). One BLAS product of the
     stacked [Dh; Ad] gives both (each row is the same dot product as in the separate products)."""
-    j = 7 * i
+    j = 8 * i
     xo = lay[j]
     n = lay[j + 1]
     mo = lay[j + 2]
@@ -190,7 +276,10 @@ def _ref_derivs(buf: Any, lay: Any, i: int, u: float) -> Any:
     yo = lay[j + 6]
     x = buf[xo:xo + n]
     y = buf[yo:yo + k + n]
-    np.dot(buf[mo:mo + (k + n) * n].reshape((k + n, n)), x, y)
+    if lay[j + 7]:
+        _gemv_t(buf[mo:mo + (k + n) * n].reshape((k + n, n)), x, y, k + n, n)
+    else:
+        np.dot(buf[mo:mo + (k + n) * n].reshape((k + n, n)), x, y)
     for r in range(k):
         y[r] = y[r] + buf[do + r] * u
     for r in range(n):
@@ -393,6 +482,23 @@ def advance_when_due(steps: int = 0) -> Any:
     return compiled_advance()
 
 
+def _fma_intrinsic() -> Any:
+    """``_fma`` for compiled code: LLVM's fma, one rounding (the FMA instruction on the CPUs that have it)."""
+    from numba.core import types
+    from numba.extending import intrinsic
+
+    @intrinsic  # type: ignore[misc]
+    def fma(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
+        sig = types.float64(types.float64, types.float64, types.float64)
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            return builder.fma(*args)
+
+        return sig, codegen
+
+    return fma
+
+
 def compiled_advance() -> Any:
     """``_advance`` compiled with numba (machine code cached on disk), or None: no numba, or ``SITL_NUMBA=0``.
 
@@ -410,7 +516,10 @@ def compiled_advance() -> Any:
             return None
         jit = numba.njit(cache=True, nogil=True, error_model="numpy")
         glob = globals()
-        for name in ("_deriv", "_euler", "_ref_derivs", "_firmware", "_ground", "_truth"):
+        if not hasattr(glob["_fma"], "_defn"):  # not the intrinsic yet (a test may clear _KERNEL)
+            glob["_fma"] = _fma_intrinsic()
+        for name in ("_deriv", "_euler", "_same", "_gemv_t", "_gemv_matches", "_ref_derivs", "_firmware",
+                     "_ground", "_truth"):
             if not hasattr(glob[name], "py_func"):  # not jitted yet (a test may clear _KERNEL)
                 glob[name] = jit(glob[name])
         _KERNEL = jit(_advance)

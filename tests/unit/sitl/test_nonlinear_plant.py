@@ -387,3 +387,34 @@ def test_compile_later_never_loads_the_kernel_for_a_short_run(monkeypatch):
     for _ in range(49):
         pl.step(0.0, 0.0, 0.0, 0.0, 0.01)
     assert pl._kernel is None and nk._KERNEL is None
+
+
+def test_kernel_product_rounds_as_the_blas_or_is_not_used(monkeypatch):
+    """The kernel's own matrix-vector product (fused multiply-adds in the BLAS's order) is used only for the
+    shapes where it gives the BLAS call's numbers on this machine; the plant's trajectory is the same whichever
+    product the kernel takes, and the fma is the exactly rounded one."""
+    from sitl.plant import nonlinear_kernel as nk
+
+    pytest.importorskip("numba")
+    monkeypatch.delenv("SITL_NUMBA", raising=False)
+    pl = make({"turbulence_std": [0.3, 0.2, 0.1]}, seed=3)
+    assert pl._kernel is not None
+    assert not nk.blas_order_holds((1, 4)) and not nk.blas_order_holds((6, 3))  # not what it was written for
+    rng = np.random.default_rng(2)
+    for m, n in ((9, 4), (10, 5)):
+        A = rng.standard_normal((m, n)) * np.exp(rng.uniform(-20, 20, (m, n)))
+        for _ in range(20):
+            x = rng.standard_normal(n) * np.exp(rng.uniform(-20, 20, n))
+            y, ref = np.empty(m), [0.0] * m
+            nk._gemv_t(A, x, y, m, n)  # compiled: LLVM's fma
+            for r in range(m):  # the same order with the exact rational fma
+                a, f = A[r].tolist(), nk.fma_exact
+                v = 0.0 + ((f(a[0], x[0], 0.0) + f(a[2], x[2], 0.0)) + (f(a[1], x[1], 0.0) + f(a[3], x[3], 0.0)))
+                ref[r] = f(a[4], x[4], v) if n == 5 else v
+            assert y.tolist() == ref
+            if nk.blas_order_holds((m, n)):
+                assert y.tolist() == A.dot(x).tolist()
+    blas = make({"turbulence_std": [0.3, 0.2, 0.1]}, seed=3)
+    blas._lay[7::8] = 0  # every product through the BLAS call
+    a, b = _flight(pl), _flight(blas)
+    assert a == b
