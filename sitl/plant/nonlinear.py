@@ -55,6 +55,7 @@ the cross-coupling altitude drop comes out of the physics and the P loop only pa
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -146,21 +147,20 @@ def _three(v: Any) -> tuple[float, float, float]:
     return t[0], t[1], t[2]
 
 
-_PARSED: dict[str, tuple[tuple[int, int, int, int], dict[str, Any]]] = {}
+_PARSED: dict[tuple[int, int], tuple[tuple[int, int, int], dict[str, Any]]] = {}
 
 
 def read_toml_cached(path: str | Path) -> dict[str, Any]:
     """The parsed TOML file at ``path``, parsed again only when the file changed (its size, inode, mtime or
     ctime): a run's set-up reads the same physics and model files every time. The dict is shared: read it,
     never change it (merge into a copy, as :func:`load_nonlinear_params` does)."""
-    p = Path(path)
-    st = p.stat()
-    stamp = (st.st_size, st.st_ino, st.st_mtime_ns, st.st_ctime_ns)
-    key = str(p.resolve())
+    st = os.stat(path)
+    key = (st.st_dev, st.st_ino)  # the file, whatever path reaches it (no resolve(): its look-ups cost more)
+    stamp = (st.st_size, st.st_mtime_ns, st.st_ctime_ns)
     hit = _PARSED.get(key)
     if hit is not None and hit[0] == stamp:
         return hit[1]
-    with p.open("rb") as fh:
+    with open(path, "rb") as fh:
         data = tomllib.load(fh)
     if len(_PARSED) > 64:
         _PARSED.clear()
