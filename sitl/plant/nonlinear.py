@@ -353,6 +353,10 @@ class _RefModel:
         self.x[:] = self.Ad.dot(self.x) + self.Bd * u
 
 
+_HOVER: dict[tuple[float, ...], tuple[tuple[float, float, float], float]] = {}
+"""(omega_hover, radius, theta0, rotor_xy, sigma a, disk area) -> (small-signal damping, hover inflow)."""
+
+
 class NonlinearPlant:
     """The nonlinear SITL plant. Inputs in SI: theta_in, phi_in [rad], v_z_in [m/s], yaw_rate [rad/s].
 
@@ -443,11 +447,22 @@ class NonlinearPlant:
         return max(ct, 0.0) * self.disk * OR * OR, x
 
     def _small_signal_damping(self) -> tuple[float, float, float]:
-        """-dT/dV_n at hover per rotor (central difference) -> roll, pitch [N m s] and vertical [N s/m] damping."""
-        om, dv = self.params.omega_hover, 1e-4
-        dTdV = (self.rotor_thrust(om, dv, 0.0)[0] - self.rotor_thrust(om, -dv, 0.0)[0]) / (2 * dv)
-        a = self.params.rotor_xy
-        return -4.0 * dTdV * a * a, -4.0 * dTdV * a * a, -4.0 * dTdV
+        """-dT/dV_n at hover per rotor (central difference) -> roll, pitch [N m s] and vertical [N s/m] damping;
+        also the hover inflow ``reset`` starts from. Both depend on a few parameters only: computed once per
+        process for each set of their values (each is 30 Newton iterations)."""
+        p = self.params
+        key = (p.omega_hover, p.radius, p.theta0, p.rotor_xy, self.sa, self.disk)
+        hit = _HOVER.get(key)
+        if hit is None:
+            om, dv = p.omega_hover, 1e-4
+            dTdV = (self.rotor_thrust(om, dv, 0.0)[0] - self.rotor_thrust(om, -dv, 0.0)[0]) / (2 * dv)
+            a = p.rotor_xy
+            hit = ((-4.0 * dTdV * a * a, -4.0 * dTdV * a * a, -4.0 * dTdV), self.rotor_thrust(om, 0.0, 0.0)[1])
+            if len(_HOVER) > 64:
+                _HOVER.clear()
+            _HOVER[key] = hit
+        self._lam_hover = hit[1]
+        return hit[0]
 
     # ---- interface --------------------------------------------------------------------------------
     def reset(self, position: tuple[float, float, float] = (0.0, 0.0, 0.0), t: float = 0.0, armed: bool = True) -> None:
@@ -460,7 +475,7 @@ class NonlinearPlant:
         om = p.omega_hover if armed else 0.0
         self.omega = [om, om, om, om]
         self.omega_cmd = [om, om, om, om]
-        _, lam = self.rotor_thrust(p.omega_hover, 0.0, 0.0)
+        lam = self._lam_hover  # rotor_thrust(omega_hover, 0, 0)'s inflow
         self.lam[:] = [lam, lam, lam, lam]
         self.thrusts[:] = [p.mass * p.gravity / 4.0 if armed else 0.0] * 4
         for rm in self.ref.values():
