@@ -199,22 +199,29 @@ def fma_exact(a: float, b: float, c: float) -> float:
 _fma = fma_exact  # the compiled kernel's: LLVM's (see compiled_advance)
 
 
-def _gemv_t(A: Any, x: Any, y: Any, m: int, n: int) -> None:
-    """y = A x for an m x n ``A`` with 4 or 5 columns, rounded as OpenBLAS's x86-64 (Haswell, Zen) dgemv
-    kernel rounds a product with more than one row, which is what numpy's ``A.dot(x)`` and numba's ``np.dot``
-    call: four lanes fused-multiply-added from zero, summed (l0 + l2) + (l1 + l3), added to the zeroed y, a
-    fifth column fused on. A BLAS call costs about 100 ns; this about 20. The kernel uses it only where
-    :func:`blas_order_holds` found it equal to this machine's BLAS (others add in other orders)."""
+def _gemv_t(a: Any, ao: int, x: Any, xo: int, y: Any, yo: int, m: int, n: int) -> None:
+    """y = A x for the m x n ``A`` at ``a[ao:]`` (row-major, 4 or 5 columns), x at ``x[xo:]``, y into ``y[yo:]``
+    (flat arrays and offsets: the kernel's products read and write its buffer in place), rounded as
+    OpenBLAS's x86-64 (Haswell, Zen) dgemv kernel rounds a product with more than one row, which is what
+    numpy's ``A.dot(x)`` and numba's ``np.dot`` call: four lanes fused-multiply-added from zero, summed
+    (l0 + l2) + (l1 + l3), added to the zeroed y, a fifth column fused on. A BLAS call costs about 100 ns;
+    this about 20. The kernel uses it only where :func:`blas_order_holds` found it equal to this machine's
+    BLAS (others add in other orders)."""
+    x0 = x[xo]
+    x1 = x[xo + 1]
+    x2 = x[xo + 2]
+    x3 = x[xo + 3]
+    x4 = x[xo + 4] if n == 5 else 0.0
     for r in range(m):
-        a = A[r]
-        l0 = _fma(a[0], x[0], 0.0)
-        l1 = _fma(a[1], x[1], 0.0)
-        l2 = _fma(a[2], x[2], 0.0)
-        l3 = _fma(a[3], x[3], 0.0)
+        o = ao + r * n
+        l0 = _fma(a[o], x0, 0.0)
+        l1 = _fma(a[o + 1], x1, 0.0)
+        l2 = _fma(a[o + 2], x2, 0.0)
+        l3 = _fma(a[o + 3], x3, 0.0)
         v = 0.0 + ((l0 + l2) + (l1 + l3))
         if n == 5:
-            v = _fma(a[4], x[4], v)
-        y[r] = v
+            v = _fma(a[o + 4], x4, v)
+        y[yo + r] = v
 
 
 def _same(a: float, b: float) -> bool:
@@ -227,11 +234,12 @@ def _same(a: float, b: float) -> bool:
 def _gemv_matches(A: Any, xs: Any) -> bool:
     """Whether :func:`_gemv_t` gives what the BLAS call ``np.dot`` gives for each ``xs[i]``, bit for bit."""
     m, n = A.shape
+    a = A.ravel()
     y = np.empty(m)
     z = np.empty(m)
     for i in range(xs.shape[0]):
         x = xs[i]
-        _gemv_t(A, x, y, m, n)
+        _gemv_t(a, 0, x, 0, y, 0, m, n)
         np.dot(A, x, z)
         for r in range(m):
             if not _same(y[r], z[r]):
@@ -262,10 +270,11 @@ def blas_order_holds(shape: tuple[int, int]) -> bool:
     return hit
 
 
-def _ref_derivs(buf: Any, lay: Any, i: int, u: float) -> Any:
+def _ref_derivs(buf: Any, lay: Any, i: int, u: float) -> int:
     """Reference model ``i`` at input ``u``: its derivatives y, y', ... (as ``_RefModel.derivs``: Dh x + du_h u)
-    in its scratch, then its state advanced (``_RefModel.advance``: x <- Ad x + Bd u). One BLAS product of the
-    stacked [Dh; Ad] gives both (each row is the same dot product as in the separate products)."""
+    into its scratch, whose offset in ``buf`` it returns, then its state advanced (``_RefModel.advance``:
+    x <- Ad x + Bd u). One product of the stacked [Dh; Ad] gives both (each row is the same dot product as
+    in the separate products)."""
     j = 8 * i
     xo = lay[j]
     n = lay[j + 1]
@@ -274,17 +283,15 @@ def _ref_derivs(buf: Any, lay: Any, i: int, u: float) -> Any:
     do = lay[j + 4]
     bo = lay[j + 5]
     yo = lay[j + 6]
-    x = buf[xo:xo + n]
-    y = buf[yo:yo + k + n]
     if lay[j + 7]:
-        _gemv_t(buf[mo:mo + (k + n) * n].reshape((k + n, n)), x, y, k + n, n)
+        _gemv_t(buf, mo, buf, xo, buf, yo, k + n, n)
     else:
-        np.dot(buf[mo:mo + (k + n) * n].reshape((k + n, n)), x, y)
+        np.dot(buf[mo:mo + (k + n) * n].reshape((k + n, n)), buf[xo:xo + n], buf[yo:yo + k + n])
     for r in range(k):
-        y[r] = y[r] + buf[do + r] * u
+        buf[yo + r] = buf[yo + r] + buf[do + r] * u
     for r in range(n):
-        x[r] = y[k + r] + buf[bo + r] * u
-    return y
+        buf[xo + r] = buf[yo + k + r] + buf[bo + r] * u
+    return yo
 
 
 def _firmware(buf: Any, lay: Any, s: Any, cmd: Any, kc: Any, mix: Any, oc: Any) -> None:
@@ -293,9 +300,9 @@ def _firmware(buf: Any, lay: Any, s: Any, cmd: Any, kc: Any, mix: Any, oc: Any) 
     phi_in = cmd[1]
     v_z_in = cmd[2]
     yaw_rate = cmd[3]
-    vx = _ref_derivs(buf, lay, 0, theta_in)
-    vy = _ref_derivs(buf, lay, 1, phi_in)
-    vz = _ref_derivs(buf, lay, 2, v_z_in)
+    px = _ref_derivs(buf, lay, 0, theta_in)  # offsets of each model's derivatives
+    py = _ref_derivs(buf, lay, 1, phi_in)
+    pz = _ref_derivs(buf, lay, 2, v_z_in)
     phi_b, theta_b, _ = _euler(s)
     pr = s[10]
     qr = s[11]
@@ -313,14 +320,14 @@ def _firmware(buf: Any, lay: Any, s: Any, cmd: Any, kc: Any, mix: Any, oc: Any) 
     kr = kc[KR]
     ka = kc[KA]
     tilt = kc[TILT]
-    th0 = (vx[1] + cx * vx[0]) / g
-    th1 = (vx[2] + cx * vx[1]) / g
-    th2 = (vx[3] + cx * vx[2]) / g
-    th3 = (vx[4] + cx * vx[3]) / g
-    ph0 = -(vy[1] + cy * vy[0]) / g
-    ph1 = -(vy[2] + cy * vy[1]) / g
-    ph2 = -(vy[3] + cy * vy[2]) / g
-    ph3 = -(vy[4] + cy * vy[3]) / g
+    th0 = (buf[px + 1] + cx * buf[px]) / g
+    th1 = (buf[px + 2] + cx * buf[px + 1]) / g
+    th2 = (buf[px + 3] + cx * buf[px + 2]) / g
+    th3 = (buf[px + 4] + cx * buf[px + 3]) / g
+    ph0 = -(buf[py + 1] + cy * buf[py]) / g
+    ph1 = -(buf[py + 2] + cy * buf[py + 1]) / g
+    ph2 = -(buf[py + 3] + cy * buf[py + 2]) / g
+    ph3 = -(buf[py + 4] + cy * buf[py + 3]) / g
     if abs(th0) > tilt:
         th0 = math.copysign(tilt, th0)
         th1 = th2 = th3 = 0.0
@@ -333,7 +340,10 @@ def _firmware(buf: Any, lay: Any, s: Any, cmd: Any, kc: Any, mix: Any, oc: Any) 
           + Ixx * kr * (ka * (ph0 - phi_b) + ph1 - pr))
     Mz = Izz * kc[YAWKP] * (yaw_rate - rr)
     m = kc[M]
-    T = m * g + m * (vz[1] + tau * vz[2]) + Dz * (vz[0] + tau * vz[1]) + m * kc[VZKP] * (vz[0] - s[5])
+    vz0 = buf[pz]
+    vz1 = buf[pz + 1]
+    vz2 = buf[pz + 2]
+    T = m * g + m * (vz1 + tau * vz2) + Dz * (vz0 + tau * vz1) + m * kc[VZKP] * (vz0 - s[5])
     kf = kc[KF]
     om_min = kc[OMMIN]
     om_max = kc[OMMAX]

@@ -406,7 +406,7 @@ def test_kernel_product_rounds_as_the_blas_or_is_not_used(monkeypatch):
         for _ in range(20):
             x = rng.standard_normal(n) * np.exp(rng.uniform(-20, 20, n))
             y, ref = np.empty(m), [0.0] * m
-            nk._gemv_t(A, x, y, m, n)  # compiled: LLVM's fma
+            nk._gemv_t(A.ravel(), 0, x, 0, y, 0, m, n)  # compiled: LLVM's fma
             for r in range(m):  # the same order with the exact rational fma
                 a, f = A[r].tolist(), nk.fma_exact
                 v = 0.0 + ((f(a[0], x[0], 0.0) + f(a[2], x[2], 0.0)) + (f(a[1], x[1], 0.0) + f(a[3], x[3], 0.0)))
