@@ -1,10 +1,11 @@
 """Compiled inner loop of the nonlinear plant: 2 kHz Heun substeps, 500 Hz firmware ticks, ground contact.
 
 The same arithmetic as the plain-float path of :mod:`sitl.plant.nonlinear`, operation for operation and in
-the same order, so the two give bit-identical trajectories (tests/unit/sitl/test_nonlinear_plant.py checks
-it); it runs a whole ``NonlinearPlant.step`` (20 substeps at dt = 10 ms) in one call without touching
-Python objects. It is compiled with numba (a dependency) and the machine code is cached on disk: beside the
-module, or in the user's cache folder (``~/.cache/numba``, or ``NUMBA_CACHE_DIR``) when the package folder is
+the same order (its reference-model products rounded as the BLAS the plain-float path calls: :func:`_gemv_t`),
+so the two give bit-identical trajectories (tests/unit/sitl/test_nonlinear_plant.py checks it); it runs a
+whole ``NonlinearPlant.step`` (20 substeps at dt = 10 ms) in one call without touching Python objects. It
+is compiled with numba (a dependency) and the machine code is cached on disk: beside the module, or in the
+user's cache folder (``~/.cache/numba``, or ``NUMBA_CACHE_DIR``) when the package folder is
 read-only, so only the first start-up on a machine compiles. Loading numba and the cached code still costs
 about 0.4 s in each process, more than a short flight spends in the plain-float path: a lockstep run
 (``flightctl sim``, ``sitl.lockstep``) steps its nonlinear plants in plain floats for the process's first
