@@ -526,12 +526,15 @@ def compiled_advance() -> Any:
             _KERNEL = False
             return None
         jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+        # the helpers inlined into the kernel (numba's IR inlining: no call per substep, no reference counting
+        # of the array arguments): about a tenth of a step's time; the same operations, the same numbers
+        inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
         glob = globals()
         if not hasattr(glob["_fma"], "_defn"):  # not the intrinsic yet (a test may clear _KERNEL)
             glob["_fma"] = _fma_intrinsic()
         for name in ("_deriv", "_euler", "_same", "_gemv_t", "_gemv_matches", "_ref_derivs", "_firmware",
                      "_ground", "_truth"):
             if not hasattr(glob[name], "py_func"):  # not jitted yet (a test may clear _KERNEL)
-                glob[name] = jit(glob[name])
+                glob[name] = inline(glob[name])
         _KERNEL = jit(_advance)
     return _KERNEL or None
