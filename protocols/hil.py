@@ -56,7 +56,7 @@ import re
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from protocols.codec import MavlinkCodec
 from protocols.mavlink import (
@@ -68,6 +68,9 @@ from protocols.mavlink import (
     paper_to_ned_vector,
     parse_datagram,
 )
+
+if TYPE_CHECKING:
+    from _typeshed import ReadableBuffer
 
 __all__ = [
     "EVT_EMERGENCY",
@@ -172,7 +175,7 @@ class Decoded:
     other: list[Any] = field(default_factory=list)
 
 
-# -- the fast path: struct + C CRC (binascii.crc_hqx) for exactly the frames of this link -------------
+# -- the fast path: struct + a C CRC for exactly the frames of this link --------------------------------
 #
 # pymavlink's generated classes build a message object per frame (and per decode an object with a
 # list per array field): ~100 us per step on each side. The frames this link exchanges are few and
@@ -189,7 +192,7 @@ _STX2 = 0xFD
 _HDR9 = struct.Struct("<BBBBBBHB")  # len, incompat, compat, seq, sysid, compid, msgid lo16, msgid hi8 (the
 # MAVLink 2 header without its magic: the part the CRC covers)
 _MAGIC = bytes((_STX2,))
-_BE16 = struct.Struct(">H")
+_LE16 = struct.Struct("<H")
 _FMT_TOKEN = re.compile(r"(\d*)([a-zA-Z?])")
 
 
@@ -200,13 +203,28 @@ def _rev8(b: int) -> int:
 _REV8 = bytes(_rev8(b) for b in range(256))
 
 
+def _crc16_hqx(data: ReadableBuffer, initial: int | None = None) -> int:
+    """CRC-16/MCRF4XX (MAVLink's X.25 checksum) of ``data``, continued from ``initial`` (default 0xFFFF):
+    ``binascii.crc_hqx`` (the same polynomial, unreflected) on the bit-reversed bytes, from and to the
+    bit-reversed register."""
+    r = 0xFFFF if initial is None else _REV8[initial & 0xFF] << 8 | _REV8[initial >> 8]
+    r = binascii.crc_hqx(bytes(data).translate(_REV8), r)
+    return _REV8[r & 0xFF] << 8 | _REV8[r >> 8]
+
+
+try:  # pymavlink's own CRC (a dependency of it): one C call, no bit reversal
+    from fastcrc.crc16 import mcrf4xx as _crc16
+except ImportError:  # pragma: no cover - pymavlink installs it
+    _crc16 = _crc16_hqx
+
+
 class _Spec:
     """One message's wire layout, from its pymavlink class. ``wire``: the payload struct, with every
     uint8[N] array as one ``Ns`` item (same bytes, one Python object); ``at[name]`` = (index of the
     field's first item in ``wire.unpack(...)``, item count)."""
 
     __slots__ = ("at", "crc_extra", "extra", "fields", "msgid", "msgid_hi", "msgid_lo", "name", "offset", "perm",
-                 "plan", "size", "wire", "xrev")
+                 "plan", "size", "wire")
 
     def __init__(self, cls: Any) -> None:
         self.name: str = cls.msgname
@@ -214,7 +232,6 @@ class _Spec:
         self.msgid_lo, self.msgid_hi = self.msgid & 0xFFFF, self.msgid >> 16  # as the header packs them
         self.crc_extra: int = int(cls.crc_extra)
         self.extra = bytes((self.crc_extra,))
-        self.xrev = bytes((_REV8[self.crc_extra],))  # CRC_EXTRA bit-reversed, for crc_hqx on reversed bytes
         fmt = cls.unpacker.format
         fmt = fmt.decode() if isinstance(fmt, bytes) else str(fmt)
         if not fmt.startswith("<"):
@@ -321,21 +338,23 @@ if _TUN_HEAD.size != _TUN_DATA_AT or _TUN_CODES["payload_type"] != "H" or _TUN_C
 _CMD64_HEAD = _TUN_HEAD.pack(PT_CMD64, 0, 0, _CMD64.size)
 _STATE64_HEAD = _TUN_HEAD.pack(PT_STATE64, 0, 0, _STATE64.size)
 _TRUTH64_HEAD = _TUN_HEAD.pack(PT_TRUTH64, 0, 0, _TRUTH64.size)
+# a whole companion's TUNNEL payload (head, then the values) in one pack
+_CMD64_TUN, _STATE64_TUN, _TRUTH64_TUN = (struct.Struct(_TUN_HEAD.format + v.format[1:])
+                                          for v in (_CMD64, _STATE64, _TRUTH64))
 
 
 def _frames(codec: MavlinkCodec, parts: list[tuple[_Spec, bytes]]) -> bytes:
     """Unsigned MAVLink 2 frames, numbered from the sender's seq on, as pymavlink's ``_pack`` builds each:
     the payload cut after its last non-zero byte (>= 1 byte), CRC-16/MCRF4XX over header (without the
-    magic), payload and CRC_EXTRA. One C ``translate`` per frame reverses the bits for ``crc_hqx``."""
+    magic), payload and CRC_EXTRA."""
     seq = codec.seq
     sysid, compid = codec.srcSystem, codec.srcComponent
-    crc_hqx, hdr, be16, rev = binascii.crc_hqx, _HDR9.pack, _BE16.pack, _REV8
+    crc, hdr, le16 = _crc16, _HDR9.pack, _LE16.pack
     out: list[bytes] = []
     for spec, payload in parts:
         p = payload.rstrip(b"\x00") or payload[:1]
         core = hdr(len(p), 0, 0, seq, sysid, compid, spec.msgid_lo, spec.msgid_hi) + p
-        r = crc_hqx(spec.xrev, crc_hqx(core.translate(rev), 0xFFFF))
-        out += (_MAGIC, core, be16(r).translate(rev))  # be16(r) bit-reversed = the reflected CRC, little endian
+        out += (_MAGIC, core, le16(crc(spec.extra, crc(core))))
         seq = (seq + 1) & 0xFF
     data = b"".join(out)
     codec.seq = seq
@@ -380,9 +399,7 @@ def scan(data: bytes) -> list[tuple[_Spec, bytes]] | None:
     n = len(data)
     if n == 0:
         return None
-    # every byte bit-reversed once (one C call): each frame's CRC is then crc_hqx over a slice of it
-    rd = data.translate(_REV8)
-    crc_hqx = binascii.crc_hqx
+    crc = _crc16
     i = 0
     out: list[tuple[_Spec, bytes]] = []
     specs = _SPECS
@@ -396,8 +413,7 @@ def scan(data: bytes) -> list[tuple[_Spec, bytes]] | None:
         spec = specs.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
         if spec is None or plen > spec.size:
             return None
-        # the frame's CRC (reflected, little endian) with its bytes bit-reversed is crc_hqx's, big endian
-        if crc_hqx(spec.xrev, crc_hqx(rd[i + 1:end - 2], 0xFFFF)) != rd[end - 2] << 8 | rd[end - 1]:
+        if crc(spec.extra, crc(data[i + 1:end - 2])) != data[end - 2] | data[end - 1] << 8:
             return None
         payload = data[i + 10:end - 2]
         if plen < spec.size:
@@ -427,11 +443,24 @@ def encode_command(codec: MavlinkCodec, time_usec: int, controls: tuple[float, f
     """HIL_ACTUATOR_CONTROLS (+ the float64 companion when ``exact``); ``controls`` as in the module doc."""
     c0, c1, c2, c3 = controls
     c0, c1, c2, c3 = float(c0), float(c1), float(c2), float(c3)
-    if codec.fastpath and not codec.signing.sign_outgoing:  # _fast_tx
-        hac = _HAC_STEP.pack(int(time_usec), flags | FLAG_LOCKSTEP, c0, c1, c2, c3, mode)
+    if codec.fastpath and not codec.signing.sign_outgoing:  # _fast_tx; the frames as _frames builds them
+        seq, sysid, compid = codec.seq, codec.srcSystem, codec.srcComponent
+        hdr, crc = _HDR9.pack, _crc16
+        p = _HAC_STEP.pack(int(time_usec), flags | FLAG_LOCKSTEP, c0, c1, c2, c3, mode).rstrip(b"\x00") or b"\x00"
+        f0 = hdr(len(p), 0, 0, seq, sysid, compid, _HAC.msgid_lo, _HAC.msgid_hi) + p
         if exact:
-            return _frames(codec, [(_HAC, hac), (_TUN, _CMD64_HEAD + _CMD64.pack(c0, c1, c2, c3))])
-        return _frames(codec, [(_HAC, hac)])
+            p = _CMD64_TUN.pack(PT_CMD64, 0, 0, _CMD64.size, c0, c1, c2, c3).rstrip(b"\x00")
+            f1 = hdr(len(p), 0, 0, (seq + 1) & 0xFF, sysid, compid, _TUN.msgid_lo, _TUN.msgid_hi) + p
+            data = b"".join((_MAGIC, f0, _LE16.pack(crc(_HAC.extra, crc(f0))),
+                             _MAGIC, f1, _LE16.pack(crc(_TUN.extra, crc(f1)))))
+            codec.seq = (seq + 2) & 0xFF
+            codec.total_packets_sent += 2
+        else:
+            data = b"".join((_MAGIC, f0, _LE16.pack(crc(_HAC.extra, crc(f0)))))
+            codec.seq = (seq + 1) & 0xFF
+            codec.total_packets_sent += 1
+        codec.total_bytes_sent += len(data)
+        return data
     out = _encode(codec, _HAC, int(time_usec), [c0, c1, c2, c3, *_ZERO12], mode, flags | FLAG_LOCKSTEP)
     if exact:
         out += _tunnel(codec, PT_CMD64, _CMD64.pack(c0, c1, c2, c3))
@@ -515,6 +544,23 @@ def encode_state_values(codec: MavlinkCodec, meas: Sequence[float], status: int,
     the same 10 truth values then gamma [m/s] and the wind x, y, z [m/s] (:class:`HilTruth`, PT_TRUTH64).
     """
     t_us = round(meas[0] * 1e6)
+    if not standard and codec.fastpath and not codec.signing.sign_outgoing:  # _fast_tx: a step's reply to an
+        # exact client, the three frames as _frames builds them, each payload from one pack
+        seq, sysid, compid = codec.seq, codec.srcSystem, codec.srcComponent
+        hdr, crc, le16 = _HDR9.pack, _crc16, _LE16.pack
+        p = _HSQ_STEP.pack(t_us, *_hsq_fields(truth)).rstrip(b"\x00") or b"\x00"
+        f0 = hdr(len(p), 0, 0, seq, sysid, compid, _HSQ.msgid_lo, _HSQ.msgid_hi) + p
+        p = _STATE64_TUN.pack(PT_STATE64, 0, 0, _STATE64.size, *meas, status & 0xFF).rstrip(b"\x00")
+        f1 = hdr(len(p), 0, 0, (seq + 1) & 0xFF, sysid, compid, _TUN.msgid_lo, _TUN.msgid_hi) + p
+        p = _TRUTH64_TUN.pack(PT_TRUTH64, 0, 0, _TRUTH64.size, *truth).rstrip(b"\x00")
+        f2 = hdr(len(p), 0, 0, (seq + 2) & 0xFF, sysid, compid, _TUN.msgid_lo, _TUN.msgid_hi) + p
+        x = _TUN.extra
+        data = b"".join((_MAGIC, f0, le16(crc(_HSQ.extra, crc(f0))), _MAGIC, f1, le16(crc(x, crc(f1))),
+                         _MAGIC, f2, le16(crc(x, crc(f2)))))
+        codec.seq = (seq + 3) & 0xFF
+        codec.total_packets_sent += 3
+        codec.total_bytes_sent += len(data)
+        return data
     q0, q1, q2, q3, lat, lon, alt, vx, vy, vz = _hsq_fields(truth)
     st64 = _STATE64.pack(*meas, status & 0xFF)
     tr64 = _TRUTH64.pack(*truth)
@@ -631,37 +677,13 @@ def _decode_step(frames: list[tuple[_Spec, bytes]], exact: bool) -> Decoded | No
     return None
 
 
-def _step_frames(data: bytes, specs: tuple[_Spec, ...]) -> list[bytes] | None:
-    """The payloads (zero-extended to each message's size) of a datagram made of exactly the frames
-    ``specs``, in that order, each well formed, unsigned MAVLink 2 with a good CRC, as :func:`scan` checks
-    them; None for anything else."""
-    n = len(data)
-    rd = data.translate(_REV8)
-    crc_hqx = binascii.crc_hqx
-    i = 0
-    out: list[bytes] = []
-    for spec in specs:
-        if n - i < 12 or data[i] != _STX2 or data[i + 2] or data[i + 3]:
-            return None
-        plen = data[i + 1]
-        end = i + 12 + plen
-        if (end > n or plen > spec.size
-                or (data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16) != spec.msgid
-                or crc_hqx(spec.xrev, crc_hqx(rd[i + 1:end - 2], 0xFFFF)) != rd[end - 2] << 8 | rd[end - 1]):
-            return None
-        payload = data[i + 10:end - 2]
-        if plen < spec.size:
-            payload += bytes(spec.size - plen)
-        out.append(payload)
-        i = end
-    return out if i == n else None
-
-
-_REPLY_SPECS = (_HSQ, _TUN, _TUN)
-_COMMAND_SPECS = (_HAC, _TUN)
-_PT_STATE64_LO, _PT_STATE64_HI = PT_STATE64 & 0xFF, PT_STATE64 >> 8
-_PT_TRUTH64_LO, _PT_TRUTH64_HI = PT_TRUTH64 & 0xFF, PT_TRUTH64 >> 8
-_PT_CMD64_LO, _PT_CMD64_HI = PT_CMD64 & 0xFF, PT_CMD64 >> 8
+# the two step datagrams' frames, checked byte by byte where their fields sit (see decode_reply_values)
+_NO_FLAGS = b"\x00\x00"  # incompat_flags (no signature), compat_flags
+_ID_HAC, _ID_HSQ, _ID_TUN = (spec.msgid.to_bytes(3, "little") for spec in (_HAC, _HSQ, _TUN))
+_PT_CMD64_LE, _PT_STATE64_LE, _PT_TRUTH64_LE = (pt.to_bytes(2, "little") for pt in (PT_CMD64, PT_STATE64, PT_TRUTH64))
+_TUN_HEAD_SIZE = _TUN_DATA_AT  # payload_type, target_system, target_component, payload_length
+_QQ = struct.Struct("<QQ")  # HIL_ACTUATOR_CONTROLS' time_usec, flags (its first fields)
+_PAD = bytes(_TUN.size)  # zeros to extend a truncated payload with (>= every payload read here)
 
 
 def decode_reply_values(codec: MavlinkCodec, data: bytes) -> tuple[tuple[Any, ...], tuple[float, ...]] | None:
@@ -669,35 +691,80 @@ def decode_reply_values(codec: MavlinkCodec, data: bytes) -> tuple[tuple[Any, ..
     client asks for), read straight into flat values: ``(state, truth)`` with ``state`` = PT_STATE64's (t,
     x, y, z, vx, vy, vz, phi, theta, psi, status) and ``truth`` = PT_TRUTH64's 14 values, the very numbers
     ``decode(codec, data, exact=True)`` puts into its :class:`HilState` and :class:`HilTruth`. None for any
-    other datagram (or a codec off the fast path): :func:`decode` then judges it."""
+    other datagram (or a codec off the fast path): :func:`decode` then judges it.
+
+    The datagram must be exactly three unsigned MAVLink 2 frames with good CRCs, HIL_STATE_QUATERNION then
+    TUNNEL PT_STATE64 then TUNNEL PT_TRUTH64 (each companion's declared length its struct's), as :func:`scan`
+    would accept them; the checks read the bytes where the fields sit, with no per-frame objects."""
     if not codec.fastpath or codec.signing.secret_key is not None:
         return None
-    p = _step_frames(bytes(data), _REPLY_SPECS)
-    if p is None:
+    if type(data) is not bytes:
+        data = bytes(data)
+    n = len(data)
+    if n < 36:
         return None
-    _, p1, p2 = p
-    if (p1[_TUN_LEN_AT] != _STATE64.size or p1[_TUN_PT_AT] != _PT_STATE64_LO or p1[_TUN_PT_AT + 1] != _PT_STATE64_HI
-            or p2[_TUN_LEN_AT] != _TRUTH64.size or p2[_TUN_PT_AT] != _PT_TRUTH64_LO
-            or p2[_TUN_PT_AT + 1] != _PT_TRUTH64_HI):
+    e0 = data[1] + 12  # where the second frame starts
+    if n < e0 + 24:
         return None
-    return _STATE64.unpack_from(p1, _TUN_DATA_AT), _TRUTH64.unpack_from(p2, _TUN_DATA_AT)
+    l1 = data[e0 + 1]
+    e1 = e0 + 12 + l1  # the third
+    if n < e1 + 12:
+        return None
+    l2 = data[e1 + 1]
+    crc = _crc16
+    if (e1 + 12 + l2 != n or data[1] > _HSQ.size or not _TUN_HEAD_SIZE <= l1 <= _TUN.size
+            or not _TUN_HEAD_SIZE <= l2 <= _TUN.size
+            or data[0] != _STX2 or data[e0] != _STX2 or data[e1] != _STX2
+            or data[2:4] != _NO_FLAGS or data[e0 + 2:e0 + 4] != _NO_FLAGS or data[e1 + 2:e1 + 4] != _NO_FLAGS
+            or data[7:10] != _ID_HSQ or data[e0 + 7:e0 + 10] != _ID_TUN or data[e1 + 7:e1 + 10] != _ID_TUN
+            or data[e0 + 10:e0 + 12] != _PT_STATE64_LE or data[e0 + 14] != _STATE64.size
+            or data[e1 + 10:e1 + 12] != _PT_TRUTH64_LE or data[e1 + 14] != _TRUTH64.size
+            or crc(_HSQ.extra, crc(data[1:e0 - 2])) != data[e0 - 2] | data[e0 - 1] << 8
+            or crc(_TUN.extra, crc(data[e0 + 1:e1 - 2])) != data[e1 - 2] | data[e1 - 1] << 8
+            or crc(_TUN.extra, crc(data[e1 + 1:n - 2])) != data[n - 2] | data[n - 1] << 8):
+        return None
+    at = _TUN_HEAD_SIZE + 10  # a companion's values, from its frame's start
+    # a payload cut after its last non-zero byte reads as if zero-extended (as scan() extends it)
+    st = (_STATE64.unpack_from(data, e0 + at) if l1 >= _TUN_HEAD_SIZE + _STATE64.size
+          else _STATE64.unpack_from(data[e0 + at:e1 - 2] + _PAD))
+    tr = (_TRUTH64.unpack_from(data, e1 + at) if l2 >= _TUN_HEAD_SIZE + _TRUTH64.size
+          else _TRUTH64.unpack_from(data[e1 + at:n - 2] + _PAD))
+    return st, tr
 
 
 def decode_command_values(codec: MavlinkCodec, data: bytes) -> tuple[int, tuple[float, ...], int, int] | None:
     """A lockstep step as :func:`encode_command` builds it with ``exact=True``, read straight into
     ``(time_usec, controls, flags, mode)``: the fields of the :class:`HilCommand` that ``decode(codec,
     data)`` returns for it (the float64 controls). None for any other datagram (or a codec off the fast
-    path): :func:`decode` then judges it."""
+    path): :func:`decode` then judges it. Exactly two unsigned MAVLink 2 frames with good CRCs,
+    HIL_ACTUATOR_CONTROLS then TUNNEL PT_CMD64 (declared length 32), checked as
+    :func:`decode_reply_values` checks its three."""
     if not codec.fastpath or codec.signing.secret_key is not None:
         return None
-    p = _step_frames(bytes(data), _COMMAND_SPECS)
-    if p is None:
+    if type(data) is not bytes:
+        data = bytes(data)
+    n = len(data)
+    if n < 24:
         return None
-    p0, p1 = p
-    if p1[_TUN_LEN_AT] != _CMD64.size or p1[_TUN_PT_AT] != _PT_CMD64_LO or p1[_TUN_PT_AT + 1] != _PT_CMD64_HI:
+    l0 = data[1]
+    e0 = l0 + 12
+    if n < e0 + 12:
         return None
-    t_usec, flags = _HAC_HEAD.unpack_from(p0)[:2]
-    return t_usec, _CMD64.unpack_from(p1, _TUN_DATA_AT), flags, p0[_HAC_MODE_AT]
+    l1 = data[e0 + 1]
+    crc = _crc16
+    if (e0 + 12 + l1 != n or l0 > _HAC.size or not _TUN_HEAD_SIZE <= l1 <= _TUN.size
+            or data[0] != _STX2 or data[e0] != _STX2 or data[2:4] != _NO_FLAGS or data[e0 + 2:e0 + 4] != _NO_FLAGS
+            or data[7:10] != _ID_HAC or data[e0 + 7:e0 + 10] != _ID_TUN
+            or data[e0 + 10:e0 + 12] != _PT_CMD64_LE or data[e0 + 14] != _CMD64.size
+            or crc(_HAC.extra, crc(data[1:e0 - 2])) != data[e0 - 2] | data[e0 - 1] << 8
+            or crc(_TUN.extra, crc(data[e0 + 1:n - 2])) != data[n - 2] | data[n - 1] << 8):
+        return None
+    t_usec, flags = _QQ.unpack_from(data, 10) if l0 >= _QQ.size else _QQ.unpack_from(data[10:e0 - 2] + _PAD)
+    mode = data[10 + _HAC_MODE_AT] if l0 > _HAC_MODE_AT else 0
+    at = e0 + 10 + _TUN_HEAD_SIZE
+    ctl = _CMD64.unpack_from(data, at) if l1 >= _TUN_HEAD_SIZE + _CMD64.size else _CMD64.unpack_from(
+        data[at:n - 2] + _PAD)
+    return t_usec, ctl, flags, mode
 
 
 def decode_pymavlink(codec: MavlinkCodec, data: bytes, exact: bool = True) -> Decoded:

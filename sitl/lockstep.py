@@ -80,6 +80,7 @@ _RECV_S = 0.05
 _MAX_DATAGRAM = 65535
 _yield = getattr(os, "sched_yield", lambda: None)
 _DONTWAIT: int = getattr(socket, "MSG_DONTWAIT", 0)
+_EVENTS = hil.EVT_TAKEOFF | hil.EVT_LAND | hil.EVT_EMERGENCY
 # the linear-plant options flightctl.sim.build drops for the 6-DOF plant (physics gives them there)
 _LINEAR_ONLY = ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma", "pole_shift")
 
@@ -135,6 +136,17 @@ class _Session:
             if self.flying:
                 self.plant.hold_on_ground()
             self.emergency, self.flying, self.landing = True, False, False
+
+    def advance(self, t_usec: int, controls: Sequence[float], flags: int, codec: Any) -> bytes:
+        """The step at ``t_usec`` (the plant's time): its events, one period of the plant, the reply."""
+        if flags & _EVENTS:
+            self.events(flags)
+        if self.flying and not self.landing:  # the usual case of step(), without its call
+            self.plant.step(controls[0], controls[1], controls[2], controls[3], self.period)
+        else:
+            self.step(controls)
+        self.prev_t_us = t_usec
+        return self.observe(codec)
 
     def step(self, controls: Sequence[float]) -> None:
         pl = self.plant
@@ -271,12 +283,8 @@ class LockstepServer(ThreadedServer):
             if s is not None and addr == s.addr:
                 fast = hil.decode_command_values(self._codec, data)  # a step as the exact client sends it
                 if fast is not None and fast[0] == s.t_us:
-                    t_usec, controls, flags, _ = fast
-                    s.events(flags)
-                    s.step(controls)
-                    s.prev_t_us = t_usec
                     st["steps"] += 1
-                    return s.observe(self._codec)
+                    return s.advance(fast[0], fast[1], fast[2], self._codec)
             d = hil.decode(self._codec, data)
             if d.bad:
                 st["malformed"] += 1
@@ -295,11 +303,8 @@ class LockstepServer(ThreadedServer):
                 return hil.encode_error(self._codec, "lockstep: another client holds the session")
             cmd = d.command
             if cmd.time_usec == s.t_us:
-                s.events(cmd.flags)
-                s.step(cmd.controls)
-                s.prev_t_us = cmd.time_usec
                 st["steps"] += 1
-                return s.observe(self._codec)
+                return s.advance(cmd.time_usec, cmd.controls, cmd.flags, self._codec)
             if cmd.time_usec == s.prev_t_us:
                 st["duplicates"] += 1
                 return s.reply

@@ -53,6 +53,7 @@ AUTO_SPIN_S = 0.0003
 """``spin=auto``: poll this long for an answer before waiting in the kernel, when this process runs no other
 thread (else 0; see the module doc)."""
 _MAX_DATAGRAM = 65535
+_ARMED = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
 _DONTWAIT: int = getattr(socket, "MSG_DONTWAIT", 0)
 WAIT_SLICE_S = 0.02
 """The longest one wait in the kernel lasts (``SO_RCVTIMEO`` of the link's socket): a blocked ``recv`` returns
@@ -198,14 +199,15 @@ class SitlTransport(Transport):
     def _send(self, cmd: Command) -> None:
         if self._pending is not None:
             self._complete()  # one step in flight at a time: a second send first takes the first's answer
-        t_us = self._state.t_us if self._state is not None else 0
-        mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if self._armed else 0
+        state = self._state
+        t_us = state.t_us if state is not None else 0
+        events = self._events
         dgram = hil.encode_command(self._codec, t_us, (cmd.theta_in, cmd.phi_in, cmd.v_z_in, cmd.yaw_rate),
-                                   hil.FLAG_LOCKSTEP | self._events, mode, exact=self.exact)
+                                   hil.FLAG_LOCKSTEP | events, _ARMED if self._armed else 0, exact=self.exact)
         sent_at = self._transmit(dgram)
         # the answer is taken by the next read_state(): the loop's bookkeeping of this step runs while
         # the SITL steps the plant
-        self._pending = (dgram, t_us, sent_at, self._events)
+        self._pending = (dgram, t_us, sent_at, events)
         self._fresh = False
 
     def _complete(self) -> None:
@@ -213,7 +215,7 @@ class SitlTransport(Transport):
         assert pending is not None
         dgram, t_us, sent_at, events = pending
         try:
-            state = self._await(dgram, t_us, sent_at, None)
+            state = self._polled_answer(t_us) or self._await(dgram, t_us, sent_at, None)
         except LinkError:
             self._lost, self._fresh = True, False
             raise
@@ -320,43 +322,76 @@ class SitlTransport(Transport):
             elif not (kwait and until - now >= wait_slice):
                 select.select([sock], [], [], until - now)
 
+    def _polled_answer(self, after_us: int) -> tuple[VehicleState, hil.HilTruth | None] | None:
+        """The answer to the step in flight (the first state newer than ``after_us``) if it comes within the
+        poll window (``spin``), else None (:meth:`_await` then waits on): :meth:`_datagram`'s poll and
+        :meth:`_judge`, without the calls and clocks a wait in the kernel needs."""
+        sock = self._sock
+        spin = self.spin
+        if sock is None or not spin or (self.spin_auto and threading.active_count() > 1):
+            return None
+        recv, dontwait, clock = sock.recv, self._dontwait, time.monotonic
+        end = clock() + spin
+        while True:
+            try:
+                data = recv(_MAX_DATAGRAM, dontwait)
+            except BlockingIOError:
+                if clock() >= end:
+                    return None
+                _yield()  # if the SITL shares this CPU, let it run (a bare spin would hold it off)
+                continue
+            except OSError:  # nobody listens, or worse: the general wait reports it
+                return None
+            got = self._judge(data, after_us)
+            if got is not None:
+                return got
+            if clock() >= end:
+                return None
+
     def _receive(self, until: float, after_us: int | None) -> tuple[VehicleState, hil.HilTruth | None] | None:
         sock = self._sock
         if sock is None:
             return None
-        h = self._health
-        exact = self.exact
         while True:
             data = self._datagram(sock, until)
             if data is None:
                 return None
-            h.detail["datagrams_rx"] += 1
-            fast = hil.decode_reply_values(self._codec, data) if exact else None
-            if fast is not None:  # a step's reply: straight into the loop's state (what decode() makes of it)
-                v, w = fast
-                t_us = round(v[0] * 1e6)
-                if after_us is not None and t_us <= after_us:
-                    h.stale += 1
-                    h.detail["stale_replies"] += 1
-                    continue
-                status = v[10]
-                state = VehicleState(t_us, (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), 100.0,
-                                     bool(status & hil.STATUS_LANDED), status, bool(status & hil.STATUS_FLYING),
-                                     bool(status & hil.STATUS_EMERGENCY))
-                return state, hil.HilTruth(w[0], (w[1], w[2], w[3]), (w[4], w[5], w[6]), (w[7], w[8], w[9]), w[10],
-                                           (w[11], w[12], w[13]))
-            d = hil.decode(self._codec, data, exact=exact)
-            if d.bad:
-                h.malformed += d.bad
-            if d.error is not None:
-                h.detail["sitl_errors"] += 1
-                raise LinkError(f"{self.uri}: SITL says: {d.error}")
-            if d.state is None:
-                if not d.bad:
-                    h.foreign += 1
-                continue
-            if after_us is not None and d.state.t_us <= after_us:
+            got = self._judge(data, after_us)
+            if got is not None:
+                return got
+
+    def _judge(self, data: bytes, after_us: int | None) -> tuple[VehicleState, hil.HilTruth | None] | None:
+        """One datagram: the state it carries when newer than ``after_us``, else None (counted: stale,
+        malformed or foreign); a STATUSTEXT error from the SITL raises LinkError."""
+        h = self._health
+        h.detail["datagrams_rx"] += 1
+        exact = self.exact
+        fast = hil.decode_reply_values(self._codec, data) if exact else None
+        if fast is not None:  # a step's reply: straight into the loop's state (what decode() makes of it)
+            v, w = fast
+            t_us = round(v[0] * 1e6)
+            if after_us is not None and t_us <= after_us:
                 h.stale += 1
                 h.detail["stale_replies"] += 1
-                continue
-            return self._vehicle_state(d.state), d.truth
+                return None
+            status = v[10]
+            state = VehicleState(t_us, (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), 100.0,
+                                 bool(status & hil.STATUS_LANDED), status, bool(status & hil.STATUS_FLYING),
+                                 bool(status & hil.STATUS_EMERGENCY))
+            return state, hil.HilTruth(w[0], (w[1], w[2], w[3]), (w[4], w[5], w[6]), (w[7], w[8], w[9]), w[10],
+                                       (w[11], w[12], w[13]))
+        d = hil.decode(self._codec, data, exact=exact)
+        if d.bad:
+            h.malformed += d.bad
+        if d.error is not None:
+            h.detail["sitl_errors"] += 1
+            raise LinkError(f"{self.uri}: SITL says: {d.error}")
+        if d.state is None:
+            if not d.bad:
+                h.foreign += 1
+            return None
+        if after_us is not None and d.state.t_us <= after_us:
+            h.stale += 1
+            h.detail["stale_replies"] += 1
+            return None
+        return self._vehicle_state(d.state), d.truth

@@ -387,3 +387,57 @@ def test_flat_step_decoders_leave_everything_else_to_decode():
     signed = new_codec()
     enable_signing(signed, b"k" * 32)
     assert hil.decode_reply_values(signed, reply) is None and hil.decode_command_values(signed, cmd) is None
+
+
+def test_flat_step_decoders_agree_with_decode_on_damaged_datagrams():
+    """Flipped bits, cut or extended datagrams and changed lengths: a flat decoder returns what ``decode``
+    reads from the same bytes, or None (then ``decode`` judges them); it never reads something else."""
+    rng = random.Random(5)
+    c = new_codec()
+    z3 = (0.0, 0.0, 0.0)
+    cmds = [hil.encode_command(c, 7, CTL), hil.encode_command(c, 0, (0.0, 0.0, 0.0, 0.0), mode=128),
+            hil.encode_command(c, 2**40, (1.0, 0.0, 0.0, 0.0), hil.FLAG_LOCKSTEP | hil.EVT_TAKEOFF)]
+    replies = [hil.encode_state(c, MEAS, TRUTH, False),
+               hil.encode_state(c, hil.HilState(0.0, z3, z3, z3), hil.HilTruth(0.0, z3, z3, z3), False),
+               hil.encode_state(c, hil.HilState(0.0, z3, z3, z3, 0), hil.HilTruth(0.0, z3, z3, z3), False)]
+    for data in cmds + replies:  # undamaged, every one is read (cut payloads zero-extended)
+        assert hil.decode_command_values(c, data) is not None or hil.decode_reply_values(c, data) is not None
+    accepted = 0
+    for _ in range(3000):
+        b = bytearray(rng.choice(cmds + replies))
+        how = rng.randrange(4)
+        if how == 0:
+            for _ in range(rng.randrange(1, 3)):
+                b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+        elif how == 1:
+            del b[rng.randrange(len(b)):]
+        elif how == 2:
+            b += bytes(rng.randrange(256) for _ in range(rng.randrange(1, 4)))
+        else:  # a length byte changed: frames end elsewhere
+            i = rng.choice([1, 12 + b[1] + 1]) if len(b) > 13 + b[1] else 1
+            b[i] = rng.randrange(256)
+        data = bytes(b)
+        d = hil.decode(c, data)
+        got = hil.decode_command_values(c, data)
+        if got is not None:
+            accepted += 1
+            assert d.command is not None and not d.bad and d.state is None and d.truth is None
+            assert got == (d.command.time_usec, d.command.controls, d.command.flags, d.command.mode)
+        got = hil.decode_reply_values(c, data)
+        if got is not None:
+            accepted += 1
+            assert d.state is not None and not d.bad and d.command is None
+            assert got == _flat_reply(d)
+    assert accepted > 0  # some damage leaves a valid datagram (an extension the frames do not count is not one)
+
+
+def test_the_crc_without_fastcrc_is_the_same_crc():
+    """The fallback (binascii.crc_hqx on bit-reversed bytes) equals pymavlink's X.25 and the C CRC the fast
+    path uses, from the start and continued from a given register."""
+    rng = random.Random(2)
+    for n in (0, 1, 2, 17, 64, 255):
+        data = bytes(rng.randrange(256) for _ in range(n))
+        ref = mavlink2.x25crc(data).crc
+        assert hil._crc16_hqx(data) == hil._crc16(data) == ref
+        extra = bytes((rng.randrange(256),))
+        assert hil._crc16_hqx(extra, ref) == hil._crc16(extra, ref) == mavlink2.x25crc(data + extra).crc
