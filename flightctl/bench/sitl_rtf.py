@@ -12,6 +12,9 @@ lookup cells they visit, start-up costs that a one-repeat ``quick`` run would ot
 * ``sitl_udp`` / ``inproc``: ``run_sim("setpoints", duration=sim_s, link=...)`` -- the hybrid MPC + FIS
   autopilot on the linear plant (seed of the scenario), the SITL started as ``python -m sitl.lockstep``
   on a free 127.0.0.1 port and stopped (SIGTERM, then kill) in ``finally``;
+  ``cases["sitl_udp"]["cpus"]``: the CPU this process and the SITL were on at the end of each timed flight
+  (``shared_cpu``: both on one at least once; the two polling ends then take turns on it and a step costs
+  about twice as much on 2 cores, whatever the code: pin them apart with ``taskset`` to compare code);
 * ``sitl_link_only``: the same link stepped with a constant command and no controller: the floor the
   link and the SITL process set;
 * ``profile_us`` (per step, p50): ``client_encode`` (HIL_ACTUATOR_CONTROLS + float64 companion),
@@ -97,7 +100,19 @@ class SitlProcess:
             p.stderr.close()
 
 
-def _sim(link: str, sim_s: float, repeats: int) -> tuple[float, Any]:
+def last_cpu(pid: int | None = None) -> int | None:
+    """The CPU process ``pid`` (None: this one) last ran on (``/proc/PID/stat``), None where unknown."""
+    try:
+        stat = Path(f"/proc/{pid or os.getpid()}/stat").read_text()
+        return int(stat[stat.rindex(")") + 2:].split()[36])  # field 39, "processor"
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _sim(link: str, sim_s: float, repeats: int, peer: int | None = None,
+         cpus: list[list[int | None]] | None = None) -> tuple[float, Any]:
+    """Best RTF of ``repeats`` flights; with ``peer`` (the SITL's pid) each flight's last CPUs of this process
+    and the SITL are appended to ``cpus``."""
     from flightctl.sim import run_sim
 
     best, run = math.inf, None
@@ -105,6 +120,8 @@ def _sim(link: str, sim_s: float, repeats: int) -> tuple[float, Any]:
         t0 = time.perf_counter()
         run = run_sim(SCENARIO, controller="hybrid", plant="linear", duration=sim_s, link=link)
         best = min(best, time.perf_counter() - t0)
+        if peer is not None and cpus is not None:
+            cpus.append([last_cpu(), last_cpu(peer)])
     return sim_s / best, run
 
 
@@ -160,9 +177,11 @@ def run(quick: bool = False) -> dict[str, Any]:
     repeats = 1 if quick else 3
     _sim("inproc://", sim_s, 1)  # the warm-up
     r_in, run_in = _sim("inproc://", sim_s, repeats)
+    cpus: list[list[int | None]] = []
     with SitlProcess() as sitl:
         r_first, _ = _sim(sitl.uri, sim_s, 1)  # imports and the SITL's first steps included: the warm-up
-        r_udp, run_udp = _sim(sitl.uri, sim_s, repeats)
+        assert sitl.proc is not None
+        r_udp, run_udp = _sim(sitl.uri, sim_s, repeats, sitl.proc.pid, cpus)
         r_link, rt = _link_only(sitl.uri, sim_s)
     prof = _codec_profile(500 if quick else 2000)
     st = run_udp.loop.stats
@@ -174,7 +193,10 @@ def run(quick: bool = False) -> dict[str, Any]:
     return {
         "cases": {
             "sitl_udp": {"rtf": round(r_udp, 2), "scenario": SCENARIO, "plant": "linear", "controller": "hybrid",
-                         "sim_s": sim_s, "server": "python -m sitl.lockstep (separate process)"},
+                         "sim_s": sim_s, "server": "python -m sitl.lockstep (separate process)",
+                         # the CPUs the link's two processes were on at the end of each flight: one CPU for both
+                         # (the scheduler's choice) makes the flight about twice as slow on 2 cores
+                         "cpus": cpus, "shared_cpu": any(a is not None and a == b for a, b in cpus)},
             "sitl_udp_first": {"rtf": round(r_first, 2), "sim_s": sim_s,
                                "note": "the process's first sitl:// flight: link imports and the SITL's first steps"},
             "inproc": {"rtf": round(r_in, 2), "scenario": SCENARIO, "plant": "linear", "controller": "hybrid",
