@@ -14,7 +14,8 @@ lookup cells they visit, start-up costs that a one-repeat ``quick`` run would ot
   on a free 127.0.0.1 port and stopped (SIGTERM, then kill) in ``finally``;
   ``cases["sitl_udp"]["cpus"]``: the CPU this process and the SITL were on at the end of each timed flight
   (``shared_cpu``: both on one at least once; the two polling ends then take turns on it and a step costs
-  about twice as much on 2 cores, whatever the code: pin them apart with ``taskset`` to compare code);
+  about twice as much on 2 cores, whatever the code: ``run(pin=True)``, ``bench/sitl_rtf.py --pin``, puts
+  them on two CPUs to compare code);
 * ``sitl_link_only``: the same link stepped with a constant command and no controller: the floor the
   link and the SITL process set;
 * ``profile_us`` (per step, p50): ``client_encode`` (HIL_ACTUATOR_CONTROLS + float64 companion),
@@ -64,8 +65,9 @@ def _free_port() -> int:
 class SitlProcess:
     """``python -m sitl.lockstep`` on 127.0.0.1:PORT in a child process; always stopped on exit."""
 
-    def __init__(self, port: int | None = None) -> None:
+    def __init__(self, port: int | None = None, cpu: int | None = None) -> None:
         self.port = port or _free_port()
+        self.cpu = cpu  # pin the SITL to this CPU (None: where the scheduler puts it)
         self.proc: subprocess.Popen[bytes] | None = None
 
     @property
@@ -78,6 +80,8 @@ class SitlProcess:
         self.proc = subprocess.Popen([sys.executable, "-m", "sitl.lockstep", "--host", "127.0.0.1",
                                       "--port", str(self.port)], env=env,
                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        if self.cpu is not None:
+            os.sched_setaffinity(self.proc.pid, {self.cpu})
         assert self.proc.stderr is not None
         line = self.proc.stderr.readline().decode(errors="replace")  # "sitl.lockstep: ... on udp HOST:PORT"
         if "lockstep" not in line or self.proc.poll() is not None:
@@ -172,13 +176,34 @@ def _codec_profile(n: int) -> dict[str, float]:
             "client_decode": float(np.median(dec) * 1e6), "client_decode_general": float(np.median(gen) * 1e6)}
 
 
-def run(quick: bool = False) -> dict[str, Any]:
+def _pin_apart() -> tuple[int, int] | None:
+    """(this process's CPU, the SITL's): two of the CPUs this process may run on, None with fewer."""
+    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    return (allowed[-1], allowed[-2]) if len(allowed) >= 2 else None
+
+
+def run(quick: bool = False, pin: bool = False) -> dict[str, Any]:
+    """The measurement (module doc). ``pin``: this process (both links' flights) and the SITL each on a CPU of
+    its own for the run (this process's affinity restored after), so that the scheduler cannot put the two
+    polling ends on one CPU: for comparing code; the default leaves placement to the scheduler."""
+    apart = _pin_apart() if pin else None
+    if apart is None:
+        return _run(quick, None)
+    before = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {apart[0]})
+    try:
+        return _run(quick, apart)
+    finally:
+        os.sched_setaffinity(0, before)
+
+
+def _run(quick: bool, apart: tuple[int, int] | None) -> dict[str, Any]:
     sim_s = 5.0 if quick else 20.0
     repeats = 1 if quick else 3
     _sim("inproc://", sim_s, 1)  # the warm-up
     r_in, run_in = _sim("inproc://", sim_s, repeats)
     cpus: list[list[int | None]] = []
-    with SitlProcess() as sitl:
+    with SitlProcess(cpu=apart[1] if apart else None) as sitl:
         r_first, _ = _sim(sitl.uri, sim_s, 1)  # imports and the SITL's first steps included: the warm-up
         assert sitl.proc is not None
         r_udp, run_udp = _sim(sitl.uri, sim_s, repeats, sitl.proc.pid, cpus)
@@ -196,7 +221,8 @@ def run(quick: bool = False) -> dict[str, Any]:
                          "sim_s": sim_s, "server": "python -m sitl.lockstep (separate process)",
                          # the CPUs the link's two processes were on at the end of each flight: one CPU for both
                          # (the scheduler's choice) makes the flight about twice as slow on 2 cores
-                         "cpus": cpus, "shared_cpu": any(a is not None and a == b for a, b in cpus)},
+                         "cpus": cpus, "shared_cpu": any(a is not None and a == b for a, b in cpus),
+                         "pinned": apart is not None},
             "sitl_udp_first": {"rtf": round(r_first, 2), "sim_s": sim_s,
                                "note": "the process's first sitl:// flight: link imports and the SITL's first steps"},
             "inproc": {"rtf": round(r_in, 2), "scenario": SCENARIO, "plant": "linear", "controller": "hybrid",
