@@ -37,7 +37,9 @@ poll calls ``sched_yield``: when the kernel puts client and server on one CPU (i
 bare spin would hold the other off for its whole window. It is adaptive:
 when the previous request came later than the window (a paced client, ``fly`` at 100 Hz), the server
 does not poll for the next one, so a paced flight costs no spinning CPU. Spin only in a process of its
-own: a polling thread competes for the GIL with the other threads of its process.
+own: a polling thread competes for the GIL with the other threads of its process. With client and server
+on one CPU an unpaced step costs about twice what it costs on two (measured 2026-12-22 on 2 cores: the two
+take turns, polling or not, and each runs slower after the other); ``taskset`` the two apart for speed.
 
 Command line (runs until SIGINT/SIGTERM)::
 
