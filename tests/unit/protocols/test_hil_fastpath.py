@@ -59,8 +59,8 @@ def _frames_of(data):
 @pytest.mark.parametrize("name", sorted(ENCODERS))
 def test_fast_frames_carry_the_mavlink_crc(name):
     """Each frame's checksum is X.25 (pymavlink's x25crc) over header, payload and the message's
-    CRC_EXTRA, as the MAVLink 2 serialization spec defines it (the fast path computes it with crc_hqx on
-    bit-reversed bytes)."""
+    CRC_EXTRA, as the MAVLink 2 serialization spec defines it (the fast path computes it with fastcrc, or
+    crc_hqx on bit-reversed bytes without it)."""
     data = ENCODERS[name](new_codec(2, 9))
     frames = _frames_of(data)
     assert frames
