@@ -498,24 +498,32 @@ def _hsq_fields(truth: Sequence[float]) -> tuple[float, float, float, float, int
     ``paper_to_ned_attitude`` -> ``euler_to_quaternion``, ``paper_to_ned_vector`` -> ``local_ned_to_global``
     and ``_i16`` inlined, operation for operation (the same floats: the tests compare with them), since
     their calls and tuples were a third of a state reply's encoding."""
-    x, y, z = float(truth[1]), float(truth[2]), float(truth[3])
-    vx, vy, vz = float(truth[4]), -float(truth[5]), -float(truth[6])  # NED
+    x, y, z, vx, vy, vz, roll, pitch, yaw = map(float, truth[1:10])
+    vy, vz = -vy, -vz  # NED
     cos, sin = math.cos, math.sin
-    roll, pitch = -float(truth[7]), -float(truth[8])
-    yaw = (-float(truth[9]) + math.pi) % _TWO_PI - math.pi  # wrap_pi
+    roll, pitch = -roll, -pitch
+    yaw = (-yaw + math.pi) % _TWO_PI - math.pi  # wrap_pi
     cr, sr = cos(roll / 2), sin(roll / 2)
     cp, sp = cos(pitch / 2), sin(pitch / 2)
     cy, sy = cos(yaw / 2), sin(yaw / 2)
     lat = _HOME[0] + math.degrees(x / EARTH_RADIUS_M)
     lon = _HOME[1] + math.degrees(-y / _LON_RADIUS_M)
     alt = _HOME[2] - (-z)
-    isfinite = math.isfinite
-    vx, vy, vz = vx * 100, vy * 100, vz * 100
-    vxi = max(-32768, min(32767, round(vx))) if isfinite(vx) else 0
-    vyi = max(-32768, min(32767, round(vy))) if isfinite(vy) else 0
-    vzi = max(-32768, min(32767, round(vz))) if isfinite(vz) else 0
     return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy, round(lat * 1e7), round(lon * 1e7), round(alt * 1e3), vxi, vyi, vzi)
+            cr * cp * sy - sr * sp * cy, round(lat * 1e7), round(lon * 1e7), round(alt * 1e3),
+            _cm_s(vx * 100), _cm_s(vy * 100), _cm_s(vz * 100))
+
+
+def _cm_s(v: float) -> int:
+    """``_i16(v)`` with one call on the usual path: ``round`` inside the int16 range, the clamp outside it,
+    0 for a non-finite ``v`` (NaN fails every comparison)."""
+    if -32768.0 <= v <= 32767.0:
+        return round(v)  # stays in range: the bounds are integers
+    if v > 32767.0:
+        return 32767 if v != math.inf else 0
+    if v < -32768.0:
+        return -32768 if v != -math.inf else 0
+    return 0
 
 
 def _standard_args(meas: Sequence[float], t_us: int, status: int) -> list[tuple[_Spec, tuple[Any, ...]]]:

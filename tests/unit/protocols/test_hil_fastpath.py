@@ -441,3 +441,12 @@ def test_the_crc_without_fastcrc_is_the_same_crc():
         assert hil._crc16_hqx(data) == hil._crc16(data) == ref
         extra = bytes((rng.randrange(256),))
         assert hil._crc16_hqx(extra, ref) == hil._crc16(extra, ref) == mavlink2.x25crc(data + extra).crc
+
+
+def test_cm_s_clamps_as_i16():
+    """HIL_STATE_QUATERNION's int16 velocities: the one-call form gives _i16's integer for every value."""
+    rng = random.Random(4)
+    values = [0.0, -0.0, 0.5, 1.5, -2.5, 32767.0, 32767.4, 32767.5, 32768.0, 1e300, -32768.0, -32768.5, -32769.0,
+              -1e300, math.inf, -math.inf, math.nan] + [rng.uniform(-40000.0, 40000.0) for _ in range(2000)]
+    for v in values:
+        assert hil._cm_s(v) == hil._i16(v), v
