@@ -285,8 +285,9 @@ class LockstepServer(ThreadedServer):
             if s is not None and addr == s.addr:
                 fast = hil.decode_command_values(self._codec, data)  # a step as the exact client sends it
                 if fast is not None and fast[0] == s.t_us:
+                    reply = s.advance(fast[0], fast[1], fast[2], self._codec)
                     st["steps"] += 1
-                    return s.advance(fast[0], fast[1], fast[2], self._codec)
+                    return reply
             d = hil.decode(self._codec, data)
             if d.bad:
                 st["malformed"] += 1
@@ -305,8 +306,9 @@ class LockstepServer(ThreadedServer):
                 return hil.encode_error(self._codec, "lockstep: another client holds the session")
             cmd = d.command
             if cmd.time_usec == s.t_us:
+                reply = s.advance(cmd.time_usec, cmd.controls, cmd.flags, self._codec)
                 st["steps"] += 1
-                return s.advance(cmd.time_usec, cmd.controls, cmd.flags, self._codec)
+                return reply
             if cmd.time_usec == s.prev_t_us:
                 st["duplicates"] += 1
                 return s.reply
