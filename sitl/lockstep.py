@@ -37,7 +37,9 @@ poll calls ``sched_yield``: when the kernel puts client and server on one CPU (i
 bare spin would hold the other off for its whole window. It is adaptive:
 when the previous request came later than the window (a paced client, ``fly`` at 100 Hz), the server
 does not poll for the next one, so a paced flight costs no spinning CPU. Spin only in a process of its
-own: a polling thread competes for the GIL with the other threads of its process.
+own: a polling thread competes for the GIL with the other threads of its process. With client and server
+on one CPU an unpaced step costs about twice what it costs on two (measured 2026-12-22 on 2 cores: the two
+take turns, polling or not, and each runs slower after the other); ``taskset`` the two apart for speed.
 
 Command line (runs until SIGINT/SIGTERM)::
 
@@ -80,6 +82,7 @@ _RECV_S = 0.05
 _MAX_DATAGRAM = 65535
 _yield = getattr(os, "sched_yield", lambda: None)
 _DONTWAIT: int = getattr(socket, "MSG_DONTWAIT", 0)
+_EVENTS = hil.EVT_TAKEOFF | hil.EVT_LAND | hil.EVT_EMERGENCY
 # the linear-plant options flightctl.sim.build drops for the 6-DOF plant (physics gives them there)
 _LINEAR_ONLY = ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma", "pole_shift")
 
@@ -135,6 +138,17 @@ class _Session:
             if self.flying:
                 self.plant.hold_on_ground()
             self.emergency, self.flying, self.landing = True, False, False
+
+    def advance(self, t_usec: int, controls: Sequence[float], flags: int, codec: Any) -> bytes:
+        """The step at ``t_usec`` (the plant's time): its events, one period of the plant, the reply."""
+        if flags & _EVENTS:
+            self.events(flags)
+        if self.flying and not self.landing:  # the usual case of step(), without its call
+            self.plant.step(controls[0], controls[1], controls[2], controls[3], self.period)
+        else:
+            self.step(controls)
+        self.prev_t_us = t_usec
+        return self.observe(codec)
 
     def step(self, controls: Sequence[float]) -> None:
         pl = self.plant
@@ -271,12 +285,9 @@ class LockstepServer(ThreadedServer):
             if s is not None and addr == s.addr:
                 fast = hil.decode_command_values(self._codec, data)  # a step as the exact client sends it
                 if fast is not None and fast[0] == s.t_us:
-                    t_usec, controls, flags, _ = fast
-                    s.events(flags)
-                    s.step(controls)
-                    s.prev_t_us = t_usec
+                    reply = s.advance(fast[0], fast[1], fast[2], self._codec)
                     st["steps"] += 1
-                    return s.observe(self._codec)
+                    return reply
             d = hil.decode(self._codec, data)
             if d.bad:
                 st["malformed"] += 1
@@ -295,11 +306,9 @@ class LockstepServer(ThreadedServer):
                 return hil.encode_error(self._codec, "lockstep: another client holds the session")
             cmd = d.command
             if cmd.time_usec == s.t_us:
-                s.events(cmd.flags)
-                s.step(cmd.controls)
-                s.prev_t_us = cmd.time_usec
+                reply = s.advance(cmd.time_usec, cmd.controls, cmd.flags, self._codec)
                 st["steps"] += 1
-                return s.observe(self._codec)
+                return reply
             if cmd.time_usec == s.prev_t_us:
                 st["duplicates"] += 1
                 return s.reply
