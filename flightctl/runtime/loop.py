@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+from array import array
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
@@ -198,22 +199,31 @@ class LoopStats:
         self._stage_us: dict[str, LogHistogram] = {s: _us_histogram() for s in STAGES}
         self._jitter_us = _us_histogram()
         self.events = EventLog()
-        self._pending: list[float] = []  # per step: read, estimate, control, send [us], lateness [s]
+        # per step: read, estimate, control, send [us], lateness [s], in one preallocated buffer of unboxed
+        # floats (its memory is the same however full it is); _n values of it are pending
+        self._pending = array("d", bytes(8 * _PENDING_MAX))
+        self._n = 0
 
     def add_timing(self, read_us: float, estimate_us: float, control_us: float, send_us: float,
                    lateness_s: float) -> None:
         """One step's stage times [us] and its lateness after the deadline [s]."""
-        pending = self._pending
-        pending += (read_us, estimate_us, control_us, send_us, lateness_s)
-        if len(pending) >= _PENDING_MAX:
+        n = self._n
+        buf = self._pending
+        buf[n] = read_us
+        buf[n + 1] = estimate_us
+        buf[n + 2] = control_us
+        buf[n + 3] = send_us
+        buf[n + 4] = lateness_s
+        self._n = n = n + 5
+        if n >= _PENDING_MAX:
             self._flush()
 
     def _flush(self) -> None:
-        pending = self._pending
-        if not pending:
+        n = self._n
+        if not n:
             return
-        a = np.array(pending, dtype=float).reshape(-1, 5)
-        pending.clear()
+        a = np.frombuffer(self._pending, dtype=float, count=n).reshape(-1, 5)
+        self._n = 0  # a is read below, before the next step writes the buffer again
         su = self._stage_us
         su["read"].add_many(a[:, 0])
         su["estimate"].add_many(a[:, 1])
@@ -225,9 +235,10 @@ class LoopStats:
     @property
     def last_compute_us(self) -> float:
         """[us] estimate + control of the latest step (0.0 before the first); adds nothing to the sketches."""
-        pending = self._pending
-        if pending:
-            return pending[-4] + pending[-3]
+        n = self._n
+        if n:
+            pending = self._pending
+            return pending[n - 4] + pending[n - 3]
         h = self._compute_us
         return h.last if h.count else 0.0
 
@@ -437,9 +448,15 @@ class Loop:
             st.overruns += 1
         st.steps += 1
         lateness = clock.wait_next()
-        pending = st._pending  # LoopStats.add_timing, inline: it runs every period
-        pending += (read_us, estimate_us, control_us, send_us, lateness)
-        if len(pending) >= _PENDING_MAX:
+        n = st._n  # LoopStats.add_timing, inline: it runs every period
+        buf = st._pending
+        buf[n] = read_us
+        buf[n + 1] = estimate_us
+        buf[n + 2] = control_us
+        buf[n + 3] = send_us
+        buf[n + 4] = lateness
+        st._n = n = n + 5
+        if n >= _PENDING_MAX:
             st._flush()
         rec = StepRecord(t, sp, meas, est, result, cmd,
                          {"read": read_us, "estimate": estimate_us, "control": control_us, "send": send_us},
