@@ -59,6 +59,7 @@ import numpy as np
 import scipy.linalg
 
 from flightctl.config import Section
+from flightctl.control.slots import SetupCache, value_key
 from flightctl.model.tf import LoopModel
 from protocols.units import wrap_pi
 
@@ -116,51 +117,90 @@ def check_disturbance_detectable(model: LoopModel) -> None:
         raise ValueError(f"{model.loop}: the input disturbance is not detectable (rank < n + 1)")
 
 
+class _FilterDesign:
+    """What a :class:`LoopEstimator` derives from its model, noise configuration and disturbance flag alone:
+    the filter's matrices and its steady-state gain (the filter DARE), read-only and shared by every
+    estimator of the same values (:func:`filter_design`)."""
+
+    __slots__ = ("A", "b", "Cm", "Qn", "Rn", "L", "F", "Cp", "Cv", "nx", "position_is_x0")
+
+    def __init__(self, model: LoopModel, cfg: EstimatorConfig, disturbance: bool) -> None:
+        n = model.n
+        if disturbance:
+            check_disturbance_detectable(model)
+            A, b, Cm = disturbance_model(model)
+            Bq = np.zeros((n + 1, 1))
+            Bq[:n] = model.B
+            Qn = cfg.sigma_u**2 * (Bq @ Bq.T) + cfg.sigma_x**2 * np.eye(n + 1)
+            Qn[n, n] = cfg.sigma_d**2
+            Cp = np.append(model.C[0], 0.0)
+            Cv = np.append(model.Cv[0], 0.0)
+            n += 1
+        else:
+            A, b = model.A, model.B[:, 0].copy()
+            Cm = np.vstack([model.C, model.Cv])  # (2, n): position, velocity
+            Qn = cfg.sigma_u**2 * (model.B @ model.B.T) + cfg.sigma_x**2 * np.eye(n)
+            Cp, Cv = model.C[0], model.Cv[0]
+        Rn = np.diag([cfg.sigma_p**2, cfg.sigma_v**2])
+        # filter DARE (dual of the control DARE): prior covariance Pp
+        Pp = scipy.linalg.solve_discrete_are(A.T, Cm.T, Qn, Rn)
+        S = Cm @ Pp @ Cm.T + Rn
+        L = Pp @ Cm.T @ np.linalg.inv(S)  # (n, 2)
+        # update() in one matvec: x+ = (I - L Cm)(A x + b u) + L [p; v] = F [x; u; p; v]
+        ILC = np.eye(n) - L @ Cm
+        self.F = np.hstack([ILC @ A, (ILC @ b)[:, None], L])
+        self.A, self.b, self.Cm, self.Qn, self.Rn, self.L, self.Cp, self.Cv = A, b, Cm, Qn, Rn, L, Cp, Cv
+        self.nx = n
+        self.position_is_x0 = bool(np.array_equal(Cp, np.eye(n)[0]))  # true for every paper model
+        own = ("A", "b", "Cm", "Qn", "Rn", "L", "F", "Cp", "Cv") if disturbance else ("b", "Cm", "Qn", "Rn", "L", "F")
+        for name in own:  # without the disturbance, A, Cp and Cv are the model's own arrays (views): left as they are
+            getattr(self, name).flags.writeable = False
+
+
+_DESIGNS: SetupCache[_FilterDesign] = SetupCache(32)
+
+
+def filter_design(model: LoopModel, cfg: EstimatorConfig, disturbance: bool) -> _FilterDesign:
+    """The filter of a :class:`LoopEstimator` of ``model``, ``cfg`` and ``disturbance``, from the cache when an
+    estimator of the same model, noise standard deviations and flag was built before in this process (built
+    and cached otherwise). The delay settings of ``cfg`` do not enter the filter, so they are no part of the key."""
+    try:
+        key = (value_key(model), value_key((cfg.sigma_p, cfg.sigma_v, cfg.sigma_u, cfg.sigma_x,
+                                            cfg.sigma_d if disturbance else None)), disturbance)
+    except TypeError:  # a value without a key (not a plain model): built for this one
+        return _FilterDesign(model, cfg, disturbance)
+    return _DESIGNS.get(key, lambda: _FilterDesign(model, cfg, disturbance))
+
+
 class LoopEstimator:
     """Steady-state Kalman observer for one loop (with ``disturbance``: over [x; d], see the module
-    docstring)."""
+    docstring). Its matrices come from :func:`filter_design` (shared, read-only); the state is its own."""
 
     def __init__(self, model: LoopModel, cfg: EstimatorConfig, disturbance: bool = False) -> None:
         self.model = model
         self.cfg = cfg
         self.disturbance = disturbance
-        n = model.n
-        if disturbance:
-            check_disturbance_detectable(model)
-            A, b, self.Cm = disturbance_model(model)
-            Bq = np.zeros((n + 1, 1))
-            Bq[:n] = model.B
-            Qn = cfg.sigma_u**2 * (Bq @ Bq.T) + cfg.sigma_x**2 * np.eye(n + 1)
-            Qn[n, n] = cfg.sigma_d**2
-            self._Cp = np.append(model.C[0], 0.0)
-            self._Cv = np.append(model.Cv[0], 0.0)
-            n += 1
-        else:
-            A, b = model.A, model.B[:, 0].copy()
-            self.Cm = np.vstack([model.C, model.Cv])  # (2, n): position, velocity
-            Qn = cfg.sigma_u**2 * (model.B @ model.B.T) + cfg.sigma_x**2 * np.eye(n)
-            self._Cp, self._Cv = model.C[0], model.Cv[0]
-        Rn = np.diag([cfg.sigma_p**2, cfg.sigma_v**2])
-        self.Qn: np.ndarray = Qn
+        d = filter_design(model, cfg, disturbance)
+        self.Cm: np.ndarray = d.Cm
+        """The measurement matrix of (position, velocity) over ``x``, shape (2, nx)."""
+        self._Cp, self._Cv = d.Cp, d.Cv
+        self.Qn: np.ndarray = d.Qn
         """The process noise covariance per period the filter is designed with, over ``x`` (with the
         disturbance state: ``sigma_d**2`` on its diagonal entry): the model noise of every filter on
         this loop (the observer's gain, the position fusion's covariance)."""
-        self.Rn: np.ndarray = Rn
+        self.Rn: np.ndarray = d.Rn
         """The measurement noise covariance of (position, velocity)."""
-        # filter DARE (dual of the control DARE): prior covariance Pp
-        Pp = scipy.linalg.solve_discrete_are(A.T, self.Cm.T, Qn, Rn)
-        S = self.Cm @ Pp @ self.Cm.T + Rn
-        self.L = Pp @ self.Cm.T @ np.linalg.inv(S)  # (n, 2)
-        self.A = A
-        self.b = b
+        self.L: np.ndarray = d.L
+        """The steady-state Kalman gain, shape (nx, 2)."""
+        self.A: np.ndarray = d.A
+        self.b: np.ndarray = d.b
+        n = d.nx
         self.nx = n
         """Length of the state ``x`` (the model's n, plus one with the disturbance state)."""
-        # update() in one matvec: x+ = (I - L Cm)(A x + b u) + L [p; v] = F [x; u; p; v]
-        ILC = np.eye(n) - self.L @ self.Cm
-        self._F = np.hstack([ILC @ self.A, (ILC @ self.b)[:, None], self.L])
+        self._F = d.F
         self._z = np.zeros(n + 3)
         self._n = n
-        self._position_is_x0 = bool(np.array_equal(self._Cp, np.eye(n)[0]))  # true for every paper model
+        self._position_is_x0 = d.position_is_x0
         self.x = np.zeros(n)
         self._initialized = False
 

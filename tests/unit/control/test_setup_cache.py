@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from flightctl.config import LOOPS
-from flightctl.control import fuzzy, hybrid, mpc
+from flightctl.control import estimator, fuzzy, hybrid, mpc
 from flightctl.control.hybrid import Autopilot
 from flightctl.control.slots import SetupCache, value_key
 from flightctl.messages import Setpoint
@@ -90,6 +90,7 @@ def test_a_flight_is_the_same_built_fresh_or_from_the_cache(fly_linear, controll
     mpc._SETUPS.clear()
     hybrid._MODELS.clear()
     fuzzy._INFERENCE_CACHE.clear()
+    estimator._DESIGNS.clear()
     cfg, plant = config(controller)
     fresh = fly_record(fly_linear, Autopilot(cfg), plant)
     first = Autopilot(cfg)  # cached now; a flight of another instance in between must not leak into it
@@ -98,7 +99,7 @@ def test_a_flight_is_the_same_built_fresh_or_from_the_cache(fly_linear, controll
     fly_record(fly_linear, other, plant2, 150)
     cfg3, plant3 = config(controller)
     assert fly_record(fly_linear, first, plant3) == fresh
-    assert mpc._SETUPS.hits >= 3 and hybrid._MODELS.hits >= 2
+    assert mpc._SETUPS.hits >= 3 and hybrid._MODELS.hits >= 2 and estimator._DESIGNS.hits >= 3
 
 
 def test_osqp_instances_have_their_own_solver() -> None:
@@ -108,3 +109,39 @@ def test_osqp_instances_have_their_own_solver() -> None:
     for loop in LOOPS:
         assert a.mpcs[loop]._solver is not b.mpcs[loop]._solver
         assert a.mpcs[loop].H is b.mpcs[loop].H
+
+
+@pytest.mark.parametrize("disturbance", [False, True])
+def test_equal_estimator_configs_share_the_filter_and_a_changed_one_does_not(disturbance: bool) -> None:
+    cfg, _ = config()
+    models = Autopilot(cfg).models
+    estimator._DESIGNS.clear()
+    for loop in LOOPS:
+        m = models[loop]
+        fresh = estimator._FilterDesign(m, cfg.estimator, disturbance)  # built without the cache
+        a = estimator.LoopEstimator(m, cfg.estimator, disturbance)
+        b = estimator.LoopEstimator(m, replace(cfg.estimator), disturbance)  # equal values, another object
+        for name, want in (("L", fresh.L), ("A", fresh.A), ("b", fresh.b), ("Cm", fresh.Cm), ("Qn", fresh.Qn),
+                           ("Rn", fresh.Rn), ("update_matrix", fresh.F)):
+            x, y = getattr(a, name), getattr(b, name)
+            assert x is y, name
+            assert np.array_equal(x, want) and x.tobytes() == want.tobytes(), name
+            assert not x.flags.writeable, name
+        assert a.x is not b.x and not np.shares_memory(a.x, b.x) and a.x.flags.writeable
+        a.reset(1.0, 0.5)
+        assert b.x.tolist() == [0.0] * b.nx  # the state is each one's own
+        # the delay settings are no part of the filter: still shared
+        c = estimator.LoopEstimator(m, replace(cfg.estimator, delay_compensation=True, max_delay=0.3), disturbance)
+        assert c.L is a.L
+        # a changed noise value builds its own filter
+        d = estimator.LoopEstimator(m, replace(cfg.estimator, sigma_p=cfg.estimator.sigma_p * 2.0), disturbance)
+        assert d.L is not a.L and not np.array_equal(d.L, a.L)
+        if disturbance:
+            e = estimator.LoopEstimator(m, replace(cfg.estimator, sigma_d=cfg.estimator.sigma_d * 2.0), True)
+            assert e.L is not a.L and not np.array_equal(e.L, a.L)
+        else:  # sigma_d drives only the disturbance state: without it, the same filter
+            assert estimator.LoopEstimator(m, replace(cfg.estimator, sigma_d=1.0), False).L is a.L
+    assert estimator._DESIGNS.hits >= 2 * len(LOOPS) and estimator._DESIGNS.misses >= 2 * len(LOOPS)
+    # the other flag is another filter
+    assert estimator.LoopEstimator(models["pitch"], cfg.estimator, not disturbance).nx != \
+        estimator.LoopEstimator(models["pitch"], cfg.estimator, disturbance).nx
