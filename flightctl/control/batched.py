@@ -200,6 +200,10 @@ class BatchedShortcut:
         # into 0.0): then it runs anyway
         self._clamp_idle = bool(np.all(r_lo != 0.0) and np.all(r_hi != 0.0))
         self.batched_steps = 0  # steps whose every loop was settled by the one check
+        self._none_infeasible = [False] * L
+        self.infeasible: list[bool] = self._none_infeasible
+        """Per loop, after :meth:`settle`: True when its check failed by more than the rounding margin, so
+        its own check (``LoopMPC.advance(..., infeasible=True)``) would fail too."""
         self.check_us = 0.0  # the last check's wall time [us]
 
     def step(self, states: Sequence[np.ndarray], refs: Sequence[float | np.ndarray]) -> list[ShortcutStep | None]:
@@ -263,12 +267,19 @@ class BatchedShortcut:
         if (seg[0] >= 0.0 and seg[1] >= 0.0 and seg[2] >= 0.0) if L == 3 else all(v >= 0.0 for v in seg):
             self.batched_steps += 1
             ok = [True] * L
-        elif _sum_finite(W):  # which loops hold
+            self.infeasible = self._none_infeasible
+        elif (ww := W.dot(W)) < 1e300 or _isfinite(np.add.reduce(W)):  # finite (see _sum_finite): which loops hold
             ok = [v >= 0.0 for v in seg]
+            # a loop whose check value lies below minus the rounding margin fails its own check too: its
+            # LoopMPC skips that check (LoopMPC.check_margin). max |W_i| <= |W|_2, computed to a few ulps (an
+            # overflow to inf gives an infinite margin: no skip; the 1e-150 covers an underflow of W . W)
+            w_max = math.sqrt(ww) * (1.0 + 1e-9) + 1e-150
+            self.infeasible = [not k and m.check_fails(v, w_max) for k, v, m in zip(ok, seg, self.mpcs, strict=True)]
         else:
             # a NaN/inf of one loop spreads through the dense matvec (0 * nan = nan) into every row:
             # leave every loop to its own step(), which judges its own inputs
             ok = [False] * L
+            self.infeasible = ok
         out: list[float | None] = u0  # type: ignore[assignment]  # each entry a move or, below, None
         for a, m in enumerate(self.mpcs):
             u = u0[a]

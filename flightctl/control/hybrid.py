@@ -669,10 +669,14 @@ class Autopilot:
                 u_si[i] = q / self._input_scale[i]
                 statuses.append(_loop_status(loop, "solved", 0, self._shortcut_us, False))
                 continue
-            res = self.mpcs[loop].step(self.estimators[loop].x, refs[i], predict)
-            u_si[i] = res.u
-            u_model[loop] = res.u_model
-            statuses.append(_loop_status(loop, res.status, res.iterations, res.solve_us, res.fallback))
+            # the MPC's step without its result message (the predicted positions it would add are not used here)
+            mpc = self.mpcs[loop]
+            # the batched check failed this loop beyond its rounding margin: its own check would fail too
+            sure = quick is not None and self._shortcut is not None and self._shortcut.infeasible[i]
+            u_m, status, iters, solve_us, z = mpc.advance(self.estimators[loop].x, refs[i], sure)
+            u_si[i] = u_m / mpc.scale
+            u_model[loop] = u_m
+            statuses.append(_loop_status(loop, status, iters, solve_us, z is None))
         return u_si[0], u_si[1], u_si[2], tuple(statuses)
 
 

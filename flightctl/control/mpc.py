@@ -211,7 +211,8 @@ class _Setup:
 
     __slots__ = ("Phi", "Gam", "H", "Fx", "Fr", "nx", "k_N", "k_r", "HinvFx", "HinvFr", "c_phi", "c_gam",
                  "has_rate", "has_pos", "nz", "Acon", "l0", "u0", "rate0", "pos_at", "Hz", "qz0", "K_U", "F_q",
-                 "G2", "b2", "rate_lo", "rate_hi", "tol", "A_gen", "shortcut_G", "shortcut_b", "first_move")
+                 "G2", "b2", "rate_lo", "rate_hi", "tol", "A_gen", "shortcut_G", "shortcut_b", "first_move",
+                 "c_phi_c", "check_scale")
 
     def __init__(self, model: LoopModel, cfg: MPCConfig) -> None:
         scale = model.input_scale
@@ -249,6 +250,9 @@ class _Setup:
         # position rows of the predictions: p_k = c_phi[k] x0 + c_gam[k] U
         self.c_phi = Phi[0::n]
         self.c_gam = Gam[0::n]
+        # the same rows, contiguous: numpy hands a strided matrix to BLAS as a contiguous copy, so the
+        # product is the same, without the copy each step
+        self.c_phi_c = np.ascontiguousarray(self.c_phi)
         # Decision z = [U (N), s (1)]: s >= 0 softens the position bounds (exact L1 penalty plus a
         # small quadratic), because with a 0.1 s horizon a vehicle moving fast cannot always stop
         # inside the bound within the horizon; a hard bound would then make the QP infeasible.
@@ -334,6 +338,14 @@ class _Setup:
             bs[self.rate_lo] = bs[self.rate_hi] = -du_step_m + self.tol
         self.shortcut_G, self.shortcut_b = Gs, bs
         self.first_move = self.K_U[0].copy()
+        # (the largest row 1-norm of the check over w, the largest |right-hand side| of its constant rows):
+        # what bounds the rounding of a check value, see LoopMPC.check_margin
+        const = np.ones(self.b2.shape[0], dtype=bool)
+        if self.has_rate:
+            const[[self.rate_lo, self.rate_hi]] = False
+        self.check_scale = (float(np.abs(self.G2).sum(axis=1).max(initial=0.0)),
+                            float(np.abs(self.b2[const]).max(initial=0.0)),
+                            N * float(np.abs(self.F_q).sum(axis=1).max(initial=0.0)) ** 2)
 
 
 _SETUPS: SetupCache[_Setup] = SetupCache(32)
@@ -372,11 +384,15 @@ class LoopMPC:
         self.k_N, self.k_r = s.k_N, s.k_r
         self._HinvFx, self._HinvFr = s.HinvFx, s.HinvFr
         self.c_phi, self.c_gam = s.c_phi, s.c_gam
+        self._c_phi_c = s.c_phi_c
         self._has_rate, self._has_pos = s.has_rate, s.has_pos
         self.nz = s.nz
         self.Acon = s.Acon
-        self._l = s.l0.copy()  # this instance's bounds (the solver's l and u, filled each solve)
-        self._u = s.u0.copy()
+        # this instance's bounds (the solver's u and l, filled each solve), in one buffer [u; l]
+        m_rows = s.u0.shape[0]
+        self._ul = np.concatenate([s.u0, s.l0])
+        self._u = self._ul[:m_rows]
+        self._l = self._ul[m_rows:]
         if self._has_rate:
             self._rate0 = s.rate0
         o = s.pos_at
@@ -386,8 +402,21 @@ class LoopMPC:
         self._l_pos = self._l[o + N : o + 2 * N]
         self._pmax_finite = math.isfinite(cfg.p_max)  # an infinite side keeps its +-1e20 row bound
         self._pmin_finite = math.isfinite(cfg.p_min)
+        # the bounds as vectors: p - free elementwise, the same subtraction as with the scalar, one call
+        self._pmax_vec = np.full(N, cfg.p_max)
+        self._pmin_vec = np.full(N, cfg.p_min)
+        # both position sides finite: the upper rows' upper bounds and the lower rows' lower bounds as the two
+        # rows of one strided view of [u; l] (u[o:o+N] and l[o+N:o+2N], m + N elements apart)
+        self._pos_pair: np.ndarray | None = None
+        self._p_pair = np.array([self._pmax_vec, self._pmin_vec])
+        if self._has_pos and self._pmax_finite and self._pmin_finite:
+            step = self._ul.itemsize
+            self._pos_pair = np.lib.stride_tricks.as_strided(self._ul[o:], shape=(2, N),
+                                                             strides=((m_rows + N) * step, step))
         self.Hz = s.Hz
         self._qz = s.qz0.copy()
+        self._q_head = self._qz[:N]  # the gradient's U part (a view), filled each solve
+        self._check = cfg.check_unconstrained
         self.u_prev_m = 0.0
         self.iterations_total = 0
         self.unconstrained_steps = 0  # steps whose QP was settled by the feasibility check alone
@@ -399,9 +428,13 @@ class LoopMPC:
             import daqp  # a runtime dependency (pyproject.toml); imported only when chosen
 
             self._daqp = daqp
+            self._daqp_solve = daqp.solve
             # DAQP takes writable buffers only: this instance's own copies
             self._H_c = np.array(s.Hz, order="C")
             self._A_gen = np.array(s.A_gen, order="C")
+            # every constraint a plain inequality (what daqp.solve makes of sense=None; DAQP copies it
+            # into its workspace and never writes it)
+            self._sense = np.zeros(self._u.shape[0], dtype=np.intc)
 
     def _setup_unconstrained_check(self) -> None:
         """The exact shortcut in :meth:`step` (its matrices: :meth:`_Setup._unconstrained_check`): this
@@ -432,6 +465,32 @@ class LoopMPC:
     def shortcut_first_move(self) -> np.ndarray:
         """Row of the unconstrained optimum's first move over ``[x0; r_1..r_N]`` (model units), read-only."""
         return self._setup.first_move
+
+    def check_fails(self, value: float, w_max: float) -> bool:
+        """True when ``value``, a value of this loop's shortcut check computed another way (the stacked
+        check of :meth:`shortcut_rows`) for ``max |[x0; r; u_prev]| <= w_max`` and the current last input,
+        proves both that this check fails (``value < -check_margin(w_max)``) and that the QP's gradient
+        ``q[:N] = F_q w`` is finite (``|q_i| <= max_row |F_q|_1 w_max``, so ``q . q < 1e300``): then
+        :meth:`advance` may skip both tests (``infeasible=True``), the numbers are the same."""
+        g1, b_max, kq = self._setup.check_scale
+        rate = self.du_step_m + self._tol + abs(self.u_prev_m) if self._has_rate else 0.0
+        margin = 1e-12 * (g1 * w_max + b_max + rate) + 1e-300
+        return value < -margin and kq * w_max * w_max < 1e299
+
+    def check_margin(self, w_max: float) -> float:
+        """A bound on how far two roundings of one value of the shortcut's check can lie apart, for
+        ``max |[x0; r; u_prev]| <= w_max`` and the current last input.
+
+        A check value is ``g . w - b`` (b from ``u_prev`` on the rate rows); this check and the stacked one of
+        :meth:`shortcut_rows` compute it as a dot product of at most ~60 terms and one subtraction, in other
+        orders. Each lies within ``(m + 2) eps (sum_j |g_j w_j| + |b| + |u_prev| + du)`` of the exact value
+        (``eps = 2**-53``, m terms: about ``7e-15 (...)``); the margin is ``1e-12 (...)``, with
+        ``sum_j |g_j w_j| <= max_row |g|_1 w_max``. A stacked value below ``-margin`` therefore makes this
+        check's value negative too (the check fails), whatever the order of its sums. Infinite or NaN
+        input: an infinite or NaN margin, which no comparison passes."""
+        g1, b_max = self._setup.check_scale
+        rate = self.du_step_m + self._tol + abs(self.u_prev_m) if self._has_rate else 0.0
+        return 1e-12 * (g1 * w_max + b_max + rate) + 1e-300
 
     def _unconstrained_if_feasible(self) -> np.ndarray | None:
         """U_unc when it satisfies every constraint (then it is the exact QP optimum), else None."""
@@ -497,10 +556,12 @@ class LoopMPC:
             self._u[self._rate0] = self.u_prev_m + self.du_step_m
         if self._has_pos:
             free = self.c_phi.dot(x0)
-            if self._pmax_finite:
-                np.subtract(self.cfg.p_max, free, out=self._u_pos)
-            if self._pmin_finite:
-                np.subtract(self.cfg.p_min, free, out=self._l_pos)
+            if self._pos_pair is not None:
+                np.subtract(self._p_pair, free, out=self._pos_pair)
+            elif self._pmax_finite:
+                np.subtract(self._pmax_vec, free, out=self._u_pos)
+            elif self._pmin_finite:
+                np.subtract(self._pmin_vec, free, out=self._l_pos)
 
     # -- public API -----------------------------------------------------------------------------
     def reset(self, u_prev: float = 0.0) -> None:
@@ -527,7 +588,10 @@ class LoopMPC:
         """
         N = self.N
         o = np.empty(N) if out is None else out
-        if isinstance(ref, float | int):  # the common constant-setpoint case, without array clipping
+        if type(ref) is float:  # the common constant-setpoint case, without array clipping
+            o.fill(min(max(ref, self.cfg.p_min), self.cfg.p_max))
+            return o
+        if isinstance(ref, float | int):
             o.fill(min(max(float(ref), self.cfg.p_min), self.cfg.p_max))
             return o
         if type(ref) is np.ndarray and ref.shape == (N,) and self._pmax_finite and self._pmin_finite:
@@ -548,44 +612,97 @@ class LoopMPC:
             np.maximum(o, self.cfg.p_min, out=o)
         return o
 
-    def step(self, x0: np.ndarray, ref: float | np.ndarray, predict: bool = False) -> MPCStep:
-        """One receding-horizon step from state ``x0`` (model state; [x; d] when offset-free) toward
-        ``ref`` [m]."""
+    def advance(self, x0: np.ndarray, ref: float | np.ndarray, infeasible: bool = False
+                ) -> tuple[float, str, int, float, np.ndarray | None]:
+        """:meth:`step` without its result message: ``(u_model, status, iterations, solve_us, z)``, ``u_model``
+        the applied input (model units), ``z`` the QP's solution ``[U; s]`` (None on fallback; the shortcut's
+        is this instance's buffer, valid until the next step). What the autopilot's loops call.
+
+        ``infeasible``: the caller has shown (:meth:`check_fails`) that the shortcut's check fails for this
+        state, reference and last input and that the QP's gradient is finite: the check and the gradient's
+        finiteness test are skipped, since they would fail and pass."""
         w = self._w
-        w[: self._n] = x0
+        n, N = self._n, self.N
+        w[:n] = x0
         rvec = self.reference_vector(ref, self._w_ref)
         t0 = time.perf_counter()
         status = "solved"
         iters = 0
         U: np.ndarray | None = None
+        u_prev = self.u_prev_m
+        du = self.du_step_m
+        has_rate = self._has_rate
         try:
-            # a non-finite state or reference fails every comparison: it never passes the check
-            U_unc = self._unconstrained_if_feasible() if self.cfg.check_unconstrained else None
-            if U_unc is not None:
+            # the shortcut (see _unconstrained_if_feasible; a non-finite state or reference fails every
+            # comparison: it never passes the check)
+            if self._check and not infeasible:
+                b2 = self._b2
+                if has_rate:  # U_0 is compared against a window around the last applied command
+                    tol = self._tol
+                    b2[self._rate_lo] = u_prev - du + tol
+                    b2[self._rate_hi] = -(u_prev + du - tol)
+                if np.minimum.reduce(self._G2.dot(w) - b2) >= 0.0:
+                    U = self._z_unc
+                    U[:N] = self._K_U.dot(w)  # and slack U[N] = 0: every position bound holds
+            if U is not None:
                 self.unconstrained_steps += 1
-                U = self._z_unc
-                U[: self.N] = U_unc  # and slack U[N] = 0: every position bound holds
+            elif self._solver_name == "daqp":  # _solve, inline
+                q = self._qz
+                qx = self._F_q.dot(w, out=self._q_head)  # q[:N], in place
+                # any NaN/inf in state or reference: the sum of q[:N] is not finite (see _solve)
+                if not infeasible and not qx.dot(qx) < 1e300 and not math.isfinite(np.add.reduce(qx)):
+                    raise FloatingPointError("non-finite state or reference")
+                lo_b, hi_b = self._l, self._u
+                if has_rate:
+                    lo_b[self._rate0] = u_prev - du
+                    hi_b[self._rate0] = u_prev + du
+                if self._has_pos:
+                    free = self._c_phi_c.dot(x0)
+                    if self._pos_pair is not None:  # both sides finite: both rows' bounds in one subtraction
+                        np.subtract(self._p_pair, free, out=self._pos_pair)
+                    elif self._pmax_finite:
+                        np.subtract(self._pmax_vec, free, out=self._u_pos)
+                    elif self._pmin_finite:
+                        np.subtract(self._pmin_vec, free, out=self._l_pos)
+                x, _f, flag, info = self._daqp_solve(self._H_c, q, self._A_gen, hi_b, lo_b, self._sense)
+                iters = int(info["iterations"])
+                if flag == 1:
+                    U = x
+                else:
+                    status = f"fallback:daqp_exitflag_{flag}"
             else:
                 U, iters, status = self._solve(x0)
         except Exception as exc:  # noqa: BLE001 - never raise inside the loop
             status = f"fallback:{type(exc).__name__}"
             U = None
+        # the final clip (clip(), inline): the input bound and the rate window around the last input
+        lo, hi = -self.u_max_m, self.u_max_m
+        if has_rate:
+            lo = max(lo, u_prev - du)
+            hi = min(hi, u_prev + du)
+        if U is not None:
+            u_m = min(max(float(U[0]), lo), hi)
+        else:
+            try:
+                u_m = min(max(self.unconstrained_model(x0, rvec), lo), hi)
+                if not math.isfinite(u_m):
+                    u_m = min(max(u_prev, lo), hi)
+            except Exception:  # noqa: BLE001
+                u_m = min(max(u_prev, lo), hi)
+        solve_us = (time.perf_counter() - t0) * 1e6
+        self.u_prev_m = u_m
+        self.iterations_total += iters
+        return u_m, status, iters, solve_us, U
+
+    def step(self, x0: np.ndarray, ref: float | np.ndarray, predict: bool = False) -> MPCStep:
+        """One receding-horizon step from state ``x0`` (model state; [x; d] when offset-free) toward
+        ``ref`` [m]."""
+        u_m, status, iters, solve_us, U = self.advance(x0, ref)
         violation = 0.0
         u_raw = math.nan
         if U is not None:
             violation = max(0.0, float(U[self.N]))
             u_raw = float(U[0])
-            u_m = self.clip(u_raw)
-        else:
-            try:
-                u_m = self.clip(self.unconstrained_model(x0, rvec))
-                if not math.isfinite(u_m):
-                    u_m = self.clip(self.u_prev_m)
-            except Exception:  # noqa: BLE001
-                u_m = self.clip(self.u_prev_m)
-        solve_us = (time.perf_counter() - t0) * 1e6
-        self.u_prev_m = u_m
-        self.iterations_total += iters
         pred = None
         if predict:
             Uf = U[: self.N] if U is not None else np.full(self.N, u_m)
