@@ -73,6 +73,7 @@ class BatchedEstimators:
         self._F = F
         self._Z = np.zeros(nx + 3 * L)
         self._pairs = tuple(zip(self.estimators, self._slices, strict=True))
+        self._three = self._pairs if L == 3 else None
         self._ready = False
         self._X: np.ndarray | None = None  # the last update's result, each estimate a view of it
         self._views: list[np.ndarray] = []
@@ -93,17 +94,26 @@ class BatchedEstimators:
         Each estimate becomes a view of one new stacked array (:meth:`stacked`), so the next update
         (and the shortcut's check) read all of them in one copy while no estimate was replaced."""
         Z = self._Z
-        X = self._X
-        if X is not None and self._current():  # every estimate is still (a view of) the last result
-            Z[:self.nx] = X
+        nx = self.nx
+        X = self.stacked()
+        if X is not None:  # every estimate is still (a view of) the last result
+            Z[:nx] = X
         else:
             for e, sl in self._pairs:
                 Z[sl] = e.x
-        Z[self.nx:] = upv
+        Z[nx:] = upv
         X = self._F.dot(Z)  # ndarray.dot: the same BLAS gemv as @, less call overhead
         if not X.dot(X) < 1e300 and not _sum_finite(X):  # the first test settles it almost always
             return False
         self._X = X
+        if self._three is not None:  # the autopilot's three loops, without the loop
+            (e0, s0), (e1, s1), (e2, s2) = self._three
+            v0, v1, v2 = X[s0], X[s1], X[s2]
+            e0.x = v0
+            e1.x = v1
+            e2.x = v2
+            self._views = [v0, v1, v2]
+            return True
         views = []
         for e, sl in self._pairs:
             v = X[sl]
@@ -127,7 +137,13 @@ class BatchedEstimators:
         (estimates changed in place, e.g. turned with the yaw, are in it), else None (an estimate was
         replaced since: read them one by one)."""
         X = self._X
-        return X if X is not None and self._current() else None
+        if X is None:
+            return None
+        views = self._views
+        if len(views) == 3:  # _current() inline: the autopilot's three loops
+            e0, e1, e2 = self.estimators
+            return X if e0.x is views[0] and e1.x is views[1] and e2.x is views[2] else None
+        return X if self._current() else None
 
 
 class ShortcutStep:
@@ -200,11 +216,19 @@ class BatchedShortcut:
         # into 0.0): then it runs anyway
         self._clamp_idle = bool(np.all(r_lo != 0.0) and np.all(r_hi != 0.0))
         self.batched_steps = 0  # steps whose every loop was settled by the one check
-        self._none_infeasible = [False] * L
+        self._none_infeasible = [False] * L  # (never changed: shared by every step it describes)
+        self._all_ok = [True] * L
+        self._margins = tuple((m, *m.check_margin_terms()) for m in self.mpcs)
         self.infeasible: list[bool] = self._none_infeasible
         """Per loop, after :meth:`settle`: True when its check failed by more than the rounding margin, so
         its own check (``LoopMPC.advance(..., infeasible=True)``) would fail too."""
         self.check_us = 0.0  # the last check's wall time [us]
+
+    def _fails(self, a: int, value: float, w_max: float) -> bool:
+        """``LoopMPC.check_fails(value, w_max)`` of loop ``a``, with its constants read once (the same test)."""
+        m, g1, b, rate, kq = self._margins[a]
+        margin = 1e-12 * (g1 * w_max + b + (abs(m.u_prev_m) if rate else 0.0)) + 1e-300
+        return value < -margin and kq * w_max * w_max < 1e299
 
     def step(self, states: Sequence[np.ndarray], refs: Sequence[float | np.ndarray]) -> list[ShortcutStep | None]:
         """Check every loop at state ``states[a]`` (model state) toward ``refs[a]`` (a position [m] or
@@ -262,28 +286,63 @@ class BatchedShortcut:
         # element is that element): [min of loop 1 .. min of loop L, u0_1 .. u0_L] in one reduction
         vals: list[float] = np.minimum.reduceat(gu, self._segments).tolist()
         L = self._L
+        if L == 3:  # the autopilot's three loops, unrolled (what the loops below do for any L)
+            s0, s1, s2, v0, v1, v2 = vals  # NaN compares false: a non-finite input never passes
+            k0, k1, k2 = s0 >= 0.0, s1 >= 0.0, s2 >= 0.0
+            if k0 and k1 and k2:
+                self.batched_steps += 1
+                self.infeasible = self._none_infeasible
+            elif (ww := W.dot(W)) < 1e300 or _isfinite(np.add.reduce(W)):  # finite (see _sum_finite)
+                w_max = math.sqrt(ww) * (1.0 + 1e-9) + 1e-150  # see below
+                self.infeasible = [not k0 and self._fails(0, s0, w_max), not k1 and self._fails(1, s1, w_max),
+                                   not k2 and self._fails(2, s2, w_max)]
+            else:  # see below
+                k0 = k1 = k2 = False
+                self.infeasible = self._none_infeasible
+            m0, m1, m2 = self.mpcs
+            # the check held the input and rate bounds with the margin tol (1e-9), so LoopMPC's final
+            # clip would return each move unchanged: it is skipped
+            if k0 and _isfinite(v0):
+                m0.u_prev_m = v0
+                m0.unconstrained_steps += 1
+                r0: float | None = v0
+            else:
+                r0 = None
+            if k1 and _isfinite(v1):
+                m1.u_prev_m = v1
+                m1.unconstrained_steps += 1
+                r1: float | None = v1
+            else:
+                r1 = None
+            if k2 and _isfinite(v2):
+                m2.u_prev_m = v2
+                m2.unconstrained_steps += 1
+                r2: float | None = v2
+            else:
+                r2 = None
+            self.check_us = (time.perf_counter() - t0) * 1e6
+            return [r0, r1, r2]
         seg = vals[:L]  # NaN compares false: a non-finite input never passes
-        u0 = vals[L:]  # the unconstrained optimum's first moves (b is 0 on those rows)
-        if (seg[0] >= 0.0 and seg[1] >= 0.0 and seg[2] >= 0.0) if L == 3 else all(v >= 0.0 for v in seg):
+        out: list[float | None] = vals[L:]  # type: ignore[assignment]  # the first moves (b is 0 on those rows)
+        if all(v >= 0.0 for v in seg):
             self.batched_steps += 1
-            ok = [True] * L
+            ok = self._all_ok
             self.infeasible = self._none_infeasible
         elif (ww := W.dot(W)) < 1e300 or _isfinite(np.add.reduce(W)):  # finite (see _sum_finite): which loops hold
             ok = [v >= 0.0 for v in seg]
-            # a loop whose check value lies below minus the rounding margin fails its own check too: its
-            # LoopMPC skips that check (LoopMPC.check_margin). max |W_i| <= |W|_2, computed to a few ulps (an
-            # overflow to inf gives an infinite margin: no skip; the 1e-150 covers an underflow of W . W)
+            # a loop whose check value lies below minus the rounding margin fails its own check too, and its
+            # gradient is finite: its LoopMPC skips both tests (LoopMPC.check_fails, _fails). max |W_i| <= |W|_2,
+            # computed to a few ulps (an overflow to inf gives an infinite margin: no skip; the 1e-150 covers
+            # an underflow of W . W)
             w_max = math.sqrt(ww) * (1.0 + 1e-9) + 1e-150
-            self.infeasible = [not k and m.check_fails(v, w_max) for k, v, m in zip(ok, seg, self.mpcs, strict=True)]
+            self.infeasible = [not k and self._fails(a, v, w_max) for a, (k, v) in enumerate(zip(ok, seg, strict=True))]
         else:
             # a NaN/inf of one loop spreads through the dense matvec (0 * nan = nan) into every row:
             # leave every loop to its own step(), which judges its own inputs
-            ok = [False] * L
+            ok = self._none_infeasible
             self.infeasible = ok
-        out: list[float | None] = u0  # type: ignore[assignment]  # each entry a move or, below, None
-        for a, m in enumerate(self.mpcs):
-            u = u0[a]
-            if ok[a] and _isfinite(u):
+        for a, (m, k, u) in enumerate(zip(self.mpcs, ok, vals[L:], strict=True)):
+            if k and _isfinite(u):
                 # the check held the input and rate bounds with the margin tol (1e-9), so LoopMPC's
                 # final clip would return u unchanged: it is skipped
                 m.u_prev_m = u

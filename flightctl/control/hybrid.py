@@ -68,6 +68,34 @@ def _loop_status_builder() -> Callable[[str, str, int, float, bool], LoopStatus]
     return build
 
 
+def _settled_statuses_builder() -> Callable[[float], tuple[LoopStatus, LoopStatus, LoopStatus]]:
+    """``(LoopStatus("pitch", "solved", 0, us, False), LoopStatus("roll", ...), LoopStatus("vertical", ...))``,
+    the three loops' statuses of a step the batched check settled, built as :func:`_loop_status_builder`
+    (in one call)."""
+    setters = slot_setters(LoopStatus, ("loop", "status", "iterations", "solve_us", "fallback"))
+    if setters is None:
+        return lambda us: (LoopStatus("pitch", "solved", 0, us, False), LoopStatus("roll", "solved", 0, us, False),
+                           LoopStatus("vertical", "solved", 0, us, False))
+    new = object.__new__
+    s_loop, s_status, s_iter, s_us, s_fb = setters
+
+    def build(us: float) -> tuple[LoopStatus, LoopStatus, LoopStatus]:
+        a: LoopStatus = new(LoopStatus)
+        b: LoopStatus = new(LoopStatus)
+        c: LoopStatus = new(LoopStatus)
+        s_loop(a, "pitch")
+        s_loop(b, "roll")
+        s_loop(c, "vertical")
+        for o in (a, b, c):
+            s_status(o, "solved")
+            s_iter(o, 0)
+            s_us(o, us)
+            s_fb(o, False)
+        return a, b, c
+
+    return build
+
+
 def _command_builder() -> Callable[[int, float, float, float, float, float, bool], Command]:
     """``Command(t_us, theta_in, phi_in, v_z_in, yaw_rate, u_F, hover)``, built as :func:`_loop_status_builder`."""
     setters = slot_setters(Command, ("t_us", "theta_in", "phi_in", "v_z_in", "yaw_rate", "u_F", "hover"))
@@ -136,6 +164,7 @@ def loop_models(model: ModelConfig, T: float | None) -> dict[str, LoopModel]:
 
 
 _loop_status = _loop_status_builder()
+_settled_statuses = _settled_statuses_builder()
 _command = _command_builder()
 _step_result = _step_result_builder()
 
@@ -637,9 +666,7 @@ class Autopilot:
                 u_model["roll"] = ur
                 u_model["vertical"] = uv
                 theta_b, phi_b, v_fb = up / scale[0], ur / scale[1], uv / scale[2]
-                us = self._shortcut_us
-                statuses = (_loop_status("pitch", "solved", 0, us, False), _loop_status("roll", "solved", 0, us, False),
-                            _loop_status("vertical", "solved", 0, us, False))
+                statuses = _settled_statuses(self._shortcut_us)
             else:
                 theta_b, phi_b, v_fb, statuses = self._solve_loops(quick, refs, predict)
         u_F = 0.0

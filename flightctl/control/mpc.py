@@ -349,6 +349,7 @@ class _Setup:
 
 
 _SETUPS: SetupCache[_Setup] = SetupCache(32)
+_DAQP_WARM = False  # DAQP has solved a QP in this process (LoopMPC.__init__)
 
 
 def loop_setup(model: LoopModel, cfg: MPCConfig) -> _Setup:
@@ -388,11 +389,8 @@ class LoopMPC:
         self._has_rate, self._has_pos = s.has_rate, s.has_pos
         self.nz = s.nz
         self.Acon = s.Acon
-        # this instance's bounds (the solver's u and l, filled each solve), in one buffer [u; l]
-        m_rows = s.u0.shape[0]
-        self._ul = np.concatenate([s.u0, s.l0])
-        self._u = self._ul[:m_rows]
-        self._l = self._ul[m_rows:]
+        self._l = s.l0.copy()  # this instance's bounds (the solver's l and u, filled each solve)
+        self._u = s.u0.copy()
         if self._has_rate:
             self._rate0 = s.rate0
         o = s.pos_at
@@ -405,14 +403,6 @@ class LoopMPC:
         # the bounds as vectors: p - free elementwise, the same subtraction as with the scalar, one call
         self._pmax_vec = np.full(N, cfg.p_max)
         self._pmin_vec = np.full(N, cfg.p_min)
-        # both position sides finite: the upper rows' upper bounds and the lower rows' lower bounds as the two
-        # rows of one strided view of [u; l] (u[o:o+N] and l[o+N:o+2N], m + N elements apart)
-        self._pos_pair: np.ndarray | None = None
-        self._p_pair = np.array([self._pmax_vec, self._pmin_vec])
-        if self._has_pos and self._pmax_finite and self._pmin_finite:
-            step = self._ul.itemsize
-            self._pos_pair = np.lib.stride_tricks.as_strided(self._ul[o:], shape=(2, N),
-                                                             strides=((m_rows + N) * step, step))
         self.Hz = s.Hz
         self._qz = s.qz0.copy()
         self._q_head = self._qz[:N]  # the gradient's U part (a view), filled each solve
@@ -435,6 +425,11 @@ class LoopMPC:
             # every constraint a plain inequality (what daqp.solve makes of sense=None; DAQP copies it
             # into its workspace and never writes it)
             self._sense = np.zeros(self._u.shape[0], dtype=np.intc)
+            global _DAQP_WARM
+            if not _DAQP_WARM:  # once per process: the solver's first call (its code paged in) not in a step
+                _DAQP_WARM = True
+                self._daqp_solve(self._H_c, self._qz.copy(), self._A_gen, self._u.copy(), self._l.copy(),
+                                 self._sense.copy())
 
     def _setup_unconstrained_check(self) -> None:
         """The exact shortcut in :meth:`step` (its matrices: :meth:`_Setup._unconstrained_check`): this
@@ -466,16 +461,21 @@ class LoopMPC:
         """Row of the unconstrained optimum's first move over ``[x0; r_1..r_N]`` (model units), read-only."""
         return self._setup.first_move
 
+    def check_margin_terms(self) -> tuple[float, float, bool, float]:
+        """The constants of :meth:`check_margin` and :meth:`check_fails`: ``(g1, b, rate, kq)`` with the margin
+        ``1e-12 (g1 w_max + b + (|u_prev| if rate else 0)) + 1e-300`` and the gradient bound
+        ``q . q <= kq w_max**2`` (``g1`` the largest row 1-norm of the check, ``b`` the largest right-hand side
+        of its constant rows plus ``du + tol`` with a rate bound, ``kq = N max_row |F_q|_1**2``)."""
+        g1, b_max, kq = self._setup.check_scale
+        return g1, b_max + (self.du_step_m + self._tol if self._has_rate else 0.0), self._has_rate, kq
+
     def check_fails(self, value: float, w_max: float) -> bool:
         """True when ``value``, a value of this loop's shortcut check computed another way (the stacked
         check of :meth:`shortcut_rows`) for ``max |[x0; r; u_prev]| <= w_max`` and the current last input,
         proves both that this check fails (``value < -check_margin(w_max)``) and that the QP's gradient
         ``q[:N] = F_q w`` is finite (``|q_i| <= max_row |F_q|_1 w_max``, so ``q . q < 1e300``): then
         :meth:`advance` may skip both tests (``infeasible=True``), the numbers are the same."""
-        g1, b_max, kq = self._setup.check_scale
-        rate = self.du_step_m + self._tol + abs(self.u_prev_m) if self._has_rate else 0.0
-        margin = 1e-12 * (g1 * w_max + b_max + rate) + 1e-300
-        return value < -margin and kq * w_max * w_max < 1e299
+        return value < -self.check_margin(w_max) and self._setup.check_scale[2] * w_max * w_max < 1e299
 
     def check_margin(self, w_max: float) -> float:
         """A bound on how far two roundings of one value of the shortcut's check can lie apart, for
@@ -488,9 +488,8 @@ class LoopMPC:
         ``sum_j |g_j w_j| <= max_row |g|_1 w_max``. A stacked value below ``-margin`` therefore makes this
         check's value negative too (the check fails), whatever the order of its sums. Infinite or NaN
         input: an infinite or NaN margin, which no comparison passes."""
-        g1, b_max = self._setup.check_scale
-        rate = self.du_step_m + self._tol + abs(self.u_prev_m) if self._has_rate else 0.0
-        return 1e-12 * (g1 * w_max + b_max + rate) + 1e-300
+        g1, b, rate, _ = self.check_margin_terms()
+        return 1e-12 * (g1 * w_max + b + (abs(self.u_prev_m) if rate else 0.0)) + 1e-300
 
     def _unconstrained_if_feasible(self) -> np.ndarray | None:
         """U_unc when it satisfies every constraint (then it is the exact QP optimum), else None."""
@@ -556,11 +555,9 @@ class LoopMPC:
             self._u[self._rate0] = self.u_prev_m + self.du_step_m
         if self._has_pos:
             free = self.c_phi.dot(x0)
-            if self._pos_pair is not None:
-                np.subtract(self._p_pair, free, out=self._pos_pair)
-            elif self._pmax_finite:
+            if self._pmax_finite:
                 np.subtract(self._pmax_vec, free, out=self._u_pos)
-            elif self._pmin_finite:
+            if self._pmin_finite:
                 np.subtract(self._pmin_vec, free, out=self._l_pos)
 
     # -- public API -----------------------------------------------------------------------------
@@ -658,11 +655,9 @@ class LoopMPC:
                     hi_b[self._rate0] = u_prev + du
                 if self._has_pos:
                     free = self._c_phi_c.dot(x0)
-                    if self._pos_pair is not None:  # both sides finite: both rows' bounds in one subtraction
-                        np.subtract(self._p_pair, free, out=self._pos_pair)
-                    elif self._pmax_finite:
+                    if self._pmax_finite:
                         np.subtract(self._pmax_vec, free, out=self._u_pos)
-                    elif self._pmin_finite:
+                    if self._pmin_finite:
                         np.subtract(self._pmin_vec, free, out=self._l_pos)
                 x, _f, flag, info = self._daqp_solve(self._H_c, q, self._A_gen, hi_b, lo_b, self._sense)
                 iters = int(info["iterations"])
