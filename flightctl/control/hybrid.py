@@ -42,6 +42,7 @@ from flightctl.model.tf import LoopModel, ModelConfig, read_model_config
 from protocols.units import wrap_pi
 
 CONTROLLERS = ("hybrid", "mpc", "pd")
+_NOT_SHOWN = (False, False, False)  # no loop's check shown to fail (no batched check this step)
 AXIS_INDEX = {"pitch": 0, "roll": 1, "vertical": 2}
 
 
@@ -689,18 +690,22 @@ class Autopilot:
         u_si = [0.0, 0.0, 0.0]
         statuses: list[LoopStatus] = []
         u_model = self._u_model
+        scale = self._input_scale
+        us = self._shortcut_us
+        sc = self._shortcut
+        # per loop: the batched check failed it beyond its rounding margin, so its own check would fail too
+        infeasible = sc.infeasible if quick is not None and sc is not None else _NOT_SHOWN
+        mpcs, est = self.mpcs, self.estimators
         for i, loop in enumerate(LOOPS):
             q = quick[i] if quick is not None else None
             if q is not None:  # settled by the batched unconstrained check: exact, no solver
                 u_model[loop] = q
-                u_si[i] = q / self._input_scale[i]
-                statuses.append(_loop_status(loop, "solved", 0, self._shortcut_us, False))
+                u_si[i] = q / scale[i]
+                statuses.append(_loop_status(loop, "solved", 0, us, False))
                 continue
             # the MPC's step without its result message (the predicted positions it would add are not used here)
-            mpc = self.mpcs[loop]
-            # the batched check failed this loop beyond its rounding margin: its own check would fail too
-            sure = quick is not None and self._shortcut is not None and self._shortcut.infeasible[i]
-            u_m, status, iters, solve_us, z = mpc.advance(self.estimators[loop].x, refs[i], sure)
+            mpc = mpcs[loop]
+            u_m, status, iters, solve_us, z = mpc.advance(est[loop].x, refs[i], infeasible[i])
             u_si[i] = u_m / mpc.scale
             u_model[loop] = u_m
             statuses.append(_loop_status(loop, status, iters, solve_us, z is None))

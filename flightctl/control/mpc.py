@@ -412,6 +412,7 @@ class LoopMPC:
         self.unconstrained_steps = 0  # steps whose QP was settled by the feasibility check alone
         self._setup_unconstrained_check()
         self._solver_name = cfg.solver
+        self._qp_fast: tuple | None = None  # type: ignore[type-arg]  # see below
         if cfg.solver == "osqp":
             self._setup_osqp()
         else:
@@ -425,6 +426,12 @@ class LoopMPC:
             # every constraint a plain inequality (what daqp.solve makes of sense=None; DAQP copies it
             # into its workspace and never writes it)
             self._sense = np.zeros(self._u.shape[0], dtype=np.intc)
+            # advance()'s QP path when the caller settled the shortcut's tests (infeasible=True), with a rate
+            # and both position bounds (every paper loop but the vertical): its arrays and constants in one tuple
+            if self._has_rate and self._has_pos and self._pmax_finite and self._pmin_finite:
+                self._qp_fast = (self._w, self._w_ref, self._n, self._F_q, self._qz, self._q_head, self._l, self._u,
+                                 self._rate0, self._c_phi_c, self._pmax_vec, self._u_pos, self._pmin_vec, self._l_pos,
+                                 self._H_c, self._A_gen, self._sense, self._daqp_solve, cfg.p_min, cfg.p_max)
             global _DAQP_WARM
             if not _DAQP_WARM:  # once per process: the solver's first call (its code paged in) not in a step
                 _DAQP_WARM = True
@@ -618,6 +625,9 @@ class LoopMPC:
         ``infeasible``: the caller has shown (:meth:`check_fails`) that the shortcut's check fails for this
         state, reference and last input and that the QP's gradient is finite: the check and the gradient's
         finiteness test are skipped, since they would fail and pass."""
+        fast = self._qp_fast
+        if infeasible and fast is not None and type(ref) is float:
+            return self._advance_qp(fast, x0, ref)
         w = self._w
         n, N = self._n, self.N
         w[:n] = x0
@@ -680,6 +690,53 @@ class LoopMPC:
         else:
             try:
                 u_m = min(max(self.unconstrained_model(x0, rvec), lo), hi)
+                if not math.isfinite(u_m):
+                    u_m = min(max(u_prev, lo), hi)
+            except Exception:  # noqa: BLE001
+                u_m = min(max(u_prev, lo), hi)
+        solve_us = (time.perf_counter() - t0) * 1e6
+        self.u_prev_m = u_m
+        self.iterations_total += iters
+        return u_m, status, iters, solve_us, U
+
+    def _advance_qp(self, fast: tuple, x0: np.ndarray, ref: float  # type: ignore[type-arg]
+                    ) -> tuple[float, str, int, float, np.ndarray | None]:
+        """:meth:`advance` with ``infeasible=True``, DAQP, a rate and both position bounds and a constant set
+        point: the same operations in the same order, its arrays read from one tuple."""
+        (w, w_ref, n, F_q, q, q_head, lo_b, hi_b, rate0, c_phi, pmax_v, u_pos, pmin_v, l_pos, H, A, sense, solve,
+         p_min, p_max) = fast
+        w[:n] = x0
+        w_ref.fill(min(max(ref, p_min), p_max))  # reference_vector()
+        t0 = time.perf_counter()
+        u_prev = self.u_prev_m
+        du = self.du_step_m
+        status = "solved"
+        iters = 0
+        U: np.ndarray | None = None
+        try:
+            F_q.dot(w, out=q_head)  # q[:N], in place
+            lo_b[rate0] = u_prev - du
+            hi_b[rate0] = u_prev + du
+            free = c_phi.dot(x0)
+            np.subtract(pmax_v, free, out=u_pos)
+            np.subtract(pmin_v, free, out=l_pos)
+            x, _f, flag, info = solve(H, q, A, hi_b, lo_b, sense)
+            iters = int(info["iterations"])
+            if flag == 1:
+                U = x
+            else:
+                status = f"fallback:daqp_exitflag_{flag}"
+        except Exception as exc:  # noqa: BLE001 - never raise inside the loop
+            status = f"fallback:{type(exc).__name__}"
+            U = None
+        u_max = self.u_max_m
+        lo = max(-u_max, u_prev - du)  # the final clip, as in advance()
+        hi = min(u_max, u_prev + du)
+        if U is not None:
+            u_m = min(max(float(U[0]), lo), hi)
+        else:
+            try:
+                u_m = min(max(self.unconstrained_model(x0, w_ref), lo), hi)
                 if not math.isfinite(u_m):
                     u_m = min(max(u_prev, lo), hi)
             except Exception:  # noqa: BLE001
