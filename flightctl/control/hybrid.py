@@ -673,8 +673,13 @@ class Autopilot:
         u_F = 0.0
         p = r = 0.0
         if controller == "hybrid":
-            p = max(-1.0, min(1.0, theta_b / self._theta_ref))
-            r = max(-1.0, min(1.0, phi_b / self._phi_ref))
+            # max(-1.0, min(1.0, x)) without the two calls (the same value, a NaN included: it gives 1.0)
+            p = theta_b / self._theta_ref
+            p = p if p < 1.0 else 1.0
+            p = p if p > -1.0 else -1.0
+            r = phi_b / self._phi_ref
+            r = r if r < 1.0 else 1.0
+            r = r if r > -1.0 else -1.0
             u_F = self.gain * self._fis_scale * self.fis.lookup(p, r)
             # The estimator is fed the feedback part only: u_F is the FIS's model of -gamma, so the
             # pair u_F + gamma is invisible to the linear model (feeding u_F alone would bias it).
