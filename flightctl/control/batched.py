@@ -36,6 +36,7 @@ import numpy as np
 
 from flightctl.control.estimator import LoopEstimator
 from flightctl.control.mpc import LoopMPC
+from flightctl.control.slots import SetupCache
 
 __all__ = ["BatchedEstimators", "BatchedShortcut", "ShortcutStep"]
 
@@ -157,25 +158,30 @@ class ShortcutStep:
         self.u_raw = u_raw
 
 
-class BatchedShortcut:
-    """The unconstrained shortcut of every loop's MPC as one check (see the module docstring)."""
+class _StackedCheck:
+    """The stacked check's matrices of a tuple of MPCs (see :class:`BatchedShortcut`), read-only: a function
+    of the MPCs' shortcut rows alone, shared by every BatchedShortcut of the same rows (:func:`_stacked_check`).
+    Holds the rows it was built from, so the ids in its cache key name them while it is cached."""
+
+    __slots__ = ("G", "b", "starts", "segments", "r_lo", "r_hi", "x_slices", "r_slices", "rows", "nx", "nr", "ncol",
+                 "parts")
 
     def __init__(self, mpcs: Sequence[LoopMPC]) -> None:
-        self.mpcs = tuple(mpcs)
-        L = len(self.mpcs)
-        ns = [m.nx for m in self.mpcs]  # offset-free: [x; d], the estimators' augmented state
-        Ns = [m.N for m in self.mpcs]
+        L = len(mpcs)
+        ns = [m.nx for m in mpcs]  # offset-free: [x; d], the estimators' augmented state
+        Ns = [m.N for m in mpcs]
         nx, nr = sum(ns), sum(Ns)
         ncol = nx + nr + L
         blocks_G: list[np.ndarray] = []
         blocks_b: list[np.ndarray] = []
         K0 = np.zeros((L, ncol))
-        self._x_slices: list[slice] = []
-        self._r_slices: list[slice] = []
+        self.x_slices: list[slice] = []
+        self.r_slices: list[slice] = []
         r_lo, r_hi = np.empty(nr), np.empty(nr)
         starts = []
+        parts: list[object] = []
         ox, orr, rows = 0, nx, 0
-        for a, (m, n, N) in enumerate(zip(self.mpcs, ns, Ns, strict=True)):
+        for a, (m, n, N) in enumerate(zip(mpcs, ns, Ns, strict=True)):
             G2, b2 = m.shortcut_rows()  # over w_a = [x_a; r_a; u_prev_a], constant right-hand side
             G = np.zeros((G2.shape[0], ncol))
             G[:, ox:ox + n] = G2[:, :n]
@@ -188,18 +194,51 @@ class BatchedShortcut:
             k0 = m.shortcut_first_move()  # over [x_a; r_a]
             K0[a, ox:ox + n] = k0[:n]
             K0[a, orr:orr + N] = k0[n:]
-            self._x_slices.append(slice(ox, ox + n))
-            self._r_slices.append(slice(orr, orr + N))
+            parts.extend((G2, b2, k0))
+            self.x_slices.append(slice(ox, ox + n))
+            self.r_slices.append(slice(orr, orr + N))
             r_lo[orr - nx:orr - nx + N] = m.cfg.p_min
             r_hi[orr - nx:orr - nx + N] = m.cfg.p_max
             ox += n
             orr += N
         # the first-move rows ride along at the bottom of the check's matrix: one matvec gives both
-        self._m = rows
-        self._G = np.ascontiguousarray(np.vstack(blocks_G + [K0]))
-        self._b = np.concatenate(blocks_b + [np.zeros(L)])
-        self._starts = np.array(starts, dtype=np.intp)
-        self._segments = np.array(starts + [rows + a for a in range(L)], dtype=np.intp)
+        self.rows = rows
+        self.G = np.ascontiguousarray(np.vstack(blocks_G + [K0]))
+        self.b = np.concatenate(blocks_b + [np.zeros(L)])
+        self.starts = np.array(starts, dtype=np.intp)
+        self.segments = np.array(starts + [rows + a for a in range(L)], dtype=np.intp)
+        self.r_lo, self.r_hi = r_lo, r_hi
+        self.nx, self.nr, self.ncol = nx, nr, ncol
+        self.parts = tuple(parts)
+        for arr in (self.G, self.b, self.starts, self.segments, self.r_lo, self.r_hi):
+            arr.flags.writeable = False
+
+
+_STACKED: SetupCache[_StackedCheck] = SetupCache(16)
+
+
+def _stacked_check(mpcs: Sequence[LoopMPC]) -> _StackedCheck:
+    """The :class:`_StackedCheck` of ``mpcs``, from the cache when MPCs with the very same shortcut rows (the
+    same shared set-up: equal models and configurations) were stacked before, in this order."""
+    key = tuple((id(G2), id(b2), id(m.shortcut_first_move()), m.nx, m.N, float(m.cfg.p_min).hex(),
+                 float(m.cfg.p_max).hex()) for m in mpcs for G2, b2 in (m.shortcut_rows(),))
+    return _STACKED.get(key, lambda: _StackedCheck(mpcs))
+
+
+class BatchedShortcut:
+    """The unconstrained shortcut of every loop's MPC as one check (see the module docstring)."""
+
+    def __init__(self, mpcs: Sequence[LoopMPC]) -> None:
+        self.mpcs = tuple(mpcs)
+        L = len(self.mpcs)
+        st = _stacked_check(self.mpcs)
+        nx, nr, ncol = st.nx, st.nr, st.ncol
+        Ns = [m.N for m in self.mpcs]
+        self._x_slices, self._r_slices = st.x_slices, st.r_slices
+        self._m = st.rows
+        self._G, self._b = st.G, st.b
+        self._starts, self._segments = st.starts, st.segments
+        r_lo, r_hi = st.r_lo, st.r_hi
         self._L = L
         self._W = np.zeros(ncol)
         self._R = self._W[nx:nx + nr]  # all references, contiguous (a view)

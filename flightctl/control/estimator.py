@@ -59,7 +59,7 @@ import numpy as np
 import scipy.linalg
 
 from flightctl.config import Section
-from flightctl.control.slots import SetupCache, value_key
+from flightctl.control.slots import SetupCache, known_key, value_key
 from flightctl.model.tf import LoopModel
 from protocols.units import wrap_pi
 
@@ -165,7 +165,7 @@ def filter_design(model: LoopModel, cfg: EstimatorConfig, disturbance: bool) -> 
     estimator of the same model, noise standard deviations and flag was built before in this process (built
     and cached otherwise). The delay settings of ``cfg`` do not enter the filter, so they are no part of the key."""
     try:
-        key = (value_key(model), value_key((cfg.sigma_p, cfg.sigma_v, cfg.sigma_u, cfg.sigma_x,
+        key = (known_key(model), value_key((cfg.sigma_p, cfg.sigma_v, cfg.sigma_u, cfg.sigma_x,
                                             cfg.sigma_d if disturbance else None)), disturbance)
     except TypeError:  # a value without a key (not a plain model): built for this one
         return _FilterDesign(model, cfg, disturbance)

@@ -36,7 +36,7 @@ from flightctl.control.estimator import (
 from flightctl.control.fuzzy import FuzzyCompensator, FuzzyConfig
 from flightctl.control.mpc import LoopMPC, MPCConfig, read_mpc_config
 from flightctl.control.pd import PDController, PDGains
-from flightctl.control.slots import SetupCache, read_only, slot_setters, value_key
+from flightctl.control.slots import SetupCache, read_only, remember_key, slot_setters, value_key
 from flightctl.messages import Command, LoopStatus, Setpoint, StepResult, VehicleLimits, VehicleState
 from flightctl.model.tf import LoopModel, ModelConfig, read_model_config
 from protocols.units import wrap_pi
@@ -150,6 +150,7 @@ def _build_models(model: ModelConfig, T: float | None) -> dict[str, LoopModel]:
     for m in models.values():
         for a in (m.A, m.B, m.C, m.Cv):
             read_only(a)
+        remember_key(m)  # frozen, read-only and shared: the estimators' and MPCs' caches key it by its value
     return models
 
 

@@ -57,7 +57,7 @@ import numpy as np
 import scipy.linalg
 
 from flightctl.config import LOOPS, ConfigError, Section
-from flightctl.control.slots import SetupCache, slot_setters, value_key
+from flightctl.control.slots import SetupCache, known_key, slot_setters, value_key
 from flightctl.model.tf import LoopModel
 
 FORMULATIONS = ("tracking", "paper", "output")
@@ -356,7 +356,7 @@ def loop_setup(model: LoopModel, cfg: MPCConfig) -> _Setup:
     """The set-up of a :class:`LoopMPC` of ``model`` and ``cfg``, from the cache when a LoopMPC of the same
     model and configuration values was built before in this process (built and cached otherwise)."""
     try:
-        key = (value_key(model), value_key(cfg))
+        key = (known_key(model), value_key(cfg))
     except TypeError:  # a value without a key (not a plain model): built for this one
         return _Setup(model, cfg)
     return _SETUPS.get(key, lambda: _Setup(model, cfg))

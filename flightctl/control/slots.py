@@ -18,7 +18,7 @@ from typing import Any, Generic, TypeVar
 
 import numpy as np
 
-__all__ = ["SetupCache", "read_only", "slot_setters", "value_key"]
+__all__ = ["SetupCache", "known_key", "read_only", "remember_key", "slot_setters", "value_key"]
 
 
 def slot_setters(cls: type, names: tuple[str, ...]) -> tuple[Callable[[Any, Any], None], ...] | None:
@@ -80,6 +80,35 @@ def value_key(v: object) -> Hashable:
 
 
 _FIELDS: dict[type, tuple[str, str, tuple[str, ...]]] = {}  # a dataclass's module, name and field names
+
+# the keys of shared immutable values (the cached loop models), by identity: object -> (object, key)
+_KNOWN: OrderedDict[int, tuple[object, Hashable]] = OrderedDict()
+_KNOWN_SIZE = 256
+
+
+def remember_key(v: object) -> Hashable:
+    """``value_key(v)``, kept for :func:`known_key` while ``v`` is among the last 256 remembered: for a value
+    that never changes (a frozen dataclass of read-only arrays, shared from a cache), so its key is worked out
+    once. The entry holds ``v``, so its ``id`` names no other object meanwhile."""
+    key = value_key(v)
+    with _KNOWN_LOCK:
+        _KNOWN[id(v)] = (v, key)
+        _KNOWN.move_to_end(id(v))
+        while len(_KNOWN) > _KNOWN_SIZE:
+            _KNOWN.popitem(last=False)
+    return key
+
+
+def known_key(v: object) -> Hashable:
+    """``value_key(v)``: the remembered key when ``v`` itself was remembered (:func:`remember_key`), else
+    worked out (TypeError as there)."""
+    hit = _KNOWN.get(id(v))
+    if hit is not None and hit[0] is v:
+        return hit[1]
+    return value_key(v)
+
+
+_KNOWN_LOCK = threading.Lock()
 
 
 def read_only(a: np.ndarray) -> np.ndarray:

@@ -145,3 +145,36 @@ def test_equal_estimator_configs_share_the_filter_and_a_changed_one_does_not(dis
     # the other flag is another filter
     assert estimator.LoopEstimator(models["pitch"], cfg.estimator, not disturbance).nx != \
         estimator.LoopEstimator(models["pitch"], cfg.estimator, disturbance).nx
+
+
+def test_equal_configs_share_the_stacked_check_and_a_changed_one_does_not() -> None:
+    from flightctl.control import batched
+
+    batched._STACKED.clear()
+    cfg, _ = config()
+    a, b = Autopilot(cfg), Autopilot(config()[0])
+    sa, sb = a._shortcut, b._shortcut
+    assert sa is not None and sb is not None and sa is not sb
+    fresh = batched._StackedCheck(sa.mpcs)  # built without the cache: the same values
+    for name, want in (("_G", fresh.G), ("_b", fresh.b), ("_segments", fresh.segments), ("_r_lo", fresh.r_lo),
+                       ("_r_hi", fresh.r_hi)):
+        x = getattr(sa, name)
+        assert x is getattr(sb, name), name
+        assert x.tobytes() == want.tobytes() and not x.flags.writeable, name
+    assert sa._W is not sb._W and not np.shares_memory(sa._W, sb._W)  # each its own vector
+    assert batched._STACKED.hits >= 1
+    other = replace(cfg, mpc={**cfg.mpc, "roll": replace(cfg.mpc["roll"], p_max=cfg.mpc["roll"].p_max - 0.5)})
+    c = Autopilot(other)
+    assert c._shortcut is not None and c._shortcut._G is not sa._G and c._shortcut._r_hi.tolist() != sa._r_hi.tolist()
+
+
+def test_a_remembered_key_is_the_value_key_and_only_for_that_object() -> None:
+    from flightctl.control.slots import known_key, remember_key
+
+    cfg, _ = config()
+    m = Autopilot(cfg).models["pitch"]  # remembered when the loop models were built
+    assert known_key(m) == value_key(m) and known_key(m) is known_key(m)
+    twin = replace(m)  # an equal value, another object: worked out, the same key
+    assert known_key(twin) == value_key(m)
+    other = replace(m, T=m.T * 2.0)
+    assert remember_key(other) == value_key(other) != value_key(m) and known_key(other) == value_key(other)
