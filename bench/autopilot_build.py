@@ -2,8 +2,9 @@
 
 A campaign builds one autopilot per run from the same configuration values (each run reads its config
 anew: equal values, other objects). What an autopilot derives from those values alone (the loop models,
-the MPCs' prediction and QP matrices, the FIS arrays) is cached per value within the process, so the
-first construction pays for it and the later ones should not. Each construction here reads the
+the estimators' filters and their DARE gains, the MPCs' prediction and QP matrices, the batched check's
+stacked matrices, the FIS arrays) is cached per value within the process, so the first construction pays
+for it and the later ones should not. Each construction here reads the
 configuration anew, as a campaign run does (``flightctl.sim.build``, its time not counted).
 
 ``first_ms``: the first construction of the process (the FIS and MPC imports are warmed up beforehand by

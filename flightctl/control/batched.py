@@ -13,7 +13,9 @@ step of all three loops costs the numpy-call overhead of one:
   ``W = [x_1..x_L; r_1..r_L; u_prev_1..u_prev_L]``. The last applied input enters ``W`` (instead of
   the per-loop right-hand side the single-loop check rewrites every step), so the stacked right-hand
   side is constant. A loop whose check fails takes its own ``LoopMPC.step`` (the solver), exactly as
-  without this module.
+  without this module; when its stacked check value lies below minus the rounding margin of the two ways
+  of computing it (:meth:`~flightctl.control.mpc.LoopMPC.check_fails`), its own check would fail too, and
+  the loop skips it (``LoopMPC.advance(..., infeasible=True)``: the same numbers, one matvec fewer).
 
 Per step, :meth:`BatchedShortcut.settle` reads the estimates in one copy when they are still the views
 the batched update made (:meth:`BatchedEstimators.stacked`), leaves a reference segment alone while its set
