@@ -435,8 +435,11 @@ class LoopMPC:
             global _DAQP_WARM
             if not _DAQP_WARM:  # once per process: the solver's first call (its code paged in) not in a step
                 _DAQP_WARM = True
-                self._daqp_solve(self._H_c, self._qz.copy(), self._A_gen, self._u.copy(), self._l.copy(),
-                                 self._sense.copy())
+                try:  # on copies: nothing of this instance changes; a failure shows in the steps, as before
+                    self._daqp_solve(self._H_c.copy(), self._qz.copy(), self._A_gen.copy(), self._u.copy(),
+                                     self._l.copy(), self._sense.copy())
+                except Exception:  # noqa: BLE001, S110 - the warm-up only
+                    pass
 
     def _setup_unconstrained_check(self) -> None:
         """The exact shortcut in :meth:`step` (its matrices: :meth:`_Setup._unconstrained_check`): this
