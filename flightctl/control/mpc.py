@@ -352,6 +352,96 @@ _SETUPS: SetupCache[_Setup] = SetupCache(32)
 _DAQP_WARM = False  # DAQP has solved a QP in this process (LoopMPC.__init__)
 
 
+class _DirectDAQP:
+    """``daqp.solve`` without its Python wrapper: the extension's own C entry point ``daqp_quadprog``, which
+    ``daqp.solve`` calls, with the problem, settings and result structs built once over an instance's
+    persistent arrays (about 3.5 us of the ~12 us of a call are the wrapper's argument and result conversions).
+    The same C function on the same inputs and settings (the defaults of ``daqp.solve``): the same numbers.
+
+    Only for the DAQP release whose struct layouts these are (:data:`LAYOUT_VERSION`, csrc/include/types.h
+    and api.h of its sources), and only once one QP solved both ways gave the same bits (:func:`direct_daqp`);
+    otherwise ``daqp.solve`` is called."""
+
+    LAYOUT_VERSION = "0.11.0"
+
+    def __init__(self, daqp: object) -> None:
+        import ctypes
+        import inspect
+
+        c_int, c_double, c_void_p = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
+
+        class Problem(ctypes.Structure):
+            _fields_ = [("n", c_int), ("m", c_int), ("ms", c_int), ("H", c_void_p), ("f", c_void_p),
+                        ("A", c_void_p), ("bupper", c_void_p), ("blower", c_void_p), ("sense", c_void_p),
+                        ("break_points", c_void_p), ("nh", c_int), ("problem_type", c_int)]
+
+        class Settings(ctypes.Structure):
+            _fields_ = ([(f, c_double) for f in ("primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_tol")]
+                        + [("cycle_tol", c_int), ("iter_limit", c_int)]
+                        + [(f, c_double) for f in ("fval_bound", "eps_prox", "eta_prox", "rho_soft", "rel_subopt",
+                                                   "abs_subopt", "sing_tol", "refactor_tol", "time_limit", "w_soft")]
+                        + [("eq_reduction", c_int), ("presolve", c_int)])
+
+        class Result(ctypes.Structure):
+            _fields_ = [("x", c_void_p), ("lam", c_void_p), ("fval", c_double), ("soft_slack", c_double),
+                        ("exitflag", c_int), ("iter", c_int), ("nodes", c_int), ("solve_time", c_double),
+                        ("setup_time", c_double)]
+
+        self.Problem, self.Result = Problem, Result
+        defaults = inspect.signature(daqp.solve).parameters  # type: ignore[attr-defined]
+        self.settings = Settings(**{f: defaults[f].default for f, _ in Settings._fields_})
+        self.settings_at = ctypes.addressof(self.settings)
+        fn = ctypes.CDLL(daqp.__file__).daqp_quadprog  # type: ignore[attr-defined]
+        fn.restype = None
+        fn.argtypes = [c_void_p, c_void_p, c_void_p]
+        self.quadprog = fn
+        self._addressof = ctypes.addressof
+
+    def bind(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, bupper: np.ndarray, blower: np.ndarray,
+             sense: np.ndarray, x: np.ndarray, lam: np.ndarray) -> tuple[object, int, int]:
+        """(result struct, its address, the problem's address) of the QP over these arrays (C-contiguous
+        float64, ``sense`` intc), which must live and stay in place as long as the structs are used."""
+        n, m, mA = H.shape[0], bupper.shape[0], A.shape[0]
+        prob = self.Problem(n, m, m - mA, H.ctypes.data, f.ctypes.data, A.ctypes.data, bupper.ctypes.data,
+                            blower.ctypes.data, sense.ctypes.data, None, 0, 0)
+        res = self.Result(x.ctypes.data, lam.ctypes.data, 0.0, 0.0, 0, 0, 0, 0.0, 0.0)
+        res._keep = (prob, H, f, A, bupper, blower, sense, x, lam)  # type: ignore[attr-defined]
+        return res, self._addressof(res), self._addressof(prob)
+
+
+_DIRECT: _DirectDAQP | None = None
+_DIRECT_CHECKED = False
+
+
+def direct_daqp(daqp: object, H: np.ndarray, f: np.ndarray, A: np.ndarray, bupper: np.ndarray,
+                blower: np.ndarray, sense: np.ndarray) -> _DirectDAQP | None:
+    """The process's :class:`_DirectDAQP`, checked once on this QP (copies of the arrays: nothing changes):
+    solved by ``daqp.solve`` and by the direct call, the solution, multipliers, exit flag and iterations must
+    be the same bits. None for another DAQP release or when the check fails (then ``daqp.solve`` it is)."""
+    global _DIRECT, _DIRECT_CHECKED
+    if _DIRECT_CHECKED:
+        return _DIRECT
+    _DIRECT_CHECKED = True
+    try:
+        from importlib.metadata import version
+
+        if version("daqp") != _DirectDAQP.LAYOUT_VERSION:
+            return None
+        d = _DirectDAQP(daqp)
+        Hc, fc, Ac, uc, lc = (np.array(a, order="C") for a in (H, f, A, bupper, blower))
+        sc = np.array(sense, dtype=np.intc)
+        want = daqp.solve(Hc, fc, Ac, uc, lc, sc)  # type: ignore[attr-defined]
+        x, lam = np.empty(H.shape[0]), np.empty(bupper.shape[0])
+        res, res_at, prob_at = d.bind(Hc, fc, Ac, uc, lc, sc, x, lam)
+        d.quadprog(res_at, prob_at, d.settings_at)
+        if (x.tobytes() == np.asarray(want[0]).tobytes() and lam.tobytes() == np.asarray(want[3]["lam"]).tobytes()
+                and res.exitflag == want[2] and res.iter == want[3]["iterations"]):  # type: ignore[attr-defined]
+            _DIRECT = d
+    except Exception:  # noqa: BLE001 - no direct call: daqp.solve, as before
+        _DIRECT = None
+    return _DIRECT
+
+
 def loop_setup(model: LoopModel, cfg: MPCConfig) -> _Setup:
     """The set-up of a :class:`LoopMPC` of ``model`` and ``cfg``, from the cache when a LoopMPC of the same
     model and configuration values was built before in this process (built and cached otherwise)."""
@@ -429,9 +519,19 @@ class LoopMPC:
             # advance()'s QP path when the caller settled the shortcut's tests (infeasible=True), with a rate
             # and both position bounds (every paper loop but the vertical): its arrays and constants in one tuple
             if self._has_rate and self._has_pos and self._pmax_finite and self._pmin_finite:
+                # DAQP's C entry point called directly over this instance's arrays when the release allows
+                # (_DirectDAQP); the solution lands in _x_qp, a buffer of this instance
+                direct = direct_daqp(daqp, self._H_c, self._qz, self._A_gen, self._u, self._l, self._sense)
+                bound: tuple | None = None  # type: ignore[type-arg]
+                if direct is not None:
+                    self._x_qp = np.empty(self.nz)
+                    self._lam_qp = np.empty(self._u.shape[0])
+                    res, res_at, prob_at = direct.bind(self._H_c, self._qz, self._A_gen, self._u, self._l,
+                                                       self._sense, self._x_qp, self._lam_qp)
+                    bound = (direct.quadprog, res, res_at, prob_at, direct.settings_at, self._x_qp)
                 self._qp_fast = (self._w, self._w_ref, self._n, self._F_q, self._qz, self._q_head, self._l, self._u,
                                  self._rate0, self._c_phi_c, self._pmax_vec, self._u_pos, self._pmin_vec, self._l_pos,
-                                 self._H_c, self._A_gen, self._sense, self._daqp_solve, cfg.p_min, cfg.p_max)
+                                 self._H_c, self._A_gen, self._sense, self._daqp_solve, cfg.p_min, cfg.p_max, bound)
             global _DAQP_WARM
             if not _DAQP_WARM:  # once per process: the solver's first call (its code paged in) not in a step
                 _DAQP_WARM = True
@@ -622,8 +722,9 @@ class LoopMPC:
     def advance(self, x0: np.ndarray, ref: float | np.ndarray, infeasible: bool = False
                 ) -> tuple[float, str, int, float, np.ndarray | None]:
         """:meth:`step` without its result message: ``(u_model, status, iterations, solve_us, z)``, ``u_model``
-        the applied input (model units), ``z`` the QP's solution ``[U; s]`` (None on fallback; the shortcut's
-        is this instance's buffer, valid until the next step). What the autopilot's loops call.
+        the applied input (model units), ``z`` the QP's solution ``[U; s]`` (None on fallback; the shortcut's,
+        and with ``infeasible`` the solver's, is this instance's buffer, valid until the next step). What the
+        autopilot's loops call.
 
         ``infeasible``: the caller has shown (:meth:`check_fails`) that the shortcut's check fails for this
         state, reference and last input and that the QP's gradient is finite: the check and the gradient's
@@ -705,9 +806,11 @@ class LoopMPC:
     def _advance_qp(self, fast: tuple, x0: np.ndarray, ref: float  # type: ignore[type-arg]
                     ) -> tuple[float, str, int, float, np.ndarray | None]:
         """:meth:`advance` with ``infeasible=True``, DAQP, a rate and both position bounds and a constant set
-        point: the same operations in the same order, its arrays read from one tuple."""
+        point: the same operations in the same order, its arrays read from one tuple, DAQP called directly
+        when it can be (:class:`_DirectDAQP`; the solution ``z`` is then this instance's buffer, valid until
+        its next step)."""
         (w, w_ref, n, F_q, q, q_head, lo_b, hi_b, rate0, c_phi, pmax_v, u_pos, pmin_v, l_pos, H, A, sense, solve,
-         p_min, p_max) = fast
+         p_min, p_max, direct) = fast
         w[:n] = x0
         w_ref.fill(min(max(ref, p_min), p_max))  # reference_vector()
         t0 = time.perf_counter()
@@ -723,8 +826,14 @@ class LoopMPC:
             free = c_phi.dot(x0)
             np.subtract(pmax_v, free, out=u_pos)
             np.subtract(pmin_v, free, out=l_pos)
-            x, _f, flag, info = solve(H, q, A, hi_b, lo_b, sense)
-            iters = int(info["iterations"])
+            if direct is not None:  # daqp.solve's own C call over the same arrays (_DirectDAQP)
+                quadprog, res, res_at, prob_at, settings_at, x = direct
+                quadprog(res_at, prob_at, settings_at)
+                flag = res.exitflag
+                iters = res.iter
+            else:
+                x, _f, flag, info = solve(H, q, A, hi_b, lo_b, sense)
+                iters = int(info["iterations"])
             if flag == 1:
                 U = x
             else:

@@ -99,3 +99,33 @@ def test_check_fails_never_on_a_passing_or_marginal_value() -> None:
     assert not m.check_fails(math.nan, 1.0)
     assert not m.check_fails(-1e-3, 1e200)  # a gradient that may overflow: its finiteness test runs
     assert m.check_margin(10.0) > m.check_margin(1.0) > 0.0
+
+
+def test_the_direct_daqp_call_gives_daqp_solve_s_bits() -> None:
+    import daqp
+
+    from flightctl.control import mpc as mpc_mod
+
+    cfg, _, _ = build(load_scenario("crosscoupling"), "hybrid", overrides={"mpc": {"solver": "daqp"}})
+    ap = Autopilot(cfg)
+    direct = mpc_mod._DIRECT
+    if direct is None:  # another DAQP release: daqp.solve is called, nothing to compare
+        pytest.skip("no direct DAQP call for this release")
+    rng = np.random.default_rng(11)
+    for loop in ("pitch", "roll"):
+        m = ap.mpcs[loop]
+        assert m._qp_fast is not None and m._qp_fast[-1] is not None
+        quadprog, res, res_at, prob_at, settings_at, x = m._qp_fast[-1]
+        for _ in range(200):
+            x0 = rng.normal(scale=rng.choice([0.1, 1.0, 5.0]), size=m.nx)
+            m.u_prev_m = float(rng.uniform(-m.u_max_m, m.u_max_m))
+            w = m._w
+            w[: m._n] = x0
+            m.reference_vector(float(rng.uniform(-4, 4)), m._w_ref)
+            m._qz[: m.N] = m._F_q.dot(w)
+            m._fill_bounds(x0)
+            want = daqp.solve(m._H_c, m._qz, m._A_gen, m._u, m._l, m._sense)
+            quadprog(res_at, prob_at, settings_at)
+            assert (res.exitflag, res.iter) == (want[2], want[3]["iterations"])
+            if want[2] == 1:
+                assert x.tobytes() == want[0].tobytes()
