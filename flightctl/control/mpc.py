@@ -503,6 +503,7 @@ class LoopMPC:
         self._setup_unconstrained_check()
         self._solver_name = cfg.solver
         self._qp_fast: tuple | None = None  # type: ignore[type-arg]  # see below
+        self._direct: tuple | None = None  # type: ignore[type-arg]  # see below
         if cfg.solver == "osqp":
             self._setup_osqp()
         else:
@@ -518,20 +519,20 @@ class LoopMPC:
             self._sense = np.zeros(self._u.shape[0], dtype=np.intc)
             # advance()'s QP path when the caller settled the shortcut's tests (infeasible=True), with a rate
             # and both position bounds (every paper loop but the vertical): its arrays and constants in one tuple
+            # DAQP's C entry point called directly over this instance's arrays when the release allows
+            # (_DirectDAQP); the solution lands in _x_qp, a buffer of this instance
+            direct = direct_daqp(daqp, self._H_c, self._qz, self._A_gen, self._u, self._l, self._sense)
+            if direct is not None:
+                self._x_qp = np.empty(self.nz)
+                self._lam_qp = np.empty(self._u.shape[0])
+                res, res_at, prob_at = direct.bind(self._H_c, self._qz, self._A_gen, self._u, self._l,
+                                                   self._sense, self._x_qp, self._lam_qp)
+                self._direct = (direct.quadprog, res, res_at, prob_at, direct.settings_at, self._x_qp)
             if self._has_rate and self._has_pos and self._pmax_finite and self._pmin_finite:
-                # DAQP's C entry point called directly over this instance's arrays when the release allows
-                # (_DirectDAQP); the solution lands in _x_qp, a buffer of this instance
-                direct = direct_daqp(daqp, self._H_c, self._qz, self._A_gen, self._u, self._l, self._sense)
-                bound: tuple | None = None  # type: ignore[type-arg]
-                if direct is not None:
-                    self._x_qp = np.empty(self.nz)
-                    self._lam_qp = np.empty(self._u.shape[0])
-                    res, res_at, prob_at = direct.bind(self._H_c, self._qz, self._A_gen, self._u, self._l,
-                                                       self._sense, self._x_qp, self._lam_qp)
-                    bound = (direct.quadprog, res, res_at, prob_at, direct.settings_at, self._x_qp)
                 self._qp_fast = (self._w, self._w_ref, self._n, self._F_q, self._qz, self._q_head, self._l, self._u,
                                  self._rate0, self._c_phi_c, self._pmax_vec, self._u_pos, self._pmin_vec, self._l_pos,
-                                 self._H_c, self._A_gen, self._sense, self._daqp_solve, cfg.p_min, cfg.p_max, bound)
+                                 self._H_c, self._A_gen, self._sense, self._daqp_solve, cfg.p_min, cfg.p_max,
+                                 self._direct)
             global _DAQP_WARM
             if not _DAQP_WARM:  # once per process: the solver's first call (its code paged in) not in a step
                 _DAQP_WARM = True
@@ -723,8 +724,8 @@ class LoopMPC:
                 ) -> tuple[float, str, int, float, np.ndarray | None]:
         """:meth:`step` without its result message: ``(u_model, status, iterations, solve_us, z)``, ``u_model``
         the applied input (model units), ``z`` the QP's solution ``[U; s]`` (None on fallback; the shortcut's,
-        and with ``infeasible`` the solver's, is this instance's buffer, valid until the next step). What the
-        autopilot's loops call.
+        and DAQP's when called directly (:class:`_DirectDAQP`), is this instance's buffer, valid until the next
+        step). What the autopilot's loops call.
 
         ``infeasible``: the caller has shown (:meth:`check_fails`) that the shortcut's check fails for this
         state, reference and last input and that the QP's gradient is finite: the check and the gradient's
@@ -773,8 +774,14 @@ class LoopMPC:
                         np.subtract(self._pmax_vec, free, out=self._u_pos)
                     if self._pmin_finite:
                         np.subtract(self._pmin_vec, free, out=self._l_pos)
-                x, _f, flag, info = self._daqp_solve(self._H_c, q, self._A_gen, hi_b, lo_b, self._sense)
-                iters = int(info["iterations"])
+                if self._direct is not None:  # daqp.solve's own C call over the same arrays (_DirectDAQP)
+                    quadprog, res, res_at, prob_at, settings_at, x = self._direct
+                    quadprog(res_at, prob_at, settings_at)
+                    flag = res.exitflag
+                    iters = res.iter
+                else:
+                    x, _f, flag, info = self._daqp_solve(self._H_c, q, self._A_gen, hi_b, lo_b, self._sense)
+                    iters = int(info["iterations"])
                 if flag == 1:
                     U = x
                 else:
@@ -806,9 +813,7 @@ class LoopMPC:
     def _advance_qp(self, fast: tuple, x0: np.ndarray, ref: float  # type: ignore[type-arg]
                     ) -> tuple[float, str, int, float, np.ndarray | None]:
         """:meth:`advance` with ``infeasible=True``, DAQP, a rate and both position bounds and a constant set
-        point: the same operations in the same order, its arrays read from one tuple, DAQP called directly
-        when it can be (:class:`_DirectDAQP`; the solution ``z`` is then this instance's buffer, valid until
-        its next step)."""
+        point: the same operations in the same order, its arrays read from one tuple."""
         (w, w_ref, n, F_q, q, q_head, lo_b, hi_b, rate0, c_phi, pmax_v, u_pos, pmin_v, l_pos, H, A, sense, solve,
          p_min, p_max, direct) = fast
         w[:n] = x0
