@@ -396,21 +396,26 @@ class _DirectDAQP:
         fn.argtypes = [c_void_p, c_void_p, c_void_p]
         self.quadprog = fn
         self._addressof = ctypes.addressof
+        from_buffer = ctypes.c_char.from_buffer
+        # an array's data address (what ndarray.ctypes.data gives, in a third of the time); writable arrays only
+        self._data_at = lambda a: ctypes.addressof(from_buffer(a))
 
     def bind(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, bupper: np.ndarray, blower: np.ndarray,
              sense: np.ndarray, x: np.ndarray, lam: np.ndarray) -> tuple[object, int, int]:
-        """(result struct, its address, the problem's address) of the QP over these arrays (C-contiguous
-        float64, ``sense`` intc), which must live and stay in place as long as the structs are used."""
+        """(result struct, its address, the problem's address) of the QP over these arrays (C-contiguous,
+        writable, float64; ``sense`` intc), which must live and stay in place as long as the structs are used
+        (the result struct holds them)."""
         n, m, mA = H.shape[0], bupper.shape[0], A.shape[0]
-        prob = self.Problem(n, m, m - mA, H.ctypes.data, f.ctypes.data, A.ctypes.data, bupper.ctypes.data,
-                            blower.ctypes.data, sense.ctypes.data, None, 0, 0)
-        res = self.Result(x.ctypes.data, lam.ctypes.data, 0.0, 0.0, 0, 0, 0, 0.0, 0.0)
+        at = self._data_at
+        prob = self.Problem(n, m, m - mA, at(H), at(f), at(A), at(bupper), at(blower), at(sense), None, 0, 0)
+        res = self.Result(at(x), at(lam), 0.0, 0.0, 0, 0, 0, 0.0, 0.0)
         res._keep = (prob, H, f, A, bupper, blower, sense, x, lam)  # type: ignore[attr-defined]
         return res, self._addressof(res), self._addressof(prob)
 
 
 _DIRECT: _DirectDAQP | None = None
 _DIRECT_CHECKED = False
+_UNBOUND = ("unbound",)  # LoopMPC._direct before its first solve binds it (see LoopMPC._bind_direct)
 
 
 def direct_daqp(daqp: object, H: np.ndarray, f: np.ndarray, A: np.ndarray, bupper: np.ndarray,
@@ -520,19 +525,13 @@ class LoopMPC:
             # advance()'s QP path when the caller settled the shortcut's tests (infeasible=True), with a rate
             # and both position bounds (every paper loop but the vertical): its arrays and constants in one tuple
             # DAQP's C entry point called directly over this instance's arrays when the release allows
-            # (_DirectDAQP); the solution lands in _x_qp, a buffer of this instance
-            direct = direct_daqp(daqp, self._H_c, self._qz, self._A_gen, self._u, self._l, self._sense)
-            if direct is not None:
-                self._x_qp = np.empty(self.nz)
-                self._lam_qp = np.empty(self._u.shape[0])
-                res, res_at, prob_at = direct.bind(self._H_c, self._qz, self._A_gen, self._u, self._l,
-                                                   self._sense, self._x_qp, self._lam_qp)
-                self._direct = (direct.quadprog, res, res_at, prob_at, direct.settings_at, self._x_qp)
+            # (_DirectDAQP), its structs bound at the first solve (_bind_direct: a construction does not pay)
+            if direct_daqp(daqp, self._H_c, self._qz, self._A_gen, self._u, self._l, self._sense) is not None:
+                self._direct = _UNBOUND
             if self._has_rate and self._has_pos and self._pmax_finite and self._pmin_finite:
                 self._qp_fast = (self._w, self._w_ref, self._n, self._F_q, self._qz, self._q_head, self._l, self._u,
                                  self._rate0, self._c_phi_c, self._pmax_vec, self._u_pos, self._pmin_vec, self._l_pos,
-                                 self._H_c, self._A_gen, self._sense, self._daqp_solve, cfg.p_min, cfg.p_max,
-                                 self._direct)
+                                 self._H_c, self._A_gen, self._sense, self._daqp_solve, cfg.p_min, cfg.p_max)
             global _DAQP_WARM
             if not _DAQP_WARM:  # once per process: the solver's first call (its code paged in) not in a step
                 _DAQP_WARM = True
@@ -541,6 +540,21 @@ class LoopMPC:
                                      self._l.copy(), self._sense.copy())
                 except Exception:  # noqa: BLE001, S110 - the warm-up only
                     pass
+
+    def _bind_direct(self) -> tuple | None:  # type: ignore[type-arg]
+        """The direct DAQP call over this instance's arrays (:class:`_DirectDAQP`), bound now:
+        ``(quadprog, result, its address, the problem's address, the settings' address, x)``; the solution
+        lands in ``x`` (``_x_qp``, a buffer of this instance). None when there is no direct call."""
+        direct = _DIRECT
+        bound = None
+        if direct is not None:
+            self._x_qp = np.empty(self.nz)
+            self._lam_qp = np.empty(self._u.shape[0])
+            res, res_at, prob_at = direct.bind(self._H_c, self._qz, self._A_gen, self._u, self._l, self._sense,
+                                               self._x_qp, self._lam_qp)
+            bound = (direct.quadprog, res, res_at, prob_at, direct.settings_at, self._x_qp)
+        self._direct = bound
+        return bound
 
     def _setup_unconstrained_check(self) -> None:
         """The exact shortcut in :meth:`step` (its matrices: :meth:`_Setup._unconstrained_check`): this
@@ -774,8 +788,11 @@ class LoopMPC:
                         np.subtract(self._pmax_vec, free, out=self._u_pos)
                     if self._pmin_finite:
                         np.subtract(self._pmin_vec, free, out=self._l_pos)
-                if self._direct is not None:  # daqp.solve's own C call over the same arrays (_DirectDAQP)
-                    quadprog, res, res_at, prob_at, settings_at, x = self._direct
+                direct = self._direct
+                if direct is _UNBOUND:
+                    direct = self._bind_direct()
+                if direct is not None:  # daqp.solve's own C call over the same arrays (_DirectDAQP)
+                    quadprog, res, res_at, prob_at, settings_at, x = direct
                     quadprog(res_at, prob_at, settings_at)
                     flag = res.exitflag
                     iters = res.iter
@@ -815,7 +832,7 @@ class LoopMPC:
         """:meth:`advance` with ``infeasible=True``, DAQP, a rate and both position bounds and a constant set
         point: the same operations in the same order, its arrays read from one tuple."""
         (w, w_ref, n, F_q, q, q_head, lo_b, hi_b, rate0, c_phi, pmax_v, u_pos, pmin_v, l_pos, H, A, sense, solve,
-         p_min, p_max, direct) = fast
+         p_min, p_max) = fast
         w[:n] = x0
         w_ref.fill(min(max(ref, p_min), p_max))  # reference_vector()
         t0 = time.perf_counter()
@@ -831,6 +848,9 @@ class LoopMPC:
             free = c_phi.dot(x0)
             np.subtract(pmax_v, free, out=u_pos)
             np.subtract(pmin_v, free, out=l_pos)
+            direct = self._direct
+            if direct is _UNBOUND:
+                direct = self._bind_direct()
             if direct is not None:  # daqp.solve's own C call over the same arrays (_DirectDAQP)
                 quadprog, res, res_at, prob_at, settings_at, x = direct
                 quadprog(res_at, prob_at, settings_at)

@@ -114,8 +114,9 @@ def test_the_direct_daqp_call_gives_daqp_solve_s_bits() -> None:
     rng = np.random.default_rng(11)
     for loop in ("pitch", "roll"):
         m = ap.mpcs[loop]
-        assert m._qp_fast is not None and m._qp_fast[-1] is not None
-        quadprog, res, res_at, prob_at, settings_at, x = m._qp_fast[-1]
+        bound = m._bind_direct()
+        assert m._qp_fast is not None and bound is not None and m._direct is bound
+        quadprog, res, res_at, prob_at, settings_at, x = bound
         for _ in range(200):
             x0 = rng.normal(scale=rng.choice([0.1, 1.0, 5.0]), size=m.nx)
             m.u_prev_m = float(rng.uniform(-m.u_max_m, m.u_max_m))
