@@ -295,6 +295,9 @@ class BatchedShortcut:
         plan = self._refs_plan
         if len(refs) != len(plan):
             raise ValueError(f"{len(refs)} references for {len(plan)} loops")
+        if (len(held) == 3 and type(refs[0]) is float and type(refs[1]) is float and type(refs[2]) is float
+                and refs[0] is held[0] and refs[1] is held[1] and refs[2] is held[2]):
+            refs = ()  # the three set points as last step, every segment as it was (the loop below, unrolled)
         for a, ref in enumerate(refs):
             # the very float, or read-only array owning its data, the segment was filled (and clamped) from:
             # held here, so no other object can be it, and neither can have changed; the segment is as it was
@@ -319,8 +322,14 @@ class BatchedShortcut:
             if not self._clamp_idle:  # it may have changed a scalar segment (-0.0 at a bound of 0)
                 for a in range(len(held)):
                     held[a] = _NOTHING
-        for i, m in self._u_plan:
-            W[i] = m.u_prev_m
+        if len(self._u_plan) == 3:  # the loop below, unrolled
+            (i0, m0), (i1, m1), (i2, m2) = self._u_plan
+            W[i0] = m0.u_prev_m
+            W[i1] = m1.u_prev_m
+            W[i2] = m2.u_prev_m
+        else:
+            for i, m in self._u_plan:
+                W[i] = m.u_prev_m
         gu = self._G.dot(W)
         gu -= self._b
         # each loop's check rows are its own segment, each first-move row one more (the minimum of one
