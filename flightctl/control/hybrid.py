@@ -36,12 +36,13 @@ from flightctl.control.estimator import (
 from flightctl.control.fuzzy import FuzzyCompensator, FuzzyConfig
 from flightctl.control.mpc import LoopMPC, MPCConfig, read_mpc_config
 from flightctl.control.pd import PDController, PDGains
-from flightctl.control.slots import SetupCache, read_only, slot_setters, value_key
+from flightctl.control.slots import SetupCache, read_only, remember_key, slot_setters, value_key
 from flightctl.messages import Command, LoopStatus, Setpoint, StepResult, VehicleLimits, VehicleState
 from flightctl.model.tf import LoopModel, ModelConfig, read_model_config
 from protocols.units import wrap_pi
 
 CONTROLLERS = ("hybrid", "mpc", "pd")
+_NOT_SHOWN = (False, False, False)  # no loop's check shown to fail (no batched check this step)
 AXIS_INDEX = {"pitch": 0, "roll": 1, "vertical": 2}
 
 
@@ -64,6 +65,34 @@ def _loop_status_builder() -> Callable[[str, str, int, float, bool], LoopStatus]
         s_us(o, solve_us)
         s_fb(o, fallback)
         return o
+
+    return build
+
+
+def _settled_statuses_builder() -> Callable[[float], tuple[LoopStatus, LoopStatus, LoopStatus]]:
+    """``(LoopStatus("pitch", "solved", 0, us, False), LoopStatus("roll", ...), LoopStatus("vertical", ...))``,
+    the three loops' statuses of a step the batched check settled, built as :func:`_loop_status_builder`
+    (in one call)."""
+    setters = slot_setters(LoopStatus, ("loop", "status", "iterations", "solve_us", "fallback"))
+    if setters is None:
+        return lambda us: (LoopStatus("pitch", "solved", 0, us, False), LoopStatus("roll", "solved", 0, us, False),
+                           LoopStatus("vertical", "solved", 0, us, False))
+    new = object.__new__
+    s_loop, s_status, s_iter, s_us, s_fb = setters
+
+    def build(us: float) -> tuple[LoopStatus, LoopStatus, LoopStatus]:
+        a: LoopStatus = new(LoopStatus)
+        b: LoopStatus = new(LoopStatus)
+        c: LoopStatus = new(LoopStatus)
+        s_loop(a, "pitch")
+        s_loop(b, "roll")
+        s_loop(c, "vertical")
+        for o in (a, b, c):
+            s_status(o, "solved")
+            s_iter(o, 0)
+            s_us(o, us)
+            s_fb(o, False)
+        return a, b, c
 
     return build
 
@@ -121,6 +150,7 @@ def _build_models(model: ModelConfig, T: float | None) -> dict[str, LoopModel]:
     for m in models.values():
         for a in (m.A, m.B, m.C, m.Cv):
             read_only(a)
+        remember_key(m)  # frozen, read-only and shared: the estimators' and MPCs' caches key it by its value
     return models
 
 
@@ -136,6 +166,7 @@ def loop_models(model: ModelConfig, T: float | None) -> dict[str, LoopModel]:
 
 
 _loop_status = _loop_status_builder()
+_settled_statuses = _settled_statuses_builder()
 _command = _command_builder()
 _step_result = _step_result_builder()
 
@@ -637,16 +668,19 @@ class Autopilot:
                 u_model["roll"] = ur
                 u_model["vertical"] = uv
                 theta_b, phi_b, v_fb = up / scale[0], ur / scale[1], uv / scale[2]
-                us = self._shortcut_us
-                statuses = (_loop_status("pitch", "solved", 0, us, False), _loop_status("roll", "solved", 0, us, False),
-                            _loop_status("vertical", "solved", 0, us, False))
+                statuses = _settled_statuses(self._shortcut_us)
             else:
                 theta_b, phi_b, v_fb, statuses = self._solve_loops(quick, refs, predict)
         u_F = 0.0
         p = r = 0.0
         if controller == "hybrid":
-            p = max(-1.0, min(1.0, theta_b / self._theta_ref))
-            r = max(-1.0, min(1.0, phi_b / self._phi_ref))
+            # max(-1.0, min(1.0, x)) without the two calls (the same value, a NaN included: it gives 1.0)
+            p = theta_b / self._theta_ref
+            p = p if p < 1.0 else 1.0
+            p = p if p > -1.0 else -1.0
+            r = phi_b / self._phi_ref
+            r = r if r < 1.0 else 1.0
+            r = r if r > -1.0 else -1.0
             u_F = self.gain * self._fis_scale * self.fis.lookup(p, r)
             # The estimator is fed the feedback part only: u_F is the FIS's model of -gamma, so the
             # pair u_F + gamma is invisible to the linear model (feeding u_F alone would bias it).
@@ -662,17 +696,25 @@ class Autopilot:
         u_si = [0.0, 0.0, 0.0]
         statuses: list[LoopStatus] = []
         u_model = self._u_model
+        scale = self._input_scale
+        us = self._shortcut_us
+        sc = self._shortcut
+        # per loop: the batched check failed it beyond its rounding margin, so its own check would fail too
+        infeasible = sc.infeasible if quick is not None and sc is not None else _NOT_SHOWN
+        mpcs, est = self.mpcs, self.estimators
         for i, loop in enumerate(LOOPS):
             q = quick[i] if quick is not None else None
             if q is not None:  # settled by the batched unconstrained check: exact, no solver
                 u_model[loop] = q
-                u_si[i] = q / self._input_scale[i]
-                statuses.append(_loop_status(loop, "solved", 0, self._shortcut_us, False))
+                u_si[i] = q / scale[i]
+                statuses.append(_loop_status(loop, "solved", 0, us, False))
                 continue
-            res = self.mpcs[loop].step(self.estimators[loop].x, refs[i], predict)
-            u_si[i] = res.u
-            u_model[loop] = res.u_model
-            statuses.append(_loop_status(loop, res.status, res.iterations, res.solve_us, res.fallback))
+            # the MPC's step without its result message (the predicted positions it would add are not used here)
+            mpc = mpcs[loop]
+            u_m, status, iters, solve_us, z = mpc.advance(est[loop].x, refs[i], infeasible[i])
+            u_si[i] = u_m / mpc.scale
+            u_model[loop] = u_m
+            statuses.append(_loop_status(loop, status, iters, solve_us, z is None))
         return u_si[0], u_si[1], u_si[2], tuple(statuses)
 
 

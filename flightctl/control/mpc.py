@@ -57,7 +57,7 @@ import numpy as np
 import scipy.linalg
 
 from flightctl.config import LOOPS, ConfigError, Section
-from flightctl.control.slots import SetupCache, slot_setters, value_key
+from flightctl.control.slots import SetupCache, known_key, slot_setters, value_key
 from flightctl.model.tf import LoopModel
 
 FORMULATIONS = ("tracking", "paper", "output")
@@ -211,7 +211,8 @@ class _Setup:
 
     __slots__ = ("Phi", "Gam", "H", "Fx", "Fr", "nx", "k_N", "k_r", "HinvFx", "HinvFr", "c_phi", "c_gam",
                  "has_rate", "has_pos", "nz", "Acon", "l0", "u0", "rate0", "pos_at", "Hz", "qz0", "K_U", "F_q",
-                 "G2", "b2", "rate_lo", "rate_hi", "tol", "A_gen", "shortcut_G", "shortcut_b", "first_move")
+                 "G2", "b2", "rate_lo", "rate_hi", "tol", "A_gen", "shortcut_G", "shortcut_b", "first_move",
+                 "c_phi_c", "check_scale")
 
     def __init__(self, model: LoopModel, cfg: MPCConfig) -> None:
         scale = model.input_scale
@@ -249,6 +250,9 @@ class _Setup:
         # position rows of the predictions: p_k = c_phi[k] x0 + c_gam[k] U
         self.c_phi = Phi[0::n]
         self.c_gam = Gam[0::n]
+        # the same rows, contiguous: numpy hands a strided matrix to BLAS as a contiguous copy, so the
+        # product is the same, without the copy each step
+        self.c_phi_c = np.ascontiguousarray(self.c_phi)
         # Decision z = [U (N), s (1)]: s >= 0 softens the position bounds (exact L1 penalty plus a
         # small quadratic), because with a 0.1 s horizon a vehicle moving fast cannot always stop
         # inside the bound within the horizon; a hard bound would then make the QP infeasible.
@@ -334,16 +338,120 @@ class _Setup:
             bs[self.rate_lo] = bs[self.rate_hi] = -du_step_m + self.tol
         self.shortcut_G, self.shortcut_b = Gs, bs
         self.first_move = self.K_U[0].copy()
+        # (the largest row 1-norm of the check over w, the largest |right-hand side| of its constant rows):
+        # what bounds the rounding of a check value, see LoopMPC.check_margin
+        const = np.ones(self.b2.shape[0], dtype=bool)
+        if self.has_rate:
+            const[[self.rate_lo, self.rate_hi]] = False
+        self.check_scale = (float(np.abs(self.G2).sum(axis=1).max(initial=0.0)),
+                            float(np.abs(self.b2[const]).max(initial=0.0)),
+                            N * float(np.abs(self.F_q).sum(axis=1).max(initial=0.0)) ** 2)
 
 
 _SETUPS: SetupCache[_Setup] = SetupCache(32)
+_DAQP_WARM = False  # DAQP has solved a QP in this process (LoopMPC.__init__)
+
+
+class _DirectDAQP:
+    """``daqp.solve`` without its Python wrapper: the extension's own C entry point ``daqp_quadprog``, which
+    ``daqp.solve`` calls, with the problem, settings and result structs built once over an instance's
+    persistent arrays (about 3.5 us of the ~12 us of a call are the wrapper's argument and result conversions).
+    The same C function on the same inputs and settings (the defaults of ``daqp.solve``): the same numbers.
+
+    Only for the DAQP release whose struct layouts these are (:data:`LAYOUT_VERSION`, csrc/include/types.h
+    and api.h of its sources), and only once one QP solved both ways gave the same bits (:func:`direct_daqp`);
+    otherwise ``daqp.solve`` is called."""
+
+    LAYOUT_VERSION = "0.11.0"
+
+    def __init__(self, daqp: object) -> None:
+        import ctypes
+        import inspect
+
+        c_int, c_double, c_void_p = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
+
+        class Problem(ctypes.Structure):
+            _fields_ = [("n", c_int), ("m", c_int), ("ms", c_int), ("H", c_void_p), ("f", c_void_p),
+                        ("A", c_void_p), ("bupper", c_void_p), ("blower", c_void_p), ("sense", c_void_p),
+                        ("break_points", c_void_p), ("nh", c_int), ("problem_type", c_int)]
+
+        class Settings(ctypes.Structure):
+            _fields_ = ([(f, c_double) for f in ("primal_tol", "dual_tol", "zero_tol", "pivot_tol", "progress_tol")]
+                        + [("cycle_tol", c_int), ("iter_limit", c_int)]
+                        + [(f, c_double) for f in ("fval_bound", "eps_prox", "eta_prox", "rho_soft", "rel_subopt",
+                                                   "abs_subopt", "sing_tol", "refactor_tol", "time_limit", "w_soft")]
+                        + [("eq_reduction", c_int), ("presolve", c_int)])
+
+        class Result(ctypes.Structure):
+            _fields_ = [("x", c_void_p), ("lam", c_void_p), ("fval", c_double), ("soft_slack", c_double),
+                        ("exitflag", c_int), ("iter", c_int), ("nodes", c_int), ("solve_time", c_double),
+                        ("setup_time", c_double)]
+
+        self.Problem, self.Result = Problem, Result
+        defaults = inspect.signature(daqp.solve).parameters  # type: ignore[attr-defined]
+        self.settings = Settings(**{f: defaults[f].default for f, _ in Settings._fields_})
+        self.settings_at = ctypes.addressof(self.settings)
+        fn = ctypes.CDLL(daqp.__file__).daqp_quadprog  # type: ignore[attr-defined]
+        fn.restype = None
+        fn.argtypes = [c_void_p, c_void_p, c_void_p]
+        self.quadprog = fn
+        self._addressof = ctypes.addressof
+        from_buffer = ctypes.c_char.from_buffer
+        # an array's data address (what ndarray.ctypes.data gives, in a third of the time); writable arrays only
+        self._data_at = lambda a: ctypes.addressof(from_buffer(a))
+
+    def bind(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, bupper: np.ndarray, blower: np.ndarray,
+             sense: np.ndarray, x: np.ndarray, lam: np.ndarray) -> tuple[object, int, int]:
+        """(result struct, its address, the problem's address) of the QP over these arrays (C-contiguous,
+        writable, float64; ``sense`` intc), which must live and stay in place as long as the structs are used
+        (the result struct holds them)."""
+        n, m, mA = H.shape[0], bupper.shape[0], A.shape[0]
+        at = self._data_at
+        prob = self.Problem(n, m, m - mA, at(H), at(f), at(A), at(bupper), at(blower), at(sense), None, 0, 0)
+        res = self.Result(at(x), at(lam), 0.0, 0.0, 0, 0, 0, 0.0, 0.0)
+        res._keep = (prob, H, f, A, bupper, blower, sense, x, lam)  # type: ignore[attr-defined]
+        return res, self._addressof(res), self._addressof(prob)
+
+
+_DIRECT: _DirectDAQP | None = None
+_DIRECT_CHECKED = False
+_UNBOUND = ("unbound",)  # LoopMPC._direct before its first solve binds it (see LoopMPC._bind_direct)
+
+
+def direct_daqp(daqp: object, H: np.ndarray, f: np.ndarray, A: np.ndarray, bupper: np.ndarray,
+                blower: np.ndarray, sense: np.ndarray) -> _DirectDAQP | None:
+    """The process's :class:`_DirectDAQP`, checked once on this QP (copies of the arrays: nothing changes):
+    solved by ``daqp.solve`` and by the direct call, the solution, multipliers, exit flag and iterations must
+    be the same bits. None for another DAQP release or when the check fails (then ``daqp.solve`` it is)."""
+    global _DIRECT, _DIRECT_CHECKED
+    if _DIRECT_CHECKED:
+        return _DIRECT
+    _DIRECT_CHECKED = True
+    try:
+        from importlib.metadata import version
+
+        if version("daqp") != _DirectDAQP.LAYOUT_VERSION:
+            return None
+        d = _DirectDAQP(daqp)
+        Hc, fc, Ac, uc, lc = (np.array(a, order="C") for a in (H, f, A, bupper, blower))
+        sc = np.array(sense, dtype=np.intc)
+        want = daqp.solve(Hc, fc, Ac, uc, lc, sc)  # type: ignore[attr-defined]
+        x, lam = np.empty(H.shape[0]), np.empty(bupper.shape[0])
+        res, res_at, prob_at = d.bind(Hc, fc, Ac, uc, lc, sc, x, lam)
+        d.quadprog(res_at, prob_at, d.settings_at)
+        if (x.tobytes() == np.asarray(want[0]).tobytes() and lam.tobytes() == np.asarray(want[3]["lam"]).tobytes()
+                and res.exitflag == want[2] and res.iter == want[3]["iterations"]):  # type: ignore[attr-defined]
+            _DIRECT = d
+    except Exception:  # noqa: BLE001 - no direct call: daqp.solve, as before
+        _DIRECT = None
+    return _DIRECT
 
 
 def loop_setup(model: LoopModel, cfg: MPCConfig) -> _Setup:
     """The set-up of a :class:`LoopMPC` of ``model`` and ``cfg``, from the cache when a LoopMPC of the same
     model and configuration values was built before in this process (built and cached otherwise)."""
     try:
-        key = (value_key(model), value_key(cfg))
+        key = (known_key(model), value_key(cfg))
     except TypeError:  # a value without a key (not a plain model): built for this one
         return _Setup(model, cfg)
     return _SETUPS.get(key, lambda: _Setup(model, cfg))
@@ -372,6 +480,7 @@ class LoopMPC:
         self.k_N, self.k_r = s.k_N, s.k_r
         self._HinvFx, self._HinvFr = s.HinvFx, s.HinvFr
         self.c_phi, self.c_gam = s.c_phi, s.c_gam
+        self._c_phi_c = s.c_phi_c
         self._has_rate, self._has_pos = s.has_rate, s.has_pos
         self.nz = s.nz
         self.Acon = s.Acon
@@ -386,22 +495,66 @@ class LoopMPC:
         self._l_pos = self._l[o + N : o + 2 * N]
         self._pmax_finite = math.isfinite(cfg.p_max)  # an infinite side keeps its +-1e20 row bound
         self._pmin_finite = math.isfinite(cfg.p_min)
+        # the bounds as vectors: p - free elementwise, the same subtraction as with the scalar, one call
+        self._pmax_vec = np.full(N, cfg.p_max)
+        self._pmin_vec = np.full(N, cfg.p_min)
         self.Hz = s.Hz
         self._qz = s.qz0.copy()
+        self._q_head = self._qz[:N]  # the gradient's U part (a view), filled each solve
+        self._check = cfg.check_unconstrained
         self.u_prev_m = 0.0
         self.iterations_total = 0
         self.unconstrained_steps = 0  # steps whose QP was settled by the feasibility check alone
         self._setup_unconstrained_check()
         self._solver_name = cfg.solver
+        self._qp_fast: tuple | None = None  # type: ignore[type-arg]  # see below
+        self._direct: tuple | None = None  # type: ignore[type-arg]  # see below
         if cfg.solver == "osqp":
             self._setup_osqp()
         else:
             import daqp  # a runtime dependency (pyproject.toml); imported only when chosen
 
             self._daqp = daqp
+            self._daqp_solve = daqp.solve
             # DAQP takes writable buffers only: this instance's own copies
             self._H_c = np.array(s.Hz, order="C")
             self._A_gen = np.array(s.A_gen, order="C")
+            # every constraint a plain inequality (what daqp.solve makes of sense=None; DAQP copies it
+            # into its workspace and never writes it)
+            self._sense = np.zeros(self._u.shape[0], dtype=np.intc)
+            # advance()'s QP path when the caller settled the shortcut's tests (infeasible=True), with a rate
+            # and both position bounds (every paper loop but the vertical): its arrays and constants in one tuple
+            # DAQP's C entry point called directly over this instance's arrays when the release allows
+            # (_DirectDAQP), its structs bound at the first solve (_bind_direct: a construction does not pay)
+            if direct_daqp(daqp, self._H_c, self._qz, self._A_gen, self._u, self._l, self._sense) is not None:
+                self._direct = _UNBOUND
+            if self._has_rate and self._has_pos and self._pmax_finite and self._pmin_finite:
+                self._qp_fast = (self._w, self._w_ref, self._n, self._F_q, self._qz, self._q_head, self._l, self._u,
+                                 self._rate0, self._c_phi_c, self._pmax_vec, self._u_pos, self._pmin_vec, self._l_pos,
+                                 self._H_c, self._A_gen, self._sense, self._daqp_solve, cfg.p_min, cfg.p_max)
+            global _DAQP_WARM
+            if not _DAQP_WARM:  # once per process: the solver's first call (its code paged in) not in a step
+                _DAQP_WARM = True
+                try:  # on copies: nothing of this instance changes; a failure shows in the steps, as before
+                    self._daqp_solve(self._H_c.copy(), self._qz.copy(), self._A_gen.copy(), self._u.copy(),
+                                     self._l.copy(), self._sense.copy())
+                except Exception:  # noqa: BLE001, S110 - the warm-up only
+                    pass
+
+    def _bind_direct(self) -> tuple | None:  # type: ignore[type-arg]
+        """The direct DAQP call over this instance's arrays (:class:`_DirectDAQP`), bound now:
+        ``(quadprog, result, its address, the problem's address, the settings' address, x)``; the solution
+        lands in ``x`` (``_x_qp``, a buffer of this instance). None when there is no direct call."""
+        direct = _DIRECT
+        bound = None
+        if direct is not None:
+            self._x_qp = np.empty(self.nz)
+            self._lam_qp = np.empty(self._u.shape[0])
+            res, res_at, prob_at = direct.bind(self._H_c, self._qz, self._A_gen, self._u, self._l, self._sense,
+                                               self._x_qp, self._lam_qp)
+            bound = (direct.quadprog, res, res_at, prob_at, direct.settings_at, self._x_qp)
+        self._direct = bound
+        return bound
 
     def _setup_unconstrained_check(self) -> None:
         """The exact shortcut in :meth:`step` (its matrices: :meth:`_Setup._unconstrained_check`): this
@@ -432,6 +585,36 @@ class LoopMPC:
     def shortcut_first_move(self) -> np.ndarray:
         """Row of the unconstrained optimum's first move over ``[x0; r_1..r_N]`` (model units), read-only."""
         return self._setup.first_move
+
+    def check_margin_terms(self) -> tuple[float, float, bool, float]:
+        """The constants of :meth:`check_margin` and :meth:`check_fails`: ``(g1, b, rate, kq)`` with the margin
+        ``1e-12 (g1 w_max + b + (|u_prev| if rate else 0)) + 1e-300`` and the gradient bound
+        ``q . q <= kq w_max**2`` (``g1`` the largest row 1-norm of the check, ``b`` the largest right-hand side
+        of its constant rows plus ``du + tol`` with a rate bound, ``kq = N max_row |F_q|_1**2``)."""
+        g1, b_max, kq = self._setup.check_scale
+        return g1, b_max + (self.du_step_m + self._tol if self._has_rate else 0.0), self._has_rate, kq
+
+    def check_fails(self, value: float, w_max: float) -> bool:
+        """True when ``value``, a value of this loop's shortcut check computed another way (the stacked
+        check of :meth:`shortcut_rows`) for ``max |[x0; r; u_prev]| <= w_max`` and the current last input,
+        proves both that this check fails (``value < -check_margin(w_max)``) and that the QP's gradient
+        ``q[:N] = F_q w`` is finite (``|q_i| <= max_row |F_q|_1 w_max``, so ``q . q < 1e300``): then
+        :meth:`advance` may skip both tests (``infeasible=True``), the numbers are the same."""
+        return value < -self.check_margin(w_max) and self._setup.check_scale[2] * w_max * w_max < 1e299
+
+    def check_margin(self, w_max: float) -> float:
+        """A bound on how far two roundings of one value of the shortcut's check can lie apart, for
+        ``max |[x0; r; u_prev]| <= w_max`` and the current last input.
+
+        A check value is ``g . w - b`` (b from ``u_prev`` on the rate rows); this check and the stacked one of
+        :meth:`shortcut_rows` compute it as a dot product of at most ~60 terms and one subtraction, in other
+        orders. Each lies within ``(m + 2) eps (sum_j |g_j w_j| + |b| + |u_prev| + du)`` of the exact value
+        (``eps = 2**-53``, m terms: about ``7e-15 (...)``); the margin is ``1e-12 (...)``, with
+        ``sum_j |g_j w_j| <= max_row |g|_1 w_max``. A stacked value below ``-margin`` therefore makes this
+        check's value negative too (the check fails), whatever the order of its sums. Infinite or NaN
+        input: an infinite or NaN margin, which no comparison passes."""
+        g1, b, rate, _ = self.check_margin_terms()
+        return 1e-12 * (g1 * w_max + b + (abs(self.u_prev_m) if rate else 0.0)) + 1e-300
 
     def _unconstrained_if_feasible(self) -> np.ndarray | None:
         """U_unc when it satisfies every constraint (then it is the exact QP optimum), else None."""
@@ -498,9 +681,9 @@ class LoopMPC:
         if self._has_pos:
             free = self.c_phi.dot(x0)
             if self._pmax_finite:
-                np.subtract(self.cfg.p_max, free, out=self._u_pos)
+                np.subtract(self._pmax_vec, free, out=self._u_pos)
             if self._pmin_finite:
-                np.subtract(self.cfg.p_min, free, out=self._l_pos)
+                np.subtract(self._pmin_vec, free, out=self._l_pos)
 
     # -- public API -----------------------------------------------------------------------------
     def reset(self, u_prev: float = 0.0) -> None:
@@ -527,7 +710,10 @@ class LoopMPC:
         """
         N = self.N
         o = np.empty(N) if out is None else out
-        if isinstance(ref, float | int):  # the common constant-setpoint case, without array clipping
+        if type(ref) is float:  # the common constant-setpoint case, without array clipping
+            o.fill(min(max(ref, self.cfg.p_min), self.cfg.p_max))
+            return o
+        if isinstance(ref, float | int):
             o.fill(min(max(float(ref), self.cfg.p_min), self.cfg.p_max))
             return o
         if type(ref) is np.ndarray and ref.shape == (N,) and self._pmax_finite and self._pmin_finite:
@@ -548,44 +734,164 @@ class LoopMPC:
             np.maximum(o, self.cfg.p_min, out=o)
         return o
 
-    def step(self, x0: np.ndarray, ref: float | np.ndarray, predict: bool = False) -> MPCStep:
-        """One receding-horizon step from state ``x0`` (model state; [x; d] when offset-free) toward
-        ``ref`` [m]."""
+    def advance(self, x0: np.ndarray, ref: float | np.ndarray, infeasible: bool = False
+                ) -> tuple[float, str, int, float, np.ndarray | None]:
+        """:meth:`step` without its result message: ``(u_model, status, iterations, solve_us, z)``, ``u_model``
+        the applied input (model units), ``z`` the QP's solution ``[U; s]`` (None on fallback; the shortcut's,
+        and DAQP's when called directly (:class:`_DirectDAQP`), is this instance's buffer, valid until the next
+        step). What the autopilot's loops call.
+
+        ``infeasible``: the caller has shown (:meth:`check_fails`) that the shortcut's check fails for this
+        state, reference and last input and that the QP's gradient is finite: the check and the gradient's
+        finiteness test are skipped, since they would fail and pass."""
+        fast = self._qp_fast
+        if infeasible and fast is not None and type(ref) is float:
+            return self._advance_qp(fast, x0, ref)
         w = self._w
-        w[: self._n] = x0
+        n, N = self._n, self.N
+        w[:n] = x0
         rvec = self.reference_vector(ref, self._w_ref)
         t0 = time.perf_counter()
         status = "solved"
         iters = 0
         U: np.ndarray | None = None
+        u_prev = self.u_prev_m
+        du = self.du_step_m
+        has_rate = self._has_rate
         try:
-            # a non-finite state or reference fails every comparison: it never passes the check
-            U_unc = self._unconstrained_if_feasible() if self.cfg.check_unconstrained else None
-            if U_unc is not None:
+            # the shortcut (see _unconstrained_if_feasible; a non-finite state or reference fails every
+            # comparison: it never passes the check)
+            if self._check and not infeasible:
+                b2 = self._b2
+                if has_rate:  # U_0 is compared against a window around the last applied command
+                    tol = self._tol
+                    b2[self._rate_lo] = u_prev - du + tol
+                    b2[self._rate_hi] = -(u_prev + du - tol)
+                if np.minimum.reduce(self._G2.dot(w) - b2) >= 0.0:
+                    U = self._z_unc
+                    U[:N] = self._K_U.dot(w)  # and slack U[N] = 0: every position bound holds
+            if U is not None:
                 self.unconstrained_steps += 1
-                U = self._z_unc
-                U[: self.N] = U_unc  # and slack U[N] = 0: every position bound holds
+            elif self._solver_name == "daqp":  # _solve, inline
+                q = self._qz
+                qx = self._F_q.dot(w, out=self._q_head)  # q[:N], in place
+                # any NaN/inf in state or reference: the sum of q[:N] is not finite (see _solve)
+                if not infeasible and not qx.dot(qx) < 1e300 and not math.isfinite(np.add.reduce(qx)):
+                    raise FloatingPointError("non-finite state or reference")
+                lo_b, hi_b = self._l, self._u
+                if has_rate:
+                    lo_b[self._rate0] = u_prev - du
+                    hi_b[self._rate0] = u_prev + du
+                if self._has_pos:
+                    free = self._c_phi_c.dot(x0)
+                    if self._pmax_finite:
+                        np.subtract(self._pmax_vec, free, out=self._u_pos)
+                    if self._pmin_finite:
+                        np.subtract(self._pmin_vec, free, out=self._l_pos)
+                direct = self._direct
+                if direct is _UNBOUND:
+                    direct = self._bind_direct()
+                if direct is not None:  # daqp.solve's own C call over the same arrays (_DirectDAQP)
+                    quadprog, res, res_at, prob_at, settings_at, x = direct
+                    quadprog(res_at, prob_at, settings_at)
+                    flag = res.exitflag
+                    iters = res.iter
+                else:
+                    x, _f, flag, info = self._daqp_solve(self._H_c, q, self._A_gen, hi_b, lo_b, self._sense)
+                    iters = int(info["iterations"])
+                if flag == 1:
+                    U = x
+                else:
+                    status = f"fallback:daqp_exitflag_{flag}"
             else:
                 U, iters, status = self._solve(x0)
         except Exception as exc:  # noqa: BLE001 - never raise inside the loop
             status = f"fallback:{type(exc).__name__}"
             U = None
+        # the final clip (clip(), inline): the input bound and the rate window around the last input
+        lo, hi = -self.u_max_m, self.u_max_m
+        if has_rate:
+            lo = max(lo, u_prev - du)
+            hi = min(hi, u_prev + du)
+        if U is not None:
+            u_m = min(max(float(U[0]), lo), hi)
+        else:
+            try:
+                u_m = min(max(self.unconstrained_model(x0, rvec), lo), hi)
+                if not math.isfinite(u_m):
+                    u_m = min(max(u_prev, lo), hi)
+            except Exception:  # noqa: BLE001
+                u_m = min(max(u_prev, lo), hi)
+        solve_us = (time.perf_counter() - t0) * 1e6
+        self.u_prev_m = u_m
+        self.iterations_total += iters
+        return u_m, status, iters, solve_us, U
+
+    def _advance_qp(self, fast: tuple, x0: np.ndarray, ref: float  # type: ignore[type-arg]
+                    ) -> tuple[float, str, int, float, np.ndarray | None]:
+        """:meth:`advance` with ``infeasible=True``, DAQP, a rate and both position bounds and a constant set
+        point: the same operations in the same order, its arrays read from one tuple."""
+        (w, w_ref, n, F_q, q, q_head, lo_b, hi_b, rate0, c_phi, pmax_v, u_pos, pmin_v, l_pos, H, A, sense, solve,
+         p_min, p_max) = fast
+        w[:n] = x0
+        w_ref.fill(min(max(ref, p_min), p_max))  # reference_vector()
+        t0 = time.perf_counter()
+        u_prev = self.u_prev_m
+        du = self.du_step_m
+        status = "solved"
+        iters = 0
+        U: np.ndarray | None = None
+        try:
+            F_q.dot(w, out=q_head)  # q[:N], in place
+            lo_b[rate0] = u_prev - du
+            hi_b[rate0] = u_prev + du
+            free = c_phi.dot(x0)
+            np.subtract(pmax_v, free, out=u_pos)
+            np.subtract(pmin_v, free, out=l_pos)
+            direct = self._direct
+            if direct is _UNBOUND:
+                direct = self._bind_direct()
+            if direct is not None:  # daqp.solve's own C call over the same arrays (_DirectDAQP)
+                quadprog, res, res_at, prob_at, settings_at, x = direct
+                quadprog(res_at, prob_at, settings_at)
+                flag = res.exitflag
+                iters = res.iter
+            else:
+                x, _f, flag, info = solve(H, q, A, hi_b, lo_b, sense)
+                iters = int(info["iterations"])
+            if flag == 1:
+                U = x
+            else:
+                status = f"fallback:daqp_exitflag_{flag}"
+        except Exception as exc:  # noqa: BLE001 - never raise inside the loop
+            status = f"fallback:{type(exc).__name__}"
+            U = None
+        u_max = self.u_max_m
+        lo = max(-u_max, u_prev - du)  # the final clip, as in advance()
+        hi = min(u_max, u_prev + du)
+        if U is not None:
+            u_m = min(max(float(U[0]), lo), hi)
+        else:
+            try:
+                u_m = min(max(self.unconstrained_model(x0, w_ref), lo), hi)
+                if not math.isfinite(u_m):
+                    u_m = min(max(u_prev, lo), hi)
+            except Exception:  # noqa: BLE001
+                u_m = min(max(u_prev, lo), hi)
+        solve_us = (time.perf_counter() - t0) * 1e6
+        self.u_prev_m = u_m
+        self.iterations_total += iters
+        return u_m, status, iters, solve_us, U
+
+    def step(self, x0: np.ndarray, ref: float | np.ndarray, predict: bool = False) -> MPCStep:
+        """One receding-horizon step from state ``x0`` (model state; [x; d] when offset-free) toward
+        ``ref`` [m]."""
+        u_m, status, iters, solve_us, U = self.advance(x0, ref)
         violation = 0.0
         u_raw = math.nan
         if U is not None:
             violation = max(0.0, float(U[self.N]))
             u_raw = float(U[0])
-            u_m = self.clip(u_raw)
-        else:
-            try:
-                u_m = self.clip(self.unconstrained_model(x0, rvec))
-                if not math.isfinite(u_m):
-                    u_m = self.clip(self.u_prev_m)
-            except Exception:  # noqa: BLE001
-                u_m = self.clip(self.u_prev_m)
-        solve_us = (time.perf_counter() - t0) * 1e6
-        self.u_prev_m = u_m
-        self.iterations_total += iters
         pred = None
         if predict:
             Uf = U[: self.N] if U is not None else np.full(self.N, u_m)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from flightctl.config import LOOPS
-from flightctl.control import fuzzy, hybrid, mpc
+from flightctl.control import estimator, fuzzy, hybrid, mpc
 from flightctl.control.hybrid import Autopilot
 from flightctl.control.slots import SetupCache, value_key
 from flightctl.messages import Setpoint
@@ -90,6 +90,7 @@ def test_a_flight_is_the_same_built_fresh_or_from_the_cache(fly_linear, controll
     mpc._SETUPS.clear()
     hybrid._MODELS.clear()
     fuzzy._INFERENCE_CACHE.clear()
+    estimator._DESIGNS.clear()
     cfg, plant = config(controller)
     fresh = fly_record(fly_linear, Autopilot(cfg), plant)
     first = Autopilot(cfg)  # cached now; a flight of another instance in between must not leak into it
@@ -98,7 +99,7 @@ def test_a_flight_is_the_same_built_fresh_or_from_the_cache(fly_linear, controll
     fly_record(fly_linear, other, plant2, 150)
     cfg3, plant3 = config(controller)
     assert fly_record(fly_linear, first, plant3) == fresh
-    assert mpc._SETUPS.hits >= 3 and hybrid._MODELS.hits >= 2
+    assert mpc._SETUPS.hits >= 3 and hybrid._MODELS.hits >= 2 and estimator._DESIGNS.hits >= 3
 
 
 def test_osqp_instances_have_their_own_solver() -> None:
@@ -108,3 +109,72 @@ def test_osqp_instances_have_their_own_solver() -> None:
     for loop in LOOPS:
         assert a.mpcs[loop]._solver is not b.mpcs[loop]._solver
         assert a.mpcs[loop].H is b.mpcs[loop].H
+
+
+@pytest.mark.parametrize("disturbance", [False, True])
+def test_equal_estimator_configs_share_the_filter_and_a_changed_one_does_not(disturbance: bool) -> None:
+    cfg, _ = config()
+    models = Autopilot(cfg).models
+    estimator._DESIGNS.clear()
+    for loop in LOOPS:
+        m = models[loop]
+        fresh = estimator._FilterDesign(m, cfg.estimator, disturbance)  # built without the cache
+        a = estimator.LoopEstimator(m, cfg.estimator, disturbance)
+        b = estimator.LoopEstimator(m, replace(cfg.estimator), disturbance)  # equal values, another object
+        for name, want in (("L", fresh.L), ("A", fresh.A), ("b", fresh.b), ("Cm", fresh.Cm), ("Qn", fresh.Qn),
+                           ("Rn", fresh.Rn), ("update_matrix", fresh.F)):
+            x, y = getattr(a, name), getattr(b, name)
+            assert x is y, name
+            assert np.array_equal(x, want) and x.tobytes() == want.tobytes(), name
+            assert not x.flags.writeable, name
+        assert a.x is not b.x and not np.shares_memory(a.x, b.x) and a.x.flags.writeable
+        a.reset(1.0, 0.5)
+        assert b.x.tolist() == [0.0] * b.nx  # the state is each one's own
+        # the delay settings are no part of the filter: still shared
+        c = estimator.LoopEstimator(m, replace(cfg.estimator, delay_compensation=True, max_delay=0.3), disturbance)
+        assert c.L is a.L
+        # a changed noise value builds its own filter
+        d = estimator.LoopEstimator(m, replace(cfg.estimator, sigma_p=cfg.estimator.sigma_p * 2.0), disturbance)
+        assert d.L is not a.L and not np.array_equal(d.L, a.L)
+        if disturbance:
+            e = estimator.LoopEstimator(m, replace(cfg.estimator, sigma_d=cfg.estimator.sigma_d * 2.0), True)
+            assert e.L is not a.L and not np.array_equal(e.L, a.L)
+        else:  # sigma_d drives only the disturbance state: without it, the same filter
+            assert estimator.LoopEstimator(m, replace(cfg.estimator, sigma_d=1.0), False).L is a.L
+    assert estimator._DESIGNS.hits >= 2 * len(LOOPS) and estimator._DESIGNS.misses >= 2 * len(LOOPS)
+    # the other flag is another filter
+    assert estimator.LoopEstimator(models["pitch"], cfg.estimator, not disturbance).nx != \
+        estimator.LoopEstimator(models["pitch"], cfg.estimator, disturbance).nx
+
+
+def test_equal_configs_share_the_stacked_check_and_a_changed_one_does_not() -> None:
+    from flightctl.control import batched
+
+    batched._STACKED.clear()
+    cfg, _ = config()
+    a, b = Autopilot(cfg), Autopilot(config()[0])
+    sa, sb = a._shortcut, b._shortcut
+    assert sa is not None and sb is not None and sa is not sb
+    fresh = batched._StackedCheck(sa.mpcs)  # built without the cache: the same values
+    for name, want in (("_G", fresh.G), ("_b", fresh.b), ("_segments", fresh.segments), ("_r_lo", fresh.r_lo),
+                       ("_r_hi", fresh.r_hi)):
+        x = getattr(sa, name)
+        assert x is getattr(sb, name), name
+        assert x.tobytes() == want.tobytes() and not x.flags.writeable, name
+    assert sa._W is not sb._W and not np.shares_memory(sa._W, sb._W)  # each its own vector
+    assert batched._STACKED.hits >= 1
+    other = replace(cfg, mpc={**cfg.mpc, "roll": replace(cfg.mpc["roll"], p_max=cfg.mpc["roll"].p_max - 0.5)})
+    c = Autopilot(other)
+    assert c._shortcut is not None and c._shortcut._G is not sa._G and c._shortcut._r_hi.tolist() != sa._r_hi.tolist()
+
+
+def test_a_remembered_key_is_the_value_key_and_only_for_that_object() -> None:
+    from flightctl.control.slots import known_key, remember_key
+
+    cfg, _ = config()
+    m = Autopilot(cfg).models["pitch"]  # remembered when the loop models were built
+    assert known_key(m) == value_key(m) and known_key(m) is known_key(m)
+    twin = replace(m)  # an equal value, another object: worked out, the same key
+    assert known_key(twin) == value_key(m)
+    other = replace(m, T=m.T * 2.0)
+    assert remember_key(other) == value_key(other) != value_key(m) and known_key(other) == value_key(other)
