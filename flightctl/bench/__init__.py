@@ -4,7 +4,8 @@
 * :mod:`flightctl.bench.plant_rtf`: real-time factors of the nonlinear and linear plants, alone and in
   a closed loop (``nonlinear_rtf``, ``linear_rtf``, ``*_sim_rtf``);
 * :mod:`flightctl.bench.sitl_rtf`: real-time factor of a lockstep flight over ``sitl://`` against
-  ``inproc://`` (``sitl_udp_rtf``, ``inproc_rtf``);
+  ``inproc://`` (``sitl_udp_rtf``, ``inproc_rtf``), this process and the SITL pinned to two CPUs when it may
+  use two (``run(pin=True)``; ``cases["sitl_udp"]["pinned"]``);
 * :mod:`flightctl.bench.runs`: whole seeded runs per second on each plant (``linear_runs_per_s``,
   ``nonlinear_runs_per_s`` and their ratio), what a campaign worker does;
 * :mod:`flightctl.bench.loop`: an in-process sim's wall time per step over its estimate + control p50
@@ -37,7 +38,9 @@ def run_bench(quick: bool = False) -> dict[str, Any]:
     ratios: dict[str, float] = dict(doc["ratios"])
     try:
         for mod in (loop, plant_rtf, sitl_rtf, runs):
-            rtf = mod.run(quick)
+            # the lockstep flight with its two processes on two CPUs of their own (where there are two): the
+            # scheduler may otherwise put both polling ends on one CPU, which doubles a step whatever the code
+            rtf = sitl_rtf.run(quick, pin=True) if mod is sitl_rtf else mod.run(quick)
             ratios.update({k: v for k, v in rtf.get("ratios", {}).items() if isinstance(v, int | float)})
     except Exception as exc:  # noqa: BLE001 - the control bench stands on its own
         ratios["plant_rtf_error"] = float("nan")
