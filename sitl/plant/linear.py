@@ -290,6 +290,7 @@ class _Axis:
         # buffer when given, so that the plant can step all axes in one matvec)
         self._wu = np.zeros(n + 1) if wu is None else wu
         self._cache: dict[float, np.ndarray] = {}
+        self._key = (tuple(num), tuple(den))  # what Ac and Bc are made of (the process-wide transition cache's key)
 
     @property
     def w(self) -> np.ndarray:
@@ -304,9 +305,23 @@ class _Axis:
         """[dp; w+] = M [w; u]: the ZOH of [position increment; w] from a zero increment over ``dt``."""
         M = self._cache.get(dt)
         if M is None:
-            Ad, Bd = zoh_discretize(self.Ac, self.Bc, dt)
-            M = self._cache[dt] = np.hstack([Ad[:, 1:], Bd])
+            key = (self._key, dt)
+            M = _TRANSITIONS.get(key)
+            if M is None:  # a matrix exponential: once per TF and dt in a process (a campaign builds many plants)
+                Ad, Bd = zoh_discretize(self.Ac, self.Bc, dt)
+                M = np.hstack([Ad[:, 1:], Bd])
+                M.flags.writeable = False  # shared by every plant of this TF
+                if len(_TRANSITIONS) >= 256:
+                    _TRANSITIONS.clear()
+                _TRANSITIONS[key] = M
+            self._cache[dt] = M
         return M
+
+
+_TRANSITIONS: dict[tuple[tuple[tuple[float, ...], tuple[float, ...]], float], np.ndarray] = {}
+"""(num, den), dt -> the transition of :meth:`_Axis.transition`, for every plant of the process."""
+_STACKED: dict[tuple[tuple[Any, ...], float], np.ndarray] = {}
+"""The axes' keys, dt -> :meth:`LinearPlant._transition`, for every plant of the process."""
 
 
 class LinearPlant:
@@ -419,12 +434,19 @@ class LinearPlant:
         block's rows reordered so that w+ lands on w and the position increment on u's slot."""
         M = self._stacked.get(dt)
         if M is None:
-            M = np.zeros((len(self._wu), len(self._wu)))
-            for i, a in enumerate(AXES):
-                o, e = self._offs[i], self._offs[i + 1]
-                Ma = self.axes[a].transition(dt)  # rows [dp; w+]
-                M[o:e - 1, o:e] = Ma[1:]
-                M[e - 1, o:e] = Ma[0]
+            key = (tuple(ax._key for ax in self._axes_xyz), dt)
+            M = _STACKED.get(key)
+            if M is None:
+                M = np.zeros((len(self._wu), len(self._wu)))
+                for i, a in enumerate(AXES):
+                    o, e = self._offs[i], self._offs[i + 1]
+                    Ma = self.axes[a].transition(dt)  # rows [dp; w+]
+                    M[o:e - 1, o:e] = Ma[1:]
+                    M[e - 1, o:e] = Ma[0]
+                M.flags.writeable = False  # shared by the process's plants of these TFs
+                if len(_STACKED) >= 256:
+                    _STACKED.clear()
+                _STACKED[key] = M
             self._stacked[dt] = M
         return M
 
