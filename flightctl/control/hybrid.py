@@ -280,6 +280,16 @@ class Autopilot:
         self._fixes: list[tuple[tuple[float, float, float], tuple[float, float, float], float]] = []
         self._headings: list[tuple[float, float]] = []
         self._nav_yaw = 0.0  # the navdata heading of the last measurement [rad]
+        # cos and sin of the last nonzero yaw they were taken of (the same floats math gives each time)
+        self._trig_of = math.nan
+        self._cos = 1.0
+        self._sin = 0.0
+        # a preview turned into the body-yaw frame: per pair of preview arrays, whether each is one float
+        # repeated (then so is the turned preview); otherwise the turned arrays are written into these buffers
+        self._flat_px: np.ndarray | None = None
+        self._flat_py: np.ndarray | None = None
+        self._flat_vals: tuple[float, float] | None = None
+        self._turn_buf: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def attach_position(self, cfg: FusionConfig | None = None) -> PositionFusion:
         """Fuse an external position source from now on (see :class:`PositionFusion`); fixes come in
@@ -446,8 +456,18 @@ class Autopilot:
         """World (x fwd at take-off, y left) -> body-yaw frame at the current yaw; z unchanged."""
         if self.yaw == 0.0:  # the same numbers as the rotation by cos 0 = 1, sin 0 = 0 (for finite v)
             return v
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        c, s = self._trig()
         return (c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2])
+
+    def _trig(self) -> tuple[float, float]:
+        """``(cos yaw, sin yaw)`` of the current yaw [rad], taken once per heading (a nonzero yaw: at 0 the
+        callers skip the rotation; a NaN yaw is never equal to the one held, so it is taken each time)."""
+        yaw = self.yaw
+        if yaw != self._trig_of:
+            self._cos = math.cos(yaw)
+            self._sin = math.sin(yaw)
+            self._trig_of = yaw
+        return self._cos, self._sin
 
     def _rotate_estimates(self, new_yaw: float) -> None:
         """Re-express the estimated horizontal position in the new body-yaw frame.
@@ -459,7 +479,19 @@ class Autopilot:
         if d == 0.0:
             return
         c, s = math.cos(d), math.sin(d)
-        pairs = [(self.estimators["pitch"].x, self.estimators["roll"].x)]
+        est = self.estimators
+        if self._filt is None and self.fusion is None:  # one pair, in Python floats (the same products and sums)
+            xx, xy = est["pitch"].x, est["roll"].x
+            px, py = xx.item(0), xy.item(0)
+            xx[0] = c * px + s * py
+            xy[0] = -s * px + c * py
+            if self._d_gain is not None:
+                kx, ky = self._d_gain
+                vx, vy = kx * xx.item(-1), ky * xy.item(-1)
+                xx[-1] = (c * vx + s * vy) / kx
+                xy[-1] = (-s * vx + c * vy) / ky
+            return
+        pairs = [(est["pitch"].x, est["roll"].x)]
         if self._filt is not None:
             pairs.append((self._filt["pitch"], self._filt["roll"]))
         if self.fusion is not None:
@@ -496,8 +528,12 @@ class Autopilot:
         self.yaw = yaw
         if yaw == 0.0:  # what _body returns at yaw 0
             pos, vel = meas.position, meas.velocity
-        else:
-            pos, vel = self._body(meas.position), self._body(meas.velocity)
+        else:  # _body of both, its trigonometry taken once
+            c, s = self._trig()
+            p0, p1, p2 = meas.position
+            v0, v1, v2 = meas.velocity
+            pos = (c * p0 + s * p1, -s * p0 + c * p1, p2)
+            vel = (c * v0 + s * v1, -s * v0 + c * v1, v2)
         est = self.estimators
         u = self._u_model
         batch = self._est_batch
@@ -619,16 +655,16 @@ class Autopilot:
         yaw = self.yaw
         if yaw == 0.0:  # what _body returns at yaw 0
             bx, by = sp.x, sp.y
-        else:
-            bx, by, _ = self._body((sp.x, sp.y, sp.z))
+        else:  # _body
+            c, s = self._trig()
+            sx, sy = sp.x, sp.y
+            bx, by = c * sx + s * sy, -s * sx + c * sy
         refs: tuple[float | np.ndarray, float | np.ndarray, float | np.ndarray] = (bx, by, sp.z)
         if preview is not None and "pitch" in preview and "roll" in preview:
             if yaw == 0.0:  # body-yaw frame = world frame: the preview as it is (the MPCs copy it)
                 refs = (preview["pitch"], preview["roll"], preview["vertical"])
             else:
-                c, s = math.cos(yaw), math.sin(yaw)
-                px, py = preview["pitch"], preview["roll"]
-                refs = (c * px + s * py, -s * px + c * py, preview["vertical"])
+                refs = self._turned_preview(preview["pitch"], preview["roll"], preview["vertical"])
         u_model = self._u_model
         controller = self.controller
         if controller == "pd":
@@ -688,6 +724,49 @@ class Autopilot:
         return _step_result(_command(sp.t_us, theta_b, phi_b, v_fb + u_F, 0.0, u_F, False), controller, statuses,
                             (p, r))
 
+    def _turned_preview(self, px: np.ndarray, py: np.ndarray, pz: np.ndarray
+                        ) -> tuple[float | np.ndarray, float | np.ndarray, float | np.ndarray]:
+        """The previewed positions [m] of pitch and roll, ``(c px + s py, -s px + c py)`` at the current
+        (nonzero) yaw, and ``pz`` as it is.
+
+        A preview that repeats one float (a set point held over the horizon: the scenario reference hands
+        out the same read-only arrays then) turns into one float per axis, computed as numpy would for each
+        element; it goes on as that float when it lies strictly inside the loop's position bounds, where
+        clamping a float and clamping the array give that very value (the MPCs and the batched check then
+        fill it without array copies or clamps). Any other preview is turned into preallocated buffers,
+        the same elementwise products and sums as the expression above."""
+        c, s = self._trig()
+        if px is self._flat_px and py is self._flat_py:
+            flat = self._flat_vals
+        else:
+            flat = _flat_pair(px, py)
+            if flat is not None or (not px.flags.writeable and px.base is None
+                                    and not py.flags.writeable and py.base is None):
+                # read-only arrays owning their data: the same objects hold the same numbers
+                self._flat_px, self._flat_py, self._flat_vals = px, py, flat
+            else:
+                self._flat_px = self._flat_py = None
+        if flat is not None:
+            x0, y0 = flat
+            rx, ry = c * x0 + s * y0, -s * x0 + c * y0
+            mp, mr = self.mpcs["pitch"].cfg, self.mpcs["roll"].cfg
+            if mp.p_min < rx < mp.p_max and mr.p_min < ry < mr.p_max:
+                return rx, ry, pz
+        if (type(px) is np.ndarray and type(py) is np.ndarray and px.dtype == np.float64
+                and py.dtype == np.float64 and px.ndim == 1 and px.shape == py.shape):
+            buf = self._turn_buf
+            if buf is None or buf[0].shape != px.shape:
+                buf = self._turn_buf = (np.empty(px.shape), np.empty(px.shape), np.empty(px.shape))
+            bx, by, tmp = buf
+            np.multiply(px, c, out=bx)
+            np.multiply(py, s, out=tmp)
+            np.add(bx, tmp, out=bx)
+            np.multiply(px, -s, out=by)
+            np.multiply(py, c, out=tmp)
+            np.add(by, tmp, out=by)
+            return bx, by, pz
+        return c * px + s * py, -s * px + c * py, pz
+
     def _solve_loops(self, quick: list[float | None] | None,
                      refs: tuple[float | np.ndarray, float | np.ndarray, float | np.ndarray],
                      predict: bool) -> tuple[float, float, float, tuple[LoopStatus, ...]]:
@@ -716,6 +795,19 @@ class Autopilot:
             u_model[loop] = u_m
             statuses.append(_loop_status(loop, status, iters, solve_us, z is None))
         return u_si[0], u_si[1], u_si[2], tuple(statuses)
+
+
+def _flat_pair(px: np.ndarray, py: np.ndarray) -> tuple[float, float] | None:
+    """``(px[0], py[0])`` when ``px`` and ``py`` are read-only 1-d float64 arrays of equal length, each one
+    float repeated bit for bit (a signed zero included), that own their data; else None."""
+    if not (type(px) is np.ndarray and type(py) is np.ndarray and px.dtype == np.float64
+            and py.dtype == np.float64 and px.ndim == 1 and px.shape == py.shape and px.shape[0] > 0
+            and not px.flags.writeable and not py.flags.writeable and px.base is None and py.base is None):
+        return None
+    bits_x, bits_y = px.view(np.int64), py.view(np.int64)
+    if not (bool((bits_x == bits_x[0]).all()) and bool((bits_y == bits_y[0]).all())):
+        return None
+    return px.item(0), py.item(0)
 
 
 def _turn(v: tuple[float, float, float], yaw: float) -> tuple[float, float, float]:
