@@ -480,7 +480,7 @@ class Autopilot:
             return
         c, s = math.cos(d), math.sin(d)
         est = self.estimators
-        if self._filt is None and self.fusion is None:  # one pair, in Python floats (the same products and sums)
+        if self._filt is None and self.fusion is None:  # one pair, in Python floats (as estimate() does inline)
             xx, xy = est["pitch"].x, est["roll"].x
             px, py = xx.item(0), xy.item(0)
             xx[0] = c * px + s * py
@@ -523,13 +523,27 @@ class Autopilot:
                 return self._estimate_delayed(meas, k)
         self._meas = meas
         yaw = meas.attitude[2]
-        if yaw - self.yaw != 0.0:  # the test _rotate_estimates makes first (a NaN yaw goes in too)
-            self._rotate_estimates(yaw)
+        d = yaw - self.yaw
+        if d != 0.0:  # _rotate_estimates (a NaN yaw goes in too); its one-pair case here, inline
+            c, s = math.cos(d), math.sin(d)
+            xx, xy = self.estimators["pitch"].x, self.estimators["roll"].x
+            px, py = xx.item(0), xy.item(0)
+            xx[0] = c * px + s * py
+            xy[0] = -s * px + c * py
+            if self._d_gain is not None:
+                kx, ky = self._d_gain
+                vx, vy = kx * xx.item(-1), ky * xy.item(-1)
+                xx[-1] = (c * vx + s * vy) / kx
+                xy[-1] = (-s * vx + c * vy) / ky
         self.yaw = yaw
         if yaw == 0.0:  # what _body returns at yaw 0
             pos, vel = meas.position, meas.velocity
-        else:  # _body of both, its trigonometry taken once
-            c, s = self._trig()
+        else:  # _body of both, its trigonometry taken once (_trig, inline)
+            if yaw != self._trig_of:
+                self._cos = math.cos(yaw)
+                self._sin = math.sin(yaw)
+                self._trig_of = yaw
+            c, s = self._cos, self._sin
             p0, p1, p2 = meas.position
             v0, v1, v2 = meas.velocity
             pos = (c * p0 + s * p1, -s * p0 + c * p1, p2)
@@ -664,7 +678,7 @@ class Autopilot:
             if yaw == 0.0:  # body-yaw frame = world frame: the preview as it is (the MPCs copy it)
                 refs = (preview["pitch"], preview["roll"], preview["vertical"])
             else:
-                refs = self._turned_preview(preview["pitch"], preview["roll"], preview["vertical"])
+                refs = self._turned_preview(c, s, preview["pitch"], preview["roll"], preview["vertical"])
         u_model = self._u_model
         controller = self.controller
         if controller == "pd":
@@ -724,10 +738,10 @@ class Autopilot:
         return _step_result(_command(sp.t_us, theta_b, phi_b, v_fb + u_F, 0.0, u_F, False), controller, statuses,
                             (p, r))
 
-    def _turned_preview(self, px: np.ndarray, py: np.ndarray, pz: np.ndarray
+    def _turned_preview(self, c: float, s: float, px: np.ndarray, py: np.ndarray, pz: np.ndarray
                         ) -> tuple[float | np.ndarray, float | np.ndarray, float | np.ndarray]:
-        """The previewed positions [m] of pitch and roll, ``(c px + s py, -s px + c py)`` at the current
-        (nonzero) yaw, and ``pz`` as it is.
+        """The previewed positions [m] of pitch and roll, ``(c px + s py, -s px + c py)`` with ``c, s`` the
+        cosine and sine of the current (nonzero) yaw, and ``pz`` as it is.
 
         A preview that repeats one float (a set point held over the horizon: the scenario reference hands
         out the same read-only arrays then) turns into one float per axis, computed as numpy would for each
@@ -735,7 +749,6 @@ class Autopilot:
         clamping a float and clamping the array give that very value (the MPCs and the batched check then
         fill it without array copies or clamps). Any other preview is turned into preallocated buffers,
         the same elementwise products and sums as the expression above."""
-        c, s = self._trig()
         if px is self._flat_px and py is self._flat_py:
             flat = self._flat_vals
         else:
