@@ -299,18 +299,19 @@ class BatchedShortcut:
                 and refs[0] is held[0] and refs[1] is held[1] and refs[2] is held[2]):
             refs = ()  # the three set points as last step, every segment as it was (the loop below, unrolled)
         elif (len(held) == 3 and type(refs[0]) is float and type(refs[1]) is float
-              and (r2 := refs[2]) is held[2] and (type(r2) is float or not r2.flags.writeable)):
+              and (ref_z := refs[2]) is held[2]
+              and (type(ref_z) is float or not ref_z.flags.writeable)):  # type: ignore[union-attr]
             # two new floats (the horizontal set points turned with the yaw), the third as it was: the loop
             # below, unrolled
-            r0, r1 = refs[0], refs[1]
-            if r0 is not held[0]:
+            ref_x, ref_y = refs[0], refs[1]
+            if ref_x is not held[0]:
                 _, rs, _, lo, hi = plan[0]
-                W[rs] = min(max(r0, lo), hi)
-                held[0] = r0
-            if r1 is not held[1]:
+                W[rs] = min(max(ref_x, lo), hi)
+                held[0] = ref_x
+            if ref_y is not held[1]:
                 _, rs, _, lo, hi = plan[1]
-                W[rs] = min(max(r1, lo), hi)
-                held[1] = r1
+                W[rs] = min(max(ref_y, lo), hi)
+                held[1] = ref_y
             refs = ()
         for a, ref in enumerate(refs):
             # the very float, or read-only array owning its data, the segment was filled (and clamped) from:

@@ -214,3 +214,84 @@ def test_without_slot_setters_the_builders_call_the_constructors_by_field_name(m
     m = mpc._mpc_step_builder()(0.1, 0.2, "solved", False, 3, 4.0, None, 0.0, 0.2)
     assert m == MPCStep(0.1, 0.2, "solved", False, 3, 4.0, None, 0.0, 0.2)
     assert mpc._mpc_step(0.1, 0.2, "solved", False, 3, 4.0, None, 0.0, 0.2) == m  # the slot-set one too
+
+
+def _plain_turned_estimate(ap: Autopilot, meas: VehicleState) -> None:
+    """``Autopilot.estimate`` as plain arithmetic: the state's position (numpy scalars) and the measurement
+    turned with fresh cos/sin, then the batched update."""
+    yaw = meas.attitude[2]
+    d = yaw - ap.yaw
+    if d != 0.0:
+        c, s = math.cos(d), math.sin(d)
+        xx, xy = ap.estimators["pitch"].x, ap.estimators["roll"].x
+        px, py = xx[0], xy[0]
+        xx[0] = c * px + s * py
+        xy[0] = -s * px + c * py
+    ap.yaw = yaw
+    c, s = math.cos(yaw), math.sin(yaw)
+    pos = (c * meas.position[0] + s * meas.position[1], -s * meas.position[0] + c * meas.position[1],
+           meas.position[2])
+    vel = (c * meas.velocity[0] + s * meas.velocity[1], -s * meas.velocity[0] + c * meas.velocity[1],
+           meas.velocity[2])
+    ap._meas = meas
+    u = ap._u_model
+    assert ap._est_batch.update([u["pitch"], u["roll"], u["vertical"], *pos, *vel])
+
+
+def test_at_a_drifting_yaw_the_turned_preview_and_estimate_are_the_plain_arithmetic_bit_for_bit():
+    """A flight whose heading drifts every step, previewed (held flat read-only arrays, moving ones at the set
+    point changes, a flat one beyond p_max): the autopilot's turned floats and buffers give the commands and
+    estimates of the plain expressions (new arrays each step, numpy scalars), and so do writeable copies."""
+    sc = load_scenario("crosscoupling")
+    aps, plants = [], []
+    for _ in range(3):
+        ap, plant = _autopilot()
+        plant.reset((0.0, 0.0, 1.0))
+        aps.append(ap)
+        plants.append(plant)
+    fast, copies, plain = aps
+    plain._turned_preview = lambda c, s, px, py, pz: (c * px + s * py, -s * px + c * py, pz)
+    N = fast.horizon
+    beyond = {k: np.full(N, v) for k, v in (("pitch", 3.7), ("roll", 0.0), ("vertical", 1.0))}
+    for a in beyond.values():
+        a.flags.writeable = False
+    kinds = set()
+    for k in range(700):
+        t = k * 0.01
+        sp = sc.reference.at(t)
+        pv = beyond if 400 <= k < 450 else sc.reference.preview(t, N, 0.01)
+        outs = []
+        for ap, plant in zip(aps, plants, strict=True):
+            plant.psi = 0.05 * math.sin(0.013 * k) + 1e-4 * k  # a heading that never holds
+            m = plant.measure()
+            vs = VehicleState(k * 10_000, m.position, m.velocity, m.attitude)
+            if k == 0:
+                ap.reset(vs)
+            if ap is plain:
+                _plain_turned_estimate(ap, vs)
+            else:
+                ap.estimate(vs)
+            prev = {lp: np.array(v) for lp, v in pv.items()} if ap is copies else pv
+            res = ap.control(sp, prev)
+            c = res.command
+            plant.step(c.theta_in, c.phi_in, c.v_z_in, 0.0, 0.01)
+            outs.append(([float(v).hex() for v in (c.theta_in, c.phi_in, c.v_z_in, c.u_F)],
+                         [s.status for s in res.loops],
+                         b"".join(ap.estimators[lp].x.tobytes() for lp in LOOPS)))
+        kinds.add(tuple(type(r).__name__ for r in fast._turned_preview(
+            fast._cos, fast._sin, pv["pitch"], pv["roll"], pv["vertical"])))
+        assert outs[0] == outs[1] == outs[2], k
+    assert {("float", "float", "ndarray"), ("ndarray", "ndarray", "ndarray")} <= kinds
+
+
+def test_a_flat_pair_is_one_float_repeated_bit_for_bit_in_read_only_arrays():
+    def ro(a):
+        a = np.array(a, dtype=float)
+        a.flags.writeable = False
+        return a
+
+    assert hybrid._flat_pair(ro([1.5, 1.5]), ro([-0.0, -0.0])) == (1.5, -0.0)
+    assert hybrid._flat_pair(ro([0.0, -0.0]), ro([1.0, 1.0])) is None  # equal, not the same bits
+    assert hybrid._flat_pair(ro([1.0, 1.0]), np.array([1.0, 1.0])) is None  # writeable: may change
+    assert hybrid._flat_pair(ro([1.0, 1.0, 1.0])[:2], ro([1.0, 1.0])) is None  # a view
+    assert hybrid._flat_pair(ro([]), ro([])) is None
