@@ -247,7 +247,9 @@ class BatchedShortcut:
         self._r_lo, self._r_hi = r_lo, r_hi
         self._nx = nx
         self._u0_at = nx + nr
-        self._refs_plan = tuple((m, rs, N, m.cfg.p_min, m.cfg.p_max)
+        # per loop: its MPC, reference slice, horizon, bounds and the view of W on that slice (a float is
+        # filled through the view: the same elements, without the slice assignment's indexing)
+        self._refs_plan = tuple((m, rs, N, m.cfg.p_min, m.cfg.p_max, self._W[rs])
                                 for m, rs, N in zip(self.mpcs, self._r_slices, Ns, strict=True))
         # the float (or read-only array) each reference segment was filled from, while nothing else wrote it
         self._r_held: list[object] = [_NOTHING] * L
@@ -305,12 +307,12 @@ class BatchedShortcut:
             # below, unrolled
             ref_x, ref_y = refs[0], refs[1]
             if ref_x is not held[0]:
-                _, rs, _, lo, hi = plan[0]
-                W[rs] = min(max(ref_x, lo), hi)
+                _, _, _, lo, hi, r_seg = plan[0]
+                r_seg.fill(min(max(ref_x, lo), hi))
                 held[0] = ref_x
             if ref_y is not held[1]:
-                _, rs, _, lo, hi = plan[1]
-                W[rs] = min(max(ref_y, lo), hi)
+                _, _, _, lo, hi, r_seg = plan[1]
+                r_seg.fill(min(max(ref_y, lo), hi))
                 held[1] = ref_y
             refs = ()
         for a, ref in enumerate(refs):
@@ -318,9 +320,9 @@ class BatchedShortcut:
             # held here, so no other object can be it, and neither can have changed; the segment is as it was
             if ref is held[a] and (isinstance(ref, float) or not ref.flags.writeable):
                 continue
-            m, rs, N, lo, hi = plan[a]
-            if type(ref) is float:  # what reference_vector fills, in one slice assignment
-                W[rs] = min(max(ref, lo), hi)
+            m, rs, N, lo, hi, r_seg = plan[a]
+            if type(ref) is float:  # what reference_vector fills, in one fill
+                r_seg.fill(min(max(ref, lo), hi))
                 held[a] = ref
             elif type(ref) is np.ndarray and ref.ndim == 1 and ref.shape[0] >= N:
                 W[rs] = ref[:N]

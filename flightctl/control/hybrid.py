@@ -290,6 +290,8 @@ class Autopilot:
         self._flat_py: np.ndarray | None = None
         self._flat_vals: tuple[float, float] | None = None
         self._turn_buf: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._p_bounds: tuple[LoopMPC | None, LoopMPC | None, float, float, float, float] = (
+            None, None, 0.0, 0.0, 0.0, 0.0)  # see _bounds_now
 
     def attach_position(self, cfg: FusionConfig | None = None) -> PositionFusion:
         """Fuse an external position source from now on (see :class:`PositionFusion`); fixes come in
@@ -669,8 +671,12 @@ class Autopilot:
         yaw = self.yaw
         if yaw == 0.0:  # what _body returns at yaw 0
             bx, by = sp.x, sp.y
-        else:  # _body
-            c, s = self._trig()
+        else:  # _body (_trig, inline)
+            if yaw != self._trig_of:
+                self._cos = math.cos(yaw)
+                self._sin = math.sin(yaw)
+                self._trig_of = yaw
+            c, s = self._cos, self._sin
             sx, sy = sp.x, sp.y
             bx, by = c * sx + s * sy, -s * sx + c * sy
         refs: tuple[float | np.ndarray, float | np.ndarray, float | np.ndarray] = (bx, by, sp.z)
@@ -678,7 +684,22 @@ class Autopilot:
             if yaw == 0.0:  # body-yaw frame = world frame: the preview as it is (the MPCs copy it)
                 refs = (preview["pitch"], preview["roll"], preview["vertical"])
             else:
-                refs = self._turned_preview(c, s, preview["pitch"], preview["roll"], preview["vertical"])
+                px, py = preview["pitch"], preview["roll"]
+                flat = self._flat_vals
+                if px is self._flat_px and py is self._flat_py and flat is not None:
+                    # _turned_preview's held flat case, inline
+                    x0, y0 = flat
+                    rx, ry = c * x0 + s * y0, -s * x0 + c * y0
+                    bounds = self._p_bounds
+                    mpcs = self.mpcs
+                    if not (mpcs["pitch"] is bounds[0] and mpcs["roll"] is bounds[1]):
+                        bounds = self._bounds_now()
+                    if bounds[2] < rx < bounds[3] and bounds[4] < ry < bounds[5]:
+                        refs = (rx, ry, preview["vertical"])
+                    else:
+                        refs = self._turned_preview(c, s, px, py, preview["vertical"])
+                else:
+                    refs = self._turned_preview(c, s, px, py, preview["vertical"])
         u_model = self._u_model
         controller = self.controller
         if controller == "pd":
@@ -738,6 +759,13 @@ class Autopilot:
         return _step_result(_command(sp.t_us, theta_b, phi_b, v_fb + u_F, 0.0, u_F, False), controller, statuses,
                             (p, r))
 
+    def _bounds_now(self) -> tuple[LoopMPC, LoopMPC, float, float, float, float]:
+        """The pitch and roll MPCs and their position bounds [m], ``(mpc_x, mpc_y, p_min_x, p_max_x, p_min_y,
+        p_max_y)``, held for the next step."""
+        mx, my = self.mpcs["pitch"], self.mpcs["roll"]
+        self._p_bounds = (mx, my, mx.cfg.p_min, mx.cfg.p_max, my.cfg.p_min, my.cfg.p_max)
+        return self._p_bounds
+
     def _turned_preview(self, c: float, s: float, px: np.ndarray, py: np.ndarray, pz: np.ndarray
                         ) -> tuple[float | np.ndarray, float | np.ndarray, float | np.ndarray]:
         """The previewed positions [m] of pitch and roll, ``(c px + s py, -s px + c py)`` with ``c, s`` the
@@ -762,8 +790,8 @@ class Autopilot:
         if flat is not None:
             x0, y0 = flat
             rx, ry = c * x0 + s * y0, -s * x0 + c * y0
-            mp, mr = self.mpcs["pitch"].cfg, self.mpcs["roll"].cfg
-            if mp.p_min < rx < mp.p_max and mr.p_min < ry < mr.p_max:
+            _, _, lo_x, hi_x, lo_y, hi_y = self._bounds_now()
+            if lo_x < rx < hi_x and lo_y < ry < hi_y:
                 return rx, ry, pz
         if (type(px) is np.ndarray and type(py) is np.ndarray and px.dtype == np.float64
                 and py.dtype == np.float64 and px.ndim == 1 and px.shape == py.shape):
