@@ -308,11 +308,13 @@ class BatchedShortcut:
             ref_x, ref_y = refs[0], refs[1]
             if ref_x is not held[0]:
                 _, _, _, lo, hi, r_seg = plan[0]
-                r_seg.fill(min(max(ref_x, lo), hi))
+                v = lo if lo > ref_x else ref_x  # min(max(ref_x, lo), hi) without the two calls (the same value)
+                r_seg.fill(hi if hi < v else v)
                 held[0] = ref_x
             if ref_y is not held[1]:
                 _, _, _, lo, hi, r_seg = plan[1]
-                r_seg.fill(min(max(ref_y, lo), hi))
+                v = lo if lo > ref_y else ref_y  # min(max(ref_y, lo), hi) without the two calls (the same value)
+                r_seg.fill(hi if hi < v else v)
                 held[1] = ref_y
             refs = ()
         for a, ref in enumerate(refs):
@@ -322,7 +324,8 @@ class BatchedShortcut:
                 continue
             m, rs, N, lo, hi, r_seg = plan[a]
             if type(ref) is float:  # what reference_vector fills, in one fill
-                r_seg.fill(min(max(ref, lo), hi))
+                v = lo if lo > ref else ref  # min(max(ref, lo), hi) without the two calls (the same value, NaN too)
+                r_seg.fill(hi if hi < v else v)
                 held[a] = ref
             elif type(ref) is np.ndarray and ref.ndim == 1 and ref.shape[0] >= N:
                 W[rs] = ref[:N]

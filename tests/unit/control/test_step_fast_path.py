@@ -295,3 +295,21 @@ def test_a_flat_pair_is_one_float_repeated_bit_for_bit_in_read_only_arrays():
     assert hybrid._flat_pair(ro([1.0, 1.0]), np.array([1.0, 1.0])) is None  # writeable: may change
     assert hybrid._flat_pair(ro([1.0, 1.0, 1.0])[:2], ro([1.0, 1.0])) is None  # a view
     assert hybrid._flat_pair(ro([]), ro([])) is None
+
+
+def test_two_new_horizontal_floats_beside_a_held_third_fill_what_the_plain_fill_does():
+    """The turned set points: new floats for pitch and roll each step (beyond the bounds, signed zeros,
+    infinities and NaN among them), the vertical reference the same object (a float, or a held preview)."""
+    ap, _ = _autopilot()
+    mpcs = [ap.mpcs[lp] for lp in LOOPS]
+    sc = BatchedShortcut(mpcs)
+    states = [np.full(m.nx, 0.01) for m in mpcs]
+    flat = np.full(mpcs[2].N, 1.3)
+    flat.flags.writeable = False
+    values = [0.4, -0.0, 0.0, 3.5, -7.0, math.inf, -math.inf, math.nan, 2.999, -3.0, 3.0]
+    for z in (1.25, flat):
+        for i, x in enumerate(values):
+            refs = [float(x), float(values[(i * 3 + 1) % len(values)]), z]
+            W_plain, _ = _plain_check(sc, states, refs)
+            sc.settle(states, refs)
+            assert sc._W.tobytes() == W_plain.tobytes(), refs
