@@ -247,7 +247,9 @@ class BatchedShortcut:
         self._r_lo, self._r_hi = r_lo, r_hi
         self._nx = nx
         self._u0_at = nx + nr
-        self._refs_plan = tuple((m, rs, N, m.cfg.p_min, m.cfg.p_max)
+        # per loop: its MPC, reference slice, horizon, bounds and the view of W on that slice (a float is
+        # filled through the view: the same elements, without the slice assignment's indexing)
+        self._refs_plan = tuple((m, rs, N, m.cfg.p_min, m.cfg.p_max, self._W[rs])
                                 for m, rs, N in zip(self.mpcs, self._r_slices, Ns, strict=True))
         # the float (or read-only array) each reference segment was filled from, while nothing else wrote it
         self._r_held: list[object] = [_NOTHING] * L
@@ -298,14 +300,32 @@ class BatchedShortcut:
         if (len(held) == 3 and type(refs[0]) is float and type(refs[1]) is float and type(refs[2]) is float
                 and refs[0] is held[0] and refs[1] is held[1] and refs[2] is held[2]):
             refs = ()  # the three set points as last step, every segment as it was (the loop below, unrolled)
+        elif (len(held) == 3 and type(refs[0]) is float and type(refs[1]) is float
+              and (ref_z := refs[2]) is held[2]
+              and (type(ref_z) is float or not ref_z.flags.writeable)):  # type: ignore[union-attr]
+            # two new floats (the horizontal set points turned with the yaw), the third as it was: the loop
+            # below, unrolled
+            ref_x, ref_y = refs[0], refs[1]
+            if ref_x is not held[0]:
+                _, _, _, lo, hi, r_seg = plan[0]
+                v = lo if lo > ref_x else ref_x  # min(max(ref_x, lo), hi) without the two calls (the same value)
+                r_seg.fill(hi if hi < v else v)
+                held[0] = ref_x
+            if ref_y is not held[1]:
+                _, _, _, lo, hi, r_seg = plan[1]
+                v = lo if lo > ref_y else ref_y  # min(max(ref_y, lo), hi) without the two calls (the same value)
+                r_seg.fill(hi if hi < v else v)
+                held[1] = ref_y
+            refs = ()
         for a, ref in enumerate(refs):
             # the very float, or read-only array owning its data, the segment was filled (and clamped) from:
             # held here, so no other object can be it, and neither can have changed; the segment is as it was
             if ref is held[a] and (isinstance(ref, float) or not ref.flags.writeable):
                 continue
-            m, rs, N, lo, hi = plan[a]
-            if type(ref) is float:  # what reference_vector fills, in one slice assignment
-                W[rs] = min(max(ref, lo), hi)
+            m, rs, N, lo, hi, r_seg = plan[a]
+            if type(ref) is float:  # what reference_vector fills, in one fill
+                v = lo if lo > ref else ref  # min(max(ref, lo), hi) without the two calls (the same value, NaN too)
+                r_seg.fill(hi if hi < v else v)
                 held[a] = ref
             elif type(ref) is np.ndarray and ref.ndim == 1 and ref.shape[0] >= N:
                 W[rs] = ref[:N]
