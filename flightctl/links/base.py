@@ -46,11 +46,13 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 from urllib.parse import parse_qs, urlsplit
 
 from flightctl.messages import Command, LinkHealth, Truth, VehicleLimits, VehicleState
-from flightctl.video.frames import VideoFeed
+
+if TYPE_CHECKING:  # a link without cameras (every sim) does not import the video stack (~70 ms at start-up)
+    from flightctl.video.frames import VideoFeed
 
 FlightAction = Literal["arm", "takeoff", "land", "emergency"]
 """The flight actions a link takes (``Transport.arm()`` ... ``emergency()``; the ``_action`` hook's names)."""
