@@ -471,6 +471,20 @@ class Autopilot:
             self._trig_of = yaw
         return self._cos, self._sin
 
+    def _turn_state(self, c: float, s: float) -> None:
+        """Turn the pitch and roll loops' position estimates (and, offset-free, their disturbances, as the
+        velocities they hold) by the heading change whose cosine and sine are ``c``, ``s``, in Python floats."""
+        est = self.estimators
+        xx, xy = est["pitch"].x, est["roll"].x
+        px, py = xx.item(0), xy.item(0)
+        xx[0] = c * px + s * py
+        xy[0] = -s * px + c * py
+        if self._d_gain is not None:
+            kx, ky = self._d_gain
+            vx, vy = kx * xx.item(-1), ky * xy.item(-1)
+            xx[-1] = (c * vx + s * vy) / kx
+            xy[-1] = (-s * vx + c * vy) / ky
+
     def _rotate_estimates(self, new_yaw: float) -> None:
         """Re-express the estimated horizontal position in the new body-yaw frame.
 
@@ -482,16 +496,8 @@ class Autopilot:
             return
         c, s = math.cos(d), math.sin(d)
         est = self.estimators
-        if self._filt is None and self.fusion is None:  # one pair, in Python floats (as estimate() does inline)
-            xx, xy = est["pitch"].x, est["roll"].x
-            px, py = xx.item(0), xy.item(0)
-            xx[0] = c * px + s * py
-            xy[0] = -s * px + c * py
-            if self._d_gain is not None:
-                kx, ky = self._d_gain
-                vx, vy = kx * xx.item(-1), ky * xy.item(-1)
-                xx[-1] = (c * vx + s * vy) / kx
-                xy[-1] = (-s * vx + c * vy) / ky
+        if self._filt is None and self.fusion is None:  # one pair, in Python floats (as estimate() does)
+            self._turn_state(c, s)
             return
         pairs = [(est["pitch"].x, est["roll"].x)]
         if self._filt is not None:
@@ -526,17 +532,8 @@ class Autopilot:
         self._meas = meas
         yaw = meas.attitude[2]
         d = yaw - self.yaw
-        if d != 0.0:  # _rotate_estimates (a NaN yaw goes in too); its one-pair case here, inline
-            c, s = math.cos(d), math.sin(d)
-            xx, xy = self.estimators["pitch"].x, self.estimators["roll"].x
-            px, py = xx.item(0), xy.item(0)
-            xx[0] = c * px + s * py
-            xy[0] = -s * px + c * py
-            if self._d_gain is not None:
-                kx, ky = self._d_gain
-                vx, vy = kx * xx.item(-1), ky * xy.item(-1)
-                xx[-1] = (c * vx + s * vy) / kx
-                xy[-1] = (-s * vx + c * vy) / ky
+        if d != 0.0:  # _rotate_estimates (a NaN yaw goes in too), its one-pair case
+            self._turn_state(math.cos(d), math.sin(d))
         self.yaw = yaw
         if yaw == 0.0:  # what _body returns at yaw 0
             pos, vel = meas.position, meas.velocity

@@ -813,19 +813,7 @@ class LoopMPC:
         if has_rate:
             lo = max(lo, u_prev - du)
             hi = min(hi, u_prev + du)
-        if U is not None:
-            u_m = min(max(float(U[0]), lo), hi)
-        else:
-            try:
-                u_m = min(max(self.unconstrained_model(x0, rvec), lo), hi)
-                if not math.isfinite(u_m):
-                    u_m = min(max(u_prev, lo), hi)
-            except Exception:  # noqa: BLE001
-                u_m = min(max(u_prev, lo), hi)
-        solve_us = (time.perf_counter() - t0) * 1e6
-        self.u_prev_m = u_m
-        self.iterations_total += iters
-        return u_m, status, iters, solve_us, U
+        return self._finish(U, x0, rvec, u_prev, lo, hi, t0, iters, status)
 
     def _advance_qp(self, fast: tuple, x0: np.ndarray, ref: float  # type: ignore[type-arg]
                     ) -> tuple[float, str, int, float, np.ndarray | None]:
@@ -869,11 +857,18 @@ class LoopMPC:
         u_max = self.u_max_m
         lo = max(-u_max, u_prev - du)  # the final clip, as in advance()
         hi = min(u_max, u_prev + du)
+        return self._finish(U, x0, w_ref, u_prev, lo, hi, t0, iters, status)
+
+    def _finish(self, U: np.ndarray | None, x0: np.ndarray, rvec: np.ndarray, u_prev: float, lo: float, hi: float,
+                t0: float, iters: int, status: str) -> tuple[float, str, int, float, np.ndarray | None]:
+        """The step's move: the solution's first input within [lo, hi] (the input bound and the rate window),
+        else the unconstrained move, else the last input (a solver failure falls back safely); its time since
+        ``t0`` [us]; the counters."""
         if U is not None:
             u_m = min(max(float(U[0]), lo), hi)
         else:
             try:
-                u_m = min(max(self.unconstrained_model(x0, w_ref), lo), hi)
+                u_m = min(max(self.unconstrained_model(x0, rvec), lo), hi)
                 if not math.isfinite(u_m):
                     u_m = min(max(u_prev, lo), hi)
             except Exception:  # noqa: BLE001

@@ -448,16 +448,7 @@ class Loop:
             st.overruns += 1
         st.steps += 1
         lateness = clock.wait_next()
-        n = st._n  # LoopStats.add_timing, inline: it runs every period
-        buf = st._pending
-        buf[n] = read_us
-        buf[n + 1] = estimate_us
-        buf[n + 2] = control_us
-        buf[n + 3] = send_us
-        buf[n + 4] = lateness
-        st._n = n = n + 5
-        if n >= _PENDING_MAX:
-            st._flush()
+        st.add_timing(read_us, estimate_us, control_us, send_us, lateness)
         rec = StepRecord(t, sp, meas, est, result, cmd,
                          {"read": read_us, "estimate": estimate_us, "control": control_us, "send": send_us},
                          lateness, overrun, truth)
