@@ -184,7 +184,9 @@ class LoopStats:
     exact max); the per-step values themselves go to the log (``on_step``), not here. The loop hands
     each step's timings to :meth:`add_timing`, which buffers up to :data:`TIMING_BATCH` steps and adds
     them to the sketches in one pass; reading a sketch adds what is buffered first, so a reader always
-    sees every step so far.
+    sees every step so far. That fold is not synchronized: read the sketches on the loop's thread (its
+    ``on_step``, the supervisor, the ground-station bridge) or after the run; :attr:`last_compute_us` adds
+    nothing and may be read from anywhere.
     """
 
     TIMING_BATCH = _TIMING_BATCH
@@ -244,7 +246,7 @@ class LoopStats:
 
     @property
     def compute_us(self) -> LogHistogram:
-        """[us] estimate + control per controlled step."""
+        """[us] estimate + control of each step (0 where the loop did not control)."""
         self._flush()
         return self._compute_us
 
