@@ -537,12 +537,8 @@ class Autopilot:
         self.yaw = yaw
         if yaw == 0.0:  # what _body returns at yaw 0
             pos, vel = meas.position, meas.velocity
-        else:  # _body of both, its trigonometry taken once (_trig, inline)
-            if yaw != self._trig_of:
-                self._cos = math.cos(yaw)
-                self._sin = math.sin(yaw)
-                self._trig_of = yaw
-            c, s = self._cos, self._sin
+        else:  # _body of both, its trigonometry taken once
+            c, s = self._trig()
             p0, p1, p2 = meas.position
             v0, v1, v2 = meas.velocity
             pos = (c * p0 + s * p1, -s * p0 + c * p1, p2)
@@ -668,12 +664,8 @@ class Autopilot:
         yaw = self.yaw
         if yaw == 0.0:  # what _body returns at yaw 0
             bx, by = sp.x, sp.y
-        else:  # _body (_trig, inline)
-            if yaw != self._trig_of:
-                self._cos = math.cos(yaw)
-                self._sin = math.sin(yaw)
-                self._trig_of = yaw
-            c, s = self._cos, self._sin
+        else:  # _body
+            c, s = self._trig()
             sx, sy = sp.x, sp.y
             bx, by = c * sx + s * sy, -s * sx + c * sy
         refs: tuple[float | np.ndarray, float | np.ndarray, float | np.ndarray] = (bx, by, sp.z)
@@ -681,22 +673,7 @@ class Autopilot:
             if yaw == 0.0:  # body-yaw frame = world frame: the preview as it is (the MPCs copy it)
                 refs = (preview["pitch"], preview["roll"], preview["vertical"])
             else:
-                px, py = preview["pitch"], preview["roll"]
-                flat = self._flat_vals
-                if px is self._flat_px and py is self._flat_py and flat is not None:
-                    # _turned_preview's held flat case, inline
-                    x0, y0 = flat
-                    rx, ry = c * x0 + s * y0, -s * x0 + c * y0
-                    bounds = self._p_bounds
-                    mpcs = self.mpcs
-                    if not (mpcs["pitch"] is bounds[0] and mpcs["roll"] is bounds[1]):
-                        bounds = self._bounds_now()
-                    if bounds[2] < rx < bounds[3] and bounds[4] < ry < bounds[5]:
-                        refs = (rx, ry, preview["vertical"])
-                    else:
-                        refs = self._turned_preview(c, s, px, py, preview["vertical"])
-                else:
-                    refs = self._turned_preview(c, s, px, py, preview["vertical"])
+                refs = self._turned_preview(c, s, preview["pitch"], preview["roll"], preview["vertical"])
         u_model = self._u_model
         controller = self.controller
         if controller == "pd":
@@ -756,11 +733,12 @@ class Autopilot:
         return _step_result(_command(sp.t_us, theta_b, phi_b, v_fb + u_F, 0.0, u_F, False), controller, statuses,
                             (p, r))
 
-    def _bounds_now(self) -> tuple[LoopMPC, LoopMPC, float, float, float, float]:
+    def _bounds_now(self) -> tuple[LoopMPC | None, LoopMPC | None, float, float, float, float]:
         """The pitch and roll MPCs and their position bounds [m], ``(mpc_x, mpc_y, p_min_x, p_max_x, p_min_y,
-        p_max_y)``, held for the next step."""
+        p_max_y)``: those held since the last step, read again when an MPC was swapped."""
         mx, my = self.mpcs["pitch"], self.mpcs["roll"]
-        self._p_bounds = (mx, my, mx.cfg.p_min, mx.cfg.p_max, my.cfg.p_min, my.cfg.p_max)
+        if not (mx is self._p_bounds[0] and my is self._p_bounds[1]):
+            self._p_bounds = (mx, my, mx.cfg.p_min, mx.cfg.p_max, my.cfg.p_min, my.cfg.p_max)
         return self._p_bounds
 
     def _turned_preview(self, c: float, s: float, px: np.ndarray, py: np.ndarray, pz: np.ndarray
