@@ -531,7 +531,7 @@ class LoopMPC:
             if self._has_rate and self._has_pos and self._pmax_finite and self._pmin_finite:
                 self._qp_fast = (self._w, self._w_ref, self._n, self._F_q, self._qz, self._q_head, self._l, self._u,
                                  self._rate0, self._c_phi_c, self._pmax_vec, self._u_pos, self._pmin_vec, self._l_pos,
-                                 self._H_c, self._A_gen, self._sense, self._daqp_solve, cfg.p_min, cfg.p_max)
+                                 cfg.p_min, cfg.p_max)
             global _DAQP_WARM
             if not _DAQP_WARM:  # once per process: the solver's first call (its code paged in) not in a step
                 _DAQP_WARM = True
@@ -788,17 +788,7 @@ class LoopMPC:
                         np.subtract(self._pmax_vec, free, out=self._u_pos)
                     if self._pmin_finite:
                         np.subtract(self._pmin_vec, free, out=self._l_pos)
-                direct = self._direct
-                if direct is _UNBOUND:
-                    direct = self._bind_direct()
-                if direct is not None:  # daqp.solve's own C call over the same arrays (_DirectDAQP)
-                    quadprog, res, res_at, prob_at, settings_at, x = direct
-                    quadprog(res_at, prob_at, settings_at)
-                    flag = res.exitflag
-                    iters = res.iter
-                else:
-                    x, _f, flag, info = self._daqp_solve(self._H_c, q, self._A_gen, hi_b, lo_b, self._sense)
-                    iters = int(info["iterations"])
+                x, flag, iters = self._daqp_qp(q, hi_b, lo_b)
                 if flag == 1:
                     U = x
                 else:
@@ -819,8 +809,7 @@ class LoopMPC:
                     ) -> tuple[float, str, int, float, np.ndarray | None]:
         """:meth:`advance` with ``infeasible=True``, DAQP, a rate and both position bounds and a constant set
         point: the same operations in the same order, its arrays read from one tuple."""
-        (w, w_ref, n, F_q, q, q_head, lo_b, hi_b, rate0, c_phi, pmax_v, u_pos, pmin_v, l_pos, H, A, sense, solve,
-         p_min, p_max) = fast
+        (w, w_ref, n, F_q, q, q_head, lo_b, hi_b, rate0, c_phi, pmax_v, u_pos, pmin_v, l_pos, p_min, p_max) = fast
         w[:n] = x0
         w_ref.fill(min(max(ref, p_min), p_max))  # reference_vector()
         t0 = time.perf_counter()
@@ -836,17 +825,7 @@ class LoopMPC:
             free = c_phi.dot(x0)
             np.subtract(pmax_v, free, out=u_pos)
             np.subtract(pmin_v, free, out=l_pos)
-            direct = self._direct
-            if direct is _UNBOUND:
-                direct = self._bind_direct()
-            if direct is not None:  # daqp.solve's own C call over the same arrays (_DirectDAQP)
-                quadprog, res, res_at, prob_at, settings_at, x = direct
-                quadprog(res_at, prob_at, settings_at)
-                flag = res.exitflag
-                iters = res.iter
-            else:
-                x, _f, flag, info = solve(H, q, A, hi_b, lo_b, sense)
-                iters = int(info["iterations"])
+            x, flag, iters = self._daqp_qp(q, hi_b, lo_b)
             if flag == 1:
                 U = x
             else:
@@ -858,6 +837,20 @@ class LoopMPC:
         lo = max(-u_max, u_prev - du)  # the final clip, as in advance()
         hi = min(u_max, u_prev + du)
         return self._finish(U, x0, w_ref, u_prev, lo, hi, t0, iters, status)
+
+    def _daqp_qp(self, q: np.ndarray, hi_b: np.ndarray, lo_b: np.ndarray) -> tuple[np.ndarray, int, int]:
+        """DAQP on this loop's QP with gradient ``q`` and bounds ``[lo_b, hi_b]`` (its own arrays): the solution,
+        the exit flag and the iterations; through daqp.solve's own C call over the same arrays when bound
+        (:class:`_DirectDAQP`), else ``daqp.solve``."""
+        direct = self._direct
+        if direct is _UNBOUND:
+            direct = self._bind_direct()
+        if direct is not None:
+            quadprog, res, res_at, prob_at, settings_at, x = direct
+            quadprog(res_at, prob_at, settings_at)
+            return x, res.exitflag, res.iter
+        x, _f, flag, info = self._daqp_solve(self._H_c, q, self._A_gen, hi_b, lo_b, self._sense)
+        return x, flag, int(info["iterations"])
 
     def _finish(self, U: np.ndarray | None, x0: np.ndarray, rvec: np.ndarray, u_prev: float, lo: float, hi: float,
                 t0: float, iters: int, status: str) -> tuple[float, str, int, float, np.ndarray | None]:
