@@ -9,17 +9,14 @@ times are the loop's clock, compared with each other only (never against the wal
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import pytest
-from test_tags_covered import LostMocap, _free_udp_port
+from test_tags_covered import fly_losing_position
 
-from flightctl.fly import run_fly
 from flightctl.runtime.flight import read_flight_config
-from sitl.server import ArdroneServer
 
 COVER = (5.0, 30.0)  # [s after the take-off], [s]: from inside the hover to past the touch-down
 MISSION = '[mission]\nname = "lost"\n[[leg]]\nx = 0.25\ny = 0.25\nz = 1.0\nhold_s = 15.0\n'
@@ -28,33 +25,7 @@ SLACK = 0.05  # [s] the periods between the fusion's dropout, its event and the 
 
 
 def _fly(d: Path, source: str) -> dict[str, Any]:
-    d.mkdir(parents=True, exist_ok=True)
-    m = d / "m.toml"
-    m.write_text(MISSION)
-    ref: dict[str, ArdroneServer] = {}
-    kw: dict[str, Any]
-    if source == "tags":
-        kw = {"video": True, "video_port": 0, "video_faults": f"cover={COVER[0]}:{COVER[1]}:bottom"}
-    else:
-        port = _free_udp_port()
-        kw = {"mocap": LostMocap(f"udpout:127.0.0.1:{port}", ref, ((COVER[0], COVER[1], "bottom"),), rate=100.0,
-                                 noise=0.002, latency=0.02, seed=3)}
-    srv = ArdroneServer(host="127.0.0.1", at_port=0, navdata_port=0, seed=1, velocity_bias=(0.05, -0.03), **kw)
-    ref["srv"] = srv
-    srv.start()
-    t0 = time.monotonic()
-    try:
-        uri = f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}"
-        if source == "tags":
-            uri += f"&video_port={srv.video_address[1]}"
-            position = "tags://bottom"
-        else:
-            position = f"mavlink://udpin:127.0.0.1:{port}"
-        doc = run_fly(uri, m, flight_cfg=CFG, install_signals=False, max_duration=30.0, position=position)
-    finally:
-        srv.stop(timeout=3)
-    assert time.monotonic() - t0 < 80.0
-    return doc
+    return fly_losing_position(d, source, f"cover={COVER[0]}:{COVER[1]}:bottom", MISSION, CFG, 30.0)[0]
 
 
 def _t(doc: dict[str, Any], kind: str, text: str) -> list[float]:

@@ -64,20 +64,24 @@ def _free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _fly(d: Path, source: str) -> dict[str, Any]:
+def fly_losing_position(d: Path, source: str, cover: str, mission: str, cfg: Any, max_duration: float,
+                        log: bool = False) -> tuple[dict[str, Any], ArdroneServer]:
+    """``fly`` over the SITL drone on 127.0.0.1 with ``--position tags://bottom`` (``source`` "tags": its bottom
+    camera covered as the ``cover`` video fault says) or a mocap over ``mavlink://`` (``source`` "mocap": lost over
+    the same windows); ``log``: the flight's and the SITL's truth log in ``d`` (flight.mcap, truth.mcap). Returns
+    the flight's JSON and the (stopped) SITL."""
     d.mkdir(parents=True, exist_ok=True)
     m = d / "m.toml"
-    m.write_text(MISSION)
-    kw: dict[str, Any] = {}
+    m.write_text(mission)
+    kw: dict[str, Any] = {"truth_log": d / "truth.mcap"} if log else {}
     ref: dict[str, ArdroneServer] = {}
     if source == "tags":
-        kw = {"video": True, "video_port": 0, "video_faults": COVER}
+        kw.update(video=True, video_port=0, video_faults=cover)
     else:
         port = _free_udp_port()
-        kw = {"mocap": LostMocap(f"udpout:127.0.0.1:{port}", ref, VideoFaults.parse(COVER).cover, rate=100.0,
-                                 noise=0.002, latency=0.02, seed=3)}
-    srv = ArdroneServer(host="127.0.0.1", at_port=0, navdata_port=0, seed=1, truth_log=d / "truth.mcap",
-                        velocity_bias=BIAS, **kw)
+        kw["mocap"] = LostMocap(f"udpout:127.0.0.1:{port}", ref, VideoFaults.parse(cover).cover, rate=100.0,
+                                noise=0.002, latency=0.02, seed=3)
+    srv = ArdroneServer(host="127.0.0.1", at_port=0, navdata_port=0, seed=1, velocity_bias=BIAS, **kw)
     ref["srv"] = srv
     srv.start()
     t0 = time.monotonic()
@@ -88,11 +92,16 @@ def _fly(d: Path, source: str) -> dict[str, Any]:
             position = "tags://bottom"
         else:
             position = f"mavlink://udpin:127.0.0.1:{port}"
-        doc = run_fly(uri, m, flight_cfg=CFG, install_signals=False, max_duration=40.0, log=d / "flight.mcap",
-                      position=position)
+        doc = run_fly(uri, m, flight_cfg=cfg, install_signals=False, max_duration=max_duration,
+                      log=d / "flight.mcap" if log else None, position=position)
     finally:
         srv.stop(timeout=3)
     assert time.monotonic() - t0 < 80.0
+    return doc, srv
+
+
+def _fly(d: Path, source: str) -> dict[str, Any]:
+    doc, srv = fly_losing_position(d, source, COVER, MISSION, CFG, 40.0, log=True)
     return {"doc": doc, "video": dict(srv.video.stats) if srv.video is not None else None,
             "errors": _errors(d / "flight.mcap", d / "truth.mcap")}
 
