@@ -82,7 +82,6 @@ _RECV_S = 0.05
 _MAX_DATAGRAM = 65535
 _yield = getattr(os, "sched_yield", lambda: None)
 _DONTWAIT: int = getattr(socket, "MSG_DONTWAIT", 0)
-_EVENTS = hil.EVT_TAKEOFF | hil.EVT_LAND | hil.EVT_EMERGENCY
 # the linear-plant options flightctl.sim.build drops for the 6-DOF plant (physics gives them there)
 _LINEAR_ONLY = ("crosscoupling", "attitude_tau", "yaw_tau", "c_gamma", "pole_shift")
 
@@ -141,12 +140,8 @@ class _Session:
 
     def advance(self, t_usec: int, controls: Sequence[float], flags: int, codec: Any) -> bytes:
         """The step at ``t_usec`` (the plant's time): its events, one period of the plant, the reply."""
-        if flags & _EVENTS:
-            self.events(flags)
-        if self.flying and not self.landing:  # the usual case of step(), without its call
-            self.plant.step(controls[0], controls[1], controls[2], controls[3], self.period)
-        else:
-            self.step(controls)
+        self.events(flags)
+        self.step(controls)
         self.prev_t_us = t_usec
         return self.observe(codec)
 
