@@ -378,7 +378,7 @@ class FlightSession:
         if self.source is not None and self.autopilot.fusion is not None:
             sup.position_check = _position_check(self.source, self.autopilot,
                                                  on_ground=lambda: sup.state == FlightState.LANDED)
-            sup.position_estimate = self.autopilot.fused_position  # where a lost source holds
+            sup.position_estimate = _fused_position(self.autopilot)  # where the vehicle is (holds, fence, mission)
             self.autopilot.fusion.clock = clk.now  # the fusion's history in the loop's time (a stall too)
             self.source.add_heading_listener(self.autopilot.set_heading_fixes)  # the source's yaw: the heading
         return loop
@@ -566,6 +566,16 @@ def _make_link(req: FlyRequest, T: float, video: str | None = None) -> tuple[Tra
 
 POSITION_HEALTH_EVENT_S = 5.0
 """How often the position source's health is written as a ``position_health`` event [s]."""
+
+
+def _fused_position(autopilot: Autopilot) -> Callable[[], tuple[float, float, float] | None]:
+    """The supervisor's ``position_estimate``: the autopilot's fused position once its estimate has started (the
+    first controlled period), None before (the ground station's telemetry reports the same)."""
+
+    def fused() -> tuple[float, float, float] | None:
+        return autopilot.fused_position() if autopilot.initialized else None
+
+    return fused
 
 
 def _feed_position(source: Any, autopilot: Autopilot, loop: Loop, state: dict[str, float]) -> int:

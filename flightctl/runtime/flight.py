@@ -575,8 +575,9 @@ class FlightSupervisor(Reference):
         # set by fly each period with --position (the rows act on them)
         self.position_fixes = 0  # the position fixes the source delivered so far
         self.dead_reckoning = False  # the position fusion is dead reckoning (PositionFusion.in_dropout)
-        self.position_estimate: Callable[[], tuple[float, float, float]] | None = None
-        """With ``--position``: the fused (while dead reckoning: dead-reckoned) position, where a loss holds."""
+        self.position_estimate: Callable[[], tuple[float, float, float] | None] | None = None
+        """With ``--position``: the fused (while dead reckoning: dead-reckoned) position [m], None until the
+        estimate has started: where the vehicle is for the holds, the geofence and the mission (:meth:`here`)."""
         self._loop: Loop | None = None
         self._fallbacks_in_row = 0
         self._link_hover = False
@@ -805,7 +806,7 @@ class FlightSupervisor(Reference):
         self.mission.t0 = t
         if isinstance(self.mission, PlanReference):
             m = self.last_meas
-            pos = m.position if m is not None else (0.0, 0.0, self.takeoff_alt)
+            pos = self.here(m) if m is not None else (0.0, 0.0, self.takeoff_alt)
             yaw = self.hold.yaw if self.hold is not None else (m.attitude[2] if m is not None else 0.0)
             self.mission.start(t, pos, yaw)
         self._mission_started = True
@@ -878,7 +879,7 @@ class FlightSupervisor(Reference):
         if index is None:
             return self._refused("Set current item", f"no item {seq}")
         m = self.last_meas
-        plan.set_current(index, t, m.position if m is not None else (0.0, 0.0, self.takeoff_alt))
+        plan.set_current(index, t, self.here(m) if m is not None else (0.0, 0.0, self.takeoff_alt))
         self._event("mission", f"current item {seq}")
         return ""
 
@@ -913,6 +914,16 @@ class FlightSupervisor(Reference):
         self._offboard_lost_since = None
         return ""
 
+    def here(self, m: VehicleState) -> tuple[float, float, float]:
+        """Where the vehicle is [m], in the frame of its setpoints, its geofence and its mission: with a position
+        source (``--position``) the fused estimate (dead-reckoned through a dropout), else, and until that
+        estimate has started, ``m``'s position (the link's: on the AR.Drone its odometry from the take-off)."""
+        if self.position_estimate is not None:
+            p = self.position_estimate()
+            if p is not None:
+                return p
+        return m.position
+
     def gcs_hold(self, t: float, why: str) -> None:
         """Hold where the vehicle can stop (offboard loss, a loiter request, a ground-station loss)."""
         m = self.last_meas
@@ -921,7 +932,7 @@ class FlightSupervisor(Reference):
         if m is not None and self.state == FlightState.HOVERING:
             # where it can stop (braking at FENCE_DECEL), not where the request found it: no overshoot
             # and return; inside the geofence
-            (px, py, pz), (vx, vy, _) = m.position, m.velocity
+            (px, py, pz), (vx, vy, _) = self.here(m), m.velocity
             stop = Setpoint(round(t * 1e6), px + vx * abs(vx) / (2.0 * FENCE_DECEL),
                             py + vy * abs(vy) / (2.0 * FENCE_DECEL), max(pz, 0.3), m.attitude[2])
             self.hold = self._fenced(stop)
@@ -961,7 +972,8 @@ class FlightSupervisor(Reference):
         if not fence.enabled:
             self._fence_breach = None
             return
-        self._fence_breach = fence.breach(m.position) or fence.predicted_breach(m.position, m.velocity, FENCE_DECEL)
+        here = self.here(m)
+        self._fence_breach = fence.breach(here) or fence.predicted_breach(here, m.velocity, FENCE_DECEL)
         if self._fence_breach is not None:
             self._fence_clear_since = t
         elif self._fence_told and t - self._fence_clear_since >= FENCE_CLEAR_S:
@@ -1082,7 +1094,7 @@ class FlightSupervisor(Reference):
         m = self.last_meas
         assert m is not None  # a breach is seen in a vehicle state
         self._fence_told = True
-        p, _ = self.geofence.limit(m.position, FENCE_MARGIN)
+        p, _ = self.geofence.limit(self.here(m), FENCE_MARGIN)
         self.hold = Setpoint(round(t * 1e6), p[0], p[1], max(p[2], 0.3), m.attitude[2])
         self.offboard = False
         self._offboard_lost_since = None
@@ -1121,7 +1133,7 @@ class FlightSupervisor(Reference):
         self._mission_started = True
         m = self.last_meas
         if m is not None:
-            px, py, pz = self.position_estimate() if self.position_estimate is not None else m.position
+            px, py, pz = self.here(m)
             vx, vy, _ = m.velocity
             # taking off: the climb goes on to the take-off altitude (the altimeter is the vehicle's own)
             z = self.takeoff_alt if self.state == FlightState.TAKING_OFF else max(pz, 0.3)
@@ -1137,7 +1149,7 @@ class FlightSupervisor(Reference):
         self._position_lost_acted = False
         m = self.last_meas
         if self.position_estimate is not None and m is not None and self.hold is not None:
-            px, py, _ = self.position_estimate()
+            px, py, _ = self.here(m)
             self.hold = self._fenced(Setpoint(round(t * 1e6), px, py, self.hold.z, self.hold.yaw))
 
     def _do_flag_streak(self, t: float, why: str) -> None:
@@ -1149,7 +1161,8 @@ class FlightSupervisor(Reference):
     def _do_hold_here(self, t: float, why: str) -> None:
         m = self.last_meas
         assert m is not None  # AIRBORNE needs a vehicle state
-        self.hold = Setpoint(round(t * 1e6), m.position[0], m.position[1], self.takeoff_alt)
+        px, py, _ = self.here(m)
+        self.hold = Setpoint(round(t * 1e6), px, py, self.takeoff_alt)
         self.transition(t, FlightState.HOVERING, why)
 
     def _do_climb(self, t: float, why: str) -> None:
@@ -1161,7 +1174,7 @@ class FlightSupervisor(Reference):
     def _do_advance_mission(self, t: float, why: str) -> None:
         m = self.last_meas
         if isinstance(self.mission, PlanReference) and m is not None:
-            self.mission.update(t, m.position, m.velocity)
+            self.mission.update(t, self.here(m), m.velocity)
 
     def _do_hold_mission_end(self, t: float, why: str) -> None:
         assert self.mission is not None

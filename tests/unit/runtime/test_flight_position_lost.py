@@ -10,6 +10,7 @@ Fixes that come back during the hold cancel the landing and the hold goes on; th
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
@@ -47,6 +48,7 @@ class Flight:
     fixes_at: Callable[[float], bool]
     cfg: FlightConfig = FlightConfig()
     gcs_mode: bool = False
+    odometry_x: float = 0.1  # [m] the link's (odometry) x while airborne
 
     def __post_init__(self) -> None:
         mission = None if self.gcs_mode else load_mission("square")
@@ -64,7 +66,8 @@ class Flight:
         if s in (S.LANDED, S.EMERGENCY) or (s == S.LANDING and self.t - self.sup.state_since > LAND_S):
             return VehicleState(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), battery_pct=80.0, landed=True, flying=False)
         z = min(1.0, 0.5 * (self.t - self.sup.state_since)) if s == S.TAKING_OFF else 1.0
-        return VehicleState(0, (0.1, 0.2, z), (0.0, 0.0, 0.0), battery_pct=80.0, landed=False, flying=True)
+        return VehicleState(0, (self.odometry_x, 0.2, z), (0.0, 0.0, 0.0), battery_pct=80.0, landed=False,
+                           flying=True)
 
     def fly_until(self, t_end: float) -> None:
         sup = self.sup
@@ -209,3 +212,80 @@ def test_a_ground_station_may_fly_the_mission_again_once_the_fixes_are_back() ->
     f.fly_until(9.0)
     assert sup.state == S.HOVERING  # back, still holding
     assert sup.gcs_start_mission(9.0) == "" and sup.state == S.MISSION
+
+
+# ---- the supervisor's positions with a source: the fused estimate, not the link's odometry ------------------
+# The link's position is the drone's odometry (the navdata velocity integrated from the take-off point); the
+# fused estimate is where the fixes put it, in the frame the setpoints, the ground station's map and the
+# geofence are in. Here the two are metres apart (a tag map whose origin is not the take-off point).
+
+def _fused(f: Flight, estimate: list[float]) -> None:
+    f.sup.position_estimate = lambda: (estimate[0], estimate[1], estimate[2])
+
+
+def test_an_uploaded_mission_flies_from_and_arrives_at_the_fused_position() -> None:
+    from flightctl.runtime.plan import PlanReference, PlanStep, StepKind
+
+    estimate = [2.0, -1.0, 1.0]  # the odometry says (0.1, 0.2, 1.0)
+    f = Flight(lambda t: t >= 1.0, gcs_mode=True)
+    _fused(f, estimate)
+    sup = f.sup
+    f.fly_until(0.05)
+    assert sup.gcs_arm(f.t, True) == ""
+    sup.gcs_set_mission(f.t, PlanReference("uploaded", (PlanStep(0, StepKind.SPEED, speed=0.5),
+                                                          PlanStep(1, StepKind.WAYPOINT, 2.5, -1.0, 1.0),
+                                                          PlanStep(2, StepKind.WAYPOINT, 2.5, 0.0, 1.0))))
+    assert sup.gcs_start_mission(f.t) == ""
+    while sup.state != S.MISSION and f.t < 5.0:
+        f.fly_until(f.t + PERIOD)
+    assert sup.state == S.MISSION, f.loop.events
+    # the carrot (0.5 m/s) starts where the vehicle is by the fixes: no lunge towards the odometry's point
+    sp = sup.at(f.t)
+    assert math.hypot(sp.x - 2.0, sp.y + 1.0) < 0.1, sp
+    # the first waypoint is reached when the fused position is there, whatever the odometry says
+    estimate[0] = 2.5
+    f.fly_until(8.0)
+    assert isinstance(sup.mission, PlanReference) and sup.mission.current_seq == 2, f.loop.events
+    sp = sup.at(f.t)
+    assert sp.x == pytest.approx(2.5) and -1.0 < sp.y <= 0.0  # on the way to the second one from the first
+
+
+def test_a_ground_station_hold_holds_at_the_fused_position() -> None:
+    estimate = [1.5, -0.5, 1.0]
+    f = Flight(lambda t: t >= 1.0)
+    _fused(f, estimate)
+    f.fly_until(6.0)
+    assert f.sup.state == S.MISSION, f.loop.events
+    f.sup.gcs_hold(f.t, "mode LOITER")
+    assert f.sup.state == S.HOVERING
+    held = f.sup.at(f.t)
+    assert (held.x, held.y, held.z) == pytest.approx((1.5, -0.5, 1.0))
+
+
+def test_the_geofence_watches_the_fused_position() -> None:
+    # the fixes put the vehicle past the 3 m fence while its odometry says 0.2 m from home: held inside
+    estimate = [0.1, 0.2, 1.0]
+    f = Flight(lambda t: t >= 1.0)
+    _fused(f, estimate)
+    f.fly_until(6.0)
+    assert f.sup.failsafes == []
+    estimate[0] = 3.4
+    f.fly_until(6.5)
+    assert f.sup.failsafes == ["geofence_hold"], f.loop.events
+    held = f.sup.at(f.t)
+    assert 2.0 < held.x < 3.0 and held.y == pytest.approx(0.2, abs=0.05)
+    # and odometry that drifted past the fence does not trip it while the fixes say the vehicle is inside
+    g = Flight(lambda t: t >= 1.0)
+    _fused(g, [0.1, 0.2, 1.0])
+    g.odometry_x = 3.4
+    g.fly_until(8.0)
+    assert g.sup.failsafes == [], g.loop.events
+
+
+def test_before_the_estimate_starts_the_link_position_counts() -> None:
+    f = Flight(lambda t: t >= 1.0)
+    f.sup.position_estimate = lambda: None  # the autopilot's estimate not started yet
+    f.fly_until(6.0)
+    f.sup.gcs_hold(f.t, "mode LOITER")
+    held = f.sup.at(f.t)
+    assert (held.x, held.y) == pytest.approx((0.1, 0.2))
