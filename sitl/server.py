@@ -263,6 +263,9 @@ class ArdroneServer(ThreadedServer):
         The :class:`sitl.camera.render.Scene` to render (default: ``tags.toml`` in the room of ``sitl.toml``
         ``[video]``); ``video_cameras`` the camera models (default ``cameras.toml``); ``video_gop`` frames
         between IDRs (default ``[video]`` ``gop``, 30).
+    sitl_config:
+        The ``sitl.toml`` whose ``[video]`` table gives the room and the GOP (the command line's ``--sitl``;
+        default the user's or the shipped one, :func:`sitl.config.config_path`).
     video_latency:
         [s] the camera's delay: each frame is sent this long after its pose (0, the default: as soon as it is
         rendered and encoded, about 5 ms; the AR.Drone 2.0's is about 0.075 s, what ``tags://bottom`` assumes).
@@ -290,6 +293,7 @@ class ArdroneServer(ThreadedServer):
         video_cameras: dict[str, CameraModel] | None = None,
         video_gop: int | None = None,
         video_latency: float = 0.0,
+        sitl_config: str | Path | None = None,
     ) -> None:
         if plant not in PLANTS:
             raise ValueError(f"plant {plant!r} not one of {PLANTS}")
@@ -358,7 +362,7 @@ class ArdroneServer(ThreadedServer):
         self.video: VideoServer | None = None
         """The video port (None without ``video``); its ``stats`` count frames and clients."""
         if video:
-            opts = video_options()
+            opts = video_options(sitl_config)
             if video_scene is None:
                 room = Room.centred(tuple(opts.get("room_size", (8.0, 8.0, 3.0))),  # type: ignore[arg-type]
                                     tuple(opts.get("room_centre", (0.75, 0.75))))  # type: ignore[arg-type]
@@ -775,7 +779,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                plant=args.plant, impair=impair, truth_log=args.truth_log, velocity_bias=bias,
                                mocap=mocap, video=args.video, video_port=video_port, video_faults=faults,
                                video_latency=args.video_latency if args.video_latency is not None else float(
-                                   video_options(args.sitl).get("latency", VIDEO_LATENCY_S)))
+                                   video_options(args.sitl).get("latency", VIDEO_LATENCY_S)),
+                               sitl_config=args.sitl)
     except (ValueError, OSError) as exc:  # a bad cameras.toml / tags.toml: one line naming file and key
         print(f"sitl: {exc}", file=sys.stderr)
         return 2
