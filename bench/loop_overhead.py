@@ -1,6 +1,6 @@
 """Where an in-process sim's step goes beside the controller, JSON on stdout.
 
-Two measurements in one process, after one warm-up flight:
+Three measurements in one process, after one warm-up flight:
 
 * ``sim``: ``flightctl.sim.run_sim("setpoints", controller="hybrid", duration=15)`` (linear plant, in
   process), best of ``--repeats`` by wall time per step: the wall time per step, the estimate + control
@@ -9,7 +9,11 @@ Two measurements in one process, after one warm-up flight:
   the reference and its preview) and ``other_us``: the rest of the step (the link's ``truth()``, the loop's
   bookkeeping, the trace, the run's set-up and metrics spread over its steps);
 * ``loop_only``: the same :class:`flightctl.runtime.loop.Loop` over a link and an autopilot that do nothing
-  (they hand back the values of one real step), with and without the sim's trace: the loop's own cost a step.
+  (they hand back the values of one real step), with and without the sim's trace: the loop's own cost a step;
+* ``free_plant``: the ``sim`` flight's loop, autopilot, reference and trace as ``run_sim`` builds them, over
+  ``inproc://`` on a plant that hands back, read by read, the values the real plant gave in a recorded flight
+  of the same scenario and seed (its step only moves the time): the same states reach the same controller,
+  so this is the ``sim`` ratio with a plant that costs nothing (the ratio's floor for this loop and link).
 
     python bench/loop_overhead.py [--repeats 5] [--steps 20000]
 """
@@ -124,6 +128,12 @@ def _loop_only(steps: int, repeats: int) -> dict[str, float]:
     return out
 
 
+def _free_plant(repeats: int, duration: float = 15.0) -> dict[str, float]:
+    from flightctl.bench.loop import free_plant
+
+    return {k: round(v, 2) for k, v in free_plant(duration, repeats).items()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=5)
@@ -132,7 +142,8 @@ def main() -> None:
     single_threaded_blas()  # as the flightctl command line does
     doc = {"date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
            "load_average": [round(x, 2) for x in os.getloadavg()],
-           "sim": _sim(args.repeats), "loop_only": _loop_only(args.steps, args.repeats)}
+           "sim": _sim(args.repeats), "loop_only": _loop_only(args.steps, args.repeats),
+           "free_plant": _free_plant(args.repeats)}
     print(json.dumps(doc, indent=1))
 
 

@@ -26,6 +26,10 @@ NAMED_RATIOS: dict[str, tuple[str, str]] = {
     "nonlinear_over_linear_sim": ("closed-loop sim speed, nonlinear plant / linear plant", ">= 0.8"),
     "step_over_explicit": ("hybrid_step_daqp p50 / explicit_gain p50", "<= 3"),
     "step_p99_over_p50": ("hybrid_step_daqp p99 / its p50", "<= 3"),
+    "sim_step_over_compute_free_plant": ("`sim_step_over_compute` on a plant that costs nothing (a recorded flight's "
+                                         "reads replayed)", "- (the best the first ratio can be)"),
+    "replayed_over_inproc": ("`lockstep_over_inproc` with a SITL that costs nothing (its recorded answers "
+                             "replayed)", "- (the best the second ratio can be)"),
 }
 """The ratios the performance page shows: name -> (what, target)."""
 

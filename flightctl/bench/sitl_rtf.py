@@ -18,6 +18,11 @@ lookup cells they visit, start-up costs that a one-repeat ``quick`` run would ot
   them on two CPUs to compare code);
 * ``sitl_link_only``: the same link stepped with a constant command and no controller: the floor the
   link and the SITL process set;
+* ``sitl_replayed``: the ``sitl_udp`` flight against a server process (placed as the SITL is) that answers
+  each datagram with the SITL's answer to it in a recorded flight (no decode, no plant, no encode: a
+  ``recvfrom`` and a ``sendto``, polling as the SITL does): the same states reach the same controller
+  (``same_metrics`` says so), so ``ratios["replayed_over_inproc"]`` is ``lockstep_over_inproc`` with a SITL
+  that costs nothing: the floor the client and the wire set;
 * ``profile_us`` (per step, p50): ``client_encode`` (HIL_ACTUATOR_CONTROLS + float64 companion),
   ``client_decode`` (the state reply read into flat values, as the link reads it:
   ``protocols.hil.decode_reply_values``; ``client_decode_general``: the same through ``hil.decode``),
@@ -148,6 +153,77 @@ def _link_only(uri: str, sim_s: float) -> tuple[float, np.ndarray]:
     return sim_s / wall, rt * 1e6
 
 
+def _recorded_exchange(sim_s: float) -> list[tuple[bytes, bytes]]:
+    """(datagram, answer) of every exchange of one ``sitl_udp`` flight, in order (a lockstep server in this
+    process, which is slower but answers the same)."""
+    from sitl.lockstep import LockstepServer
+
+    pairs: list[tuple[bytes, bytes]] = []
+    srv = LockstepServer(host="127.0.0.1", port=0)
+    handle = srv.handle
+
+    def keep(data: bytes, addr: Any) -> bytes | None:
+        reply = handle(data, addr)
+        if reply:
+            pairs.append((data, reply))
+        return reply
+
+    srv.handle = keep  # type: ignore[method-assign]
+    srv.start()
+    try:
+        _sim(srv.uri, sim_s, 1)
+    finally:
+        srv.stop()
+    return pairs
+
+
+def _replay_server(sock: socket.socket, pairs: list[tuple[bytes, bytes]], cpu: int | None) -> None:
+    """The replaying server's process: each datagram gets the next recorded answer (the first datagram of the
+    flight, its setup, starts the answers over), polled for without a pause (``sched_yield`` between polls,
+    as the SITL polls); ends on an empty datagram."""
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})
+    sock.setblocking(False)
+    first = pairs[0][0]
+    answers = [a for _, a in pairs]
+    n = len(answers)
+    i = 0
+    while True:
+        try:
+            data, addr = sock.recvfrom(65535)
+        except BlockingIOError:
+            os.sched_yield()
+            continue
+        if not data:
+            return
+        if data == first:
+            i = 0
+        sock.sendto(answers[i % n], addr)
+        i += 1
+
+
+def _replayed(sim_s: float, repeats: int, cpu: int | None) -> tuple[float, Any]:
+    """Best RTF of ``repeats`` ``sitl_udp`` flights against a replaying server (module doc), and the last run."""
+    import multiprocessing
+
+    pairs = _recorded_exchange(sim_s)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    proc = multiprocessing.get_context("fork").Process(target=_replay_server, args=(sock, pairs, cpu), daemon=True)
+    proc.start()
+    try:
+        return _sim(f"sitl://127.0.0.1:{port}", sim_s, repeats)
+    finally:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(b"", ("127.0.0.1", port))
+        proc.join(5)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(5)
+        sock.close()
+
+
 def _codec_profile(n: int) -> dict[str, float]:
     from protocols import hil
     from protocols.mavlink import new_codec
@@ -174,6 +250,10 @@ def _codec_profile(n: int) -> dict[str, float]:
         enc[k], hdl[k], dec[k], gen[k] = b - a, c - b, d - c, e - d
     return {"client_encode": float(np.median(enc) * 1e6), "server_handle": float(np.median(hdl) * 1e6),
             "client_decode": float(np.median(dec) * 1e6), "client_decode_general": float(np.median(gen) * 1e6)}
+
+
+def _metrics(run: Any) -> str:
+    return json.dumps(run.result["metrics"], sort_keys=True)
 
 
 def _pin_apart() -> tuple[int, int] | None:
@@ -208,13 +288,14 @@ def _run(quick: bool, apart: tuple[int, int] | None) -> dict[str, Any]:
         assert sitl.proc is not None
         r_udp, run_udp = _sim(sitl.uri, sim_s, repeats, sitl.proc.pid, cpus)
         r_link, rt = _link_only(sitl.uri, sim_s)
+    r_replay, run_replay = _replayed(sim_s, repeats, apart[1] if apart else None)
     prof = _codec_profile(500 if quick else 2000)
     st = run_udp.loop.stats
     prof.update({"round_trip": float(np.median(rt)), "round_trip_p99": float(np.percentile(rt, 99)),
                  "controller": st.compute_us.quantile(50),  # estimate + control
                  "loop_send_sitl": st.stage_us["send"].quantile(50),
                  "loop_send_inproc": run_in.loop.stats.stage_us["send"].quantile(50)})
-    same = json.dumps(run_udp.result["metrics"], sort_keys=True) == json.dumps(run_in.result["metrics"], sort_keys=True)
+    same = _metrics(run_udp) == _metrics(run_in)
     return {
         "cases": {
             "sitl_udp": {"rtf": round(r_udp, 2), "scenario": SCENARIO, "plant": "linear", "controller": "hybrid",
@@ -228,12 +309,15 @@ def _run(quick: bool, apart: tuple[int, int] | None) -> dict[str, Any]:
             "inproc": {"rtf": round(r_in, 2), "scenario": SCENARIO, "plant": "linear", "controller": "hybrid",
                        "sim_s": sim_s},
             "sitl_link_only": {"rtf": round(r_link, 2), "sim_s": sim_s, "controller": None},
+            "sitl_replayed": {"rtf": round(r_replay, 2), "sim_s": sim_s,
+                              "same_metrics": _metrics(run_replay) == _metrics(run_udp),
+                              "server": "the recorded answers, replayed (no plant, no codec)"},
             "same_metrics": same,
         },
         "profile_us": {k: round(v, 1) for k, v in prof.items()},
         "target": {"sitl_udp_rtf": 50.0, "goal": 100.0},
         "ratios": {"sitl_udp_rtf": round(r_udp, 2), "inproc_rtf": round(r_in, 2),
                    "sitl_over_inproc": round(r_udp / r_in, 3), "lockstep_over_inproc": round(r_udp / r_in, 3),
-                   "sitl_link_only_rtf": round(r_link, 2)},
+                   "sitl_link_only_rtf": round(r_link, 2), "replayed_over_inproc": round(r_replay / r_in, 3)},
     }
 
