@@ -7,6 +7,9 @@ Import as ``from helpers import wait_until`` (pytest puts ``tests/`` on the path
 from __future__ import annotations
 
 import contextlib
+import signal
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Iterator
 from typing import Any, TypeVar
@@ -53,6 +56,24 @@ def sitl_drone(seed: int = 1, **options: Any) -> Iterator[ArdroneServer]:
         yield srv
     finally:
         srv.stop(timeout=3)
+
+
+@contextlib.contextmanager
+def sitl_drone_process(*args: str) -> Iterator[tuple[subprocess.Popen[str], str]]:
+    """``python -m sitl.server --ardrone --host 127.0.0.1 ARGS`` in a child process, with the first line it writes
+    (its ports); asked to stop (SIGTERM) after the ``with`` block, which then checks that it exited cleanly
+    (killed after 5 s otherwise)."""
+    p = subprocess.Popen([sys.executable, "-m", "sitl.server", "--ardrone", "--host", "127.0.0.1", *args],
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stderr is not None
+        yield p, p.stderr.readline()
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=5) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(5)
 
 
 def ardrone_uri(srv: ArdroneServer, tail: str = "") -> str:

@@ -4,17 +4,13 @@ Every server binds ephemeral ports on 127.0.0.1 and is stopped in a fixture/fina
 sent to the real drone's address.
 """
 
-import os
-import signal
 import socket
 import struct
-import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
 
 import pytest
-from helpers import ardrone_uri, wait_until
+from helpers import ardrone_uri, sitl_drone_process, wait_until
 
 from flightctl.links.ardrone import ArdroneTransport
 from flightctl.messages import Command, VehicleState
@@ -311,35 +307,9 @@ def _free_port() -> int:
 
 def test_server_main_runs_and_exits_cleanly_on_sigterm():
     at, navp = _free_port(), _free_port()
-    env = dict(os.environ)
-    p = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "sitl.server",
-            "--ardrone",
-            "--host",
-            "127.0.0.1",
-            "--at-port",
-            str(at),
-            "--navdata-port",
-            str(navp),
-        ],
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-    try:
-        assert p.stderr is not None
-        line = p.stderr.readline()
+    with sitl_drone_process("--at-port", str(at), "--navdata-port", str(navp)) as (_, line):
         assert "AR.Drone" in line, line
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             s.settimeout(2.0)
             s.sendto(struct.pack("<i", 1), ("127.0.0.1", navp))
             assert decode_navdata(s.recv(4096)).bootstrap
-        p.send_signal(signal.SIGTERM)
-        assert p.wait(timeout=5) == 0
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait(5)

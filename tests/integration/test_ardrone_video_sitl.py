@@ -9,12 +9,13 @@ Every server binds ephemeral ports on 127.0.0.1 and is stopped after its test; w
 from __future__ import annotations
 
 import contextlib
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-from helpers import ardrone_uri, run_until
+from helpers import ardrone_uri, run_until, sitl_drone_process
 
 from flightctl.config import ConfigError
 from flightctl.fly import run_fly
@@ -131,39 +132,21 @@ def test_tags_bottom_with_video_front_is_refused() -> None:
         run_fly("inproc://", None, video="front", position="tags://bottom", install_signals=False, max_duration=1.0)
 
 
-def test_the_command_lines_sitl_file_sets_the_video_gop() -> None:
+def test_the_command_lines_sitl_file_sets_the_video_gop(tmp_path: Path) -> None:
     # `python -m sitl.server --sitl FILE --video`: FILE's [video] table (gop 5 here) is the stream's, not the
     # shipped sitl.toml's (30)
-    import re
-    import signal
-    import subprocess
-    import sys
-    import tempfile
-
-    with tempfile.TemporaryDirectory() as d:
-        cfg = Path(d) / "sitl.toml"
-        cfg.write_text("[video]\ngop = 5\n")
-        p = subprocess.Popen([sys.executable, "-m", "sitl.server", "--ardrone", "--host", "127.0.0.1",
-                              "--at-port", "0", "--navdata-port", "0", "--video", "--video-port", "0",
-                              "--sitl", str(cfg)], stderr=subprocess.PIPE, text=True)
-        try:
-            assert p.stderr is not None
-            line = p.stderr.readline()
-            ports = re.search(r"AT (\d+) navdata (\d+).*video on TCP (\d+)", line)
-            assert ports is not None, line
-            at, nav, video = ports.groups()
-            uri = f"ardrone://127.0.0.1?at={at}&navdata={nav}&video=bottom&video_port={video}"
-            with ArdroneTransport(uri) as lk:
-                assert lk.video is not None
-                sub = lk.video.subscribe(maxlen=500)
-                keep_link_alive(lk, lambda: (lk.health().video or {}).get("frames", 0) >= 16, "16 frames")
-                frames: list[CameraFrame] = sub.drain()
-            keys = [f.number for f in frames if f.keyframe]
-            assert len(keys) >= 2, [(f.number, f.keyframe) for f in frames]
-            assert {b - a for a, b in zip(keys, keys[1:], strict=False)} == {5}, keys
-            p.send_signal(signal.SIGTERM)
-            assert p.wait(timeout=5) == 0
-        finally:
-            if p.poll() is None:
-                p.kill()
-                p.wait(5)
+    cfg = tmp_path / "sitl.toml"
+    cfg.write_text("[video]\ngop = 5\n")
+    with sitl_drone_process("--at-port", "0", "--navdata-port", "0", "--video", "--video-port", "0",
+                            "--sitl", str(cfg)) as (_, line):
+        ports = re.search(r"AT (\d+) navdata (\d+).*video on TCP (\d+)", line)
+        assert ports is not None, line
+        at, nav, video = ports.groups()
+        with ArdroneTransport(f"ardrone://127.0.0.1?at={at}&navdata={nav}&video=bottom&video_port={video}") as lk:
+            assert lk.video is not None
+            sub = lk.video.subscribe(maxlen=500)
+            keep_link_alive(lk, lambda: (lk.health().video or {}).get("frames", 0) >= 16, "16 frames")
+            frames: list[CameraFrame] = sub.drain()
+    keys = [f.number for f in frames if f.keyframe]
+    assert len(keys) >= 2, [(f.number, f.keyframe) for f in frames]
+    assert {b - a for a, b in zip(keys, keys[1:], strict=False)} == {5}, keys
