@@ -13,7 +13,9 @@ cycle, sending it by itself only when no cycle came for ``hold_us``.
 REF. :meth:`ClientSession.request_ref` makes the session send the take-off, land or emergency
 REF in every cycle until navdata shows the state (:class:`RefConfirmed`) or ``ref_timeout_us``
 passes (:class:`RefTimeout`), as the SDK's client does. The emergency bit is a toggle on its rising
-edge: it is held up until navdata confirms and then held down for ``REARM_CYCLES`` cycles.
+edge: it is held up until navdata confirms and then held down for ``REARM_CYCLES`` cycles; a next toggle
+asked for before those went out (an emergency at once after a reset) waits for them, so that it is a rising
+edge again.
 """
 
 from __future__ import annotations
@@ -395,8 +397,9 @@ class ClientSession:
             ref = Ref(0, emergency=True)
         else:
             ref = Ref(0, takeoff=goal == "takeoff")
+        # a REF with bit 8 down still owed after the last toggle (_rearm) stays owed: a new toggle goes out after
+        # it, so that the drone sees its rising edge; take-off and land REFs hold bit 8 down themselves
         self._ref = _RefRequest(goal, ref, now_us)
-        self._rearm = 0
         return True
 
     def cycle(self, cmds: Iterable[AtCommand], now_us: int) -> list[bytes]:
@@ -469,11 +472,13 @@ class ClientSession:
 
     def _enqueue_ref(self, now_us: int) -> None:
         r = self._ref
-        if r is not None:
+        if r is not None and not (r.ref.emergency and self._rearm > 0):
             self._enqueue(r.ref)
             r.cycles += 1
             r.last_us = now_us
             self.ref_sent += 1
+            if not r.ref.emergency:
+                self._rearm = 0  # this REF holds bit 8 down
         elif self._rearm > 0:
             self._rearm -= 1
             self._enqueue(Ref(0))

@@ -182,6 +182,42 @@ def test_emergency_bit_is_held_up_until_confirmed_then_down_so_it_toggles_once()
     assert [e.goal for e in link.client_events if isinstance(e, RefConfirmed)] == ["takeoff", "emergency", "reset"]
 
 
+def _toggle_at_once(first: str, second: str, start: DroneState) -> Link:
+    """``first`` (a bit-8 REF) confirmed, then ``second`` (the other one) asked for in the same period, before
+    a cycle went out (the loop reacts to the navdata that confirmed the first): both must toggle."""
+    link = Link()
+    link.bootstrap()
+    started_in_emergency = DroneState.EMERGENCY in start
+
+    def state() -> DroneState:  # the emulated drone's emergency bit: toggled by each Emergency it fired
+        toggled = link.drone_events.count(Emergency()) % 2 == 1
+        return HEALTHY_STATE | DroneState.EMERGENCY if toggled != started_in_emergency else HEALTHY_STATE
+
+    link.navdata(LANDED, state())
+    assert link.client.request_ref(first, link.t)  # type: ignore[arg-type]
+    link.cycle()
+    link.navdata(LANDED, state())
+    assert link.client.ref_pending is None
+    assert link.client.request_ref(second, link.t)  # type: ignore[arg-type]
+    for _ in range(REARM_CYCLES + 3):
+        link.cycle()
+        link.navdata(LANDED, state())
+    return link
+
+
+def test_a_second_toggle_asked_for_at_once_still_gets_its_rising_edge() -> None:
+    # an emergency confirmed, a reset at once: bit 8 goes down before it goes up again
+    link = _toggle_at_once("emergency", "reset", HEALTHY_STATE)
+    assert link.drone_events.count(Emergency()) == 2, link.drone_events
+    assert [e.goal for e in link.client_events if isinstance(e, RefConfirmed)] == ["emergency", "reset"]
+    # a reset confirmed (the drone was in emergency), a kill at once: the motors are cut
+    link = _toggle_at_once("reset", "emergency", HEALTHY_STATE | DroneState.EMERGENCY)
+    assert link.drone_events.count(Emergency()) == 2, link.drone_events
+    assert [e.goal for e in link.client_events if isinstance(e, RefConfirmed)] == ["reset", "emergency"]
+    refs = [c.emergency for d in link.sent for c in parse_datagram(d) if isinstance(c, Ref)]
+    assert refs[:2] == [True, False]  # the reset's REF, then bit 8 down before the kill's
+
+
 def test_poll_holds_owed_commands_for_the_next_cycle() -> None:
     link = Link(ClientSession(hold_us=25_000))
     link.bootstrap()
