@@ -243,7 +243,8 @@ class FlightSession:
             self.autopilot.attach_position()
         self.mission = load_mission(req.mission) if req.mission is not None else None
         self.sup = FlightSupervisor(fc, self.mission, autonomous_takeoff=self.link.autonomous_takeoff,
-                                    gcs_mode=req.gcs is not None and self.mission is None)
+                                    gcs_mode=req.gcs is not None and self.mission is None,
+                                    kill_confirm_s=self.link.kill_confirm_s)
         self.clk = req.clock or WallClock(T)
         self.budgets = {"read": fc.budget_read_us, "estimate": fc.budget_estimate_us,
                         "control": fc.budget_control_us, "send": fc.budget_send_us}

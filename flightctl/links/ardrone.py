@@ -447,6 +447,7 @@ class ArdroneTransport(Transport):
         self.config_timeout = float(options.get("config_timeout", 5.0))
         try:
             self.ref_confirm_timeout = float(self.vehicle.get("ref_confirm_timeout_s", 5.0))
+            self.kill_confirm_s = self.ref_confirm_timeout  # the emergency REF is repeated until navdata shows it
             self.at_period = float(self.vehicle.get("at_period_s", 0.02))
             self.dr_max_gap = float(self.vehicle.get("dr_max_gap_s", land_timeout()))
         except (TypeError, ValueError) as exc:

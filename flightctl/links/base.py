@@ -69,6 +69,10 @@ class Transport(ABC):
     autonomous_takeoff: ClassVar[bool] = False
     """True: after ``takeoff()`` the vehicle climbs to its take-off height by itself; False: the
     controller flies the climb."""
+    kill_confirm_s: float = 0.0
+    """[s] how long a flight waits after ``emergency()`` for a vehicle state that shows the motors cut, reading
+    the link (which goes on sending the kill) and commanding nothing: a link whose kill is sent until the
+    vehicle confirms it (the AR.Drone's REF); 0: the link's kill needs no confirmation."""
 
     def __init__(self, uri: str, **options: Any) -> None:
         try:

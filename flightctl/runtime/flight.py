@@ -201,6 +201,8 @@ class When(StrEnum):
     ALWAYS = "always"
     STATE_BACK = "state_back"  # a vehicle state arrived while the link-loss hover was on
     VEHICLE_EMERGENCY = "vehicle_emergency"  # this period's vehicle state reports an emergency
+    CUT_CONFIRMED = "cut_confirmed"  # no kill confirmation wanted, or a state since the kill shows the motors cut
+    CUT_WAIT_OVER = "cut_wait_over"  # kill_confirm_s or more in this state
     STOP = "stop"  # a stop (Ctrl-C, SIGTERM, an error) was requested
     NO_STOP = "no_stop"
     START_PENDING = "start_pending"  # start() ran, the take-off waits for a fresh vehicle state
@@ -351,7 +353,13 @@ TRANSITIONS: tuple[Transition, ...] = (
     Transition("vehicle_emergency", ANY - {_S.EMERGENCY}, (_W.VEHICLE_EMERGENCY,), _D.EMERGENCY,
                reason="vehicle emergency", failsafe="emergency", note="vehicle reports emergency",
                say="Emergency: the vehicle reports its motors cut", severity=_SEV.EMERGENCY),
-    Transition("emergency", _EMERGENCY, (_W.ALWAYS,), _D.END, _O.IDLE),
+    # the kill: over once the vehicle shows its motors cut, or after the link's kill_confirm_s (the link goes on
+    # sending the kill meanwhile: the AR.Drone's REF until its navdata shows it)
+    Transition("kill_confirmed", _EMERGENCY, (_W.CUT_CONFIRMED,), _D.END, _O.IDLE),
+    Transition("kill_unconfirmed", _EMERGENCY, (_W.CUT_WAIT_OVER,), _D.END, _O.IDLE, event="kill",
+               note="no vehicle state showed the motors cut within {kill_confirm_s:g} s of the kill",
+               say="Kill not confirmed by the vehicle", severity=_SEV.EMERGENCY),
+    Transition("kill_wait", _EMERGENCY, (_W.ALWAYS,), _D.NOTHING, _O.IDLE),
     # before the link-loss rows: AT/commands often still get through when navdata is lost
     Transition("stop", FLYING, (_W.STOP,), _D.LAND,
                reason="{landing_reason}", failsafe="stop", note="{landing_reason}",
@@ -543,10 +551,13 @@ class FlightSupervisor(Reference):
     """
 
     def __init__(self, cfg: FlightConfig, mission: MissionReference | None, autonomous_takeoff: bool,
-                 gcs_mode: bool = False) -> None:
+                 gcs_mode: bool = False, kill_confirm_s: float = 0.0) -> None:
         self.cfg = cfg
         self.mission = mission
         self.autonomous_takeoff = autonomous_takeoff
+        self.kill_confirm_s = kill_confirm_s
+        """[s] after a kill, how long to wait for a vehicle state showing the motors cut (the link's
+        ``kill_confirm_s``; 0: the flight ends in the next period)."""
         # gcs_mode: without a mission, wait on the ground, disarmed, for a ground station
         self.gcs_mode = gcs_mode
         self.armed = not gcs_mode
@@ -1043,6 +1054,7 @@ class FlightSupervisor(Reference):
             "com_dl_loss_t": self.com_dl_loss_t,
             "offboard_lost": now.t - self._offboard_lost_since if self._offboard_lost_since is not None else 0.0,
             "position_lost": now.t - self._position_lost_since if self._position_lost_since is not None else 0.0,
+            "kill_confirm_s": self.kill_confirm_s,
         }
 
     def _text(self, template: str, now: _Period) -> str:
@@ -1230,6 +1242,9 @@ _CONDITIONS: dict[When, Callable[[FlightSupervisor, _Period], bool]] = {
     When.ALWAYS: lambda s, p: True,
     When.STATE_BACK: lambda s, p: p.meas is not None and s._link_hover,
     When.VEHICLE_EMERGENCY: lambda s, p: p.meas is not None and p.meas.emergency,
+    When.CUT_CONFIRMED: lambda s, p: s.kill_confirm_s <= 0.0 or (
+        s.last_meas is not None and s._meas_t > s.state_since and (s.last_meas.emergency or not s.last_meas.flying)),
+    When.CUT_WAIT_OVER: lambda s, p: p.t - s.state_since >= s.kill_confirm_s,
     When.STOP: lambda s, p: s.stop_requested,
     When.NO_STOP: lambda s, p: not s.stop_requested,
     When.START_PENDING: lambda s, p: s._start_pending,

@@ -395,6 +395,68 @@ def test_a_kill_in_the_air_stops_the_sitl_drones_motors(kill: str) -> None:
     assert [sev for _t, sev, _x in st.said("kill")] == [M.MAV_SEVERITY_EMERGENCY], st.texts
 
 
+class AtRelay:
+    """The AT port between the link and the SITL drone (127.0.0.1): forwards each AT datagram, except those
+    that arrive while :meth:`lose` is on (a burst of lost Wi-Fi on the uplink). Stopped after the block."""
+
+    def __init__(self, to_port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = int(self.sock.getsockname()[1])
+        self.to = ("127.0.0.1", to_port)
+        self.lost_until = 0.0
+        self.lost = 0
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, name="at-relay", daemon=True)
+
+    def lose(self, seconds: float) -> None:
+        self.lost_until = time.monotonic() + seconds
+
+    def _run(self) -> None:
+        out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            while not self._stop.is_set():
+                try:
+                    data = self.sock.recv(4096)
+                except TimeoutError:
+                    continue
+                if time.monotonic() < self.lost_until:
+                    self.lost += 1
+                    continue
+                out.sendto(data, self.to)
+        finally:
+            out.close()
+
+    def __enter__(self) -> AtRelay:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self.thread.join(2.0)
+        self.sock.close()
+
+
+def test_a_kill_whose_first_refs_are_lost_still_stops_the_motors() -> None:
+    # the uplink drops everything for 0.3 s from the kill on: the emergency REF must go on until the navdata
+    # shows the motors cut, not end with the flight a few cycles later
+    with sitl_drone(seed=3) as srv, AtRelay(srv.at_address[1]) as relay, \
+            gcs_session(f"ardrone://127.0.0.1?at={relay.port}&navdata={srv.navdata_address[1]}") as (st, fly):
+        assert arm(st) == M.MAV_RESULT_ACCEPTED
+        assert takeoff(st) == M.MAV_RESULT_ACCEPTED
+        hovering(st, srv)
+        relay.lose(0.3)
+        assert st.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 21196.0) == M.MAV_RESULT_ACCEPTED
+        doc = fly.ended(10.0)
+        time.sleep(0.3)
+        phase, airborne, z = firmware(srv)
+    assert relay.lost > 0
+    assert phase is Phase.EMERGENCY and not airborne and z == 0.0, (phase, airborne, z)
+    assert doc["final_state"] == "EMERGENCY" and "kill" in doc["failsafes"]
+    assert any("emergency REF confirmed" in e["detail"] for e in doc["events"]), doc["events"]
+
+
 # ---- 2. the pre-flight battery check, the SITL's battery at 10 % ---------------------------------------
 def _battery_10(how: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> dict[str, Any]:
     """ArdroneServer options for a 10 % battery at start: a FirmwareConfig passed to the server, or
