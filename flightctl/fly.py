@@ -258,7 +258,7 @@ class FlightSession:
         self.loop: Loop | None = None
         self.bridge: Any = None
         self.scheduling: Scheduling | None = None
-        self.feed_state: dict[str, float] = {}
+        self.feed_state: dict[str, Any] = {}  # _feed_position's: the next health event's time, the last fix
         self.t_start = time.monotonic()
 
     # -- the parts ---------------------------------------------------------------------------------
@@ -379,7 +379,8 @@ class FlightSession:
         if self.source is not None and self.autopilot.fusion is not None:
             sup.position_check = _position_check(self.source, self.autopilot,
                                                  on_ground=lambda: sup.state == FlightState.LANDED)
-            sup.position_estimate = _fused_position(self.autopilot)  # where the vehicle is (holds, fence, mission)
+            # where the vehicle is (the pre-flight fence check, holds, fence, mission)
+            sup.position_estimate = _fused_position(self.autopilot, self.feed_state)
             self.autopilot.fusion.clock = clk.now  # the fusion's history in the loop's time (a stall too)
             self.source.add_heading_listener(self.autopilot.set_heading_fixes)  # the source's yaw: the heading
         return loop
@@ -569,23 +570,30 @@ POSITION_HEALTH_EVENT_S = 5.0
 """How often the position source's health is written as a ``position_health`` event [s]."""
 
 
-def _fused_position(autopilot: Autopilot) -> Callable[[], tuple[float, float, float] | None]:
+def _fused_position(autopilot: Autopilot,
+                    feed_state: dict[str, Any]) -> Callable[[], tuple[float, float, float] | None]:
     """The supervisor's ``position_estimate``: the autopilot's fused position once its estimate has started (the
-    first controlled period), None before (the ground station's telemetry reports the same)."""
+    first controlled period), before that the source's last fix (``_feed_position`` keeps it: on the ground, for
+    the pre-flight geofence check), None before a first fix."""
 
     def fused() -> tuple[float, float, float] | None:
-        return autopilot.fused_position() if autopilot.initialized else None
+        if autopilot.initialized:
+            return autopilot.fused_position()
+        fix: tuple[float, float, float] | None = feed_state.get("last_fix")
+        return fix
 
     return fused
 
 
-def _feed_position(source: Any, autopilot: Autopilot, loop: Loop, state: dict[str, float]) -> int:
+def _feed_position(source: Any, autopilot: Autopilot, loop: Loop, state: dict[str, Any]) -> int:
     """This period's fixes from ``source`` into the autopilot (age: now - the pose's local time), the
     fusion's events (dropout, recovery) into the loop's, and every few seconds the source's health.
     Returns how many fixes came."""
     fixes = source.poll()
     now = time.monotonic()
     autopilot.set_position_fixes([(f.position, f.sigma, now - f.t_local) for f in fixes])
+    if fixes:
+        state["last_fix"] = tuple(fixes[-1].position)
     fusion = autopilot.fusion
     if fusion is None:
         return len(fixes)

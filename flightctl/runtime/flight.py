@@ -587,8 +587,9 @@ class FlightSupervisor(Reference):
         self.position_fixes = 0  # the position fixes the source delivered so far
         self.dead_reckoning = False  # the position fusion is dead reckoning (PositionFusion.in_dropout)
         self.position_estimate: Callable[[], tuple[float, float, float] | None] | None = None
-        """With ``--position``: the fused (while dead reckoning: dead-reckoned) position [m], None until the
-        estimate has started: where the vehicle is for the holds, the geofence and the mission (:meth:`here`)."""
+        """With ``--position``: the fused (while dead reckoning: dead-reckoned) position [m], before the estimate
+        has started the source's last fix, None before a first fix: where the vehicle is for the pre-flight
+        geofence check, the holds, the geofence and the mission (:meth:`here`)."""
         self._loop: Loop | None = None
         self._fallbacks_in_row = 0
         self._link_hover = False
@@ -735,7 +736,7 @@ class FlightSupervisor(Reference):
             position=self.position_check() if self.position_check is not None else None,
             geofence=self.geofence, flat_trim=link.flat_trim if link is not None else None,
             in_emergency=self.state == FlightState.EMERGENCY, min_battery_pct=self.cfg.min_battery_pct,
-            max_state_age=max(self.cfg.link_timeout, 0.05)))
+            max_state_age=max(self.cfg.link_timeout, 0.05), here=self.here(m) if m is not None else None))
         self._checks = (t, checks)
         return checks
 

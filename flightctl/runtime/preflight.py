@@ -61,7 +61,8 @@ class PreflightInputs:
     """What the checks look at. ``state_age``: [s] since the last vehicle state (inf: none yet);
     ``link_lost``: the link's own verdict; ``position``: (ok, detail) of the position source, None
     without ``--position``; ``flat_trim``: None on links without flat trim; ``in_emergency``: the
-    supervisor's state is EMERGENCY."""
+    supervisor's state is EMERGENCY; ``here``: [m] where the vehicle is in the geofence's frame (with a position
+    source, by its fixes: :meth:`~flightctl.runtime.flight.FlightSupervisor.here`), None: the state's position."""
 
     state: VehicleState | None
     state_age: float
@@ -73,6 +74,7 @@ class PreflightInputs:
     in_emergency: bool
     min_battery_pct: float
     max_state_age: float
+    here: tuple[float, float, float] | None = None
 
 
 def _battery(inp: PreflightInputs) -> Check:
@@ -93,8 +95,8 @@ def _geofence(inp: PreflightInputs) -> Check:
     if inp.state is None:
         return Check("geofence", False, None, fence.describe(), "position unknown (no vehicle state)",
                      transient=True)
-    breach = fence.breach(inp.state.position)
-    p = inp.state.position
+    p = inp.here if inp.here is not None else inp.state.position
+    breach = fence.breach(p)
     where = f"({p[0]:+.2f}, {p[1]:+.2f}, {p[2]:+.2f}) m"
     if breach is None:
         return Check("geofence", True, where, fence.describe(), f"inside the geofence at {where}")

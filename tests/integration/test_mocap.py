@@ -211,3 +211,38 @@ def test_gcs_face_reports_the_fused_position(tmp_path: Path) -> None:
     # the source's health reaches the ground station as named values (1 Hz)
     assert set(named) >= {"POS_RATE", "POS_AGE", "POS_GAPS", "POS_REJECT", "POS_DR"}, named
     assert named["POS_RATE"] > 50 and 0.0 <= named["POS_AGE"] < 0.2 and named["POS_DR"] == 0.0
+
+
+class OffsetMocap(MocapSender):
+    """A mocap whose origin is not where the drone stands: every pose shifted by ``offset`` [m]."""
+
+    def __init__(self, *args: Any, offset: tuple[float, float, float], **kw: Any) -> None:
+        super().__init__(*args, **kw)
+        self.offset = offset
+
+    def step(self, now: float, truth: Any) -> Any:
+        from dataclasses import replace
+
+        p, o = truth.position, self.offset
+        return super().step(now, replace(truth, position=(p[0] + o[0], p[1] + o[1], p[2] + o[2])))
+
+
+def test_a_start_outside_the_geofence_by_the_mocap_is_refused() -> None:
+    # the drone stands 3.6 m from the mocap's origin, beyond the 3 m fence: its odometry says (0, 0, 0), the
+    # fixes say outside, and the fence is in the mocap's frame: no take-off
+    port = _free_udp_port()
+    mocap = OffsetMocap(f"udpout:127.0.0.1:{port}", rate=100.0, noise=0.002, seed=3, offset=(3.6, 0.0, 0.0))
+    srv = ArdroneServer(at_port=0, navdata_port=0, seed=1, mocap=mocap)
+    srv.start()
+    try:
+        uri = f"ardrone://127.0.0.1?at={srv.at_address[1]}&navdata={srv.navdata_address[1]}"
+        doc = run_fly(uri, "hover", install_signals=False, max_duration=15.0,
+                      position=f"mavlink://udpin:127.0.0.1:{port}")
+        with srv.lock:
+            flew = srv.firmware.airborne
+    finally:
+        srv.stop(timeout=3)
+    assert doc["failsafes"] == ["preflight"], doc["events"]
+    assert any(e["kind"] == "failsafe" and "outside the geofence" in e["detail"] for e in doc["events"]), doc["events"]
+    assert not [e for e in doc["events"] if e["kind"] == "state" and "TAKING_OFF" in e["detail"]]
+    assert not flew and doc["final_state"] == "LANDED"
