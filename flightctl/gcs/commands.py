@@ -121,12 +121,16 @@ class Retries:
     def __init__(self) -> None:
         self._last: dict[tuple[int, int], _LastCmd] = {}
 
-    def run(self, c: CommandContext, command: int, p: tuple[float, ...], src: tuple[int, int]) -> tuple[int, bool]:
+    def run(self, c: CommandContext, command: int, p: tuple[float, ...], src: tuple[int, int],
+            confirmation: int | None = None) -> tuple[int, bool]:
         """Execute ``command`` (params ``p``) from ``src`` unless it is a retry of a :data:`DEDUPED` one
-        (answered with the first result): (its MAV_RESULT, whether it was a retry)."""
+        (answered with the first result): (its MAV_RESULT, whether it was a retry). ``confirmation``: COMMAND_LONG's
+        (0: a first transmission, judged afresh; 1-255: a resend); None for COMMAND_INT, which has none: the
+        same command within :data:`RETRY_WINDOW_US` is its resend."""
         key = command_key(command, c.frame, p)
         last = self._last.get(src)
-        retry = command in DEDUPED and last is not None and last.key == key and c.now_us - last.t_us <= RETRY_WINDOW_US
+        retry = (command in DEDUPED and last is not None and last.key == key and c.now_us - last.t_us <= RETRY_WINDOW_US
+                 and (confirmation is None or confirmation > 0))
         result = last.result if retry and last is not None else execute(c, command, p)
         self._last[src] = _LastCmd(key, c.now_us, result)
         return result, retry

@@ -412,19 +412,21 @@ class GcsFace:
     def _on_command_long(self, it: Inbound, tel: Telemetry) -> None:
         msg = it.msg
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-        self._command(it, msg.command, p, None, tel)
+        self._command(it, msg.command, p, None, tel, msg.confirmation)
 
     def _on_command_int(self, it: Inbound, tel: Telemetry) -> None:
         msg = it.msg
         p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
         self._command(it, msg.command, p, msg.frame, tel)
 
-    def _command(self, it: Inbound, command: int, p: tuple[float, ...], frame: int | None, tel: Telemetry) -> None:
+    def _command(self, it: Inbound, command: int, p: tuple[float, ...], frame: int | None, tel: Telemetry,
+                 confirmation: int | None = None) -> None:
         """Execute a command (or recognise its retry) and queue its ACK, then its replies, to the sender."""
         self.counters.commands += 1
         src = it.src
         replies: list[Any] = []
-        result, retry = self._retries.run(self._command_context(tel, it.now_us, frame, replies), command, p, src)
+        result, retry = self._retries.run(self._command_context(tel, it.now_us, frame, replies), command, p, src,
+                                          confirmation)
         if retry:
             self.counters.retries += 1  # answered again, not executed twice
         elif result == m.MAV_RESULT_DENIED:

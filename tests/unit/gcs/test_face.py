@@ -73,9 +73,10 @@ class Gcs:
     def send(self, msg: m.MAVLink_message, now_us: int) -> None:
         self.face.receive(msg.pack(self.mav), now_us, self.addr)
 
-    def command(self, cmd: int, *params: float, now_us: int = 0, target: tuple[int, int] = (1, 1)) -> None:
+    def command(self, cmd: int, *params: float, now_us: int = 0, target: tuple[int, int] = (1, 1),
+                confirmation: int = 0) -> None:
         p = list(params) + [0.0] * (7 - len(params))
-        self.send(self.mav.command_long_encode(target[0], target[1], cmd, 0, *p), now_us)
+        self.send(self.mav.command_long_encode(target[0], target[1], cmd, confirmation, *p), now_us)
 
     def decode(self, out: list[tuple[bytes, object]]) -> list[tuple[m.MAVLink_message, object]]:
         res: list[tuple[m.MAVLink_message, object]] = []
@@ -324,8 +325,8 @@ def test_command_int_and_broadcast_target(face: GcsFace, gcs: Gcs) -> None:
 
 def test_retries_are_idempotent(face: GcsFace, gcs: Gcs) -> None:
     face.tick(0, tel())
-    for k in range(3):  # MAVSDK resends after 0.5 s when the ACK was lost
-        gcs.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1, now_us=k * 500_000)
+    for k in range(3):  # resent after 0.5 s when the ACK was lost, the confirmation counting the resends
+        gcs.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1, now_us=k * 500_000, confirmation=k)
         out = gcs.tick(k * 500_000 + 1000, tel())
         assert [a.result for a, _ in of_type(out, "COMMAND_ACK")] == [m.MAV_RESULT_ACCEPTED]
     assert requests(face) == [Arm(True)]
@@ -335,6 +336,22 @@ def test_retries_are_idempotent(face: GcsFace, gcs: Gcs) -> None:
     gcs.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1, now_us=1_700_000)
     gcs.tick(1_800_000, tel())
     assert requests(face) == [Arm(False), Arm(True)]
+
+
+def test_a_first_transmission_is_judged_again_not_answered_from_the_last(face: GcsFace, gcs: Gcs) -> None:
+    # COMMAND_LONG.confirmation 0 is a first transmission: an arm denied by the pre-arm checks, then the same
+    # arm sent anew once they pass, is judged again (a resend, confirmation > 0, gets the first answer)
+    face.tick(0, tel(can_arm=False))
+    gcs.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1, now_us=10_000)
+    out = gcs.tick(20_000, tel(can_arm=False))
+    assert [a.result for a, _ in of_type(out, "COMMAND_ACK")] == [m.MAV_RESULT_DENIED]
+    gcs.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1, now_us=300_000, confirmation=1)  # a resend of it
+    out = gcs.tick(310_000, tel())
+    assert [a.result for a, _ in of_type(out, "COMMAND_ACK")] == [m.MAV_RESULT_DENIED]
+    gcs.command(m.MAV_CMD_COMPONENT_ARM_DISARM, 1, now_us=600_000)  # a new one
+    out = gcs.tick(610_000, tel())
+    assert [a.result for a, _ in of_type(out, "COMMAND_ACK")] == [m.MAV_RESULT_ACCEPTED]
+    assert requests(face) == [Arm(True)]
 
 
 def test_request_message_answers(face: GcsFace, gcs: Gcs) -> None:
