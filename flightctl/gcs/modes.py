@@ -7,11 +7,13 @@ Flight state -> mode shown in HEARTBEAT (PX4 names, ``custom_mode`` in ``protoco
     MISSION            AUTO.MISSION
     LANDING, EMERGENCY AUTO.LAND     (EMERGENCY also system_status MAV_STATE_EMERGENCY)
     OFFBOARD           when Telemetry.offboard, or when the GCS selected OFFBOARD (DO_SET_MODE 6,0 or
-                       SET_MODE) and its setpoint stream is fresh, in LANDED / HOVERING / MISSION
+                       SET_MODE) and its setpoint stream is fresh, in HOVERING / MISSION (the states
+                       whose setpoints the runtime flies)
 
 Selectable (DO_SET_MODE, SET_MODE; PX4 (main, sub), AUTO without a sub-mode is AUTO.MISSION, as in PX4):
 POSCTL, AUTO.LOITER, AUTO.TAKEOFF (armed), AUTO.LAND, AUTO.MISSION (armed, and a mission loaded or being
-flown), OFFBOARD (needs a fresh setpoint stream); any other is refused with a STATUSTEXT (:func:`mode_denial`).
+flown), OFFBOARD (needs a fresh setpoint stream, and the vehicle hovering or flying a mission: setpoints are
+flown from the air, there is no offboard take-off); any other is refused with a STATUSTEXT (:func:`mode_denial`).
 NAV_TAKEOFF (once its checks pass) and NAV_LAND deselect OFFBOARD; so do a stale stream (at the next
 tick) and ``GcsFace.reset_offboard``.
 
@@ -43,6 +45,8 @@ LOITER = (int(Px4Main.AUTO), int(Px4AutoSub.LOITER))
 MISSION = (int(Px4Main.AUTO), int(Px4AutoSub.MISSION))
 TAKEOFF = (int(Px4Main.AUTO), int(Px4AutoSub.TAKEOFF))
 LAND = (int(Px4Main.AUTO), int(Px4AutoSub.LAND))
+FOLLOWS_SETPOINTS = frozenset((FlightState.HOVERING, FlightState.MISSION))
+"""The flight states in which the runtime flies a ground station's setpoints (``FlightSupervisor.gcs_setpoint``)."""
 SELECTABLE = {POSCTL, LOITER, TAKEOFF, LAND, MISSION, OFFBOARD}
 """The modes a GCS may select (what each needs: :func:`mode_denial`)."""
 
@@ -85,7 +89,7 @@ class ModeState:
             return TAKEOFF
         if st in (FlightState.LANDING, FlightState.EMERGENCY):
             return LAND
-        if tel.offboard or (self.offboard_selected and self.active(now_us, loss_t)):
+        if st in FOLLOWS_SETPOINTS and (tel.offboard or (self.offboard_selected and self.active(now_us, loss_t))):
             return OFFBOARD
         if st is FlightState.MISSION:
             return MISSION
@@ -105,6 +109,8 @@ def mode_denial(pair: tuple[int, int], tel: Telemetry, offboard_active: bool) ->
         return f"Mode {mode_name(*pair)} not supported"
     if pair == OFFBOARD and not offboard_active:
         return "Offboard denied: stream setpoints first"
+    if pair == OFFBOARD and tel.flight_state not in FOLLOWS_SETPOINTS:
+        return "Offboard denied: take off first"
     in_mission = tel.flight_state is FlightState.MISSION
     if pair == MISSION and not (tel.mission_loaded or in_mission):
         return "Mission denied: no mission loaded"

@@ -501,6 +501,25 @@ def test_offboard_mode_needs_fresh_stream_and_goes_stale(face: GcsFace, gcs: Gcs
     assert not face.offboard_stale(t + 5_000_000)
 
 
+def test_offboard_on_the_ground_is_denied_and_never_shown(face: GcsFace, gcs: Gcs) -> None:
+    # MAVSDK's offboard example on the ground: armed, a fresh stream, DO_SET_MODE OFFBOARD. The setpoints are
+    # flown from a hover only, so the mode is DENIED (told why) and the HEARTBEAT never shows it
+    on_ground = {"armed": True, "flight_state": "LANDED", "landed": True}
+    face.tick(0, tel(**on_ground))
+    t = 0
+    for k in range(4):
+        t = 100_000 + k * 50_000
+        gcs.send(sp(gcs, 0.0, 0.0, -1.0), t)
+    gcs.command(m.MAV_CMD_DO_SET_MODE, 1, 6, 0, now_us=t)
+    out = gcs.tick(t, tel(**on_ground))
+    assert [a.result for a, _ in of_type(out, "COMMAND_ACK")] == [m.MAV_RESULT_DENIED]
+    assert [msg.text for msg, _ in of_type(out, "STATUSTEXT")] == ["Offboard denied: take off first"]
+    for k in range(1, 30):
+        gcs.send(sp(gcs, 0.0, 0.0, -1.0), t + k * 50_000)
+        for hb, _ in of_type(gcs.tick(t + k * 50_000, tel(**on_ground)), "HEARTBEAT"):
+            assert decode_custom_mode(hb.custom_mode) != (6, 0)
+
+
 def test_offboard_timeout_follows_param(face: GcsFace, gcs: Gcs) -> None:
     face.tick(0, tel())
     gcs.send(gcs.mav.param_set_encode(1, 1, b"COM_OF_LOSS_T", 3.0, m.MAV_PARAM_TYPE_REAL32), 0)
