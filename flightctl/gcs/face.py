@@ -59,6 +59,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
+from dataclasses import replace
 from typing import Any
 
 from flightctl.gcs.commands import AIRBORNE, FORCE_DISARM_MAGIC, RETRY_WINDOW_US, CommandContext, Retries, set_mode
@@ -160,6 +161,7 @@ class GcsFace:
         self._inbound: deque[Inbound] = deque(maxlen=1024)
         self._requests: deque[GcsRequest] = deque()
         self._out: list[tuple[Any, Addr]] = []  # a MAVLink message or a message id to render
+        self._current_taken = False  # a set-current was taken this tick: MISSION_CURRENT answers it
         self._texts = StatusTexts(maxlen=64, max_chars=MAX_STATUSTEXT)
         self._retries = Retries()
         self._schedule = StreamSchedule()
@@ -280,6 +282,11 @@ class GcsFace:
             except Exception as exc:  # one bad message must not stop the face
                 self._bump(f"handler_error:{type(item.msg).__name__}")
                 self._warn_limited("handler", f"gcs: error handling {item.msg.get_type()}: {exc}", now_us)
+        if self._current_taken:
+            # after the command's ACK, and with the item set: this tick's telemetry was taken before it was
+            self._current_taken = False
+            tel = replace(tel, mission_seq=self.mission.current)
+            self._out.append((m.MAVLINK_MSG_ID_MISSION_CURRENT, None))
         self._out.extend(self.mission.tick(now_us))
         out = self._emit(tel, now_us)
         self.counters.tx_messages += len(out)
@@ -395,9 +402,9 @@ class GcsFace:
     def _mission_events(self) -> None:
         for ev in self.mission.take_events():
             self._request(ev)
-        if self.mission.current_set:  # a set-current taken (decided or queued): MISSION_CURRENT shows it
+        if self.mission.current_set:  # a set-current taken (decided or queued): MISSION_CURRENT shows it (tick)
             self.mission.current_set = False
-            self._out.append((m.MAVLINK_MSG_ID_MISSION_CURRENT, None))
+            self._current_taken = True
 
     # --------------------------------------------------------------------------------- dispatch
 

@@ -85,3 +85,26 @@ def test_through_the_face_a_set_current_is_shown_only_when_the_runtime_took_it()
     assert [a.result for a in out if a.get_type() == "COMMAND_ACK"] == [m.MAV_RESULT_DENIED]
     assert not [x for x in out if x.get_type() == "MISSION_CURRENT" and x.seq == 3]
     assert face.mission.current == 2
+
+
+def test_the_answer_to_a_set_current_shows_the_new_item_after_the_ack() -> None:
+    # the runtime's telemetry of this tick was taken before the request was decided (its mission_seq still the
+    # old item): the MISSION_CURRENT that answers the set-current shows the item set, and comes after the ACK
+    from test_mission_protocol import MS, face_io, tel
+
+    from flightctl.gcs.face import GcsFace
+    from protocols.mavlink import new_codec
+
+    face = GcsFace(mission_retry_s=0.5, decide=lambda req: "")
+    mav = new_codec(255, 190)
+    face_io(face, mav, [mav.mission_count_encode(1, 1, len(SQUARE), 0)], 0, tel())
+    for i, item in enumerate(SQUARE):
+        face_io(face, mav, [item], (i + 1) * 10 * MS, tel())
+    before = tel(mission_loaded=True, mission_seq=0)
+    out = face_io(face, mav, [mav.mission_set_current_encode(1, 1, 2)], 100 * MS, before)
+    assert [x.seq for x in out if x.get_type() == "MISSION_CURRENT"] == [2]
+    set1 = mav.command_long_encode(1, 1, m.MAV_CMD_DO_SET_MISSION_CURRENT, 0, 1, 0, 0, 0, 0, 0, 0)
+    out = face_io(face, mav, [set1], 200 * MS, tel(mission_loaded=True, mission_seq=2))
+    kinds = [x.get_type() for x in out if x.get_type() in ("COMMAND_ACK", "MISSION_CURRENT")]
+    assert kinds[:2] == ["COMMAND_ACK", "MISSION_CURRENT"], kinds
+    assert [x.seq for x in out if x.get_type() == "MISSION_CURRENT"][0] == 1
