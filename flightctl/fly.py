@@ -253,6 +253,9 @@ class FlightSession:
         self.tracking = TrackingAccumulator(T)
         self.logger = self._make_logger()
         self.publisher = self._make_publisher()
+        for helper in (self.logger, self.publisher):  # an error in their threads: land (docs/safety.md)
+            if helper is not None:
+                helper.on_error = self.sup.request_stop
         if req.status is not None:
             self.sup.listeners.append(self._tell)
         self.loop: Loop | None = None
@@ -483,6 +486,8 @@ class FlightSession:
         if self.logger is not None:
             self.logger.close(final=doc)
             doc["log"] = str(self.req.log)
+            if self.logger.error is not None:  # the log ends where it could be written
+                doc["log_error"] = self.logger.error
         return doc
 
 

@@ -199,6 +199,9 @@ class LivePublisher:
         self._msgs = FlightMessages(self._emit, self.start_unix_ns, b, period_s, fuzzy_gain, wants=self._wants)
         self._q: collections.deque[tuple[Any, ...]] = collections.deque()
         self._accepting = True
+        self.on_error: Callable[[str], None] | None = None
+        """Called once, on the publisher's thread, with why it stopped ("error in thread ...: ..."): ``fly``
+        lands on it, as on any error in a helper thread."""
         self._stop = threading.Event()
         self._cursor: EventReader | None = None
         self._sup: FlightStateSource | None = None
@@ -355,9 +358,11 @@ class LivePublisher:
                     gate.wait_next(self.poll_s)  # the loop's next sleep: the record of its step is queued
                 else:
                     self._stop.wait(self.poll_s)
-        except Exception as exc:  # never take the flight down: stop publishing, say why in the health JSON
+        except Exception as exc:  # never take the loop down: stop publishing, say why in the health JSON
             stats.error = f"{type(exc).__name__}: {exc}"
             self._accepting = False
+            if self.on_error is not None:  # fly: land
+                self.on_error(f"error in thread {threading.current_thread().name}: {stats.error}")
 
     def _send_video(self, gate: LoopSleepSignal | None) -> None:
         from flightctl.logs.video import video_topic

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import base64
 import collections
+import contextlib
 import json
 import math
 import os
@@ -248,6 +249,9 @@ class McapLogger:
         self.period_s = period_s
         self.stats = LogStats()
         self.error: str | None = None
+        self.on_error: Callable[[str], None] | None = None
+        """Called once, on the writer's thread, with why the log stopped being written ("error in thread ...:
+        OSError: ..."): ``fly`` lands on it, as on any error in a helper thread."""
         self.start_unix_ns = time.time_ns()
         self._mono0 = time.monotonic()  # the same instant on the monotonic clock (frames' arrival times)
         self.video_queue = int(video_queue)
@@ -406,8 +410,12 @@ class McapLogger:
             self._fh.flush()
             if self._fsync:
                 os.fsync(self._fh.fileno())
+        except OSError as exc:  # the disk (still) full: the log ends where it could be written, the flight's
+            if self.error is None:  # JSON is not lost for it
+                self.error = f"{type(exc).__name__}: {exc}"
         finally:
-            self._fh.close()
+            with contextlib.suppress(OSError):
+                self._fh.close()
 
     def __enter__(self) -> McapLogger:
         return self
@@ -454,9 +462,11 @@ class McapLogger:
                 if self._stop.is_set():
                     return
                 self._wake.wait(poll)
-        except Exception as exc:  # disk full, ...: stop logging, never take the loop down
+        except Exception as exc:  # disk full, ...: stop logging, never take the loop down (on_error: land)
             self.error = f"{type(exc).__name__}: {exc}"
             self._accepting = False
+            if self.on_error is not None:
+                self.on_error(f"error in thread {threading.current_thread().name}: {self.error}")
 
     def _count_video_drops(self) -> None:
         self.stats.video_dropped = sum(int(s.dropped) for s in self._video_subs)
