@@ -291,10 +291,10 @@ class FusionConfig:
     variance is widened to the innovation, so the next fix passes and is slewed in); dropout [s]: no fix
     for this long is a dropout (dead reckoning on the navdata velocity, an event); max_rate [m/s]: the
     largest position correction per second of the source's own fix interval (a fix may move the position
-    by at most ``max_rate`` times the time since the fix before it, at least one period, at most
-    :data:`SLEW_INTERVAL_MAX`; the first fix after a dropout, and a forced one, by one period's worth:
-    a 30 Hz camera and a 100 Hz mocap slew a return in at the same speed, and the commanded attitude has
-    no step); history [s]: how old a fix may be and still
+    by at most ``max_rate`` times the time since the fix before it, at most :data:`SLEW_INTERVAL_MAX`; the
+    first fix after a dropout, and a forced one, by one period's worth: a 30 Hz camera, a 100 Hz and a 500 Hz
+    mocap slew a return in at the same speed, and the commanded attitude has no step); history [s]: how old
+    a fix may be and still
     correct the state at its own time (older ones correct the oldest state kept); drift [m/s]: how fast
     dead reckoning may drift without fixes (the navdata velocity's bias): the gate widens by ``drift``
     times the time since the last fix, so the first fix after a dropout is not taken for an outlier.
@@ -384,8 +384,8 @@ class PositionFusion:
     vehicle flew). A fix older than the history corrects the oldest period kept (``older_than_history``);
     one measured before the estimate started (before the reset's state) is left out. A fix is gated
     (Mahalanobis, all three axes; again each time it is applied anew), and its correction of the position
-    is bounded to ``max_rate`` times the time since the fix before it (at least one period; one period
-    for the first fix after a dropout; the covariance then stays as predicted, so the next fixes keep
+    is bounded to ``max_rate`` times the time since the fix before it (one period for the first fix after
+    a dropout; the covariance then stays as predicted, so the next fixes keep
     correcting). The loops' :attr:`LoopEstimator.x` are set to the result each period. Positions are in
     the autopilot's frames (the pitch/roll loops in the body-yaw frame): the caller rotates the fix.
     Events (dropout, recovery, gate reset) are collected in :attr:`events`; the counters count each fix
@@ -640,11 +640,12 @@ class PositionFusion:
                     c = self.C[k]
                     Ps[k] = Ps[k] + np.outer(c, c) * (ys[k] ** 2 / float(c @ c) ** 2)
                     Ss[k] = float(c @ Ps[k] @ c) + f.sig[k] ** 2
-            # the source's fix interval bounds the correction (one period at least, SLEW_INTERVAL_MAX at most);
-            # the first fix after a dropout and a forced one get one period, so a return or a re-trusted
+            # the source's fix interval bounds the correction (SLEW_INTERVAL_MAX at most; a source faster than
+            # the loop gets its own, shorter interval per fix, so the position moves at max_rate whatever the
+            # rate); the first fix after a dropout and a forced one get one period, so a return or a re-trusted
             # source is slewed in from where the estimate was
             gap = math.inf if last_fix is None else f.t - last_fix
-            interval = (min(max(gap, self.T), SLEW_INTERVAL_MAX) if gap <= self.cfg.dropout and not f.forced
+            interval = (min(max(gap, 0.0), SLEW_INTERVAL_MAX) if gap <= self.cfg.dropout and not f.forced
                         else self.T)
             full = self._correct(xs, Ps, ys, Ss, self.cfg.max_rate * interval)
             if new and not full:
@@ -701,7 +702,7 @@ class PositionFusion:
             if self._heading_at is None:
                 self.heading_offset = diff
             else:
-                gap = max(self.T, t_fix - self._heading_at)
+                gap = max(0.0, t_fix - self._heading_at)  # the yaws' own interval: 0.5 rad/s at any rate
                 move = min(1.0, gap / cfg.heading_tau) * wrap_pi(diff - self.heading_offset)
                 bound = cfg.heading_max_rate * gap
                 self.heading_offset = wrap_pi(self.heading_offset + max(-bound, min(bound, move)))
