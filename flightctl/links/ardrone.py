@@ -35,8 +35,10 @@ over the last 64 packets is added to the one-way delay. ``age`` = that sum (clip
 ``command_delay`` = the one-way delay (the uplink is taken as symmetric). Limits: the round trip
 includes the drone's reaction time (a packet is sent on request at once by the SITL and the
 firmware); an asymmetric link is seen as symmetric; under loss a request may be matched to the
-answer of a later one, which under-estimates; a drone clock running off its nominal period is
-absorbed by the sliding window.
+answer of a later one, which under-estimates; after an outage the drone streams on and the requests
+sent in it were lost, so the first packet answers none: a sample taken after a lost link counts only up to
+:data:`RTT_JUMP` times the estimate (``rtt_samples_dropped`` in the health); a drone clock running off its
+nominal period is absorbed by the sliding window.
 
 Datagrams: AT commands are ASCII (``AT*PCMD=seq,flag,roll,pitch,gaz,yaw\\r``...) sent from an
 ephemeral local port to HOST:at; the drone streams navdata (little-endian binary: header 0x55667788,
@@ -160,6 +162,8 @@ SESSION_DEFAULTS: dict[str, int] = {"ack_timeout_us": 250_000, "config_retries":
 """The link's CONFIG handshake: a step (CONFIG, CTRL ACK) not answered within 0.25 s is sent again,
 up to 12 times (a repeated CONFIG or CTRL is harmless); ``session=`` options override them."""
 CLOSE_REF_CYCLES = 3
+RTT_JUMP = 3.0
+"""A navdata round-trip sample taken after a lost link counts only up to this many times the estimate."""
 """Cycles a land or emergency REF still unconfirmed goes out in when the link is closed."""
 def land_timeout() -> float:
     """``[failsafe] land_timeout`` of flight.toml [s]: a flight without vehicle state lands after it, so
@@ -790,11 +794,16 @@ class ArdroneTransport(Transport):
             wk = self.session.last_wakeup_us
             first = self.session.last_navdata_us is None or self._health.detail["link_lost"]
             if wk is not None and wk != self._rtt_wakeup_us and first:
-                # the first packet after a navdata request (at open, or after a lost link): a round trip
+                # the first packet after a navdata request (at open, or after a lost link): a round trip. After
+                # an outage the drone streams on and the requests sent in it were lost: its first packet then
+                # answers none, and came up to a request interval after the last one; a sample far above the
+                # estimate (RTT_JUMP times) is taken for that, not for a slower link
                 self._rtt_wakeup_us = wk
                 rtt = (now - wk) / 1e6
-                if 0.0 <= rtt < 1.0:
+                if 0.0 <= rtt < 1.0 and (self._rtt_s is None or rtt <= RTT_JUMP * self._rtt_s):
                     self._rtt_s = rtt if self._rtt_s is None else 0.5 * (self._rtt_s + rtt)
+                elif self._rtt_s is not None:
+                    h.detail["rtt_samples_dropped"] = h.detail.get("rtt_samples_dropped", 0) + 1
             self.session.receive_navdata(data, now)
             h.malformed += self.session.malformed - m0
             h.stale += self.session.navdata_dropped - s0

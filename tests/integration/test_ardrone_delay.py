@@ -12,6 +12,7 @@ from flightctl.fly import run_fly
 from flightctl.links.ardrone import ArdroneTransport, load_vehicle
 from flightctl.links.base import LinkError
 from flightctl.logs.review import read_log
+from flightctl.messages import HOVER_COMMAND
 from sitl.server import ArdroneServer
 
 MISSION = """
@@ -137,3 +138,23 @@ def test_compensation_tracks_better_at_80_ms(tmp_path):
     # one real-time flight each, so a point of margin)
     assert over_on["x"] + over_on["y"] <= over_off["x"] + over_off["y"] + 1.0, (over_on, over_off)
     assert math.isfinite(on["metrics"]["rmse"]["x"])
+
+
+def test_an_outage_does_not_inflate_the_link_delay():
+    # 10 ms each way, a 1.3 s outage: the navdata requests sent in it are lost, and the drone streams on after
+    # it, so the first packet after it answers no request (it came up to a request interval after the last
+    # one). The estimate stays near the one at open: a sample after a loss counts only up to 3 times the
+    # estimate, a far longer one is no round trip
+    srv = _server(impair="delay=10ms,outage=1.3s@2s")
+    try:
+        with ArdroneTransport(ardrone_uri(srv)) as link:
+            at_open = link.link_delay
+            end = time.monotonic() + 6.0
+            while time.monotonic() < end:
+                link.read_state(0.01)
+                link.send(HOVER_COMMAND)
+            assert link.health().detail["navdata_timeouts"] == 1
+            assert 0.005 < at_open < 0.05
+            assert link.link_delay <= 2.0 * at_open + 1e-9, (at_open, link.link_delay)
+    finally:
+        srv.stop(timeout=3)
