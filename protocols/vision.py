@@ -188,6 +188,26 @@ def _num(table: Mapping[str, Any], key: str, where: str, lo: float | None = None
     return float(v)
 
 
+def _whole(table: Mapping[str, Any], key: str, where: str, lo: float, hi: float) -> int:
+    """:func:`_num` for a count or an id: a whole number (``1.7`` is refused, not taken for 1)."""
+    v = _num(table, key, where, lo, hi)
+    if v != int(v):
+        raise ValueError(f"{where}.{key}: {table[key]!r} is not a whole number")
+    return int(v)
+
+
+def _tables(data: Mapping[str, Any], key: str) -> list[Mapping[str, Any]]:
+    """The ``[[key]]`` tables of ``data`` (none when absent); a value of another shape (a number, a string, one
+    ``[key]`` table instead of ``[[key]]`` ones) is refused naming the key."""
+    v = data.get(key, [])
+    if not isinstance(v, list):
+        raise ValueError(f"{key}: want [[{key}]] tables, not {type(v).__name__} {v!r}")
+    for i, t in enumerate(v):
+        if not isinstance(t, Mapping):
+            raise ValueError(f"{key}[{i}]: want a [[{key}]] table, not {t!r}")
+    return v
+
+
 def _vec(table: Mapping[str, Any], key: str, where: str, n: int, default: tuple[float, ...]) -> tuple[float, ...]:
     v = table.get(key, default)
     if (not isinstance(v, list | tuple) or len(v) != n
@@ -268,30 +288,31 @@ def tag_map(data: Mapping[str, Any]) -> TagMap:
     if bad:
         raise ValueError(f"map.{bad[0]}: unknown key (known: {', '.join(TAG_MAP_KEYS)})")
     family = m.get("family", "apriltag_36h11")
-    if family not in TAG_FAMILIES:
+    if not isinstance(family, str) or family not in TAG_FAMILIES:
         raise ValueError(f"map.family: {family!r}: want one of {', '.join(TAG_FAMILIES)}")
     lim = TAG_LIMITS
     size = _num(m, "size", "map", *lim["map.size"])
     tags: list[Tag] = []
-    for i, g in enumerate(data.get("grid", [])):
+    grids, singles = _tables(data, "grid"), _tables(data, "tag")
+    for i, g in enumerate(grids):
         where = f"grid[{i}]"
         bad = sorted(set(g) - set(GRID_KEYS))
         if bad:
             raise ValueError(f"{where}.{bad[0]}: unknown key (known: {', '.join(GRID_KEYS)})")
-        first = int(_num(g, "first_id", where, *lim["grid.first_id"]))
-        nx, ny = int(_num(g, "nx", where, *lim["grid.nx"])), int(_num(g, "ny", where, *lim["grid.ny"]))
+        first = _whole(g, "first_id", where, *lim["grid.first_id"])
+        nx, ny = _whole(g, "nx", where, *lim["grid.nx"]), _whole(g, "ny", where, *lim["grid.ny"])
         x0, y0 = _num(g, "x0", where), _num(g, "y0", where)
         spacing = _num(g, "spacing", where, max(size, lim["grid.spacing"][0]), lim["grid.spacing"][1])
         z = _num(g, "z", where, default=0.0)
         yaw = math.radians(_num(g, "yaw", where, *lim["grid.yaw"], default=0.0))
         tags += [Tag(first + j * nx + k, x0 + k * spacing, y0 + j * spacing, z, yaw)
                  for j in range(ny) for k in range(nx)]
-    for i, t in enumerate(data.get("tag", [])):
+    for i, t in enumerate(singles):
         where = f"tag[{i}]"
         bad = sorted(set(t) - {"id", "x", "y", "z", "yaw"})
         if bad:
             raise ValueError(f"{where}.{bad[0]}: unknown key (known: id, x, y, z, yaw)")
-        tags.append(Tag(int(_num(t, "id", where, *lim["tag.id"])), _num(t, "x", where), _num(t, "y", where),
+        tags.append(Tag(_whole(t, "id", where, *lim["tag.id"]), _num(t, "x", where), _num(t, "y", where),
                         _num(t, "z", where, default=0.0),
                         math.radians(_num(t, "yaw", where, *lim["tag.yaw"], default=0.0))))
     if not tags:

@@ -98,6 +98,28 @@ def test_a_bad_map_file_is_named_with_its_key(tmp_path: Path) -> None:
     assert isinstance(src, TagPositionSource) and src.map.family == "aruco_4x4_50" and src.map.tags[0].id == 7
 
 
+_MAP = '[map]\nfamily = "apriltag_36h11"\nsize = 0.16\n'
+_ONE_TAG = '[[tag]]\nid = 1\nx = 0.0\ny = 0.0\n'
+
+
+@pytest.mark.parametrize(("text", "match"), [
+    ("tag = 5\n" + _MAP, r"tag: want \[\[tag\]\] tables"),
+    ("tag = [1, 2]\n" + _MAP, r"tag\[0\]: want a \[\[tag\]\] table"),
+    ('grid = "x"\n' + _MAP, r"grid: want \[\[grid\]\] tables"),
+    (_MAP + "[tag]\nid = 3\nx = 0.0\ny = 0.0\n", r"tag: want \[\[tag\]\] tables"),
+    ('[map]\nfamily = ["apriltag_36h11"]\nsize = 0.16\n' + _ONE_TAG, r"map\.family: \['apriltag_36h11'\]: want one of"),
+    (_MAP + "[[tag]]\nid = 1.7\nx = 0.0\ny = 0.0\n", r"tag\[0\]\.id: 1\.7 is not a whole number"),
+    (_MAP + "[[grid]]\nfirst_id = 0\nnx = 2.5\nny = 2\nx0 = 0.0\ny0 = 0.0\nspacing = 0.5\n",
+     r"grid\[0\]\.nx: 2\.5 is not a whole number"),
+])
+def test_a_map_of_the_wrong_shape_is_named_with_its_key(tmp_path: Path, text: str, match: str) -> None:
+    # not a traceback, nor a tag id 1.7 taken for 1: the file and the key, like any bad value
+    bad = tmp_path / "floor.toml"
+    bad.write_text(text)
+    with pytest.raises(PositionSourceError, match=rf"{bad}: {match}"):
+        open_position(f"tags://bottom?map={bad}")
+
+
 # ---- poses from rendered images
 
 POSES: dict[str, Pose] = {
