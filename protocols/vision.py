@@ -307,14 +307,14 @@ def tag_map(data: Mapping[str, Any]) -> TagMap:
         yaw = math.radians(_num(g, "yaw", where, *lim["grid.yaw"], default=0.0))
         tags += [Tag(first + j * nx + k, x0 + k * spacing, y0 + j * spacing, z, yaw)
                  for j in range(ny) for k in range(nx)]
-    for i, t in enumerate(singles):
+    for i, one in enumerate(singles):
         where = f"tag[{i}]"
-        bad = sorted(set(t) - {"id", "x", "y", "z", "yaw"})
+        bad = sorted(set(one) - {"id", "x", "y", "z", "yaw"})
         if bad:
             raise ValueError(f"{where}.{bad[0]}: unknown key (known: id, x, y, z, yaw)")
-        tags.append(Tag(_whole(t, "id", where, *lim["tag.id"]), _num(t, "x", where), _num(t, "y", where),
-                        _num(t, "z", where, default=0.0),
-                        math.radians(_num(t, "yaw", where, *lim["tag.yaw"], default=0.0))))
+        tags.append(Tag(_whole(one, "id", where, *lim["tag.id"]), _num(one, "x", where), _num(one, "y", where),
+                        _num(one, "z", where, default=0.0),
+                        math.radians(_num(one, "yaw", where, *lim["tag.yaw"], default=0.0))))
     if not tags:
         raise ValueError("grid, tag: the map has no tags")
     seen: set[int] = set()
