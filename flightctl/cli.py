@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -67,6 +68,7 @@ def _parse_set(items: list[str], plant_for: str | None = None) -> dict[str, Any]
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from flightctl.config import ConfigError
+    from flightctl.links import LinkError
     from flightctl.report import emit, sim_summary
     from flightctl.sim import DurationError, run_sim
 
@@ -79,6 +81,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
                       live=args.foxglove, realtime=args.realtime)
     except DurationError as exc:
         raise ConfigError(COMMAND_LINE, "--duration", exc.problem) from None
+    except LinkError as exc:  # sitl://: no lockstep SITL answers, a bad URI
+        return _connection_failed(exc, args.json)
     res = run.result
     human = sim_summary(res, run.scenario.figure, paced=args.realtime)
     if args.plot:
@@ -674,10 +678,12 @@ def main(argv: list[str] | None = None) -> int:
 
     json_to = getattr(args, "json", None)
     try:
-        if args.config_dir is not None:
-            from flightctl.config import set_config_dir
+        from flightctl.config import CONFIG_DIR_ENV, set_config_dir
 
+        if args.config_dir is not None:
             set_config_dir(args.config_dir)  # also for the processes a command starts (the SITL)
+        elif os.environ.get(CONFIG_DIR_ENV):  # the same as --config-dir: a misspelt folder is an error
+            set_config_dir(os.environ[CONFIG_DIR_ENV], CONFIG_DIR_ENV)
         if args.command not in NO_BLAS:
             from sitl.blas import single_threaded_blas
 

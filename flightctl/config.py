@@ -46,11 +46,12 @@ def user_config_dir() -> Path | None:
     return Path(value) if value else None
 
 
-def set_config_dir(path: str | Path) -> Path:
-    """Use the config folder ``path`` from now on, in this process and the ones it starts."""
+def set_config_dir(path: str | Path, given_by: str = "--config-dir") -> Path:
+    """Use the config folder ``path`` from now on, in this process and the ones it starts; a missing folder is a
+    ConfigError naming ``given_by`` (the option or the environment variable), not the shipped defaults."""
     p = Path(path).expanduser().resolve()
     if not p.is_dir():
-        raise ConfigError(p, "<folder>", "--config-dir: no such folder")
+        raise ConfigError(p, "<folder>", f"{given_by}: no such folder")
     os.environ[CONFIG_DIR_ENV] = str(p)
     return p
 

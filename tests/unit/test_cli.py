@@ -1,5 +1,7 @@
 """The command line's help text is plain text (no reStructuredText markup)."""
 
+import json
+
 import pytest
 
 from flightctl.cli import build_parser, main
@@ -100,3 +102,17 @@ def test_a_sitl_argument_error_names_flightctl_sitl_not_the_module_it_runs(argv,
     assert p.returncode == 2
     assert said in p.stderr and "(see flightctl sitl --help)" in p.stderr
     assert "sitl.server" not in p.stderr and "usage:" not in p.stderr  # no usage of a module the user never typed
+
+
+def test_a_sim_over_a_lockstep_sitl_that_does_not_answer_is_a_one_line_link_error(capsys):
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # a port of 127.0.0.1 where nothing answers
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        rc = main(["sim", "--scenario", "hover", "--duration", "0.1", "--link", f"sitl://127.0.0.1:{port}?timeout=0.3",
+                   "--json", "-"])
+    out = capsys.readouterr()
+    assert rc == 3
+    assert out.err.startswith("flightctl: link error: sitl://127.0.0.1:") and "Traceback" not in out.err
+    assert json.loads(out.out)["error"]["kind"] == "link"

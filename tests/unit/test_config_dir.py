@@ -192,3 +192,14 @@ def test_config_show_checks_the_tables_only_the_studies_read(tmp_path: Path,
     assert main(["--config-dir", str(tmp_path), "config", "show"]) == 0
     out = capsys.readouterr().out
     assert f"ERROR: {tmp_path / 'paper.toml'}" in out and "robustness.pole_shift" in out
+
+
+def test_a_config_folder_from_the_environment_that_does_not_exist_is_an_error(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    # FLIGHTCTL_CONFIG_DIR does what --config-dir does: a misspelt folder must not fly the shipped defaults
+    missing = tmp_path / "fc_typo"
+    monkeypatch.setenv("FLIGHTCTL_CONFIG_DIR", str(missing))
+    assert main(["sim", "--scenario", "hover", "--duration", "0.1", "--json", "-"]) == 2
+    out = capsys.readouterr()
+    assert f"{missing}" in out.err and "FLIGHTCTL_CONFIG_DIR: no such folder" in out.err
+    assert json.loads(out.out)["error"]["kind"] == "config"
