@@ -269,7 +269,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _on_signal)
-    srv.start()
+    try:
+        srv.start()
+    except (can.CanError, OSError, ValueError) as exc:  # no such interface or channel: one line
+        print(f"sitl: cannot open CAN {args.can}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
     print(f"CAN vehicle on {args.can} at {args.rate:g} Hz", file=sys.stderr, flush=True)
     try:
         while not done.wait(0.2):

@@ -436,7 +436,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         server.serve(_ready)  # in this thread: no GIL shared with a waiting main thread
-    except OSError as exc:
+    except (OSError, OverflowError) as exc:  # a port in use or out of range
         print(f"sitl.lockstep: cannot bind {args.host}:{args.port}: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -499,11 +499,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         impair = ImpairSpec.parse(args.impair) if args.impair else None
         params = linear_plant_params(args.paper, args.sitl)
         fw = FirmwareConfig.from_table(firmware_options(args.sitl))
-    except (ValueError, OSError) as exc:  # a bad spec or config file: one line, not a traceback
+        srv = MavlinkVehicleServer(args.connstr, seed=args.seed, plant_params=params, key=key, rate_hz=args.rate,
+                                   climb_max=args.climb_max, descent_max=args.descent_max, impair=impair,
+                                   firmware=fw)
+    except (ValueError, OSError) as exc:  # a bad spec, config file or address: one line, not a traceback
         print(f"sitl: {exc}", file=sys.stderr)
         return 2
-    srv = MavlinkVehicleServer(args.connstr, seed=args.seed, plant_params=params, key=key, rate_hz=args.rate,
-                               climb_max=args.climb_max, descent_max=args.descent_max, impair=impair, firmware=fw)
     done = threading.Event()
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:
@@ -511,7 +512,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _on_signal)
-    srv.start()
+    try:
+        srv.start()
+    except (OSError, OverflowError) as exc:  # the address in use, or out of range
+        print(f"sitl: cannot open {args.connstr}: {exc}", file=sys.stderr)
+        return 2
     h, p = srv.address
     print(f"MAVLink vehicle ({srv.kind}) on {h}:{p}" + (f" -> {srv.host}:{srv.port}" if srv.kind == "udpout" else "")
           + (", signed" if key else "") + (f", link impaired: {impair}" if srv.impairment is not None else ""),

@@ -791,7 +791,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        server.start()
+        try:
+            server.start()
+        except (OSError, OverflowError) as exc:  # a port in use or out of range: one line, not a traceback
+            print(f"sitl: cannot bind {args.host} AT {args.at_port} navdata {args.navdata_port}: {exc}",
+                  file=sys.stderr)
+            return 2
         at, nav = server.at_address, server.navdata_address
         print(f"sitl: AR.Drone on {at[0]} AT {at[1]} navdata {nav[1]}, {args.plant} plant"
               + (f", link impaired: {impair}" if impair is not None else "")
