@@ -397,6 +397,10 @@ def check_config_file(name: str, path: Path) -> None:
         from flightctl.links.ardrone import load_vehicle
 
         load_vehicle(str(path))
+    elif name in ("cameras.toml", "tags.toml"):  # the SITL's cameras and scene, and tags://
+        from sitl.config import load_cameras, load_tags
+
+        (load_cameras if name == "cameras.toml" else load_tags)(path)
     elif name == "ardrone2_physics.toml":
         from sitl.config import check_physics, read_toml
 

@@ -203,3 +203,18 @@ def test_a_config_folder_from_the_environment_that_does_not_exist_is_an_error(
     out = capsys.readouterr()
     assert f"{missing}" in out.err and "FLIGHTCTL_CONFIG_DIR: no such folder" in out.err
     assert json.loads(out.out)["error"]["kind"] == "config"
+
+
+@pytest.mark.parametrize(("name", "key"), [("cameras.toml", "fx"), ("tags.toml", "map.size")])
+def test_config_show_refuses_a_bad_camera_or_tag_file_as_the_sitl_and_the_tags_source_do(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str, key: str) -> None:
+    # the shipped file with one value that is not a number
+    import re
+
+    text, n = re.subn(rf"(?m)^{re.escape(key.split('.')[-1])}\s*=.*$", f'{key.split(".")[-1]} = "abc"',
+                      (configs_dir() / name).read_text(), count=1)
+    assert n == 1
+    (tmp_path / name).write_text(text)
+    main(["config", "show", "--config-dir", str(tmp_path), "--json", "-"])
+    doc = _json(capsys)
+    assert any(e["name"] == name and key in e["error"] for e in doc["errors"]), doc["errors"]
