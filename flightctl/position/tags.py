@@ -38,8 +38,10 @@ horizontal loops are closed in; 0: not used).
 Health (``health()``): :mod:`protocols.mocap`'s counts (rate, age, gaps, accepted and rejected by reason)
 and ``video`` (a feed is attached), ``frames`` (received), ``frames_dropped`` (lost behind a busy decoder),
 ``decoded``, ``decode_errors`` (frames FFmpeg refused, empty ones), ``waiting_keyframe`` (frames before
-a keyframe, at the start and after an error), ``decoder_resets`` (the decoder made anew after 5 errors in a
-row), ``tags_seen`` (tags of the map in the last decoded frame), ``tags_seen_max``, ``unknown_tags``
+a keyframe: at the start, after an error, and after a gap in the frame numbers), ``frames_skipped`` (the
+frames of those gaps: the decoder never saw them, so the P-frames after one are not decoded, their
+pictures would be built on a reference that is gone), ``decoder_resets`` (the decoder made anew after 5
+errors in a row), ``tags_seen`` (tags of the map in the last decoded frame), ``tags_seen_max``, ``unknown_tags``
 (detections with an id not in the map), ``reproj_px_p50``, ``process_ms_p50`` (decode + detect + solve).
 """
 
@@ -320,6 +322,8 @@ class TagPositionSource(PositionSource):
         self._errors_in_a_row = 0
         self.decode_errors = 0
         self.waiting_keyframe = 0
+        self.frames_skipped = 0
+        self._last_number: int | None = None  # the last frame's number (PaVE frame_number)
         self.tags_seen = 0
         self.tags_seen_max = 0
         self.unknown_tags = 0
@@ -404,6 +408,11 @@ class TagPositionSource(PositionSource):
         anew (it waits for the next keyframe either way)."""
         t0 = time.perf_counter()
         decoder = self._decoder()
+        last, self._last_number = self._last_number, frame.number
+        if last is not None and frame.number != last + 1:  # a frame the decoder did not see: a new start
+            decoder.resync()
+            with self._lock:
+                self.frames_skipped += max(0, frame.number - last - 1)
         errors, waiting = decoder.errors, decoder.waiting
         images: list[Any] = []
         if not frame.data:
@@ -467,6 +476,7 @@ class TagPositionSource(PositionSource):
                 "decoded": self.decoded,
                 "decode_errors": self.decode_errors,
                 "waiting_keyframe": self.waiting_keyframe,
+                "frames_skipped": self.frames_skipped,
                 "decoder_resets": self.decoder_resets,
                 "tags_seen": self.tags_seen,
                 "tags_seen_max": self.tags_seen_max,

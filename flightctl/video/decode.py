@@ -36,6 +36,11 @@ class H264Decoder:
         self.empty = 0
         self.corrupt = 0
 
+    def resync(self) -> None:
+        """Wait for the next keyframe: a frame before the next one was lost (the P-frames after it would be
+        decoded against a reference that is gone, into pictures FFmpeg does not flag as corrupt)."""
+        self._started = False
+
     def decode(self, data: bytes, keyframe: bool, fmt: str = "gray") -> list[NDArray[np.uint8]]:
         """The images one access unit completes (usually one), as ``fmt`` arrays (``gray``: HxW,
         ``bgr24``: HxWx3, OpenCV's order)."""

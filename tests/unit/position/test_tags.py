@@ -247,6 +247,27 @@ def test_no_tags_corrupt_frames_and_drops_are_counted(scene: Scene) -> None:
     src.close()
 
 
+def test_a_frame_lost_before_the_decoder_stops_the_fixes_until_the_next_keyframe(scene: Scene) -> None:
+    # the SITL camera's stream (its encoder), flying +x at 0.3 m/s, a keyframe every 10 frames; frame 3 never
+    # reaches the decoder (a subscription that fell behind, a gap in the drone's numbering): the P-frames after
+    # it decode against a reference that is gone, into pictures FFmpeg does not flag (tags are still found in
+    # them, centimetres off), so no fix is taken from them until the next keyframe
+    from sitl.camera.encoder import H264Encoder
+
+    src = TagPositionSource("tags://bottom?yaw=0&max_age=10")
+    enc = H264Encoder(gop=10)
+    frames = []
+    for k in range(15):
+        au = enc.encode(scene.render(src.camera, (0.5 + 0.3 * k / 30, 0.25, 1.0), (0.0, 0.0, 0.0)))
+        frames.append(_frame(au.payload, au.keyframe, k))
+    assert frames[0].keyframe and frames[10].keyframe and not any(f.keyframe for f in frames[1:10])
+    out = {f.number: src.process(f) for f in frames if f.number != 3}
+    assert all(out[n] is not None for n in (0, 1, 2, 10, 11))
+    assert all(out[n] is None for n in range(4, 10)), [n for n in range(4, 10) if out[n] is not None]
+    h = src.health()
+    assert h["frames_skipped"] == 1 and h["waiting_keyframe"] == 6
+
+
 def test_the_decoder_is_made_anew_after_errors_in_a_row(scene: Scene) -> None:
     src = TagPositionSource("tags://bottom")
     rng = np.random.default_rng(1)
