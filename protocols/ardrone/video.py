@@ -112,7 +112,9 @@ class VideoFrame:
 class ParserStats:
     """What the parser saw: frames, payload bytes, bytes skipped to find a header (``garbage``), the
     times it had to look for a header again (``resyncs``), frames cut by a reset (``truncated``),
-    advertisements without data, gaps in the frame numbers (``gaps``: frames missing between two)."""
+    advertisements without data, gaps in the frame numbers (``gaps``: frames missing between two), headers
+    whose payload size lied (``bad_sizes``: the next frame's header found inside the payload they claimed;
+    such a frame is dropped, its bytes counted as garbage)."""
 
     frames: int = 0
     payload_bytes: int = 0
@@ -122,6 +124,7 @@ class ParserStats:
     advertisements: int = 0
     gaps: int = 0
     long_headers: int = 0
+    bad_sizes: int = 0
     extra: dict[str, int] = field(default_factory=dict)
 
 
@@ -226,6 +229,13 @@ class PaveParser:
                 del buf[:h.header_size]
                 continue
             end = h.header_size + h.payload_size
+            inside = _next_header_inside(buf, h, min(end, len(buf)))
+            if inside is not None:  # the payload size lied: the next frame starts inside it
+                st.bad_sizes += 1
+                st.garbage += inside
+                self._skipped = True
+                del buf[:inside]
+                continue
             if len(buf) < end:
                 return None
             payload = bytes(buf[h.header_size:end])
@@ -238,6 +248,24 @@ class PaveParser:
             st.frames += 1
             st.payload_bytes += len(payload)
             return VideoFrame(h, payload)
+
+
+NEXT_FRAMES = 30
+"""A header found inside a payload counts as the next frame's when its number is at most this far ahead."""
+
+
+def _next_header_inside(buf: bytearray, h: PaveHeader, limit: int) -> int | None:
+    """Where, inside the payload ``h`` claims (up to ``limit``), the header of a frame after it starts: the same
+    version and codec, a sane size, a frame number 1..NEXT_FRAMES ahead (a payload's bytes spelling ``PaVE`` by
+    chance are not that); None without one (yet)."""
+    pos = buf.find(SIGNATURE, h.header_size, limit)
+    while pos >= 0 and pos + HEADER_SIZE <= len(buf):
+        n = decode_header(buf[pos:pos + HEADER_SIZE])
+        if (n.version == h.version and n.video_codec == h.video_codec and HEADER_SIZE <= n.header_size <= 1024
+                and n.payload_size <= MAX_PAYLOAD and 0 < n.frame_number - h.frame_number <= NEXT_FRAMES):
+            return pos
+        pos = buf.find(SIGNATURE, pos + 1, limit)
+    return None
 
 
 __all__ = [

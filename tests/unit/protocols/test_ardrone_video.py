@@ -86,6 +86,24 @@ def test_a_corrupt_header_resyncs_on_the_next_frame() -> None:
     assert [f.header.frame_number for f in out] == [1] and p.stats.resyncs >= 1
 
 
+def test_a_header_whose_size_lies_is_found_out_at_the_next_header() -> None:
+    # frame 10 claims 500 kB of payload though it has 310 bytes: the frames after it must come out as they
+    # arrive (not held back until 500 kB came, then handed out as one bogus frame), the lie counted
+    fs = frames(40)
+    bad = bytearray(fs[10])
+    bad[8:12] = (500_000).to_bytes(4, "little")
+    p = PaveParser()
+    out = []
+    for k, f in enumerate([*fs[:10], bytes(bad), *fs[11:]]):
+        got = list(p.feed(f))
+        out += got
+        if k >= 11:  # each frame is out as soon as it has arrived
+            assert out[-1].header.frame_number == k, (k, [g.header.frame_number for g in got])
+    assert [f.header.frame_number for f in out] == [*range(10), *range(11, 40)]
+    assert p.stats.resyncs == 1 and p.stats.bad_sizes == 1 and p.buffered < 1000
+    assert all(len(f.payload) < 1000 for f in out)
+
+
 def test_memory_is_bounded_by_one_frame() -> None:
     p = PaveParser()
     for _ in range(200):
