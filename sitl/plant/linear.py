@@ -146,7 +146,8 @@ def steady_wind(value: Any) -> tuple[float, float, float]:
 
 
 def shift_poles(den: tuple[float, ...], shift: float) -> tuple[float, ...]:
-    """Scale natural frequency and damping of every pole pair (and real poles) by 1 + shift."""
+    """Scale natural frequency and damping of every pole pair (and real poles) by 1 + shift. A pair whose damping
+    reaches 1 or more becomes the two real poles of that damping and natural frequency."""
     if shift == 0.0:
         return den
     roots = np.roots(den)
@@ -162,7 +163,11 @@ def shift_poles(den: tuple[float, ...], shift: float) -> tuple[float, ...]:
         j = int(np.argmin(np.abs(roots - np.conj(r)) + done * 1e9))
         done[j] = True
         wn = abs(r) * (1.0 + shift)
-        zeta = min(-r.real / abs(r) * (1.0 + shift), 0.999)
+        zeta = -r.real / abs(r) * (1.0 + shift)
+        if zeta >= 1.0:  # over-damped: -zeta wn -+ wn sqrt(zeta^2 - 1)
+            d = wn * math.sqrt(zeta * zeta - 1.0)
+            new.extend([-zeta * wn - d, -zeta * wn + d])
+            continue
         re = -zeta * wn
         im = wn * math.sqrt(1.0 - zeta * zeta)
         new.extend([complex(re, im), complex(re, -im)])

@@ -53,7 +53,24 @@ def test_pole_shift_scales_natural_frequency_and_damping():
     shifted = shift_poles(den, 0.2)
     r0, r1 = np.roots(den)[0], np.roots(shifted)[0]
     assert abs(r1) == pytest.approx(1.2 * abs(r0), rel=1e-9)
-    assert -r1.real / abs(r1) == pytest.approx(min(1.2 * -r0.real / abs(r0), 0.999), rel=1e-9)
+    assert -r1.real / abs(r1) == pytest.approx(1.2 * -r0.real / abs(r0), rel=1e-9)  # 0.79 * 1.2: still a pair
+
+
+def test_a_pole_pair_shifted_past_critical_damping_becomes_two_real_poles():
+    # the paper's roll loop (eq. 3): damping 0.895; +20 % takes it to 1.074, and its natural frequency x 1.2:
+    # the two real poles of that (zeta, wn), not a pair held at zeta 0.999
+    den = load_params(PAPER).tfs["y"][1]
+    pair = [r for r in np.roots(den) if abs(r.imag) > 1e-9]
+    assert len(pair) == 2
+    wn, zeta = abs(pair[0]), -pair[0].real / abs(pair[0])
+    assert 0.85 < zeta < 0.95
+    shifted = np.roots(shift_poles(tuple(den), 0.2))
+    z2, w2 = 1.2 * zeta, 1.2 * wn
+    want = sorted([-z2 * w2 + w2 * np.sqrt(z2 * z2 - 1.0), -z2 * w2 - w2 * np.sqrt(z2 * z2 - 1.0)])
+    assert all(abs(r.imag) < 1e-9 for r in shifted)
+    got = [r.real for r in shifted]
+    for w in want:
+        assert min(abs(g - w) for g in got) < 1e-6, (want, got)
 
 
 def test_one_cosine_gust_pushes_in_its_direction():
