@@ -41,6 +41,9 @@ FENCE_DECEL = 2.5
 """[m/s^2] the braking assumed for a predicted breach: stopping point = p + v|v| / (2 FENCE_DECEL), per axis."""
 FENCE_CLEAR_S = 2.0
 """[s] a geofence breach is reported again only after this long without one."""
+LANDED_REPORT_S = 0.5
+"""[s] a vehicle that reports landed this long while hovering or flying the mission has landed by itself (a link
+loss long enough for its own failsafe): it is LANDED, and disarms as after any touch-down."""
 LAND_REPEAT_S = 2.0
 """[s] a land command not confirmed by the vehicle is sent again this often, until it is."""
 COM_OF_LOSS_T = 1.0
@@ -244,6 +247,7 @@ class When(StrEnum):
     PLAN = "plan"  # the mission is flown by arrival (uploaded by the ground station: PlanReference)
     MISSION_HOLDS = "mission_holds"  # the mission ended without a landing (it holds at its last point)
     TOUCHED_DOWN = "touched_down"  # a vehicle state newer than this state's start says landed
+    LANDED_BY_ITSELF = "landed_by_itself"  # the vehicle states have said landed for LANDED_REPORT_S, in this state
     LAND_WAIT_OVER = "land_wait_over"  # more than land_wait in this state
     LAND_WAIT_NEW = "land_wait_new"  # the land wait is not reported yet
 
@@ -364,6 +368,10 @@ TRANSITIONS: tuple[Transition, ...] = (
     Transition("stop", FLYING, (_W.STOP,), _D.LAND,
                reason="{landing_reason}", failsafe="stop", note="{landing_reason}",
                say="Landing: {landing_reason}", severity=_SEV.NOTICE),
+    Transition("landed_by_itself", _HOVERING | _MISSION, (_W.LANDED_BY_ITSELF,), _D.TOUCH_DOWN, _O.IDLE,
+               reason="landed by itself", event="landed",
+               note="the vehicle reports landed without a land command: it landed by itself",
+               say="Landed by itself", severity=_SEV.WARNING),
     # on the ground (decide() runs after start(): LANDED without a pending take-off is after a flight)
     Transition("start_stop", _LANDED, (_W.START_PENDING, _W.STOP), _D.STAY_DOWN, _O.IDLE,
                event="stop", note="{landing_reason} before take-off: staying on the ground"),
@@ -599,6 +607,7 @@ class FlightSupervisor(Reference):
         self.fired: tuple[str, ...] = ()  # the names of the rows that fired in the last period
         self._mission_started = False  # the mission starts once; after an interruption only the GCS resumes it
         self._meas_t = -math.inf  # when the last vehicle state arrived
+        self._landed_since: float | None = None  # the first of the vehicle states in a row that say landed
         self._checks: tuple[float, tuple[Check, ...]] | None = None  # this period's pre-flight checks
         self._disarm_at: float | None = None  # auto-disarm then (after touch-down; after an arm without take-off)
         self._disarm_reason = ""
@@ -937,8 +946,12 @@ class FlightSupervisor(Reference):
         return m.position
 
     def gcs_hold(self, t: float, why: str) -> None:
-        """Hold where the vehicle can stop (offboard loss, a loiter request, a ground-station loss)."""
+        """Hold where the vehicle can stop (offboard loss, a loiter request, a ground-station loss). In the air,
+        the mission does not start or resume by itself after it (one asked for during the climb: the climb ends
+        in a hover); a ground station may start it."""
         m = self.last_meas
+        if self.state in FLYING:
+            self._mission_started = True
         if self.state == FlightState.MISSION:
             self.transition(t, FlightState.HOVERING, why)
         if m is not None and self.state == FlightState.HOVERING:
@@ -961,6 +974,10 @@ class FlightSupervisor(Reference):
             self.last_fresh_t = t
             self._meas_t = t
             self.last_meas = meas
+            if not meas.landed:
+                self._landed_since = None
+            elif self._landed_since is None:
+                self._landed_since = t
             if self.state in IN_AIR:
                 self._watch_fence(t, meas)
         # a position loss, counted in HOVERING and MISSION only (a climb is the vehicle's own, a landing goes
@@ -1119,7 +1136,10 @@ class FlightSupervisor(Reference):
 
     def _do_gcs_lost_hold(self, t: float, why: str) -> None:
         self._gcs_lost_acted = True
+        lost_since, following = self._offboard_lost_since, self.offboard
         self.gcs_hold(t, why)
+        if lost_since is not None:  # an offboard loss's landing stays due: the more severe of the two actions
+            self.offboard, self._offboard_lost_since = following, lost_since
 
     def _do_gcs_lost_land(self, t: float, why: str) -> None:
         self._gcs_lost_acted = True
@@ -1293,6 +1313,8 @@ _CONDITIONS: dict[When, Callable[[FlightSupervisor, _Period], bool]] = {
     When.MISSION_HOLDS: lambda s, p: isinstance(s.mission, PlanReference) and not s.mission.lands_at_end,
     # a state from after the land began: one from before the take-off must not end the flight
     When.TOUCHED_DOWN: lambda s, p: s.last_meas is not None and s.last_meas.landed and s._meas_t > s.state_since,
+    When.LANDED_BY_ITSELF: lambda s, p: (s._landed_since is not None and s._landed_since > s.state_since
+                                         and p.t - s._landed_since >= LANDED_REPORT_S),
     When.LAND_WAIT_OVER: lambda s, p: p.t - s.state_since > s.cfg.land_wait,
     When.LAND_WAIT_NEW: lambda s, p: not s._land_wait_told,
 }

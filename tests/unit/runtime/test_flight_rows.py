@@ -290,6 +290,12 @@ CASES = [
     Case("climb", TO, 2.0, air(z=0.3, yaw=0.4), mission=True, setpoint=(0.0, 0.0, 1.0, 0.0), yaw_rate=0.0,
          check={"hold": Setpoint(2_000_000, 0.0, 0.0, 1.0)}),
     # landing ---------------------------------------------------------------------------------------
+    # on the ground for 0.5 s of states without a land command (its own landing after a long link loss)
+    Case("landed_by_itself", HOV, 4.0, ground(), {"_landed_since": 3.5}, gcs_mode=True, kind="idle", after=LDD,
+         events=(("landed", "the vehicle reports landed without a land command: it landed by itself"),
+                 st(HOV, LDD, "landed by itself")), check={"_disarm_at": 6.0}),
+    Case("landed_by_itself", MIS, 4.0, ground(), {"_landed_since": 3.8}, mission=True, fires=False,
+         variant="not_yet"),
     Case("touch_down", LDG, 4.0, ground(), mission=True, kind="idle", after=LDD, done=True,
          events=(st(LDG, LDD, "touch-down"),), check={"_disarm_at": 6.0}),
     Case("touch_down", LDG, 4.0, ground(), gcs_mode=True, kind="idle", after=LDD,
