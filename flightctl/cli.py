@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import sys
 from pathlib import Path
@@ -211,6 +212,12 @@ def _fly_config(args: argparse.Namespace) -> Any:
     from flightctl.runtime.flight import read_flight_config
 
     fc = read_flight_config()
+    rate = getattr(args, "rate", None)
+    if rate is not None and not (math.isfinite(rate) and 1.0 <= rate <= 1000.0):  # flight.toml's range
+        raise ConfigError(COMMAND_LINE, "rate", f"{rate:g} Hz outside allowed range [1, 1000]")
+    duration = getattr(args, "max_duration", None)
+    if duration is not None and not (math.isfinite(duration) and duration > 0.0):
+        raise ConfigError(COMMAND_LINE, "max-duration", f"{duration:g} s: must be a number of seconds > 0")
     if args.realtime_priority is not None:
         if not 0 <= args.realtime_priority <= 99:
             raise ConfigError(COMMAND_LINE, "realtime-priority",

@@ -116,3 +116,21 @@ def test_a_sim_over_a_lockstep_sitl_that_does_not_answer_is_a_one_line_link_erro
     assert rc == 3
     assert out.err.startswith("flightctl: link error: sitl://127.0.0.1:") and "Traceback" not in out.err
     assert json.loads(out.out)["error"]["kind"] == "link"
+
+
+@pytest.mark.parametrize(("option", "value", "said"), [
+    ("--rate", "nan", "rate: nan Hz outside allowed range [1, 1000]"),
+    ("--rate", "0", "rate: 0 Hz outside allowed range [1, 1000]"),
+    ("--max-duration", "nan", "max-duration: nan s: must be a number of seconds > 0"),
+    ("--max-duration", "-1", "max-duration: -1 s: must be a number of seconds > 0"),
+])
+def test_a_fly_rate_or_duration_out_of_range_is_refused_before_anything_flies(option, value, said):
+    # in a child process, bounded: a flight that did start would run on the wall clock
+    import subprocess
+    import sys
+
+    argv = ["fly", "--link", "inproc://", "--mission", "hover", "--no-log", option, value]
+    p = subprocess.run([sys.executable, "-c", f"from flightctl.cli import main; raise SystemExit(main({argv!r}))"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2, (p.returncode, p.stderr[-500:])
+    assert said in p.stderr and "Traceback" not in p.stderr
