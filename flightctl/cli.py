@@ -205,18 +205,17 @@ def _say_live(address: str | None) -> None:
 
 
 def _fly_config(args: argparse.Namespace) -> Any:
-    """flight.toml with the scheduling options of the command line."""
+    """flight.toml with the scheduling options of the command line; ``--rate`` and ``--max-duration`` checked."""
     from dataclasses import replace
 
     from flightctl.config import ConfigError
     from flightctl.runtime.flight import read_flight_config
 
     fc = read_flight_config()
-    rate = getattr(args, "rate", None)
+    rate, duration = args.rate, args.max_duration
     if rate is not None and not (math.isfinite(rate) and 1.0 <= rate <= 1000.0):  # flight.toml's range
         raise ConfigError(COMMAND_LINE, "rate", f"{rate:g} Hz outside allowed range [1, 1000]")
-    duration = getattr(args, "max_duration", None)
-    if duration is not None and not (math.isfinite(duration) and duration > 0.0):
+    if not (math.isfinite(duration) and duration > 0.0):
         raise ConfigError(COMMAND_LINE, "max-duration", f"{duration:g} s: must be a number of seconds > 0")
     if args.realtime_priority is not None:
         if not 0 <= args.realtime_priority <= 99:

@@ -77,11 +77,9 @@ class _ReplayedPlant:
         self.t += dt
 
     def truth(self) -> Any:
-        from sitl.plant.linear import plant_state
+        from sitl.plant.linear import truth_of
 
-        v = self.values[self.i][1]
-        return plant_state(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), v[10],
-                           (v[11], v[12], v[13]))
+        return truth_of(self.values[self.i][1])
 
 
 def free_plant(duration: float, repeats: int) -> dict[str, float]:

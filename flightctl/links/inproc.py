@@ -23,7 +23,7 @@ from typing import Any
 
 from flightctl.links.base import FlightAction, LinkError, Transport
 from flightctl.messages import Command, Truth, VehicleState
-from sitl.plant.linear import LinearPlant, plant_state
+from sitl.plant.linear import LinearPlant, truth_of
 
 
 class InprocTransport(Transport):
@@ -102,6 +102,5 @@ class InprocTransport(Transport):
         """The plant's noise-free state (for metrics and plots; real links have none)."""
         v = self._truth_values
         if v is not None and self.plant.t == self._truth_at:  # the truth the last read computed
-            return plant_state(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), v[10],
-                               (v[11], v[12], v[13]))
+            return truth_of(v)
         return self.plant.truth()

@@ -215,6 +215,12 @@ plant_state = _plant_state_builder()
 """Build a :class:`PlantState` from all six fields, positionally (the plants' and links' per-step truths)."""
 
 
+def truth_of(v: list[float]) -> PlantState:
+    """The :class:`PlantState` of a flat truth list (:meth:`LinearPlant.truth_values`' layout: t, position,
+    velocity, attitude, gamma, wind)."""
+    return plant_state(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), v[10], (v[11], v[12], v[13]))
+
+
 class NormalStream:
     """The standard normal draws of one ``numpy.random.Generator``, in order, taken from a buffer refilled
     :attr:`BLOCK` at a time: ``take(k)`` returns the very numbers ``rng.standard_normal(k)`` would (the
@@ -456,9 +462,7 @@ class LinearPlant:
         return M
 
     def truth(self) -> PlantState:
-        v = self.truth_values()
-        return plant_state(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), v[10],
-                           (v[11], v[12], v[13]))
+        return truth_of(self.truth_values())
 
     def truth_values(self) -> list[float]:
         """:meth:`truth` as one flat list: t [s], position x, y, z [m], velocity x, y, z [m/s], attitude

@@ -74,8 +74,8 @@ from sitl.plant.linear import (
     add_measurement_noise,
     add_measurement_noise_values,
     plant_normals,
-    plant_state,
     steady_wind,
+    truth_of,
 )
 
 PLANT_RATE_HZ = 2000.0
@@ -586,9 +586,7 @@ class NonlinearPlant:
         return d[name]
 
     def truth(self) -> PlantState:
-        v = self.truth_values()
-        return plant_state(v[0], (v[1], v[2], v[3]), (v[4], v[5], v[6]), (v[7], v[8], v[9]), v[10],
-                           (v[11], v[12], v[13]))
+        return truth_of(self.truth_values())
 
     def truth_values(self) -> list[float]:
         """:meth:`truth` as one flat list (the layout of ``sitl.plant.linear.LinearPlant.truth_values``): the
